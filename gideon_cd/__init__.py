@@ -1,0 +1,24 @@
+"""gideon-cd: neurosymbolic PDDL planning with simulator-constrained decoding.
+
+Public API: :func:`load_task`, :func:`validate`, and (once a model is given or
+bundled) :func:`plan` and :func:`stream_plan`.
+"""
+
+from __future__ import annotations
+
+from .errors import GideonError
+from .simulator import GroundAction, Simulator, State
+from .task import Task, load_task
+from .validate import ValidationReport, validate
+
+__all__ = [
+    "GideonError",
+    "GroundAction",
+    "Simulator",
+    "State",
+    "Task",
+    "ValidationReport",
+    "load_task",
+    "validate",
+]
+__version__ = "0.1.0"

@@ -1,0 +1,1 @@
+"""One module per ``gideon-cd`` subcommand (see :mod:`gideon_cd.cli`)."""

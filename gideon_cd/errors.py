@@ -1,0 +1,68 @@
+"""One exception family for everything a user can get wrong.
+
+Every error carries where it happened (file, line, column, or a JSON path) so the
+CLI can print it on one line and exit 2 instead of showing a traceback.
+"""
+
+from __future__ import annotations
+
+
+class GideonError(Exception):
+    """Base of all user-facing errors; ``str()`` is one line with the location first."""
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        file: str | None = None,
+        line: int | None = None,
+        column: int | None = None,
+        json_path: str | None = None,
+    ) -> None:
+        super().__init__(message)
+        self.message = message
+        self.file = file
+        self.line = line
+        self.column = column
+        self.json_path = json_path
+
+    @property
+    def location(self) -> str:
+        parts = [self.file or "<text>"]
+        if self.line is not None:
+            parts.append(str(self.line))
+            if self.column is not None:
+                parts.append(str(self.column))
+        where = ":".join(parts)
+        if self.json_path:
+            where += f": at {self.json_path}"
+        return where
+
+    def __str__(self) -> str:
+        has_place = self.file or self.line is not None or self.json_path
+        text = f"{self.location}: {self.message}" if has_place else self.message
+        return " ".join(text.split("\n"))
+
+
+class PDDLError(GideonError):
+    """A domain or problem file that cannot be read: syntax or meaning."""
+
+
+class UnsupportedRequirementError(PDDLError):
+    """A PDDL requirement gideon-cd does not implement (numeric fluents, durative actions...)."""
+
+
+class PlanSyntaxError(GideonError):
+    """Plan text that is not a sequence of actions."""
+
+
+class ConfigError(GideonError):
+    """A DPGC or other JSON configuration that is malformed or does not fit the domain."""
+
+
+class ModelError(GideonError):
+    """A model that cannot be loaded, or is missing."""
+
+
+class PlannerError(GideonError):
+    """A classical planner that is not installed or cannot run at all."""

@@ -1,0 +1,122 @@
+"""The small first-order language the simulator works with.
+
+Formulas and effects are frozen dataclasses over plain strings: a term is either
+a variable (``"?x"``) or an object name, and a ground atom is a tuple
+``(predicate, arg1, ..., argn)``. Keeping this independent of tarski makes the
+simulator fast and lets the rest of the package never see parser objects.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Union
+
+GroundAtom = tuple[str, ...]
+Binding = Mapping[str, str]
+
+
+def is_variable(term: str) -> bool:
+    return term.startswith("?")
+
+
+@dataclass(frozen=True)
+class Atom:
+    predicate: str
+    args: tuple[str, ...]
+
+    def ground(self, binding: Binding) -> GroundAtom:
+        return (self.predicate, *(binding.get(a, a) for a in self.args))
+
+    def variables(self) -> frozenset[str]:
+        return frozenset(a for a in self.args if is_variable(a))
+
+
+@dataclass(frozen=True)
+class Equals:
+    left: str
+    right: str
+
+
+@dataclass(frozen=True)
+class Not:
+    arg: Formula
+
+
+@dataclass(frozen=True)
+class And:
+    parts: tuple[Formula, ...]
+
+
+@dataclass(frozen=True)
+class Or:
+    parts: tuple[Formula, ...]
+
+
+@dataclass(frozen=True)
+class Quantified:
+    """``exists`` or ``forall`` over typed variables ``((name, type), ...)``."""
+
+    kind: str
+    variables: tuple[tuple[str, str], ...]
+    body: Formula
+
+
+Formula = Union[Atom, Equals, Not, And, Or, Quantified]
+TRUE: Formula = And(())
+FALSE: Formula = Or(())
+
+
+@dataclass(frozen=True)
+class EffectGroup:
+    """Literals added and deleted for every binding of ``variables`` under which ``condition`` holds.
+
+    An unconditional effect has no variables and the condition ``TRUE``; a nested
+    ``forall``/``when`` is flattened into its accumulated variables and condition.
+    """
+
+    variables: tuple[tuple[str, str], ...]
+    condition: Formula
+    adds: tuple[Atom, ...]
+    deletes: tuple[Atom, ...]
+
+
+def free_variables(formula: Formula) -> frozenset[str]:
+    """Variables of ``formula`` not bound by a quantifier inside it."""
+    if isinstance(formula, Atom):
+        return formula.variables()
+    if isinstance(formula, Equals):
+        return frozenset(t for t in (formula.left, formula.right) if is_variable(t))
+    if isinstance(formula, Not):
+        return free_variables(formula.arg)
+    if isinstance(formula, (And, Or)):
+        return frozenset().union(*(free_variables(p) for p in formula.parts))
+    bound = {name for name, _ in formula.variables}
+    return free_variables(formula.body) - bound
+
+
+def conjuncts(formula: Formula) -> list[Formula]:
+    """The top-level conjuncts of ``formula`` (nested ``and`` flattened)."""
+    if isinstance(formula, And):
+        return [c for part in formula.parts for c in conjuncts(part)]
+    return [formula]
+
+
+def format_atom(atom: GroundAtom) -> str:
+    return "(" + " ".join(atom) + ")"
+
+
+def format_formula(formula: Formula, binding: Binding | None = None) -> str:
+    """PDDL text of ``formula`` with the variables of ``binding`` replaced by objects."""
+    b = binding or {}
+    if isinstance(formula, Atom):
+        return format_atom(formula.ground(b))
+    if isinstance(formula, Equals):
+        return f"(= {b.get(formula.left, formula.left)} {b.get(formula.right, formula.right)})"
+    if isinstance(formula, Not):
+        return f"(not {format_formula(formula.arg, b)})"
+    if isinstance(formula, (And, Or)):
+        word = "and" if isinstance(formula, And) else "or"
+        return f"({word} " + " ".join(format_formula(p, b) for p in formula.parts) + ")"
+    params = " ".join(f"{name} - {typ}" for name, typ in formula.variables)
+    return f"({formula.kind} ({params}) {format_formula(formula.body, b)})"
