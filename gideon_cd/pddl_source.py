@@ -91,14 +91,28 @@ class Source:
         return sorted(found, key=lambda item: item[1])
 
     def find_token(self, name: str) -> int | None:
-        """Offset of the first use of ``name`` as a whole token."""
+        """Offset of the first use of ``name`` as a whole token (also as ``-name``, a type written unspaced)."""
         name = name.lower()
-        return next((offset for token, offset in self.tokens() if token == name), None)
+        for token, offset in self.tokens():
+            if token == name:
+                return offset
+            if token == "-" + name:
+                return offset + 1
+        return None
+
+    def is_type_position(self, offset: int) -> bool:
+        """Whether the token at ``offset`` follows a ``-``, i.e. names a type."""
+        tokens = self.tokens()
+        for i, (token, start) in enumerate(tokens):
+            if start <= offset < start + len(token):
+                return token.startswith("-") or (i > 0 and tokens[i - 1][0] == "-")
+        return False
 
 
 def read_source(text_or_path: str | Path, kind: str) -> Source:
     """Accept a path or PDDL text; reject empty, binary and unreadable input with a clear error."""
-    if isinstance(text_or_path, Path) or ("(" not in str(text_or_path) and len(str(text_or_path)) < 4096):
+    text_like = "(" in str(text_or_path) or "\n" in str(text_or_path) or len(str(text_or_path)) >= 4096
+    if isinstance(text_or_path, Path) or not text_like:
         path = Path(text_or_path)
         if not path.exists():
             raise PDDLError(f"{kind} file not found", file=str(path))

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import re
 import warnings
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -18,6 +19,7 @@ from pathlib import Path
 from tarski import errors as tarski_errors
 from tarski.fstrips import AddEffect, DelEffect, UniversalEffect
 from tarski.io import PDDLReader
+from tarski.io._fstrips.reader import UnsupportedLanguageFeature
 from tarski.syntax import Atom as TAtom
 from tarski.syntax import CompoundFormula, Connective, Contradiction, QuantifiedFormula, Quantifier, Tautology
 from tarski.syntax.builtins import BuiltinPredicateSymbol
@@ -37,6 +39,7 @@ from .logic import (
     Quantified,
 )
 from .pddl_source import Source, check_requirements, declared_name, read_source
+from .problem_reader import ProblemParts, read_problem
 
 
 @dataclass(frozen=True)
@@ -109,18 +112,67 @@ class Task:
         return frozenset(self.predicates) - changed
 
 
-def load_task(domain: str | Path, problem: str | Path) -> Task:
-    """Parse ``domain`` and ``problem`` (paths or PDDL text) into a :class:`Task`."""
+@dataclass(frozen=True)
+class _CompiledDomain:
+    """The problem-independent part of a task, compiled once per domain text."""
+
+    name: str | None
+    type_parents: dict[str, str | None]
+    constants: dict[str, str]
+    predicates: dict[str, tuple[str, ...]]
+    actions: tuple[ActionSchema, ...]
+
+    @property
+    def reserved(self) -> frozenset[str]:
+        return frozenset(self.type_parents) | frozenset(self.predicates)
+
+
+_DOMAIN_CACHE: OrderedDict[str, _CompiledDomain] = OrderedDict()
+_DOMAIN_CACHE_SIZE = 32
+
+
+def load_task(domain: str | Path, problem: str | Path, *, cache: bool = True) -> Task:
+    """Parse ``domain`` and ``problem`` (paths or PDDL text) into a :class:`Task`.
+
+    A domain is parsed by tarski once per distinct text and cached; a problem
+    over a cached domain is read by :func:`~gideon_cd.problem_reader.read_problem`
+    when it can, else by tarski (which also reports every error precisely).
+    ``cache=False`` parses both with tarski and leaves the cache alone.
+    """
     domain_src = read_source(domain, "domain")
     problem_src = read_source(problem, "problem")
     for src in (domain_src, problem_src):
         check_requirements(src)
-    reader = PDDLReader(raise_on_error=True, strict_with_requirements=False)
-    _parse(reader.parse_domain_string, domain_src, reader)
-    constants = frozenset(str(c.symbol).lower() for c in reader.problem.language.constants())
-    tproblem = _parse(reader.parse_instance_string, problem_src, reader)
+    compiled = _DOMAIN_CACHE.get(domain_src.text) if cache else None
+    parts = None
+    if compiled is not None:
+        _DOMAIN_CACHE.move_to_end(domain_src.text)
+        parts = read_problem(
+            problem_src, compiled.type_parents, compiled.predicates, compiled.constants, compiled.reserved
+        )
+    if parts is None:
+        compiled, parts = _parse_with_tarski(domain_src, problem_src)
+        if cache:
+            _DOMAIN_CACHE[domain_src.text] = compiled
+        while len(_DOMAIN_CACHE) > _DOMAIN_CACHE_SIZE:
+            _DOMAIN_CACHE.popitem(last=False)
     _warn_domain_mismatch(domain_src, problem_src)
-    return _compile(tproblem, domain_src, problem_src, constants)
+    problem_name, _ = declared_name(problem_src, "problem")
+    return Task(
+        domain_name=compiled.name or "",
+        problem_name=problem_name or "",
+        type_parents=compiled.type_parents,
+        objects=parts.objects,
+        domain_constants=frozenset(compiled.constants),
+        predicates=compiled.predicates,
+        actions=compiled.actions,
+        init=parts.init,
+        goal=parts.goal,
+        domain_text=domain_src.text,
+        problem_text=problem_src.text,
+        domain_file=domain_src.name,
+        problem_file=problem_src.name,
+    )
 
 
 def _parse(parse, source: Source, reader: PDDLReader):
@@ -130,6 +182,10 @@ def _parse(parse, source: Source, reader: PDDLReader):
     logger.setLevel(logging.ERROR)  # tarski logs the domain-name mismatch; we warn ourselves
     try:
         return parse(source.text.lower())
+    except UnsupportedLanguageFeature as exc:
+        if "either" in str(exc):
+            raise source.error("'either' types are not supported", source.find_token("either")) from None
+        raise source.error(f"not supported: {exc}") from None
     except tarski_errors.SyntacticError as exc:
         raise _located(exc, source, reader) from None
     except tarski_errors.TarskiError as exc:
@@ -162,7 +218,10 @@ def _located(exc: Exception, source: Source, reader: PDDLReader) -> PDDLError:
             tarski_errors.UndefinedConstant: "object",
             tarski_errors.UndefinedSort: "type",
         }.get(type(exc), "name")
-        return source.error(f"undeclared {kind} '{name}'", source.find_token(name))
+        offset = source.find_token(name)
+        if kind == "name" and offset is not None and source.is_type_position(offset):
+            kind = "type"
+        return source.error(f"undeclared {kind} '{name}'", offset)
     if isinstance(exc, tarski_errors.ArityMismatch):
         return _arity_error(exc, source)
     if isinstance(exc, tarski_errors.SortMismatch):
@@ -176,7 +235,8 @@ def _arity_error(exc: Exception, source: Source) -> PDDLError:
         return source.error(str(exc))
     name, arity = match.group(1), int(match.group(2))
     for tokens, offset in source.lists():
-        if tokens and tokens[0] == name and len(tokens) - 1 != arity and not any(t.startswith(":") for t in tokens):
+        declaration = any(t.startswith((":", "-")) for t in tokens)
+        if tokens and tokens[0] == name and len(tokens) - 1 != arity and not declaration:
             return source.error(f"'{name}' takes {arity} argument(s), got {len(tokens) - 1}", offset)
     return source.error(f"wrong number of arguments for '{name}' (it takes {arity})", source.find_token(name))
 
@@ -274,16 +334,26 @@ def _effect_groups(effects, variables=(), condition: Formula = TRUE) -> list[Eff
     return result + nested
 
 
-def _compile(problem, domain_src: Source, problem_src: Source, domain_constants: frozenset[str]) -> Task:
+def _parse_with_tarski(domain_src: Source, problem_src: Source) -> tuple[_CompiledDomain, ProblemParts]:
+    reader = PDDLReader(raise_on_error=True, strict_with_requirements=False)
+    _parse(reader.parse_domain_string, domain_src, reader)
+    compiled = _compile_domain(reader.problem, domain_src)
+    tproblem = _parse(reader.parse_instance_string, problem_src, reader)
+    return compiled, _compile_problem(tproblem)
+
+
+_BUILTIN_SORTS = {"object", "Real", "Integer", "Natural", "Boolean", "number"}
+
+
+def _compile_domain(problem, domain_src: Source) -> _CompiledDomain:
     language = problem.language
-    builtin = {"object", "Real", "Integer", "Natural", "Boolean", "number"}
     type_parents: dict[str, str | None] = {"object": None}
     for sort in language.sorts:
-        if sort.name in builtin:
+        if sort.name in _BUILTIN_SORTS:
             continue
         parent = language.immediate_parent.get(sort)
         type_parents[sort.name.lower()] = parent.name.lower() if parent is not None else "object"
-    objects = {str(c.symbol).lower(): c.sort.name.lower() for c in language.constants()}
+    constants = {str(c.symbol).lower(): c.sort.name.lower() for c in language.constants()}
     predicates = {
         str(p.symbol).lower(): tuple(s.name.lower() for s in p.sort)
         for p in language.predicates
@@ -300,25 +370,15 @@ def _compile(problem, domain_src: Source, problem_src: Source, domain_constants:
                 effects=tuple(_effect_groups(action.effects)),
             )
         )
+    domain_name, _ = declared_name(domain_src, "domain")
+    return _CompiledDomain(domain_name or str(problem.domain_name), type_parents, constants, predicates, tuple(actions))
+
+
+def _compile_problem(problem) -> ProblemParts:
+    objects = {str(c.symbol).lower(): c.sort.name.lower() for c in problem.language.constants()}
     init = frozenset(
         (str(a.predicate.symbol).lower(), *(_term(t) for t in a.subterms))
         for a in problem.init.as_atoms()
         if isinstance(a, TAtom)
     )
-    domain_name, _ = declared_name(domain_src, "domain")
-    problem_name, _ = declared_name(problem_src, "problem")
-    return Task(
-        domain_name=domain_name or str(problem.domain_name),
-        problem_name=problem_name or str(problem.name),
-        type_parents=type_parents,
-        objects=objects,
-        domain_constants=domain_constants,
-        predicates=predicates,
-        actions=tuple(actions),
-        init=init,
-        goal=_formula(problem.goal),
-        domain_text=domain_src.text,
-        problem_text=problem_src.text,
-        domain_file=domain_src.name,
-        problem_file=problem_src.name,
-    )
+    return ProblemParts(objects, init, _formula(problem.goal))
