@@ -1,0 +1,25 @@
+"""Shared test fixtures (keep small and additive: others append theirs below)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+CORE_FIXTURES = Path(__file__).parent / "fixtures" / "core"
+# CI checks the project out beside shared/ (../shared relative to the checkout).
+REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "joint-bar"
+
+
+@pytest.fixture(scope="session")
+def core_fixtures() -> Path:
+    """``tests/fixtures/core``: small domains and a few committed joint-bar problems and plans."""
+    return CORE_FIXTURES
+
+
+@pytest.fixture(scope="session")
+def reference_dir() -> Path:
+    """The read-only joint-bar reference data; tests using it skip cleanly where it is absent."""
+    if not (REFERENCE / "domains" / "domain_m_0.pddl").is_file():
+        pytest.skip(f"reference data not found at {REFERENCE}")
+    return REFERENCE
