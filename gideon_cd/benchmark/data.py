@@ -1,0 +1,109 @@
+"""The problems a benchmark runs: an Alpaca split as the pipeline writes it.
+
+A split is a JSON array of records ``{"instruction": domain text, "input":
+problem text, "output": plan text}``, optionally with ``"domain"`` (the domain's
+name) and ``"id"`` (the problem's identity). Every record is checked and its
+PDDL loaded before anything runs, so a bad split fails at once, in one line,
+with the JSON path of the bad record.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import GideonError
+from ..plans import parse_plan
+from ..task import Task, load_task
+
+REQUIRED_KEYS = ("instruction", "input", "output")
+
+
+@dataclass(frozen=True)
+class BenchProblem:
+    """One problem of the split, with its loaded task and the reference plan's length."""
+
+    id: str
+    domain: str
+    domain_text: str
+    problem_text: str
+    reference_steps: int | None
+    task: Task
+
+
+def problem_id(record: dict) -> str:
+    """The record's ``id``, or a stable hash of its domain and problem text when it has none."""
+    if isinstance(record.get("id"), str) and record["id"]:
+        return record["id"]
+    digest = hashlib.sha256((record["instruction"] + "\0" + record["input"]).encode()).hexdigest()
+    return digest[:16]
+
+
+def load_split(path: str | Path, limit: int | None = None) -> list[BenchProblem]:
+    """Read and check the split at ``path``; ``limit`` keeps the first N records."""
+    path = Path(path)
+    name = str(path)
+    if not path.is_file():
+        raise GideonError("test split not found" if not path.exists() else "test split is not a file", file=name)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise GideonError("test split is not UTF-8 text", file=name) from None
+    try:
+        records = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise GideonError(f"not JSON: {exc.msg}", file=name, line=exc.lineno, column=exc.colno) from None
+    if not isinstance(records, list):
+        raise GideonError("a split is a JSON array of Alpaca records", file=name, json_path="$")
+    if limit is not None:
+        records = records[:limit]
+    problems: list[BenchProblem] = []
+    seen: dict[str, int] = {}
+    for index, record in enumerate(records):
+        where = f"$[{index}]"
+        _check_record(record, name, where)
+        pid = problem_id(record)
+        if pid in seen:
+            raise GideonError(f"duplicate problem (same id as $[{seen[pid]}])", file=name, json_path=where)
+        seen[pid] = index
+        try:
+            task = load_task(record["instruction"], record["input"])
+        except GideonError as exc:
+            raise GideonError(f"cannot load the record's PDDL: {exc}", file=name, json_path=where) from None
+        problems.append(
+            BenchProblem(
+                id=pid,
+                domain=record.get("domain") or task.domain_name,
+                domain_text=record["instruction"],
+                problem_text=record["input"],
+                reference_steps=_reference_steps(record["output"]),
+                task=task,
+            )
+        )
+    if not problems:
+        raise GideonError("the split has no records", file=name, json_path="$")
+    return problems
+
+
+def _check_record(record: object, name: str, where: str) -> None:
+    if not isinstance(record, dict):
+        raise GideonError("a record must be a JSON object", file=name, json_path=where)
+    missing = [key for key in REQUIRED_KEYS if key not in record]
+    if missing:
+        raise GideonError(f"record lacks {', '.join(repr(k) for k in missing)}", file=name, json_path=where)
+    for key in (*REQUIRED_KEYS, "domain", "id"):
+        if key in record and not isinstance(record[key], str):
+            raise GideonError("must be a string", file=name, json_path=f"{where}.{key}")
+    for key in ("instruction", "input"):
+        if "(" not in record[key]:  # never let a record name a file to read
+            raise GideonError("not PDDL text", file=name, json_path=f"{where}.{key}")
+
+
+def _reference_steps(output: str) -> int | None:
+    """Length of the record's reference plan, ``None`` when it is not a plan."""
+    try:
+        return len(parse_plan(output).steps) if output.strip() else None
+    except GideonError:
+        return None

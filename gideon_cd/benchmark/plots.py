@@ -1,0 +1,100 @@
+"""PNG figures with matplotlib's Agg backend (no display needed), each written atomically."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from .results import ResultRow
+
+MODE_COLOURS = {"free": "#d95f02", "grammar": "#7570b3", "state": "#1b9e77", None: "#666666"}
+
+
+def _save(fig, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    fig.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
+    os.replace(tmp, path)
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_validity(solvers: list[dict[str, Any]], path: Path) -> None:
+    """One bar per solver, coloured by decoding mode (grey: classical planners)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(max(4.0, 0.9 * len(solvers) + 1.5), 3.6))
+    names = [s["solver"] for s in solvers]
+    values = [s["validity_pct"] for s in solvers]
+    bars = ax.bar(names, values, color=[MODE_COLOURS.get(s["mode"], "#666666") for s in solvers])
+    for bar, s in zip(bars, solvers):
+        ax.annotate(
+            f"{s['validity_pct']:.0f}%\n{s['valid']}/{s['problems']}",
+            (bar.get_x() + bar.get_width() / 2, bar.get_height()),
+            ha="center",
+            va="bottom",
+            fontsize=8,
+        )
+    ax.set_ylim(0, 115)
+    ax.set_ylabel("valid plans (%)")
+    ax.set_title("Validity per solver and mode")
+    ax.tick_params(axis="x", labelrotation=30)
+    _save(fig, path)
+    plt.close(fig)
+
+
+def plot_box(rows: list[ResultRow], solvers: list[str], field: str, title: str, path: Path) -> bool:
+    """Box plot of one timing per solver; False (and no file) when no solver has a value."""
+    data = {s: [getattr(r, field) for r in rows if r.solver == s and getattr(r, field) is not None] for s in solvers}
+    data = {s: v for s, v in data.items() if v}
+    if not data:
+        return False
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(max(4.0, 0.9 * len(data) + 1.5), 3.6))
+    ax.boxplot(list(data.values()))
+    ax.set_xticks(range(1, len(data) + 1), list(data), rotation=30)
+    ax.set_ylabel("seconds")
+    ax.set_title(title)
+    _save(fig, path)
+    plt.close(fig)
+    return True
+
+
+def plot_checkpoints(curve: list[dict[str, Any]], path: Path) -> bool:
+    """Validity against training step, one line per mode; False when there is no curve."""
+    if not curve:
+        return False
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for mode in dict.fromkeys(p["mode"] for p in curve):
+        points = sorted((p["train_step"], p["validity_pct"]) for p in curve if p["mode"] == mode)
+        ax.plot(*zip(*points), marker="o", label=mode, color=MODE_COLOURS.get(mode))
+    ax.set_xlabel("training step")
+    ax.set_ylabel("valid plans (%)")
+    ax.set_ylim(0, 105)
+    ax.set_title("Validity against training steps")
+    ax.legend()
+    _save(fig, path)
+    plt.close(fig)
+    return True
+
+
+def draw_all(summary: dict[str, Any], rows: list[ResultRow], solvers: list[str], out: Path) -> list[str]:
+    """Draw every figure that has data; returns the file names written."""
+    written = []
+    if solvers:
+        plot_validity(summary["solvers"], out / "validity.png")
+        written.append("validity.png")
+    if plot_box(rows, solvers, "time_s", "Planning time per solver", out / "times.png"):
+        written.append("times.png")
+    if plot_box(rows, solvers, "first_action_s", "Time to first action per solver", out / "first_action.png"):
+        written.append("first_action.png")
+    if plot_checkpoints(summary["checkpoints"], out / "validity_vs_steps.png"):
+        written.append("validity_vs_steps.png")
+    return written

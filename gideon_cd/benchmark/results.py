@@ -1,0 +1,105 @@
+"""``results.jsonl``: one line per problem and solver, appended durably, read back to resume.
+
+Each line is written with flush and fsync as soon as its run ends, so a killed
+benchmark loses at most the line being written. On reopening, a truncated last
+line (no newline, or not JSON) is cut off and its run is redone; any other bad
+line is an error, since it means the file was edited or belongs to something else.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from ..errors import GideonError
+
+
+@dataclass
+class ResultRow:
+    """The outcome of one solver on one problem."""
+
+    problem_id: str
+    domain: str
+    solver: str
+    kind: str  # "model" | "planner"
+    status: str  # the solver's own status, or "error" when it raised
+    valid: bool  # the solver finished with a plan and our validator accepted it
+    steps: int  # actions in the plan it returned (0 when none)
+    time_s: float  # wall time of the call, measured by the benchmark
+    model: str | None = None
+    mode: str | None = None
+    train_step: int | None = None
+    first_action_s: float | None = None
+    tokens: int | None = None
+    executable_steps: int = 0
+    goal_reached: bool = False
+    failure: str | None = None  # why our validator rejected the plan
+    solver_time_s: float | None = None  # the time the solver reported itself
+    val_valid: bool | None = None  # VAL's verdict; None when VAL was not run
+    val_message: str | None = None
+    message: str = ""
+    plan: str = ""
+
+    @property
+    def key(self) -> tuple[str, str]:
+        return (self.problem_id, self.solver)
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=False)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ResultRow:
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in names})
+
+
+class ResultsLog:
+    """The append-only results file of one benchmark directory."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.rows: dict[tuple[str, str], ResultRow] = {}
+        self.dropped_partial_line = False
+        if self.path.exists():
+            self._load()
+
+    def _load(self) -> None:
+        data = self.path.read_bytes()
+        good = 0  # bytes of complete, parseable lines
+        lines = data.split(b"\n")
+        for number, raw in enumerate(lines, 1):
+            is_last = number == len(lines)
+            if is_last and raw == b"":
+                break
+            try:
+                row = ResultRow.from_dict(json.loads(raw))
+            except (ValueError, TypeError) as exc:
+                if is_last:
+                    self.dropped_partial_line = True
+                    break
+                raise GideonError(f"not a results line ({exc})", file=str(self.path), line=number) from None
+            if is_last:  # parseable but without its newline: the write was cut short
+                self.dropped_partial_line = True
+                break
+            self.rows[row.key] = row
+            good += len(raw) + 1
+        if good != len(data):
+            with open(self.path, "r+b") as handle:
+                handle.truncate(good)
+                handle.flush()
+                os.fsync(handle.fileno())
+
+    def __contains__(self, key: tuple[str, str]) -> bool:
+        return key in self.rows
+
+    def append(self, row: ResultRow) -> None:
+        """Write ``row`` as one line and make sure it reached the disk before returning."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path, "a", encoding="utf-8") as handle:
+            handle.write(row.to_json() + "\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+        self.rows[row.key] = row

@@ -1,0 +1,218 @@
+"""The benchmark loop: every problem with every model mode and every baseline planner, resumably.
+
+Each model is loaded once and runs all its problems and modes before the next
+is loaded; a model whose runs are all in ``results.jsonl`` already is not loaded
+at all. ``run.json`` records the settings that make runs comparable (the split,
+the time limit, decoding settings); resuming with different ones is refused
+rather than mixing results. Summary, tables and plots are rewritten at the end
+from every row of this run's problems and solvers.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import GideonError
+from .checkpoints import ModelSpec
+from .data import BenchProblem, load_split
+from .plots import draw_all
+from .results import ResultsLog
+from .solvers import RunSettings, run_model, run_planner
+from .summary import summarize
+from .tables import render_markdown
+
+MODES = ("free", "grammar", "state")
+BASELINES = ("fast-downward", "builtin", "probe")
+COMPARABLE = ("data_sha256", "time_limit", "memory_limit_mb", "max_steps", "temperature")
+
+
+@dataclass
+class BenchConfig:
+    data: Path
+    out: Path
+    models: list[ModelSpec] = field(default_factory=list)
+    modes: tuple[str, ...] = MODES
+    baselines: tuple = ()  # planner names, or Planner instances
+    settings: RunSettings = field(default_factory=RunSettings)
+    limit: int | None = None
+    device: str | None = None
+    command: str | None = None
+
+
+@dataclass
+class BenchOutcome:
+    summary: dict[str, Any]
+    ran: int
+    skipped: int
+    files: list[Path]
+
+
+def model_solver_name(spec: ModelSpec, mode: str) -> str:
+    return f"{spec.label}/{mode}"
+
+
+def run_benchmark(
+    config: BenchConfig,
+    progress: bool = True,
+    load: Callable[[ModelSpec, str | None], Any] | None = None,
+) -> BenchOutcome:
+    """Run what is missing from ``config.out/results.jsonl``, then write summary, tables and plots."""
+    for mode in config.modes:
+        if mode not in MODES:
+            raise GideonError(f"unknown mode {mode!r}; choose from {', '.join(MODES)}")
+    problems = load_split(config.data, config.limit)
+    planners = [_planner(b) for b in config.baselines]
+    out = config.out
+    out.mkdir(parents=True, exist_ok=True)
+    run_info = _run_info(config, problems, planners)
+    _check_resumable(out / "run.json", run_info)
+    _write_atomic(out / "run.json", json.dumps(run_info, indent=2) + "\n")
+    log = ResultsLog(out / "results.jsonl")
+    solvers = [model_solver_name(m, mode) for m in config.models for mode in config.modes] + [p.name for p in planners]
+    if len(set(solvers)) != len(solvers):
+        raise GideonError("two solvers have the same name: " + ", ".join(solvers))
+    todo = [(p, s) for s in solvers for p in problems if (p.id, s) not in log]
+    skipped = len(problems) * len(solvers) - len(todo)
+    with _Progress(len(todo), enabled=progress) as bar:
+        for spec in config.models:
+            mine = [
+                (p, mode) for mode in config.modes for p in problems if (p.id, model_solver_name(spec, mode)) not in log
+            ]
+            if not mine:
+                continue
+            loaded = (load or _load_model)(spec, config.device)
+            for problem in problems:
+                for mode in config.modes:
+                    solver = model_solver_name(spec, mode)
+                    if (problem.id, solver) in log:
+                        continue
+                    bar.describe(solver, problem.id)
+                    log.append(run_model(problem, loaded, mode, solver, spec.label, spec.train_step, config.settings))
+                    bar.advance()
+            del loaded
+        for planner in planners:
+            for problem in problems:
+                if (problem.id, planner.name) in log:
+                    continue
+                bar.describe(planner.name, problem.id)
+                log.append(run_planner(problem, planner, config.settings))
+                bar.advance()
+    ids = {p.id for p in problems}
+    rows = [r for r in log.rows.values() if r.problem_id in ids and r.solver in set(solvers)]
+    summary_config = {**run_info, "domains": sorted({p.domain for p in problems}), "problems": len(problems)}
+    summary = summarize(rows, solvers, summary_config)
+    plots = draw_all(summary, rows, solvers, out)
+    _write_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    _write_atomic(out / "summary.md", render_markdown(summary, plots))
+    files = [out / "results.jsonl", out / "summary.json", out / "summary.md", *(out / p for p in plots)]
+    return BenchOutcome(summary, len(todo), skipped, files)
+
+
+def _load_model(spec: ModelSpec, device: str | None):
+    from ..models import load_model
+
+    return load_model(spec.source, device=device)
+
+
+def _planner(baseline):
+    if not isinstance(baseline, str):
+        return baseline
+    from ..planners import get_planner
+
+    planner = get_planner(baseline)
+    ok, why = planner.available()
+    if not ok:
+        raise GideonError(f"baseline planner {baseline!r} cannot run here: {why}")
+    return planner
+
+
+def _run_info(config: BenchConfig, problems: list[BenchProblem], planners: list) -> dict[str, Any]:
+    s = config.settings
+    return {
+        "data": str(config.data),
+        "data_name": config.data.name,
+        "data_sha256": hashlib.sha256(config.data.read_bytes()).hexdigest(),
+        "limit": config.limit,
+        "time_limit": s.time_limit,
+        "memory_limit_mb": s.memory_limit_mb,
+        "max_steps": s.max_steps,
+        "temperature": s.temperature,
+        "models": [{"label": m.label, "source": m.source, "train_step": m.train_step} for m in config.models],
+        "modes": list(config.modes) if config.models else [],
+        "baselines": [p.name for p in planners],
+        "val": s.validate_exe,
+        "command": config.command,
+    }
+
+
+def _check_resumable(path: Path, info: dict[str, Any]) -> None:
+    if not path.is_file():
+        return
+    try:
+        before = json.loads(path.read_text(encoding="utf-8"))
+    except ValueError:
+        return
+    for key in COMPARABLE:
+        if key in before and before[key] != info[key]:
+            raise GideonError(
+                f"{path.parent} holds results made with {key}={before[key]!r}, this run has {info[key]!r}; "
+                "use another --out, or the same settings to resume",
+                file=str(path),
+            )
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+class _Progress:
+    """A rich progress bar with ETA over the runs still to do (silent when disabled)."""
+
+    def __init__(self, total: int, enabled: bool) -> None:
+        self.total = total
+        self.enabled = enabled and total > 0
+        self._progress = None
+
+    def __enter__(self) -> _Progress:
+        if self.enabled:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self._progress = Progress(
+                TextColumn("[bold]{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                TextColumn("ETA"),
+                TimeRemainingColumn(),
+                transient=False,
+            )
+            self._progress.__enter__()
+            self._task = self._progress.add_task("bench", total=self.total)
+        return self
+
+    def describe(self, solver: str, problem_id: str) -> None:
+        if self._progress is not None:
+            self._progress.update(self._task, description=f"{solver} {problem_id[:12]}")
+
+    def advance(self) -> None:
+        if self._progress is not None:
+            self._progress.advance(self._task)
+
+    def __exit__(self, *exc) -> None:
+        if self._progress is not None:
+            self._progress.__exit__(*exc)

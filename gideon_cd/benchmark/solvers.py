@@ -1,0 +1,128 @@
+"""Run one solver on one problem and score what it returned, the same way for every solver.
+
+A run counts as valid only when the solver says it finished (status
+``solved``) within the time limit *and* our validator, replaying the plan from
+the initial state, accepts every step and the goal. Replay stops at the first
+inapplicable action, so a plan that reaches the goal through an inapplicable
+action is invalid. Timeouts, dead ends, crashes and errors are failures and stay
+in every denominator.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from ..errors import GideonError
+from ..plans import format_plan
+from ..simulator import GroundAction, Simulator
+from ..validate import ValidationReport, replay
+from .data import BenchProblem
+from .results import ResultRow
+from .val import run_val
+
+SOLVED = "solved"
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """What every solver gets alike."""
+
+    time_limit: float = 60.0
+    memory_limit_mb: int = 2048
+    max_steps: int = 200
+    temperature: float = 0.0
+    validate_exe: str | None = None  # VAL's Validate, when it is to be consulted
+
+
+def score_plan(problem: BenchProblem, actions: list[GroundAction]) -> ValidationReport:
+    """Replay ``actions`` from the problem's initial state with our validator."""
+    return replay(Simulator(problem.task), list(actions))
+
+
+def finish_row(
+    row: ResultRow, problem: BenchProblem, actions: list[GroundAction] | None, settings: RunSettings
+) -> ResultRow:
+    """Fill in validity (ours and VAL's) for the plan a solver returned, and apply the time limit."""
+    actions = list(actions or [])
+    if row.time_s > settings.time_limit and row.status == SOLVED:
+        row.message = (
+            row.message + "; " if row.message else ""
+        ) + f"finished after the {settings.time_limit:g} s limit"
+        row.status = "timeout"
+    report = score_plan(problem, actions)
+    row.steps = len(actions)
+    row.executable_steps = report.executable_steps
+    row.goal_reached = report.goal_reached
+    row.failure = None if report.valid else _why(report)
+    row.valid = row.status == SOLVED and report.valid
+    row.plan = format_plan(actions)
+    if settings.validate_exe and actions:
+        verdict = run_val(settings.validate_exe, problem.domain_text, problem.problem_text, row.plan)
+        row.val_valid, row.val_message = verdict.valid, verdict.message
+    return row
+
+
+def _why(report: ValidationReport) -> str:
+    if report.failure is not None:
+        return f"step {report.failure.step} {report.failure.action}: {report.failure.message}"
+    if not report.plan_length:
+        return "no plan"
+    return "goal not reached; unmet: " + " ".join(report.unmet_goals)
+
+
+def run_model(
+    problem: BenchProblem,
+    loaded,
+    mode: str,
+    solver: str,
+    model_label: str,
+    train_step: int | None,
+    settings: RunSettings,
+) -> ResultRow:
+    """Plan ``problem`` with an already loaded model in ``mode``."""
+    from ..planning import plan
+
+    row = ResultRow(problem.id, problem.domain, solver, "model", "error", False, 0, 0.0)
+    row.model, row.mode, row.train_step = model_label, mode, train_step
+    start = time.perf_counter()
+    try:
+        result = plan(
+            problem.domain_text,
+            problem.problem_text,
+            model=loaded,
+            mode=mode,
+            max_steps=settings.max_steps,
+            temperature=settings.temperature,
+            time_limit=settings.time_limit,
+        )
+    except GideonError as exc:
+        row.time_s = time.perf_counter() - start
+        row.message = str(exc)
+        return finish_row(row, problem, None, settings)
+    row.time_s = time.perf_counter() - start
+    row.status = result.status
+    row.solver_time_s = result.total_time_s
+    row.first_action_s = result.time_to_first_action_s
+    row.tokens = result.tokens_generated
+    return finish_row(row, problem, list(result.actions), settings)
+
+
+def run_planner(problem: BenchProblem, planner, settings: RunSettings) -> ResultRow:
+    """Solve ``problem`` with a classical planner (a :class:`gideon_cd.planners.base.Planner`)."""
+    row = ResultRow(problem.id, problem.domain, planner.name, "planner", "error", False, 0, 0.0)
+    start = time.perf_counter()
+    try:
+        result = planner.solve(problem.task, time_limit=settings.time_limit, memory_limit_mb=settings.memory_limit_mb)
+    except GideonError as exc:
+        row.time_s = time.perf_counter() - start
+        row.message = str(exc)
+        return finish_row(row, problem, None, settings)
+    row.time_s = time.perf_counter() - start
+    row.status = result.status
+    row.solver_time_s = result.time_s
+    row.message = result.message
+    actions = list(result.plan or [])
+    # A classical planner hands over the whole plan at once: its first action comes when it ends.
+    row.first_action_s = row.time_s if actions else None
+    return finish_row(row, problem, actions, settings)

@@ -1,0 +1,103 @@
+"""``gideon-cd bench``: models in each decoding mode and classical planners on a test split."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+from ..errors import GideonError
+
+DEFAULT_OUT = Path("bench/results/latest")
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "bench",
+        help="benchmark models (free, grammar, state decoding) and classical planners on a test split",
+        description="Run every problem of an Alpaca split with each model in each mode and with each baseline "
+        "planner under one time limit; validate every plan; write results.jsonl, summary.json, summary.md and "
+        "PNG plots to --out. Rerunning with the same --out resumes.",
+    )
+    p.add_argument("--data", type=Path, required=True, help="Alpaca split (JSON array), e.g. DIR/dataset/test.json")
+    p.add_argument(
+        "--model",
+        action="append",
+        metavar="M",
+        help="model folder, hub id, or folder of checkpoint-N (repeatable; default: the bundled model)",
+    )
+    p.add_argument("--modes", default="free,grammar,state", help="comma-separated decoding modes, or 'none'")
+    p.add_argument(
+        "--baselines",
+        default=None,
+        help="comma-separated planners, or 'none' (default: those of fast-downward,builtin,probe that can run here)",
+    )
+    p.add_argument("--limit", type=int, metavar="N", help="only the first N problems")
+    p.add_argument("--time-limit", type=float, default=60.0, metavar="S", help="seconds per problem and solver")
+    p.add_argument("--memory-limit", type=int, default=2048, metavar="MB", help="memory limit of the planners")
+    p.add_argument("--max-steps", type=int, default=200, help="most actions a model may write")
+    p.add_argument("--temperature", type=float, default=0.0, help="sampling temperature (0: greedy)")
+    p.add_argument("--device", help="torch device for the models (default: cuda when present, else cpu)")
+    p.add_argument("--no-val", action="store_true", help="do not consult VAL's Validate even when it is on PATH")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"results folder (default: {DEFAULT_OUT})")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def _names(value: str) -> list[str]:
+    value = value.strip()
+    if value.lower() == "none" or not value:
+        return []
+    return [v.strip() for v in value.split(",") if v.strip()]
+
+
+def _baselines(value: str | None) -> list[str]:
+    if value is not None:
+        return _names(value)
+    from ..benchmark import BASELINES
+    from ..planners import available_planners
+
+    here = set(available_planners())
+    chosen = [b for b in BASELINES if b in here]
+    missing = [b for b in BASELINES if b not in here]
+    if missing:
+        print(f"note: skipping baselines that cannot run here: {', '.join(missing)}", file=sys.stderr)
+    return chosen
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..benchmark import BenchConfig, RunSettings, expand_models, run_benchmark
+    from ..benchmark.val import find_validate
+
+    for name, value, low in (("--limit", args.limit, 1), ("--max-steps", args.max_steps, 1)):
+        if value is not None and value < low:
+            raise GideonError(f"{name} must be at least {low}")
+    if args.time_limit <= 0:
+        raise GideonError("--time-limit must be positive")
+    modes = _names(args.modes)
+    config = BenchConfig(
+        data=args.data,
+        out=args.out,
+        models=expand_models(args.model) if modes else [],
+        modes=tuple(modes),
+        baselines=tuple(_baselines(args.baselines)),
+        settings=RunSettings(
+            time_limit=args.time_limit,
+            memory_limit_mb=args.memory_limit,
+            max_steps=args.max_steps,
+            temperature=args.temperature,
+            validate_exe=None if args.no_val else find_validate(),
+        ),
+        limit=args.limit,
+        device=args.device,
+        command="gideon-cd " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["bench"] else None,
+    )
+    if not config.models and not config.baselines:
+        raise GideonError("nothing to run: no modes and no baselines")
+    outcome = run_benchmark(config, progress=not args.quiet)
+    print(f"{outcome.ran} runs done, {outcome.skipped} already in {args.out / 'results.jsonl'}")
+    for s in outcome.summary["solvers"]:
+        print(f"{s['solver']:>28}: {s['valid']}/{s['problems']} valid ({s['validity_pct']:.1f}%)")
+    print(f"tables: {args.out / 'summary.md'}")
+    return 0
