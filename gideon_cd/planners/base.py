@@ -1,0 +1,98 @@
+"""The one small planner interface: solve a domain and problem within limits, return a checked plan.
+
+A planner subclass only implements :meth:`Planner._plan`, which returns a list of
+ground actions (or raises :class:`PlanFailure` with a status). :meth:`Planner.solve`
+does the rest the same way for every planner: loads the task, times the call,
+turns every exception into a failure status (never fatal), and replays every
+returned plan with our own validator, so an invalid plan is reported as
+``"invalid"`` instead of being trusted.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..errors import GideonError
+from ..simulator import GroundAction, Simulator
+from ..task import Task, load_task
+from ..validate import replay
+
+STATUSES = ("solved", "unsolvable", "timeout", "memory", "crash", "invalid", "unavailable")
+DEFAULT_TIME_LIMIT = 60.0
+DEFAULT_MEMORY_LIMIT_MB = 2048
+
+
+@dataclass
+class PlannerResult:
+    """What one planner call produced: a validated plan, or why there is none."""
+
+    status: str
+    plan: list[GroundAction] | None = None
+    time_s: float = 0.0
+    message: str = ""
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def solved(self) -> bool:
+        return self.status == "solved"
+
+
+class PlanFailure(Exception):
+    """Raised inside a planner to end a call with a failure ``status`` (one of :data:`STATUSES`)."""
+
+    def __init__(self, status: str, message: str = "") -> None:
+        super().__init__(message)
+        self.status = status
+        self.message = message
+
+
+class Planner(ABC):
+    """Base of every planner; ``name`` is the registry name."""
+
+    name: str = ""
+
+    def available(self) -> tuple[bool, str]:
+        """Whether this planner can run here, and if not, why."""
+        return True, ""
+
+    def solve(
+        self,
+        domain: str | Path | Task,
+        problem: str | Path | None = None,
+        time_limit: float = DEFAULT_TIME_LIMIT,
+        memory_limit_mb: int = DEFAULT_MEMORY_LIMIT_MB,
+    ) -> PlannerResult:
+        """Solve ``problem`` (paths, PDDL text, or a loaded :class:`Task` as ``domain``).
+
+        Invalid input (a PDDL file that does not load) raises :class:`GideonError`;
+        everything that goes wrong inside the planner becomes a result status.
+        """
+        start = time.perf_counter()
+        ok, why = self.available()
+        if not ok:
+            return PlannerResult("unavailable", None, 0.0, why)
+        task = domain if isinstance(domain, Task) else load_task(domain, problem)
+        stats: dict = {}
+        try:
+            actions = self._plan(task, float(time_limit), int(memory_limit_mb), stats)
+        except PlanFailure as failure:
+            return PlannerResult(failure.status, None, time.perf_counter() - start, failure.message, stats)
+        except MemoryError:
+            return PlannerResult("memory", None, time.perf_counter() - start, "out of memory", stats)
+        except GideonError as exc:
+            return PlannerResult("crash", None, time.perf_counter() - start, f"planner output: {exc}", stats)
+        except Exception as exc:  # a planner bug must not stop a dataset run
+            return PlannerResult("crash", None, time.perf_counter() - start, f"{type(exc).__name__}: {exc}", stats)
+        elapsed = time.perf_counter() - start
+        report = replay(Simulator(task), list(actions))
+        if not report.valid:
+            why = report.failure.message if report.failure else "goal not reached: " + " ".join(report.unmet_goals)
+            return PlannerResult("invalid", None, elapsed, f"plan rejected by the validator: {why}", stats)
+        return PlannerResult("solved", list(actions), elapsed, "", stats)
+
+    @abstractmethod
+    def _plan(self, task: Task, time_limit: float, memory_limit_mb: int, stats: dict) -> list[GroundAction]:
+        """Find a plan for ``task`` or raise :class:`PlanFailure`; ``stats`` may collect counters."""

@@ -1,0 +1,76 @@
+"""``fast-downward`` (alias ``lama-first``): Fast Downward from the ``up-fast-downward`` wheel.
+
+It gets our canonical re-serialisation of the domain and problem (so quirks such
+as ``?j -joint`` never reach its translator), runs in a temporary folder under
+its own overall limits plus ``setrlimit``, and its ``sas_plan`` is parsed with our
+plan parser (the base class then validates it).
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+from pathlib import Path
+
+from ..pddl_writer import write_domain, write_problem
+from ..plans import parse_plan
+from ..simulator import GroundAction
+from ..task import Task
+from .base import PlanFailure, Planner
+from .limits import run_limited
+
+# Fast Downward's driver exit codes (driver/returncodes.py)
+_UNSOLVABLE = {11, 12}
+_MEMORY = {22, 24}
+_TIMEOUT = {23}
+
+
+def driver_path() -> Path | None:
+    """The ``fast-downward.py`` driver shipped by ``up-fast-downward``, if installed."""
+    try:
+        import up_fast_downward
+    except ImportError:
+        return None
+    path = Path(up_fast_downward.__file__).resolve().parent / "downward" / "fast-downward.py"
+    return path if path.is_file() else None
+
+
+class FastDownwardPlanner(Planner):
+    """Fast Downward with an alias (default ``lama-first``) or explicit search arguments."""
+
+    name = "fast-downward"
+
+    def __init__(self, alias: str = "lama-first", search: list[str] | None = None) -> None:
+        self.alias = alias
+        self.search = search
+
+    def available(self) -> tuple[bool, str]:
+        if driver_path() is None:
+            return False, "Fast Downward is not installed (pip install up-fast-downward)"
+        return True, ""
+
+    def _plan(self, task: Task, time_limit: float, memory_limit_mb: int, stats: dict) -> list[GroundAction]:
+        driver = driver_path()
+        with tempfile.TemporaryDirectory(prefix="gideon-fd-") as tmp:
+            folder = Path(tmp)
+            (folder / "domain.pddl").write_text(write_domain(task))
+            (folder / "problem.pddl").write_text(write_problem(task))
+            limits = [f"--overall-time-limit={max(1, int(time_limit))}s", f"--overall-memory-limit={memory_limit_mb}M"]
+            config = ["--search", *self.search] if self.search else []
+            alias = [] if self.search else ["--alias", self.alias]
+            command = [sys.executable, str(driver), *limits, *alias, "domain.pddl", "problem.pddl", *config]
+            outcome = run_limited(command, folder, time_limit, memory_limit_mb + 256)
+            stats["wall_s"] = round(outcome.wall_s, 3)
+            code = outcome.returncode
+            plan_file = folder / "sas_plan"
+            if plan_file.is_file() and code == 0:
+                return parse_plan(plan_file.read_text()).actions
+            tail = (outcome.stderr or outcome.stdout).strip().splitlines()[-3:]
+            detail = f"exit code {code}: " + " | ".join(tail)
+            if outcome.timed_out or code in _TIMEOUT or code == -24:
+                raise PlanFailure("timeout", f"Fast Downward ran out of time ({time_limit:g} s)")
+            if code in _MEMORY or "MemoryError" in outcome.stderr or "bad_alloc" in outcome.stderr:
+                raise PlanFailure("memory", f"Fast Downward ran out of memory ({memory_limit_mb} MB)")
+            if code in _UNSOLVABLE:
+                raise PlanFailure("unsolvable", "Fast Downward proved the task unsolvable")
+            raise PlanFailure("crash", "Fast Downward failed, " + detail)
