@@ -1,0 +1,112 @@
+"""``gideon-cd generate``: write N distinct random problems of a domain from a DPGC config."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from ..errors import ConfigError, GideonError
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "generate",
+        help="generate random problems from a DPGC config",
+        description="Write N distinct problems <prefix>_<i>.pddl into --out. The same arguments always give the "
+        "same files; a re-run into the same folder keeps the files already there and writes the missing ones.",
+    )
+    p.add_argument("domain", help="domain file, or the name of a bundled domain (e.g. joint_bar)")
+    p.add_argument("--dpgc", type=Path, help="DPGC config (default for a bundled domain: dpgc/<name>.json)")
+    p.add_argument("-n", "--count", dest="n", type=int, required=True, help="number of problems")
+    p.add_argument("--out", type=Path, required=True, help="output folder (created if missing)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--start-index", type=int, default=1, help="index of the first problem (default 1)")
+    p.add_argument(
+        "--exclude",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="never generate a problem equal to one of the *.pddl problems in DIR (repeatable)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def resolve_domain(domain: str, dpgc: Path | None) -> tuple[Path, Path]:
+    """A domain path or bundled name, and its config (``dpgc/<name>.json`` by default)."""
+    from ..dpgc import bundled_config
+    from ..resources import bundled_domains, domain_path
+
+    path = Path(domain)
+    if not path.exists() and domain in bundled_domains():
+        path = domain_path(domain)
+        return path, dpgc or bundled_config(domain)
+    if dpgc is None:
+        raise GideonError(f"give --dpgc CONFIG for domain {domain} (bundled domains: {', '.join(bundled_domains())})")
+    return path, dpgc
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename, so no half-written file is ever seen."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from ..generator import ProblemGenerator, problem_key_from_text
+
+    if args.n < 0:
+        raise GideonError(f"-n must be >= 0, not {args.n}")
+    domain, config = resolve_domain(args.domain, args.dpgc)
+    generator = ProblemGenerator(domain, config, args.seed)
+    seen: set[str] = set()
+    for folder in args.exclude:
+        if not folder.is_dir():
+            raise GideonError("not a folder", file=str(folder))
+        seen.update(problem_key_from_text(generator.config.domain, p) for p in sorted(folder.glob("*.pddl")))
+    args.out.mkdir(parents=True, exist_ok=True)
+    written = kept = 0
+    columns = (
+        TextColumn("generating"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[rate]}"),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, disable=args.quiet or not sys.stderr.isatty(), transient=True) as progress:
+        bar = progress.add_task("generate", total=args.n, rate="")
+        for index in range(args.start_index, args.start_index + args.n):
+            problem = generator.problem(index, seen)
+            seen.add(problem.key)
+            path = args.out / f"{problem.name}.pddl"
+            if path.exists():
+                if path.read_text(encoding="utf-8") != problem.text:
+                    raise ConfigError(
+                        "exists with other content (generated with another config or seed?); "
+                        "use a new --out folder or remove it",
+                        file=str(path),
+                    )
+                kept += 1
+            else:
+                write_atomic(path, problem.text)
+                written += 1
+            speed = progress.tasks[0].speed
+            progress.update(bar, advance=1, rate=f"{speed:,.0f}/s" if speed else "")
+    skipped = f", {kept} already there" if kept else ""
+    redrawn = generator.duplicates + generator.trivial
+    print(
+        f"{written} problem(s) written to {args.out}{skipped} "
+        f"({generator.duplicates} duplicate and {generator.trivial} trivial draw(s) redrawn)"
+        if redrawn
+        else f"{written} problem(s) written to {args.out}{skipped}"
+    )
+    return 0
