@@ -1,0 +1,75 @@
+"""``gideon-cd serve``: the planning service over HTTP (see :mod:`gideon_cd.service`)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..errors import GideonError
+
+
+def _positive(kind):
+    def parse(text: str):
+        value = kind(text)
+        if value <= 0:
+            raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+        return value
+
+    return parse
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "serve",
+        help="serve plans over HTTP (SSE streaming, replanning, validation, OpenAI-style completions)",
+        description="Load the model once and serve POST /v1/plan, /v1/validate, /v1/completions, "
+        "GET /health and /v1/models. There is no authentication: keep it on loopback or a trusted network.",
+    )
+    p.add_argument("--model", help="model directory or hub id (default: the bundled model)")
+    p.add_argument("--device", help="torch device, e.g. cpu or cuda (default: automatic)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8000, help="port (default 8000; 0 picks a free one)")
+    p.add_argument("--max-concurrency", type=_positive(int), default=1, help="generations running at once (default 1)")
+    p.add_argument(
+        "--queue-size", type=int, default=16, help="requests waiting for a slot; beyond that 429 (default 16)"
+    )
+    p.add_argument(
+        "--request-timeout",
+        type=_positive(float),
+        default=120.0,
+        help="seconds per request, queueing included; caps a request's time_limit (default 120)",
+    )
+    p.add_argument(
+        "--max-body-bytes", type=_positive(int), default=1 << 20, help="larger bodies get 413 (default 1048576)"
+    )
+    p.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..models import load_model
+    from ..service import ServiceConfig, create_app, uvicorn_server
+
+    if args.queue_size < 0:
+        raise GideonError("--queue-size must be >= 0")
+    if not 0 <= args.port <= 65535:
+        raise GideonError(f"--port must be 0..65535, got {args.port}")
+    config = ServiceConfig(
+        max_concurrency=args.max_concurrency,
+        queue_size=args.queue_size,
+        request_timeout=args.request_timeout,
+        max_body_bytes=args.max_body_bytes,
+    )
+    loaded = load_model(args.model, device=args.device)
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"warning: listening on {args.host} without authentication", file=sys.stderr)
+    server = uvicorn_server(create_app(loaded, config), args.host, args.port, args.log_level)
+    print(
+        f"gideon-cd serve: model {getattr(loaded, 'name', '?')} on http://{args.host}:{args.port} "
+        f"(max-concurrency {config.max_concurrency}, queue {config.queue_size}, "
+        f"timeout {config.request_timeout:g} s, body limit {config.max_body_bytes} bytes)",
+        file=sys.stderr,
+        flush=True,
+    )
+    server.run()
+    return 0

@@ -1,0 +1,448 @@
+"""The planning service: a FastAPI app over one loaded model.
+
+Endpoints: ``POST /v1/plan`` (JSON, or Server-Sent Events with one event per
+action), ``POST /v1/validate``, ``GET /health``, ``GET /v1/models`` and an
+OpenAI-compatible ``POST /v1/completions``. Model work runs in worker threads
+behind :class:`~gideon_cd.service.concurrency.Admission`; the event loop only
+moves events, watches for disconnects and enforces time limits, so a slow or
+stuck generation never blocks ``/health`` or the 429s.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+import uuid
+from collections.abc import AsyncIterator, Callable, Iterator
+from contextlib import asynccontextmanager
+from dataclasses import dataclass
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, Response, StreamingResponse
+from starlette.concurrency import run_in_threadpool
+
+from ..errors import GideonError
+from ..plans import format_plan, parse_plan
+from ..simulator import Simulator, State
+from ..validate import replay
+from .completions import complete
+from .concurrency import Admission, Job, Overloaded, Worker
+from .limits import BodySizeLimit, InternalErrorGuard
+from .schemas import CompletionRequest, PlanRequest, ValidateRequest, error_body, gideon_error_body, json_path
+from .tasks import load_request_task, parse_state, resolve_domain
+
+log = logging.getLogger("gideon_cd.service")
+
+StreamPlan = Callable[..., Iterator[Any]]
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    """Limits of one server; every one is a ``gideon-cd serve`` flag."""
+
+    max_concurrency: int = 1  # generations at once (CPU inference is serialised by default)
+    queue_size: int = 16  # requests waiting for a slot; more get 429
+    request_timeout: float = 120.0  # seconds per request, waiting included; the cap on a request's time_limit
+    max_body_bytes: int = 1 << 20  # larger request bodies get 413
+    max_steps_limit: int = 1000  # the largest max_steps a plan request may ask for
+    max_tokens_limit: int = 4096  # the largest max_tokens a completion request may ask for
+    stop_grace_s: float = 5.0  # after the deadline, how long a generation may take to notice its stop signal
+    poll_interval_s: float = 0.1  # how often a waiting request checks for a client disconnect
+    keepalive_s: float = 15.0  # an SSE comment line this often while nothing else is sent
+
+
+class GenerationStuck(Exception):
+    """A generation ignored its stop signal past the grace period; the request gets 504."""
+
+
+class Service:
+    """What the endpoints share: the model, the limits, the admission gate and the worker threads."""
+
+    def __init__(self, model: Any, config: ServiceConfig, stream_plan: StreamPlan | None) -> None:
+        self.model = model
+        self.config = config
+        self.admission = Admission(config.max_concurrency, config.queue_size)
+        self.worker = Worker(self.admission)
+        self._stream_plan = stream_plan
+        self.started = time.time()
+        self.counts = {"accepted": 0, "rejected": 0, "cancelled": 0, "failed": 0}
+        self.jobs: set[Job] = set()
+
+    @property
+    def model_name(self) -> str:
+        return str(getattr(self.model, "name", None) or "gideon-cd")
+
+    def stream_plan(self, *args: Any, **kwargs: Any) -> Iterator[Any]:
+        if self._stream_plan is None:
+            from ..planning import stream_plan
+
+            self._stream_plan = stream_plan
+        return self._stream_plan(*args, **kwargs)
+
+    async def start(self, work: Callable[[Callable[[Any], None], Any], Any], wait_s: float) -> Job:
+        """Wait for a slot (at most ``wait_s``), then run ``work(emit, stop_event)`` in a worker thread."""
+        try:
+            await self.admission.acquire(wait_s)
+        except Overloaded:
+            self.counts["rejected"] += 1
+            raise
+        self.counts["accepted"] += 1
+        job = self.worker.start(work)
+        self.jobs.add(job)
+        return job
+
+    async def outcomes(self, request: Request, job: Job, deadline: float) -> AsyncIterator[tuple[str, Any]]:
+        """``("item", x)`` for each thing the job emits, ``("tick", None)`` while waiting, then ``("done", value)``.
+
+        Stops the job when the client disconnects (and ends without "done"), or
+        when it runs past ``deadline`` (its own time limit should have stopped it).
+        Re-raises the job's exception.
+        """
+        try:
+            while True:
+                got = await job.next(self.config.poll_interval_s)
+                if got is None:
+                    if await request.is_disconnected():
+                        return
+                    late = time.monotonic() - deadline
+                    if late > self.config.stop_grace_s:
+                        job.stop_event.set()
+                    if late > 2 * self.config.stop_grace_s:
+                        raise GenerationStuck("generation did not stop at its time limit")
+                    yield ("tick", None)
+                    continue
+                kind, value = got
+                if kind == "error":
+                    self.counts["failed"] += 1
+                    raise value
+                yield got
+                if kind == "done":
+                    return
+        finally:
+            if not job.done.is_set():  # the client left, or the request failed, before the job ended
+                self.counts["cancelled"] += 1
+            job.stop_event.set()  # no effect on a finished job; stops an abandoned one
+            self.jobs.discard(job)
+
+    def health(self) -> dict[str, Any]:
+        c = self.config
+        return {
+            "status": "ok",
+            "model": self.model_name,
+            "in_flight": self.admission.running,
+            "queued": self.admission.queued,
+            "max_concurrency": c.max_concurrency,
+            "queue_size": c.queue_size,
+            "request_timeout_s": c.request_timeout,
+            "max_body_bytes": c.max_body_bytes,
+            "uptime_s": round(time.time() - self.started, 3),
+            "requests": dict(self.counts),
+        }
+
+    def shutdown(self) -> None:
+        for job in list(self.jobs):
+            job.stop_event.set()
+        self.worker.shutdown()
+
+
+def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: StreamPlan | None = None) -> FastAPI:
+    """The service app over ``model`` (a loaded model, see :func:`gideon_cd.models.load_model`).
+
+    ``stream_plan`` replaces :func:`gideon_cd.planning.stream_plan` (same
+    signature); the default is the real planner.
+    """
+    service = Service(model, config or ServiceConfig(), stream_plan)
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI):
+        yield
+        service.shutdown()
+
+    app = FastAPI(title="gideon-cd planning service", version="1", lifespan=lifespan)
+    app.state.service = service
+    app.add_middleware(BodySizeLimit, max_bytes=service.config.max_body_bytes)
+    app.add_middleware(InternalErrorGuard)  # added last: outermost of ours
+    _add_error_handlers(app)
+
+    @app.get("/health")
+    async def health() -> dict[str, Any]:
+        return service.health()
+
+    @app.get("/v1/models")
+    async def models() -> dict[str, Any]:
+        return {
+            "object": "list",
+            "data": [
+                {
+                    "id": service.model_name,
+                    "object": "model",
+                    "created": int(service.started),
+                    "owned_by": "gideon-cd",
+                    "prompt_format": getattr(model, "prompt_format", None),
+                    "domains": list(getattr(model, "domains", None) or []),
+                }
+            ],
+        }
+
+    @app.post("/v1/validate")
+    async def validate_plan(body: ValidateRequest) -> dict[str, Any]:
+        return await run_in_threadpool(_validate, body)
+
+    @app.post("/v1/plan")
+    async def plan(request: Request, body: PlanRequest) -> Response:
+        cfg = service.config
+        if body.max_steps > cfg.max_steps_limit:
+            raise GideonError(f"max_steps is limited to {cfg.max_steps_limit}", json_path="$.max_steps")
+        task = await run_in_threadpool(load_request_task, body.domain, body.domain_name, body.problem)
+        initial = parse_state(task, body.state) if body.state is not None else None
+        time_limit = min(body.time_limit or cfg.request_timeout, cfg.request_timeout)
+        deadline = time.monotonic() + time_limit
+        domain = resolve_domain(body.domain, body.domain_name)
+
+        def work(emit: Callable[[Any], None], stop_event: Any) -> Any:
+            result = None
+            for item in service.stream_plan(
+                domain,
+                body.problem,
+                model=model,
+                mode=body.mode,
+                initial_state=initial,
+                max_steps=body.max_steps,
+                temperature=body.temperature,
+                stop_event=stop_event,
+                time_limit=max(0.001, deadline - time.monotonic()),
+            ):
+                if hasattr(item, "status"):
+                    result = item
+                else:
+                    emit(item)
+            if result is None:
+                raise RuntimeError("the planner ended without a result")
+            return result
+
+        job = await service.start(work, wait_s=time_limit)
+        outcomes = service.outcomes(request, job, deadline)
+        from_state = "request" if initial is not None else "problem"
+        if _wants_events(request):
+            first = await _first(outcomes)
+            if first is None:
+                return Response(status_code=499)
+            return _sse(_plan_events(first, outcomes, from_state), service.config.keepalive_s)
+        result = await _last(outcomes)
+        if result is None:
+            return Response(status_code=499)  # the client left; nobody reads this
+        return JSONResponse(_result_json(result, from_state))
+
+    @app.post("/v1/completions")
+    async def completions(request: Request, body: CompletionRequest) -> Response:
+        cfg = service.config
+        if body.max_tokens > cfg.max_tokens_limit:
+            raise GideonError(f"max_tokens is limited to {cfg.max_tokens_limit}", json_path="$.max_tokens")
+        deadline = time.monotonic() + cfg.request_timeout
+        prompt = str(body.prompt)
+
+        def work(emit: Callable[[Any], None], stop_event: Any) -> Any:
+            return complete(
+                model,
+                prompt,
+                max_tokens=body.max_tokens,
+                temperature=body.temperature,
+                top_p=body.top_p,
+                stop=body.stop_strings,
+                stop_event=stop_event,
+                deadline=deadline,
+                emit=emit,
+            )
+
+        job = await service.start(work, wait_s=cfg.request_timeout)
+        outcomes = service.outcomes(request, job, deadline)
+        head = {
+            "id": f"cmpl-{uuid.uuid4().hex}",
+            "object": "text_completion",
+            "created": int(time.time()),
+            "model": service.model_name,
+        }
+        if body.stream:
+            first = await _first(outcomes)
+            if first is None:
+                return Response(status_code=499)
+            return _sse(_completion_chunks(head, first, outcomes, prompt if body.echo else ""), cfg.keepalive_s)
+        done = await _last(outcomes)
+        if done is None:
+            return Response(status_code=499)
+        text = (prompt if body.echo else "") + done.text
+        choice = {"text": text, "index": 0, "logprobs": None, "finish_reason": done.finish_reason}
+        return JSONResponse({**head, "choices": [choice], "usage": _usage(done)})
+
+    return app
+
+
+def _validate(body: ValidateRequest) -> dict[str, Any]:
+    task = load_request_task(body.domain, body.domain_name, body.problem)
+    sim = Simulator(task)
+    state = State(parse_state(task, body.state)) if body.state is not None else None
+    report = replay(sim, list(parse_plan(body.plan).steps), state)
+    return {"summary": report.summary(), **report.to_dict()}
+
+
+def _wants_events(request: Request) -> bool:
+    return "text/event-stream" in request.headers.get("accept", "").lower()
+
+
+async def _first(outcomes: AsyncIterator[tuple[str, Any]]) -> tuple[str, Any] | None:
+    """The first real outcome (errors raise here, before any header is sent), or None if the client left."""
+    async for got in outcomes:
+        if got[0] != "tick":
+            return got
+    return None
+
+
+async def _last(outcomes: AsyncIterator[tuple[str, Any]]) -> Any | None:
+    """The job's final value (errors raise here), or None if the client left."""
+    try:
+        async for kind, value in outcomes:
+            if kind == "done":
+                return value
+        return None
+    finally:
+        await outcomes.aclose()
+
+
+def _event(kind: str, data: dict[str, Any]) -> str:
+    return f"event: {kind}\ndata: {json.dumps({'type': kind, **data})}\n\n"
+
+
+async def _plan_events(
+    first: tuple[str, Any], outcomes: AsyncIterator[tuple[str, Any]], from_state: str
+) -> AsyncIterator[str | None]:
+    """SSE text: one ``action`` event per planned step, then one ``result`` event (or ``error``)."""
+
+    async def all_outcomes():
+        yield first
+        async for got in outcomes:
+            yield got
+
+    try:
+        async for kind, value in all_outcomes():
+            if kind == "tick":
+                yield None
+            elif kind == "item":
+                step = {"index": value.index, "action": str(value.action), "elapsed_s": value.elapsed_s}
+                yield _event("action", {**step, "time": time.time()})
+            else:
+                yield _event("result", {**_result_json(value, from_state), "time": time.time()})
+    except Exception as exc:
+        yield _event("error", _error_json(exc)["error"])
+    finally:
+        await outcomes.aclose()
+
+
+async def _completion_chunks(
+    head: dict[str, Any], first: tuple[str, Any], outcomes: AsyncIterator[tuple[str, Any]], echo: str
+) -> AsyncIterator[str | None]:
+    """OpenAI-style streamed completion: text chunks, a last chunk with ``finish_reason``, ``data: [DONE]``."""
+
+    def chunk(text: str, finish: str | None = None, **extra: Any) -> str:
+        choice = {"text": text, "index": 0, "logprobs": None, "finish_reason": finish}
+        return f"data: {json.dumps({**head, 'choices': [choice], **extra})}\n\n"
+
+    async def all_outcomes():
+        yield first
+        async for got in outcomes:
+            yield got
+
+    try:
+        if echo:
+            yield chunk(echo)
+        async for kind, value in all_outcomes():
+            if kind == "tick":
+                yield None
+            elif kind == "item":
+                yield chunk(value)
+            else:
+                yield chunk("", value.finish_reason, usage=_usage(value))
+        yield "data: [DONE]\n\n"
+    except Exception as exc:
+        yield f"data: {json.dumps(_error_json(exc))}\n\n"
+    finally:
+        await outcomes.aclose()
+
+
+def _sse(events: AsyncIterator[str | None], keepalive_s: float) -> StreamingResponse:
+    """Stream ``events`` as text/event-stream; a ``None`` (nothing new) becomes a comment every ``keepalive_s``."""
+
+    async def body():
+        last = time.monotonic()
+        async for text in events:
+            now = time.monotonic()
+            if text is None:
+                if now - last < keepalive_s:
+                    continue
+                text = ": keep-alive\n\n"
+            last = now
+            yield text
+
+    headers = {"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
+    return StreamingResponse(body(), media_type="text/event-stream", headers=headers)
+
+
+def _result_json(result: Any, from_state: str) -> dict[str, Any]:
+    """A PlanResult as JSON: status, the canonical plan, its validation report and timings."""
+    actions = list(result.actions)
+    report = result.report
+    return {
+        "status": result.status,
+        "mode": getattr(result, "mode", None),
+        "plan": format_plan(actions),
+        "actions": [str(a) for a in actions],
+        "length": len(actions),
+        "valid": bool(report.valid) if report is not None else False,
+        "from_state": from_state,
+        "report": report.to_dict() if report is not None else None,
+        "tokens_generated": getattr(result, "tokens_generated", None),
+        "time_to_first_action_s": getattr(result, "time_to_first_action_s", None),
+        "total_time_s": getattr(result, "total_time_s", None),
+        "action_times_s": list(getattr(result, "action_times_s", None) or []),
+    }
+
+
+def _usage(completion: Any) -> dict[str, int]:
+    return {
+        "prompt_tokens": completion.prompt_tokens,
+        "completion_tokens": completion.completion_tokens,
+        "total_tokens": completion.prompt_tokens + completion.completion_tokens,
+    }
+
+
+def _error_json(exc: BaseException) -> dict[str, Any]:
+    if isinstance(exc, GideonError):
+        return gideon_error_body(exc)
+    return error_body("InternalError", f"{type(exc).__name__}: {exc}")
+
+
+def _add_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(GideonError)
+    async def user_error(_request: Request, exc: GideonError) -> JSONResponse:
+        return JSONResponse(gideon_error_body(exc), status_code=400)
+
+    @app.exception_handler(RequestValidationError)
+    async def bad_body(_request: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = exc.errors()
+        first = errors[0] if errors else {"loc": (), "msg": "invalid request"}
+        where = json_path(tuple(first.get("loc", ())))
+        message = first.get("msg", "invalid request")
+        return JSONResponse(
+            error_body("InvalidRequest", f"{where}: {message}", json_path=where, errors=len(errors)), status_code=400
+        )
+
+    @app.exception_handler(Overloaded)
+    async def overloaded(_request: Request, exc: Overloaded) -> JSONResponse:
+        headers = {"Retry-After": str(exc.retry_after_s)}
+        return JSONResponse(error_body("Overloaded", exc.message), status_code=exc.status, headers=headers)
+
+    @app.exception_handler(GenerationStuck)
+    async def stuck(_request: Request, exc: GenerationStuck) -> JSONResponse:
+        return JSONResponse(error_body("Timeout", str(exc)), status_code=504)

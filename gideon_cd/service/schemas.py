@@ -1,0 +1,101 @@
+"""Request bodies of the planning service, and the one error body every endpoint returns."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from ..errors import GideonError
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class _TaskSource(_Strict):
+    """A domain (PDDL text, or the name of a bundled domain) and a problem (PDDL text)."""
+
+    domain: str | None = Field(None, description="domain PDDL text")
+    domain_name: str | None = Field(None, description="name of a bundled domain, e.g. joint_bar")
+    problem: str = Field(..., description="problem PDDL text")
+
+    @model_validator(mode="after")
+    def _one_domain(self) -> _TaskSource:
+        if (self.domain is None) == (self.domain_name is None):
+            raise ValueError("give exactly one of 'domain' (PDDL text) and 'domain_name' (a bundled domain)")
+        return self
+
+
+class PlanRequest(_TaskSource):
+    mode: Literal["free", "grammar", "state"] = "state"
+    max_steps: int = Field(200, ge=1)
+    temperature: float = Field(0.0, ge=0.0, le=5.0)
+    state: list[str] | None = Field(
+        None, description="ground atoms such as '(in-centre joint1)' to plan from instead of the initial state"
+    )
+    time_limit: float | None = Field(None, gt=0, description="seconds; capped by the server's --request-timeout")
+
+
+class ValidateRequest(_TaskSource):
+    plan: str = Field(..., description="plan text, one '(action args)' per line")
+    state: list[str] | None = Field(None, description="ground atoms to replay the plan from (as in PlanRequest)")
+
+
+class CompletionRequest(BaseModel):
+    """The subset of OpenAI's ``/v1/completions`` body that a single local model can honour."""
+
+    model_config = ConfigDict(extra="ignore")  # OpenAI clients send fields we do not use (user, logit_bias...)
+
+    model: str | None = None
+    prompt: str | list[str]
+    max_tokens: int = Field(256, ge=1)
+    temperature: float = Field(1.0, ge=0.0, le=5.0)
+    top_p: float = Field(1.0, gt=0.0, le=1.0)
+    stream: bool = False
+    stop: str | list[str] | None = None
+    n: int = Field(1, ge=1, le=1)
+    echo: bool = False
+    seed: int | None = None
+
+    @model_validator(mode="after")
+    def _one_prompt(self) -> CompletionRequest:
+        if isinstance(self.prompt, list):
+            if len(self.prompt) != 1:
+                raise ValueError("this server completes one prompt per request")
+            self.prompt = self.prompt[0]
+        return self
+
+    @property
+    def stop_strings(self) -> list[str]:
+        stops = [self.stop] if isinstance(self.stop, str) else list(self.stop or [])
+        return [s for s in stops if s]
+
+
+def error_body(kind: str, message: str, **where: Any) -> dict[str, Any]:
+    """``{"error": {"type", "message", ...location}}``; also what OpenAI clients expect."""
+    return {"error": {"type": kind, "message": message, **{k: v for k, v in where.items() if v is not None}}}
+
+
+def gideon_error_body(exc: GideonError, field: str | None = None) -> dict[str, Any]:
+    """The body for a user error, with its file/line/column or JSON path."""
+    return error_body(
+        type(exc).__name__,
+        exc.message,
+        file=exc.file,
+        line=exc.line,
+        column=exc.column,
+        json_path=exc.json_path,
+        field=field,
+        detail=str(exc),
+    )
+
+
+def json_path(loc: tuple[Any, ...]) -> str:
+    """Pydantic's error location as a JSON path, e.g. ``$.state[2]``."""
+    path = "$"
+    for part in loc:
+        if part == "body":
+            continue
+        path += f"[{part}]" if isinstance(part, int) else f".{part}"
+    return path
