@@ -1,0 +1,7 @@
+"""Constrained decoding: vocabulary index, state constraint, grammar constraint, mode registry."""
+
+from __future__ import annotations
+
+from .modes import MODES, check_mode, make_processors
+
+__all__ = ["MODES", "check_mode", "make_processors"]

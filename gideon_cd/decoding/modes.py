@@ -1,0 +1,54 @@
+"""One interface for the three decoding modes: the logits processors each mode adds to ``generate``.
+
+- ``free``: nothing masked; the output is parsed and validated afterwards.
+- ``grammar``: syntax and argument types only (:mod:`gideon_cd.decoding.grammar`).
+- ``state``: every step executable, EOS only at the goal (:mod:`gideon_cd.decoding.state`).
+"""
+
+from __future__ import annotations
+
+from ..simulator import Simulator, State
+
+MODES = ("state", "grammar", "free")
+
+
+def check_mode(mode: str) -> str:
+    from ..errors import GideonError
+
+    if mode not in MODES:
+        raise GideonError(f"unknown decoding mode {mode!r}; choose one of {', '.join(MODES)}")
+    return mode
+
+
+def make_processors(
+    mode: str,
+    loaded,
+    sim: Simulator,
+    *,
+    initial_state: State | None = None,
+    prompt_length: int | None = None,
+    max_steps: int = 200,
+    stop_at_goal: bool = True,
+    avoid_loops: bool = True,
+) -> list:
+    """The logits processors for ``mode`` (an empty list for ``free``)."""
+    check_mode(mode)
+    if mode == "free":
+        return []
+    if mode == "grammar":
+        from .grammar import grammar_processor
+
+        return [grammar_processor(loaded, sim.task)]
+    from .state import StateConstraintProcessor
+
+    return [
+        StateConstraintProcessor(
+            loaded.tokenizer,
+            sim,
+            initial_states=initial_state,
+            prompt_length=prompt_length,
+            max_steps=max_steps,
+            stop_at_goal=stop_at_goal,
+            avoid_loops=avoid_loops,
+        )
+    ]

@@ -1,0 +1,130 @@
+"""The vocabulary as text: each token's decoded string, and a prefix index over them.
+
+Every constraint works on characters, never on a tokenizer's internal spelling
+(``Ġ`` for byte-level BPE, ``▁`` for SentencePiece, ``<0x0A>`` byte fallback).
+A token's text is what it adds to a decoded sequence: decoding ``[ref, token]``
+and removing the text of ``[ref]`` gives it for every decoder, including those
+that drop a leading space at the start of a text. Special tokens, and tokens
+that are partial UTF-8 (their text holds U+FFFD), get no text: they can never
+appear inside a plan.
+
+The index is a trie held implicitly in a sorted array of the distinct token
+strings: the tokens that start with a prefix form one contiguous range, and a
+child is found by two binary searches inside its parent's range. That keeps a
+150,000-token vocabulary in a few megabytes (a dict-of-dicts trie would take
+hundreds) and builds in a fraction of a second, while a walk still costs time in
+proportion to the characters it visits, not to the vocabulary.
+"""
+
+from __future__ import annotations
+
+import threading
+import weakref
+from bisect import bisect_left
+from dataclasses import dataclass, field
+from typing import Any
+
+_CACHE: weakref.WeakKeyDictionary[Any, VocabIndex] = weakref.WeakKeyDictionary()
+_LOCK = threading.Lock()
+
+
+def _special_ids(tokenizer) -> set[int]:
+    ids = set(getattr(tokenizer, "all_special_ids", ()) or ())
+    decoder = getattr(tokenizer, "added_tokens_decoder", {}) or {}
+    ids.update(i for i, tok in decoder.items() if getattr(tok, "special", False))
+    return ids
+
+
+def token_texts(tokenizer) -> list[str | None]:
+    """The text each token id adds to a decoded sequence; ``None`` for special and partial-UTF-8 tokens."""
+    size = max(len(tokenizer), getattr(tokenizer, "vocab_size", 0) or 0)
+    special = _special_ids(tokenizer)
+    backend = getattr(tokenizer, "backend_tokenizer", None)
+    ref = _reference_id(tokenizer, special, size)
+    if backend is not None:
+        base = backend.decode([ref], skip_special_tokens=False)
+        decoded = backend.decode_batch([[ref, i] for i in range(size)], skip_special_tokens=False)
+    else:  # a slow (pure Python) tokenizer: same idea, one call per token
+        base = tokenizer.decode([ref], skip_special_tokens=False, clean_up_tokenization_spaces=False)
+        decoded = [
+            tokenizer.decode([ref, i], skip_special_tokens=False, clean_up_tokenization_spaces=False)
+            for i in range(size)
+        ]
+    texts: list[str | None] = []
+    cut = len(base)
+    for i, text in enumerate(decoded):
+        if i in special or not text.startswith(base):
+            texts.append(None)
+            continue
+        piece = text[cut:]
+        texts.append(piece if piece and "\ufffd" not in piece else None)
+    return texts
+
+
+def _reference_id(tokenizer, special: set[int], size: int) -> int:
+    """An ordinary token whose text is stable, to decode every other token after."""
+    for candidate in ("a", "x", "0", "e"):
+        ids = tokenizer.convert_tokens_to_ids([candidate])
+        if ids and ids[0] is not None and ids[0] not in special and ids[0] != getattr(tokenizer, "unk_token_id", None):
+            return int(ids[0])
+    return next(i for i in range(size) if i not in special)
+
+
+@dataclass
+class VocabIndex:
+    """Distinct token texts in sorted order, the ids of each, and each id's text."""
+
+    strings: list[str]
+    ids: list[tuple[int, ...]]
+    texts: list[str | None]
+    vocab_size: int
+    max_len: int = 0
+    _full: tuple[int, int] = field(default=(0, 0), repr=False)
+
+    @classmethod
+    def build(cls, tokenizer) -> VocabIndex:
+        texts = token_texts(tokenizer)
+        by_text: dict[str, list[int]] = {}
+        for i, text in enumerate(texts):
+            if text is not None:
+                by_text.setdefault(text, []).append(i)
+        strings = sorted(by_text)
+        index = cls(strings, [tuple(by_text[s]) for s in strings], texts, len(texts))
+        index.max_len = max((len(s) for s in strings), default=0)
+        index._full = (0, len(strings))
+        return index
+
+    @property
+    def root(self) -> tuple[int, int]:
+        """The range of every token (the trie's root)."""
+        return self._full
+
+    def child(self, lo: int, hi: int, prefix: str) -> tuple[int, int]:
+        """The range of tokens starting with ``prefix`` inside ``[lo, hi)`` (which holds ``prefix[:-1]``'s)."""
+        strings = self.strings
+        start = bisect_left(strings, prefix, lo, hi)
+        if start == hi or not strings[start].startswith(prefix):
+            return start, start
+        end = bisect_left(strings, prefix[:-1] + chr(ord(prefix[-1]) + 1), start, hi)
+        return start, end
+
+    def exact(self, lo: int, hi: int, prefix: str) -> tuple[int, ...]:
+        """Ids of the tokens whose text is exactly ``prefix`` (its range starts with it when present)."""
+        if lo < hi and self.strings[lo] == prefix:
+            return self.ids[lo]
+        return ()
+
+
+def vocab_index(tokenizer) -> VocabIndex:
+    """The (cached) :class:`VocabIndex` of ``tokenizer``; built once per tokenizer object."""
+    with _LOCK:
+        try:
+            return _CACHE[tokenizer]
+        except (KeyError, TypeError):
+            pass
+        index = VocabIndex.build(tokenizer)
+        try:
+            _CACHE[tokenizer] = index
+        except TypeError:  # not weak-referenceable: no caching, still correct
+            pass
+        return index
