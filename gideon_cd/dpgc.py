@@ -88,6 +88,7 @@ class DPGC:
     problem_prefix: str
     domain_name: str
     objects_pools: dict[str, ObjectPool]
+    object_types: dict[str, str]
     predicates_pools: dict[str, PredicatePool]
     constant_initial_state: str
     constant_goal_state: str
@@ -221,6 +222,8 @@ def _schema_message(error: jsonschema.ValidationError) -> str:
         return (
             f"{json.dumps(error.instance)} is not a valid name (letters, digits, '_' and '-', starting with a letter)"
         )
+    if error.validator == "not" and list(error.path)[-2:] == ["name_pattern", 1]:
+        return "the step of name_pattern must not be 0"
     if error.validator == "additionalProperties":
         return error.message.replace("Additional properties are not allowed", "unknown key")
     return error.message
@@ -230,7 +233,8 @@ def _schema_message(error: jsonschema.ValidationError) -> str:
 
 
 def _range(value: Any) -> tuple[int, int]:
-    return (value, value) if isinstance(value, int) else (int(value[0]), int(value[1]))
+    """A count (int, or an integral float that JSON Schema also calls an integer) as ``(min, max)``."""
+    return (int(value), int(value)) if isinstance(value, (int, float)) else (int(value[0]), int(value[1]))
 
 
 class _Compiler:
@@ -269,6 +273,7 @@ class _Compiler:
             problem_prefix=data["problem_prefix"].lower(),
             domain_name=self.domain.domain_name,
             objects_pools=objects,
+            object_types=self.object_types,
             predicates_pools=predicates,
             constant_initial_state=const_init_text,
             constant_goal_state=const_goal_text,
@@ -307,7 +312,7 @@ class _Compiler:
                     raise self.error(f"count {count[1]} is larger than the {len(names)} names given", f"{path}.count")
             else:
                 count = _range(spec["count"])
-                start, step = spec.get("name_pattern", (1, 1))
+                start, step = (int(x) for x in spec.get("name_pattern", (1, 1)))
                 prefix = spec["name_prefix"].lower()
                 names = [f"{prefix}{start + i * step}" for i in range(count[1])]
             if count[0] > count[1]:
@@ -318,12 +323,13 @@ class _Compiler:
                 where = f"{path}.names" if "names" in spec else f"{path}.name_prefix"
                 if obj in self.domain.domain_constants:
                     raise self.error(f"object '{obj}' is a constant of the domain", where)
-                if obj in declared and declared[obj][0] != typ:
-                    other_type, other_pool = declared[obj]
+                other_type, other_pool = declared.get(obj, (typ, name))
+                if self.domain.is_subtype(typ, other_type):
+                    declared[obj] = (typ, name)  # the most specific type is the one declared
+                elif not self.domain.is_subtype(other_type, typ):
                     raise self.error(
                         f"object '{obj}' has type {typ} here but {other_type} in pool '{other_pool}'", where
                     )
-                declared.setdefault(obj, (typ, name))
             pools[name] = ObjectPool(
                 name=name,
                 object_type=typ,
@@ -334,6 +340,7 @@ class _Compiler:
                 ring=bool(spec.get("ring", True)),
                 path=path,
             )
+        self.object_types = {obj: typ for obj, (typ, _) in declared.items()}
         return pools
 
     # predicates
@@ -364,9 +371,8 @@ class _Compiler:
             arg_path = f"{path}.args[{i}]"
             match = _ARG.match(text)
             if not match:
-                raise self.error(
-                    f"'{text}' is not an object-pool reference (pool, pool$tag, pool$tag+k or pool$tag-k)", arg_path
-                )
+                what = "a bad sync tag" if "$" in text else "not an object-pool reference"
+                raise self.error(f"'{text}' is {what} (write pool, pool$tag, pool$tag+k or pool$tag-k)", arg_path)
             pool = objects.get(match.group("pool"))
             if pool is None:
                 raise self.error(
@@ -433,15 +439,24 @@ class _Compiler:
         init_state: StateSpec,
         goal_state: StateSpec,
     ) -> None:
-        """A mutex object pool must hold enough objects for the most draws one problem can make."""
+        """A mutex object pool must hold enough objects for the most draws one problem can make.
+
+        Mutex is per problem, so init and goal add up; of a mutex group the member
+        drawing most from the pool counts.
+        """
         totals: dict[str, int] = {}
         for state in (init_state, goal_state):
-            chosen = [predicates[p] for p in state.pools]
+            demands = [_draws(predicates[p], objects) for p in state.pools]
             for group, _ in state.mutex_groups:
-                demands = [(_draws(predicates[p], objects), predicates[p]) for p in group]
-                chosen.append(max(demands, key=lambda d: sum(n for n, _ in d[0].values()))[1])
-            for pool in chosen:
-                for obj_pool, (n, ref) in _draws(pool, objects).items():
+                members = [_draws(predicates[p], objects) for p in group]
+                worst: dict[str, tuple[int, str]] = {}
+                for member in members:
+                    for obj_pool, (n, ref) in member.items():
+                        if n > worst.get(obj_pool, (0, ""))[0]:
+                            worst[obj_pool] = (n, ref)
+                demands.append(worst)
+            for demand in demands:
+                for obj_pool, (n, ref) in demand.items():
                     totals[obj_pool] = totals.get(obj_pool, 0) + n
                     size = objects[obj_pool].count[0]
                     if totals[obj_pool] > size:
@@ -457,11 +472,9 @@ class _Compiler:
         self, objects: dict[str, ObjectPool], init_text: str, goal_text: str
     ) -> tuple[tuple[GroundAtom, ...], tuple[Formula, ...]]:
         """Parse the constant facts with the real PDDL loader, so types and arities are checked too."""
-        declared: dict[str, str] = {}
+        declared = self.object_types
         always: set[str] = set()
         for pool in objects.values():
-            for obj in pool.names:
-                declared.setdefault(obj, pool.object_type)
             always.update(pool.names[: pool.count[0]])
         for key, text in (("constant_initial_state", init_text), ("constant_goal_state", goal_text)):
             _check_balanced(text, self.file, key)

@@ -115,10 +115,11 @@ class _Draw:
         self.instance = 0
 
     def objects(self) -> dict[str, str]:
+        types = self.config.object_types
         result: dict[str, str] = {}
         for name, pool in self.config.objects_pools.items():
             for obj in pool.names[: self.sizes[name]]:
-                result.setdefault(obj, pool.object_type)
+                result.setdefault(obj, types[obj])
         return result
 
     def state(self, spec: StateSpec) -> list[GroundAtom]:
@@ -180,8 +181,7 @@ class _Draw:
         used = self.used[pool.name] if pool.mutex else {}
         if pool.sequential:
             start = cursors.get(pool.name, 0)
-            steps = range(n) if pool.ring else range(n - start)
-            index = next(((start + s) % n for s in steps if (start + s) % n not in used), None)
+            index = next(((start + s) % n for s in range(n) if (start + s) % n not in used), None)
             if index is None:
                 raise _Redraw
             cursors[pool.name] = index + 1
