@@ -100,9 +100,9 @@ def _lazy_search(
             heapq.heappush(regular, entry)
             if succ in helpful_set:
                 heapq.heappush(preferred, entry)
+        if time.perf_counter() > deadline:
+            raise PlanFailure("timeout", f"no plan within the time limit ({expanded} expansions)")
         if expanded % _CHECK_EVERY == 0:
-            if time.perf_counter() > deadline:
-                raise PlanFailure("timeout", f"no plan within the time limit ({expanded} expansions)")
             if process.memory_info().rss - base_rss > memory_limit_mb * 1024 * 1024:
                 raise PlanFailure("memory", f"search exceeded {memory_limit_mb} MB ({expanded} expansions)")
     stats.update(expanded=expanded, evaluated=evaluated)

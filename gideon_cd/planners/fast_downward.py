@@ -19,10 +19,12 @@ from ..task import Task
 from .base import PlanFailure, Planner
 from .limits import run_limited
 
-# Fast Downward's driver exit codes (driver/returncodes.py)
-_UNSOLVABLE = {11, 12}
-_MEMORY = {22, 24}
-_TIMEOUT = {23}
+# Fast Downward's driver exit codes (driver/returncodes.py); a component killed by a signal
+# passes it on as 256 - signal (SIGXCPU from the CPU limit: 232, SIGKILL: 247).
+_UNSOLVABLE = {10, 11, 12}
+_MEMORY = {20, 22, 24}
+_TIMEOUT = {21, 23, 232, -24}
+_PLAN_FOUND = {0, 1, 2, 3}
 
 
 def driver_path() -> Path | None:
@@ -63,11 +65,11 @@ class FastDownwardPlanner(Planner):
             stats["wall_s"] = round(outcome.wall_s, 3)
             code = outcome.returncode
             plan_file = folder / "sas_plan"
-            if plan_file.is_file() and code == 0:
+            if plan_file.is_file() and code in _PLAN_FOUND:
                 return parse_plan(plan_file.read_text()).actions
             tail = (outcome.stderr or outcome.stdout).strip().splitlines()[-3:]
             detail = f"exit code {code}: " + " | ".join(tail)
-            if outcome.timed_out or code in _TIMEOUT or code == -24:
+            if outcome.timed_out or code in _TIMEOUT:
                 raise PlanFailure("timeout", f"Fast Downward ran out of time ({time_limit:g} s)")
             if code in _MEMORY or "MemoryError" in outcome.stderr or "bad_alloc" in outcome.stderr:
                 raise PlanFailure("memory", f"Fast Downward ran out of memory ({memory_limit_mb} MB)")
