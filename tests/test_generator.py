@@ -35,10 +35,6 @@ TOY_DOMAIN = FIXTURES / "toy_domain.pddl"
 TOY = FIXTURES / "toy.json"
 JOINT_BAR = domain_path("joint_bar")
 JOINT_BAR_CFG = dpgc_dir() / "joint_bar.json"
-REFERENCE = Path("/work/shared/reference/joint-bar")
-if not REFERENCE.is_dir():  # the reference problems the bundled domains ship as examples
-    REFERENCE = None
-
 FACT = re.compile(r"\(([^()]+)\)")
 
 
@@ -299,13 +295,6 @@ def _parse_reference_like(text: str) -> dict:
     }
 
 
-def _reference(kind: str) -> list[dict]:
-    folder = (REFERENCE / kind / "problems") if REFERENCE else None
-    if folder is None or not folder.is_dir():
-        pytest.skip("reference problems not available")
-    return [_parse_reference_like(p.read_text()) for p in sorted(folder.glob("*.pddl"))]
-
-
 def _profile(problems: list[dict]) -> dict:
     angles = collections.Counter()
     grasped = 0
@@ -331,15 +320,20 @@ def _profile(problems: list[dict]) -> dict:
     return {"grasped": grasped / len(problems), "angles": {a: n / total for a, n in angles.items()}}
 
 
+def _generated(name: str, n: int) -> list[dict]:
+    problems = generate_problems(domain_path(name), dpgc_dir() / f"{name}.json", n)
+    return [_parse_reference_like(p.text) for p in problems]
+
+
 @pytest.mark.parametrize("name,kind", [("joint_bar", "no-macro"), ("joint_bar_25", "macro")])
-def test_joint_bar_configs_reproduce_the_reference_distribution(name, kind):
-    reference = _reference(kind)
-    generated = [
-        _parse_reference_like(p.text) for p in generate_problems(domain_path(name), dpgc_dir() / f"{name}.json", 300)
+def test_joint_bar_configs_reproduce_the_reference_distribution(reference_dir, name, kind):
+    reference = [
+        _parse_reference_like(p.read_text()) for p in sorted((reference_dir / kind / "problems").glob("*.pddl"))
     ]
-    assert {p["objects"] for p in generated} == {p["objects"] for p in reference} and len(
-        {p["objects"] for p in reference}
-    ) == 1
+    assert len(reference) == 100
+    generated = _generated(name, 300)
+    assert len({p["objects"] for p in reference}) == 1
+    assert {p["objects"] for p in generated} == {p["objects"] for p in reference}
     assert {tuple(p["static"]) for p in generated} == {tuple(p["static"]) for p in reference}
     ref, gen = _profile(reference), _profile(generated)
     assert abs(gen["grasped"] - 0.6) < 0.07 and abs(gen["grasped"] - ref["grasped"]) < 0.1
@@ -351,14 +345,18 @@ def test_joint_bar_configs_reproduce_the_reference_distribution(name, kind):
     assert set(pairs) == {None, "link1", "link2", "link3"} and min(pairs[f"link{i}"] for i in (1, 2, 3)) > 40
 
 
-def test_generated_text_has_the_reference_layout():
-    reference = (REFERENCE or Path("/nonexistent")) / "no-macro" / "problems" / "problem_conditional_4_24_00001.pddl"
-    if not reference.exists():
-        pytest.skip("reference problems not available")
-    ref_text = reference.read_text()
-    generated = next(generate_problems(JOINT_BAR, JOINT_BAR_CFG, 1)).text
-    head = ref_text[: ref_text.index("(angle_joint")].replace("(problem joint_bar)", "(problem joint_bar_1)")
-    assert generated.startswith(head)
+@pytest.mark.parametrize("name", ["joint_bar", "joint_bar_25"])
+def test_joint_bar_configs_match_the_bundled_examples(name):
+    """The bundled examples are reference problems: same objects, static facts and layout."""
+    examples = sorted((domain_path(name).parent / "examples").glob("*.pddl"))
+    parsed = [_parse_reference_like(p.read_text()) for p in examples]
+    generated = _generated(name, 20)
+    assert {p["objects"] for p in generated} == {p["objects"] for p in parsed}
+    assert {tuple(p["static"]) for p in generated} == {tuple(p["static"]) for p in parsed}
+    _profile(parsed + generated)  # the structural checks hold for both
+    text = examples[0].read_text()
+    head = text[: text.index("(angle_joint")].replace("(problem joint_bar)", f"(problem {name}_1)")
+    assert next(generate_problems(domain_path(name), dpgc_dir() / f"{name}.json", 1)).text.startswith(head)
 
 
 # --- the CLI -------------------------------------------------------------------------------
