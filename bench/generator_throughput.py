@@ -1,0 +1,69 @@
+"""Problem-generator throughput: problems per second for each bundled DPGC config.
+
+The baseline, measured in the same run, is parsing each generated problem
+with ``load_task`` (what computing the key or the trivial-goal check from the
+loaded task would cost): the generator keys problems from its own sets, so the
+ratio shows how much that saves. Prints a table and writes
+``bench/results/generator_throughput.json``.
+
+    python3 bench/generator_throughput.py [-n 2000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+from gideon_cd.generator import generate_problems
+from gideon_cd.resources import bundled_domains, domain_path, dpgc_dir
+from gideon_cd.task import load_task
+
+RESULTS = Path(__file__).parent / "results" / "generator_throughput.json"
+
+
+def measure(name: str, n: int, seed: int) -> dict:
+    domain, config = domain_path(name), dpgc_dir() / f"{name}.json"
+    list(generate_problems(domain, config, 5, seed=seed + 1))  # warm imports and caches
+    start = time.perf_counter()
+    problems = list(generate_problems(domain, config, n, seed=seed))
+    generate_s = time.perf_counter() - start
+    sample = problems[: min(n, 200)]
+    start = time.perf_counter()
+    for p in sample:
+        load_task(domain, p.text)
+    load_s = (time.perf_counter() - start) / len(sample)
+    rate = n / generate_s
+    return {
+        "config": name,
+        "problems": n,
+        "generate_per_s": round(rate, 1),
+        "load_task_per_s": round(1 / load_s, 1),
+        "ratio": round(rate * load_s, 1),
+        "distinct": len({p.key for p in problems}),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("-n", type=int, default=2000, help="problems per config (default 2000)")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    names = [d for d in bundled_domains() if (dpgc_dir() / f"{d}.json").exists()]
+    rows = [measure(name, args.n, args.seed) for name in names]
+    print(f"{'config':<14}{'problems':>10}{'generated/s':>14}{'load_task/s':>14}{'ratio':>8}")
+    for r in rows:
+        print(
+            f"{r['config']:<14}{r['problems']:>10}{r['generate_per_s']:>14,.0f}"
+            f"{r['load_task_per_s']:>14,.1f}{r['ratio']:>7.0f}x"
+        )
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    record = {"machine": platform.platform(), "python": platform.python_version(), "rows": rows}
+    RESULTS.write_text(json.dumps(record, indent=2) + "\n")
+    print(f"written to {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()
