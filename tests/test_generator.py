@@ -403,3 +403,82 @@ def test_cli_needs_a_config_for_a_domain_file(tmp_path, capsys):
 def test_config_object_can_be_reused():
     config = load_dpgc(copy.deepcopy(json.loads(TOY.read_text())), TOY_DOMAIN)
     assert [p.text for p in generate_problems(TOY_DOMAIN, config, 5)] == [p.text for p in _toy(5)]
+
+
+# --- property: any config either fails with ConfigError or yields loadable, keyed problems --
+
+
+_TOY_TYPES = {"ball": "ball", "box": "box", "room": "room"}
+_TOY_PREDICATES = {"at": ("ball", "room"), "in": ("ball", "box"), "adj": ("room", "room"), "pair": ("ball", "ball")}
+
+
+@st.composite
+def _configs(draw) -> dict:
+    pools = {}
+    for i, typ in enumerate(draw(st.lists(st.sampled_from(sorted(_TOY_TYPES)), min_size=1, max_size=4))):
+        lo = draw(st.integers(1, 4))
+        pools[f"p{i}"] = {
+            "object_type": typ,
+            "count": draw(st.sampled_from([lo, [lo, lo + draw(st.integers(0, 2))]])),
+            "name_prefix": f"{typ}x",
+            "mutex": draw(st.booleans()),
+            "sequential": draw(st.booleans()),
+            "ring": draw(st.booleans()),
+        }
+    by_type = {}
+    for name, pool in pools.items():
+        by_type.setdefault(pool["object_type"], []).append(name)
+    predicate_pools = {}
+    for k in range(draw(st.integers(1, 3))):
+        specs = {}
+        for pred in draw(st.lists(st.sampled_from(sorted(_TOY_PREDICATES)), min_size=1, max_size=3, unique=True)):
+            args = []
+            for typ in _TOY_PREDICATES[pred]:
+                if typ not in by_type:
+                    break
+                ref = draw(st.sampled_from(by_type[typ]))
+                tag = draw(st.sampled_from(["", "$a", "$a+1", "$b-1", "$b"]))
+                args.append(ref + tag)
+            else:
+                specs[pred] = {
+                    "count": draw(st.sampled_from([0, 1, 2, [0, 2], [1, 3]])),
+                    "args": args,
+                    "probability": draw(st.sampled_from([1.0, 0.5])),
+                }
+        if specs:
+            predicate_pools[f"q{k}"] = specs
+    names = sorted(predicate_pools)
+    init = {"pools": names[:1]}
+    if len(names) > 2:
+        init["mutex_pools"] = [names[1:]]
+    return {
+        "problem_prefix": "prop",
+        "domain_name": "toy",
+        "objects_pools": pools,
+        "predicates_pools": predicate_pools,
+        "init_state": {"predicates": init},
+        "goal_state": {"predicates": {"pools": names[-1:]}},
+        "constraints": {"allow_trivial": draw(st.booleans())},
+    }
+
+
+@settings(max_examples=60, deadline=None)
+@given(_configs(), st.integers(0, 3))
+def test_random_configs_fail_cleanly_or_give_loadable_problems(cfg, seed):
+    try:
+        config = load_dpgc(cfg, TOY_DOMAIN)
+    except ConfigError as exc:
+        assert exc.json_path
+        return
+    try:
+        problems = list(generate_problems(TOY_DOMAIN, config, 6, seed=seed))
+    except ConfigError as exc:
+        assert "cannot produce another distinct problem" in str(exc)
+        return
+    assert len({p.key for p in problems}) == len(problems) == 6
+    for p in problems:
+        task = load_task(TOY_DOMAIN, p.text)
+        assert problem_key(task) == p.key
+        if not config.allow_trivial:
+            sim = Simulator(task)
+            assert not sim.goal_reached(sim.initial_state)
