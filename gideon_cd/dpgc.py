@@ -6,6 +6,21 @@ place: JSON syntax (line and column), the JSON Schema in ``dpgc/schema.json``
 predicate names, arities, argument types, sync tags, mutex capacity, mutex
 probabilities and the constant PDDL text. The result is a compiled
 :class:`DPGC` that :mod:`gideon_cd.generator` draws from without further checks.
+
+Where ``DPGC.md`` leaves room, the generator does this:
+
+- a plain reference to a sequential pool takes the pool's objects in order,
+  starting again at the first object for each predicate of a predicate pool
+  (so ``in-hand links`` and ``grasp grippers links`` pair up);
+- sync tags are local to one instantiation of a predicate pool and shared by
+  every pool that uses the tag; the base is drawn over the pool of its first
+  use, among the bases that keep every shifted index legal;
+- mutex holds per problem, across init and goal; one mutex object is the same
+  draw when the same tag reaches it again;
+- the j-th instance of a predicate counts whether or not its probability kept it;
+- **ext** ``ring: false`` on an object pool: sync-tag indices do not wrap (two
+  adjacent links are never ``link4 link1``); overlapping pools may give one
+  object a type and a subtype, and it is declared with the subtype.
 """
 
 from __future__ import annotations
@@ -212,8 +227,8 @@ def _check_schema(data: dict, file: str) -> None:
 
 def _schema_message(error: jsonschema.ValidationError) -> str:
     """jsonschema's message, shortened where it would dump a whole sub-document."""
-    if error.validator in ("oneOf", "anyOf") and error.validator_value is not None:
-        if error.path and error.path[-1] == "count" or error.schema.get("description", "").startswith("A number"):
+    if error.validator in ("oneOf", "anyOf"):
+        if error.schema.get("description", "").startswith("A number"):  # the "count" definition
             return f"count must be a non-negative integer or a range [min, max], not {json.dumps(error.instance)}"
         if isinstance(error.instance, dict) and "object_type" in error.instance:
             return "an object pool needs 'names', or 'name_prefix' and 'count'"
