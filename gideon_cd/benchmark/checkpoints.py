@@ -74,7 +74,7 @@ def _labels(sources: list[Path | str]) -> list[str]:
     """Short unique names: the folder name, with parent folders added until names differ."""
     depth = 1
     while True:
-        labels = [("/".join(s.resolve().parts[-depth:]) if isinstance(s, Path) else s) for s in sources]
+        labels = [("/".join(s.absolute().parts[-depth:]) if isinstance(s, Path) else s) for s in sources]
         if len(set(labels)) == len(labels):
             return labels
         if depth > 16:

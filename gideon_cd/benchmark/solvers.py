@@ -14,7 +14,7 @@ import time
 from dataclasses import dataclass
 
 from ..errors import GideonError
-from ..plans import format_plan
+from ..plans import format_plan, parse_plan
 from ..simulator import GroundAction, Simulator
 from ..validate import ValidationReport, replay
 from .data import BenchProblem
@@ -41,9 +41,17 @@ def score_plan(problem: BenchProblem, actions: list[GroundAction]) -> Validation
 
 
 def finish_row(
-    row: ResultRow, problem: BenchProblem, actions: list[GroundAction] | None, settings: RunSettings
+    row: ResultRow,
+    problem: BenchProblem,
+    actions: list[GroundAction] | None,
+    settings: RunSettings,
+    syntax_error: str | None = None,
 ) -> ResultRow:
-    """Fill in validity (ours and VAL's) for the plan a solver returned, and apply the time limit."""
+    """Fill in validity (ours and VAL's) for the plan a solver returned, and apply the time limit.
+
+    ``syntax_error`` says the solver's text was not a plan as a whole (then only
+    ``actions``, the lines that were actions, are replayed, and the run is invalid).
+    """
     actions = list(actions or [])
     if row.time_s > settings.time_limit and row.status == SOLVED:
         row.message = (
@@ -55,9 +63,11 @@ def finish_row(
     row.executable_steps = report.executable_steps
     row.goal_reached = report.goal_reached
     row.failure = None if report.valid else _why(report)
-    row.valid = row.status == SOLVED and report.valid
+    if syntax_error is not None:
+        row.failure = syntax_error
+    row.valid = row.status == SOLVED and report.valid and syntax_error is None
     row.plan = format_plan(actions)
-    if settings.validate_exe and actions:
+    if settings.validate_exe and actions and syntax_error is None:
         verdict = run_val(settings.validate_exe, problem.domain_text, problem.problem_text, row.plan)
         row.val_valid, row.val_message = verdict.valid, verdict.message
     return row
@@ -88,8 +98,8 @@ def run_model(
     start = time.perf_counter()
     try:
         result = plan(
-            problem.domain_text,
-            problem.problem_text,
+            problem.task,
+            None,
             model=loaded,
             mode=mode,
             max_steps=settings.max_steps,
@@ -105,7 +115,22 @@ def run_model(
     row.solver_time_s = result.total_time_s
     row.first_action_s = result.time_to_first_action_s
     row.tokens = result.tokens_generated
-    return finish_row(row, problem, list(result.actions), settings)
+    actions, syntax_error = model_plan(result)
+    return finish_row(row, problem, actions, settings, syntax_error)
+
+
+def model_plan(result) -> tuple[list[GroundAction], str | None]:
+    """The plan in a model's text, read strictly: every line must be an action (as VAL would require).
+
+    ``plan()`` itself skips lines that are not actions; here such a line makes the
+    plan invalid, and the actions ``plan()`` did read are kept for the record.
+    """
+    if not result.text.strip():
+        return list(result.actions), None
+    try:
+        return parse_plan(result.text + "\n").actions, None
+    except GideonError as exc:
+        return list(result.actions), f"line {exc.line}: {exc.message}" if exc.line else exc.message
 
 
 def run_planner(problem: BenchProblem, planner, settings: RunSettings) -> ResultRow:

@@ -25,7 +25,7 @@ def describe(values: Iterable[float | int | None]) -> dict[str, float | int | No
         "avg": statistics.fmean(data),
         "min": min(data),
         "max": max(data),
-        "median": statistics.median(data),
+        "median": float(statistics.median(data)),
         "std": statistics.pstdev(data),
     }
 
