@@ -1,0 +1,246 @@
+"""Planning service under load: throughput and latency percentiles for N concurrent clients on loopback.
+
+Starts the real service (uvicorn, in this process, on a free 127.0.0.1 port)
+over one model and sends streamed ``POST /v1/plan`` requests from N clients at
+once, each client sending its requests one after another. For every request it
+records the time to the first action event and to the final result event, as
+the client sees them. Two baselines are measured in the same run: one client
+(the ratios of every row are against it), and ``stream_plan`` called directly
+in-process without HTTP (the service's own overhead).
+
+Without ``--model`` it builds a random-weight ``tiny`` Qwen2 (``gideon_cd.model_sizes``)
+with a BPE trained on the bundled domains: the plans are arbitrary but every
+step is executable, and the costs are those of a real model of that size.
+Prints a table; writes ``bench/results/serve_load/serve_load.json`` and ``.md``.
+
+    python3 bench/serve_load.py [--model DIR] [--clients 1 4 16] [--requests 1] [--max-steps 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+
+from gideon_cd.resources import domain_path, domains_dir
+from gideon_cd.service import BackgroundServer, ServiceConfig, create_app
+
+RESULTS = Path(__file__).parent / "results" / "serve_load"
+PROBLEM = domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl"
+
+
+def random_tiny_model(folder: Path) -> Path:
+    """A random-weight ``tiny`` Qwen2 and a BPE trained on the bundled PDDL, saved to ``folder``."""
+    import torch
+    from transformers import Qwen2ForCausalLM
+
+    from gideon_cd.model_sizes import build_scratch_config
+    from gideon_cd.tokenizer_training import train_tokenizer
+
+    texts = [p.read_text().lower() for p in sorted(domains_dir().glob("*/**/*")) if p.suffix in (".pddl", ".plan")]
+    tokenizer = train_tokenizer(texts, vocab_size=1024)
+    torch.manual_seed(0)
+    config = build_scratch_config("tiny", tokenizer)
+    config.gideon_prompt_format = "compact"  # short prompts: the domain text would not fit 2048 positions
+    Qwen2ForCausalLM(config).save_pretrained(folder)
+    tokenizer.save_pretrained(folder)
+    return folder
+
+
+def percentile(values: list[float], q: float) -> float | None:
+    """The ``q``-th percentile (nearest rank), or None without values."""
+    if not values:
+        return None
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, max(0, round(q / 100 * len(ordered) + 0.5) - 1))]
+
+
+async def one_request(client: httpx.AsyncClient, body: dict) -> dict:
+    """Send one streamed plan request; the client-side times of the first action and of the result."""
+    start = time.perf_counter()
+    first = None
+    try:
+        async with client.stream("POST", "/v1/plan", json=body, headers={"Accept": "text/event-stream"}) as r:
+            if r.status_code != 200:
+                await r.aread()
+                return {"http": r.status_code, "total_s": time.perf_counter() - start}
+            async for line in r.aiter_lines():
+                if not line.startswith("data:"):
+                    continue
+                event = json.loads(line[5:])
+                if event["type"] == "action" and first is None:
+                    first = time.perf_counter() - start
+                elif event["type"] in ("result", "error"):
+                    return {
+                        "http": 200,
+                        "status": event.get("status", "error"),
+                        "steps": event.get("length", 0),
+                        "ttfa_s": first,
+                        "total_s": time.perf_counter() - start,
+                        "server_ttfa_s": event.get("time_to_first_action_s"),
+                    }
+    except httpx.HTTPError as exc:
+        return {"http": f"transport: {type(exc).__name__}", "total_s": time.perf_counter() - start}
+    return {"http": 200, "status": "no-result", "total_s": time.perf_counter() - start}
+
+
+async def load(url: str, clients: int, requests: int, body: dict) -> tuple[list[dict], float]:
+    """``clients`` concurrent clients, ``requests`` each in sequence; all results and the wall time."""
+    limits = httpx.Limits(max_connections=clients + 4, max_keepalive_connections=clients + 4)
+    async with httpx.AsyncClient(base_url=url, timeout=600, limits=limits) as client:
+
+        async def run_client() -> list[dict]:
+            return [await one_request(client, body) for _ in range(requests)]
+
+        start = time.perf_counter()
+        per_client = await asyncio.gather(*(run_client() for _ in range(clients)))
+        wall = time.perf_counter() - start
+    return [r for rs in per_client for r in rs], wall
+
+
+def summarise(label: str, clients: int, results: list[dict], wall: float) -> dict:
+    ok = [r for r in results if r.get("http") == 200 and r.get("status") not in (None, "error", "no-result")]
+    ttfa = [r["ttfa_s"] for r in ok if r.get("ttfa_s") is not None]
+    total = [r["total_s"] for r in ok]
+    row = {
+        "run": label,
+        "clients": clients,
+        "requests": len(results),
+        "ok": len(ok),
+        "refused": sum(1 for r in results if r.get("http") in (429, 503)),
+        "other_failures": len(results) - len(ok) - sum(1 for r in results if r.get("http") in (429, 503)),
+        "wall_s": round(wall, 3),
+        "plans_per_s": round(len(ok) / wall, 4) if wall else None,
+        "actions_per_s": round(sum(r["steps"] for r in ok) / wall, 3) if wall else None,
+    }
+    for name, values in (("ttfa", ttfa), ("total", total)):
+        for q in (50, 90, 99):
+            v = percentile(values, q)
+            row[f"{name}_p{q}_s"] = None if v is None else round(v, 4)
+    row["raw"] = [{k: round(v, 4) if isinstance(v, float) else v for k, v in r.items()} for r in results]
+    return row
+
+
+def direct_baseline(model, requests: int, body: dict) -> dict:
+    """``stream_plan`` in-process, no HTTP: the same measurements without the service."""
+    from gideon_cd.planning import stream_plan
+
+    results = []
+    start = time.perf_counter()
+    for _ in range(requests):
+        t0 = time.perf_counter()
+        first = None
+        for item in stream_plan(
+            domain_path(body["domain_name"]), body["problem"], model=model, max_steps=body["max_steps"]
+        ):
+            if hasattr(item, "status"):
+                results.append(
+                    {"http": 200, "status": item.status, "steps": len(item.actions), "ttfa_s": first,
+                     "total_s": time.perf_counter() - t0}
+                )  # fmt: skip
+            elif first is None:
+                first = time.perf_counter() - t0
+    return summarise("direct stream_plan (no HTTP)", 1, results, time.perf_counter() - start)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", help="model directory (default: a random-weight tiny Qwen2 built now)")
+    parser.add_argument("--clients", type=int, nargs="+", default=[1, 4, 16], help="concurrent clients per row")
+    parser.add_argument("--requests", type=int, default=1, help="requests per client (default 1)")
+    parser.add_argument("--baseline-requests", type=int, default=3, help="requests of the 1-client baselines")
+    parser.add_argument("--max-steps", type=int, default=2, help="max_steps of every plan request (default 2)")
+    parser.add_argument("--max-concurrency", type=int, default=1, help="the server's --max-concurrency")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args()
+
+    from gideon_cd.models import load_model
+
+    with tempfile.TemporaryDirectory() as tmp:
+        model_dir = args.model or random_tiny_model(Path(tmp) / "tiny")
+        model = load_model(model_dir, device="cpu")
+        body = {"domain_name": "joint_bar", "problem": PROBLEM.read_text(), "max_steps": args.max_steps}
+        direct_baseline(model, 1, body)  # warm-up: imports, vocabulary index, caches
+        rows = [direct_baseline(model, args.baseline_requests, body)]
+        config = ServiceConfig(
+            max_concurrency=args.max_concurrency, queue_size=max(args.clients) * args.requests, request_timeout=600
+        )
+        with BackgroundServer(create_app(model, config)) as server:
+            asyncio.run(load(server.url, 1, 1, body))  # warm-up through HTTP
+            results, wall = asyncio.run(load(server.url, 1, args.baseline_requests, body))
+            rows.append(summarise("service, 1 client (baseline)", 1, results, wall))
+            for n in args.clients:
+                results, wall = asyncio.run(load(server.url, n, args.requests, body))
+                rows.append(summarise(f"service, {n} clients", n, results, wall))
+    base = rows[1]
+    for row in rows:
+        for key in ("plans_per_s", "ttfa_p50_s", "total_p50_s"):
+            row[f"{key}_ratio"] = round(row[key] / base[key], 3) if row[key] and base[key] else None
+
+    table = format_table(rows)
+    print(table)
+    record = {
+        "command": "python3 " + " ".join([sys.argv[0], *sys.argv[1:]]),
+        "model": str(args.model or "random-weight tiny Qwen2 (model_sizes 'tiny', BPE 1024)"),
+        "problem": "joint_bar/examples/problem_00001.pddl, mode state, streamed /v1/plan",
+        "max_steps": args.max_steps,
+        "server": {"max_concurrency": config.max_concurrency, "queue_size": config.queue_size},
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "load_avg": os.getloadavg()},
+        "baseline": base["run"],
+        "rows": rows,
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    for name, text in (
+        ("serve_load.json", json.dumps(record, indent=2) + "\n"),
+        ("serve_load.md", _markdown(record, table)),
+    ):
+        tmp = args.out / (name + ".tmp")
+        tmp.write_text(text)
+        tmp.replace(args.out / name)
+    print(f"wrote {args.out}/serve_load.json and serve_load.md")
+    return 0
+
+
+COLUMNS = (
+    ("ok", "ok", 4, "d"),
+    ("refused", "refused", 8, "d"),
+    ("plans_per_s", "plans/s", 9, ".3f"),
+    ("plans_per_s_ratio", "x base", 8, ".2f"),
+    ("ttfa_p50_s", "ttfa p50", 10, ".2f"),
+    ("ttfa_p90_s", "p90", 8, ".2f"),
+    ("ttfa_p99_s", "p99", 8, ".2f"),
+    ("total_p50_s", "total p50", 11, ".2f"),
+    ("total_p90_s", "p90", 8, ".2f"),
+    ("total_p99_s", "p99", 8, ".2f"),
+)
+
+
+def format_table(rows: list[dict]) -> str:
+    lines = [f"{'run':<32}" + "".join(f"{title:>{width}}" for _, title, width, _ in COLUMNS)]
+    for r in rows:
+        cells = (f"{'-':>{w}}" if r[k] is None else f"{r[k]:>{w}{fmt}}" for k, _, w, fmt in COLUMNS)
+        lines.append(f"{r['run']:<32}" + "".join(cells))
+    return "\n".join(lines)
+
+
+def _markdown(record: dict, table: str) -> str:
+    return (
+        f"# Planning service under load\n\n`{record['command']}`\n\n"
+        f"Model: {record['model']}. {record['problem']}, max_steps {record['max_steps']}. "
+        f"Server: max_concurrency {record['server']['max_concurrency']}, queue {record['server']['queue_size']}. "
+        f"Machine: {record['machine']['cpus']} CPUs, load average {record['machine']['load_avg']} at the end "
+        "(other work was running).\nTimes in seconds, seen by the client; ratios against the 1-client service row.\n\n"
+        f"```\n{table}\n```\n"
+    )
+
+
+if __name__ == "__main__":
+    sys.exit(main())
