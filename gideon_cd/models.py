@@ -96,7 +96,9 @@ def _load(name: str, device: str) -> LoadedModel:
     if not path.exists() and (name.startswith((".", "/", "~")) or name.count("/") > 1):
         raise ModelError("model directory not found", file=name)
     from transformers import AutoModelForCausalLM, AutoTokenizer
+    from transformers.utils import logging as hf_logging
 
+    hf_logging.disable_progress_bar()  # a CLI line per action, not loading bars
     local_only = path.exists() or _hub_cached(name) or not _hub_reachable()
     try:
         tokenizer = AutoTokenizer.from_pretrained(name, local_files_only=local_only)

@@ -234,6 +234,8 @@ class _Run:
         prompt_len = enc["input_ids"].shape[1]
         if kwargs.get("num_return_sequences", 1) != 1:
             raise GideonError("plan() returns one plan: num_return_sequences must be 1 (call generate directly)")
+        if self.mode == "grammar" and int(kwargs.get("num_beams", 1) or 1) > 1:
+            raise GideonError("grammar mode cannot follow beam search (its matchers do not reorder); use state mode")
         processors = make_processors(
             self.mode, loaded, self.sim, initial_state=self.state, prompt_length=prompt_len, max_steps=self.max_steps
         )

@@ -1,0 +1,63 @@
+"""``gideon-cd plan``: let a model write a plan, one action per line as soon as it is complete."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from ..errors import GideonError
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("plan", help="write a plan with a language model under a decoding constraint")
+    p.add_argument("domain", type=Path)
+    p.add_argument("problem", type=Path)
+    p.add_argument("--model", help="model directory or hub id (default: the bundled model)")
+    p.add_argument("--mode", choices=("state", "grammar", "free"), default="state", help="decoding constraint")
+    p.add_argument("--max-steps", type=int, default=200, help="most actions to write (default 200)")
+    p.add_argument("--temperature", type=float, default=0.0, help="0 for greedy (default), >0 to sample")
+    p.add_argument("--time-limit", type=float, default=None, help="seconds before generation stops")
+    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1... (default: cuda when available)")
+    p.add_argument("--json", action="store_true", help="one JSON object per action, then one for the result")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..models import load_model
+    from ..planning import PlannedStep, stream_plan
+
+    if args.max_steps < 0:
+        raise GideonError(f"--max-steps must be >= 0, got {args.max_steps}")
+    if args.temperature < 0:
+        raise GideonError(f"--temperature must be >= 0, got {args.temperature}")
+    for path in (args.domain, args.problem):
+        if not path.is_file():
+            raise GideonError("file not found", file=str(path))
+    loaded = load_model(args.model, device=args.device)
+    result = None
+    for item in stream_plan(
+        args.domain,
+        args.problem,
+        loaded,
+        args.mode,
+        max_steps=args.max_steps,
+        temperature=args.temperature,
+        time_limit=args.time_limit,
+    ):
+        if isinstance(item, PlannedStep):
+            print(json.dumps({"type": "action", **item.to_dict()}) if args.json else str(item.action), flush=True)
+        else:
+            result = item
+    assert result is not None
+    if args.json:
+        print(json.dumps({"type": "result", **result.to_dict()}), flush=True)
+    first = "-" if result.time_to_first_action_s is None else f"{result.time_to_first_action_s:.3f}s"
+    print(
+        f"{result.status}: {len(result.actions)} steps, {result.tokens_generated} tokens, "
+        f"first action {first}, total {result.total_time_s:.3f}s ({result.mode} mode, {loaded.name})"
+        + ("" if result.report.valid else f"; {result.report.summary()}"),
+        file=sys.stderr,
+    )
+    return 0 if result.status == "solved" else 1
