@@ -30,6 +30,8 @@ replaced, so no problem appears twice or in two splits.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import os
@@ -148,6 +150,21 @@ def _slot_labels(sizes: list[int], seed: int, domain: str, batch: int) -> list[s
     labels = [split for split, n in zip(SPLITS, sizes) for _ in range(n)]
     random.Random(f"{seed}/{domain}/{batch}").shuffle(labels)
     return labels
+
+
+@contextlib.contextmanager
+def _exclusive(path: Path):
+    """Hold an exclusive lock on ``path`` so two runs never write the same dataset at once."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a") as handle:
+        try:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise GideonError("another pipeline run is writing this dataset", file=str(path.parent.parent)) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
 
 
 class _DomainState:
@@ -330,6 +347,19 @@ class Pipeline:
     def run(self) -> dict:
         manifest, batches = self._plan_batches()
         self.out.mkdir(parents=True, exist_ok=True)
+        with _exclusive(self.out / "logs" / "lock"):
+            self._remove_stale_temporaries()
+            return self._run(manifest, batches)
+
+    def _remove_stale_temporaries(self) -> None:
+        """Temporary files a kill left mid-write (never renamed, so never part of the dataset)."""
+        folders = [self.out, self.out / "dataset", self.out / "logs"]
+        folders += [self.out / s.name / sub for s in self.o.specs for sub in ("problems", "plans")]
+        for folder in folders:
+            for tmp in folder.glob(".*.tmp"):
+                tmp.unlink(missing_ok=True)
+
+    def _run(self, manifest: dict, batches: list[dict]) -> dict:
         states = {d["name"]: _DomainState(spec, d["seed"]) for spec, d in zip(self.o.specs, self.identity["domains"])}
         for st in states.values():
             st.need = sum(b["quotas"][st.spec.name] for b in batches)

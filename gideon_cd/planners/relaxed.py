@@ -17,6 +17,8 @@ runs on the real simulator anyway.
 from __future__ import annotations
 
 import heapq
+import itertools
+from collections import OrderedDict
 from collections.abc import Iterable
 
 from ..logic import TRUE, And, Atom, Equals, Formula, GroundAtom, Not
@@ -45,13 +47,31 @@ def positive_atoms(formula: Formula, binding) -> list[GroundAtom]:
     return []
 
 
-class RelaxedTask:
-    """The grounded delete relaxation of a task and its heuristics."""
+def _saturated(task, schema, group, reach: set[GroundAtom]) -> bool:
+    """Whether every type-correct grounding of every add of ``group`` is already in ``reach``."""
+    types = dict(schema.parameters) | dict(group.variables)
+    for atom in group.adds:
+        pattern = [task.objects_of(types[a]) if a in types else (a,) for a in atom.args]
+        size = 1
+        for objs in pattern:
+            size *= len(objs)
+        if size > 100_000:
+            return False
+        sets = [frozenset(objs) for objs in pattern]
+        have = sum(
+            1 for fact in reach if fact[0] == atom.predicate and all(v in allowed for v, allowed in zip(fact[1:], sets))
+        )
+        if have < size or len(set(atom.args)) < len(atom.args):
+            return False
+    return True
 
-    def __init__(self, sim: Simulator, conditional: str = "needed") -> None:
+
+class Grounding:
+    """Reachable ground actions as relaxed operators over integer atom ids (see the module docstring)."""
+
+    def __init__(self, sim: Simulator, conditional: str, seed: frozenset[GroundAtom]) -> None:
         if conditional not in ("needed", "all", "none"):
             raise ValueError("conditional must be 'needed', 'all' or 'none'")
-        self.sim = sim
         task = sim.task
         static = task.static_predicates
         schemas = [(s, relax(s.precondition)) for s in task.actions]
@@ -60,7 +80,7 @@ class RelaxedTask:
             s.name: [(_Query(sim, g.variables, relax(g.condition)), relax(g.condition), g) for g in s.effects]
             for s in task.actions
         }
-        reach: set[GroundAtom] = set(task.init)
+        reach: set[GroundAtom] = set(seed)
         # ground action -> (preconditions, unconditional adds, [(condition atoms, adds)])
         grounded: dict[GroundAction, tuple[list, set, list, dict]] = {}
         # Alternate two fixpoints: preconditions with unconditional adds (cheap, many
@@ -86,10 +106,18 @@ class RelaxedTask:
                 reach |= new_atoms
             state = State(reach)
             new_atoms = set()
+            # In "needed" mode a conditional effect whose every add is already reached in all
+            # its type-correct groundings cannot matter: skip grounding it (often most of the work).
+            skip = {
+                (schema.name, k)
+                for schema in task.actions
+                for k, group in enumerate(schema.effects)
+                if conditional != "all" and _saturated(task, schema, group, reach)
+            }
             for action, (_, _, conds, b) in grounded.items():
                 conds.clear()
-                for query, cond, group in eff_queries[action.name]:
-                    if not group.adds or (not group.variables and cond == TRUE):
+                for k, (query, cond, group) in enumerate(eff_queries[action.name]):
+                    if not group.adds or (not group.variables and cond == TRUE) or (action.name, k) in skip:
                         continue
                     for eb in query.solutions(state, b):
                         adds = [a.ground(eb) for a in group.adds]
@@ -122,8 +150,66 @@ class RelaxedTask:
             for p in pre:
                 self.pre_of[p].append(o)
         self.no_pre_ops = [o for o, (pre, _, _) in enumerate(ops) if not pre]
-        goal = positive_atoms(relax(task.goal), {})
-        self.goal_unreachable = any(a not in reach for a in goal)
+
+
+_SUPERSET_LIMIT = 20_000
+
+
+def _seed_atoms(task) -> tuple[frozenset[GroundAtom], bool]:
+    """Where grounding starts: static facts plus every type-correct fluent atom when there are few.
+
+    Starting from that superset makes the grounding independent of the initial
+    state (so problems that share objects and static facts share it) and reaches
+    its fixpoint in one round; unreachable operators it adds never fire in h_add.
+    With too many fluent atoms, the initial state itself is used.
+    """
+    static = task.static_predicates
+    fluent = [(name, types) for name, types in task.predicates.items() if name not in static]
+    total = 0
+    for _, types in fluent:
+        size = 1
+        for t in types:
+            size *= len(task.objects_of(t))
+        total += size
+    if total > _SUPERSET_LIMIT:
+        return frozenset(task.init), False
+    atoms = {a for a in task.init if a[0] in static}
+    for name, types in fluent:
+        atoms.update((name, *args) for args in itertools.product(*(task.objects_of(t) for t in types)))
+    return frozenset(atoms), True
+
+
+_CACHE: OrderedDict = OrderedDict()
+_CACHE_SIZE = 8
+
+
+def grounding_for(sim: Simulator, conditional: str = "needed") -> Grounding:
+    """The :class:`Grounding` of ``sim``'s task, shared with earlier tasks of the same domain, objects and statics."""
+    task = sim.task
+    seed, shared = _seed_atoms(task)
+    key = (task.domain_text, tuple(sorted(task.objects.items())), seed if shared else frozenset(task.init), conditional)
+    found = _CACHE.get(key)
+    if found is not None:
+        _CACHE.move_to_end(key)
+        return found
+    grounding = Grounding(sim, conditional, seed)
+    _CACHE[key] = grounding
+    while len(_CACHE) > _CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return grounding
+
+
+class RelaxedTask:
+    """The delete relaxation of one task (a shared :class:`Grounding` plus its goal) and h_FF."""
+
+    def __init__(self, sim: Simulator, conditional: str = "needed") -> None:
+        g = grounding_for(sim, conditional)
+        self.grounding = g
+        self.atoms, self.atom_id, self.actions, self.ops = g.atoms, g.atom_id, g.actions, g.ops
+        self.pre_of, self.no_pre_ops = g.pre_of, g.no_pre_ops
+        aid = self.atom_id
+        goal = positive_atoms(relax(sim.task.goal), {})
+        self.goal_unreachable = any(a not in g.reachable for a in goal)
         self.goal_ids = sorted({aid[a] for a in goal if a in aid})
 
     def evaluate(self, state: Iterable[GroundAtom]) -> tuple[float, list[GroundAction]]:
