@@ -118,7 +118,7 @@ def test_failures_become_statuses_never_exceptions(planner, status):
 
 
 def test_registry_names_aliases_and_unknown():
-    assert {"builtin", "fast-downward", "probe"} <= set(planner_names())
+    assert {"builtin", "fast-downward", "probe", "lapkt"} <= set(planner_names())
     assert "builtin" in available_planners() and "fast-downward" in available_planners()
     assert isinstance(get_planner("lama-first"), FastDownwardPlanner)
     assert isinstance(get_planner("builtin", weight=None), BuiltinPlanner)
@@ -190,3 +190,14 @@ def test_fast_downward_time_limit_is_a_status():
     result = get_planner("fast-downward").solve(*_example("joint_bar", 2), time_limit=1)
     assert result.status == "timeout", result.message
     assert result.plan is None
+
+
+@pytest.mark.slow
+def test_lapkt_bfws_when_installed():
+    planner = get_planner("lapkt")
+    if not planner.available()[0]:
+        pytest.skip(planner.available()[1])
+    domain, problem = _example()
+    result = planner.solve(domain, problem, time_limit=120)
+    assert result.status == "solved", result.message
+    assert validate(domain, problem, format_plan(result.plan)).valid

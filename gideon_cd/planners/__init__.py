@@ -1,7 +1,7 @@
 """Classical planners behind one interface: ``get_planner(name).solve(domain, problem, ...)``.
 
 Registered: ``fast-downward`` (default, alias ``lama-first``), ``builtin``
-(search on our simulator), ``probe`` (external binary). Every plan a planner
+(search on our simulator), ``probe`` (external binary), ``lapkt`` (BFWS, optional extra). Every plan a planner
 returns is replayed by our validator before it is reported as solved.
 """
 
@@ -10,12 +10,14 @@ from __future__ import annotations
 from .base import DEFAULT_MEMORY_LIMIT_MB, DEFAULT_TIME_LIMIT, STATUSES, PlanFailure, Planner, PlannerResult
 from .builtin import BuiltinPlanner
 from .fast_downward import FastDownwardPlanner
+from .lapkt import LapktPlanner
 from .probe import ProbePlanner
 from .registry import DEFAULT_PLANNER, available_planners, get_planner, planner_names, register_planner
 
 register_planner("fast-downward", FastDownwardPlanner, aliases=("lama-first", "fd"))
 register_planner("builtin", BuiltinPlanner)
 register_planner("probe", ProbePlanner)
+register_planner("lapkt", LapktPlanner, aliases=("bfws",))
 
 __all__ = [
     "DEFAULT_MEMORY_LIMIT_MB",
@@ -24,6 +26,7 @@ __all__ = [
     "STATUSES",
     "BuiltinPlanner",
     "FastDownwardPlanner",
+    "LapktPlanner",
     "PlanFailure",
     "Planner",
     "PlannerResult",
