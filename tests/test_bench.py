@@ -319,3 +319,5 @@ def test_free_text_with_a_line_that_is_no_action_is_invalid(tmp_path):
     assert row.goal_reached and not row.valid and row.failure == error
     clean = PlanResult(plan, "solved", score_plan(problem, plan), 99, 0.1, 1.0, mode="free", text=format_plan(plan))
     assert model_plan(clean) == (plan, None)
+    cut = PlanResult(plan, "solved", score_plan(problem, plan), 99, 0.1, 1.0, mode="free", text=clean.text + "(mo")
+    assert model_plan(cut) == (plan, "unfinished last line '(mo'")

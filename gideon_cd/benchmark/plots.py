@@ -41,7 +41,15 @@ def plot_validity(solvers: list[dict[str, Any]], path: Path) -> None:
             va="bottom",
             fontsize=8,
         )
-    ax.set_ylim(0, 115)
+    from matplotlib.patches import Patch
+
+    modes = list(dict.fromkeys(s["mode"] for s in solvers))
+    ax.legend(
+        handles=[Patch(color=MODE_COLOURS.get(m, "#666666"), label=m or "planner") for m in modes],
+        fontsize=8,
+        loc="upper left",
+    )
+    ax.set_ylim(0, 125)
     ax.set_ylabel("valid plans (%)")
     ax.set_title("Validity per solver and mode")
     ax.tick_params(axis="x", labelrotation=30)
@@ -49,8 +57,10 @@ def plot_validity(solvers: list[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
-def plot_box(rows: list[ResultRow], solvers: list[str], field: str, title: str, path: Path) -> bool:
-    """Box plot of one timing per solver; False (and no file) when no solver has a value."""
+def plot_box(
+    rows: list[ResultRow], solvers: list[str], field: str, title: str, path: Path, limit: float | None = None
+) -> bool:
+    """Box plot of one timing per solver, with the time limit dashed; False (no file) when nothing has a value."""
     data = {s: [getattr(r, field) for r in rows if r.solver == s and getattr(r, field) is not None] for s in solvers}
     data = {s: v for s, v in data.items() if v}
     if not data:
@@ -58,6 +68,9 @@ def plot_box(rows: list[ResultRow], solvers: list[str], field: str, title: str, 
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(max(4.0, 0.9 * len(data) + 1.5), 3.6))
     ax.boxplot(list(data.values()))
+    if limit is not None:
+        ax.axhline(limit, linestyle="--", color="#999999", linewidth=1, label=f"time limit {limit:g} s")
+        ax.legend(fontsize=8)
     ax.set_xticks(range(1, len(data) + 1), list(data), rotation=30)
     ax.set_ylabel("seconds")
     ax.set_title(title)
@@ -91,9 +104,10 @@ def draw_all(summary: dict[str, Any], rows: list[ResultRow], solvers: list[str],
     if solvers:
         plot_validity(summary["solvers"], out / "validity.png")
         written.append("validity.png")
-    if plot_box(rows, solvers, "time_s", "Planning time per solver", out / "times.png"):
+    limit = summary["config"].get("time_limit")
+    if plot_box(rows, solvers, "time_s", "Planning time per solver", out / "times.png", limit):
         written.append("times.png")
-    if plot_box(rows, solvers, "first_action_s", "Time to first action per solver", out / "first_action.png"):
+    if plot_box(rows, solvers, "first_action_s", "Time to first action per solver", out / "first_action.png", limit):
         written.append("first_action.png")
     if plot_checkpoints(summary["checkpoints"], out / "validity_vs_steps.png"):
         written.append("validity_vs_steps.png")

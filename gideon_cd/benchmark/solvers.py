@@ -62,9 +62,7 @@ def finish_row(
     row.steps = len(actions)
     row.executable_steps = report.executable_steps
     row.goal_reached = report.goal_reached
-    row.failure = None if report.valid else _why(report)
-    if syntax_error is not None:
-        row.failure = syntax_error
+    row.failure = _why(report) if not report.valid else syntax_error
     row.valid = row.status == SOLVED and report.valid and syntax_error is None
     row.plan = format_plan(actions)
     if settings.validate_exe and actions and syntax_error is None:
@@ -122,15 +120,23 @@ def run_model(
 def model_plan(result) -> tuple[list[GroundAction], str | None]:
     """The plan in a model's text, read strictly: every line must be an action (as VAL would require).
 
-    ``plan()`` itself skips lines that are not actions; here such a line makes the
-    plan invalid, and the actions ``plan()`` did read are kept for the record.
+    ``plan()`` itself skips lines that are not actions; here such a line, or an
+    unfinished last line, makes the plan invalid. The actions are those of the
+    complete lines, as ``plan()`` read them when the text is not a plan.
     """
-    if not result.text.strip():
+    complete, _, rest = result.text.rpartition("\n")
+    if not complete.strip() and not rest.strip():
         return list(result.actions), None
-    try:
-        return parse_plan(result.text + "\n").actions, None
-    except GideonError as exc:
-        return list(result.actions), f"line {exc.line}: {exc.message}" if exc.line else exc.message
+    if complete.strip():
+        try:
+            actions = parse_plan(complete + "\n").actions
+        except GideonError as exc:
+            return list(result.actions), f"line {exc.line}: {exc.message}" if exc.line else exc.message
+    else:
+        actions = []
+    if rest.strip():
+        return actions, f"unfinished last line {rest.strip()[:40]!r}"
+    return actions, None
 
 
 def run_planner(problem: BenchProblem, planner, settings: RunSettings) -> ResultRow:
