@@ -12,6 +12,8 @@ import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from gideon_cd.benchmark import BenchConfig, ModelSpec, RunSettings, expand_models, load_split, run_benchmark
 from gideon_cd.benchmark.results import ResultsLog
@@ -321,3 +323,31 @@ def test_free_text_with_a_line_that_is_no_action_is_invalid(tmp_path):
     assert model_plan(clean) == (plan, None)
     cut = PlanResult(plan, "solved", score_plan(problem, plan), 99, 0.1, 1.0, mode="free", text=clean.text + "(mo")
     assert model_plan(cut) == (plan, "unfinished last line '(mo'")
+
+
+@given(
+    count=st.integers(min_value=1, max_value=6),
+    cut=st.floats(min_value=0.0, max_value=1.0),
+    text=st.text(max_size=30),
+)
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+def test_results_log_keeps_exactly_the_complete_lines(tmp_path, count, cut, text):
+    """Wherever a kill cuts the file, reopening keeps the complete lines and cuts the rest off the disk."""
+    from gideon_cd.benchmark.results import ResultRow
+
+    path = tmp_path / f"r{count}-{cut}.jsonl"
+    path.unlink(missing_ok=True)
+    log = ResultsLog(path)
+    rows = [ResultRow(f"p{i}", "d", "s", "planner", "solved", True, i, 0.5, message=text) for i in range(count)]
+    for row in rows:
+        log.append(row)
+    data = path.read_bytes()
+    size = int(cut * len(data))
+    path.write_bytes(data[:size])
+    complete = data[:size].count(b"\n")
+    again = ResultsLog(path)
+    assert [r.problem_id for r in again.rows.values()] == [r.problem_id for r in rows[:complete]]
+    assert again.dropped_partial_line == (size > 0 and not data[:size].endswith(b"\n"))
+    assert path.read_bytes() == b"".join(line + b"\n" for line in data.split(b"\n")[:complete])
+    again.append(rows[-1])
+    assert ResultsLog(path).rows[rows[-1].key] == rows[-1]
