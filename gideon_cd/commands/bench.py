@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ..errors import GideonError
 
-DEFAULT_OUT = Path("bench/results/latest")
+DEFAULT_OUT = Path("runs/bench/latest")
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
