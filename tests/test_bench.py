@@ -110,6 +110,8 @@ def test_summary_keeps_failures_in_the_denominators(bench_run):
     assert by_name["builtin"]["steps"]["min"] == builtin_steps[0]
     assert by_name["builtin"]["steps"]["max"] == builtin_steps[-1]
     assert by_name["tiny/state"]["steps"]["n"] == 0  # no valid plan, no plan length
+    ratios = [r["steps"] / r["reference_steps"] for r in rows if r["solver"] == "builtin"]
+    assert by_name["builtin"]["steps_vs_reference"]["avg"] == pytest.approx(sum(ratios) / len(ratios))
     assert set(summary["domains"]) == {"joint_bar", "joint_bar_25"}
     assert all(s["problems"] == 1 for solvers in summary["domains"].values() for s in solvers)
 
@@ -117,7 +119,7 @@ def test_summary_keeps_failures_in_the_denominators(bench_run):
 def test_summary_markdown_has_the_papers_tables(bench_run):
     _, out, _ = bench_run
     md = (out / "summary.md").read_text()
-    assert "| solver | valid | valid % | steps avg | steps min | steps max | steps median |" in md
+    assert "| solver | valid | valid % | steps avg | steps min | steps max | steps median | steps / reference |" in md
     assert "| solver | n | avg | min | max | median | std |" in md
     assert "| builtin | 2/2 | 100.0 |" in md
     assert "| tiny/state | 0/2 | 0.0 |" in md

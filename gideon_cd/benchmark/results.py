@@ -34,6 +34,7 @@ class ResultRow:
     train_step: int | None = None
     first_action_s: float | None = None
     tokens: int | None = None
+    reference_steps: int | None = None  # length of the split's own plan for this problem
     executable_steps: int = 0
     goal_reached: bool = False
     failure: str | None = None  # why our validator rejected the plan

@@ -60,6 +60,7 @@ def finish_row(
         row.status = "timeout"
     report = score_plan(problem, actions)
     row.steps = len(actions)
+    row.reference_steps = problem.reference_steps
     row.executable_steps = report.executable_steps
     row.goal_reached = report.goal_reached
     row.failure = _why(report) if not report.valid else syntax_error

@@ -2,7 +2,8 @@
 
 Denominators are the number of problems: every run counts, whatever its
 outcome. Plan lengths are those of valid plans (an invalid plan's length means
-nothing); times are over all runs, failures included (a timeout costs its time).
+nothing), also as a ratio to the split's own plan for the problem; times are over
+all runs, failures included (a timeout costs its time).
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ def solver_summary(solver: str, rows: list[ResultRow]) -> dict[str, Any]:
         "claimed_but_invalid": sum(1 for r in rows if r.status == "solved" and not r.valid),
         "statuses": dict(sorted(Counter(r.status for r in rows).items())),
         "steps": describe(r.steps for r in valid),
+        "steps_vs_reference": describe(r.steps / r.reference_steps for r in valid if r.reference_steps),
         "time_s": describe(r.time_s for r in rows),
         "time_s_valid": describe(r.time_s for r in valid),
         "first_action_s": describe(r.first_action_s for r in rows),

@@ -40,9 +40,11 @@ def validity_table(solvers: list[dict[str, Any]]) -> list[str]:
                 _num(st["min"]),
                 _num(st["max"]),
                 _num(st["median"], 1),
+                _num(s["steps_vs_reference"]["avg"], 2),
             ]
         )
-    return _table(["solver", "valid", "valid %", "steps avg", "steps min", "steps max", "steps median"], rows)
+    header = ["solver", "valid", "valid %", "steps avg", "steps min", "steps max", "steps median", "steps / reference"]
+    return _table(header, rows)
 
 
 def time_table(solvers: list[dict[str, Any]], key: str) -> list[str]:
@@ -64,7 +66,12 @@ def outcome_table(solvers: list[dict[str, Any]]) -> list[str]:
 
 
 def _section(solvers: list[dict[str, Any]], level: str) -> list[str]:
-    lines = [f"{level} Validity", "", "Valid plans over all problems; steps are those of the valid plans.", ""]
+    lines = [f"{level} Validity", ""]
+    lines += [
+        "Valid plans over all problems; steps are those of the valid plans, and their average ratio to the "
+        "length of the split's own plan for the same problem.",
+        "",
+    ]
     lines += validity_table(solvers)
     lines += [f"{level} Planning time (s)", "", "Wall time of every run, failures included.", ""]
     lines += time_table(solvers, "time_s")
