@@ -318,16 +318,21 @@ def test_fifty_concurrent_requests_get_an_answer_each(server, client):
     assert (after["accepted"] - before["accepted"]) + (after["rejected"] - before["rejected"]) == 50
 
 
-def test_disconnect_cancels_the_generation(client):
-    cancelled = client.get("/health").json()["requests"]["cancelled"]
+def test_disconnect_cancels_the_generation_and_a_queued_request(client):
+    before = client.get("/health").json()["requests"]
     with client.stream("POST", "/v1/plan", json=_plan_request(max_steps=1000), headers=SSE) as r:
-        kind = next(_events(r))[1]["type"]
-        assert kind == "action"
-        assert client.get("/health").json()["in_flight"] == 1
+        events = _events(r)  # kept alive: a closed iterator would close the stream
+        assert next(events)[1]["type"] == "action"
+        with pytest.raises(httpx.TimeoutException):  # gives up while waiting in the queue
+            client.post("/v1/plan", json=_plan_request(max_steps=1000), timeout=0.5)
+        health = client.get("/health").json()
+        assert health["in_flight"] == 1 and health["requests"]["cancelled"] == before["cancelled"]
+        assert next(events)[1]["type"] == "action"  # still streaming
     t0 = time.monotonic()
-    health = _wait_idle(client, within_s=5)
+    after = _wait_idle(client, within_s=5)["requests"]
     assert time.monotonic() - t0 < 5
-    assert health["requests"]["cancelled"] == cancelled + 1
+    assert after["cancelled"] == before["cancelled"] + 2
+    assert after["accepted"] == before["accepted"] + 1  # the queued one never started generating
 
 
 def test_internal_error_gets_500_and_the_server_keeps_serving(loaded):

@@ -10,6 +10,7 @@ stuck generation never blocks ``/health`` or the 429s.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import time
@@ -54,6 +55,10 @@ class ServiceConfig:
     keepalive_s: float = 15.0  # an SSE comment line this often while nothing else is sent
 
 
+class ClientGone(Exception):
+    """The client disconnected before its generation started."""
+
+
 class GenerationStuck(Exception):
     """A generation ignored its stop signal past the grace period; the request gets 504."""
 
@@ -82,13 +87,23 @@ class Service:
             self._stream_plan = stream_plan
         return self._stream_plan(*args, **kwargs)
 
-    async def start(self, work: Callable[[Callable[[Any], None], Any], Any], wait_s: float) -> Job:
-        """Wait for a slot (at most ``wait_s``), then run ``work(emit, stop_event)`` in a worker thread."""
+    async def start(self, request: Request, work: Callable[[Callable[[Any], None], Any], Any], wait_s: float) -> Job:
+        """Wait for a slot (at most ``wait_s``), then run ``work(emit, stop_event)`` in a worker thread.
+
+        A client that left while its request waited in the queue gets no generation.
+        """
         try:
             await self.admission.acquire(wait_s)
         except Overloaded:
             self.counts["rejected"] += 1
             raise
+        except asyncio.CancelledError:  # the client left while queued (Starlette cancels the handler)
+            self.counts["cancelled"] += 1
+            raise
+        if await request.is_disconnected():
+            self.admission.release()
+            self.counts["cancelled"] += 1
+            raise ClientGone()
         self.counts["accepted"] += 1
         job = self.worker.start(work)
         self.jobs.add(job)
@@ -223,7 +238,7 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
                 raise RuntimeError("the planner ended without a result")
             return result
 
-        job = await service.start(work, wait_s=time_limit)
+        job = await service.start(request, work, wait_s=time_limit)
         outcomes = service.outcomes(request, job, deadline)
         from_state = "request" if initial is not None else "problem"
         if _wants_events(request):
@@ -257,7 +272,7 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
                 emit=emit,
             )
 
-        job = await service.start(work, wait_s=cfg.request_timeout)
+        job = await service.start(request, work, wait_s=cfg.request_timeout)
         outcomes = service.outcomes(request, job, deadline)
         head = {
             "id": f"cmpl-{uuid.uuid4().hex}",
@@ -442,6 +457,10 @@ def _add_error_handlers(app: FastAPI) -> None:
     async def overloaded(_request: Request, exc: Overloaded) -> JSONResponse:
         headers = {"Retry-After": str(exc.retry_after_s)}
         return JSONResponse(error_body("Overloaded", exc.message), status_code=exc.status, headers=headers)
+
+    @app.exception_handler(ClientGone)
+    async def gone(_request: Request, _exc: ClientGone) -> Response:
+        return Response(status_code=499)  # nginx's "client closed request"; nobody reads it
 
     @app.exception_handler(GenerationStuck)
     async def stuck(_request: Request, exc: GenerationStuck) -> JSONResponse:
