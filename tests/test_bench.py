@@ -273,6 +273,8 @@ def test_val_agreement_is_reported(tmp_path, monkeypatch):
 
 
 def test_checkpoint_folder_gives_a_training_curve(tmp_path, tiny_model):
+    from gideon_cd.models import load_model
+
     runs = tmp_path / "run"
     runs.mkdir()
     for step in (10, 2):
@@ -283,10 +285,19 @@ def test_checkpoint_folder_gives_a_training_curve(tmp_path, tiny_model):
     config = BenchConfig(
         data=data, out=tmp_path / "out", models=specs, modes=("state",), settings=RunSettings(max_steps=2), limit=1
     )
-    summary = run_benchmark(config, progress=False).summary
+    calls = []
+
+    def counting_load(spec, device):
+        calls.append(spec.label)
+        return load_model(spec.source, device=device)
+
+    summary = run_benchmark(config, progress=False, load=counting_load).summary
+    assert calls == ["checkpoint-2", "checkpoint-10"]  # each model once, in step order
     assert [(p["train_step"], p["mode"]) for p in summary["checkpoints"]] == [(2, "state"), (10, "state")]
     assert (tmp_path / "out" / "validity_vs_steps.png").read_bytes()[:8] == PNG_MAGIC
     assert "## Validity against training steps" in (tmp_path / "out" / "summary.md").read_text()
+    assert run_benchmark(config, progress=False, load=counting_load).ran == 0
+    assert len(calls) == 2  # all runs done: no model is loaded again
 
 
 def test_model_specs_labels_and_steps(tmp_path):
