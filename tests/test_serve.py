@@ -214,6 +214,19 @@ def test_bad_request_fields_get_400_with_a_json_path(client, body, path):
     assert r.json()["error"]["json_path"] == path
 
 
+def test_request_text_is_never_read_as_a_server_path(client):
+    path = str(EXAMPLES / "problem_00001.pddl")  # a real file on the server
+    r = client.post("/v1/plan", json=_plan_request(problem=path))
+    assert r.status_code == 400 and r.json()["error"]["file"] == "<problem>"
+    r = client.post("/v1/validate", json={"domain": str(domain_path("joint_bar")), "problem": PROBLEM, "plan": ""})
+    assert r.status_code == 400 and r.json()["error"]["file"] == "<domain>"
+    plan_path = str(EXAMPLES / "problem_00001.plan")
+    r = client.post("/v1/validate", json={"domain_name": "joint_bar", "problem": PROBLEM, "plan": plan_path})
+    assert r.status_code == 400 and r.json()["error"]["type"] == "PlanSyntaxError"
+    empty = client.post("/v1/validate", json={"domain_name": "joint_bar", "problem": PROBLEM, "plan": ""})
+    assert empty.status_code == 200 and empty.json()["plan_length"] == 0 and not empty.json()["valid"]
+
+
 def test_invalid_json_gets_400(client):
     r = client.post("/v1/plan", content=b"{not json", headers={"content-type": "application/json"})
     assert r.status_code == 400

@@ -33,7 +33,7 @@ from .completions import complete
 from .concurrency import Admission, Job, Overloaded, Worker
 from .limits import BodySizeLimit, InternalErrorGuard
 from .schemas import CompletionRequest, PlanRequest, ValidateRequest, error_body, gideon_error_body, json_path
-from .tasks import load_request_task, parse_state, resolve_domain
+from .tasks import as_text, load_request_task, parse_state, resolve_domain
 
 log = logging.getLogger("gideon_cd.service")
 
@@ -221,7 +221,7 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
             result = None
             for item in service.stream_plan(
                 domain,
-                body.problem,
+                as_text(body.problem),
                 model=model,
                 mode=body.mode,
                 initial_state=initial,
@@ -299,7 +299,7 @@ def _validate(body: ValidateRequest) -> dict[str, Any]:
     task = load_request_task(body.domain, body.domain_name, body.problem)
     sim = Simulator(task)
     state = State(parse_state(task, body.state)) if body.state is not None else None
-    report = replay(sim, list(parse_plan(body.plan).steps), state)
+    report = replay(sim, list(parse_plan(as_text(body.plan)).steps), state)
     return {"summary": report.summary(), **report.to_dict()}
 
 

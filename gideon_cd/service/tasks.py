@@ -17,10 +17,19 @@ from ..task import Task, load_task
 GroundAtom = tuple[str, ...]
 
 
+def as_text(text: str) -> str:
+    """Request text that the core loaders can only ever read as text, never as a file path.
+
+    They take a string without a newline for a path; a client of the service
+    must not be able to make the server open its files.
+    """
+    return text if text.endswith("\n") else text + "\n"
+
+
 def resolve_domain(domain: str | None, domain_name: str | None) -> str | Path:
     """The domain PDDL text, or the path of the bundled domain called ``domain_name``."""
     if domain is not None:
-        return domain
+        return as_text(domain)
     path = domain_path(domain_name or "")
     if not domain_name or "/" in domain_name or not path.is_file():
         known = ", ".join(bundled_domains()) or "none"
@@ -30,7 +39,7 @@ def resolve_domain(domain: str | None, domain_name: str | None) -> str | Path:
 
 def load_request_task(domain: str | None, domain_name: str | None, problem: str) -> Task:
     """Parse the request's domain and problem; PDDL errors keep their location in ``<domain>``/``<problem>``."""
-    return load_task(resolve_domain(domain, domain_name), problem)
+    return load_task(resolve_domain(domain, domain_name), as_text(problem))
 
 
 def parse_state(task: Task, atoms: list[str]) -> frozenset[GroundAtom]:
@@ -46,7 +55,7 @@ def parse_state(task: Task, atoms: list[str]) -> frozenset[GroundAtom]:
     for i, text in enumerate(atoms):
         where = f"$.state[{i}]"
         try:
-            steps = parse_plan(text if "(" in text else f"({text})").steps
+            steps = parse_plan(as_text(text if "(" in text else f"({text})")).steps
         except PlanSyntaxError as exc:
             raise GideonError(f"not a ground atom: {text!r} ({exc.message})", json_path=where) from None
         if len(steps) != 1:
