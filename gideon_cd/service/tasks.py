@@ -30,11 +30,11 @@ def resolve_domain(domain: str | None, domain_name: str | None) -> str | Path:
     """The domain PDDL text, or the path of the bundled domain called ``domain_name``."""
     if domain is not None:
         return as_text(domain)
-    path = domain_path(domain_name or "")
-    if not domain_name or "/" in domain_name or not path.is_file():
-        known = ", ".join(bundled_domains()) or "none"
-        raise GideonError(f"unknown bundled domain {domain_name!r} (bundled: {known})", json_path="$.domain_name")
-    return path
+    known = bundled_domains()
+    if domain_name not in known:
+        names = ", ".join(known) or "none"
+        raise GideonError(f"unknown bundled domain {domain_name!r} (bundled: {names})", json_path="$.domain_name")
+    return domain_path(domain_name)
 
 
 def load_request_task(domain: str | None, domain_name: str | None, problem: str) -> Task:
