@@ -129,3 +129,38 @@ def save_tiny(path: Path, family: str = "byte_bpe", seed: int = 0, prompt_format
     model.save_pretrained(path)
     tokenizer.save_pretrained(path)
     return Path(path)
+
+
+# --- problems to plan in tests ----------------------------------------------------------------
+
+
+@lru_cache(maxsize=4)
+def planning_problems(generated: int = 2, seed: int = 11) -> tuple[tuple[str, str, str], ...]:
+    """(domain name, domain path, problem text) for every bundled domain: its examples plus generated ones."""
+    from gideon_cd.generator import generate_problems
+    from gideon_cd.resources import bundled_domains, domain_path, dpgc_dir
+
+    out = []
+    for name in bundled_domains():
+        domain = str(domain_path(name))
+        for problem in sorted((Path(domains_dir()) / name / "examples").glob("*.pddl")):
+            out.append((name, domain, problem.read_text()))
+        config = Path(dpgc_dir()) / f"{name}.json"
+        if generated and config.is_file():
+            out.extend((name, domain, g.text) for g in generate_problems(domain, config, generated, seed=seed))
+    return tuple(out)
+
+
+def near_goal_states(domain: str, problem: str, plan: str, steps_left: int = 1):
+    """(task, state) where ``steps_left`` actions of the reference ``plan`` still reach the goal."""
+    from gideon_cd.plans import parse_plan
+    from gideon_cd.simulator import Simulator
+    from gideon_cd.task import load_task
+
+    task = load_task(domain, problem)
+    sim = Simulator(task)
+    state = sim.initial_state
+    actions = parse_plan(plan).actions
+    for action in actions[: len(actions) - steps_left]:
+        state = sim.apply(state, action)
+    return task, state, actions[len(actions) - steps_left :]
