@@ -52,6 +52,10 @@ class UnsupportedRequirementError(PDDLError):
     """A PDDL requirement gideon-cd does not implement (numeric fluents, durative actions...)."""
 
 
+class InapplicableActionError(GideonError):
+    """An action applied in a state where it is not applicable (unknown, ill-typed, or a false precondition)."""
+
+
 class PlanSyntaxError(GideonError):
     """Plan text that is not a sequence of actions."""
 

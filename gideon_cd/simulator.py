@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
+from .errors import InapplicableActionError
 from .logic import (
     And,
     Atom,
@@ -84,6 +85,8 @@ class _Query:
                 self.filters.append((part, free_variables(part) & own))
 
     def solutions(self, state: State, outer: Binding) -> Iterator[dict[str, str]]:
+        if not isinstance(state, State):
+            state = State(state)  # a plain set of atoms (e.g. ``state | {atom}``) is accepted too
         binding = dict(outer)
         for name in self.types:
             binding.pop(name, None)  # inner variables shadow outer ones of the same name
@@ -240,8 +243,18 @@ class Simulator:
             if not self.holds(part, state, binding)
         ]
 
-    def apply(self, state: State, action: GroundAction) -> State:
-        """The state after ``action`` (its precondition is not checked here)."""
+    def apply(self, state: State, action: GroundAction, *, check: bool = True) -> State:
+        """The state after ``action``; raises :class:`InapplicableActionError` if it is not applicable.
+
+        ``check=False`` skips the test for callers that already made it (the validator).
+        """
+        if check and not self.is_applicable(state, action):
+            schema = self.task.action_by_name.get(action.name)
+            why = "unknown action, wrong arity or ill-typed arguments"
+            if schema is not None and len(action.args) == len(schema.parameters):
+                false = self.false_preconditions(state, action)
+                why = "precondition false: " + " ".join(false) if false else why
+            raise InapplicableActionError(f"{action} is not applicable: {why}")
         binding = self.binding(action)
         adds: set[GroundAtom] = set()
         deletes: set[GroundAtom] = set()
@@ -250,12 +263,12 @@ class Simulator:
                 deletes.update(atom.ground(b) for atom in group.deletes)
                 adds.update(atom.ground(b) for atom in group.adds)
         if not adds and not deletes:
-            return state
+            return state if isinstance(state, State) else State(state)
         return State((state - deletes) | adds)
 
     def successors(self, state: State) -> Iterable[tuple[GroundAction, State]]:
         for action in self.applicable(state):
-            yield action, self.apply(state, action)
+            yield action, self.apply(state, action, check=False)
 
     # --- goal ----------------------------------------------------------------------------------
 

@@ -96,7 +96,7 @@ def replay(sim: Simulator, steps: list[PlanStep] | list[GroundAction], state: St
             if isinstance(step, PlanStep):
                 failure = StepFailure(**{**asdict(failure), "line": step.line, "column": step.column})
             break
-        state = sim.apply(state, action)
+        state = sim.apply(state, action, check=False)
         executed += 1
     reached = failure is None and sim.goal_reached(state)
     return ValidationReport(
