@@ -5,9 +5,12 @@ from the paper's own benchmark, not from our generator, so a model trained on
 our data has never seen them. Each record carries the bundled domain's text as
 the instruction, the problem as the input, Probe's plan (canonical text) as the
 output, the domain name and a readable id. ``--per-domain N`` keeps the first N
-problems of each domain. Usage:
+problems of each domain; ``--exclude-seen DATASET_DIR`` leaves out (and counts)
+every problem whose key (:func:`gideon_cd.generator.problem_key`) occurs in that
+dataset's train or val split, so the model is only scored on problems it never saw.
+Usage:
 
-    python bench/reference_split.py [--per-domain N] REFERENCE_DIR OUT.json
+    python bench/reference_split.py [--per-domain N] [--exclude-seen DIR/dataset] REFERENCE_DIR OUT.json
 """
 
 from __future__ import annotations
@@ -18,8 +21,10 @@ import os
 import sys
 from pathlib import Path
 
+from gideon_cd.generator import problem_key, problem_key_from_text
 from gideon_cd.plans import format_plan, parse_plan
 from gideon_cd.resources import domain_path
+from gideon_cd.task import load_task
 
 FOLDERS = {
     "joint_bar": ("no-macro/problems", "no-macro/plans-val-format"),
@@ -27,11 +32,32 @@ FOLDERS = {
 }
 
 
-def build(reference: Path, per_domain: int | None = None) -> list[dict]:
-    records = []
+def seen_keys(dataset: Path) -> set[str]:
+    """Problem keys of a pipeline dataset's train and val splits (its records' ``id``, else computed)."""
+    keys = set()
+    if not any((dataset / f"{split}.json").is_file() for split in ("train", "val")):
+        raise SystemExit(f"error: {dataset} has no train.json or val.json")
+    for split in ("train", "val"):
+        path = dataset / f"{split}.json"
+        if path.is_file():
+            for record in json.loads(path.read_text(encoding="utf-8")):
+                keys.add(record.get("id") or problem_key_from_text(record["instruction"], record["input"]))
+    return keys
+
+
+def build(reference: Path, per_domain: int | None = None, exclude: set[str] = frozenset()) -> tuple[list[dict], int]:
+    """The records, and how many problems were left out as seen in training."""
+    records, excluded = [], 0
     for domain, (problems, plans) in FOLDERS.items():
         domain_text = domain_path(domain).read_text()
-        for problem in sorted((reference / problems).glob("*.pddl"))[:per_domain]:
+        kept = 0
+        for problem in sorted((reference / problems).glob("*.pddl")):
+            if per_domain is not None and kept >= per_domain:
+                break
+            if exclude and problem_key(load_task(domain_text, problem.read_text())) in exclude:
+                excluded += 1
+                continue
+            kept += 1
             plan = parse_plan(reference / plans / (problem.stem + ".plan"))
             records.append(
                 {
@@ -42,23 +68,26 @@ def build(reference: Path, per_domain: int | None = None) -> list[dict]:
                     "id": f"{domain}/{problem.stem}",
                 }
             )
-    return records
+    return records, excluded
 
 
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(description="Alpaca test split of the reference joint-bar problems")
     parser.add_argument("--per-domain", type=int, help="first N problems of each domain (default: all 100)")
+    parser.add_argument("--exclude-seen", type=Path, metavar="DATASET_DIR", help="a model's DIR/dataset")
     parser.add_argument("reference", type=Path, help="shared/reference/joint-bar")
     parser.add_argument("out", type=Path, help="the split to write (JSON)")
     args = parser.parse_args(argv)
     if not (args.reference / "macro" / "problems").is_dir():
         parser.error(f"{args.reference} is not the reference joint-bar folder")
-    records = build(args.reference, args.per_domain)
+    exclude = seen_keys(args.exclude_seen) if args.exclude_seen else set()
+    records, excluded = build(args.reference, args.per_domain, exclude)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_name(args.out.name + ".tmp")
     tmp.write_text(json.dumps(records, indent=1) + "\n")
     os.replace(tmp, args.out)
-    print(f"{len(records)} records -> {args.out}")
+    note = f" ({excluded} left out: seen in {args.exclude_seen})" if args.exclude_seen else ""
+    print(f"{len(records)} records -> {args.out}{note}")
     return 0
 
 

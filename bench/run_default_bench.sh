@@ -18,7 +18,15 @@ PER_DOMAIN=${PER_DOMAIN:-25}
 TIME_LIMIT=${TIME_LIMIT:-30}
 OUT=${OUT:-bench/results/default-reference}
 SPLIT=runs/bench/reference-test-${PER_DOMAIN}.json
+# The default model's own dataset: reference problems that occur in its train/val splits are left out.
+DATASET=${DATASET:-runs/default_model/data/dataset}
 
-python3 bench/reference_split.py --per-domain "$PER_DOMAIN" "$REFERENCE" "$SPLIT"
+EXCLUDE=()
+if [ -d "$DATASET" ]; then
+    EXCLUDE=(--exclude-seen "$DATASET")
+else
+    echo "note: $DATASET not found: reference problems are not checked against the training data" >&2
+fi
+python3 bench/reference_split.py --per-domain "$PER_DOMAIN" "${EXCLUDE[@]}" "$REFERENCE" "$SPLIT"
 gideon-cd bench --data "$SPLIT" ${MODEL:+--model "$MODEL"} --modes free,grammar,state --baselines builtin,fast-downward \
     --time-limit "$TIME_LIMIT" --out "$OUT"
