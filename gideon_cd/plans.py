@@ -62,8 +62,9 @@ def _parser() -> Lark:
 
 
 def read_plan_text(text_or_path: str | Path) -> tuple[str, str]:
-    """Return (text, name to report): a path is read, a string with a '(' or newline is taken as text."""
-    if isinstance(text_or_path, Path) or ("(" not in str(text_or_path) and "\n" not in str(text_or_path)):
+    """Return (text, name to report): a path is read; a string with a '(' or newline, or blank, is plan text."""
+    text = str(text_or_path)
+    if isinstance(text_or_path, Path) or ("(" not in text and "\n" not in text and text.strip()):
         path = Path(text_or_path)
         if not path.is_file():
             raise PlanSyntaxError("plan file not found", file=str(path))
@@ -91,7 +92,7 @@ def parse_plan(text_or_path: str | Path) -> ParsedPlan:
             what = "unexpected end of plan"
         else:
             token = getattr(exc, "token", None)
-            what = f"unexpected {token!r}" if token is not None else "unexpected input"
+            what = f"unexpected {str(token)!r}" if token is not None else "unexpected input"
             if token is not None and str(token).strip() == "":
                 what = "unexpected end of line (is a ')' missing?)"
         raise PlanSyntaxError(
