@@ -89,6 +89,8 @@ def test_results_have_one_line_per_problem_and_solver(bench_run):
     assert all(r["valid"] for r in builtin), [r["message"] for r in builtin]
     # The random model cannot finish these plans in 3 steps: every run is an honest failure.
     assert not any(r["valid"] for r in rows if r["kind"] == "model")
+    for row in rows:
+        assert row["text"] is None or (row["kind"] == "model" and row["text"] != row["plan"])
     state = [r for r in rows if r["solver"] == "tiny/state"]
     assert all(r["executable_steps"] == r["steps"] for r in state)  # the state mask only allows applicable actions
 

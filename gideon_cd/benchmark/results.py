@@ -42,7 +42,8 @@ class ResultRow:
     val_valid: bool | None = None  # VAL's verdict; None when VAL was not run
     val_message: str | None = None
     message: str = ""
-    plan: str = ""
+    plan: str = ""  # the plan as canonical text
+    text: str | None = None  # a model's own text, when it differs from ``plan``
 
     @property
     def key(self) -> tuple[str, str]:

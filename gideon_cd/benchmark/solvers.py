@@ -115,7 +115,10 @@ def run_model(
     row.first_action_s = result.time_to_first_action_s
     row.tokens = result.tokens_generated
     actions, syntax_error = model_plan(result)
-    return finish_row(row, problem, actions, settings, syntax_error)
+    row = finish_row(row, problem, actions, settings, syntax_error)
+    if result.text != row.plan:
+        row.text = result.text
+    return row
 
 
 def model_plan(result) -> tuple[list[GroundAction], str | None]:
