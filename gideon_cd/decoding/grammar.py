@@ -95,15 +95,38 @@ class _TextTokenizer:
         from .state import eos_id_of
         from .vocab import vocab_index
 
-        texts = vocab_index(tokenizer).texts
-        self._tokenizer = tokenizer
+        self._index = vocab_index(tokenizer)
+        texts = self._index.texts
         self.eos_token_id = eos_id_of(tokenizer)
         self.bos_token_id = tokenizer.bos_token_id
         self.tokens = [b"\xff[%d]" % i if t is None else t.encode() for i, t in enumerate(texts)]
         self.special_token_ids = [i for i, t in enumerate(texts) if t is None]
 
-    def __call__(self, text: str) -> list[int]:
-        return self._tokenizer.encode(text, add_special_tokens=False)
+    def __call__(self, text: str | bytes) -> list[int]:
+        """Greedy longest-match tokenization over the token texts.
+
+        llguidance tokenizes forced text with this; a tokenizer's own ``encode`` would not
+        do here, since SentencePiece-style ones mark the start of any text with a space.
+        """
+        if isinstance(text, bytes):
+            text = text.decode("utf-8", errors="replace")
+        index, ids, i = self._index, [], 0
+        while i < len(text):
+            lo, hi = index.root
+            best = None
+            for k in range(i + 1, min(len(text), i + index.max_len) + 1):
+                lo, hi = index.child(lo, hi, text[i:k])
+                if lo == hi:
+                    break
+                exact = index.exact(lo, hi, text[i:k])
+                if exact:
+                    best = (k, exact[0])
+            if best is None:  # a character no token spells: skip it
+                i += 1
+                continue
+            i, token = best
+            ids.append(token)
+        return ids
 
 
 def _llg_tokenizer(loaded):
