@@ -95,6 +95,8 @@ class TrainConfig:
     save_dtype: str = "auto"
     max_train_samples: int | None = None
     logging_steps: int = 10
+    group_by_length: bool = False
+    threads: int | None = None  # CPU threads for torch; 1 is fastest on a busy shared machine
 
     def resolved(self) -> TrainConfig:
         """A copy with every ``None`` default filled in for this base."""
@@ -294,8 +296,13 @@ def measure_validity(
     domains: Sequence[str],
     modes: Iterable[str] = ("free", "state"),
     max_steps: int = 200,
+    free_max_new_tokens: int | None = None,
 ) -> dict[str, Any]:
-    """Plan each record's problem with ``plan()`` in each mode; the fraction of valid plans per mode."""
+    """Plan each record's problem with ``plan()`` in each mode; the fraction of valid plans per mode.
+
+    ``free_max_new_tokens`` bounds free-mode generation (an early model may never
+    emit EOS; the constrained modes are bounded by ``max_steps`` already).
+    """
     from .planning import plan
 
     loaded = _loaded_model(model, tokenizer, prompt_format, domains)
@@ -306,7 +313,10 @@ def measure_validity(
         for mode in modes:
             valid, statuses = 0, {}
             for record in records:
-                outcome = plan(record["instruction"], record["input"], model=loaded, mode=mode, max_steps=max_steps)
+                extra = {"max_new_tokens": free_max_new_tokens} if mode == "free" and free_max_new_tokens else {}
+                outcome = plan(
+                    record["instruction"], record["input"], model=loaded, mode=mode, max_steps=max_steps, **extra
+                )
                 valid += bool(outcome.report.valid)
                 statuses[outcome.status] = statuses.get(outcome.status, 0) + 1
             result[f"{mode}_valid"] = valid / len(records) if records else 0.0
@@ -336,7 +346,9 @@ def _loaded_model(model, tokenizer, prompt_format: str, domains: Sequence[str]):
         return (model, tokenizer)
 
 
-def _callbacks(log: JsonlLog, validity_records, tokenizer, cfg: TrainConfig, domains: list[str]):
+def _callbacks(
+    log: JsonlLog, validity_records, tokenizer, cfg: TrainConfig, domains: list[str], free_max_new_tokens: int
+):
     from transformers import TrainerCallback
 
     class LogCallback(TrainerCallback):
@@ -369,6 +381,7 @@ def _callbacks(log: JsonlLog, validity_records, tokenizer, cfg: TrainConfig, dom
                         domains,
                         cfg.validity_modes,
                         cfg.validity_max_steps,
+                        free_max_new_tokens,
                     )
                 )
                 entry["seconds"] = round(time.perf_counter() - started, 2)
@@ -487,6 +500,10 @@ def count_parameters(model) -> int:
 def train(config: TrainConfig) -> TrainSummary:
     """Train ``config.base`` on ``config.data`` and save a plan-ready model to ``config.out``."""
     cfg = config.resolved()
+    if cfg.threads:
+        import torch
+
+        torch.set_num_threads(cfg.threads)
     from transformers import Trainer, TrainingArguments
     from transformers.trainer_utils import get_last_checkpoint
 
@@ -543,6 +560,7 @@ def train(config: TrainConfig) -> TrainSummary:
         flush=True,
     )
 
+    longest_answer = max(len(s["input_ids"]) - s["labels"].count(IGNORE_INDEX) for s in train_split.samples)
     valid_pool = [val_records[i] for i in val_split.kept]
     if valid_pool and cfg.validity_modes:
         try:
@@ -575,6 +593,7 @@ def train(config: TrainConfig) -> TrainSummary:
         data_seed=cfg.seed,
         remove_unused_columns=False,
         dataloader_num_workers=0,
+        train_sampling_strategy="group_by_length" if cfg.group_by_length else "random",
         dataloader_pin_memory=_on_gpu(),
         disable_tqdm=False,
         **_precision_flags(cfg.precision),
@@ -586,7 +605,7 @@ def train(config: TrainConfig) -> TrainSummary:
         train_dataset=train_split.samples,
         eval_dataset=eval_samples,
         data_collator=PadCollator(tokenizer.pad_token_id),
-        callbacks=_callbacks(log, validity_records, tokenizer, cfg, domains),
+        callbacks=_callbacks(log, validity_records, tokenizer, cfg, domains, 2 * longest_answer + 16),
         processing_class=tokenizer,
     )
     started = time.perf_counter()

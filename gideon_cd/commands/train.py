@@ -46,6 +46,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--save-dtype", choices=("auto", "float32", "float16", "bfloat16"), default="auto")
     p.add_argument("--max-train-samples", type=int, help="use only the first N training records")
     p.add_argument("--logging-steps", type=int, default=10)
+    p.add_argument("--group-by-length", action="store_true", help="batch samples of similar length (less padding)")
+    p.add_argument("--threads", type=int, help="CPU threads for torch (1 is fastest on a busy shared machine)")
     p.add_argument("--json", action="store_true", help="print the run summary as JSON")
     return p
 
@@ -81,6 +83,8 @@ def run(args: argparse.Namespace) -> int:
         save_dtype=args.save_dtype,
         max_train_samples=args.max_train_samples,
         logging_steps=args.logging_steps,
+        group_by_length=args.group_by_length,
+        threads=args.threads,
     )
     summary = train(config)
     if args.json:
