@@ -234,14 +234,15 @@ class Simulator:
         return self.holds(schema.precondition, state, self.binding(action))
 
     def false_preconditions(self, state: State, action: GroundAction) -> list[str]:
-        """The top-level precondition conjuncts of ``action`` that are false in ``state``, as ground text."""
+        """The top-level precondition conjuncts of ``action`` false in ``state``, as ground text, each once."""
         schema = self.schema(action)
         binding = self.binding(action)
-        return [
+        false = [
             format_formula(part, binding)
             for part in conjuncts(schema.precondition)
             if not self.holds(part, state, binding)
         ]
+        return list(dict.fromkeys(false))  # two conjuncts can ground to the same atom
 
     def apply(self, state: State, action: GroundAction, *, check: bool = True) -> State:
         """The state after ``action``; raises :class:`InapplicableActionError` if it is not applicable.
