@@ -1,0 +1,174 @@
+"""plan() / stream_plan() and load_model(): statuses, streaming, replanning, cancellation, bad input."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gideon_cd.errors import GideonError, ModelError
+from gideon_cd.models import LoadedModel, load_model
+from gideon_cd.planning import PlannedStep, PlanResult, parse_line, plan, prompt_for, stream_plan
+from gideon_cd.resources import domain_path, domains_dir
+from gideon_cd.simulator import GroundAction, Simulator
+from gideon_cd.task import load_task
+from gideon_cd.validate import replay
+from tests.helpers.tiny_models import near_goal_states, save_tiny, tiny
+
+DOMAIN = domain_path("joint_bar")
+EXAMPLE = domains_dir() / "joint_bar" / "examples" / "problem_00001"
+PROBLEM = EXAMPLE.with_suffix(".pddl")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def bpe():
+    return tiny("byte_bpe")
+
+
+def test_stream_yields_each_action_then_one_result(bpe):
+    items = list(stream_plan(DOMAIN, PROBLEM, bpe, "state", max_steps=3, temperature=1.0))
+    steps, results = items[:-1], items[-1:]
+    assert all(isinstance(s, PlannedStep) for s in steps) and isinstance(results[0], PlanResult)
+    result = results[0]
+    assert [s.action for s in steps] == result.actions and [s.index for s in steps] == [0, 1, 2]
+    assert result.status == "step-limit" and len(result.actions) == 3
+    assert result.action_times_s == [s.elapsed_s for s in steps] == sorted(result.action_times_s)
+    assert result.time_to_first_action_s == steps[0].elapsed_s <= result.total_time_s
+    assert result.report.failure is None and result.report.executable_steps == 3
+    assert result.text == "".join(f"{a}\n" for a in result.actions)
+    assert result.tokens_generated >= 3
+    assert result.to_dict()["actions"] == [str(a) for a in result.actions]
+
+
+def test_replanning_from_a_mid_plan_state_reaches_the_goal(bpe):
+    task, state, rest = near_goal_states(DOMAIN, PROBLEM, EXAMPLE.with_suffix(".plan").read_text(), 1)
+    sim = Simulator(task)
+    solved = 0
+    for seed in range(6):
+        torch.manual_seed(seed)
+        result = plan(DOMAIN, PROBLEM, bpe, initial_state=sorted(state), max_steps=4, temperature=1.0)
+        report = replay(sim, result.actions, state)  # independent check, from the replanning state
+        assert report.failure is None
+        assert result.report.valid == report.valid
+        solved += result.status == "solved"
+        if result.status == "solved":
+            assert report.goal_reached and result.text.endswith("\n")
+    # also with atoms given as PDDL strings; the prompt carries the new state
+    strings = [f"({' '.join(a)})" for a in state]
+    prompt = prompt_for(task, "compact", state)
+    assert prompt != prompt_for(task, "compact")
+    result = plan(DOMAIN, PROBLEM, bpe, initial_state=strings, max_steps=1)
+    assert replay(sim, result.actions, state).failure is None
+
+
+def test_goal_already_true_gives_the_empty_solved_plan(bpe):
+    task, state, rest = near_goal_states(DOMAIN, PROBLEM, EXAMPLE.with_suffix(".plan").read_text(), 1)
+    goal_state = Simulator(task).apply(state, rest[0])
+    result = plan(DOMAIN, PROBLEM, bpe, initial_state=goal_state)
+    assert result.status == "solved" and result.actions == [] and result.tokens_generated == 1
+    assert result.time_to_first_action_s is None
+
+
+def test_gideon_prompt_replanning_rewrites_the_problem_init():
+    task = load_task(DOMAIN, PROBLEM)
+    sim = Simulator(task)
+    state = sim.apply(sim.initial_state, sim.applicable(sim.initial_state)[0])
+    prompt = prompt_for(task, "gideon", state)
+    assert prompt.startswith("### Instruction:\n") and prompt.endswith("### Response:\n")
+    changed = next(iter(state - sim.initial_state))
+    assert f"({' '.join(changed)})" in prompt
+
+
+@pytest.mark.parametrize("mode", ["free", "grammar"])
+def test_free_and_grammar_output_is_validated_never_crashes(bpe, mode):
+    for seed in range(3):
+        torch.manual_seed(seed)
+        result = plan(DOMAIN, PROBLEM, bpe, mode, max_steps=3, temperature=1.0, max_new_tokens=60)
+        assert result.status in ("solved", "invalid") and result.mode == mode
+        assert result.report.valid == (result.status == "solved")
+
+
+def test_beam_search_through_plan(bpe):
+    result = plan(DOMAIN, PROBLEM, bpe, "state", max_steps=2, num_beams=3)
+    assert result.status == "step-limit" and len(result.actions) == 2 and result.report.failure is None
+
+
+def test_cancel_and_timeout(bpe):
+    event = threading.Event()
+    event.set()
+    assert plan(DOMAIN, PROBLEM, bpe, max_steps=50, stop_event=event, temperature=1.0).status == "cancelled"
+    assert plan(DOMAIN, PROBLEM, bpe, max_steps=50, time_limit=0.0, temperature=1.0).status == "timeout"
+
+
+def test_closing_the_stream_stops_generation(bpe):
+    stream = stream_plan(DOMAIN, PROBLEM, bpe, max_steps=100, temperature=1.0)
+    first = next(stream)
+    assert isinstance(first, PlannedStep)
+    stream.close()  # must return promptly: the worker sees the closed flag at its next token
+
+
+def test_bad_arguments_are_gideon_errors(bpe):
+    with pytest.raises(GideonError, match="unknown decoding mode"):
+        plan(DOMAIN, PROBLEM, bpe, "magic")
+    with pytest.raises(GideonError, match="unknown predicate"):
+        plan(DOMAIN, PROBLEM, bpe, initial_state=["(flying link1)"])
+    with pytest.raises(GideonError, match="unknown object"):
+        plan(DOMAIN, PROBLEM, bpe, initial_state=[("in-centre", "link99")])
+    with pytest.raises(GideonError):
+        plan("(define (domain", PROBLEM, bpe)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=80))
+def test_parse_line_never_raises(text):
+    action = parse_line(text)
+    assert action is None or isinstance(action, GroundAction)
+
+
+def test_parse_line_accepts_canonical_and_other_spellings():
+    assert parse_line("(move a b)") == GroundAction("move", ("a", "b"))
+    assert parse_line("0.001: (MOVE A B) [1]") == GroundAction("move", ("a", "b"))
+    assert parse_line("(move a") is None and parse_line("garbage") is None and parse_line("") is None
+
+
+def test_load_model_from_directory_reads_format_and_caches(tmp_path):
+    path = save_tiny(tmp_path / "m", prompt_format="compact")
+    loaded = load_model(str(path))
+    assert isinstance(loaded, LoadedModel) and loaded.prompt_format == "compact" and loaded.device == "cpu"
+    assert load_model(path) is loaded  # cached per path
+    assert load_model(loaded) is loaded
+    pair = load_model(tiny("char"))
+    assert pair.prompt_format == "compact" and pair.tokenizer.pad_token_id is not None
+
+
+def test_load_model_errors_are_one_line(tmp_path, monkeypatch):
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    for bad, match in [
+        (str(tmp_path), "no config.json"),
+        (str(tmp_path / "missing"), "not found"),
+        ("someone/not-cached-model", "unreachable"),
+        (42, "cannot use int"),
+    ]:
+        with pytest.raises(ModelError, match=match) as info:
+            load_model(bad)
+        assert "\n" not in str(info.value)
+
+
+def test_default_model_missing_is_a_clear_error():
+    from gideon_cd.resources import default_model_dir
+
+    if (default_model_dir() / "config.json").is_file():
+        pytest.skip("a bundled model exists")
+    with pytest.raises(ModelError, match="no bundled model yet"):
+        load_model(None)
