@@ -126,6 +126,12 @@ def main(argv: list[str] | None = None) -> int:
             r["mean_length_common"] = round(sum(r["lengths"][k] for k in common) / len(common), 3) if common else None
             r["mean_length_all"] = round(sum(r["lengths"].values()) / max(1, len(r["lengths"])), 3)
         for r in rows:
+            if fd:  # against Fast Downward on the problems both solved
+                both = set(r["lengths"]) & set(fd["lengths"])
+                if both:
+                    ratio = sum(r["lengths"][k] for k in both) / sum(fd["lengths"][k] for k in both)
+                    r["length_vs_fd_pairwise"] = round(ratio, 3)
+                    r["pairwise_problems"] = len(both)
             if fd and fd["mean_length_common"] and r["mean_length_common"]:
                 r["length_vs_fd"] = round(r["mean_length_common"] / fd["mean_length_common"], 3)
                 r["throughput_vs_fd"] = round(r["solved_per_s"] / fd["solved_per_s"], 2)
@@ -133,21 +139,24 @@ def main(argv: list[str] | None = None) -> int:
         for total in args.rss_totals:
             print(f"rss: --total {total} ...", flush=True)
             rss.append(measure_rss(total, folder))
-    print()
     header = (
-        f"{'planner':<14}{'solved':>8}{'solved/s':>10}{'CPU s/solved':>14}{'mean len*':>11}{'len/FD':>8}{'x FD':>7}"
+        f"{'planner':<14}{'solved':>8}{'solved/s':>10}{'CPU s/solved':>14}{'mean len*':>11}{'len/FD*':>8}"
+        f"{'len/FD**':>9}{'x FD':>7}"
     )
-    print(header)
+    table = [header]
     for r in rows:
-        print(
+        table.append(
             f"{r['planner']:<14}{r['solved']:>5}/{r['attempted']:<3}{r['solved_per_s']:>9.2f}"
             f"{r['cpu_s_per_solved']:>14.2f}{r['mean_length_common'] or 0:>11.2f}"
-            f"{r.get('length_vs_fd', float('nan')):>8.3f}{r.get('throughput_vs_fd', float('nan')):>7.1f}"
+            f"{r.get('length_vs_fd', float('nan')):>8.3f}{r.get('length_vs_fd_pairwise', float('nan')):>9.3f}"
+            f"{r.get('throughput_vs_fd', float('nan')):>7.1f}"
         )
-    print(f"* mean plan length on the {len(common)} problems every planner solved")
-    print(f"\n{'--total':>8}{'main RSS MB':>13}{'worker RSS MB':>15}{'wall s':>8}")
+    table.append(f"* mean plan length on the {len(common)} problems every planner solved")
+    table.append("** total plan length over the problems this planner and Fast Downward both solved, as a ratio")
+    table.append(f"\n{'--total':>8}{'main RSS MB':>13}{'worker RSS MB':>15}{'wall s':>8}")
     for r in rss:
-        print(f"{r['total']:>8}{r['main_max_rss_mb']:>13.1f}{r['worker_max_rss_mb']:>15.1f}{r['wall_s']:>8.1f}")
+        table.append(f"{r['total']:>8}{r['main_max_rss_mb']:>13.1f}{r['worker_max_rss_mb']:>15.1f}{r['wall_s']:>8.1f}")
+    print("\n" + "\n".join(table))
     args.out.mkdir(parents=True, exist_ok=True)
     summary = {
         "command": "python3 bench/pipeline_throughput.py " + " ".join(argv if argv is not None else sys.argv[1:]),
@@ -156,7 +165,10 @@ def main(argv: list[str] | None = None) -> int:
         "rss": rss,
     }
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(f"\nwrote {args.out / 'summary.json'}")
+    (args.out / "table.txt").write_text(
+        f"# {summary['command']}\n# load average at the end: {os.getloadavg()}\n" + "\n".join(table) + "\n"
+    )
+    print(f"\nwrote {args.out / 'summary.json'} and table.txt")
     return 0
 
 
