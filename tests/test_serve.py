@@ -122,7 +122,7 @@ def test_json_plan_is_executable_and_reports_itself(client):
 
 def test_streamed_plan_sends_actions_before_the_plan_is_complete(client):
     t0 = time.time()
-    with client.stream("POST", "/v1/plan", json=_plan_request(max_steps=3), headers=SSE) as r:
+    with client.stream("POST", "/v1/plan", json=_plan_request(max_steps=6), headers=SSE) as r:
         assert r.status_code == 200
         assert r.headers["content-type"].startswith("text/event-stream")
         events = list(_events(r))
