@@ -66,8 +66,10 @@ def read_plan_text(text_or_path: str | Path) -> tuple[str, str]:
     text = str(text_or_path)
     if isinstance(text_or_path, Path) or ("(" not in text and "\n" not in text and text.strip()):
         path = Path(text_or_path)
-        if not path.is_file():
+        if not path.exists():
             raise PlanSyntaxError("plan file not found", file=str(path))
+        if path.is_dir():
+            raise PlanSyntaxError("plan path is a directory, not a file", file=str(path))
         data = path.read_bytes()
         if b"\x00" in data:
             raise PlanSyntaxError("plan is a binary file, not text", file=str(path))

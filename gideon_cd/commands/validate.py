@@ -46,6 +46,8 @@ def _run_batch(args: argparse.Namespace) -> int:
             raise GideonError("not a folder", file=str(folder))
     counts = {True: 0, False: 0}
     for problem in sorted(args.problems.glob("*.pddl")):
+        if problem.resolve() == args.domain.resolve():
+            continue  # the domain may sit in the problems folder
         plan = args.plans / (problem.stem + ".plan")
         record: dict = {"problem": str(problem), "plan": str(plan)}
         try:
