@@ -201,3 +201,29 @@ def test_lapkt_bfws_when_installed():
     result = planner.solve(domain, problem, time_limit=120)
     assert result.status == "solved", result.message
     assert validate(domain, problem, format_plan(result.plan)).valid
+
+
+def test_solve_command_writes_validated_plans_and_skips_on_rerun(tmp_path, capsys):
+    import json as _json
+    import shutil
+
+    from gideon_cd.cli import main
+
+    problems = tmp_path / "problems"
+    problems.mkdir()
+    for p in sorted((domains_dir() / "joint_bar" / "examples").glob("*.pddl"))[:2]:
+        shutil.copy(p, problems / p.name)
+    (problems / "broken.pddl").write_text("(define (problem broken) (:domain joint_bar) (:objects x - link)\n")
+    out = tmp_path / "plans"
+    args = ["solve", str(domain_path("joint_bar")), "--problems", str(problems), "--out", str(out)]
+    args += ["--planner", "builtin", "--workers", "2", "--quiet"]
+    assert main(args) == 1  # one problem failed
+    counts = _json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert counts["solved"] == 2 and counts["failed"] == 1 and counts["crash"] == 1
+    assert sorted(p.name for p in out.glob("*.plan")) == ["problem_00001.plan", "problem_00002.plan"]
+    for plan in out.glob("*.plan"):
+        assert validate(domain_path("joint_bar"), problems / f"{plan.stem}.pddl", plan).valid
+    assert "broken.pddl" in (out / "solve.log").read_text()
+    (problems / "broken.pddl").unlink()
+    assert main(args) == 0
+    assert _json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == {"skipped": 2, "failed": 0}
