@@ -363,6 +363,40 @@ def test_internal_error_gets_500_and_the_server_keeps_serving(loaded):
             assert c.post("/v1/completions", json={"prompt": "(", "max_tokens": 2}).status_code == 200
 
 
+def test_failure_mid_stream_ends_the_stream_with_an_error_event(loaded):
+    from gideon_cd.planning import PlannedStep
+    from gideon_cd.simulator import GroundAction
+
+    def fails_after_one_step(*args, **kwargs):
+        yield PlannedStep(0, GroundAction("take-links-to-move", ("link2", "link1", "joint1", "gleft", "gright")), 0.0)
+        raise RuntimeError("lost the model")
+
+    with BackgroundServer(create_app(loaded, LIMITS, stream_plan=fails_after_one_step)) as srv:
+        with httpx.Client(base_url=srv.url, timeout=30) as c:
+            with c.stream("POST", "/v1/plan", json=_plan_request(), headers=SSE) as r:
+                assert r.status_code == 200  # the headers went out with the first action
+                kinds = [(e["type"], e.get("error", {}).get("message", "")) for _, e in _events(r)]
+            assert kinds[0][0] == "action" and kinds[-1][0] == "error" and "lost the model" in kinds[-1][1]
+            assert _wait_idle(c)["requests"]["failed"] == 1
+
+
+def test_a_generation_that_ignores_its_time_limit_gets_504_not_a_hang(loaded):
+    def stubborn(*args, stop_event=None, **kwargs):
+        time.sleep(1.5)  # ignores stop_event and time_limit
+        raise RuntimeError("too late")
+        yield
+
+    config = ServiceConfig(max_concurrency=1, queue_size=1, request_timeout=0.3, stop_grace_s=0.2)
+    with BackgroundServer(create_app(loaded, config, stream_plan=stubborn)) as srv:
+        with httpx.Client(base_url=srv.url, timeout=30) as c:
+            t0 = time.monotonic()
+            r = c.post("/v1/plan", json=_plan_request())
+            assert r.status_code == 504 and time.monotonic() - t0 < 1.4
+            assert c.get("/health").json()["in_flight"] == 1  # the thread still runs and still holds the slot
+            assert c.post("/v1/plan", json=_plan_request()).status_code in (429, 503, 504)
+            _wait_idle(c, within_s=5)
+
+
 def test_admission_queues_in_order_and_refuses_beyond_the_queue():
     async def scenario() -> list[str]:
         gate = Admission(max_concurrency=1, queue_size=2)

@@ -350,7 +350,7 @@ async def _plan_events(
             else:
                 yield _event("result", {**_result_json(value, from_state), "time": time.time()})
     except Exception as exc:
-        yield _event("error", _error_json(exc)["error"])
+        yield _event("error", _error_json(exc))  # {"type": "error", "error": {"type", "message", ...}}
     finally:
         await outcomes.aclose()
 
