@@ -80,9 +80,55 @@ def read_plan_text(text_or_path: str | Path) -> tuple[str, str]:
     return str(text_or_path), "<plan>"
 
 
+# A line-by-line reading of the same grammar, for speed (lark's lexer dominates validation time).
+# Any line it does not recognise sends the whole text to lark, which also reports the error.
+_WS = r"[ \t\f]*"
+_NAME_RE = r"[A-Za-z][A-Za-z0-9_\-]*"
+_STEP_LINE = re.compile(
+    rf"{_WS}(?:[0-9]+(?:\.[0-9]+)?{_WS}:{_WS})?\({_WS}(?P<name>{_NAME_RE})(?P<args>(?:[ \t\f]+{_NAME_RE})*){_WS}\)"
+    rf"{_WS}(?:\[[0-9]+(?:\.[0-9]+)?\]{_WS})?(?P<comment>;.*)?\Z"
+)
+_COST_LINE = re.compile(r"[ \t\f]*;[ \t]*cost[ \t]*=[ \t]*(?P<cost>[0-9]+(?:\.[0-9]+)?)", re.I)
+_EMPTY_LINE = re.compile(rf"{_WS}\Z")
+_COMMENT_LINE = re.compile(rf"{_WS};")
+
+
+def _parse_lines(text: str) -> ParsedPlan | None:
+    """The plan, or ``None`` when a line needs lark (an error, or something unusual)."""
+    steps: list[PlanStep] = []
+    cost = None
+    for number, line in enumerate(text.split("\n"), 1):
+        if line.endswith("\r"):
+            line = line[:-1]
+        match = _STEP_LINE.match(line)
+        if match:
+            comment = match.group("comment")
+            if comment and _COST_LINE.match(comment):
+                return None  # lark reads a cost here as a token a step may not be followed by
+            action = GroundAction(match.group("name").lower(), tuple(match.group("args").lower().split()))
+            steps.append(PlanStep(action, number, match.start("name")))
+        elif _EMPTY_LINE.match(line):
+            continue
+        elif _COMMENT_LINE.match(line):
+            cost_match = _COST_LINE.match(line)
+            if cost_match:
+                cost = float(cost_match.group("cost"))
+        else:
+            return None
+    return ParsedPlan(tuple(steps), cost)
+
+
 def parse_plan(text_or_path: str | Path) -> ParsedPlan:
     """Parse plan text (or a file) into steps; malformed text raises :class:`PlanSyntaxError` with its place."""
     text, name = read_plan_text(text_or_path)
+    fast = _parse_lines(text)
+    if fast is not None:
+        return fast
+    return parse_plan_with_lark(text, name)
+
+
+def parse_plan_with_lark(text: str, name: str = "<plan>") -> ParsedPlan:
+    """:func:`parse_plan` by the grammar ``grammars/plan.lark`` alone (the definition; slower)."""
     if not text.endswith("\n"):
         text += "\n"
     try:

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gideon_cd.errors import PlanSyntaxError
-from gideon_cd.plans import format_plan, parse_plan
+from gideon_cd.plans import _parse_lines, format_plan, parse_plan, parse_plan_with_lark
 from gideon_cd.simulator import GroundAction
 
 JB = Path(__file__).parent / "fixtures" / "core" / "joint_bar"
@@ -88,6 +88,7 @@ def test_round_trip_in_every_spelling(actions, spelling, cost, comments) -> None
         lines = [x for line in lines for x in ("; step", "", line + " ; why")]
     text = "\n".join(lines) + (f"\n; cost = {len(actions)}" if cost else "")
     parsed = parse_plan(text)
+    assert parse_plan_with_lark(text) == parsed  # the fast line reader and the grammar agree
     assert parsed.actions == actions
     assert format_plan(parsed.actions) == canonical
     assert parsed.declared_cost == (float(len(actions)) if cost else None)
@@ -127,3 +128,18 @@ def test_plan_files(tmp_path) -> None:
     (tmp_path / "latin.plan").write_bytes(b"(caf\xe9)\n")
     with pytest.raises(PlanSyntaxError, match="UTF-8"):
         parse_plan(tmp_path / "latin.plan")
+
+
+FRAGMENTS = st.sampled_from(
+    ["(", ")", " ", "\t", "a", "B-1", "x_y", "0.001", ":", "[1]", "[0.5]", ";", "; cost = 3", "cost", "=", "\r", "\n"]
+)
+
+
+@settings(max_examples=300)
+@given(st.lists(FRAGMENTS, max_size=30).map("".join))
+def test_line_reader_agrees_with_the_grammar(text) -> None:
+    """The fast line reader either defers to lark or gives exactly lark's result."""
+    fast = _parse_lines(text)
+    if fast is None:
+        return
+    assert parse_plan_with_lark(text) == fast
