@@ -41,9 +41,10 @@ class State(frozenset):
     per-predicate index the successor generator needs is built once per state.
     """
 
-    __slots__ = ("_index",)
+    __slots__ = ("_index", "_by_argument")
 
     def index(self) -> dict[str, list[GroundAtom]]:
+        """The atoms of each predicate, in sorted order."""
         try:
             return self._index
         except AttributeError:
@@ -52,6 +53,19 @@ class State(frozenset):
                 index.setdefault(atom[0], []).append(atom)
             self._index = index
             return index
+
+    def matching(self, predicate: str, position: int, value: str) -> list[GroundAtom]:
+        """The atoms of ``predicate`` whose argument ``position`` (1-based) is ``value``; built lazily."""
+        try:
+            tables = self._by_argument
+        except AttributeError:
+            tables = self._by_argument = {}
+        table = tables.get((predicate, position))
+        if table is None:
+            table = tables[(predicate, position)] = {}
+            for atom in self.index().get(predicate, ()):
+                table.setdefault(atom[position], []).append(atom)
+        return table.get(value, [])
 
     def __repr__(self) -> str:
         return "State({" + ", ".join(format_atom(a) for a in sorted(self)) + "})"
@@ -98,24 +112,24 @@ class _Query:
         if not joins:
             yield from self._enumerate(state, binding, filters)
             return
-        index = state.index()
-        best, best_count = 0, None
+        best, candidates = 0, None
         for i, atom in enumerate(joins):
-            unbound = [a for a in atom.args if is_variable(a) and a not in binding]
-            if not unbound:
-                best, best_count = i, -1
+            facts = self._candidates(state, atom, binding)
+            if facts is None:  # every argument bound: a membership test
+                best, candidates = i, None
                 break
-            count = len(index.get(atom.predicate, ()))
-            if best_count is None or count < best_count:
-                best, best_count = i, count
+            if candidates is None or len(facts) < len(candidates):
+                best, candidates = i, facts
+                if not facts:
+                    return
         atom = joins[best]
         rest = joins[:best] + joins[best + 1 :]
-        if best_count == -1:
+        if candidates is None:
             if atom.ground(binding) in state:
                 yield from self._search(state, binding, rest, filters)
             return
         objects_of = self.sim.typed_objects
-        for fact in index.get(atom.predicate, ()):
+        for fact in candidates:
             new = self._unify(atom.args, fact, binding, objects_of)
             if new is None:
                 continue
@@ -131,6 +145,26 @@ class _Query:
                     remaining.append((f, vs))
             if ok:
                 yield from self._search(state, extended, rest, remaining)
+
+    @staticmethod
+    def _candidates(state: State, atom: Atom, binding: Binding) -> list[GroundAtom] | None:
+        """Facts that can match ``atom``: those agreeing on its most selective bound argument.
+
+        ``None`` when every argument is bound (the caller tests membership instead).
+        """
+        best = None
+        unbound = False
+        for position, arg in enumerate(atom.args, 1):
+            value = binding.get(arg) if arg[0] == "?" else arg
+            if value is None:
+                unbound = True
+                continue
+            facts = state.matching(atom.predicate, position, value)
+            if best is None or len(facts) < len(best):
+                best = facts
+        if not unbound:
+            return None
+        return state.index().get(atom.predicate, []) if best is None else best
 
     def _unify(self, args, fact, binding, objects_of) -> dict[str, str] | None:
         new: dict[str, str] = {}
