@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 from .errors import PDDLError, UnsupportedRequirementError
@@ -72,7 +73,11 @@ class Source:
         return cls(message, file=self.name, line=line, column=column)
 
     def tokens(self) -> list[tuple[str, int]]:
-        """Lower-cased tokens with their offsets, comments removed."""
+        """Lower-cased tokens with their offsets, comments removed (computed once per source)."""
+        return self._tokens
+
+    @cached_property
+    def _tokens(self) -> list[tuple[str, int]]:
         text = _COMMENT.sub(lambda m: " " * len(m.group()), self.text)
         return [(m.group().lower(), m.start()) for m in _TOKEN.finditer(text)]
 

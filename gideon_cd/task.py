@@ -141,9 +141,10 @@ def load_task(domain: str | Path, problem: str | Path, *, cache: bool = True) ->
     """
     domain_src = read_source(domain, "domain")
     problem_src = read_source(problem, "problem")
-    for src in (domain_src, problem_src):
-        check_requirements(src)
     compiled = _DOMAIN_CACHE.get(domain_src.text) if cache else None
+    if compiled is None:
+        check_requirements(domain_src)  # a cached domain passed this check when it was compiled
+    check_requirements(problem_src)
     parts = None
     if compiled is not None:
         _DOMAIN_CACHE.move_to_end(domain_src.text)
@@ -156,7 +157,7 @@ def load_task(domain: str | Path, problem: str | Path, *, cache: bool = True) ->
             _DOMAIN_CACHE[domain_src.text] = compiled
         while len(_DOMAIN_CACHE) > _DOMAIN_CACHE_SIZE:
             _DOMAIN_CACHE.popitem(last=False)
-    _warn_domain_mismatch(domain_src, problem_src)
+    _warn_domain_mismatch(compiled.name, problem_src)
     problem_name, _ = declared_name(problem_src, "problem")
     return Task(
         domain_name=compiled.name or "",
@@ -260,8 +261,7 @@ def _sort_error(exc: Exception, source: Source, reader: PDDLReader) -> PDDLError
     return source.error(f"'{element}' is of type {actual}, expected {expected}", source.find_token(element))
 
 
-def _warn_domain_mismatch(domain_src: Source, problem_src: Source) -> None:
-    domain_name, _ = declared_name(domain_src, "domain")
+def _warn_domain_mismatch(domain_name: str | None, problem_src: Source) -> None:
     referenced, offset = declared_name(problem_src, ":domain")
     if domain_name and referenced and domain_name != referenced:
         line, column = problem_src.position(offset or 0)
