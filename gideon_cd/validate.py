@@ -76,6 +76,8 @@ def check_step(sim: Simulator, state: State, action: GroundAction, number: int) 
                 "wrong-type",
                 f"argument {position} ({param}) must be of type {typ}, '{arg}' is a {task.objects[arg]}",
             )
+    if sim.holds(schema.precondition, state, sim.binding(action)):
+        return None
     false = sim.false_preconditions(state, action)
     if false:
         return StepFailure(
