@@ -227,3 +227,10 @@ def test_solve_command_writes_validated_plans_and_skips_on_rerun(tmp_path, capsy
     (problems / "broken.pddl").unlink()
     assert main(args) == 0
     assert _json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == {"skipped": 2, "failed": 0}
+
+
+@pytest.mark.slow
+def test_fast_downward_memory_limit_is_a_status():
+    result = get_planner("fast-downward").solve(*_example(), time_limit=60, memory_limit_mb=40)
+    assert result.status == "memory", result.message
+    assert result.plan is None and "40 MB" in result.message
