@@ -20,6 +20,14 @@ from .logic import TRUE, And, Atom, Equals, Formula, GroundAtom, Not, Or, Quanti
 from .pddl_source import Source
 
 _NAME = re.compile(r"[a-z][a-z0-9_\-]*\Z")
+# Words tarski's grammar treats as keywords: an object of that name goes to tarski (which refuses it).
+KEYWORDS = frozenset(
+    "define domain problem and or not imply exists forall when either object number int float at over start end "
+    "all increase decrease assign scale-up scale-down minimize maximize total-time preference always sometime "
+    "within at-most-once sometime-after sometime-before always-within hold-during hold-after at-end is-violated "
+    "max min sin cos sqrt tan acos asin atan exp abs bounds condition constants constraint constraints derived "
+    "event functions goal metric objects parameters predicates requirements stage terminal types".split()
+)
 _VARIABLE = re.compile(r"\?[a-z][a-z0-9_\-]*\Z")
 SExpr = list  # nested lists of tokens (str)
 
@@ -97,7 +105,7 @@ class _Reader:
 
     def declare(self, items: list) -> None:
         for name, typ in _typed_list(items, _NAME, self.type_parents):
-            if name in self.objects or name in self.reserved:
+            if name in self.objects or name in self.reserved or name in KEYWORDS:
                 raise _Fallback
             self.objects[name] = typ
 

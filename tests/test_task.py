@@ -298,6 +298,10 @@ def test_fast_reader_matches_tarski_on_reference(reference_dir: Path) -> None:
         ("(:init", "(:init (= a b)"),
         ("a b - block", "a b a - block"),  # duplicate object
         ("a b - block", "a b block - block"),  # object named like a type
+        ("a b - block", "a b define - block"),  # keywords of tarski's grammar
+        ("a b - block", "a b number - block"),
+        ("a b - block", "a b int - block"),
+        ("a b - block", "a b stack - block"),  # an object may share an action's name
     ],
 )
 def test_fast_reader_agrees_or_falls_back(old, new) -> None:
