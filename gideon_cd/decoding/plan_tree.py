@@ -11,6 +11,7 @@ beam that shares a prefix shares its nodes.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 from ..simulator import GroundAction, Simulator, State
@@ -91,6 +92,15 @@ class PlanNode:
         tree = self.tree
         if self.depth >= tree.max_steps or (tree.stop_at_goal and self.goal_reached):
             return {}
+        if tree.expand_times is not None:
+            start = time.perf_counter()
+            trie = self._expand_now()
+            tree.expand_times.append(time.perf_counter() - start)
+            return trie
+        return self._expand_now()
+
+    def _expand_now(self) -> Trie:
+        tree = self.tree
         sim = tree.sim
         applicable = sim.applicable(self.state)
         self._successors = {a: sim.apply(self.state, a) for a in applicable}
@@ -140,6 +150,7 @@ class PlanTree:
         self.stop_at_goal = stop_at_goal
         self.avoid_loops = avoid_loops
         self._goal: dict[State, bool] = {}
+        self.expand_times: list[float] | None = None  # set to a list to time each node expansion (benchmarks)
         self.root = PlanNode(self, sim.initial_state if initial_state is None else State(initial_state), None)
 
     def goal(self, state: State) -> bool:

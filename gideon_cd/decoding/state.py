@@ -80,7 +80,7 @@ class StateConstraintProcessor(LogitsProcessor):
         self.end_ids = {self.eos_id, *(i for i in (tokenizer.pad_token_id,) if i is not None)}
         self.prompt_length = prompt_length
         self._eos_only = torch.tensor([self.eos_id])
-        self.mask_times: list[float] = []  # seconds per call, for the benchmark
+        self._device = torch.device("cpu")
         self.reset()
 
     def reset(self) -> None:
@@ -108,24 +108,20 @@ class StateConstraintProcessor(LogitsProcessor):
         ids = input_ids[:, self._start :].cpu()
         cursors = self._cursors(ids)
         self._prev_ids, self._prev = ids, cursors
-        rows: list[torch.Tensor] = []
-        cols: list[torch.Tensor] = []
-        free_rows: list[int] = []
+        device = scores.device
+        if self._device != device:
+            self._device = device
+            self._eos_only = self._eos_only.to(device)  # cached masks follow the scores' device
+        inf = float("-inf")
         for r, cursor in enumerate(cursors):
-            if cursor.ended:
-                free_rows.append(r)
+            if cursor.ended:  # generate pads finished rows itself
                 continue
             allowed = self.allowed(cursor)
-            rows.append(torch.full((len(allowed),), r, dtype=torch.long))
-            cols.append(allowed)
-        out = torch.full_like(scores, float("-inf"))
-        if rows:
-            r_idx = torch.cat(rows).to(scores.device)
-            c_idx = torch.cat(cols).to(scores.device)
-            out[r_idx, c_idx] = scores[r_idx, c_idx]
-        if free_rows:
-            out[free_rows] = scores[free_rows]
-        return out
+            row = scores[r]
+            kept = row.index_select(0, allowed)
+            row.fill_(inf)  # in place: scores is this step's fresh tensor
+            row.index_copy_(0, allowed, kept)
+        return scores
 
     def _tree_of(self, row: int, batch: int) -> PlanTree:
         per = max(1, batch // len(self.trees))
@@ -140,8 +136,11 @@ class StateConstraintProcessor(LogitsProcessor):
         if prev_ids is not None and prev_ids.shape[1] == n - 1 and prev:
             heads = ids[:, :-1]
             if prev_ids.shape[0] == batch:
-                same = (prev_ids == heads).all(dim=1).tolist()
-                parents = [r if s else -1 for r, s in enumerate(same)]
+                if torch.equal(prev_ids, heads):  # greedy search and sampling: rows keep their order
+                    parents = list(range(batch))
+                else:
+                    same = (prev_ids == heads).all(dim=1).tolist()
+                    parents = [r if s else -1 for r, s in enumerate(same)]
             for r in range(batch):
                 if parents[r] < 0:
                     match = (prev_ids == heads[r]).all(dim=1).nonzero()
@@ -188,7 +187,7 @@ class StateConstraintProcessor(LogitsProcessor):
         node, pos = cursor.node, cursor.pos
         key = id(pos)
         cached = node.masks.get(key)
-        if cached is not None:
+        if cached is not None and cached.device == self._device:
             return cached
         found: list[int] = []
         if pos is node.trie:
@@ -199,7 +198,7 @@ class StateConstraintProcessor(LogitsProcessor):
                 found.append(self.eos_id)
         lo, hi = self.vocab.root
         self._walk(node, pos, "", lo, hi, found)
-        result = torch.tensor(sorted(set(found)) or [self.eos_id], dtype=torch.long)
+        result = torch.tensor(sorted(set(found)) or [self.eos_id], dtype=torch.long).to(self._device)
         node.masks[key] = result
         return result
 

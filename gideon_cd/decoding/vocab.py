@@ -18,6 +18,7 @@ proportion to the characters it visits, not to the vocabulary.
 
 from __future__ import annotations
 
+import gc
 import threading
 import weakref
 from bisect import bisect_left
@@ -28,18 +29,28 @@ _CACHE: weakref.WeakKeyDictionary[Any, VocabIndex] = weakref.WeakKeyDictionary()
 _LOCK = threading.Lock()
 
 
-def _special_ids(tokenizer) -> set[int]:
+def _special_ids(tokenizer, added: dict) -> set[int]:
     ids = set(getattr(tokenizer, "all_special_ids", ()) or ())
-    decoder = getattr(tokenizer, "added_tokens_decoder", {}) or {}
-    ids.update(i for i, tok in decoder.items() if getattr(tok, "special", False))
+    ids.update(i for i, tok in added.items() if getattr(tok, "special", False))
     return ids
 
 
-def token_texts(tokenizer) -> list[str | None]:
-    """The text each token id adds to a decoded sequence; ``None`` for special and partial-UTF-8 tokens."""
+def token_texts(tokenizer, fast: bool = True) -> list[str | None]:
+    """The text each token id adds to a decoded sequence; ``None`` for special and partial-UTF-8 tokens.
+
+    Byte-level BPE decoders (GPT-2, Qwen2) are mapped directly from the token spelling
+    (``fast``, several times quicker on a 150k vocabulary); every other decoder goes through
+    the decode-after-a-reference method, which the fast path agrees with.
+    """
     size = max(len(tokenizer), getattr(tokenizer, "vocab_size", 0) or 0)
-    special = _special_ids(tokenizer)
+    added = getattr(tokenizer, "added_tokens_decoder", {}) or {}  # built on each access: costly, read once
+    special = _special_ids(tokenizer, added)
     backend = getattr(tokenizer, "backend_tokenizer", None)
+    if fast and backend is not None:
+        from tokenizers import decoders
+
+        if isinstance(backend.decoder, decoders.ByteLevel):
+            return _byte_level_texts(backend, added, special, size)
     ref = _reference_id(tokenizer, special, size)
     if backend is not None:
         base = backend.decode([ref], skip_special_tokens=False)
@@ -59,6 +70,40 @@ def token_texts(tokenizer) -> list[str | None]:
         piece = text[cut:]
         texts.append(piece if piece and "\ufffd" not in piece else None)
     return texts
+
+
+def _byte_level_texts(backend, added: dict, special: set[int], size: int) -> list[str | None]:
+    """Token texts of a byte-level BPE: undo the byte-to-unicode mapping, decode UTF-8."""
+    decode = _unicode_to_byte()
+    texts: list[str | None] = [None] * size
+    base = backend.get_vocab(with_added_tokens=False)
+    for token, i in base.items():
+        if i >= size or i in special:
+            continue
+        try:
+            texts[i] = bytes(map(decode.__getitem__, token)).decode("utf-8")
+        except (KeyError, UnicodeDecodeError):  # partial UTF-8, or not a byte-level spelling
+            pass
+    in_base = set(base.values())
+    for i, token in added.items():  # an added token that is also a vocabulary entry decodes as the entry
+        if i < size and i not in special and i not in in_base:
+            texts[i] = token.content or None
+    return texts
+
+
+def _unicode_to_byte() -> dict[str, int]:
+    """The inverse of GPT-2's byte-to-unicode table (printable bytes map to themselves)."""
+    keep = (
+        list(range(ord("!"), ord("~") + 1)) + list(range(ord("¡"), ord("¬") + 1)) + list(range(ord("®"), ord("ÿ") + 1))
+    )
+    table, extra = {}, 0
+    for b in range(256):
+        if b in keep:
+            table[chr(b)] = b
+        else:
+            table[chr(256 + extra)] = b
+            extra += 1
+    return table
 
 
 def _reference_id(tokenizer, special: set[int], size: int) -> int:
@@ -83,6 +128,16 @@ class VocabIndex:
 
     @classmethod
     def build(cls, tokenizer) -> VocabIndex:
+        enabled = gc.isenabled()
+        gc.disable()  # hundreds of thousands of new objects, none cyclic: skip the collector's rescans
+        try:
+            return cls._build(tokenizer)
+        finally:
+            if enabled:
+                gc.enable()
+
+    @classmethod
+    def _build(cls, tokenizer) -> VocabIndex:
         texts = token_texts(tokenizer)
         by_text: dict[str, list[int]] = {}
         for i, text in enumerate(texts):

@@ -1,0 +1,227 @@
+"""Cost of the decoding constraints: per-token mask time, state update per action, throughput, trie build.
+
+Usage (what produced bench/results/mask_overhead/)::
+
+    python3 bench/mask_overhead.py --out bench/results/mask_overhead
+
+One run, one random-weight Qwen2 model per vocabulary, the same problems (the
+bundled examples and generated ones, both domains) and the same sampling
+settings for the three modes, interleaved per problem so machine load hits all
+modes alike. Two vocabularies: the small byte-level BPE the tests use, and the
+same tokenizer extended with added tokens to >= 150,000 entries (Qwen2.5 has
+151,646), whose trie build time and memory are measured too. Per-token mask
+time is the wall time of the mode's logits processors in each ``generate``
+step; the state update is the time to expand one plan node (successor
+generation, successor states, loop check, continuation trie). Throughput is
+generated tokens over ``generate`` wall time; state mode is reported as a ratio
+of free mode from the same run. Targets (issue 4): median mask <= 50 us/token,
+state update <= 1 ms/action on joint_bar, state throughput >= 90% of free, trie
+of a 150k vocabulary built in < 2 s and held in < 200 MB.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import random
+import statistics
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+MODES = ("free", "grammar", "state")
+
+
+def _pct(values: list[float], q: float) -> float:
+    if not values:
+        return float("nan")
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
+
+
+class Timed:
+    """Wraps logits processors and records the wall time of each call."""
+
+    def __init__(self, processors: list) -> None:
+        self.processors = processors
+        self.times: list[float] = []
+
+    def __call__(self, input_ids, scores):
+        start = time.perf_counter()
+        for proc in self.processors:
+            scores = proc(input_ids, scores)
+        self.times.append(time.perf_counter() - start)
+        return scores
+
+
+def extend_vocab(tokenizer, size: int, seed: int = 0):
+    """Add ordinary tokens until ``len(tokenizer) >= size``: BPE-like ASCII pieces, many in plan characters."""
+    rng = random.Random(seed)
+    alphabet = "abcdefghijklmnopqrstuvwxyz0123456789_-() \n"
+    existing = set(tokenizer.get_vocab())
+    extra: set[str] = set()
+    while len(existing) + len(extra) < size:
+        length = rng.randint(2, 10)
+        piece = "".join(rng.choice(alphabet) for _ in range(length))
+        if rng.random() < 0.3:
+            piece = " " + piece.strip()
+        if piece.strip() and piece not in existing:
+            extra.add(piece)
+    tokenizer.add_tokens(sorted(extra))
+    return tokenizer
+
+
+def trie_build(tokenizer) -> dict:
+    from gideon_cd.decoding.vocab import VocabIndex
+
+    start = time.perf_counter()
+    index = VocabIndex.build(tokenizer)
+    seconds = time.perf_counter() - start  # timed alone: tracemalloc slows every allocation
+    del index
+    tracemalloc.start()
+    index = VocabIndex.build(tokenizer)
+    current, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return {
+        "vocab": len(tokenizer),
+        "distinct_texts": len(index.strings),
+        "build_s": seconds,
+        "held_mb": current / 2**20,
+        "peak_mb": peak / 2**20,
+    }
+
+
+def problems(per_domain: int, seed: int):
+    from gideon_cd.generator import generate_problems
+    from gideon_cd.resources import bundled_domains, domain_path, domains_dir, dpgc_dir
+    from gideon_cd.task import load_task
+
+    out = []
+    for name in bundled_domains():
+        domain = domain_path(name)
+        texts = [p.read_text() for p in sorted((domains_dir() / name / "examples").glob("*.pddl"))]
+        config = dpgc_dir() / f"{name}.json"
+        if config.is_file():
+            texts += [g.text for g in generate_problems(domain, config, max(0, per_domain - len(texts)), seed=seed)]
+        out += [(name, load_task(domain, t)) for t in texts[:per_domain]]
+    return out
+
+
+def run_vocab(label: str, model, tokenizer, tasks, new_tokens: int, seed: int) -> dict:
+    import torch
+
+    from gideon_cd.decoding.modes import make_processors
+    from gideon_cd.models import load_model
+    from gideon_cd.planning import prompt_for
+    from gideon_cd.simulator import Simulator
+
+    loaded = load_model((model, tokenizer))
+    stats = {m: {"mask": [], "tokens": 0, "seconds": 0.0} for m in MODES}
+    expand: dict[str, list[float]] = {}
+    for index, (domain, task) in enumerate(tasks):
+        sim = Simulator(task)
+        enc = tokenizer(prompt_for(task, loaded.prompt_format), return_tensors="pt")
+        order = MODES[index % 3 :] + MODES[: index % 3]  # rotate, so no mode always runs first
+        for mode in order:
+            processors = make_processors(mode, loaded, sim, prompt_length=enc["input_ids"].shape[1], max_steps=10**6)
+            if mode == "state":
+                processors[0].trees[0].expand_times = expand.setdefault(domain, [])
+            timed = Timed(processors)
+            torch.manual_seed(seed + index)
+            start = time.perf_counter()
+            with torch.inference_mode():
+                out = model.generate(
+                    **enc,
+                    logits_processor=[timed],
+                    do_sample=True,
+                    temperature=1.0,
+                    top_k=0,
+                    max_new_tokens=new_tokens,
+                    min_new_tokens=0,
+                    pad_token_id=tokenizer.pad_token_id,
+                    eos_token_id=tokenizer.eos_token_id,
+                )
+            stats[mode]["seconds"] += time.perf_counter() - start
+            stats[mode]["tokens"] += out.shape[1] - enc["input_ids"].shape[1]
+            stats[mode]["mask"] += timed.times[1:]  # the first call also builds per-generation state
+    result: dict = {"vocab": len(tokenizer), "label": label, "modes": {}}
+    free_rate = stats["free"]["tokens"] / stats["free"]["seconds"]
+    for mode in MODES:
+        s = stats[mode]
+        rate = s["tokens"] / s["seconds"]
+        result["modes"][mode] = {
+            "tokens": s["tokens"],
+            "tokens_per_s": rate,
+            "ratio_to_free": rate / free_rate,
+            "mask_median_us": statistics.median(s["mask"]) * 1e6 if s["mask"] else 0.0,
+            "mask_p99_us": _pct(s["mask"], 0.99) * 1e6 if s["mask"] else 0.0,
+        }
+    result["state_update_ms"] = {
+        d: {"median": statistics.median(v) * 1e3, "p99": _pct(v, 0.99) * 1e3, "nodes": len(v)}
+        for d, v in expand.items()
+        if v
+    }
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "mask_overhead")
+    parser.add_argument("--problems", type=int, default=5, help="problems per domain (default 5)")
+    parser.add_argument("--new-tokens", type=int, default=200, help="tokens generated per problem and mode")
+    parser.add_argument("--large-vocab", type=int, default=150_000)
+    parser.add_argument("--hidden", type=int, default=64, help="hidden size of the random model")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+
+    import torch
+
+    from tests.helpers.tiny_models import build_model, build_tokenizer
+
+    torch.set_num_threads(args.threads)
+    tasks = problems(args.problems, args.seed)
+    results: dict = {"settings": vars(args) | {"out": str(args.out)}, "runs": []}
+    small = build_tokenizer("byte_bpe", extra_tokens=(")\n(",))
+    large = extend_vocab(build_tokenizer("byte_bpe", extra_tokens=(")\n(",)), args.large_vocab, args.seed)
+    results["trie"] = trie_build(large)
+    for label, tok in (("small", small), ("large", large)):
+        model = build_model(tok, seed=args.seed, hidden=args.hidden)
+        results["runs"].append(run_vocab(label, model, tok, tasks, args.new_tokens, args.seed))
+
+    lines = [
+        "| vocab | mode | tokens | tokens/s | vs free | mask median µs | mask p99 µs |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for run in results["runs"]:
+        for mode, m in run["modes"].items():
+            lines.append(
+                f"| {run['vocab']} | {mode} | {m['tokens']} | {m['tokens_per_s']:.1f} | {m['ratio_to_free']:.2f} "
+                f"| {m['mask_median_us']:.1f} | {m['mask_p99_us']:.1f} |"
+            )
+    lines += ["", "| vocab | domain | state update median ms | p99 ms | nodes |", "|---|---|---|---|---|"]
+    for run in results["runs"]:
+        for domain, s in run["state_update_ms"].items():
+            lines.append(f"| {run['vocab']} | {domain} | {s['median']:.3f} | {s['p99']:.3f} | {s['nodes']} |")
+    t = results["trie"]
+    lines += [
+        "",
+        f"trie of {t['vocab']} tokens ({t['distinct_texts']} distinct texts): built in {t['build_s']:.2f} s, "
+        f"{t['held_mb']:.1f} MB held, {t['peak_mb']:.1f} MB peak while building",
+    ]
+    table = "\n".join(lines)
+    print(table)
+    args.out.mkdir(parents=True, exist_ok=True)
+    tmp = args.out / "results.json.tmp"
+    tmp.write_text(json.dumps(results, indent=2) + "\n")
+    tmp.replace(args.out / "results.json")
+    (args.out / "table.md").write_text(table + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
