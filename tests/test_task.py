@@ -6,7 +6,7 @@ import warnings
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from gideon_cd.errors import GideonError, PDDLError, UnsupportedRequirementError
@@ -352,3 +352,62 @@ def test_truncated_and_mutated_inputs(which, cut, problem_side, mutation) -> Non
             load_task(domain, text) if problem_side else load_task(text, problem)
     except GideonError as exc:
         assert "\n" not in str(exc)
+
+
+NAMES = st.sampled_from(["a", "b", "c", "t", "u", "x-1", "block", "Q"])
+TYPES = st.sampled_from(["block", "table", "object", "tabel", ""])
+BLOCKISH = st.sampled_from(["block", "block", "block", "table", "object", ""])
+PREDICATES = st.sampled_from(["on", "clear", "ontable", "free", "="])
+RANDOM_ATOMS = st.builds(
+    lambda pred, args: "(" + " ".join([pred, *args]) + ")",
+    PREDICATES,
+    st.lists(st.one_of(NAMES, st.sampled_from(["?v", "?w"])), max_size=3),
+)
+GOOD_GROUND = st.sampled_from(["(clear a)", "(clear b)", "(on a b)", "(on b a)", "(ontable a t)", "(= a b)"])
+GOOD_LIFTED = st.sampled_from(["(clear ?v)", "(on ?v ?w)", "(ontable ?v t)", "(= ?v ?w)", "(on ?v a)"])
+# Mostly well-formed atoms, sometimes anything: both the fast path and tarski's errors get exercised.
+ATOMS = st.one_of(GOOD_GROUND, GOOD_LIFTED, GOOD_GROUND, GOOD_LIFTED, RANDOM_ATOMS)
+GROUND_ATOMS = st.one_of(
+    GOOD_GROUND,
+    GOOD_GROUND,
+    GOOD_GROUND,
+    st.builds(lambda pred, args: "(" + " ".join([pred, *args]) + ")", PREDICATES, st.lists(NAMES, max_size=3)),
+)
+FORMULAS = st.recursive(
+    ATOMS,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=3).map(lambda fs: "(and " + " ".join(fs) + ")"),
+        st.lists(inner, min_size=1, max_size=3).map(lambda fs: "(or " + " ".join(fs) + ")"),
+        inner.map(lambda f: f"(not {f})"),
+        st.tuples(inner, inner).map(lambda fs: f"(imply {fs[0]} {fs[1]})"),
+        st.tuples(st.sampled_from(["exists", "forall"]), st.sampled_from(["?v", "?w", "?v ?w"]), BLOCKISH, inner).map(
+            lambda q: f"({q[0]} ({q[1]}{' - ' + q[2] if q[2] else ''}) {q[3]})"
+        ),
+    ),
+    max_leaves=6,
+)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    objects=st.lists(st.tuples(st.lists(NAMES, min_size=1, max_size=3), TYPES), max_size=2),
+    init=st.lists(GROUND_ATOMS, max_size=5),
+    goal=FORMULAS,
+)
+def test_fast_reader_equals_tarski_on_random_problems(objects, init, goal) -> None:
+    """Random (often wrong) problems: the cached fast path gives tarski's task, or tarski's exact error."""
+    groups = " ".join(" ".join(names) + (f" - {typ}" if typ else "") for names, typ in objects)
+    groups = "a b - block t - table " + groups if len(objects) < 2 else groups  # mostly well-formed
+    problem = f"(define (problem r) (:domain blocks) (:objects {groups}) (:init {' '.join(init)}) (:goal {goal}))"
+    outcomes = []
+    for cache in (False, True):
+        try:
+            outcomes.append(load_task(BLOCKS, problem, cache=cache))
+        except GideonError as exc:
+            outcomes.append(str(exc))
+    slow, fast = outcomes
+    event("error" if isinstance(slow, str) else "loads")
+    if isinstance(slow, str) or isinstance(fast, str):
+        assert slow == fast
+    else:
+        assert same_task(fast, slow)
