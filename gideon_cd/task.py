@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import re
+import threading
 import warnings
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -122,13 +123,15 @@ class _CompiledDomain:
     predicates: dict[str, tuple[str, ...]]
     actions: tuple[ActionSchema, ...]
 
-    @property
+    @cached_property
     def reserved(self) -> frozenset[str]:
+        """Names a problem's object may not take (tarski refuses them)."""
         return frozenset(self.type_parents) | frozenset(self.predicates)
 
 
 _DOMAIN_CACHE: OrderedDict[str, _CompiledDomain] = OrderedDict()
 _DOMAIN_CACHE_SIZE = 32
+_DOMAIN_CACHE_LOCK = threading.Lock()  # the server loads tasks from several threads
 
 
 def load_task(domain: str | Path, problem: str | Path, *, cache: bool = True) -> Task:
@@ -141,22 +144,25 @@ def load_task(domain: str | Path, problem: str | Path, *, cache: bool = True) ->
     """
     domain_src = read_source(domain, "domain")
     problem_src = read_source(problem, "problem")
-    compiled = _DOMAIN_CACHE.get(domain_src.text) if cache else None
+    with _DOMAIN_CACHE_LOCK:
+        compiled = _DOMAIN_CACHE.get(domain_src.text) if cache else None
+        if compiled is not None:
+            _DOMAIN_CACHE.move_to_end(domain_src.text)
     if compiled is None:
         check_requirements(domain_src)  # a cached domain passed this check when it was compiled
     check_requirements(problem_src)
     parts = None
     if compiled is not None:
-        _DOMAIN_CACHE.move_to_end(domain_src.text)
         parts = read_problem(
             problem_src, compiled.type_parents, compiled.predicates, compiled.constants, compiled.reserved
         )
     if parts is None:
         compiled, parts = _parse_with_tarski(domain_src, problem_src)
         if cache:
-            _DOMAIN_CACHE[domain_src.text] = compiled
-        while len(_DOMAIN_CACHE) > _DOMAIN_CACHE_SIZE:
-            _DOMAIN_CACHE.popitem(last=False)
+            with _DOMAIN_CACHE_LOCK:
+                _DOMAIN_CACHE[domain_src.text] = compiled
+                while len(_DOMAIN_CACHE) > _DOMAIN_CACHE_SIZE:
+                    _DOMAIN_CACHE.popitem(last=False)
     _warn_domain_mismatch(compiled.name, problem_src)
     problem_name, _ = declared_name(problem_src, "problem")
     return Task(
