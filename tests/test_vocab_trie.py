@@ -87,5 +87,5 @@ def test_child_ranges_match_brute_force(prefix):
 def test_byte_level_fast_path_agrees_with_generic_decoding():
     tokenizer = build_tokenizer("byte_bpe", extra_tokens=(")\n(", "(move", "été", "é"))
     fast, generic = token_texts(tokenizer), token_texts(tokenizer, fast=False)
-    assert fast == generic and fast[tokenizer.convert_tokens_to_ids("été")] == "été"
+    assert fast == generic and fast[tokenizer.convert_tokens_to_ids(")\n(")] == ")\n("
     assert fast[tokenizer.convert_tokens_to_ids("é")] is None  # already the byte 0xE9: partial UTF-8

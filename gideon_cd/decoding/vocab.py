@@ -73,21 +73,27 @@ def token_texts(tokenizer, fast: bool = True) -> list[str | None]:
 
 
 def _byte_level_texts(backend, added: dict, special: set[int], size: int) -> list[str | None]:
-    """Token texts of a byte-level BPE: undo the byte-to-unicode mapping, decode UTF-8."""
-    decode = _unicode_to_byte()
-    texts: list[str | None] = [None] * size
-    base = backend.get_vocab(with_added_tokens=False)
-    for token, i in base.items():
-        if i >= size or i in special:
-            continue
+    """Token texts of a byte-level BPE: undo the byte-to-unicode mapping, decode UTF-8.
+
+    As in the ``tokenizers`` ByteLevel decoder, a character outside the mapping (in an
+    added token such as ``)\\n(``) stands for its own UTF-8 bytes; added tokens pass
+    through the same mapping, so the texts are exactly what ``decode`` produces.
+    """
+    table = {c: bytes((b,)) for c, b in _unicode_to_byte().items()}
+
+    def text_of(spelling: str) -> str | None:
         try:
-            texts[i] = bytes(map(decode.__getitem__, token)).decode("utf-8")
-        except (KeyError, UnicodeDecodeError):  # partial UTF-8, or not a byte-level spelling
-            pass
-    in_base = set(base.values())
-    for i, token in added.items():  # an added token that is also a vocabulary entry decodes as the entry
-        if i < size and i not in special and i not in in_base:
-            texts[i] = token.content or None
+            return b"".join(table.get(c) or c.encode() for c in spelling).decode("utf-8") or None
+        except UnicodeDecodeError:  # partial UTF-8
+            return None
+
+    texts: list[str | None] = [None] * size
+    for token, i in backend.get_vocab(with_added_tokens=False).items():
+        if i < size and i not in special:
+            texts[i] = text_of(token)
+    for i, token in added.items():
+        if i < size and i not in special:
+            texts[i] = text_of(token.content)
     return texts
 
 
