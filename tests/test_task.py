@@ -411,3 +411,39 @@ def test_fast_reader_equals_tarski_on_random_problems(objects, init, goal) -> No
         assert slow == fast
     else:
         assert same_task(fast, slow)
+
+
+def bundled_examples() -> list[tuple[str, Path, Path]]:
+    from gideon_cd.resources import bundled_domains, domain_path
+
+    found = []
+    for name in bundled_domains():
+        for problem in sorted((domain_path(name).parent / "examples").glob("*.pddl")):
+            found.append((name, domain_path(name), problem))
+    return found
+
+
+@pytest.mark.parametrize("name,domain,problem", bundled_examples(), ids=lambda x: getattr(x, "name", x))
+def test_bundled_examples_load(name, domain, problem) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        task = load_task(domain, problem)
+        assert same_task(task, load_task(domain, problem, cache=False))
+    assert task.actions and task.objects
+
+
+@pytest.mark.parametrize("name", sorted({name for name, _, _ in bundled_examples()}))
+def test_truncated_bundled_domains_and_problems(name) -> None:
+    """Every bundled domain and its first example, cut at a few places: a GideonError or a task."""
+    _, domain, problem = next(x for x in bundled_examples() if x[0] == name)
+    domain_text, problem_text = domain.read_text(), problem.read_text()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for fraction in (0.1, 0.45, 0.8, 0.99):
+            for cut_domain in (True, False):
+                text = domain_text if cut_domain else problem_text
+                cut = text[: int(len(text) * fraction)]
+                try:
+                    load_task(cut, problem_text) if cut_domain else load_task(domain_text, cut)
+                except GideonError as exc:
+                    assert "\n" not in str(exc)

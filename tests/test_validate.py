@@ -169,3 +169,15 @@ def test_bad_inputs_raise_located_errors(tmp_path) -> None:
     assert (info.value.line, info.value.column) == (1, 11)
     with pytest.raises(PDDLError, match="not found"):
         validate(tmp_path / "none.pddl", BLOCKS_P1, "(stack a b)")
+
+
+def test_bundled_example_plans_validate() -> None:
+    from gideon_cd.resources import bundled_domains, domain_path
+
+    checked = 0
+    for name in bundled_domains():
+        for plan in sorted((domain_path(name).parent / "examples").glob("*.plan")):
+            report = validate(domain_path(name), plan.with_suffix(".pddl"), plan)
+            assert report.valid, (name, plan.name, report.summary())
+            checked += 1
+    assert checked >= 6
