@@ -96,6 +96,8 @@ def plan(
     temperature: float = 0.0,
     stop_event: threading.Event | None = None,
     time_limit: float | None = None,
+    stop_at_goal: bool = True,
+    avoid_loops: bool = True,
     **generation_kwargs: Any,
 ) -> PlanResult:
     """Plan ``problem`` with ``model`` in ``mode``; see :func:`stream_plan` for the arguments."""
@@ -110,6 +112,8 @@ def plan(
         temperature=temperature,
         stop_event=stop_event,
         time_limit=time_limit,
+        stop_at_goal=stop_at_goal,
+        avoid_loops=avoid_loops,
         **generation_kwargs,
     ):
         result = item
@@ -128,6 +132,8 @@ def stream_plan(
     temperature: float = 0.0,
     stop_event: threading.Event | None = None,
     time_limit: float | None = None,
+    stop_at_goal: bool = True,
+    avoid_loops: bool = True,
     **generation_kwargs: Any,
 ) -> Iterator[PlannedStep | PlanResult]:
     """Yield a :class:`PlannedStep` per generated action, then exactly one :class:`PlanResult`.
@@ -135,7 +141,9 @@ def stream_plan(
     ``domain``/``problem`` are paths or PDDL text (or a loaded :class:`Task` and ``None``);
     ``model`` is anything :func:`gideon_cd.models.load_model` accepts; ``initial_state``
     replaces the problem's init (replanning with the same goal); ``temperature`` 0 is greedy;
-    other keyword arguments go to ``model.generate`` (``num_beams``, ``top_p``, ``max_new_tokens``...).
+    ``stop_at_goal`` and ``avoid_loops`` tune the state constraint (see
+    :class:`gideon_cd.decoding.state.StateConstraintProcessor`); other keyword arguments go to
+    ``model.generate`` (``num_beams``, ``top_p``, ``max_new_tokens``, ``repetition_penalty``...).
     """
     from .models import load_model
 
@@ -148,9 +156,9 @@ def stream_plan(
     sim = Simulator(task)
     state = None if initial_state is None else parse_state(task, initial_state)
     prompt = prompt_for(task, loaded.prompt_format, state)
-    yield from _Run(loaded, task, sim, state, prompt, mode, max_steps, temperature, stop_event, time_limit, start).run(
-        generation_kwargs
-    )
+    run = _Run(loaded, task, sim, state, prompt, mode, max_steps, temperature, stop_event, time_limit, start)
+    run.constraint = {"stop_at_goal": stop_at_goal, "avoid_loops": avoid_loops}
+    yield from run.run(generation_kwargs)
 
 
 def parse_state(task: Task, atoms: Iterable[GroundAtom | str]) -> State:
@@ -217,6 +225,7 @@ class _Run:
         self.prompt, self.mode, self.max_steps = prompt, mode, max_steps
         self.temperature, self.stop_event, self.time_limit, self.start = temperature, stop_event, time_limit, start
         self.closed = threading.Event()
+        self.constraint: dict[str, bool] = {}
         self.reason: str | None = None
         self.lines = 0
 
@@ -237,7 +246,13 @@ class _Run:
         if self.mode == "grammar" and int(kwargs.get("num_beams", 1) or 1) > 1:
             raise GideonError("grammar mode cannot follow beam search (its matchers do not reorder); use state mode")
         processors = make_processors(
-            self.mode, loaded, self.sim, initial_state=self.state, prompt_length=prompt_len, max_steps=self.max_steps
+            self.mode,
+            loaded,
+            self.sim,
+            initial_state=self.state,
+            prompt_length=prompt_len,
+            max_steps=self.max_steps,
+            **self.constraint,
         )
         run = self
 
