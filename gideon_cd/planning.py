@@ -258,6 +258,10 @@ class _Run:
 
         class _Stop(StoppingCriteria):
             def __call__(self, input_ids, scores, **_):
+                if run.mode != "state":  # count finished lines here, in the generating thread
+                    token = int(input_ids[0, -1])
+                    text = texts[token] if token < len(texts) else None
+                    run.lines += text.count("\n") if text else 0
                 reason = run.stop_reason()
                 done = reason is not None
                 if done and run.reason is None:
@@ -328,9 +332,8 @@ class _Run:
                     buffer += texts[token] if token < len(texts) and texts[token] is not None else ""
                     while "\n" in buffer:
                         line, buffer = buffer.split("\n", 1)
-                        self.lines += 1
                         action = parse_line(line)
-                        if action is not None:
+                        if action is not None and len(actions) < self.max_steps:
                             actions.append(action)
                             times.append(time.monotonic() - self.start)
                             yield PlannedStep(len(actions) - 1, action, times[-1])
@@ -351,7 +354,8 @@ class _Run:
             text = "".join(texts[t] for t in body)
         else:
             text = tokenizer.decode(body, skip_special_tokens=True)
-        final_actions = [a for a in (parse_line(line) for line in text.split("\n")[: max(0, text.count("\n"))]) if a]
+        lines = text.split("\n")[: text.count("\n")]  # complete lines only
+        final_actions = [a for a in map(parse_line, lines) if a][: self.max_steps]
         if beams > 1:  # nothing was streamed: yield the steps now
             now = time.monotonic() - self.start
             times = [now] * len(final_actions)
