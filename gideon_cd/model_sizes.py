@@ -27,7 +27,8 @@ class ModelSize:
 MODEL_SIZES: dict[str, ModelSize] = {
     "tiny": ModelSize(64, 2, 4, 2, 192, 1024),
     "small": ModelSize(128, 4, 4, 2, 384, 1024),
-    "medium": ModelSize(256, 6, 8, 4, 768, 2048),
+    "medium": ModelSize(192, 6, 6, 2, 576, 1024),
+    "large": ModelSize(256, 6, 8, 4, 768, 2048),
 }
 
 
