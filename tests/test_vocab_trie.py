@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gideon_cd.decoding.vocab import VocabIndex, token_texts, vocab_index
+from gideon_cd.decoding.vocab import LONGER, VocabIndex, token_texts, vocab_index
 from tests.helpers.tiny_models import FAMILIES, build_tokenizer, tiny
 
 PLAN = "(move-link-to-central link1 joint3 joint1 gright)\n(take-links-to-move link2 link1 joint1 gleft gright)\n"
@@ -82,6 +82,12 @@ def test_child_ranges_match_brute_force(prefix):
         assert set(index.strings[lo:hi]) == expected
         exact = index.exact(lo, hi, prefix)
         assert set(exact) == {i for i, t in enumerate(index.texts) if t == prefix}
+        entry = index.prefixes.get(prefix)  # the flat prefix table agrees with the ranges
+        longer = any(s != prefix for s in expected)
+        if not expected:
+            assert entry is None
+        else:
+            assert set(entry) - {LONGER} == set(exact) and (entry[-1] == LONGER) == longer
 
 
 def test_byte_level_fast_path_agrees_with_generic_decoding():

@@ -29,7 +29,7 @@ from transformers import LogitsProcessor
 from ..errors import ModelError
 from ..simulator import Simulator, State
 from .plan_tree import ActionEnd, PlanNode, PlanTree, Trie
-from .vocab import VocabIndex, vocab_index
+from .vocab import LONGER, VocabIndex, vocab_index
 
 
 @dataclass(slots=True)
@@ -197,25 +197,26 @@ class StateConstraintProcessor(LogitsProcessor):
                 return self._eos_only
             if node.may_end:
                 found.append(self.eos_id)
-        lo, hi = self.vocab.root
-        self._walk(node, pos, "", lo, hi, found)
+        self._walk(node, pos, "", found)
         ids = np.fromiter(sorted(set(found)) or (self.eos_id,), dtype=np.int64)
         result = torch.from_numpy(ids).to(self._device)  # ~10x cheaper than torch.tensor(list)
         node.masks[key] = result
         return result
 
-    def _walk(self, node: PlanNode, pos: Trie, prefix: str, lo: int, hi: int, found: list[int]) -> None:
-        vocab = self.vocab
+    def _walk(self, node: PlanNode, pos: Trie, prefix: str, found: list[int]) -> None:
+        """Collect the tokens whose text is a path from ``pos`` (crossing into successor nodes' tries)."""
+        table = self.vocab.prefixes
         for ch, nxt in pos.items():
             text = prefix + ch
-            clo, chi = vocab.child(lo, hi, text)
-            if clo == chi:
+            entry = table.get(text)
+            if entry is None:
                 continue
-            exact = vocab.exact(clo, chi, text)
-            found.extend(exact)
-            if chi - clo > (1 if exact else 0):  # longer tokens start with this text
-                if isinstance(nxt, ActionEnd):
-                    child = node.child(nxt.action)
-                    self._walk(child, child.trie, text, clo, chi, found)
-                else:
-                    self._walk(node, nxt, text, clo, chi, found)
+            if entry[-1] != LONGER:
+                found.extend(entry)
+                continue
+            found.extend(entry[:-1])
+            if isinstance(nxt, ActionEnd):  # a token runs past this action's newline
+                child = node.child(nxt.action)
+                self._walk(child, child.trie, text, found)
+            else:
+                self._walk(node, nxt, text, found)

@@ -131,6 +131,7 @@ class VocabIndex:
     vocab_size: int
     max_len: int = 0
     _full: tuple[int, int] = field(default=(0, 0), repr=False)
+    prefixes: dict[str, tuple[int, ...]] = field(default_factory=dict, repr=False)
 
     @classmethod
     def build(cls, tokenizer) -> VocabIndex:
@@ -153,6 +154,7 @@ class VocabIndex:
         index = cls(strings, [tuple(by_text[s]) for s in strings], texts, len(texts))
         index.max_len = max((len(s) for s in strings), default=0)
         index._full = (0, len(strings))
+        index.prefixes = _prefix_table(strings, index.ids)
         return index
 
     @property
@@ -174,6 +176,30 @@ class VocabIndex:
         if lo < hi and self.strings[lo] == prefix:
             return self.ids[lo]
         return ()
+
+
+LONGER = -1  # last element of a prefix-table entry when longer tokens start with the prefix
+_ONLY_LONGER = (LONGER,)
+
+
+def _prefix_table(strings: list[str], ids: list[tuple[int, ...]]) -> dict[str, tuple[int, ...]]:
+    """Every prefix of every token text -> the ids spelled exactly so, then ``LONGER`` if longer ones exist.
+
+    The walk of the state constraint looks each character up here in O(1) (a dict probe
+    instead of two binary searches): it is the trie's edge set, flattened. Strings in
+    sorted order mean a prefix's own entry is always written before its extensions.
+    """
+    table: dict[str, tuple[int, ...]] = {}
+    for text, exact in zip(strings, ids):
+        for k in range(1, len(text)):
+            head = text[:k]
+            entry = table.get(head)
+            if entry is None:
+                table[head] = _ONLY_LONGER
+            elif entry[-1] != LONGER:
+                table[head] = entry + _ONLY_LONGER
+        table[text] = exact  # never seen before: its extensions sort after it
+    return table
 
 
 def vocab_index(tokenizer) -> VocabIndex:
