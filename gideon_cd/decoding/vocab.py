@@ -8,12 +8,15 @@ that drop a leading space at the start of a text. Special tokens, and tokens
 that are partial UTF-8 (their text holds U+FFFD), get no text: they can never
 appear inside a plan.
 
-The index is a trie held implicitly in a sorted array of the distinct token
-strings: the tokens that start with a prefix form one contiguous range, and a
-child is found by two binary searches inside its parent's range. That keeps a
-150,000-token vocabulary in a few megabytes (a dict-of-dicts trie would take
-hundreds) and builds in a fraction of a second, while a walk still costs time in
-proportion to the characters it visits, not to the vocabulary.
+The trie is held two ways, both flat (a dict-of-dicts trie of a 150,000-token
+vocabulary takes hundreds of megabytes): a sorted array of the distinct token
+texts, where the tokens that start with a prefix form one contiguous range found
+by binary search (used for tokenizing and inspection), and a prefix table that
+maps every prefix of every token text to the ids spelled exactly so plus a flag
+for "longer tokens start here" (the trie's nodes, one dict probe per character;
+the state constraint walks this). Both build in well under a second for 150k
+tokens and take tens of megabytes; a walk costs time in proportion to the
+characters it visits, never to the vocabulary.
 """
 
 from __future__ import annotations
