@@ -6,15 +6,24 @@ continuation trie). A row's cursor is found from the previous step's row with
 the same tokens (the same row index for greedy search and sampling, any row for
 beam search, which reorders them), so one step costs one token's characters;
 a row with no known parent is replayed from its text. The allowed tokens are
-found by walking the vocabulary index and the continuation trie together: a
+found by walking the vocabulary's prefix table and the continuation trie
+together, and cached per trie position (rows and beams that share a prefix
+share the work): a
 token is allowed when its whole text is a path in the trie, crossing the end of
 an action into the successor node's trie when a token such as ``)\\n(`` does.
 End-of-sequence is allowed only when the goal holds (then it is the only choice
 with ``stop_at_goal``), and forced at a dead end or at the step limit.
 
 Use: ``model.generate(**inputs, logits_processor=[StateConstraintProcessor(tokenizer, sim)])``
-with any search, batch size and left padding. Every row decodes the same
-problem unless ``simulators`` (one per prompt) is given.
+with any search, batch size and left padding (all rows' generated text starts
+at the padded prompt length). Every row decodes the same problem unless a list
+of simulators (one per prompt, in prompt order; rows ``num_beams`` or
+``num_return_sequences`` apart belong to the same prompt) is given. The prompt
+length is taken from the first call unless ``prompt_length`` is passed; a call
+whose length is not the previous one plus one starts a new generation (pass
+``prompt_length`` for generation loops that add several tokens per step).
+A finished row (EOS or PAD) is left alone; a row holding a token the constraint
+never allowed (a forced first token, say) can only end.
 """
 
 from __future__ import annotations
