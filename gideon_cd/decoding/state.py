@@ -17,8 +17,8 @@ with ``stop_at_goal``), and forced at a dead end or at the step limit.
 Use: ``model.generate(**inputs, logits_processor=[StateConstraintProcessor(tokenizer, sim)])``
 with any search, batch size and left padding (all rows' generated text starts
 at the padded prompt length). Every row decodes the same problem unless a list
-of simulators (one per prompt, in prompt order; rows ``num_beams`` or
-``num_return_sequences`` apart belong to the same prompt) is given. The prompt
+of simulators (one per prompt, in prompt order; ``generate`` expands each prompt
+into a run of consecutive rows for beams and return sequences) is given. The prompt
 length is taken from the first call unless ``prompt_length`` is passed; a call
 whose length is not the previous one plus one starts a new generation (pass
 ``prompt_length`` for generation loops that add several tokens per step).
