@@ -183,17 +183,17 @@ def _processor_class():
 
         def _bias_logits_torch(self, input_ids, logits):
             import llguidance.numpy
+            import numpy as np
             import torch
 
-            shifts = torch.arange(8, dtype=torch.uint8)
             vocab = logits.shape[1]
             for i in range(logits.shape[0]):
                 llguidance.numpy.fill_next_token_bitmask(self.ll_matchers[i], self.bitmask, i)
-                packed = torch.from_numpy(self.bitmask[i].view("uint8"))  # little-endian: bit k of word w
-                allowed = ((packed.unsqueeze(-1) >> shifts) & 1).reshape(-1)[:vocab].bool()
-                if allowed.shape[0] < vocab:
-                    allowed = torch.cat([allowed, allowed.new_zeros(vocab - allowed.shape[0])])
-                logits[i].masked_fill_(~allowed.to(logits.device), float("-inf"))
+                bits = np.unpackbits(self.bitmask[i].view(np.uint8), bitorder="little")  # bit k of word w
+                blocked = np.ones(vocab, dtype=bool)
+                size = min(vocab, bits.shape[0])
+                blocked[:size] = bits[:size] == 0
+                logits[i].masked_fill_(torch.from_numpy(blocked).to(logits.device), float("-inf"))
             return logits
 
     return GrammarProcessor
