@@ -1,43 +1,46 @@
 """A byte-level BPE tokenizer trained on a planning dataset, for models trained from scratch.
 
-Pre-tokenization follows Qwen2 (a regex split, then byte-level mapping without a
-second regex) with one change that matters for PDDL: a name such as
-``move-link-to-central``, ``joint1`` or ``angle315`` is one pre-token (letters,
-digits, ``-`` and ``_``), so BPE can learn whole action and object names as
-single tokens instead of splitting at every hyphen and digit. The result is saved
-as a :class:`transformers.PreTrainedTokenizerFast` with EOS and PAD tokens and
-loads with ``AutoTokenizer``.
+The pipeline is exactly Qwen2's (NFC, Qwen2's pre-tokenization regex, byte-level
+mapping without a second regex, byte-level decoding). That is not only a style
+choice: ``AutoTokenizer`` loads a tokenizer saved beside a ``qwen2`` config as
+``Qwen2Tokenizer``, which rebuilds that pipeline around the saved vocabulary and
+merges, so any other pre-tokenizer would silently tokenize differently at
+planning time than in training. Within it PDDL names still come out well: BPE
+learns ``(move``, ``-link``, `` angle`` and the like as single tokens, and the
+names of the dataset's objects, actions and predicates are added as whole tokens
+(added tokens are matched before pre-tokenization and survive the reload).
+
+:func:`train_tokenizer` returns a ``PreTrainedTokenizerFast`` with EOS and PAD
+tokens; :func:`reload_tokenizer` saves it and loads it back the way planning will.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
+from pathlib import Path
 
 EOS_TOKEN = "<|endoftext|>"
 PAD_TOKEN = "<|pad|>"
 
-# PDDL names first (an optional leading space or parenthesis, a letter, then name
-# characters), then
-# Qwen2's own alternatives for everything else (digits one at a time, punctuation runs,
-# newlines, spaces).
+# Qwen2's pre-tokenization (transformers' Qwen2Tokenizer uses the same pattern).
 PRETOKENIZE_PATTERN = (
-    r"[ (]?[A-Za-z_?][A-Za-z0-9_\-]*"
-    r"|(?i:'s|'t|'re|'ve|'m|'ll|'d)"
-    r"|[^\r\n\p{L}\p{N}]?\p{L}+"
-    r"|\p{N}"
-    r"| ?[^\s\p{L}\p{N}]+[\r\n]*"
-    r"|\s*[\r\n]+"
-    r"|\s+(?!\S)"
-    r"|\s+"
+    r"(?i:'s|'t|'re|'ve|'m|'ll|'d)|[^\r\n\p{L}\p{N}]?\p{L}+|\p{N}| ?[^\s\p{L}\p{N}]+[\r\n]*|\s*[\r\n]+|\s+(?!\S)|\s+"
 )
 
 
-def train_tokenizer(texts: Iterable[str], vocab_size: int = 2000, min_frequency: int = 2):
-    """Train a byte-level BPE on ``texts`` and wrap it as a ``PreTrainedTokenizerFast``."""
-    from tokenizers import Regex, Tokenizer, decoders, models, pre_tokenizers, trainers
+def train_tokenizer(texts: Iterable[str], vocab_size: int = 2000, min_frequency: int = 2, names: Iterable[str] = ()):
+    """Train a byte-level BPE on ``texts`` and wrap it as a ``PreTrainedTokenizerFast``.
+
+    ``names`` (PDDL object, action and predicate names) become whole added tokens,
+    bare, after a space and after ``(``: Qwen2's regex splits ``angle315`` into
+    ``angle 3 1 5``, and a small model learns "stop at the goal angle" far more
+    easily when an angle is one token it can match against the goal.
+    """
+    from tokenizers import AddedToken, Regex, Tokenizer, decoders, models, normalizers, pre_tokenizers, trainers
     from transformers import PreTrainedTokenizerFast
 
     tok = Tokenizer(models.BPE(unk_token=None, byte_fallback=False))
+    tok.normalizer = normalizers.NFC()
     tok.pre_tokenizer = pre_tokenizers.Sequence(
         [
             pre_tokenizers.Split(Regex(PRETOKENIZE_PATTERN), behavior="isolated", invert=False),
@@ -53,9 +56,28 @@ def train_tokenizer(texts: Iterable[str], vocab_size: int = 2000, min_frequency:
         show_progress=False,
     )
     tok.train_from_iterator(texts, trainer=trainer)
+    whole = sorted({n for n in names if n})
+    tok.add_tokens(
+        [AddedToken(prefix + n, normalized=False, single_word=not prefix) for n in whole for prefix in ("", " ", "(")]
+    )
     return PreTrainedTokenizerFast(
         tokenizer_object=tok,
         eos_token=EOS_TOKEN,
         pad_token=PAD_TOKEN,
         clean_up_tokenization_spaces=False,
     )
+
+
+def reload_tokenizer(tokenizer, config, folder: Path):
+    """Save ``tokenizer`` with the model ``config`` into ``folder`` and load it back with ``AutoTokenizer``.
+
+    Training uses the reloaded object, so the token ids it learns are exactly the
+    ones ``AutoTokenizer.from_pretrained(model_dir)`` produces when planning.
+    """
+    from transformers import AutoTokenizer
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    tokenizer.save_pretrained(folder)
+    config.save_pretrained(folder)
+    return AutoTokenizer.from_pretrained(folder)

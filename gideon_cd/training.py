@@ -396,19 +396,38 @@ def _callbacks(
 # ----------------------------------------------------------------------------- model and tokenizer
 
 
-def _prepare_base(cfg: TrainConfig, train_texts: Sequence[str]):
+def pddl_names(records: Iterable[dict[str, Any]]) -> set[str]:
+    """Domain, action, predicate and object names of the records' tasks (whole tokens for a scratch tokenizer)."""
+    names: set[str] = set()
+    seen_domains: set[str] = set()
+    for record in records:
+        task = record_task(record)
+        names.update(task.objects)
+        if record["instruction"] not in seen_domains:
+            seen_domains.add(record["instruction"])
+            names.add(task.domain_name)
+            names.update(a.name for a in task.actions)
+            names.update(task.predicates)
+            names.update(task.domain_constants)
+    return names
+
+
+def _prepare_base(cfg: TrainConfig, train_texts: Sequence[str], names: Iterable[str] = ()):
     """(model, tokenizer) to train: a fresh scratch model, or a checkpoint (optionally with LoRA)."""
-    from transformers import AutoModelForCausalLM, AutoTokenizer, PreTrainedTokenizerFast, Qwen2ForCausalLM
+    from transformers import AutoModelForCausalLM, AutoTokenizer, Qwen2ForCausalLM
 
     if is_scratch_size(cfg.base):
+        from .tokenizer_training import reload_tokenizer, train_tokenizer
+
         tok_dir = cfg.out / TOKENIZER_DIR
         if cfg.resume and tok_dir.is_dir():
-            tokenizer = PreTrainedTokenizerFast.from_pretrained(tok_dir)
+            tokenizer = AutoTokenizer.from_pretrained(tok_dir)
         else:
-            from .tokenizer_training import train_tokenizer
-
-            tokenizer = train_tokenizer(train_texts, vocab_size=cfg.vocab_size)
-            _save_atomically(tokenizer.save_pretrained, tok_dir)
+            trained = train_tokenizer(train_texts, vocab_size=cfg.vocab_size, names=names)
+            config = build_scratch_config(cfg.base, trained)
+            # Train on the tokenizer exactly as AutoTokenizer will load it beside the model.
+            _save_atomically(lambda tmp: reload_tokenizer(trained, config, tmp), tok_dir)
+            tokenizer = AutoTokenizer.from_pretrained(tok_dir)
         import torch
 
         torch.manual_seed(cfg.seed)
@@ -528,7 +547,9 @@ def train(config: TrainConfig) -> TrainSummary:
     val_answers = [r["output"] for r in val_records]
     domains = sorted({record_domain(r) for r in train_records})
 
-    model, tokenizer = _prepare_base(cfg, [p + a for p, a in zip(train_prompts, train_answers)])
+    texts = [p + a for p, a in zip(train_prompts, train_answers)]
+    names = pddl_names(train_records) if is_scratch_size(cfg.base) and not cfg.resume else ()
+    model, tokenizer = _prepare_base(cfg, texts, names)
     base_model = model.get_base_model() if cfg.lora else model
     base_model.config.gideon_prompt_format = cfg.prompt_format
     base_model.config.gideon_domains = domains

@@ -23,6 +23,7 @@ from gideon_cd.training import (
     encode_sample,
     encode_split,
     load_split,
+    pddl_names,
     record_prompt,
     train,
 )
@@ -64,7 +65,7 @@ def dataset(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def tokenizer():
     texts = [record_prompt(r, fmt) + r["output"] for r in example_records() for fmt in ("compact", "gideon")]
-    return train_tokenizer(texts, vocab_size=800, min_frequency=1)
+    return train_tokenizer(texts, vocab_size=800, min_frequency=1, names=pddl_names(example_records()))
 
 
 @pytest.fixture(scope="module")
@@ -85,12 +86,27 @@ def tiny_model(dataset, tmp_path_factory) -> Path:
 
 
 def test_tokenizer_keeps_pddl_names_whole(tokenizer):
-    tokens = tokenizer.tokenize("(increase_angle_first_child link4 link3 joint3 angle240 angle255 gright gleft)\n")
-    assert tokens[0] == "(increase_angle_first_child"  # a whole action name is one token
-    assert "Ġjoint3" in tokens and "Ġgleft" in tokens
-    assert all("Ġ" not in t[1:] for t in tokens)  # no token spans two names
-    text = "(move-link-to-central link2 joint3 joint1 gright)\n"
+    text = "(increase_angle_first_child link4 link3 joint3 angle240 angle255 gright gleft)\n"
+    tokens = tokenizer.tokenize(text)
+    assert tokens[:8] == ["(increase_angle_first_child", " link4", " link3", " joint3", " angle240", " angle255"] + [
+        " gright",
+        " gleft",
+    ]
     assert tokenizer.decode(tokenizer(text)["input_ids"]) == text
+    # a name inside a longer word is not split out of it
+    assert " angle15" not in tokenizer.tokenize("(angle_joint angle150x joint1)")
+
+
+def test_saved_tokenizer_reloads_identically_with_autotokenizer(tiny_model, dataset):
+    """AutoTokenizer loads a qwen2 model's tokenizer as Qwen2Tokenizer: it must give the training ids."""
+    from transformers import AutoTokenizer
+
+    trained = AutoTokenizer.from_pretrained(tiny_model / "scratch_tokenizer")
+    loaded = AutoTokenizer.from_pretrained(tiny_model)
+    for record in json.loads((dataset / "val.json").read_text()):
+        text = record_prompt(record, "compact") + record["output"]
+        assert loaded(text)["input_ids"] == trained(text)["input_ids"]
+        assert loaded.decode(loaded(text)["input_ids"]) == text
 
 
 def test_labels_mask_exactly_the_prompt(tokenizer):
