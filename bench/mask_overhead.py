@@ -160,6 +160,13 @@ def run_vocab(label: str, model, tokenizer, tasks, new_tokens: int, seed: int) -
             "mask_median_us": statistics.median(s["mask"]) * 1e6 if s["mask"] else 0.0,
             "mask_p99_us": _pct(s["mask"], 0.99) * 1e6 if s["mask"] else 0.0,
         }
+    scores = torch.zeros(1, len(tokenizer))
+    fills = []
+    for _ in range(200):  # the O(vocab) floor every mask pays: writing -inf over one row of logits
+        start = time.perf_counter()
+        scores.fill_(float("-inf"))
+        fills.append(time.perf_counter() - start)
+    result["fill_floor_median_us"] = statistics.median(fills) * 1e6
     result["state_update_ms"] = {
         d: {"median": statistics.median(v) * 1e3, "p99": _pct(v, 0.99) * 1e3, "nodes": len(v)}
         for d, v in expand.items()
@@ -203,6 +210,11 @@ def main(argv: list[str] | None = None) -> int:
                 f"| {run['vocab']} | {mode} | {m['tokens']} | {m['tokens_per_s']:.1f} | {m['ratio_to_free']:.2f} "
                 f"| {m['mask_median_us']:.1f} | {m['mask_p99_us']:.1f} |"
             )
+    lines += [""] + [
+        f"vocab {run['vocab']}: filling one row of logits with -inf (the floor of any mask) takes "
+        f"{run['fill_floor_median_us']:.1f} µs (median)"
+        for run in results["runs"]
+    ]
     lines += ["", "| vocab | domain | state update median ms | p99 ms | nodes |", "|---|---|---|---|---|"]
     for run in results["runs"]:
         for domain, s in run["state_update_ms"].items():
