@@ -23,8 +23,7 @@ from pathlib import Path
 
 from .dpgc import DPGC, ObjectPool, PredicatePool, StateSpec, load_dpgc, tag_offsets
 from .errors import ConfigError
-from .logic import And, Atom, Equals, Formula, GroundAtom, Not, Or, Quantified, format_atom
-from .pddl_writer import formula_text
+from .logic import And, Atom, Equals, Formula, GroundAtom, Not, Or, Quantified, format_atom, format_formula
 from .simulator import Simulator, State
 from .task import Task, load_task
 
@@ -66,7 +65,7 @@ def canonical_formula(formula: Formula) -> str:
         variables = " ".join(f"{name} - {typ}" for name, typ in formula.variables)
         return f"({formula.kind} ({variables}) {canonical_formula(formula.body)})"
     assert isinstance(formula, (Atom, Equals))
-    return formula_text(formula)
+    return format_formula(formula)
 
 
 def _key(objects: Iterable[tuple[str, str]], init: Iterable[GroundAtom], goal: Formula) -> str:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from .logic import And, Atom, EffectGroup, Equals, Formula, GroundAtom, Not, Or, Quantified, format_atom
+from .logic import And, EffectGroup, GroundAtom, format_atom, format_formula
 from .task import ActionSchema, Task
 
 
@@ -18,28 +18,14 @@ def _typed(pairs: Iterable[tuple[str, str]]) -> str:
     return " ".join(f"{name} - {typ}" for name, typ in pairs)
 
 
-def formula_text(formula: Formula) -> str:
-    if isinstance(formula, Atom):
-        return "(" + " ".join((formula.predicate, *formula.args)) + ")"
-    if isinstance(formula, Equals):
-        return f"(= {formula.left} {formula.right})"
-    if isinstance(formula, Not):
-        return f"(not {formula_text(formula.arg)})"
-    if isinstance(formula, (And, Or)):
-        word = "and" if isinstance(formula, And) else "or"
-        return f"({word} " + " ".join(formula_text(p) for p in formula.parts) + ")"
-    assert isinstance(formula, Quantified)
-    return f"({formula.kind} ({_typed(formula.variables)}) {formula_text(formula.body)})"
-
-
 def _effect_text(group: EffectGroup) -> str:
     """One group's literals; unconditional ones stand alone, others inside ``when``/``forall``."""
-    literals = [formula_text(a) for a in group.adds] + [f"(not {formula_text(a)})" for a in group.deletes]
+    literals = [format_formula(a) for a in group.adds] + [f"(not {format_formula(a)})" for a in group.deletes]
     if group.condition == And(()) and not group.variables:
         return " ".join(literals)
     body = literals[0] if len(literals) == 1 else "(and " + " ".join(literals) + ")"
     if group.condition != And(()):
-        body = f"(when {formula_text(group.condition)} {body})"
+        body = f"(when {format_formula(group.condition)} {body})"
     if group.variables:
         body = f"(forall ({_typed(group.variables)}) {body})"
     return body
@@ -50,7 +36,7 @@ def _action_text(schema: ActionSchema) -> str:
     return (
         f"  (:action {schema.name}\n"
         f"    :parameters ({_typed(schema.parameters)})\n"
-        f"    :precondition {formula_text(schema.precondition)}\n"
+        f"    :precondition {format_formula(schema.precondition)}\n"
         f"    :effect (and {effects}))\n"
     )
 
@@ -98,6 +84,6 @@ def write_problem(
         f"  (:domain {task.domain_name})\n"
         f"  (:objects\n{object_lines})\n"
         f"  (:init\n{facts})\n"
-        f"  (:goal {formula_text(task.goal)})\n"
+        f"  (:goal {format_formula(task.goal)})\n"
         ")\n"
     )

@@ -133,18 +133,25 @@ class _Query:
             new = self._unify(atom.args, fact, binding, objects_of)
             if new is None:
                 continue
-            bound = set(new)
             extended = {**binding, **new}
-            ok, remaining = True, []
-            for f, vs in filters:
-                if vs <= extended.keys() and vs & bound:
-                    if not self.sim.holds(f, state, extended):
-                        ok = False
-                        break
-                else:
-                    remaining.append((f, vs))
-            if ok:
+            remaining = self._check_ready(state, extended, filters)
+            if remaining is not None:
                 yield from self._search(state, extended, rest, remaining)
+
+    def _check_ready(self, state, binding, filters) -> list | None:
+        """Test the filters whose variables are now all bound; the others remain (``None``: one failed).
+
+        Filters waiting for a variable are bound only by a later step, so each is
+        tested exactly once, as soon as it can be.
+        """
+        remaining = []
+        for f, vs in filters:
+            if vs <= binding.keys():
+                if not self.sim.holds(f, state, binding):
+                    return None
+            else:
+                remaining.append((f, vs))
+        return remaining
 
     @staticmethod
     def _candidates(state: State, atom: Atom, binding: Binding) -> list[GroundAtom] | None:
@@ -191,15 +198,8 @@ class _Query:
         name = unbound[0]
         for obj in self.sim.task.objects_of(self.types[name]):
             extended = {**binding, name: obj}
-            ok, remaining = True, []
-            for f, vs in filters:
-                if vs <= extended.keys():
-                    if not self.sim.holds(f, state, extended):
-                        ok = False
-                        break
-                else:
-                    remaining.append((f, vs))
-            if ok:
+            remaining = self._check_ready(state, extended, filters)
+            if remaining is not None:
                 yield from self._enumerate(state, extended, remaining)
 
 

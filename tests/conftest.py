@@ -23,3 +23,14 @@ def reference_dir() -> Path:
     if not (REFERENCE / "domains" / "domain_m_0.pddl").is_file():
         pytest.skip(f"reference data not found at {REFERENCE}")
     return REFERENCE
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """Tiny models run many small ops: one torch thread avoids oversubscribing the shared cores."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

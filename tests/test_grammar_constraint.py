@@ -18,12 +18,7 @@ from tests.helpers.tiny_models import FAMILIES, planning_problems, tiny
 TYPE_ERRORS = {"unknown-action", "wrong-arity", "unknown-object", "wrong-type"}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.mark.parametrize("domain", ["joint_bar", "joint_bar_25"])

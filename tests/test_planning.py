@@ -23,12 +23,7 @@ EXAMPLE = domains_dir() / "joint_bar" / "examples" / "problem_00001"
 PROBLEM = EXAMPLE.with_suffix(".pddl")
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -26,13 +26,7 @@ DEAD_END_PROBLEM = """(define (problem p) (:domain oneway) (:objects s1 s2 s3 - 
   (:init (at s1) (road s1 s2) (road s2 s1) (road s1 s3)) (:goal (done)))"""
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Tiny models run many small ops: one thread avoids oversubscribing the shared cores."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 class Oracle:
