@@ -155,6 +155,9 @@ def main(argv: list[str] | None = None) -> int:
         help="token bound in free mode (above the longest reference plan; constrained modes stop at --max-steps)",
     )
     p.add_argument("--limit", type=int, help="at most this many problems per set (quick checks)")
+    p.add_argument(
+        "--sets", default="test,reference/no-macro,reference/macro", help="which sets to plan (comma-separated)"
+    )
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--threads", type=int, default=1, help="torch threads per worker")
     p.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "default_model")
@@ -163,12 +166,21 @@ def main(argv: list[str] | None = None) -> int:
     jobs, excluded = collect_jobs(
         args.dataset, args.reference, args.modes.split(","), args.max_steps, args.limit, args.free_max_new_tokens
     )
+    wanted = args.sets.split(",")
+    jobs = [j for j in jobs if any(j["set"] == w or j["set"].startswith(w + "/") for w in wanted)]
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
     started = time.perf_counter()
-    with ProcessPoolExecutor(args.workers, initializer=_init, initargs=(args.model, args.threads)) as pool:
-        for i, row in enumerate(pool.map(_plan_one, jobs, chunksize=4), 1):
+    log_path = args.out / "plans.jsonl"
+    with (
+        log_path.open("w") as log,
+        ProcessPoolExecutor(args.workers, initializer=_init, initargs=(args.model, args.threads)) as pool,
+    ):
+        # one line per plan as it finishes, so an interrupted run still leaves its figures
+        for i, row in enumerate(pool.map(_plan_one, jobs, chunksize=2), 1):
             rows.append(row)
+            log.write(json.dumps(row) + "\n")
+            log.flush()
             if i % 25 == 0 or i == len(jobs):
                 print(f"  {i}/{len(jobs)} plans, {time.perf_counter() - started:.0f} s", file=sys.stderr, flush=True)
     table = summarise(rows)
@@ -182,9 +194,6 @@ def main(argv: list[str] | None = None) -> int:
         "wall_seconds": round(time.perf_counter() - started, 1),
         "results": table,
     }
-    tmp = args.out / "plans.jsonl.tmp"
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    tmp.replace(args.out / "plans.jsonl")
     tmp = args.out / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2) + "\n")
     tmp.replace(args.out / "summary.json")

@@ -1,28 +1,35 @@
 #!/usr/bin/env bash
 # Reproduces the bundled default model (gideon_cd/models/default/) end to end on CPU:
-# data from our own pipeline (both joint-bar domains, builtin planner), a `small`
-# Qwen2 trained from scratch, then its evaluation (bench/results/default_model/).
-# Everything generated goes under runs/ (gitignored). Takes about an hour on 2 busy cores.
+# data from our own pipeline (both joint-bar domains, builtin planner), a `medium`
+# Qwen2 (192 x 6 layers, 2.7M parameters) trained from scratch with its own BPE,
+# then its evaluation (bench/results/default_model/). Generated data and checkpoints
+# go under runs/ (gitignored). About 1 h on 2 busy cores (data ~20 min, training ~28 min).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUN=${RUN:-runs/default_model}
-SEED=${SEED:-0}
+DATA=$RUN/data_big
+COMMON=(--planner builtin --workers 2 --seed 0 --time-limit 60 --out "$DATA")
 
-# 1. Data: 1,600 problems (1,100 NO-MACRO, 500 MACRO), solved and validated, split 0.8/0.1/0.1.
-python3 -m gideon_cd.cli pipeline joint_bar=1100 joint_bar_25=500 --planner builtin --workers 2 \
-    --seed "$SEED" --time-limit 60 --out "$RUN/data"
+# 1. Data: 1,600 problems (1,100 NO-MACRO, 500 MACRO), then a second batch of 2,400
+#    (1,700 + 700); each batch split 0.8/0.1/0.1, so 3,200 train / 400 val / 400 test.
+python3 -m gideon_cd.cli pipeline joint_bar=1100 joint_bar_25=500 "${COMMON[@]}"
+python3 -m gideon_cd.cli pipeline joint_bar=1700 joint_bar_25=700 --add 2400 "${COMMON[@]}"
 
-# 2. Training: `small` (hidden 128, 4 layers) from scratch with its own BPE, compact prompt.
-python3 -m gideon_cd.cli train --data "$RUN/data/dataset" --base small --out "$RUN/model" \
-    --epochs 6 --batch-size 8 --lr 2e-3 --seed "$SEED" --threads 1 --group-by-length \
-    --validity-sample 6 --validity-max-steps 80
+# 2. Training: 6 epochs, then resumed to 9 (the bundled model is the 9-epoch one; it beat
+#    the 6-epoch one on the val split: 6/24 vs 4/24 state-mode valid plans).
+TRAIN=(train --data "$DATA/dataset" --base medium --out "$RUN/model4" --batch-size 8 --lr 1.5e-3 --seed 0
+       --threads 1 --group-by-length --validity-sample 6 --validity-max-steps 80 --eval-steps 600)
+python3 -m gideon_cd.cli "${TRAIN[@]}" --epochs 6
+python3 -m gideon_cd.cli "${TRAIN[@]}" --epochs 9 --resume
 
-# 3. Ship it: weights, tokenizer, config (and the training log) into the package.
+# 3. Ship it: weights, tokenizer, config and the training log into the package.
 DEST=gideon_cd/models/default
 mkdir -p "$DEST"
-cp "$RUN"/model/{config.json,generation_config.json,model.safetensors,tokenizer.json,tokenizer_config.json} "$DEST"/
-cp "$RUN"/model/{training_log.jsonl,training_summary.json} "$DEST"/
+cp "$RUN"/model4/{config.json,generation_config.json,model.safetensors,tokenizer.json,tokenizer_config.json} "$DEST"/
+cp "$RUN"/model4/{training_log.jsonl,training_summary.json} "$DEST"/
 
-# 4. Evaluation on its test split and the reference problems, free and state modes.
-python3 bench/eval_default_model.py --model "$DEST" --dataset "$RUN/data/dataset" \
-    --out bench/results/default_model --workers 2 --threads 1
+# 4. Evaluation, free and state modes: the first 50 NO-MACRO problems of its test split and
+#    the first 50 reference NO-MACRO problems (leak-checked by problem key).
+python3 bench/eval_default_model.py --model "$DEST" --dataset "$DATA/dataset" --out bench/results/default_model \
+    --sets test/joint_bar,reference/no-macro --modes state,free --limit 50 --max-steps 100 \
+    --free-max-new-tokens 768 --workers 2 --threads 1
