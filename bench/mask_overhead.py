@@ -16,7 +16,10 @@ generation, successor states, loop check, continuation trie). Throughput is
 generated tokens over ``generate`` wall time; state mode is reported as a ratio
 of free mode from the same run. Targets (issue 4): median mask <= 50 us/token,
 state update <= 1 ms/action on joint_bar, state throughput >= 90% of free, trie
-of a 150k vocabulary built in < 2 s and held in < 200 MB.
+of a 150k vocabulary built in < 2 s and held in < 200 MB. Mode ``floor`` is not a
+decoding mode: it applies the cheapest possible mask (a fixed set of ids, the
+same in-place ops as state mode), so its mask time is the O(vocab) floor that
+any mask pays inside ``generate`` on this machine.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-MODES = ("free", "grammar", "state")
+MODES = ("free", "grammar", "state", "floor")  # floor: the cheapest mask, for the in-generation O(vocab) floor
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -55,6 +58,32 @@ class Timed:
         for proc in self.processors:
             scores = proc(input_ids, scores)
         self.times.append(time.perf_counter() - start)
+        return scores
+
+
+class FloorMask:
+    """The cheapest possible mask, with the state processor's three ops and a fixed set of allowed ids.
+
+    Writing -inf over a row right after the model produced it costs several times the
+    hot-loop ``fill_`` timing (caches hold the model's weights, not the row), so this
+    is the floor of any mask measured inside ``generate``; no walk, no row tracking.
+    """
+
+    def __init__(self, tokenizer) -> None:
+        import torch
+
+        from gideon_cd.decoding.vocab import vocab_index
+
+        texts = vocab_index(tokenizer).texts
+        chars = set("abcdefghijklmnopqrstuvwxyz0123456789_-() \n")
+        self.allowed = torch.tensor([i for i, t in enumerate(texts) if t is not None and len(t) == 1 and t in chars])
+
+    def __call__(self, input_ids, scores):
+        for r in range(scores.shape[0]):
+            row = scores[r]
+            kept = row.index_select(0, self.allowed)
+            row.fill_(float("-inf"))
+            row.index_copy_(0, self.allowed, kept)
         return scores
 
 
@@ -125,9 +154,14 @@ def run_vocab(label: str, model, tokenizer, tasks, new_tokens: int, seed: int) -
     for index, (domain, task) in enumerate(tasks):
         sim = Simulator(task)
         enc = tokenizer(prompt_for(task, loaded.prompt_format), return_tensors="pt")
-        order = MODES[index % 3 :] + MODES[: index % 3]  # rotate, so no mode always runs first
+        order = MODES[index % len(MODES) :] + MODES[: index % len(MODES)]  # rotate: no mode always runs first
         for mode in order:
-            processors = make_processors(mode, loaded, sim, prompt_length=enc["input_ids"].shape[1], max_steps=10**6)
+            if mode == "floor":
+                processors = [FloorMask(tokenizer)]
+            else:
+                processors = make_processors(
+                    mode, loaded, sim, prompt_length=enc["input_ids"].shape[1], max_steps=10**6
+                )
             if mode == "state":
                 processors[0].trees[0].expand_times = expand.setdefault(domain, [])
             timed = Timed(processors)
@@ -211,8 +245,10 @@ def main(argv: list[str] | None = None) -> int:
                 f"| {m['mask_median_us']:.1f} | {m['mask_p99_us']:.1f} |"
             )
     lines += [""] + [
-        f"vocab {run['vocab']}: filling one row of logits with -inf (the floor of any mask) takes "
-        f"{run['fill_floor_median_us']:.1f} µs (median)"
+        f"vocab {run['vocab']}: filling one row of logits with -inf takes {run['fill_floor_median_us']:.1f} µs "
+        f"(median) in a hot loop, {run['modes']['floor']['mask_median_us']:.1f} µs with the cheapest mask "
+        f"(mode floor) inside generate; state mode's median is "
+        f"{run['modes']['state']['mask_median_us'] - run['modes']['floor']['mask_median_us']:.1f} µs above it"
         for run in results["runs"]
     ]
     lines += ["", "| vocab | domain | state update median ms | p99 ms | nodes |", "|---|---|---|---|---|"]

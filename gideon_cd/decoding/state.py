@@ -40,6 +40,8 @@ from ..simulator import Simulator, State
 from .plan_tree import ActionEnd, PlanNode, PlanTree, Trie
 from .vocab import LONGER, VocabIndex, vocab_index
 
+_ID_TENSOR_CACHE = 50_000  # distinct allowed-id sets kept per vocabulary (a few MB)
+
 
 @dataclass(slots=True)
 class Cursor:
@@ -115,18 +117,22 @@ class StateConstraintProcessor(LogitsProcessor):
             self.reset()
             self._start = self.prompt_length if self.prompt_length is not None else length
         self._last_len = length
-        ids = input_ids[:, self._start :].cpu()
+        ids = input_ids[:, self._start :]
+        if ids.device.type != "cpu":
+            ids = ids.cpu()
         cursors = self._cursors(ids)
         self._prev_ids, self._prev = ids, cursors
-        device = scores.device
-        if self._device != device:
-            self._device = device
-            self._eos_only = self._eos_only.to(device)  # cached masks follow the scores' device
+        if self._device != scores.device:
+            self._device = scores.device
+            self._eos_only = self._eos_only.to(self._device)  # cached masks follow the scores' device
         inf = float("-inf")
+        allowed_of = self.allowed
         for r, cursor in enumerate(cursors):
             if cursor.ended:  # generate pads finished rows itself
                 continue
-            allowed = self.allowed(cursor)
+            allowed = allowed_of(cursor)
+            # three in-place ops, O(allowed) + one O(vocab) fill (the floor); measured faster on CPU
+            # than a cached bool row with masked_fill_ (which reads a second vocab-sized row)
             row = scores[r]
             kept = row.index_select(0, allowed)
             row.fill_(inf)  # in place: scores is this step's fresh tensor
@@ -147,10 +153,10 @@ class StateConstraintProcessor(LogitsProcessor):
             heads = ids[:, :-1]
             if prev_ids.shape[0] == batch:
                 if torch.equal(prev_ids, heads):  # greedy search and sampling: rows keep their order
-                    parents = list(range(batch))
-                else:
-                    same = (prev_ids == heads).all(dim=1).tolist()
-                    parents = [r if s else -1 for r, s in enumerate(same)]
+                    advance = self._advance
+                    return [advance(c, t) for c, t in zip(prev, ids[:, -1].tolist())]
+                same = (prev_ids == heads).all(dim=1).tolist()
+                parents = [r if s else -1 for r, s in enumerate(same)]
             for r in range(batch):
                 if parents[r] < 0:
                     match = (prev_ids == heads[r]).all(dim=1).nonzero()
@@ -207,10 +213,28 @@ class StateConstraintProcessor(LogitsProcessor):
             if node.may_end:
                 found.append(self.eos_id)
         self._walk(node, pos, "", found)
-        ids = np.fromiter(sorted(set(found)) or (self.eos_id,), dtype=np.int64)
-        result = torch.from_numpy(ids).to(self._device)  # ~10x cheaper than torch.tensor(list)
+        result = self._id_tensor(tuple(found) or (self.eos_id,))
         node.masks[key] = result
         return result
+
+    def _id_tensor(self, ids: tuple[int, ...]) -> torch.Tensor:
+        """The tensor of ``ids`` on the scores' device, shared by every position that allows the same set.
+
+        Allowed sets are small and repeat (inside an object name, one token), and building a
+        tensor costs far more than a dict probe: the cache lives on the vocabulary index, so
+        every processor of one tokenizer shares it (bounded: cleared when it grows large).
+        """
+        key = (self._device, ids)
+        cache = self.vocab.id_tensors
+        tensor = cache.get(key)
+        if tensor is None:
+            if len(cache) >= _ID_TENSOR_CACHE:
+                cache.clear()
+            tensor = torch.from_numpy(np.fromiter(ids, dtype=np.int64, count=len(ids)))
+            if self._device.type != "cpu":
+                tensor = tensor.to(self._device)
+            cache[key] = tensor
+        return tensor
 
     def _walk(self, node: PlanNode, pos: Trie, prefix: str, found: list[int]) -> None:
         """Collect the tokens whose text is a path from ``pos`` (crossing into successor nodes' tries)."""
