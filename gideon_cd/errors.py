@@ -70,3 +70,7 @@ class ModelError(GideonError):
 
 class PlannerError(GideonError):
     """A classical planner that is not installed or cannot run at all."""
+
+
+class InternalError(GideonError):
+    """A failure that is not the user's fault (a crash inside generation, say); the service answers it with 500."""

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from .decoding.modes import check_mode, make_processors
-from .errors import GideonError, PlanSyntaxError
+from .errors import GideonError, InternalError, PlanSyntaxError
 from .logic import GroundAtom
 from .pddl_writer import write_problem
 from .plans import format_plan, parse_plan
@@ -344,7 +344,7 @@ class _Run:
             exc = outcome["error"]
             if isinstance(exc, GideonError):
                 raise exc
-            raise GideonError(f"generation failed: {type(exc).__name__}: {exc}") from exc
+            raise InternalError(f"generation failed: {type(exc).__name__}: {exc}") from exc
         new_ids = outcome["ids"][0, prompt_len:].tolist()
         if beams > 1 or not generated:
             generated = new_ids

@@ -9,7 +9,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gideon_cd.errors import GideonError, ModelError
+from gideon_cd.errors import GideonError, InternalError, ModelError
 from gideon_cd.models import LoadedModel, load_model
 from gideon_cd.planning import PlannedStep, PlanResult, parse_line, plan, prompt_for, stream_plan
 from gideon_cd.resources import domain_path, domains_dir
@@ -122,6 +122,17 @@ def test_bad_arguments_are_gideon_errors(bpe):
         plan(DOMAIN, PROBLEM, bpe, initial_state=[("in-centre", "link99")])
     with pytest.raises(GideonError):
         plan("(define (domain", PROBLEM, bpe)
+
+
+def test_a_crash_inside_generation_is_an_internal_error_not_bad_input(bpe):
+    def boom(input_ids, scores):
+        raise RuntimeError("processor exploded")
+
+    with pytest.raises(InternalError, match="generation failed: RuntimeError: processor exploded"):
+        plan(DOMAIN, PROBLEM, bpe, max_steps=3, logits_processor=[boom])
+    with pytest.raises(GideonError) as bad_input:  # the user's mistakes stay plain GideonErrors
+        plan(DOMAIN, PROBLEM, bpe, "magic")
+    assert not isinstance(bad_input.value, InternalError)
 
 
 @settings(max_examples=200, deadline=None)

@@ -363,6 +363,25 @@ def test_internal_error_gets_500_and_the_server_keeps_serving(loaded):
             assert c.post("/v1/completions", json={"prompt": "(", "max_tokens": 2}).status_code == 200
 
 
+def test_a_crash_inside_real_generation_gets_500_not_400(loaded):
+    from gideon_cd.planning import stream_plan
+
+    def boom(input_ids, scores):
+        raise RuntimeError("processor exploded")
+
+    def crashing_generation(*args, **kwargs):  # the real planner, whose generate() fails inside
+        return stream_plan(*args, logits_processor=[boom], **kwargs)
+
+    with BackgroundServer(create_app(loaded, LIMITS, stream_plan=crashing_generation)) as srv:
+        with httpx.Client(base_url=srv.url, timeout=30) as c:
+            for headers in ({}, SSE):  # fails before the first action: a plain error response either way
+                r = c.post("/v1/plan", json=_plan_request(), headers=headers)
+                assert r.status_code == 500, r.text
+                assert r.json()["error"]["type"] == "InternalError"
+                assert "processor exploded" in r.json()["error"]["message"]
+            assert c.post("/v1/plan", json=_plan_request(problem="(define")).status_code == 400  # still the user's
+
+
 def test_failure_mid_stream_ends_the_stream_with_an_error_event(loaded):
     from gideon_cd.planning import PlannedStep
     from gideon_cd.simulator import GroundAction

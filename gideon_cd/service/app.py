@@ -25,7 +25,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
-from ..errors import GideonError
+from ..errors import GideonError, InternalError
 from ..plans import format_plan, parse_plan
 from ..simulator import Simulator, State
 from ..validate import replay
@@ -442,6 +442,10 @@ def _add_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(GideonError)
     async def user_error(_request: Request, exc: GideonError) -> JSONResponse:
         return JSONResponse(gideon_error_body(exc), status_code=400)
+
+    @app.exception_handler(InternalError)  # more specific than GideonError: not the user's fault
+    async def internal_error(_request: Request, exc: InternalError) -> JSONResponse:
+        return JSONResponse(gideon_error_body(exc), status_code=500)
 
     @app.exception_handler(RequestValidationError)
     async def bad_body(_request: Request, exc: RequestValidationError) -> JSONResponse:
