@@ -16,10 +16,11 @@ cd "$(dirname "$0")/.."
 REFERENCE=${REFERENCE:-../shared/reference/joint-bar}
 PER_DOMAIN=${PER_DOMAIN:-25}
 TIME_LIMIT=${TIME_LIMIT:-30}
+MAX_STEPS=${MAX_STEPS:-100}
 OUT=${OUT:-bench/results/default-reference}
 SPLIT=runs/bench/reference-test-${PER_DOMAIN}.json
 # The default model's own dataset: reference problems that occur in its train/val splits are left out.
-DATASET=${DATASET:-runs/default_model/data/dataset}
+DATASET=${DATASET:-runs/default_model/data_big/dataset}
 
 EXCLUDE=()
 if [ -d "$DATASET" ]; then
@@ -29,4 +30,4 @@ else
 fi
 python3 bench/reference_split.py --per-domain "$PER_DOMAIN" "${EXCLUDE[@]}" "$REFERENCE" "$SPLIT"
 gideon-cd bench --data "$SPLIT" ${MODEL:+--model "$MODEL"} --modes free,grammar,state --baselines builtin,fast-downward \
-    --time-limit "$TIME_LIMIT" --out "$OUT"
+    --time-limit "$TIME_LIMIT" --max-steps "$MAX_STEPS" --out "$OUT"
