@@ -171,10 +171,18 @@ def test_load_model_errors_are_one_line(tmp_path, monkeypatch):
         assert "\n" not in str(info.value)
 
 
-def test_default_model_missing_is_a_clear_error():
+def test_bundled_default_model_plans_executably():
+    """``model=None`` is the model shipped in the package; its state-mode steps are executable."""
     from gideon_cd.resources import default_model_dir
 
-    if (default_model_dir() / "config.json").is_file():
-        pytest.skip("a bundled model exists")
-    with pytest.raises(ModelError, match="no bundled model yet"):
-        load_model(None)
+    if not (default_model_dir() / "config.json").is_file():
+        with pytest.raises(ModelError, match="no bundled model yet"):
+            load_model(None)
+        return
+    loaded = load_model(None)
+    assert loaded.prompt_format == "compact"
+    assert {"joint_bar", "joint_bar_25"} <= set(loaded.domains)
+    result = plan(DOMAIN, PROBLEM, model=None, max_steps=8)
+    assert len(result.actions) == 8 or result.status == "solved"
+    report = replay(Simulator(load_task(DOMAIN, PROBLEM)), result.actions)
+    assert report.executable_steps == len(result.actions)
