@@ -9,15 +9,13 @@ plan parser (the base class then validates it).
 from __future__ import annotations
 
 import sys
-import tempfile
 from pathlib import Path
 
-from ..pddl_writer import write_domain, write_problem
 from ..plans import parse_plan
 from ..simulator import GroundAction
 from ..task import Task
 from .base import PlanFailure, Planner
-from .limits import run_limited
+from .limits import run_limited, task_folder
 
 # Fast Downward's driver exit codes (driver/returncodes.py); a component killed by a signal
 # passes it on as 256 - signal (SIGXCPU from the CPU limit: 232, SIGKILL: 247).
@@ -53,10 +51,7 @@ class FastDownwardPlanner(Planner):
 
     def _plan(self, task: Task, time_limit: float, memory_limit_mb: int, stats: dict) -> list[GroundAction]:
         driver = driver_path()
-        with tempfile.TemporaryDirectory(prefix="gideon-fd-") as tmp:
-            folder = Path(tmp)
-            (folder / "domain.pddl").write_text(write_domain(task))
-            (folder / "problem.pddl").write_text(write_problem(task))
+        with task_folder(task, "gideon-fd-") as folder:
             limits = [f"--overall-time-limit={max(1, int(time_limit))}s", f"--overall-memory-limit={memory_limit_mb}M"]
             config = ["--search", *self.search] if self.search else []
             alias = [] if self.search else ["--alias", self.alias]

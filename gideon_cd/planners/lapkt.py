@@ -9,16 +9,14 @@ from __future__ import annotations
 
 import shutil
 import sys
-import tempfile
 from importlib.util import find_spec
 from pathlib import Path
 
-from ..pddl_writer import write_domain, write_problem
 from ..plans import parse_plan
 from ..simulator import GroundAction
 from ..task import Task
 from .base import PlanFailure, Planner
-from .limits import run_limited
+from .limits import run_limited, task_folder
 
 
 def runner_path() -> Path | None:
@@ -48,10 +46,7 @@ class LapktPlanner(Planner):
         return True, ""
 
     def _plan(self, task: Task, time_limit: float, memory_limit_mb: int, stats: dict) -> list[GroundAction]:
-        with tempfile.TemporaryDirectory(prefix="gideon-lapkt-") as tmp:
-            folder = Path(tmp)
-            (folder / "domain.pddl").write_text(write_domain(task))
-            (folder / "problem.pddl").write_text(write_problem(task))
+        with task_folder(task, "gideon-lapkt-") as folder:
             command = [sys.executable, str(runner_path()), self.planner, "-d", "domain.pddl", "-p", "problem.pddl"]
             command += ["--plan_file", "plan.ipc"]
             if self.search_type:

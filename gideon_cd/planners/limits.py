@@ -11,9 +11,15 @@ import os
 import resource
 import signal
 import subprocess
+import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+
+from ..pddl_writer import write_domain, write_problem
+from ..task import Task
 
 
 @dataclass
@@ -68,3 +74,17 @@ def run_limited(
         proc.wait()
         raise
     return ProcessOutcome(proc.returncode, out or "", err or "", time.perf_counter() - start, timed_out)
+
+
+@contextmanager
+def task_folder(task: Task, prefix: str) -> Iterator[Path]:
+    """A temporary folder holding ``domain.pddl`` and ``problem.pddl``: our canonical re-serialisation of ``task``.
+
+    External planners read these instead of the user's files, so quirks some
+    parsers reject (``?j -joint``, upper case) never reach them.
+    """
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
+        folder = Path(tmp)
+        (folder / "domain.pddl").write_text(write_domain(task))
+        (folder / "problem.pddl").write_text(write_problem(task))
+        yield folder

@@ -9,15 +9,13 @@ parser reads case-insensitively, so the result is the canonical lower-case plan.
 from __future__ import annotations
 
 import shutil
-import tempfile
 from pathlib import Path
 
-from ..pddl_writer import write_domain, write_problem
 from ..plans import parse_plan
 from ..simulator import GroundAction
 from ..task import Task
 from .base import PlanFailure, Planner
-from .limits import run_limited
+from .limits import run_limited, task_folder
 
 
 class ProbePlanner(Planner):
@@ -37,10 +35,7 @@ class ProbePlanner(Planner):
         return True, ""
 
     def _plan(self, task: Task, time_limit: float, memory_limit_mb: int, stats: dict) -> list[GroundAction]:
-        with tempfile.TemporaryDirectory(prefix="gideon-probe-") as tmp:
-            folder = Path(tmp)
-            (folder / "domain.pddl").write_text(write_domain(task))
-            (folder / "problem.pddl").write_text(write_problem(task))
+        with task_folder(task, "gideon-probe-") as folder:
             command = [self._resolved(), "-d", "domain.pddl", "-i", "problem.pddl", "-o", "plan.ipc"]
             outcome = run_limited(command, folder, time_limit, memory_limit_mb)
             stats["wall_s"] = round(outcome.wall_s, 3)
