@@ -80,6 +80,18 @@ def _why(report: ValidationReport) -> str:
     return "goal not reached; unmet: " + " ".join(report.unmet_goals)
 
 
+def _timed(row: ResultRow, call):
+    """Run one solver call, recording its wall time in ``row``; a GideonError becomes the row's message."""
+    start = time.perf_counter()
+    try:
+        return call()
+    except GideonError as exc:
+        row.message = str(exc)
+        return None
+    finally:
+        row.time_s = time.perf_counter() - start
+
+
 def run_model(
     problem: BenchProblem,
     loaded,
@@ -94,9 +106,9 @@ def run_model(
 
     row = ResultRow(problem.id, problem.domain, solver, "model", "error", False, 0, 0.0)
     row.model, row.mode, row.train_step = model_label, mode, train_step
-    start = time.perf_counter()
-    try:
-        result = plan(
+    result = _timed(
+        row,
+        lambda: plan(
             problem.task,
             None,
             model=loaded,
@@ -104,12 +116,10 @@ def run_model(
             max_steps=settings.max_steps,
             temperature=settings.temperature,
             time_limit=settings.time_limit,
-        )
-    except GideonError as exc:
-        row.time_s = time.perf_counter() - start
-        row.message = str(exc)
+        ),
+    )
+    if result is None:
         return finish_row(row, problem, None, settings)
-    row.time_s = time.perf_counter() - start
     row.status = result.status
     row.solver_time_s = result.total_time_s
     row.first_action_s = result.time_to_first_action_s
@@ -146,14 +156,12 @@ def model_plan(result) -> tuple[list[GroundAction], str | None]:
 def run_planner(problem: BenchProblem, planner, settings: RunSettings) -> ResultRow:
     """Solve ``problem`` with a classical planner (a :class:`gideon_cd.planners.base.Planner`)."""
     row = ResultRow(problem.id, problem.domain, planner.name, "planner", "error", False, 0, 0.0)
-    start = time.perf_counter()
-    try:
-        result = planner.solve(problem.task, time_limit=settings.time_limit, memory_limit_mb=settings.memory_limit_mb)
-    except GideonError as exc:
-        row.time_s = time.perf_counter() - start
-        row.message = str(exc)
+    result = _timed(
+        row,
+        lambda: planner.solve(problem.task, time_limit=settings.time_limit, memory_limit_mb=settings.memory_limit_mb),
+    )
+    if result is None:
         return finish_row(row, problem, None, settings)
-    row.time_s = time.perf_counter() - start
     row.status = result.status
     row.solver_time_s = result.time_s
     row.message = result.message
