@@ -38,3 +38,11 @@ def bundled_domains() -> list[str]:
 
 def default_model_dir() -> Path:
     return _PACKAGE / "models" / "default"
+
+
+def domain_file(name_or_path: str | Path) -> Path:
+    """A domain given as a file path, or as the name of a bundled domain (``joint_bar``)."""
+    path = Path(name_or_path)
+    if not path.exists() and str(name_or_path) in bundled_domains():
+        return domain_path(str(name_or_path))
+    return path

@@ -227,6 +227,9 @@ def test_solve_command_writes_validated_plans_and_skips_on_rerun(tmp_path, capsy
     (problems / "broken.pddl").unlink()
     assert main(args) == 0
     assert _json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == {"skipped": 2, "failed": 0}
+    # A bundled domain may be named instead of given by path, as in `gideon-cd generate`.
+    assert main(["solve", "joint_bar", *args[2:]]) == 0
+    assert _json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == {"skipped": 2, "failed": 0}
 
 
 @pytest.mark.slow

@@ -38,11 +38,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
 def resolve_domain(domain: str, dpgc: Path | None) -> tuple[Path, Path]:
     """A domain path or bundled name, and its config (``dpgc/<name>.json`` by default)."""
     from ..dpgc import bundled_config
-    from ..resources import bundled_domains, domain_path
+    from ..resources import bundled_domains, domain_file
 
-    path = Path(domain)
-    if not path.exists() and domain in bundled_domains():
-        path = domain_path(domain)
+    path = domain_file(domain)
+    if path != Path(domain):
         return path, dpgc or bundled_config(domain)
     if dpgc is None:
         raise GideonError(f"give --dpgc CONFIG for domain {domain} (bundled domains: {', '.join(bundled_domains())})")

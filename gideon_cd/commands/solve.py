@@ -11,7 +11,7 @@ from ..errors import GideonError
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("solve", help="solve a folder of problems with a classical planner (validated plans)")
-    p.add_argument("domain", type=Path)
+    p.add_argument("domain", help="domain file, or the name of a bundled domain (e.g. joint_bar)")
     p.add_argument("--problems", type=Path, required=True, help="folder of .pddl problems")
     p.add_argument("--out", type=Path, required=True, help="folder for <stem>.plan files")
     p.add_argument("--planner", default="fast-downward", help="planner name (default fast-downward)")
@@ -23,8 +23,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..resources import domain_file
     from ..solve import solve_folder
 
+    args.domain = domain_file(args.domain)
     if not args.problems.is_dir():
         raise GideonError("not a folder", file=str(args.problems))
     if not args.domain.is_file():
