@@ -38,6 +38,11 @@ def test_valid_plan_exits_0(tmp_path) -> None:
     assert result.returncode == 0 and result.stdout.startswith("valid plan of ")
 
 
+def test_bundled_domain_by_name() -> None:
+    result = run("joint_bar", NOMACRO / "00001.pddl", NOMACRO / "00001.probe.plan")
+    assert result.returncode == 0 and result.stdout.startswith("valid plan of ")
+
+
 def test_invalid_plan_exits_1_with_reason(tmp_path) -> None:
     result = run(BLOCKS, BLOCKS_P1, plan_file(tmp_path, "(stack a b)\n(stack b b)\n"))
     assert result.returncode == 1

@@ -8,11 +8,12 @@ import sys
 from pathlib import Path
 
 from ..errors import GideonError
+from ..resources import domain_file
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("plan", help="write a plan with a language model under a decoding constraint")
-    p.add_argument("domain", type=Path)
+    p.add_argument("domain", type=domain_file, help="domain file, or the name of a bundled domain (e.g. joint_bar)")
     p.add_argument("problem", type=Path)
     p.add_argument("--model", help="model directory or hub id (default: the bundled model)")
     p.add_argument("--mode", choices=("state", "grammar", "free"), default="state", help="decoding constraint")

@@ -8,11 +8,12 @@ import sys
 from pathlib import Path
 
 from ..errors import GideonError
+from ..resources import domain_file
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="validate plans against a domain and problems")
-    p.add_argument("domain", type=Path)
+    p.add_argument("domain", type=domain_file, help="domain file, or the name of a bundled domain (e.g. joint_bar)")
     p.add_argument("problem", type=Path, nargs="?", help="problem file (single-plan mode)")
     p.add_argument("plan", type=Path, nargs="?", help="plan file (single-plan mode)")
     p.add_argument("--problems", type=Path, help="folder of problems (batch mode)")
