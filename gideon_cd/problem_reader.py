@@ -133,7 +133,7 @@ class _Reader:
         if head == "and":
             parts = [self.formula(x, variables) for x in expr[1:]]
             return TRUE if not parts else parts[0] if len(parts) == 1 else And(tuple(parts))
-        if head == "or" and len(expr) > 1:
+        if head == "or" and len(expr) > 2:  # tarski refuses a one-part (or ...): let it say so
             return Or(tuple(self.formula(x, variables) for x in expr[1:]))
         if head == "not" and len(expr) == 2:
             return Not(self.formula(expr[1], variables))

@@ -6,7 +6,7 @@ import warnings
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, event, given, settings
+from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
 from gideon_cd.errors import GideonError, PDDLError, UnsupportedRequirementError
@@ -394,6 +394,7 @@ FORMULAS = st.recursive(
     init=st.lists(GROUND_ATOMS, max_size=5),
     goal=FORMULAS,
 )
+@example(objects=[], init=[], goal="(not (or (clear a)))")  # found by this test: tarski refuses one-part or
 def test_fast_reader_equals_tarski_on_random_problems(objects, init, goal) -> None:
     """Random (often wrong) problems: the cached fast path gives tarski's task, or tarski's exact error."""
     groups = " ".join(" ".join(names) + (f" - {typ}" if typ else "") for names, typ in objects)
