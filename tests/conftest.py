@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# CI runs the property tests on fixed examples, so a landing never depends on a lucky draw;
+# local runs keep exploring new ones (and hypothesis replays any failure it found).
+settings.register_profile("ci", derandomize=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 CORE_FIXTURES = Path(__file__).parent / "fixtures" / "core"
 # CI checks the project out beside shared/ (../shared relative to the checkout).
