@@ -23,11 +23,48 @@ import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-from .errors import ConfigError
+from .errors import ConfigError, GideonError
 from .journal import AtomicWriter, atomic_write_text
 
 SPLITS = ("train", "val", "test")
 DEFAULT_SPLIT = (0.8, 0.1, 0.1)
+RECORD_KEYS = ("instruction", "input", "output")
+OPTIONAL_KEYS = ("domain", "id")
+
+
+def read_split(path: str | Path, what: str = "dataset split") -> list[dict]:
+    """Read and check one Alpaca split (a JSON list of records), for every reader of the format.
+
+    Errors name the file and the line and column (bad JSON) or the JSON path
+    (a bad record). The domain and problem must be PDDL text, never a file name
+    that a loader would then open.
+    """
+    path = Path(path)
+    name = str(path)
+    if not path.is_file():
+        raise GideonError(f"{what} not found" if not path.exists() else f"{what} is not a file", file=name)
+    try:
+        records = json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise GideonError(f"{what} is not UTF-8 text", file=name) from None
+    except json.JSONDecodeError as exc:
+        raise GideonError(f"not JSON: {exc.msg}", file=name, line=exc.lineno, column=exc.colno) from None
+    if not isinstance(records, list):
+        raise GideonError("a split is a JSON array of Alpaca records", file=name, json_path="$")
+    for index, record in enumerate(records):
+        where = f"$[{index}]"
+        if not isinstance(record, dict):
+            raise GideonError("a record must be a JSON object", file=name, json_path=where)
+        for key in RECORD_KEYS:
+            if key not in record:
+                raise GideonError(f"record lacks {key!r}", file=name, json_path=f"{where}.{key}")
+        for key in (*RECORD_KEYS, *OPTIONAL_KEYS):
+            if key in record and not isinstance(record[key], str):
+                raise GideonError("must be a string", file=name, json_path=f"{where}.{key}")
+        for key in ("instruction", "input"):
+            if "(" not in record[key]:
+                raise GideonError("not PDDL text", file=name, json_path=f"{where}.{key}")
+    return records
 
 
 def parse_split(text: str) -> tuple[float, float, float]:

@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .dataset import SPLITS, read_split
 from .errors import ConfigError, GideonError, ModelError
 from .model_sizes import MODEL_SIZES, build_scratch_config, is_scratch_size
 from .prompts import PROMPT_FORMATS, build_prompt, gideon_prompt
@@ -38,7 +39,6 @@ LOG_NAME = "training_log.jsonl"
 SUMMARY_NAME = "training_summary.json"
 CHECKPOINT_DIR = "checkpoints"
 TOKENIZER_DIR = "scratch_tokenizer"
-SPLITS = ("train", "val", "test")
 
 # Defaults per kind of base: the paper's recipe for checkpoints, and a recipe that trains
 # a small model from scratch on a CPU in minutes (a higher learning rate, bigger batches,
@@ -168,22 +168,8 @@ class TrainSummary:
 
 
 def load_split(path: Path) -> list[dict[str, Any]]:
-    """Read one Alpaca JSON split; every record needs string ``instruction``, ``input`` and ``output``."""
-    try:
-        records = json.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise GideonError("dataset split not found", file=str(path)) from None
-    except json.JSONDecodeError as err:
-        raise GideonError(f"invalid JSON: {err.msg}", file=str(path), line=err.lineno, column=err.colno) from None
-    if not isinstance(records, list):
-        raise GideonError("a dataset split is a JSON list of records", file=str(path), json_path="$")
-    for i, record in enumerate(records):
-        if not isinstance(record, dict):
-            raise GideonError("a record is a JSON object", file=str(path), json_path=f"$[{i}]")
-        for key in ("instruction", "input", "output"):
-            if not isinstance(record.get(key), str):
-                raise GideonError(f"record needs a string {key!r}", file=str(path), json_path=f"$[{i}].{key}")
-    return records
+    """Read one Alpaca JSON split (checked by :func:`gideon_cd.dataset.read_split`)."""
+    return read_split(path)
 
 
 def load_dataset_dir(data: Path) -> dict[str, list[dict[str, Any]]]:

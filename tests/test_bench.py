@@ -228,7 +228,7 @@ def test_solved_after_the_time_limit_is_a_timeout(tmp_path):
         (None, "test split not found"),
         ('[{"instruction": "x",\n  "input": }]', "test.json:2:12: not JSON"),
         ('{"a": 1}', "at $: a split is a JSON array"),
-        ('[{"instruction": "x", "input": "y"}]', "at $[0]: record lacks 'output'"),
+        ('[{"instruction": "x", "input": "y"}]', "at $[0].output: record lacks 'output'"),
         ('[{"instruction": "x", "input": 3, "output": ""}]', "at $[0].input: must be a string"),
         ('[{"instruction": "(define", "input": "(define", "output": ""}]', "at $[0]: cannot load the record's PDDL"),
         ('[{"instruction": "domain.pddl", "input": "(x)", "output": ""}]', "at $[0].instruction: not PDDL text"),

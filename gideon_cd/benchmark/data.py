@@ -10,15 +10,13 @@ with the JSON path of the bad record.
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..dataset import read_split
 from ..errors import GideonError
 from ..plans import parse_plan
 from ..task import Task, load_task
-
-REQUIRED_KEYS = ("instruction", "input", "output")
 
 
 @dataclass(frozen=True)
@@ -43,27 +41,14 @@ def problem_id(record: dict) -> str:
 
 def load_split(path: str | Path, limit: int | None = None) -> list[BenchProblem]:
     """Read and check the split at ``path``; ``limit`` keeps the first N records."""
-    path = Path(path)
     name = str(path)
-    if not path.is_file():
-        raise GideonError("test split not found" if not path.exists() else "test split is not a file", file=name)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise GideonError("test split is not UTF-8 text", file=name) from None
-    try:
-        records = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise GideonError(f"not JSON: {exc.msg}", file=name, line=exc.lineno, column=exc.colno) from None
-    if not isinstance(records, list):
-        raise GideonError("a split is a JSON array of Alpaca records", file=name, json_path="$")
+    records = read_split(path, "test split")
     if limit is not None:
         records = records[:limit]
     problems: list[BenchProblem] = []
     seen: dict[str, int] = {}
     for index, record in enumerate(records):
         where = f"$[{index}]"
-        _check_record(record, name, where)
         pid = problem_id(record)
         if pid in seen:
             raise GideonError(f"duplicate problem (same id as $[{seen[pid]}])", file=name, json_path=where)
@@ -85,20 +70,6 @@ def load_split(path: str | Path, limit: int | None = None) -> list[BenchProblem]
     if not problems:
         raise GideonError("the split has no records", file=name, json_path="$")
     return problems
-
-
-def _check_record(record: object, name: str, where: str) -> None:
-    if not isinstance(record, dict):
-        raise GideonError("a record must be a JSON object", file=name, json_path=where)
-    missing = [key for key in REQUIRED_KEYS if key not in record]
-    if missing:
-        raise GideonError(f"record lacks {', '.join(repr(k) for k in missing)}", file=name, json_path=where)
-    for key in (*REQUIRED_KEYS, "domain", "id"):
-        if key in record and not isinstance(record[key], str):
-            raise GideonError("must be a string", file=name, json_path=f"{where}.{key}")
-    for key in ("instruction", "input"):
-        if "(" not in record[key]:  # never let a record name a file to read
-            raise GideonError("not PDDL text", file=name, json_path=f"{where}.{key}")
 
 
 def _reference_steps(output: str) -> int | None:
