@@ -27,7 +27,7 @@ from .errors import GideonError, InternalError, PlanSyntaxError
 from .logic import GroundAtom
 from .pddl_writer import write_problem
 from .plans import format_plan, parse_plan
-from .prompts import build_prompt, compact_prompt, gideon_prompt
+from .prompts import STEPWISE_FORMATS, build_prompt, compact_prompt, fluent_facts, gideon_prompt
 from .simulator import GroundAction, Simulator, State
 from .task import Task, load_task
 from .validate import ValidationReport, replay
@@ -155,9 +155,14 @@ def stream_plan(
     start = time.monotonic()
     sim = Simulator(task)
     state = None if initial_state is None else parse_state(task, initial_state)
+    constraint = {"stop_at_goal": stop_at_goal, "avoid_loops": avoid_loops}
+    if loaded.prompt_format in STEPWISE_FORMATS:
+        steps = _StepwiseRun(loaded, task, sim, state, mode, max_steps, temperature, stop_event, time_limit, start)
+        yield from steps.run(constraint, generation_kwargs)
+        return
     prompt = prompt_for(task, loaded.prompt_format, state)
     run = _Run(loaded, task, sim, state, prompt, mode, max_steps, temperature, stop_event, time_limit, start)
-    run.constraint = {"stop_at_goal": stop_at_goal, "avoid_loops": avoid_loops}
+    run.constraint = constraint
     yield from run.run(generation_kwargs)
 
 
@@ -186,8 +191,8 @@ def prompt_for(task: Task, fmt: str, state: State | None = None) -> str:
     """The prompt of ``task`` in format ``fmt``, with ``state`` as its initial state when given."""
     if state is None:
         return build_prompt(task, fmt)
-    if fmt == "compact":
-        return compact_prompt(task, sorted(a for a in state if a[0] not in task.static_predicates))
+    if fmt in ("compact", "step"):
+        return compact_prompt(task, fluent_facts(task, state))
     return gideon_prompt(task.domain_text, write_problem(task, init=state))
 
 
@@ -399,3 +404,88 @@ class _Run:
         if steps >= self.max_steps or not saw_eos:
             return "step-limit"
         return "dead-end"
+
+
+class _StepwiseRun:
+    """A plan from a ``step``-format model: one generation per action, each prompted with the current state.
+
+    The simulator computes each new state and it becomes the next prompt; in state mode
+    every earlier state of the plan is passed to the constraint, so loop avoidance spans
+    the whole plan. The plan ends when the goal holds (checked before each call, so the
+    model is never asked past it), at a dead end, at ``max_steps``, or (free and grammar
+    modes) at the first line that is not an applicable action, which makes it ``invalid``.
+    """
+
+    def __init__(self, loaded, task, sim, state, mode, max_steps, temperature, stop_event, time_limit, start):
+        self.loaded, self.task, self.sim = loaded, task, sim
+        self.initial = sim.initial_state if state is None else state
+        self.mode, self.max_steps, self.temperature = mode, max_steps, temperature
+        self.stop_event, self.time_limit, self.start = stop_event, time_limit, start
+
+    def run(self, constraint: dict[str, bool], kwargs: dict[str, Any]) -> Iterator[PlannedStep | PlanResult]:
+        state, visited = self.initial, [self.initial]
+        actions: list[GroundAction] = []
+        times: list[float] = []
+        texts: list[str] = []
+        tokens = 0
+        ended: str | None = None  # the status a sub-run ended the plan with, if any
+        while len(actions) < self.max_steps and not (constraint["stop_at_goal"] and self.sim.goal_reached(state)):
+            remaining = None if self.time_limit is None else self.time_limit - (time.monotonic() - self.start)
+            if remaining is not None and remaining <= 0:
+                ended = "timeout"
+                break
+            step = _Run(
+                self.loaded,
+                self.task,
+                self.sim,
+                state,
+                prompt_for(self.task, self.loaded.prompt_format, state),
+                self.mode,
+                1,
+                self.temperature,
+                self.stop_event,
+                remaining,
+                time.monotonic(),
+            )
+            step.constraint = {**constraint, "visited_states": tuple(visited)}
+            result = None
+            for item in step.run(kwargs):
+                result = item
+            assert isinstance(result, PlanResult)
+            tokens += result.tokens_generated
+            texts.append(result.text)
+            if not result.actions:  # EOS at once: fine at the goal, else a dead end (or garbage text)
+                if not self.sim.goal_reached(state):
+                    ended = result.status if result.status in ("cancelled", "timeout", "dead-end") else "invalid"
+                break
+            if result.report.failure is not None:  # free or grammar mode wrote an inapplicable action
+                actions.append(result.actions[0])  # kept, so the report says where the plan fails
+                ended = "invalid"
+                break
+            action = result.actions[0]
+            state = self.sim.apply(state, action)
+            visited.append(state)
+            actions.append(action)
+            times.append(time.monotonic() - self.start)
+            yield PlannedStep(len(actions) - 1, action, times[-1])
+            if result.status in ("cancelled", "timeout"):
+                ended = result.status
+                break
+        report = replay(self.sim, actions, self.initial)
+        if report.valid:
+            status = "solved"
+        elif ended is not None:
+            status = ended
+        else:
+            status = "step-limit" if self.mode == "state" else "invalid"
+        yield PlanResult(
+            actions=actions,
+            status=status,
+            report=report,
+            tokens_generated=tokens,
+            time_to_first_action_s=times[0] if times else None,
+            total_time_s=time.monotonic() - self.start,
+            action_times_s=times,
+            mode=self.mode,
+            text="".join(texts),
+        )

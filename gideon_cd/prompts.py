@@ -8,17 +8,30 @@ Two formats:
   some action changes) and the goal, for small models with small contexts. Static
   facts are left out: they only decide which actions are applicable, and the
   state constraint enforces that exactly.
+- ``step``: the compact prompt of the *current* state, answered with the next
+  action only. ``plan()`` asks again after every action, with the state the
+  simulator computed, so the model never has to track the state in its head
+  (coupled joint angles change without ever appearing in a plan's text). A
+  training record with an n-action plan gives n samples, one per state on its path.
 
-The model's answer is the canonical plan text (:func:`gideon_cd.plans.format_plan`).
-A trained model records its format in its config (``gideon_prompt_format``).
+The model's answer is the canonical plan text (:func:`gideon_cd.plans.format_plan`),
+or its first line in the ``step`` format. A trained model records its format in
+its config (``gideon_prompt_format``).
 """
 
 from __future__ import annotations
 
-from .logic import conjuncts, format_atom, format_formula
+from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING
+
+from .logic import GroundAtom, conjuncts, format_atom, format_formula
 from .task import Task
 
-PROMPT_FORMATS = ("gideon", "compact")
+if TYPE_CHECKING:
+    from .simulator import GroundAction
+
+PROMPT_FORMATS = ("gideon", "compact", "step")
+STEPWISE_FORMATS = frozenset({"step"})  # formats answered one action at a time
 DEFAULT_FORMAT = "gideon"
 RESPONSE_MARKER = "### Response:\n"
 
@@ -29,14 +42,35 @@ def build_prompt(task: Task, fmt: str = DEFAULT_FORMAT) -> str:
         return (
             f"### Instruction:\n{task.domain_text.strip()}\n### Input:\n{task.problem_text.strip()}\n{RESPONSE_MARKER}"
         )
-    if fmt == "compact":
-        return compact_prompt(task, sorted(a for a in task.init if a[0] not in task.static_predicates))
+    if fmt in ("compact", "step"):
+        return compact_prompt(task, fluent_facts(task, task.init))
     raise ValueError(f"unknown prompt format {fmt!r}; choose one of {', '.join(PROMPT_FORMATS)}")
 
 
 def gideon_prompt(domain_text: str, problem_text: str) -> str:
     """The paper's Alpaca prompt: instruction = domain, input = problem."""
     return f"### Instruction:\n{domain_text.strip()}\n### Input:\n{problem_text.strip()}\n{RESPONSE_MARKER}"
+
+
+def fluent_facts(task: Task, facts: Iterable[GroundAtom]) -> list[GroundAtom]:
+    """The facts of ``facts`` whose predicates some action changes, sorted (the compact prompts' init)."""
+    return sorted(a for a in facts if a[0] not in task.static_predicates)
+
+
+def step_samples(task: Task, actions: Sequence[GroundAction]) -> list[tuple[str, str]]:
+    """(prompt, answer) pairs of the ``step`` format along a plan: each state on its path, then its next action.
+
+    The plan is replayed in the simulator; it must be executable (datasets hold validated plans).
+    """
+    from .simulator import Simulator
+
+    sim = Simulator(task)
+    state = sim.initial_state
+    pairs = []
+    for action in actions:
+        pairs.append((compact_prompt(task, fluent_facts(task, state)), f"{action}\n"))
+        state = sim.apply(state, action)
+    return pairs
 
 
 def compact_prompt(task: Task, fluent_facts: list[tuple[str, ...]]) -> str:

@@ -32,7 +32,7 @@ from typing import Any
 from .dataset import SPLITS, read_split
 from .errors import ConfigError, GideonError, ModelError
 from .model_sizes import MODEL_SIZES, build_scratch_config, is_scratch_size
-from .prompts import PROMPT_FORMATS, build_prompt, gideon_prompt
+from .prompts import PROMPT_FORMATS, STEPWISE_FORMATS, build_prompt, gideon_prompt, step_samples
 
 IGNORE_INDEX = -100
 LOG_NAME = "training_log.jsonl"
@@ -195,6 +195,29 @@ def record_prompt(record: dict[str, Any], fmt: str) -> str:
     if fmt == "gideon":
         return gideon_prompt(record["instruction"], record["input"])
     return build_prompt(record_task(record), fmt)
+
+
+def record_samples(records: Sequence[dict[str, Any]], fmt: str) -> tuple[list[str], list[str], list[int]]:
+    """Prompts, answers and the index of each sample's record.
+
+    One sample a record (prompt, whole plan), except in a stepwise format, where a record
+    gives one sample per state on its plan's path (:func:`gideon_cd.prompts.step_samples`).
+    """
+    prompts: list[str] = []
+    answers: list[str] = []
+    owners: list[int] = []
+    for i, record in enumerate(records):
+        if fmt in STEPWISE_FORMATS:
+            from .plans import parse_plan
+
+            pairs = step_samples(record_task(record), parse_plan(record["output"]).actions)
+        else:
+            pairs = [(record_prompt(record, fmt), record["output"])]
+        for prompt, answer in pairs:
+            prompts.append(prompt)
+            answers.append(answer)
+            owners.append(i)
+    return prompts, answers, owners
 
 
 def record_domain(record: dict[str, Any]) -> str:
@@ -527,10 +550,8 @@ def train(config: TrainConfig) -> TrainSummary:
     if not cfg.resume:
         log.path.unlink(missing_ok=True)
 
-    train_prompts = [record_prompt(r, cfg.prompt_format) for r in train_records]
-    train_answers = [r["output"] for r in train_records]
-    val_prompts = [record_prompt(r, cfg.prompt_format) for r in val_records]
-    val_answers = [r["output"] for r in val_records]
+    train_prompts, train_answers, _ = record_samples(train_records, cfg.prompt_format)
+    val_prompts, val_answers, val_owners = record_samples(val_records, cfg.prompt_format)
     domains = sorted({record_domain(r) for r in train_records})
 
     texts = [p + a for p, a in zip(train_prompts, train_answers)]
@@ -547,9 +568,9 @@ def train(config: TrainConfig) -> TrainSummary:
     dropped = {"train": train_split.dropped_too_long, "val": val_split.dropped_too_long}
     log.write(
         "data",
-        train_records=train_split.total,
+        train_records=len(train_records),
         train_samples=len(train_split.samples),
-        val_records=val_split.total,
+        val_records=len(val_records),
         val_samples=len(val_split.samples),
         dropped_too_long=dropped,
         cutoff=cfg.cutoff,
@@ -568,7 +589,7 @@ def train(config: TrainConfig) -> TrainSummary:
     )
 
     longest_answer = max(len(s["input_ids"]) - s["labels"].count(IGNORE_INDEX) for s in train_split.samples)
-    valid_pool = [val_records[i] for i in val_split.kept]
+    valid_pool = [val_records[i] for i in sorted({val_owners[k] for k in val_split.kept})]
     if valid_pool and cfg.validity_modes:
         try:
             from . import planning  # noqa: F401

@@ -186,3 +186,85 @@ def test_bundled_default_model_plans_executably():
     assert len(result.actions) == 8 or result.status == "solved"
     report = replay(Simulator(load_task(DOMAIN, PROBLEM)), result.actions)
     assert report.executable_steps == len(result.actions)
+
+
+# --- stepwise (``step`` prompt format) models: one generation per action, prompted with the state
+
+
+@pytest.fixture(scope="module")
+def stepwise():
+    from tests.helpers.tiny_models import build_model
+
+    tokenizer = tiny("byte_bpe")[1]
+    return build_model(tokenizer, seed=1, prompt_format="step"), tokenizer
+
+
+def test_stepwise_model_is_prompted_with_each_new_state(stepwise, monkeypatch):
+    import gideon_cd.planning as planning
+
+    prompts: list[str] = []
+    real = planning.prompt_for
+
+    def recording(task, fmt, state=None):
+        prompts.append(fmt)
+        return real(task, fmt, state)
+
+    monkeypatch.setattr(planning, "prompt_for", recording)
+    torch.manual_seed(0)
+    result = plan(DOMAIN, PROBLEM, stepwise, "state", max_steps=4, temperature=1.0)
+    task = load_task(DOMAIN, PROBLEM)
+    sim = Simulator(task)
+    assert result.status == "step-limit" and len(result.actions) == 4 and result.report.failure is None
+    assert prompts == ["step"] * 4  # one generation per action
+    states = [sim.initial_state]
+    for action in result.actions:
+        states.append(sim.apply(states[-1], action))
+    assert len(set(states)) == len(states)  # loop avoidance spans the calls
+    assert result.text == "".join(f"{a}\n" for a in result.actions)
+    assert result.action_times_s == sorted(result.action_times_s) and result.tokens_generated >= 4
+
+
+@pytest.mark.parametrize("mode", ["state", "free", "grammar"])
+def test_stepwise_plans_are_validated_in_every_mode(stepwise, mode):
+    sim = Simulator(load_task(DOMAIN, PROBLEM))
+    for seed in range(3):
+        torch.manual_seed(seed)
+        items = list(stream_plan(DOMAIN, PROBLEM, stepwise, mode, max_steps=3, temperature=1.0))
+        result = items[-1]
+        assert [s.action for s in items[:-1]] == result.actions[: len(items) - 1]
+        assert result.report == replay(sim, result.actions)
+        if mode == "state":
+            assert result.status in ("solved", "step-limit") and result.report.failure is None
+        else:
+            assert result.status in ("solved", "invalid", "step-limit")
+            assert (result.status == "invalid") == (result.report.failure is not None or not result.actions)
+
+
+def test_stepwise_dead_end_ends_the_plan_without_looping():
+    from tests.helpers.tiny_models import build_model
+    from tests.test_state_constraint import DEAD_END_DOMAIN, DEAD_END_PROBLEM
+
+    tokenizer = tiny("char")[1]
+    model = build_model(tokenizer, seed=2, prompt_format="step")
+    for seed in range(4):
+        torch.manual_seed(seed)
+        result = plan(DEAD_END_DOMAIN, DEAD_END_PROBLEM, (model, tokenizer), max_steps=20, temperature=1.0)
+        # s1 -> s2 -> s1 may be forced once, but never again: then s3, a dead end
+        assert result.status == "dead-end" and len(result.actions) in (1, 3)
+        assert str(result.actions[-1]) == "(go s1 s3)"
+
+
+def test_stepwise_replanning_and_goal_already_true(stepwise):
+    task, state, rest = near_goal_states(DOMAIN, PROBLEM, EXAMPLE.with_suffix(".plan").read_text(), 1)
+    goal_state = Simulator(task).apply(state, rest[0])
+    done = plan(DOMAIN, PROBLEM, stepwise, initial_state=goal_state)
+    assert done.status == "solved" and done.actions == [] and done.tokens_generated == 0
+    result = plan(DOMAIN, PROBLEM, stepwise, initial_state=sorted(state), max_steps=1)
+    assert result.report == replay(Simulator(task), result.actions, state) and result.report.failure is None
+
+
+def test_stepwise_cancel_and_timeout(stepwise):
+    event = threading.Event()
+    event.set()
+    assert plan(DOMAIN, PROBLEM, stepwise, max_steps=50, stop_event=event).status == "cancelled"
+    assert plan(DOMAIN, PROBLEM, stepwise, max_steps=50, time_limit=0.0).status == "timeout"

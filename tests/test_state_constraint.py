@@ -260,3 +260,16 @@ def test_beam_search_plans_are_executable(family):
     assert len(texts) == 4
     _check_rows(texts, [sim] * 4, [sim.initial_state] * 4, ended)
     assert all(t.count("\n") >= 2 for t in texts)
+
+
+def test_visited_states_of_earlier_calls_count_for_loop_avoidance():
+    task = load_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM)
+    sim = Simulator(task)
+    tokenizer = tiny("char")[1]
+    at_s2 = sim.apply(sim.initial_state, next(a for a in sim.applicable(sim.initial_state) if a.args == ("s1", "s2")))
+    prefix = tokenizer("(go s1 s", add_special_tokens=False)["input_ids"]
+    fresh = StateConstraintProcessor(tokenizer, sim)
+    assert {fresh.vocab.texts[i] for i in allowed_ids(fresh, prefix)} == {"2", "3"}
+    # a stepwise planner's second call: s2 was visited by an earlier call, so only s3 is new
+    told = StateConstraintProcessor(tokenizer, sim, visited_states=[at_s2])
+    assert {told.vocab.texts[i] for i in allowed_ids(told, prefix)} == {"3"}

@@ -11,8 +11,9 @@ import pytest
 from gideon_cd.cli import main
 from gideon_cd.errors import GideonError
 from gideon_cd.plans import format_plan, parse_plan
-from gideon_cd.prompts import build_prompt
+from gideon_cd.prompts import build_prompt, step_samples
 from gideon_cd.resources import domain_path, domains_dir
+from gideon_cd.simulator import Simulator
 from gideon_cd.task import load_task
 from gideon_cd.tokenizer_training import train_tokenizer
 from gideon_cd.training import (
@@ -25,6 +26,7 @@ from gideon_cd.training import (
     load_split,
     pddl_names,
     record_prompt,
+    record_samples,
     train,
 )
 
@@ -128,6 +130,55 @@ def test_prompt_is_the_shared_definition():
     task = load_task(record["instruction"], record["input"])
     assert record_prompt(record, "compact") == build_prompt(task, "compact")
     assert record_prompt(record, "gideon") == build_prompt(task, "gideon")
+
+
+def test_step_samples_follow_the_plan_state_by_state():
+    from gideon_cd.planning import prompt_for
+
+    record = example_records()[0]
+    task = load_task(record["instruction"], record["input"])
+    actions = parse_plan(record["output"]).actions
+    pairs = step_samples(task, actions)
+    sim, state = Simulator(task), Simulator(task).initial_state
+    assert len(pairs) == len(actions)
+    for (prompt, answer), action in zip(pairs, actions):
+        assert prompt == prompt_for(task, "step", state) and answer == f"{action}\n"
+        state = sim.apply(state, action)
+    assert pairs[0][0] == build_prompt(task, "step") == build_prompt(task, "compact")
+    assert "".join(a for _, a in pairs) == record["output"]
+    records = example_records()
+    prompts, answers, owners = record_samples(records, "step")
+    assert len(prompts) == len(answers) == sum(len(parse_plan(r["output"]).actions) for r in records)
+    assert owners == sorted(owners) and set(owners) == set(range(len(records)))
+    assert record_samples(records, "compact") == (
+        [record_prompt(r, "compact") for r in records],
+        [r["output"] for r in records],
+        list(range(len(records))),
+    )
+
+
+def test_stepwise_training_records_its_format_and_plans(dataset, tmp_path):
+    out = tmp_path / "step"
+    summary = train(
+        TrainConfig(
+            data=dataset,
+            base="tiny",
+            out=out,
+            max_steps=3,
+            batch_size=8,
+            prompt_format="step",
+            validity_sample=1,
+            validity_max_steps=3,
+        )
+    )
+    records = json.loads((dataset / "train.json").read_text())
+    assert summary.prompt_format == "step"
+    assert summary.train_samples == sum(len(parse_plan(r["output"]).actions) for r in records)
+    assert "state_valid" in summary.validity
+    planning = pytest.importorskip("gideon_cd.planning")
+    problem = domains_dir() / "joint_bar" / "examples" / "problem_00002.pddl"
+    result = planning.plan(domain_path("joint_bar"), problem, model=str(out), mode="state", max_steps=3)
+    assert result.report.failure is None and len(result.actions) == 3
 
 
 def test_overlong_samples_are_dropped_whole_and_counted(tokenizer):

@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from ..prompts import PROMPT_FORMATS
+
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
@@ -15,7 +17,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
             "Train on DIR/dataset/{train,val}.json. BASE is a checkpoint folder or hub id (fine-tuning with the "
             "paper's defaults: 4 epochs, lr 5e-5, cosine, batch 1, grad-accum 8, cut-off 3096, gideon prompt) "
             "or a size name (tiny, small, medium) for a Qwen2 model trained from scratch with its own BPE "
-            "tokenizer (CPU defaults: lr 2e-3, batch 16, cut-off 1024, compact prompt). Multi-GPU: "
+            "tokenizer (CPU defaults: lr 2e-3, batch 16, cut-off 1024, compact prompt; --prompt-format step trains "
+            "a model that is asked for one action at a time from the current state). Multi-GPU: "
             "accelerate launch -m gideon_cd.cli train ... or torchrun --nproc-per-node N -m gideon_cd.cli train ..."
         ),
     )
@@ -28,7 +31,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--batch-size", type=int, help="per-device batch size")
     p.add_argument("--grad-accum", type=int, help="gradient accumulation steps")
     p.add_argument("--cutoff", type=int, help="longest sample in tokens; longer ones are dropped and counted")
-    p.add_argument("--prompt-format", choices=("gideon", "compact"))
+    p.add_argument("--prompt-format", choices=PROMPT_FORMATS)
     p.add_argument("--warmup-ratio", type=float)
     p.add_argument("--weight-decay", type=float, default=0.0)
     p.add_argument("--vocab-size", type=int, help="BPE vocabulary size for from-scratch models")

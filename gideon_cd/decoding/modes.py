@@ -30,6 +30,7 @@ def make_processors(
     max_steps: int = 200,
     stop_at_goal: bool = True,
     avoid_loops: bool = True,
+    visited_states: tuple[State, ...] = (),
 ) -> list:
     """The logits processors for ``mode`` (an empty list for ``free``)."""
     check_mode(mode)
@@ -50,5 +51,6 @@ def make_processors(
             max_steps=max_steps,
             stop_at_goal=stop_at_goal,
             avoid_loops=avoid_loops,
+            visited_states=visited_states,
         )
     ]

@@ -12,6 +12,7 @@ beam that shares a prefix shares its nodes.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 from ..simulator import GroundAction, Simulator, State
@@ -55,7 +56,7 @@ class PlanNode:
         self.state = state
         self.parent = parent
         self.depth = 0 if parent is None else parent.depth + 1
-        self.visited = frozenset((state,)) if parent is None else parent.visited | {state}
+        self.visited = tree.visited | {state} if parent is None else parent.visited | {state}
         self.children: dict[GroundAction, PlanNode] = {}
         self._trie: Trie | None = None
         self._successors: dict[GroundAction, State] = {}
@@ -144,8 +145,10 @@ class PlanTree:
         max_steps: int = 10**9,
         stop_at_goal: bool = True,
         avoid_loops: bool = True,
+        visited: Iterable[State] = (),
     ) -> None:
         self.sim = sim
+        self.visited = frozenset(visited)  # states reached before the root (loop avoidance counts them)
         self.max_steps = max_steps
         self.stop_at_goal = stop_at_goal
         self.avoid_loops = avoid_loops

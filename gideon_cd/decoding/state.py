@@ -77,6 +77,7 @@ class StateConstraintProcessor(LogitsProcessor):
         max_steps: int = 10**9,
         stop_at_goal: bool = True,
         avoid_loops: bool = True,
+        visited_states: Sequence[State] = (),
     ) -> None:
         sims = [simulators] if isinstance(simulators, Simulator) else list(simulators)
         if initial_states is None or isinstance(initial_states, State | frozenset):
@@ -84,7 +85,9 @@ class StateConstraintProcessor(LogitsProcessor):
         else:
             states = list(initial_states)
         self.trees = [
-            PlanTree(s, st, max_steps=max_steps, stop_at_goal=stop_at_goal, avoid_loops=avoid_loops)
+            PlanTree(
+                s, st, max_steps=max_steps, stop_at_goal=stop_at_goal, avoid_loops=avoid_loops, visited=visited_states
+            )
             for s, st in zip(sims, states)
         ]
         self.vocab: VocabIndex = vocab_index(tokenizer)
