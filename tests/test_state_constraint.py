@@ -273,3 +273,55 @@ def test_visited_states_of_earlier_calls_count_for_loop_avoidance():
     # a stepwise planner's second call: s2 was visited by an earlier call, so only s3 is new
     told = StateConstraintProcessor(tokenizer, sim, visited_states=[at_s2])
     assert {told.vocab.texts[i] for i in allowed_ids(told, prefix)} == {"3"}
+
+
+@pytest.mark.parametrize("family", ["byte_bpe", "char"])
+def test_buffer_in_place_and_torch_masks_agree(family):
+    """The kept-buffer mask (O(allowed)), the in-place numpy mask and the torch path allow the same tokens."""
+    _, tokenizer = tiny(family)
+    sim = Simulator(load_task(EXAMPLE.parent.parent / "domain.pddl", EXAMPLE.with_suffix(".pddl")))
+    kept = StateConstraintProcessor(tokenizer, sim)
+    plain = StateConstraintProcessor(tokenizer, sim, reuse_buffer=False)
+    rng = random.Random(5)
+    ids: list[int] = []
+    prompt = [kept.eos_id] * 2
+    for step in range(60):
+        masks = []
+        for proc, dtype in ((kept, torch.float32), (plain, torch.float32), (plain, torch.bfloat16)):
+            scores = torch.randn(2, kept.vocab.vocab_size).to(dtype)
+            original = scores.clone()
+            proc.prompt_length = len(prompt)
+            out = proc(torch.tensor([prompt + ids] * 2), scores)
+            finite = torch.isfinite(out)
+            masks.append(finite)
+            assert torch.equal(out[finite], original[finite])  # allowed scores are handed on unchanged
+        assert torch.equal(masks[0], masks[1]) and torch.equal(masks[1], masks[2]), f"step {step}"
+        choices = sorted(set(masks[0][0].nonzero().flatten().tolist()) - {kept.eos_id})
+        if not choices:
+            break
+        ids.append(rng.choice(choices))
+
+
+def test_scores_kept_by_generate_are_never_overwritten():
+    """With output_scores, each step's returned scores still show that step's mask after generation."""
+    model, tokenizer = tiny("byte_bpe")
+    task = load_task(EXAMPLE.parent.parent / "domain.pddl", EXAMPLE.with_suffix(".pddl"))
+    proc = StateConstraintProcessor(tokenizer, Simulator(task))
+    enc = tokenizer(prompt_for(task, "compact"), return_tensors="pt")
+    torch.manual_seed(0)
+    with torch.inference_mode():
+        out = model.generate(
+            **enc,
+            logits_processor=[proc],
+            do_sample=True,
+            top_k=0,
+            max_new_tokens=30,
+            output_scores=True,
+            return_dict_in_generate=True,
+            pad_token_id=tokenizer.pad_token_id,
+        )
+    tokens = out.sequences[0, enc["input_ids"].shape[1] :].tolist()
+    assert len(out.scores) == len(tokens) == 30
+    assert len({s.data_ptr() for s in out.scores}) == len(out.scores)
+    for step, (scores, token) in enumerate(zip(out.scores, tokens)):
+        assert torch.isfinite(scores[0, token]), f"step {step}: the chosen token is masked in its own scores"

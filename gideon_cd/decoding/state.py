@@ -24,10 +24,21 @@ whose length is not the previous one plus one starts a new generation (pass
 ``prompt_length`` for generation loops that add several tokens per step).
 A finished row (EOS or PAD) is left alone; a row holding a token the constraint
 never allowed (a forced first token, say) can only end.
+
+Masking costs O(allowed tokens) a row, not O(vocabulary): on CPU the processor
+returns its own all ``-inf`` buffer with the allowed scores copied in, and next
+time puts ``-inf`` back at just those positions (writing ``-inf`` over a
+150,000-entry row costs more than the rest of a step). The returned tensor is
+therefore not ``scores``; a buffer is reused only once the tensor handed out from
+it has been dropped, so scores that ``generate`` keeps (``output_scores``) are
+never overwritten. Below 32,768 tokens (where the fill is cheaper than the
+bookkeeping) and with ``reuse_buffer=False`` it masks ``scores`` in place through
+a numpy view; GPU scores are always masked in place with torch ops.
 """
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -41,6 +52,34 @@ from .plan_tree import ActionEnd, PlanNode, PlanTree, Trie
 from .vocab import LONGER, VocabIndex, vocab_index
 
 _ID_TENSOR_CACHE = 50_000  # distinct allowed-id sets kept per vocabulary (a few MB)
+_BYTE_ORDER = sys.byteorder  # of the int64 token ids read as raw bytes
+# From this many tokens a row, writing -inf over it costs more than keeping a buffer (measured
+# on CPU inside generate: an O(vocab) fill is ~0.3 ns a token, the buffer ~10 us a step)
+_BUFFER_MIN_VOCAB = 32_768
+_NUMPY_DTYPES = (torch.float32, torch.float64, torch.float16)
+
+
+class _MaskBuffer:
+    """An all ``-inf`` scores buffer, its rows, and the positions each row set last time."""
+
+    __slots__ = ("tensor", "rows", "dirty", "own_refs")
+
+    def __init__(self, scores: torch.Tensor) -> None:
+        self.tensor = torch.full(scores.shape, float("-inf"), dtype=scores.dtype)
+        array = self.tensor.numpy()
+        self.rows = list(array)  # 1-D row views: 1-D fancy indexing is the cheapest numpy path
+        self.dirty: list[np.ndarray | None] = [np.empty(0, dtype=np.int64)] * scores.shape[0]
+        self.own_refs = sys.getrefcount(self.tensor)  # this object and the arrays over it
+
+    def reusable(self, scores: torch.Tensor) -> bool:
+        """Same shape and dtype, and nobody else holds the tensor handed out last time.
+
+        Safe by construction: a reference anywhere (a tuple of ``output_scores``, a user's
+        variable) raises the count, and then a fresh buffer is taken.
+        """
+        if self.tensor.shape != scores.shape or self.tensor.dtype != scores.dtype:
+            return False
+        return sys.getrefcount(self.tensor) <= self.own_refs
 
 
 @dataclass(slots=True)
@@ -78,6 +117,7 @@ class StateConstraintProcessor(LogitsProcessor):
         stop_at_goal: bool = True,
         avoid_loops: bool = True,
         visited_states: Sequence[State] = (),
+        reuse_buffer: bool | None = None,
     ) -> None:
         sims = [simulators] if isinstance(simulators, Simulator) else list(simulators)
         if initial_states is None or isinstance(initial_states, State | frozenset):
@@ -94,15 +134,18 @@ class StateConstraintProcessor(LogitsProcessor):
         self.eos_id = eos_id_of(tokenizer)
         self.end_ids = {self.eos_id, *(i for i in (tokenizer.pad_token_id,) if i is not None)}
         self.prompt_length = prompt_length
-        self._eos_only = torch.tensor([self.eos_id])
-        self._device = torch.device("cpu")
+        self.reuse_buffer = reuse_buffer
+        self._eos_only = np.array([self.eos_id], dtype=np.int64)
+        self._device_ids: dict[tuple[int, torch.device], tuple[np.ndarray, torch.Tensor]] = {}
+        self._buffers: list[_MaskBuffer | None] = [None, None]
+        self._turn = 0
         self.reset()
 
     def reset(self) -> None:
         """Forget the rows of the previous ``generate`` call."""
         self._start: int | None = None
         self._last_len = -1
-        self._prev_ids: torch.Tensor | None = None
+        self._prev_rows: list[bytes] = []  # the previous step's rows as raw token bytes
         self._prev: list[Cursor] = []
 
     # --- public inspection -----------------------------------------------------------------------
@@ -120,62 +163,116 @@ class StateConstraintProcessor(LogitsProcessor):
             self.reset()
             self._start = self.prompt_length if self.prompt_length is not None else length
         self._last_len = length
-        ids = input_ids[:, self._start :]
-        if ids.device.type != "cpu":
-            ids = ids.cpu()
-        cursors = self._cursors(ids)
-        self._prev_ids, self._prev = ids, cursors
-        if self._device != scores.device:
-            self._device = scores.device
-            self._eos_only = self._eos_only.to(self._device)  # cached masks follow the scores' device
-        inf = float("-inf")
-        allowed_of = self.allowed
+        cursors = self._prev = self._cursors(input_ids)
+        if scores.is_cpu and scores.dtype in _NUMPY_DTYPES and not scores.requires_grad:
+            if self.reuse_buffer or (self.reuse_buffer is None and scores.shape[1] >= _BUFFER_MIN_VOCAB):
+                return self._mask_into_buffer(cursors, scores)
+            return self._mask_in_place(cursors, scores)
+        return self._mask_with_torch(cursors, scores)
+
+    def _mask_into_buffer(self, cursors: list[Cursor], scores: torch.Tensor) -> torch.Tensor:
+        """Write the allowed scores into a kept all ``-inf`` buffer: O(allowed) a row, nothing O(vocab).
+
+        Each buffer remembers which positions it set last time and puts ``-inf`` back
+        there only. Two buffers alternate (``generate`` still holds the last one while it
+        asks for the next), and a buffer is reused only when nobody else holds it; when
+        something kept it (``output_scores=True``), a fresh buffer is taken, so returned
+        scores are never overwritten.
+        """
+        turn = self._turn = 1 - self._turn
+        buffer = self._buffers[turn]
+        if buffer is None or not buffer.reusable(scores):
+            buffer = self._buffers[turn] = _MaskBuffer(scores)
+        source, rows, dirty = scores.numpy(), buffer.rows, buffer.dirty
+        allowed_of = self._allowed_array
         for r, cursor in enumerate(cursors):
-            if cursor.ended:  # generate pads finished rows itself
+            target, previous = rows[r], dirty[r]
+            if previous is None:
+                target.fill(-np.inf)
+            elif len(previous):
+                target[previous] = -np.inf
+            if cursor.ended:  # generate pads finished rows itself; hand their scores on untouched
+                target[:] = source[r]
+                dirty[r] = None
                 continue
             allowed = allowed_of(cursor)
-            # three in-place ops, O(allowed) + one O(vocab) fill (the floor); measured faster on CPU
-            # than a cached bool row with masked_fill_ (which reads a second vocab-sized row)
+            target[allowed] = source[r][allowed]
+            dirty[r] = allowed
+        return buffer.tensor
+
+    def _mask_in_place(self, cursors: list[Cursor], scores: torch.Tensor) -> torch.Tensor:
+        """Mask ``scores`` itself through a numpy view (an O(vocab) fill a row)."""
+        array = scores.numpy()
+        allowed_of = self._allowed_array
+        for r, cursor in enumerate(cursors):
+            if cursor.ended:
+                continue
+            allowed = allowed_of(cursor)
+            kept = array[r, allowed]
+            array[r].fill(-np.inf)
+            array[r, allowed] = kept
+        return scores
+
+    def _mask_with_torch(self, cursors: list[Cursor], scores: torch.Tensor) -> torch.Tensor:
+        """Mask ``scores`` in place with torch ops (GPU scores, or dtypes numpy lacks)."""
+        inf = float("-inf")
+        for r, cursor in enumerate(cursors):
+            if cursor.ended:
+                continue
+            allowed = self._allowed_tensor(cursor, scores.device)
             row = scores[r]
             kept = row.index_select(0, allowed)
             row.fill_(inf)  # in place: scores is this step's fresh tensor
             row.index_copy_(0, allowed, kept)
         return scores
 
-    def _tree_of(self, row: int, batch: int) -> PlanTree:
+    def _tree_index(self, row: int, batch: int) -> int:
         per = max(1, batch // len(self.trees))
-        return self.trees[min(row // per, len(self.trees) - 1)]
+        return min(row // per, len(self.trees) - 1)
 
-    def _cursors(self, ids: torch.Tensor) -> list[Cursor]:
-        batch, n = ids.shape
-        if n == 0:
-            return [Cursor(t.root, t.root.trie) for t in (self._tree_of(r, batch) for r in range(batch))]
-        prev_ids, prev = self._prev_ids, self._prev
-        parents = [-1] * batch
-        if prev_ids is not None and prev_ids.shape[1] == n - 1 and prev:
-            heads = ids[:, :-1]
-            if prev_ids.shape[0] == batch:
-                if torch.equal(prev_ids, heads):  # greedy search and sampling: rows keep their order
-                    advance = self._advance
-                    return [advance(c, t) for c, t in zip(prev, ids[:, -1].tolist())]
-                same = (prev_ids == heads).all(dim=1).tolist()
-                parents = [r if s else -1 for r, s in enumerate(same)]
-            for r in range(batch):
-                if parents[r] < 0:
-                    match = (prev_ids == heads[r]).all(dim=1).nonzero()
-                    if len(match):
-                        parents[r] = int(match[0])
-        last = ids[:, -1].tolist()
+    def _tree_of(self, row: int, batch: int) -> PlanTree:
+        return self.trees[self._tree_index(row, batch)]
+
+    def _cursors(self, input_ids: torch.Tensor) -> list[Cursor]:
+        """Each row's cursor: its parent row of the previous step advanced by one token, else a replay.
+
+        Rows are compared as raw token bytes (one C-level compare or dict probe a row):
+        inside ``generate`` every call runs with caches cold from the forward pass, where
+        a few bytes operations cost far less than array comparisons.
+        """
+        batch = input_ids.shape[0]
+        if not input_ids.is_cpu or input_ids.dtype != torch.int64:
+            input_ids = input_ids.to("cpu", torch.int64)
+        data = input_ids.numpy().tobytes()
+        prev, prev_rows = self._prev, self._prev_rows
+        if batch == 1:
+            rows = [data]
+            if len(prev_rows) == 1 and data[:-8] == prev_rows[0]:  # one row, one token on: the common case
+                self._prev_rows = rows
+                return [self._advance(prev[0], int.from_bytes(data[-8:], _BYTE_ORDER, signed=True))]
+        else:
+            width = len(data) // batch
+            rows = [data[r * width : (r + 1) * width] for r in range(batch)]
+        self._prev_rows = rows
+        same_shape = len(prev_rows) == batch
+        parents = None
         cursors = []
-        for r in range(batch):
-            if parents[r] >= 0:
-                cursors.append(self._advance(prev[parents[r]], last[r]))
-            else:
-                tree = self._tree_of(r, batch)
-                cursor = Cursor(tree.root, tree.root.trie)
-                for token in ids[r].tolist():
-                    cursor = self._advance(cursor, token)
-                cursors.append(cursor)
+        for r, row in enumerate(rows):
+            head = row[:-8]
+            if same_shape and prev_rows[r] == head:  # greedy search and sampling keep the row order
+                parent = r
+            else:  # beams reorder rows: any previous row of the same problem
+                if parents is None:
+                    parents = {(self._tree_index(q, batch), b): q for q, b in reversed(list(enumerate(prev_rows)))}
+                parent = parents.get((self._tree_index(r, batch), head))
+            if parent is not None:
+                cursors.append(self._advance(prev[parent], int.from_bytes(row[-8:], _BYTE_ORDER, signed=True)))
+                continue
+            tree = self._tree_of(r, batch)
+            cursor = Cursor(tree.root, tree.root.trie)
+            for token in input_ids[r, self._start :].tolist():
+                cursor = self._advance(cursor, token)
+            cursors.append(cursor)
         return cursors
 
     def _advance(self, cursor: Cursor, token: int) -> Cursor:
@@ -200,13 +297,17 @@ class StateConstraintProcessor(LogitsProcessor):
         return Cursor(node, pos)
 
     def allowed(self, cursor: Cursor) -> torch.Tensor:
-        """Token ids allowed after ``cursor`` (cached per trie position)."""
+        """Token ids allowed after ``cursor``, as a CPU tensor (sharing the cached array)."""
+        return torch.from_numpy(self._allowed_array(cursor))
+
+    def _allowed_array(self, cursor: Cursor) -> np.ndarray:
+        """Token ids allowed after ``cursor`` (cached per trie position; identical sets share one array)."""
         if cursor.violated:
             return self._eos_only
         node, pos = cursor.node, cursor.pos
         key = id(pos)
         cached = node.masks.get(key)
-        if cached is not None and cached.device == self._device:
+        if cached is not None:
             return cached
         found: list[int] = []
         if pos is node.trie:
@@ -216,28 +317,33 @@ class StateConstraintProcessor(LogitsProcessor):
             if node.may_end:
                 found.append(self.eos_id)
         self._walk(node, pos, "", found)
-        result = self._id_tensor(tuple(found) or (self.eos_id,))
+        result = self._id_array(tuple(found) or (self.eos_id,))
         node.masks[key] = result
         return result
 
-    def _id_tensor(self, ids: tuple[int, ...]) -> torch.Tensor:
-        """The tensor of ``ids`` on the scores' device, shared by every position that allows the same set.
+    def _id_array(self, ids: tuple[int, ...]) -> np.ndarray:
+        """The array of ``ids``, shared by every position that allows the same set.
 
-        Allowed sets are small and repeat (inside an object name, one token), and building a
-        tensor costs far more than a dict probe: the cache lives on the vocabulary index, so
-        every processor of one tokenizer shares it (bounded: cleared when it grows large).
+        Allowed sets are small and repeat (inside an object name, one token), and building
+        an array costs far more than a dict probe: the cache lives on the vocabulary index,
+        so every processor of one tokenizer shares it (bounded: cleared when it grows large).
         """
-        key = (self._device, ids)
         cache = self.vocab.id_tensors
-        tensor = cache.get(key)
-        if tensor is None:
+        array = cache.get(ids)
+        if array is None:
             if len(cache) >= _ID_TENSOR_CACHE:
                 cache.clear()
-            tensor = torch.from_numpy(np.fromiter(ids, dtype=np.int64, count=len(ids)))
-            if self._device.type != "cpu":
-                tensor = tensor.to(self._device)
-            cache[key] = tensor
-        return tensor
+            array = cache[ids] = np.fromiter(ids, dtype=np.int64, count=len(ids))
+        return array
+
+    def _allowed_tensor(self, cursor: Cursor, device: torch.device) -> torch.Tensor:
+        """The allowed ids as a tensor on ``device`` (one copy per array and device)."""
+        array = self._allowed_array(cursor)
+        key = (id(array), device)
+        entry = self._device_ids.get(key)
+        if entry is None or entry[0] is not array:
+            entry = self._device_ids[key] = (array, torch.from_numpy(array).to(device))
+        return entry[1]
 
     def _walk(self, node: PlanNode, pos: Trie, prefix: str, found: list[int]) -> None:
         """Collect the tokens whose text is a path from ``pos`` (crossing into successor nodes' tries)."""
