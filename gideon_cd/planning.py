@@ -27,7 +27,7 @@ from .errors import GideonError, InternalError, PlanSyntaxError
 from .logic import GroundAtom
 from .pddl_writer import write_problem
 from .plans import format_plan, parse_plan
-from .prompts import STEPWISE_FORMATS, build_prompt, compact_prompt, fluent_facts, gideon_prompt
+from .prompts import STEPWISE_FORMATS, build_prompt, compact_prompt, fluent_facts, gideon_prompt, step_prompt
 from .simulator import GroundAction, Simulator, State
 from .task import Task, load_task
 from .validate import ValidationReport, replay
@@ -187,12 +187,14 @@ def parse_state(task: Task, atoms: Iterable[GroundAtom | str]) -> State:
     return State(facts | {a for a in static if a[0] not in {f[0] for f in facts}})
 
 
-def prompt_for(task: Task, fmt: str, state: State | None = None) -> str:
+def prompt_for(task: Task, fmt: str, state: State | None = None, sim: Simulator | None = None) -> str:
     """The prompt of ``task`` in format ``fmt``, with ``state`` as its initial state when given."""
     if state is None:
         return build_prompt(task, fmt)
-    if fmt in ("compact", "step"):
+    if fmt == "compact":
         return compact_prompt(task, fluent_facts(task, state))
+    if fmt == "step":
+        return step_prompt(task, state, sim)
     return gideon_prompt(task.domain_text, write_problem(task, init=state))
 
 
@@ -439,7 +441,7 @@ class _StepwiseRun:
                 self.task,
                 self.sim,
                 state,
-                prompt_for(self.task, self.loaded.prompt_format, state),
+                prompt_for(self.task, self.loaded.prompt_format, state, self.sim),
                 self.mode,
                 1,
                 self.temperature,

@@ -1,6 +1,6 @@
 """The one prompt template, shared by dataset building, training and planning.
 
-Two formats:
+Three formats:
 
 - ``gideon``: the paper's Alpaca layout, domain text as the instruction and
   problem text as the input; works with any model that has the context for it.
@@ -8,11 +8,12 @@ Two formats:
   some action changes) and the goal, for small models with small contexts. Static
   facts are left out: they only decide which actions are applicable, and the
   state constraint enforces that exactly.
-- ``step``: the compact prompt of the *current* state, answered with the next
-  action only. ``plan()`` asks again after every action, with the state the
-  simulator computed, so the model never has to track the state in its head
-  (coupled joint angles change without ever appearing in a plan's text). A
-  training record with an n-action plan gives n samples, one per state on its path.
+- ``step``: the compact prompt of the *current* state plus a ``todo:`` line with
+  the goal conjuncts still false in it, answered with the next action only.
+  ``plan()`` asks again after every action, with the state the simulator
+  computed, so the model never has to track the state in its head (coupled joint
+  angles change without ever appearing in a plan's text). A training record with
+  an n-action plan gives n samples, one per state on its path.
 
 The model's answer is the canonical plan text (:func:`gideon_cd.plans.format_plan`),
 or its first line in the ``step`` format. A trained model records its format in
@@ -28,7 +29,7 @@ from .logic import GroundAtom, conjuncts, format_atom, format_formula
 from .task import Task
 
 if TYPE_CHECKING:
-    from .simulator import GroundAction
+    from .simulator import GroundAction, Simulator
 
 PROMPT_FORMATS = ("gideon", "compact", "step")
 STEPWISE_FORMATS = frozenset({"step"})  # formats answered one action at a time
@@ -42,8 +43,10 @@ def build_prompt(task: Task, fmt: str = DEFAULT_FORMAT) -> str:
         return (
             f"### Instruction:\n{task.domain_text.strip()}\n### Input:\n{task.problem_text.strip()}\n{RESPONSE_MARKER}"
         )
-    if fmt in ("compact", "step"):
+    if fmt == "compact":
         return compact_prompt(task, fluent_facts(task, task.init))
+    if fmt == "step":
+        return step_prompt(task, task.init)
     raise ValueError(f"unknown prompt format {fmt!r}; choose one of {', '.join(PROMPT_FORMATS)}")
 
 
@@ -68,16 +71,30 @@ def step_samples(task: Task, actions: Sequence[GroundAction]) -> list[tuple[str,
     state = sim.initial_state
     pairs = []
     for action in actions:
-        pairs.append((compact_prompt(task, fluent_facts(task, state)), f"{action}\n"))
+        pairs.append((step_prompt(task, state, sim), f"{action}\n"))
         state = sim.apply(state, action)
     return pairs
 
 
-def compact_prompt(task: Task, fluent_facts: list[tuple[str, ...]]) -> str:
-    """The compact prompt for ``task`` with the given fluent facts (used for replanning too)."""
+def step_prompt(task: Task, state: Iterable[GroundAtom], sim: Simulator | None = None) -> str:
+    """The ``step`` prompt: the compact prompt of ``state`` and the goal conjuncts still false in it.
+
+    The ``todo`` line is what the simulator knows and a small model finds hard to
+    compute: whether each goal already holds (a joint at its goal angle stops turning).
+    """
+    from .simulator import Simulator, State
+
+    sim = sim or Simulator(task)
+    facts = state if isinstance(state, frozenset) else State(state)
+    return compact_prompt(task, fluent_facts(task, facts), todo=sim.unmet_goals(facts))
+
+
+def compact_prompt(task: Task, fluent_facts: list[tuple[str, ...]], todo: list[str] | None = None) -> str:
+    """The compact prompt for ``task`` with the given fluent facts (and, for ``step``, the unmet goals)."""
     facts = " ".join(format_atom(a) for a in fluent_facts)
     goal = " ".join(format_formula(g) for g in conjuncts(task.goal))
-    return f"domain: {task.domain_name}\ninit: {facts}\ngoal: {goal}\n{RESPONSE_MARKER}"
+    todo_line = "" if todo is None else f"todo: {' '.join(todo)}\n"
+    return f"domain: {task.domain_name}\ninit: {facts}\ngoal: {goal}\n{todo_line}{RESPONSE_MARKER}"
 
 
 def training_text(prompt: str, plan_text: str, eos_token: str) -> str:

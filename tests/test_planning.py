@@ -205,9 +205,9 @@ def test_stepwise_model_is_prompted_with_each_new_state(stepwise, monkeypatch):
     prompts: list[str] = []
     real = planning.prompt_for
 
-    def recording(task, fmt, state=None):
+    def recording(task, fmt, state=None, sim=None):
         prompts.append(fmt)
-        return real(task, fmt, state)
+        return real(task, fmt, state, sim)
 
     monkeypatch.setattr(planning, "prompt_for", recording)
     torch.manual_seed(0)

@@ -144,7 +144,10 @@ def test_step_samples_follow_the_plan_state_by_state():
     for (prompt, answer), action in zip(pairs, actions):
         assert prompt == prompt_for(task, "step", state) and answer == f"{action}\n"
         state = sim.apply(state, action)
-    assert pairs[0][0] == build_prompt(task, "step") == build_prompt(task, "compact")
+    assert pairs[0][0] == build_prompt(task, "step")
+    assert pairs[0][0].replace(f"todo: {' '.join(sim.unmet_goals(sim.initial_state))}\n", "") == build_prompt(
+        task, "compact"
+    )
     assert "".join(a for _, a in pairs) == record["output"]
     records = example_records()
     prompts, answers, owners = record_samples(records, "step")
