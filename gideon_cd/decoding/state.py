@@ -208,9 +208,10 @@ class StateConstraintProcessor(LogitsProcessor):
             if cursor.ended:
                 continue
             allowed = allowed_of(cursor)
-            kept = array[r, allowed]
-            array[r].fill(-np.inf)
-            array[r, allowed] = kept
+            row = array[r]  # 1-D fancy indexing: far cheaper than array[r, allowed] in a cold step
+            kept = row[allowed]
+            row.fill(-np.inf)
+            row[allowed] = kept
         return scores
 
     def _mask_with_torch(self, cursors: list[Cursor], scores: torch.Tensor) -> torch.Tensor:
@@ -247,7 +248,7 @@ class StateConstraintProcessor(LogitsProcessor):
         prev, prev_rows = self._prev, self._prev_rows
         if batch == 1:
             rows = [data]
-            if len(prev_rows) == 1 and data[:-8] == prev_rows[0]:  # one row, one token on: the common case
+            if len(prev_rows) == 1 and data.startswith(prev_rows[0]):  # one row, one token on: the common case
                 self._prev_rows = rows
                 return [self._advance(prev[0], int.from_bytes(data[-8:], _BYTE_ORDER, signed=True))]
         else:
