@@ -17,9 +17,10 @@ generated tokens over ``generate`` wall time; state mode is reported as a ratio
 of free mode from the same run. Targets (issue 4): median mask <= 50 us/token,
 state update <= 1 ms/action on joint_bar, state throughput >= 90% of free, trie
 of a 150k vocabulary built in < 2 s and held in < 200 MB. Mode ``floor`` is not a
-decoding mode: it applies the cheapest possible mask (a fixed set of ids, the
-same in-place ops as state mode), so its mask time is the O(vocab) floor that
-any mask pays inside ``generate`` on this machine.
+decoding mode: the state processor's own masking code with a fixed set of
+allowed ids and no plan tracking or trie walk, so its mask time is what masking
+alone costs inside ``generate`` on this machine (caches cold after each forward
+pass), and state minus floor is the cost of following the plan.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-MODES = ("free", "grammar", "state", "floor")  # floor: the cheapest mask, for the in-generation O(vocab) floor
+MODES = ("free", "grammar", "state", "floor")  # floor: state mode's masking alone (fixed ids, no tracking)
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -61,30 +62,35 @@ class Timed:
         return scores
 
 
-class FloorMask:
-    """The cheapest possible mask, with the state processor's three ops and a fixed set of allowed ids.
+def floor_mask(tokenizer, sim):
+    """The state processor with its row tracking and trie walk replaced by a fixed allowed set.
 
-    Writing -inf over a row right after the model produced it costs several times the
-    hot-loop ``fill_`` timing (caches hold the model's weights, not the row), so this
-    is the floor of any mask measured inside ``generate``; no walk, no row tracking.
+    It masks with exactly the processor's own code (in place below 32,768 tokens, into
+    its kept buffer above), so its time is the floor of that masking inside ``generate``
+    on this machine, where every step starts with caches cold from the forward pass;
+    state mode minus floor is what tracking the plan and walking the trie cost.
     """
+    import numpy as np
 
-    def __init__(self, tokenizer) -> None:
-        import torch
+    from gideon_cd.decoding.state import Cursor, StateConstraintProcessor
 
-        from gideon_cd.decoding.vocab import vocab_index
+    class FloorMask(StateConstraintProcessor):
+        def __init__(self) -> None:
+            super().__init__(tokenizer, sim)
+            texts = self.vocab.texts
+            chars = set("abcdefghijklmnopqrstuvwxyz0123456789_-() \n")
+            fixed = [i for i, t in enumerate(texts) if t is not None and len(t) == 1 and t in chars]
+            self.fixed = np.array(fixed, dtype=np.int64)
+            root = self.trees[0].root
+            self.cursor = Cursor(root, root.trie)
 
-        texts = vocab_index(tokenizer).texts
-        chars = set("abcdefghijklmnopqrstuvwxyz0123456789_-() \n")
-        self.allowed = torch.tensor([i for i, t in enumerate(texts) if t is not None and len(t) == 1 and t in chars])
+        def _cursors(self, input_ids):
+            return [self.cursor] * input_ids.shape[0]
 
-    def __call__(self, input_ids, scores):
-        for r in range(scores.shape[0]):
-            row = scores[r]
-            kept = row.index_select(0, self.allowed)
-            row.fill_(float("-inf"))
-            row.index_copy_(0, self.allowed, kept)
-        return scores
+        def _allowed_array(self, cursor):
+            return self.fixed
+
+    return FloorMask()
 
 
 def extend_vocab(tokenizer, size: int, seed: int = 0):
@@ -157,7 +163,7 @@ def run_vocab(label: str, model, tokenizer, tasks, new_tokens: int, seed: int) -
         order = MODES[index % len(MODES) :] + MODES[: index % len(MODES)]  # rotate: no mode always runs first
         for mode in order:
             if mode == "floor":
-                processors = [FloorMask(tokenizer)]
+                processors = [floor_mask(tokenizer, sim)]
             else:
                 processors = make_processors(
                     mode, loaded, sim, prompt_length=enc["input_ids"].shape[1], max_steps=10**6
@@ -246,8 +252,8 @@ def main(argv: list[str] | None = None) -> int:
             )
     lines += [""] + [
         f"vocab {run['vocab']}: filling one row of logits with -inf takes {run['fill_floor_median_us']:.1f} µs "
-        f"(median) in a hot loop, {run['modes']['floor']['mask_median_us']:.1f} µs with the cheapest mask "
-        f"(mode floor) inside generate; state mode's median is "
+        f"(median) in a hot loop; state mode's masking alone (mode floor) takes "
+        f"{run['modes']['floor']['mask_median_us']:.1f} µs inside generate; state mode's median is "
         f"{run['modes']['state']['mask_median_us'] - run['modes']['floor']['mask_median_us']:.1f} µs above it"
         for run in results["runs"]
     ]
