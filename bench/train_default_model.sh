@@ -15,18 +15,18 @@ COMMON=(--planner builtin --workers 2 --seed 0 --time-limit 60 --out "$DATA")
 python3 -m gideon_cd.cli pipeline joint_bar=1100 joint_bar_25=500 "${COMMON[@]}"
 python3 -m gideon_cd.cli pipeline joint_bar=1700 joint_bar_25=700 --add 2400 "${COMMON[@]}"
 
-# 2. Training: 6 epochs, then resumed to 9 (the bundled model is the 9-epoch one; it beat
-#    the 6-epoch one on the val split: 6/24 vs 4/24 state-mode valid plans).
-TRAIN=(train --data "$DATA/dataset" --base medium --out "$RUN/model4" --batch-size 8 --lr 1.5e-3 --seed 0
-       --threads 1 --group-by-length --validity-sample 6 --validity-max-steps 80 --eval-steps 600)
-python3 -m gideon_cd.cli "${TRAIN[@]}" --epochs 6
-python3 -m gideon_cd.cli "${TRAIN[@]}" --epochs 9 --resume
+# 2. Training: a stepwise model (--prompt-format step): each of the ~44,000 states on the
+#    training plans' paths is one sample, answered by the plan's next action; 3 epochs.
+TRAIN=(train --data "$DATA/dataset" --base medium --out "$RUN/step" --prompt-format step --epochs 3
+       --batch-size 32 --lr 1.5e-3 --seed 0 --threads 1 --validity-sample 8 --validity-max-steps 80
+       --eval-steps 1400)
+python3 -m gideon_cd.cli "${TRAIN[@]}"
 
 # 3. Ship it: weights, tokenizer, config and the training log into the package.
 DEST=gideon_cd/models/default
 mkdir -p "$DEST"
-cp "$RUN"/model4/{config.json,generation_config.json,model.safetensors,tokenizer.json,tokenizer_config.json} "$DEST"/
-cp "$RUN"/model4/{training_log.jsonl,training_summary.json} "$DEST"/
+cp "$RUN"/step/{config.json,generation_config.json,model.safetensors,tokenizer.json,tokenizer_config.json} "$DEST"/
+cp "$RUN"/step/{training_log.jsonl,training_summary.json} "$DEST"/
 
 # 4. Evaluation, free and state modes: the first 50 NO-MACRO problems of its test split and
 #    the first 50 reference NO-MACRO problems (leak-checked by problem key).

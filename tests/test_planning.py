@@ -180,12 +180,12 @@ def test_bundled_default_model_plans_executably():
             load_model(None)
         return
     loaded = load_model(None)
-    assert loaded.prompt_format == "compact"
+    assert loaded.prompt_format == "step"
     assert {"joint_bar", "joint_bar_25"} <= set(loaded.domains)
-    result = plan(DOMAIN, PROBLEM, model=None, max_steps=8)
-    assert len(result.actions) == 8 or result.status == "solved"
+    # the README's main command: the bundled model solves the bundled example it streams
+    result = plan(DOMAIN, PROBLEM, model=None, max_steps=50)
     report = replay(Simulator(load_task(DOMAIN, PROBLEM)), result.actions)
-    assert report.executable_steps == len(result.actions)
+    assert result.status == "solved" and report.valid and report.executable_steps == len(result.actions)
 
 
 # --- stepwise (``step`` prompt format) models: one generation per action, prompted with the state
