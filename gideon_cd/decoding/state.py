@@ -187,15 +187,15 @@ class StateConstraintProcessor(LogitsProcessor):
         allowed_of = self._allowed_array
         for r, cursor in enumerate(cursors):
             target, previous = rows[r], dirty[r]
-            if previous is None:
-                target.fill(-np.inf)
-            elif len(previous):
-                target[previous] = -np.inf
             if cursor.ended:  # generate pads finished rows itself; hand their scores on untouched
                 target[:] = source[r]
                 dirty[r] = None
                 continue
             allowed = allowed_of(cursor)
+            if previous is None:
+                target.fill(-np.inf)
+            elif previous is not allowed and len(previous):  # the same set is overwritten anyway
+                target[previous] = -np.inf
             target[allowed] = source[r][allowed]
             dirty[r] = allowed
         return buffer.tensor
