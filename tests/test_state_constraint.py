@@ -325,3 +325,26 @@ def test_scores_kept_by_generate_are_never_overwritten():
     assert len({s.data_ptr() for s in out.scores}) == len(out.scores)
     for step, (scores, token) in enumerate(zip(out.scores, tokens)):
         assert torch.isfinite(scores[0, token]), f"step {step}: the chosen token is masked in its own scores"
+
+
+def test_one_processor_serves_consecutive_generations():
+    """With prompt_length given, each new generate call starts a new plan from the initial state."""
+    model, tokenizer = tiny("byte_bpe")
+    task = load_task(EXAMPLE.parent.parent / "domain.pddl", EXAMPLE.with_suffix(".pddl"))
+    sim = Simulator(task)
+    enc = tokenizer(prompt_for(task, "compact"), return_tensors="pt")
+    proc = StateConstraintProcessor(tokenizer, sim, prompt_length=enc["input_ids"].shape[1])
+    for seed, new_tokens in ((0, 40), (1, 41), (2, 25)):
+        torch.manual_seed(seed)
+        with torch.inference_mode():
+            out = model.generate(
+                **enc,
+                logits_processor=[proc],
+                do_sample=True,
+                top_k=0,
+                max_new_tokens=new_tokens,
+                pad_token_id=tokenizer.pad_token_id,
+            )
+        text = "".join(proc.vocab.texts[t] for t in out[0, enc["input_ids"].shape[1] :].tolist() if t != proc.eos_id)
+        complete = text[: text.rfind("\n") + 1]
+        assert replay(sim, parse_plan(complete).actions).failure is None, text

@@ -21,7 +21,10 @@ of simulators (one per prompt, in prompt order; ``generate`` expands each prompt
 into a run of consecutive rows for beams and return sequences) is given. The prompt
 length is taken from the first call unless ``prompt_length`` is passed; a call
 whose length is not the previous one plus one starts a new generation (pass
-``prompt_length`` for generation loops that add several tokens per step).
+``prompt_length`` for generation loops that add several tokens per step). A given
+``prompt_length`` must be the prompt length of every ``generate`` call the
+processor serves: then a single row is followed by its length alone, without
+comparing its tokens.
 A finished row (EOS or PAD) is left alone; a row holding a token the constraint
 never allowed (a forced first token, say) can only end.
 
@@ -242,10 +245,16 @@ class StateConstraintProcessor(LogitsProcessor):
         a few bytes operations cost far less than array comparisons.
         """
         batch = input_ids.shape[0]
+        prev, prev_rows = self._prev, self._prev_rows
+        if batch == 1 and len(prev) == 1 and self.prompt_length is not None:
+            # One row, one token on, and a known prompt length: every new generation starts at
+            # that length, never at the previous length plus one, so nothing needs comparing.
+            self._prev_rows = []
+            last = input_ids.numpy()[0, -1] if input_ids.is_cpu else input_ids[0, -1]
+            return [self._advance(prev[0], int(last))]
         if not input_ids.is_cpu or input_ids.dtype != torch.int64:
             input_ids = input_ids.to("cpu", torch.int64)
         data = input_ids.numpy().tobytes()
-        prev, prev_rows = self._prev, self._prev_rows
         if batch == 1:
             rows = [data]
             if len(prev_rows) == 1 and data.startswith(prev_rows[0]):  # one row, one token on: the common case
