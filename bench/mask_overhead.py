@@ -14,9 +14,11 @@ time is the wall time of the mode's logits processors in each ``generate``
 step; the state update is the time to expand one plan node (successor
 generation, successor states, loop check, continuation trie). Throughput is
 generated tokens over ``generate`` wall time; state mode is reported as a ratio
-of free mode from the same run. Targets (issue 4): median mask <= 50 us/token,
-state update <= 1 ms/action on joint_bar, state throughput >= 90% of free, trie
-of a 150k vocabulary built in < 2 s and held in < 200 MB. Mode ``floor`` is not a
+of free mode from the same run, free mode made to run the full token budget (it
+could stop at an EOS, and tokens late in a sequence cost more than early ones).
+Targets (issue 4): median mask <= 50 us/token, state update <= 1 ms/action on
+joint_bar, state throughput >= 90% of free, trie of a 150k vocabulary built in
+< 2 s and held in < 200 MB. Mode ``floor`` is not a
 decoding mode: the state processor's own masking code with a fixed set of
 allowed ids and no plan tracking or trie walk, so its mask time is what masking
 alone costs inside ``generate`` on this machine (caches cold after each forward
@@ -181,7 +183,9 @@ def run_vocab(label: str, model, tokenizer, tasks, new_tokens: int, seed: int) -
                     temperature=1.0,
                     top_k=0,
                     max_new_tokens=new_tokens,
-                    min_new_tokens=0,
+                    # free mode may stop at EOS, and shorter sequences make cheaper tokens; it runs
+                    # the same number of tokens as state mode (which never stops early here)
+                    min_new_tokens=new_tokens if mode == "free" else 0,
                     pad_token_id=tokenizer.pad_token_id,
                     eos_token_id=tokenizer.eos_token_id,
                 )
