@@ -25,9 +25,8 @@ from typing import Any
 from .decoding.modes import check_mode, make_processors
 from .errors import GideonError, InternalError, PlanSyntaxError
 from .logic import GroundAtom
-from .pddl_writer import write_problem
 from .plans import format_plan, parse_plan
-from .prompts import STEPWISE_FORMATS, build_prompt, compact_prompt, fluent_facts, gideon_prompt, step_prompt
+from .prompts import STEPWISE_FORMATS, build_prompt
 from .simulator import GroundAction, Simulator, State
 from .task import Task, load_task
 from .validate import ValidationReport, replay
@@ -187,15 +186,7 @@ def parse_state(task: Task, atoms: Iterable[GroundAtom | str]) -> State:
     return State(facts | {a for a in static if a[0] not in {f[0] for f in facts}})
 
 
-def prompt_for(task: Task, fmt: str, state: State | None = None, sim: Simulator | None = None) -> str:
-    """The prompt of ``task`` in format ``fmt``, with ``state`` as its initial state when given."""
-    if state is None:
-        return build_prompt(task, fmt)
-    if fmt == "compact":
-        return compact_prompt(task, fluent_facts(task, state))
-    if fmt == "step":
-        return step_prompt(task, state, sim)
-    return gideon_prompt(task.domain_text, write_problem(task, init=state))
+prompt_for = build_prompt  # the prompt of a task in a format, from a given state (one definition: prompts.py)
 
 
 def parse_line(line: str) -> GroundAction | None:
@@ -465,7 +456,7 @@ class _StepwiseRun:
                 ended = "invalid"
                 break
             action = result.actions[0]
-            state = self.sim.apply(state, action)
+            state = result.report.final_state  # the sub-run's replay already applied it
             visited.append(state)
             actions.append(action)
             times.append(time.monotonic() - self.start)

@@ -37,16 +37,24 @@ DEFAULT_FORMAT = "gideon"
 RESPONSE_MARKER = "### Response:\n"
 
 
-def build_prompt(task: Task, fmt: str = DEFAULT_FORMAT) -> str:
-    """The text the model sees before it writes the plan."""
+def build_prompt(
+    task: Task, fmt: str = DEFAULT_FORMAT, state: Iterable[GroundAtom] | None = None, sim: Simulator | None = None
+) -> str:
+    """The text the model sees before it writes the plan, from ``state`` (default: the problem's init).
+
+    ``sim`` (the task's simulator) saves building one for the ``step`` format's unmet goals.
+    """
     if fmt == "gideon":
-        return (
-            f"### Instruction:\n{task.domain_text.strip()}\n### Input:\n{task.problem_text.strip()}\n{RESPONSE_MARKER}"
-        )
+        if state is None:
+            return gideon_prompt(task.domain_text, task.problem_text)
+        from .pddl_writer import write_problem
+
+        return gideon_prompt(task.domain_text, write_problem(task, init=state))
+    facts = task.init if state is None else state
     if fmt == "compact":
-        return compact_prompt(task, fluent_facts(task, task.init))
+        return compact_prompt(task, fluent_facts(task, facts))
     if fmt == "step":
-        return step_prompt(task, task.init)
+        return step_prompt(task, facts, sim)
     raise ValueError(f"unknown prompt format {fmt!r}; choose one of {', '.join(PROMPT_FORMATS)}")
 
 

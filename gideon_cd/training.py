@@ -203,13 +203,13 @@ def record_samples(records: Sequence[dict[str, Any]], fmt: str) -> tuple[list[st
     One sample a record (prompt, whole plan), except in a stepwise format, where a record
     gives one sample per state on its plan's path (:func:`gideon_cd.prompts.step_samples`).
     """
+    from .plans import parse_plan
+
     prompts: list[str] = []
     answers: list[str] = []
     owners: list[int] = []
     for i, record in enumerate(records):
         if fmt in STEPWISE_FORMATS:
-            from .plans import parse_plan
-
             pairs = step_samples(record_task(record), parse_plan(record["output"]).actions)
         else:
             pairs = [(record_prompt(record, fmt), record["output"])]
