@@ -54,7 +54,7 @@ from ..simulator import Simulator, State
 from .plan_tree import ActionEnd, PlanNode, PlanTree, Trie
 from .vocab import LONGER, VocabIndex, vocab_index
 
-_ID_TENSOR_CACHE = 50_000  # distinct allowed-id sets kept per vocabulary (a few MB)
+_ID_ARRAY_CACHE = 50_000  # distinct allowed-id sets kept per vocabulary (a few MB)
 _BYTE_ORDER = sys.byteorder  # of the int64 token ids read as raw bytes
 # From this many tokens a row, writing -inf over it costs more than keeping a buffer (measured
 # on CPU inside generate: an O(vocab) fill is ~0.3 ns a token, the buffer ~10 us a step)
@@ -338,10 +338,10 @@ class StateConstraintProcessor(LogitsProcessor):
         an array costs far more than a dict probe: the cache lives on the vocabulary index,
         so every processor of one tokenizer shares it (bounded: cleared when it grows large).
         """
-        cache = self.vocab.id_tensors
+        cache = self.vocab.id_arrays
         array = cache.get(ids)
         if array is None:
-            if len(cache) >= _ID_TENSOR_CACHE:
+            if len(cache) >= _ID_ARRAY_CACHE:
                 cache.clear()
             array = cache[ids] = np.fromiter(ids, dtype=np.int64, count=len(ids))
         return array

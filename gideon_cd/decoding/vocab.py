@@ -135,7 +135,7 @@ class VocabIndex:
     max_len: int = 0
     _full: tuple[int, int] = field(default=(0, 0), repr=False)
     prefixes: dict[str, tuple[int, ...]] = field(default_factory=dict, repr=False)
-    id_tensors: dict = field(default_factory=dict, repr=False, compare=False)  # allowed-id set -> tensor (state.py)
+    id_arrays: dict = field(default_factory=dict, repr=False, compare=False)  # allowed-id set -> int64 array (state.py)
 
     @classmethod
     def build(cls, tokenizer) -> VocabIndex:
