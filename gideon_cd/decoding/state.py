@@ -306,10 +306,6 @@ class StateConstraintProcessor(LogitsProcessor):
                 pos = nxt
         return Cursor(node, pos)
 
-    def allowed(self, cursor: Cursor) -> torch.Tensor:
-        """Token ids allowed after ``cursor``, as a CPU tensor (sharing the cached array)."""
-        return torch.from_numpy(self._allowed_array(cursor))
-
     def _allowed_array(self, cursor: Cursor) -> np.ndarray:
         """Token ids allowed after ``cursor`` (cached per trie position; identical sets share one array)."""
         if cursor.violated:
