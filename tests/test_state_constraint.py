@@ -100,13 +100,16 @@ def random_walk(proc, oracle, tokenizer, steps: int, seed: int) -> None:
         text += texts[ids[-1]]
 
 
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "python"])
 @pytest.mark.parametrize("family", FAMILIES)
 @pytest.mark.parametrize("domain", ["joint_bar", "joint_bar_25"])
-def test_mask_equals_oracle_on_random_walks(family, domain):
+def test_mask_equals_oracle_on_random_walks(family, domain, compiled, request):
+    if compiled:
+        request.getfixturevalue("native_module")
     task = load_task(domain_path(domain), domains_dir() / domain / "examples" / "problem_00002.pddl")
     sim = Simulator(task)
     tokenizer = tiny(family)[1]
-    proc = StateConstraintProcessor(tokenizer, sim, avoid_loops=False)
+    proc = StateConstraintProcessor(tokenizer, sim, avoid_loops=False, use_native=compiled)
     random_walk(proc, Oracle(sim, sim.initial_state), tokenizer, steps=25, seed=hash((family, domain)) % 1000)
 
 
@@ -276,18 +279,20 @@ def test_visited_states_of_earlier_calls_count_for_loop_avoidance():
 
 
 @pytest.mark.parametrize("family", ["byte_bpe", "char"])
-def test_buffer_in_place_and_torch_masks_agree(family):
-    """The kept-buffer mask (O(allowed)), the in-place numpy mask and the torch path allow the same tokens."""
+def test_buffer_in_place_and_torch_masks_agree(family, native_module):
+    """The kept-buffer mask (compiled and numpy), the in-place numpy mask and the torch path allow the same tokens."""
     _, tokenizer = tiny(family)
     sim = Simulator(load_task(EXAMPLE.parent.parent / "domain.pddl", EXAMPLE.with_suffix(".pddl")))
-    kept = StateConstraintProcessor(tokenizer, sim)
+    kept = StateConstraintProcessor(tokenizer, sim, use_native=True)
+    kept_numpy = StateConstraintProcessor(tokenizer, sim, reuse_buffer=True, use_native=False)
     plain = StateConstraintProcessor(tokenizer, sim, reuse_buffer=False)
     rng = random.Random(5)
     ids: list[int] = []
     prompt = [kept.eos_id] * 2
     for step in range(60):
         masks = []
-        for proc, dtype in ((kept, torch.float32), (plain, torch.float32), (plain, torch.bfloat16)):
+        variants = ((kept, torch.float32), (kept_numpy, torch.float32), (plain, torch.float32), (plain, torch.bfloat16))
+        for proc, dtype in variants:
             scores = torch.randn(2, kept.vocab.vocab_size).to(dtype)
             original = scores.clone()
             proc.prompt_length = len(prompt)
@@ -295,7 +300,7 @@ def test_buffer_in_place_and_torch_masks_agree(family):
             finite = torch.isfinite(out)
             masks.append(finite)
             assert torch.equal(out[finite], original[finite])  # allowed scores are handed on unchanged
-        assert torch.equal(masks[0], masks[1]) and torch.equal(masks[1], masks[2]), f"step {step}"
+        assert all(torch.equal(masks[0], m) for m in masks[1:]), f"step {step}"
         choices = sorted(set(masks[0][0].nonzero().flatten().tolist()) - {kept.eos_id})
         if not choices:
             break

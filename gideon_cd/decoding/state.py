@@ -6,10 +6,9 @@ continuation trie). A row's cursor is found from the previous step's row with
 the same tokens (the same row index for greedy search and sampling, any row for
 beam search, which reorders them), so one step costs one token's characters;
 a row with no known parent is replayed from its text. The allowed tokens are
-found by walking the vocabulary's prefix table and the continuation trie
-together, and cached per trie position (rows and beams that share a prefix
-share the work): a
-token is allowed when its whole text is a path in the trie, crossing the end of
+found by walking the vocabulary's trie (compiled, or its flat prefix table) and
+the continuation trie together, and cached per trie position (rows and beams
+that share a prefix share the work): a token is allowed when its whole text is a path in the trie, crossing the end of
 an action into the successor node's trie when a token such as ``)\\n(`` does.
 End-of-sequence is allowed only when the goal holds (then it is the only choice
 with ``stop_at_goal``), and forced at a dead end or at the step limit.
@@ -34,14 +33,22 @@ time puts ``-inf`` back at just those positions (writing ``-inf`` over a
 150,000-entry row costs more than the rest of a step). The returned tensor is
 therefore not ``scores``; a buffer is reused only once the tensor handed out from
 it has been dropped, so scores that ``generate`` keeps (``output_scores``) are
-never overwritten. Below 32,768 tokens (where the fill is cheaper than the
-bookkeeping) and with ``reuse_buffer=False`` it masks ``scores`` in place through
-a numpy view; GPU scores are always masked in place with torch ops.
+never overwritten. GPU scores are always masked in place with torch ops.
+
+The per-token work (reading the sampled token, walking the prefix table, writing
+the buffer) runs in a small compiled module when one could be built
+(:mod:`gideon_cd.decoding.native`; ``use_native=False`` or ``GIDEON_CD_NATIVE=0``
+turn it off): inside ``generate`` every call starts with the caches cold from the
+forward pass, where each numpy or torch call costs microseconds. Without it the
+same steps run in Python and numpy, and below 32,768 tokens (where an O(vocab)
+fill is then cheaper than the bookkeeping) and with ``reuse_buffer=False``
+``scores`` is masked in place through a numpy view.
 """
 
 from __future__ import annotations
 
 import sys
+from array import array as typed_array
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -51,10 +58,11 @@ from transformers import LogitsProcessor
 
 from ..errors import ModelError
 from ..simulator import Simulator, State
+from .native import native
 from .plan_tree import ActionEnd, PlanNode, PlanTree, Trie
 from .vocab import LONGER, VocabIndex, vocab_index
 
-_ID_ARRAY_CACHE = 50_000  # distinct allowed-id sets kept per vocabulary (a few MB)
+_ID_SET_CACHE = 50_000  # distinct allowed-id sets kept per vocabulary (a few MB)
 _BYTE_ORDER = sys.byteorder  # of the int64 token ids read as raw bytes
 # From this many tokens a row, writing -inf over it costs more than keeping a buffer (measured
 # on CPU inside generate: an O(vocab) fill is ~0.3 ns a token, the buffer ~10 us a step)
@@ -65,13 +73,14 @@ _NUMPY_DTYPES = (torch.float32, torch.float64, torch.float16)
 class _MaskBuffer:
     """An all ``-inf`` scores buffer, its rows, and the positions each row set last time."""
 
-    __slots__ = ("tensor", "rows", "dirty", "own_refs")
+    __slots__ = ("tensor", "rows", "dirty", "address", "own_refs")
 
     def __init__(self, scores: torch.Tensor) -> None:
         self.tensor = torch.full(scores.shape, float("-inf"), dtype=scores.dtype)
         array = self.tensor.numpy()
         self.rows = list(array)  # 1-D row views: 1-D fancy indexing is the cheapest numpy path
-        self.dirty: list[np.ndarray | None] = [np.empty(0, dtype=np.int64)] * scores.shape[0]
+        self.dirty: list[AllowedIds | None] = [_NOTHING] * scores.shape[0]
+        self.address = self.tensor.data_ptr()
         self.own_refs = sys.getrefcount(self.tensor)  # this object and the arrays over it
 
     def reusable(self, scores: torch.Tensor) -> bool:
@@ -83,6 +92,36 @@ class _MaskBuffer:
         if self.tensor.shape != scores.shape or self.tensor.dtype != scores.dtype:
             return False
         return sys.getrefcount(self.tensor) <= self.own_refs
+
+
+class AllowedIds:
+    """One allowed-id set: its raw native-order int64 bytes and, made on first use, a numpy array.
+
+    The compiled path reads and writes only the bytes; the array is built lazily because a
+    numpy call in a cold ``generate`` step costs several microseconds.
+    """
+
+    __slots__ = ("raw", "_array")
+
+    def __init__(self, raw: bytes) -> None:
+        self.raw = raw
+        self._array: np.ndarray | None = None
+
+    @classmethod
+    def of(cls, ids: Sequence[int]) -> AllowedIds:
+        return cls(typed_array("q", ids).tobytes())
+
+    @property
+    def array(self) -> np.ndarray:
+        if self._array is None:
+            self._array = np.frombuffer(self.raw, dtype=np.int64).copy()
+        return self._array
+
+    def __len__(self) -> int:
+        return len(self.raw) // 8
+
+
+_NOTHING = AllowedIds(b"")
 
 
 @dataclass(slots=True)
@@ -107,7 +146,12 @@ def eos_id_of(tokenizer) -> int:
 
 
 class StateConstraintProcessor(LogitsProcessor):
-    """Mask every token that would make the plan text stop being a prefix of an executable plan."""
+    """Mask every token that would make the plan text stop being a prefix of an executable plan.
+
+    ``use_native``: ``None`` (default) runs the compiled inner loops when they could be
+    built, ``False`` always the pure-Python path, ``True`` requires the compiled one
+    (a :class:`ModelError` where it cannot be built). Both give the same masks.
+    """
 
     def __init__(
         self,
@@ -121,6 +165,7 @@ class StateConstraintProcessor(LogitsProcessor):
         avoid_loops: bool = True,
         visited_states: Sequence[State] = (),
         reuse_buffer: bool | None = None,
+        use_native: bool | None = None,
     ) -> None:
         sims = [simulators] if isinstance(simulators, Simulator) else list(simulators)
         if initial_states is None or isinstance(initial_states, State | frozenset):
@@ -138,7 +183,10 @@ class StateConstraintProcessor(LogitsProcessor):
         self.end_ids = {self.eos_id, *(i for i in (tokenizer.pad_token_id,) if i is not None)}
         self.prompt_length = prompt_length
         self.reuse_buffer = reuse_buffer
-        self._eos_only = np.array([self.eos_id], dtype=np.int64)
+        self._eos_only = AllowedIds.of((self.eos_id,))
+        self._native = None if use_native is False else native()
+        if use_native and self._native is None:
+            raise ModelError("the compiled constraint (gideon_cd/decoding/_native.c) could not be built here")
         self._device_ids: dict[tuple[int, torch.device], tuple[np.ndarray, torch.Tensor]] = {}
         self._buffers: list[_MaskBuffer | None] = [None, None]
         self._turn = 0
@@ -167,27 +215,37 @@ class StateConstraintProcessor(LogitsProcessor):
             self._start = self.prompt_length if self.prompt_length is not None else length
         self._last_len = length
         cursors = self._prev = self._cursors(input_ids)
-        if scores.is_cpu and scores.dtype in _NUMPY_DTYPES and not scores.requires_grad:
-            if self.reuse_buffer or (self.reuse_buffer is None and scores.shape[1] >= _BUFFER_MIN_VOCAB):
-                return self._mask_into_buffer(cursors, scores)
+        dtype = scores.dtype
+        if scores.is_cpu and dtype in _NUMPY_DTYPES and not scores.requires_grad:
+            width = scores.shape[1]
+            compiled = self._native is not None and dtype is torch.float32 and scores.is_contiguous()
+            if self.reuse_buffer or (self.reuse_buffer is None and (compiled or width >= _BUFFER_MIN_VOCAB)):
+                buffer = self._take_buffer(scores)
+                if compiled:
+                    return self._mask_into_buffer_native(cursors, scores, width, buffer)
+                return self._mask_into_buffer(cursors, scores, buffer)
             return self._mask_in_place(cursors, scores)
         return self._mask_with_torch(cursors, scores)
 
-    def _mask_into_buffer(self, cursors: list[Cursor], scores: torch.Tensor) -> torch.Tensor:
-        """Write the allowed scores into a kept all ``-inf`` buffer: O(allowed) a row, nothing O(vocab).
+    def _take_buffer(self, scores: torch.Tensor) -> _MaskBuffer:
+        """This step's all ``-inf`` buffer (except where it was written last time).
 
-        Each buffer remembers which positions it set last time and puts ``-inf`` back
-        there only. Two buffers alternate (``generate`` still holds the last one while it
-        asks for the next), and a buffer is reused only when nobody else holds it; when
-        something kept it (``output_scores=True``), a fresh buffer is taken, so returned
-        scores are never overwritten.
+        Each buffer remembers which positions it set last time, and the masking puts
+        ``-inf`` back there only. Two buffers alternate (``generate`` still holds the last
+        one while it asks for the next), and a buffer is reused only when nobody else holds
+        it; when something kept it (``output_scores=True``), a fresh buffer is taken, so
+        returned scores are never overwritten.
         """
         turn = self._turn = 1 - self._turn
         buffer = self._buffers[turn]
         if buffer is None or not buffer.reusable(scores):
             buffer = self._buffers[turn] = _MaskBuffer(scores)
+        return buffer
+
+    def _mask_into_buffer(self, cursors: list[Cursor], scores: torch.Tensor, buffer: _MaskBuffer) -> torch.Tensor:
+        """Write the allowed scores into ``buffer`` through numpy views: O(allowed) a row, nothing O(vocab)."""
         source, rows, dirty = scores.numpy(), buffer.rows, buffer.dirty
-        allowed_of = self._allowed_array
+        allowed_of = self._allowed_ids
         for r, cursor in enumerate(cursors):
             target, previous = rows[r], dirty[r]
             if cursor.ended:  # generate pads finished rows itself; hand their scores on untouched
@@ -198,19 +256,37 @@ class StateConstraintProcessor(LogitsProcessor):
             if previous is None:
                 target.fill(-np.inf)
             elif previous is not allowed and len(previous):  # the same set is overwritten anyway
-                target[previous] = -np.inf
-            target[allowed] = source[r][allowed]
+                target[previous.array] = -np.inf
+            target[allowed.array] = source[r][allowed.array]
+            dirty[r] = allowed
+        return buffer.tensor
+
+    def _mask_into_buffer_native(
+        self, cursors: list[Cursor], scores: torch.Tensor, width: int, buffer: _MaskBuffer
+    ) -> torch.Tensor:
+        """The same as :meth:`_mask_into_buffer` in C, from raw addresses (float32, contiguous rows)."""
+        mask_row, dirty = self._native.mask_row, buffer.dirty
+        source, target, row_bytes = scores.data_ptr(), buffer.address, 4 * width
+        allowed_of = self._allowed_ids
+        for r, cursor in enumerate(cursors):
+            if cursor.ended:
+                buffer.rows[r][:] = scores.numpy()[r]
+                dirty[r] = None
+                continue
+            allowed, previous = allowed_of(cursor), dirty[r]
+            offset = r * row_bytes
+            mask_row(source + offset, target + offset, width, allowed.raw, None if previous is None else previous.raw)
             dirty[r] = allowed
         return buffer.tensor
 
     def _mask_in_place(self, cursors: list[Cursor], scores: torch.Tensor) -> torch.Tensor:
         """Mask ``scores`` itself through a numpy view (an O(vocab) fill a row)."""
         array = scores.numpy()
-        allowed_of = self._allowed_array
+        allowed_of = self._allowed_ids
         for r, cursor in enumerate(cursors):
             if cursor.ended:
                 continue
-            allowed = allowed_of(cursor)
+            allowed = allowed_of(cursor).array
             row = array[r]  # 1-D fancy indexing: far cheaper than array[r, allowed] in a cold step
             kept = row[allowed]
             row.fill(-np.inf)
@@ -250,8 +326,12 @@ class StateConstraintProcessor(LogitsProcessor):
             # One row, one token on, and a known prompt length: every new generation starts at
             # that length, never at the previous length plus one, so nothing needs comparing.
             self._prev_rows = []
-            last = input_ids.numpy()[0, -1] if input_ids.is_cpu else input_ids[0, -1]
-            return [self._advance(prev[0], int(last))]
+            lib = self._native
+            if lib is not None and input_ids.is_cpu and input_ids.dtype is torch.int64 and input_ids.is_contiguous():
+                last = lib.read_int64(input_ids.data_ptr(), self._last_len - 1)
+            else:
+                last = int(input_ids.numpy()[0, -1] if input_ids.is_cpu else input_ids[0, -1])
+            return [self._advance(prev[0], last)]
         if not input_ids.is_cpu or input_ids.dtype != torch.int64:
             input_ids = input_ids.to("cpu", torch.int64)
         data = input_ids.numpy().tobytes()
@@ -306,7 +386,7 @@ class StateConstraintProcessor(LogitsProcessor):
                 pos = nxt
         return Cursor(node, pos)
 
-    def _allowed_array(self, cursor: Cursor) -> np.ndarray:
+    def _allowed_ids(self, cursor: Cursor) -> AllowedIds:
         """Token ids allowed after ``cursor`` (cached per trie position; identical sets share one array)."""
         if cursor.violated:
             return self._eos_only
@@ -315,36 +395,41 @@ class StateConstraintProcessor(LogitsProcessor):
         cached = node.masks.get(key)
         if cached is not None:
             return cached
-        found: list[int] = []
+        may_end = False
         if pos is node.trie:
             if node.must_end:
                 node.masks[key] = self._eos_only
                 return self._eos_only
-            if node.may_end:
-                found.append(self.eos_id)
-        self._walk(node, pos, "", found)
-        result = self._id_array(tuple(found) or (self.eos_id,))
+            may_end = node.may_end
+        if self._native is not None:
+            raw = bytearray(self._eos_only.raw if may_end else b"")
+            self._walk_compiled(node, pos, 0, raw)
+            result = AllowedIds(bytes(raw)) if raw else self._eos_only
+        else:
+            found = [self.eos_id] if may_end else []
+            self._walk(node, pos, "", found)
+            result = self._id_set(tuple(found) or (self.eos_id,))
         node.masks[key] = result
         return result
 
-    def _id_array(self, ids: tuple[int, ...]) -> np.ndarray:
-        """The array of ``ids``, shared by every position that allows the same set.
+    def _id_set(self, ids: tuple[int, ...]) -> AllowedIds:
+        """The :class:`AllowedIds` of ``ids``, shared by every position that allows the same set.
 
         Allowed sets are small and repeat (inside an object name, one token), and building
         an array costs far more than a dict probe: the cache lives on the vocabulary index,
         so every processor of one tokenizer shares it (bounded: cleared when it grows large).
         """
-        cache = self.vocab.id_arrays
-        array = cache.get(ids)
-        if array is None:
-            if len(cache) >= _ID_ARRAY_CACHE:
+        cache = self.vocab.id_sets
+        found = cache.get(ids)
+        if found is None:
+            if len(cache) >= _ID_SET_CACHE:
                 cache.clear()
-            array = cache[ids] = np.fromiter(ids, dtype=np.int64, count=len(ids))
-        return array
+            found = cache[ids] = AllowedIds.of(ids)
+        return found
 
     def _allowed_tensor(self, cursor: Cursor, device: torch.device) -> torch.Tensor:
         """The allowed ids as a tensor on ``device`` (one copy per array and device)."""
-        array = self._allowed_array(cursor)
+        array = self._allowed_ids(cursor).array
         key = (id(array), device)
         entry = self._device_ids.get(key)
         if entry is None or entry[0] is not array:
@@ -368,3 +453,13 @@ class StateConstraintProcessor(LogitsProcessor):
                 self._walk(child, child.trie, text, found)
             else:
                 self._walk(node, nxt, text, found)
+
+    def _walk_compiled(self, node: PlanNode, pos: Trie, vnode: int, found: bytearray) -> None:
+        """:meth:`_walk` in C over the compiled vocabulary trie, from its node ``vnode``; ids as raw bytes.
+
+        The C walk stops where tokens run past an action's end and hands those back; they
+        go on here in the successor's trie (expanding it is the simulator's work).
+        """
+        for vchild, end in self._native.walk_vocab(self.vocab.compiled_trie(), pos, vnode, found):
+            child = node.child(end.action)
+            self._walk_compiled(child, child.trie, vchild, found)
