@@ -113,6 +113,44 @@ def test_mask_equals_oracle_on_random_walks(family, domain, compiled, request):
     random_walk(proc, Oracle(sim, sim.initial_state), tokenizer, steps=25, seed=hash((family, domain)) % 1000)
 
 
+class CountingProcessor(StateConstraintProcessor):
+    """The processor, counting the steps its one-call compiled path took."""
+
+    compiled_steps = 0
+
+    def _compiled_step(self, input_ids, scores, buffer) -> bool:
+        taken = super()._compiled_step(input_ids, scores, buffer)
+        self.compiled_steps += taken
+        return taken
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "python"])
+@pytest.mark.parametrize("family", FAMILIES)
+def test_token_by_token_masks_equal_oracle(family, compiled, request):
+    """As inside generate (one token a call, known prompt length): every mask is the oracle's, scores unchanged."""
+    if compiled:
+        request.getfixturevalue("native_module")
+    task = load_task(domain_path("joint_bar"), domains_dir() / "joint_bar" / "examples" / "problem_00002.pddl")
+    sim = Simulator(task)
+    tokenizer = tiny(family)[1]
+    proc = CountingProcessor(tokenizer, sim, avoid_loops=False, use_native=compiled, prompt_length=3)
+    oracle, texts, rng = Oracle(sim, sim.initial_state), proc.vocab.texts, random.Random(11)
+    prompt, ids, text = [proc.eos_id] * 3, [], ""
+    for _ in range(200):  # enough for two actions even one character a token
+        scores = torch.randn(1, proc.vocab.vocab_size)
+        out = proc(torch.tensor([prompt + ids]), scores.clone())
+        got = torch.isfinite(out[0]).nonzero().flatten().tolist()
+        assert set(got) == oracle.allowed(text, texts, proc.eos_id), f"after {text!r}"
+        assert torch.equal(out[0, got], scores[0, got])
+        choices = sorted(set(got) - {proc.eos_id})
+        if not choices:
+            break
+        ids.append(rng.choice(choices))
+        text += texts[ids[-1]]
+    assert text.count("\n") >= 2  # the walk crossed action ends
+    assert (proc.compiled_steps > 0) == compiled
+
+
 @pytest.mark.parametrize("family", FAMILIES)
 def test_goal_makes_eos_the_only_choice(family):
     tokenizer = tiny(family)[1]

@@ -1,19 +1,24 @@
 /* The state constraint's per-token inner loops in C (see native.py, which builds and loads this).
  *
  * Inside ``generate`` every logits-processor call starts with the CPU caches cold from the
- * forward pass, and each distinct Python, numpy or torch code path it touches costs
- * microseconds to fault back in. These functions do the three things the processor must do
- * each token (read the sampled token, walk the vocabulary's prefix table along the
- * continuation trie, write the allowed scores into the mask buffer) in one small piece of
- * code each. They work on exactly the Python objects the pure-Python path uses, so both
- * paths give the same result; decoding/state.py checks every precondition (device, dtype,
- * contiguity, sizes) before it hands an address over.
+ * forward pass, and each distinct Python, numpy or torch code path, and each scattered
+ * Python object, it touches costs microseconds to fault back in. The processor's work each
+ * token (read the sampled token, follow its text in the continuation trie, walk the
+ * vocabulary trie along the continuation trie, write the allowed scores into the mask
+ * buffer) is done here: in one call (step) for the common case of one row inside an
+ * action, in pieces (read_int64, walk_vocab, mask_row) otherwise. They work on the same
+ * continuation tries and caches as the pure-Python path, so both give the same masks;
+ * decoding/state.py checks every precondition (device, dtype, contiguity) before it hands
+ * an address over, and ids are bounds-checked against the row width here.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
 #include <stdint.h>
 #include <string.h>
+#if defined(__linux__)
+#include <sys/mman.h>
+#endif
 
 /* read_int64(address, index) -> int: element ``index`` of a contiguous int64 buffer. */
 static PyObject *read_int64(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
@@ -43,6 +48,22 @@ static int check_ids(const int64_t *ids, Py_ssize_t count, Py_ssize_t width) {
  * positions it set last time and are put back to -inf first, unless they are ``allowed``
  * itself (the same object: overwritten anyway); ``None`` means the row's contents are
  * unknown, and the whole row is filled with -inf. Rows are float32, ``width`` long. */
+static int write_row(const float *source, float *target, Py_ssize_t width, PyObject *allowed, PyObject *previous) {
+    const int64_t *ids = (const int64_t *)PyBytes_AS_STRING(allowed);
+    Py_ssize_t n_ids = PyBytes_GET_SIZE(allowed) / (Py_ssize_t)sizeof(int64_t);
+    if (check_ids(ids, n_ids, width) < 0) return -1;
+    if (previous == Py_None) {
+        for (Py_ssize_t i = 0; i < width; i++) target[i] = -INFINITY;
+    } else if (previous != allowed) {
+        const int64_t *old = (const int64_t *)PyBytes_AS_STRING(previous);
+        Py_ssize_t n_old = PyBytes_GET_SIZE(previous) / (Py_ssize_t)sizeof(int64_t);
+        if (check_ids(old, n_old, width) < 0) return -1;
+        for (Py_ssize_t k = 0; k < n_old; k++) target[old[k]] = -INFINITY;
+    }
+    for (Py_ssize_t k = 0; k < n_ids; k++) target[ids[k]] = source[ids[k]];
+    return 0;
+}
+
 static PyObject *mask_row(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 5 || !PyBytes_Check(args[3]) || (args[4] != Py_None && !PyBytes_Check(args[4]))) {
         PyErr_SetString(PyExc_TypeError, "mask_row(source, target, width, allowed: bytes, previous: bytes | None)");
@@ -52,18 +73,7 @@ static PyObject *mask_row(PyObject *self, PyObject *const *args, Py_ssize_t narg
     float *target = (float *)PyLong_AsVoidPtr(args[1]);
     Py_ssize_t width = PyLong_AsSsize_t(args[2]);
     if (PyErr_Occurred()) return NULL;
-    const int64_t *allowed = (const int64_t *)PyBytes_AS_STRING(args[3]);
-    Py_ssize_t n_allowed = PyBytes_GET_SIZE(args[3]) / (Py_ssize_t)sizeof(int64_t);
-    if (check_ids(allowed, n_allowed, width) < 0) return NULL;
-    if (args[4] == Py_None) {
-        for (Py_ssize_t i = 0; i < width; i++) target[i] = -INFINITY;
-    } else if (args[4] != args[3]) {
-        const int64_t *previous = (const int64_t *)PyBytes_AS_STRING(args[4]);
-        Py_ssize_t n_previous = PyBytes_GET_SIZE(args[4]) / (Py_ssize_t)sizeof(int64_t);
-        if (check_ids(previous, n_previous, width) < 0) return NULL;
-        for (Py_ssize_t k = 0; k < n_previous; k++) target[previous[k]] = -INFINITY;
-    }
-    for (Py_ssize_t k = 0; k < n_allowed; k++) target[allowed[k]] = source[allowed[k]];
+    if (write_row(source, target, width, args[3], args[4]) < 0) return NULL;
     Py_RETURN_NONE;
 }
 
@@ -114,6 +124,21 @@ static int64_t trie_child(const VocabTrie *trie, int64_t parent, Py_UCS4 ch) {
     }
 }
 
+/* Ask for 2 MB pages over the whole pages inside [start, start + size), where the kernel offers
+ * them (Linux transparent huge pages in madvise mode): a walk's probes land anywhere in tens
+ * of MB, and with 4 kB pages nearly every probe is a TLB miss as well as a cache miss. Must
+ * run before the memory is first written. A hint only: nothing changes where it is refused. */
+static void advise_huge_pages(void *start, size_t size) {
+#if defined(__linux__) && defined(MADV_HUGEPAGE)
+    const uintptr_t huge = (uintptr_t)2 << 20;
+    uintptr_t begin = ((uintptr_t)start + huge - 1) & ~(huge - 1), end = ((uintptr_t)start + size) & ~(huge - 1);
+    if (end > begin) (void)madvise((void *)begin, end - begin, MADV_HUGEPAGE);
+#else
+    (void)start;
+    (void)size;
+#endif
+}
+
 static void trie_free(VocabTrie *trie) {
     if (trie == NULL) return;
     PyMem_RawFree(trie->edges);
@@ -157,6 +182,8 @@ static PyObject *build_vocab_trie(PyObject *self, PyObject *const *args, Py_ssiz
         trie_free(trie);
         return PyErr_NoMemory();
     }
+    advise_huge_pages(trie->edges, ((size_t)1 << bits) * sizeof(Edge));
+    advise_huge_pages(trie->nodes, (size_t)bound * sizeof(Node));
     trie->n_nodes = 1;
     for (Py_ssize_t i = 0; i < n; i++) {
         PyObject *text = PyList_GET_ITEM(strings, i), *tokens = PyList_GET_ITEM(idsets, i);
@@ -252,11 +279,112 @@ static PyObject *walk_vocab(PyObject *self, PyObject *const *args, Py_ssize_t na
     return crossings;
 }
 
+
+/* step(ids, index, texts, pos, masks, allowed_type, trie, source, target, width, previous)
+ *     -> (pos, allowed) | None
+ *
+ * One whole step of a single row inside an action, in one call: read the sampled token
+ * (element ``index`` of the int64 buffer at ``ids``), follow its text ``texts[token]`` from
+ * the continuation-trie position ``pos``, find the allowed ids at the new position (cached
+ * in ``masks`` under the position's id, else walked and cached as ``allowed_type(raw)``),
+ * and write them into the buffer row ``target`` as mask_row does with ``previous`` (the
+ * ``raw`` bytes written last time, or None). Returns None, having changed nothing, whenever
+ * the step needs Python: a token with no text (end of sequence, padding, special), a
+ * character the trie does not continue with, an action's end inside the token, a walk that
+ * runs past an action's end, or no allowed token. */
+static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 11 || !PyList_Check(args[2]) || !PyDict_Check(args[3]) || !PyDict_Check(args[4]) ||
+        (args[10] != Py_None && !PyBytes_Check(args[10]))) {
+        PyErr_SetString(PyExc_TypeError,
+                        "step(ids, index, texts: list, pos: dict, masks: dict, allowed_type, trie, source, target, "
+                        "width, previous: bytes | None)");
+        return NULL;
+    }
+    const int64_t *ids = (const int64_t *)PyLong_AsVoidPtr(args[0]);
+    Py_ssize_t index = PyLong_AsSsize_t(args[1]);
+    const float *source = (const float *)PyLong_AsVoidPtr(args[7]);
+    float *target = (float *)PyLong_AsVoidPtr(args[8]);
+    Py_ssize_t width = PyLong_AsSsize_t(args[9]);
+    if (PyErr_Occurred()) return NULL;
+    const VocabTrie *trie = PyCapsule_GetPointer(args[6], TRIE_CAPSULE);
+    if (trie == NULL) return NULL;
+    PyObject *texts = args[2], *pos = args[3], *masks = args[4];
+
+    int64_t token = ids[index];
+    if (token < 0 || token >= PyList_GET_SIZE(texts)) Py_RETURN_NONE;
+    PyObject *text = PyList_GET_ITEM(texts, token);
+    if (!PyUnicode_Check(text)) Py_RETURN_NONE;
+    Py_ssize_t length = PyUnicode_GET_LENGTH(text);
+    for (Py_ssize_t k = 0; k < length; k++) {
+        PyObject *ch = PyUnicode_FromOrdinal(PyUnicode_READ_CHAR(text, k));
+        if (ch == NULL) return NULL;
+        PyObject *next = PyDict_GetItemWithError(pos, ch); /* borrowed */
+        Py_DECREF(ch);
+        if (next == NULL) {
+            if (PyErr_Occurred()) return NULL;
+            Py_RETURN_NONE; /* the constraint never allowed this token */
+        }
+        if (!PyDict_Check(next)) Py_RETURN_NONE; /* an action ends inside the token */
+        pos = next;
+    }
+
+    PyObject *key = PyLong_FromVoidPtr(pos); /* id(pos), as the Python path keys masks */
+    if (key == NULL) return NULL;
+    PyObject *allowed = PyDict_GetItemWithError(masks, key);
+    if (allowed != NULL) {
+        Py_INCREF(allowed);
+    } else {
+        if (PyErr_Occurred()) goto fail_key;
+        PyObject *found = PyByteArray_FromStringAndSize(NULL, 0), *crossings = PyList_New(0);
+        int status = (found == NULL || crossings == NULL) ? -1 : walk_level(trie, pos, 0, found, crossings);
+        int simple = status == 0 && PyList_GET_SIZE(crossings) == 0 && PyByteArray_GET_SIZE(found) > 0;
+        PyObject *raw = simple ? PyBytes_FromStringAndSize(PyByteArray_AS_STRING(found), PyByteArray_GET_SIZE(found))
+                               : NULL;
+        Py_XDECREF(found);
+        Py_XDECREF(crossings);
+        if (status < 0) goto fail_key;
+        if (!simple) {
+            Py_DECREF(key);
+            Py_RETURN_NONE;
+        }
+        if (raw == NULL) goto fail_key;
+        allowed = PyObject_CallOneArg(args[5], raw);
+        Py_DECREF(raw);
+        if (allowed == NULL) goto fail_key;
+        if (PyDict_SetItem(masks, key, allowed) < 0) {
+            Py_DECREF(allowed);
+            goto fail_key;
+        }
+    }
+    Py_DECREF(key);
+    PyObject *raw = PyObject_GetAttrString(allowed, "raw");
+    if (raw == NULL || !PyBytes_Check(raw)) {
+        if (raw != NULL) PyErr_SetString(PyExc_TypeError, "allowed.raw must be bytes");
+        Py_XDECREF(raw);
+        Py_DECREF(allowed);
+        return NULL;
+    }
+    int written = write_row(source, target, width, raw, args[10]);
+    Py_DECREF(raw);
+    if (written < 0) {
+        Py_DECREF(allowed);
+        return NULL;
+    }
+    PyObject *result = PyTuple_Pack(2, pos, allowed);
+    Py_DECREF(allowed);
+    return result;
+
+fail_key:
+    Py_DECREF(key);
+    return NULL;
+}
+
 static PyMethodDef methods[] = {
     {"read_int64", (PyCFunction)(void (*)(void))read_int64, METH_FASTCALL, "Element of an int64 buffer."},
     {"mask_row", (PyCFunction)(void (*)(void))mask_row, METH_FASTCALL, "Copy allowed scores into a -inf row."},
     {"build_vocab_trie", (PyCFunction)(void (*)(void))build_vocab_trie, METH_FASTCALL, "The vocabulary trie."},
     {"walk_vocab", (PyCFunction)(void (*)(void))walk_vocab, METH_FASTCALL, "Tokens spelling a trie path."},
+    {"step", (PyCFunction)(void (*)(void))step, METH_FASTCALL, "One row's whole step inside an action."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -73,23 +73,24 @@ _NUMPY_DTYPES = (torch.float32, torch.float64, torch.float16)
 class _MaskBuffer:
     """An all ``-inf`` scores buffer, its rows, and the positions each row set last time."""
 
-    __slots__ = ("tensor", "rows", "dirty", "address", "own_refs")
+    __slots__ = ("tensor", "shape", "dtype", "rows", "dirty", "address", "own_refs")
 
-    def __init__(self, scores: torch.Tensor) -> None:
-        self.tensor = torch.full(scores.shape, float("-inf"), dtype=scores.dtype)
+    def __init__(self, shape: tuple[int, int], dtype: torch.dtype) -> None:
+        self.tensor = torch.full(shape, float("-inf"), dtype=dtype)
+        self.shape, self.dtype = tuple(shape), dtype  # plain Python: comparing costs no torch call
         array = self.tensor.numpy()
         self.rows = list(array)  # 1-D row views: 1-D fancy indexing is the cheapest numpy path
-        self.dirty: list[AllowedIds | None] = [_NOTHING] * scores.shape[0]
+        self.dirty: list[AllowedIds | None] = [_NOTHING] * shape[0]
         self.address = self.tensor.data_ptr()
         self.own_refs = sys.getrefcount(self.tensor)  # this object and the arrays over it
 
-    def reusable(self, scores: torch.Tensor) -> bool:
+    def reusable(self, shape: tuple[int, int], dtype: torch.dtype) -> bool:
         """Same shape and dtype, and nobody else holds the tensor handed out last time.
 
         Safe by construction: a reference anywhere (a tuple of ``output_scores``, a user's
         variable) raises the count, and then a fresh buffer is taken.
         """
-        if self.tensor.shape != scores.shape or self.tensor.dtype != scores.dtype:
+        if self.shape != shape or self.dtype is not dtype:
             return False
         return sys.getrefcount(self.tensor) <= self.own_refs
 
@@ -214,20 +215,62 @@ class StateConstraintProcessor(LogitsProcessor):
             self.reset()
             self._start = self.prompt_length if self.prompt_length is not None else length
         self._last_len = length
-        cursors = self._prev = self._cursors(input_ids)
         dtype = scores.dtype
-        if scores.is_cpu and dtype in _NUMPY_DTYPES and not scores.requires_grad:
-            width = scores.shape[1]
-            compiled = self._native is not None and dtype is torch.float32 and scores.is_contiguous()
-            if self.reuse_buffer or (self.reuse_buffer is None and (compiled or width >= _BUFFER_MIN_VOCAB)):
-                buffer = self._take_buffer(scores)
-                if compiled:
-                    return self._mask_into_buffer_native(cursors, scores, width, buffer)
-                return self._mask_into_buffer(cursors, scores, buffer)
-            return self._mask_in_place(cursors, scores)
-        return self._mask_with_torch(cursors, scores)
+        if not (scores.is_cpu and dtype in _NUMPY_DTYPES and not scores.requires_grad):
+            return self._mask_with_torch(self._track(input_ids), scores)
+        shape = scores.shape
+        compiled = self._native is not None and dtype is torch.float32 and scores.is_contiguous()
+        if not (self.reuse_buffer or (self.reuse_buffer is None and (compiled or shape[1] >= _BUFFER_MIN_VOCAB))):
+            return self._mask_in_place(self._track(input_ids), scores)
+        buffer = self._take_buffer(shape, dtype)
+        if not compiled:
+            return self._mask_into_buffer(self._track(input_ids), scores, buffer)
+        if shape[0] == 1 and self._compiled_step(input_ids, scores, buffer):
+            return buffer.tensor
+        return self._mask_into_buffer_native(self._track(input_ids), scores, shape[1], buffer)
 
-    def _take_buffer(self, scores: torch.Tensor) -> _MaskBuffer:
+    def _track(self, input_ids: torch.Tensor) -> list[Cursor]:
+        """Follow every row to this step (see :meth:`_cursors`) and keep the cursors for the next."""
+        cursors = self._prev = self._cursors(input_ids)
+        return cursors
+
+    def _compiled_step(self, input_ids: torch.Tensor, scores: torch.Tensor, buffer: _MaskBuffer) -> bool:
+        """The common step of one row inside an action, in one C call; False when Python must take it.
+
+        The conditions are those of the batch-1 fast path of :meth:`_cursors`, plus raw
+        addresses that are safe to read: CPU int64 ids with contiguous rows.
+        """
+        prev = self._prev
+        if len(prev) != 1 or self.prompt_length is None:
+            return False
+        cursor = prev[0]
+        if cursor.ended or cursor.violated:
+            return False
+        if not (input_ids.is_cpu and input_ids.dtype is torch.int64 and input_ids.is_contiguous()):
+            return False
+        previous = buffer.dirty[0]
+        done = self._native.step(
+            input_ids.data_ptr(),
+            self._last_len - 1,
+            self.vocab.texts,
+            cursor.pos,
+            cursor.node.masks,
+            AllowedIds,
+            self.vocab.compiled_trie(),
+            scores.data_ptr(),
+            buffer.address,
+            buffer.shape[1],
+            None if previous is None else previous.raw,
+        )
+        if done is None:
+            return False
+        pos, allowed = done
+        self._prev = [Cursor(cursor.node, pos)]
+        self._prev_rows = []
+        buffer.dirty[0] = allowed
+        return True
+
+    def _take_buffer(self, shape: tuple[int, int], dtype: torch.dtype) -> _MaskBuffer:
         """This step's all ``-inf`` buffer (except where it was written last time).
 
         Each buffer remembers which positions it set last time, and the masking puts
@@ -238,8 +281,8 @@ class StateConstraintProcessor(LogitsProcessor):
         """
         turn = self._turn = 1 - self._turn
         buffer = self._buffers[turn]
-        if buffer is None or not buffer.reusable(scores):
-            buffer = self._buffers[turn] = _MaskBuffer(scores)
+        if buffer is None or not buffer.reusable(shape, dtype):
+            buffer = self._buffers[turn] = _MaskBuffer(shape, dtype)
         return buffer
 
     def _mask_into_buffer(self, cursors: list[Cursor], scores: torch.Tensor, buffer: _MaskBuffer) -> torch.Tensor:
