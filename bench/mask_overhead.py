@@ -18,7 +18,9 @@ of free mode from the same run, free mode made to run the full token budget (it
 could stop at an EOS, and tokens late in a sequence cost more than early ones).
 Targets (issue 4): median mask <= 50 us/token, state update <= 1 ms/action on
 joint_bar, state throughput >= 90% of free, trie of a 150k vocabulary built in
-< 2 s and held in < 200 MB. Mode ``floor`` is not a
+< 2 s and held in < 200 MB. Mode ``state-python`` is state mode with the
+compiled inner loops switched off (``use_native=False``): the baseline for what
+the compiled module buys, measured in the same run. Mode ``floor`` is not a
 decoding mode: the state processor's own masking code with a fixed set of
 allowed ids and no plan tracking or trie walk, so its mask time is what masking
 alone costs inside ``generate`` on this machine (caches cold after each forward
@@ -39,7 +41,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-MODES = ("free", "grammar", "state", "floor")  # floor: state mode's masking alone (fixed ids, no tracking)
+# floor: state mode's masking alone (fixed ids, no tracking); state-python: state mode without the compiled module
+MODES = ("free", "grammar", "state", "state-python", "floor")
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -72,9 +75,7 @@ def floor_mask(tokenizer, sim):
     on this machine, where every step starts with caches cold from the forward pass;
     state mode minus floor is what tracking the plan and walking the trie cost.
     """
-    import numpy as np
-
-    from gideon_cd.decoding.state import Cursor, StateConstraintProcessor
+    from gideon_cd.decoding.state import AllowedIds, Cursor, StateConstraintProcessor
 
     class FloorMask(StateConstraintProcessor):
         def __init__(self) -> None:
@@ -82,15 +83,18 @@ def floor_mask(tokenizer, sim):
             texts = self.vocab.texts
             chars = set("abcdefghijklmnopqrstuvwxyz0123456789_-() \n")
             fixed = [i for i, t in enumerate(texts) if t is not None and len(t) == 1 and t in chars]
-            self.fixed = np.array(fixed, dtype=np.int64)
+            self.fixed = AllowedIds.of(fixed)
             root = self.trees[0].root
             self.cursor = Cursor(root, root.trie)
 
         def _cursors(self, input_ids):
             return [self.cursor] * input_ids.shape[0]
 
-        def _allowed_array(self, cursor):
+        def _allowed_ids(self, cursor):
             return self.fixed
+
+        def _compiled_step(self, input_ids, scores, buffer):
+            return False  # the one-call step follows the plan; floor masks its fixed ids only
 
     return FloorMask()
 
@@ -112,23 +116,38 @@ def extend_vocab(tokenizer, size: int, seed: int = 0):
     return tokenizer
 
 
-def trie_build(tokenizer) -> dict:
-    from gideon_cd.decoding.vocab import VocabIndex
-
+def _timed_build(build) -> tuple[object, float, float, float]:
+    """``build()``'s result, seconds (timed alone: tracemalloc slows every allocation), held and peak MB."""
     start = time.perf_counter()
-    index = VocabIndex.build(tokenizer)
-    seconds = time.perf_counter() - start  # timed alone: tracemalloc slows every allocation
-    del index
+    result = build()
+    seconds = time.perf_counter() - start
+    del result
     tracemalloc.start()
-    index = VocabIndex.build(tokenizer)
+    result = build()
     current, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
+    return result, seconds, current / 2**20, peak / 2**20
+
+
+def trie_build(tokenizer) -> dict:
+    """The vocabulary index as the processor builds it (compiled trie), and the pure-Python prefix table.
+
+    The compiled trie's arrays come from Python's raw allocator, so tracemalloc counts them.
+    """
+    from gideon_cd.decoding.vocab import VocabIndex, _prefix_table
+
+    index, seconds, held, peak = _timed_build(lambda: VocabIndex.build(tokenizer))
+    _, table_s, table_held, table_peak = _timed_build(lambda: _prefix_table(index.strings, index.ids))
     return {
         "vocab": len(tokenizer),
         "distinct_texts": len(index.strings),
+        "compiled": index.compiled_trie() is not None,
         "build_s": seconds,
-        "held_mb": current / 2**20,
-        "peak_mb": peak / 2**20,
+        "held_mb": held,
+        "peak_mb": peak,
+        "python_table_build_s": table_s,
+        "python_table_held_mb": table_held,
+        "python_table_peak_mb": table_peak,
     }
 
 
@@ -152,11 +171,14 @@ def run_vocab(label: str, model, tokenizer, tasks, new_tokens: int, seed: int) -
     import torch
 
     from gideon_cd.decoding.modes import make_processors
+    from gideon_cd.decoding.state import StateConstraintProcessor
+    from gideon_cd.decoding.vocab import vocab_index
     from gideon_cd.models import load_model
     from gideon_cd.planning import prompt_for
     from gideon_cd.simulator import Simulator
 
     loaded = load_model((model, tokenizer))
+    _ = vocab_index(tokenizer).prefixes  # the pure-Python table, built now rather than inside a timed generate
     stats = {m: {"mask": [], "tokens": 0, "seconds": 0.0} for m in MODES}
     expand: dict[str, list[float]] = {}
     for index, (domain, task) in enumerate(tasks):
@@ -164,12 +186,17 @@ def run_vocab(label: str, model, tokenizer, tasks, new_tokens: int, seed: int) -
         enc = tokenizer(prompt_for(task, loaded.prompt_format), return_tensors="pt")
         order = MODES[index % len(MODES) :] + MODES[: index % len(MODES)]  # rotate: no mode always runs first
         for mode in order:
+            prompt_length = enc["input_ids"].shape[1]
             if mode == "floor":
                 processors = [floor_mask(tokenizer, sim)]
+            elif mode == "state-python":
+                processors = [
+                    StateConstraintProcessor(
+                        tokenizer, sim, prompt_length=prompt_length, max_steps=10**6, use_native=False
+                    )
+                ]
             else:
-                processors = make_processors(
-                    mode, loaded, sim, prompt_length=enc["input_ids"].shape[1], max_steps=10**6
-                )
+                processors = make_processors(mode, loaded, sim, prompt_length=prompt_length, max_steps=10**6)
             if mode == "state":
                 processors[0].trees[0].expand_times = expand.setdefault(domain, [])
             timed = Timed(processors)
@@ -266,10 +293,13 @@ def main(argv: list[str] | None = None) -> int:
         for domain, s in run["state_update_ms"].items():
             lines.append(f"| {run['vocab']} | {domain} | {s['median']:.3f} | {s['p99']:.3f} | {s['nodes']} |")
     t = results["trie"]
+    kind = "compiled trie" if t["compiled"] else "prefix table (no compiled module)"
     lines += [
         "",
-        f"trie of {t['vocab']} tokens ({t['distinct_texts']} distinct texts): built in {t['build_s']:.2f} s, "
-        f"{t['held_mb']:.1f} MB held, {t['peak_mb']:.1f} MB peak while building",
+        f"vocabulary index of {t['vocab']} tokens ({t['distinct_texts']} distinct texts, {kind}): built in "
+        f"{t['build_s']:.2f} s, {t['held_mb']:.1f} MB held, {t['peak_mb']:.1f} MB peak while building; "
+        f"the pure-Python prefix table (built only for state-python): {t['python_table_build_s']:.2f} s, "
+        f"{t['python_table_held_mb']:.1f} MB held, {t['python_table_peak_mb']:.1f} MB peak",
     ]
     table = "\n".join(lines)
     print(table)
