@@ -42,7 +42,7 @@ static int check_ids(const int64_t *ids, Py_ssize_t count, Py_ssize_t width) {
     return 0;
 }
 
-/* mask_row(source, target, width, allowed, previous): target[i] = source[i] for i in allowed.
+/* write_row: target[i] = source[i] for i in ``allowed`` (bytes of int64 ids); -1 with an error set.
  *
  * ``target`` is a row of an all -inf buffer; ``previous`` (bytes of int64 ids) are the
  * positions it set last time and are put back to -inf first, unless they are ``allowed``
@@ -64,6 +64,7 @@ static int write_row(const float *source, float *target, Py_ssize_t width, PyObj
     return 0;
 }
 
+/* mask_row(source, target, width, allowed, previous): write_row from Python, rows by address. */
 static PyObject *mask_row(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 5 || !PyBytes_Check(args[3]) || (args[4] != Py_None && !PyBytes_Check(args[4]))) {
         PyErr_SetString(PyExc_TypeError, "mask_row(source, target, width, allowed: bytes, previous: bytes | None)");
@@ -289,9 +290,11 @@ static PyObject *walk_vocab(PyObject *self, PyObject *const *args, Py_ssize_t na
  * in ``masks`` under the position's id, else walked and cached as ``allowed_type(raw)``),
  * and write them into the buffer row ``target`` as mask_row does with ``previous`` (the
  * ``raw`` bytes written last time, or None). Returns None, having changed nothing, whenever
- * the step needs Python: a token with no text (end of sequence, padding, special), a
- * character the trie does not continue with, an action's end inside the token, a walk that
- * runs past an action's end, or no allowed token. */
+ * the step needs Python: a token with no text (end of sequence, padding, special) or an
+ * empty one, a character the trie does not continue with, an action's end inside the token,
+ * a walk that runs past an action's end, or no allowed token. So the new position is always
+ * one character or more inside an action, never an action's start (where Python decides
+ * whether end of sequence is allowed). */
 static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 11 || !PyList_Check(args[2]) || !PyDict_Check(args[3]) || !PyDict_Check(args[4]) ||
         (args[10] != Py_None && !PyBytes_Check(args[10]))) {
@@ -315,6 +318,7 @@ static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     PyObject *text = PyList_GET_ITEM(texts, token);
     if (!PyUnicode_Check(text)) Py_RETURN_NONE;
     Py_ssize_t length = PyUnicode_GET_LENGTH(text);
+    if (length == 0) Py_RETURN_NONE; /* the position stays put, perhaps at an action's start */
     for (Py_ssize_t k = 0; k < length; k++) {
         PyObject *ch = PyUnicode_FromOrdinal(PyUnicode_READ_CHAR(text, k));
         if (ch == NULL) return NULL;

@@ -70,6 +70,11 @@ _BUFFER_MIN_VOCAB = 32_768
 _NUMPY_DTYPES = (torch.float32, torch.float64, torch.float16)
 
 
+def _readable_by_address(ids: torch.Tensor) -> bool:
+    """Token ids the compiled module may read by raw address: CPU int64 with contiguous rows."""
+    return ids.is_cpu and ids.dtype is torch.int64 and ids.is_contiguous()
+
+
 class _MaskBuffer:
     """An all ``-inf`` scores buffer, its rows, and the positions each row set last time."""
 
@@ -225,7 +230,7 @@ class StateConstraintProcessor(LogitsProcessor):
         buffer = self._take_buffer(shape, dtype)
         if not compiled:
             return self._mask_into_buffer(self._track(input_ids), scores, buffer)
-        if shape[0] == 1 and self._compiled_step(input_ids, scores, buffer):
+        if self._compiled_step(input_ids, scores, buffer):
             return buffer.tensor
         return self._mask_into_buffer_native(self._track(input_ids), scores, shape[1], buffer)
 
@@ -237,16 +242,13 @@ class StateConstraintProcessor(LogitsProcessor):
     def _compiled_step(self, input_ids: torch.Tensor, scores: torch.Tensor, buffer: _MaskBuffer) -> bool:
         """The common step of one row inside an action, in one C call; False when Python must take it.
 
-        The conditions are those of the batch-1 fast path of :meth:`_cursors`, plus raw
-        addresses that are safe to read: CPU int64 ids with contiguous rows.
+        The conditions are those of the batch-1 fast path of :meth:`_cursors`, plus ids
+        whose address is safe to read and a row still inside the plan.
         """
-        prev = self._prev
-        if len(prev) != 1 or self.prompt_length is None:
+        if not (self._one_row_on(input_ids.shape[0]) and _readable_by_address(input_ids)):
             return False
-        cursor = prev[0]
+        cursor = self._prev[0]
         if cursor.ended or cursor.violated:
-            return False
-        if not (input_ids.is_cpu and input_ids.dtype is torch.int64 and input_ids.is_contiguous()):
             return False
         previous = buffer.dirty[0]
         done = self._native.step(
@@ -365,12 +367,10 @@ class StateConstraintProcessor(LogitsProcessor):
         """
         batch = input_ids.shape[0]
         prev, prev_rows = self._prev, self._prev_rows
-        if batch == 1 and len(prev) == 1 and self.prompt_length is not None:
-            # One row, one token on, and a known prompt length: every new generation starts at
-            # that length, never at the previous length plus one, so nothing needs comparing.
+        if self._one_row_on(batch):
             self._prev_rows = []
             lib = self._native
-            if lib is not None and input_ids.is_cpu and input_ids.dtype is torch.int64 and input_ids.is_contiguous():
+            if lib is not None and _readable_by_address(input_ids):
                 last = lib.read_int64(input_ids.data_ptr(), self._last_len - 1)
             else:
                 last = int(input_ids.numpy()[0, -1] if input_ids.is_cpu else input_ids[0, -1])
@@ -407,6 +407,14 @@ class StateConstraintProcessor(LogitsProcessor):
                 cursor = self._advance(cursor, token)
             cursors.append(cursor)
         return cursors
+
+    def _one_row_on(self, batch: int) -> bool:
+        """One row, one token on, and a known prompt length: the row's cursor follows by one token.
+
+        Every new generation starts at the prompt length, never at the previous length
+        plus one (see :meth:`__call__`), so nothing needs comparing.
+        """
+        return batch == 1 and len(self._prev) == 1 and self.prompt_length is not None
 
     def _advance(self, cursor: Cursor, token: int) -> Cursor:
         """The cursor after ``token``; a row ends at EOS/PAD and at any token the constraint did not allow."""
