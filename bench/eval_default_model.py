@@ -2,7 +2,7 @@
 
 Usage (what produced bench/results/default_model/)::
 
-    python3 bench/eval_default_model.py --model gideon_cd/models/default \
+    python3 bench/eval_default_model.py --model gideon_cd/lm/default_model \
         --dataset runs/default_model/data/dataset --out bench/results/default_model
 
 Reference problems (``/work/shared/reference/joint-bar`` or ``--reference``) whose
@@ -33,7 +33,7 @@ _MODEL = None
 def _init(model: str, threads: int) -> None:
     import torch
 
-    from gideon_cd.models import load_model
+    from gideon_cd.lm.loading import load_model
 
     torch.set_num_threads(threads)
     global _MODEL
@@ -41,7 +41,7 @@ def _init(model: str, threads: int) -> None:
 
 
 def _plan_one(job: dict) -> dict:
-    from gideon_cd.planning import plan
+    from gideon_cd.lm.planning import plan
 
     started = time.perf_counter()
     extra = {"max_new_tokens": job["free_max_new_tokens"]} if job["mode"] == "free" else {}
@@ -65,8 +65,8 @@ def collect_jobs(
     dataset: Path, reference: Path | None, modes: list[str], max_steps: int, limit: int | None, free_tokens: int
 ):
     """The (set, problem, mode) jobs, and how many reference problems were excluded as seen in training."""
-    from gideon_cd.generator import problem_key_from_text
-    from gideon_cd.plans import parse_plan
+    from gideon_cd.data.generator import problem_key_from_text
+    from gideon_cd.pddl.plan_text import parse_plan
     from gideon_cd.resources import domain_path
 
     seen = set()
@@ -143,7 +143,7 @@ def _group(rows):
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--model", default=str(ROOT / "gideon_cd" / "models" / "default"))
+    p.add_argument("--model", default=str(ROOT / "gideon_cd" / "lm" / "default_model"))
     p.add_argument("--dataset", type=Path, required=True, help="the model's DIR/dataset (test split, leak check)")
     p.add_argument("--reference", type=Path, default=DEFAULT_REFERENCE)
     p.add_argument("--modes", default="state,free")

@@ -17,9 +17,9 @@ import platform
 import time
 from pathlib import Path
 
-from gideon_cd.generator import generate_problems
+from gideon_cd.data.generator import generate_problems
+from gideon_cd.pddl.task import load_task
 from gideon_cd.resources import bundled_domains, domain_path, dpgc_dir
-from gideon_cd.task import load_task
 
 RESULTS = Path(__file__).parent / "results" / "generator_throughput.json"
 

@@ -152,9 +152,9 @@ def trie_build(tokenizer) -> dict:
 
 
 def problems(per_domain: int, seed: int):
-    from gideon_cd.generator import generate_problems
+    from gideon_cd.data.generator import generate_problems
+    from gideon_cd.pddl.task import load_task
     from gideon_cd.resources import bundled_domains, domain_path, domains_dir, dpgc_dir
-    from gideon_cd.task import load_task
 
     out = []
     for name in bundled_domains():
@@ -173,9 +173,9 @@ def run_vocab(label: str, model, tokenizer, tasks, new_tokens: int, seed: int) -
     from gideon_cd.decoding.modes import make_processors
     from gideon_cd.decoding.state import StateConstraintProcessor
     from gideon_cd.decoding.vocab import vocab_index
-    from gideon_cd.models import load_model
-    from gideon_cd.planning import prompt_for
-    from gideon_cd.simulator import Simulator
+    from gideon_cd.lm.loading import load_model
+    from gideon_cd.lm.planning import prompt_for
+    from gideon_cd.pddl.simulator import Simulator
 
     loaded = load_model((model, tokenizer))
     _ = vocab_index(tokenizer).prefixes  # the pure-Python table, built now rather than inside a timed generate

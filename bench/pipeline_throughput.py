@@ -5,7 +5,7 @@ Usage (what produced bench/results/pipeline_throughput/)::
     python3 bench/pipeline_throughput.py --out bench/results/pipeline_throughput
 
 Every available planner builds the same dataset (``joint_bar``, same seed, so the
-same generated problems) through :func:`gideon_cd.pipeline.run_pipeline` with 2
+same generated problems) through :func:`gideon_cd.data.pipeline.run_pipeline` with 2
 workers, in one run, side by side. Reported per planner: solved problems per
 second of the solve stage (wall clock; every plan is replayed by our validator
 inside the workers), CPU seconds per solved problem (the pipeline and its
@@ -30,7 +30,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gideon_cd.pipeline import PipelineOptions, parse_spec, run_pipeline  # noqa: E402
+from gideon_cd.data.pipeline import PipelineOptions, parse_spec, run_pipeline  # noqa: E402
 from gideon_cd.planners import available_planners  # noqa: E402
 
 DEFAULT_TOTALS = {"builtin": 60, "fast-downward": 12, "lapkt": 8, "probe": 12}
@@ -85,7 +85,7 @@ def measure_planner(planner: str, total: int, workers: int, folder: Path) -> dic
 _RSS_CHILD = """
 import json, resource, sys
 from pathlib import Path
-from gideon_cd.pipeline import PipelineOptions, parse_spec, run_pipeline
+from gideon_cd.data.pipeline import PipelineOptions, parse_spec, run_pipeline
 run_pipeline(PipelineOptions(specs=[parse_spec("joint_bar")], out=Path(sys.argv[1]), total=int(sys.argv[2]),
              planner="builtin", workers=2, progress=False))
 print(json.dumps({"main_max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,

@@ -6,7 +6,7 @@ our data has never seen them. Each record carries the bundled domain's text as
 the instruction, the problem as the input, Probe's plan (canonical text) as the
 output, the domain name and a readable id. ``--per-domain N`` keeps the first N
 problems of each domain; ``--exclude-seen DATASET_DIR`` leaves out (and counts)
-every problem whose key (:func:`gideon_cd.generator.problem_key`) occurs in that
+every problem whose key (:func:`gideon_cd.data.generator.problem_key`) occurs in that
 dataset's train or val split, so the model is only scored on problems it never saw.
 Usage:
 
@@ -21,10 +21,10 @@ import os
 import sys
 from pathlib import Path
 
-from gideon_cd.generator import problem_key, problem_key_from_text
-from gideon_cd.plans import format_plan, parse_plan
+from gideon_cd.data.generator import problem_key, problem_key_from_text
+from gideon_cd.pddl.plan_text import format_plan, parse_plan
+from gideon_cd.pddl.task import load_task
 from gideon_cd.resources import domain_path
-from gideon_cd.task import load_task
 
 FOLDERS = {
     "joint_bar": ("no-macro/problems", "no-macro/plans-val-format"),

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Benchmark of the bundled default model (gideon_cd/models/default/) on reference joint-bar problems
+# Benchmark of the bundled default model (gideon_cd/lm/default_model/) on reference joint-bar problems
 # it never saw (the Teriyaki problems of shared/reference/joint-bar, solved by Probe there), in free,
 # grammar and state mode, beside the builtin planner and Fast Downward, one time limit for all.
 # Results go to bench/results/default-reference/ (results.jsonl, summary.json, summary.md, *.png).

@@ -8,7 +8,7 @@ the client sees them. Two baselines are measured in the same run: one client
 (the ratios of every row are against it), and ``stream_plan`` called directly
 in-process without HTTP (the service's own overhead).
 
-Without ``--model`` it builds a random-weight ``tiny`` Qwen2 (``gideon_cd.model_sizes``)
+Without ``--model`` it builds a random-weight ``tiny`` Qwen2 (``gideon_cd.lm.sizes``)
 with a BPE trained on the bundled domains: the plans are arbitrary but every
 step is executable, and the costs are those of a real model of that size.
 Prints a table; writes ``bench/results/serve_load/serve_load.json`` and ``.md``.
@@ -42,8 +42,8 @@ def random_tiny_model(folder: Path) -> Path:
     import torch
     from transformers import Qwen2ForCausalLM
 
-    from gideon_cd.model_sizes import build_scratch_config
-    from gideon_cd.tokenizer_training import train_tokenizer
+    from gideon_cd.lm.sizes import build_scratch_config
+    from gideon_cd.lm.tokenizer import train_tokenizer
 
     texts = [p.read_text().lower() for p in sorted(domains_dir().glob("*/**/*")) if p.suffix in (".pddl", ".plan")]
     tokenizer = train_tokenizer(texts, vocab_size=1024)
@@ -131,7 +131,7 @@ def summarise(label: str, clients: int, results: list[dict], wall: float) -> dic
 
 def direct_baseline(model, requests: int, body: dict) -> dict:
     """``stream_plan`` in-process, no HTTP: the same measurements without the service."""
-    from gideon_cd.planning import stream_plan
+    from gideon_cd.lm.planning import stream_plan
 
     results = []
     start = time.perf_counter()
@@ -162,7 +162,7 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
 
-    from gideon_cd.models import load_model
+    from gideon_cd.lm.loading import load_model
 
     with tempfile.TemporaryDirectory() as tmp:
         model_dir = args.model or random_tiny_model(Path(tmp) / "tiny")

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Reproduces the bundled default model (gideon_cd/models/default/) end to end on CPU:
+# Reproduces the bundled default model (gideon_cd/lm/default_model/) end to end on CPU:
 # data from our own pipeline (both joint-bar domains, builtin planner), a `medium`
 # Qwen2 (192 x 6 layers, 2.7M parameters) trained from scratch with its own BPE,
 # then its evaluation (bench/results/default_model/). Generated data and checkpoints
@@ -23,7 +23,7 @@ TRAIN=(train --data "$DATA/dataset" --base medium --out "$RUN/step" --prompt-for
 python3 -m gideon_cd.cli "${TRAIN[@]}"
 
 # 3. Ship it: weights, tokenizer, config and the training log into the package.
-DEST=gideon_cd/models/default
+DEST=gideon_cd/lm/default_model
 mkdir -p "$DEST"
 cp "$RUN"/step/{config.json,generation_config.json,model.safetensors,tokenizer.json,tokenizer_config.json} "$DEST"/
 cp "$RUN"/step/{training_log.jsonl,training_summary.json} "$DEST"/

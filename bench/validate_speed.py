@@ -30,11 +30,11 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-from gideon_cd.pddl_writer import write_domain, write_problem
-from gideon_cd.plans import parse_plan
-from gideon_cd.simulator import Simulator, State
-from gideon_cd.task import Task, load_task
-from gideon_cd.validate import replay, validate
+from gideon_cd.pddl.plan_text import parse_plan
+from gideon_cd.pddl.simulator import Simulator, State
+from gideon_cd.pddl.task import Task, load_task
+from gideon_cd.pddl.validate import replay, validate
+from gideon_cd.pddl.writer import write_domain, write_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_REFERENCE = ROOT.parent / "shared" / "reference" / "joint-bar"

@@ -6,12 +6,12 @@ bundled) :func:`plan` and :func:`stream_plan`.
 
 from __future__ import annotations
 
-from .errors import GideonError
-from .models import LoadedModel, load_model
-from .planning import PlannedStep, PlanResult, plan, stream_plan
-from .simulator import GroundAction, Simulator, State
-from .task import Task, load_task
-from .validate import ValidationReport, validate
+from gideon_cd.errors import GideonError
+from gideon_cd.lm.loading import LoadedModel, load_model
+from gideon_cd.lm.planning import PlannedStep, PlanResult, plan, stream_plan
+from gideon_cd.pddl.simulator import GroundAction, Simulator, State
+from gideon_cd.pddl.task import Task, load_task
+from gideon_cd.pddl.validate import ValidationReport, validate
 
 __all__ = [
     "GideonError",

@@ -13,7 +13,7 @@ import importlib
 import sys
 import warnings
 
-from .errors import GideonError
+from gideon_cd.errors import GideonError
 
 COMMANDS = ["validate", "generate", "solve", "pipeline", "plan", "train", "bench", "serve"]
 

@@ -37,7 +37,7 @@ def bundled_domains() -> list[str]:
 
 
 def default_model_dir() -> Path:
-    return _PACKAGE / "models" / "default"
+    return _PACKAGE / "lm" / "default_model"
 
 
 def domain_file(name_or_path: str | Path) -> Path:

@@ -8,13 +8,15 @@ from pathlib import Path
 import pytest
 from hypothesis import settings
 
+from tests.helpers.paths import CORE_FIXTURES
+
 # CI runs the property tests on fixed examples, so a landing never depends on a lucky draw;
 # local runs keep exploring new ones (and hypothesis replays any failure it found).
 settings.register_profile("ci", derandomize=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")
 
-CORE_FIXTURES = Path(__file__).parent / "fixtures" / "core"
+
 # CI checks the project out beside shared/ (../shared relative to the checkout).
 REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "joint-bar"
 

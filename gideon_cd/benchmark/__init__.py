@@ -8,11 +8,11 @@ writes ``results.jsonl``, ``summary.json``, ``summary.md`` and PNG figures.
 
 from __future__ import annotations
 
-from .checkpoints import ModelSpec, expand_models
-from .data import BenchProblem, load_split
-from .results import ResultRow, ResultsLog
-from .runner import BASELINES, MODES, BenchConfig, BenchOutcome, run_benchmark
-from .solvers import RunSettings, score_plan
+from gideon_cd.benchmark.checkpoints import ModelSpec, expand_models
+from gideon_cd.benchmark.data import BenchProblem, load_split
+from gideon_cd.benchmark.results import ResultRow, ResultsLog
+from gideon_cd.benchmark.runner import BASELINES, MODES, BenchConfig, BenchOutcome, run_benchmark
+from gideon_cd.benchmark.solvers import RunSettings, score_plan
 
 __all__ = [
     "BASELINES",

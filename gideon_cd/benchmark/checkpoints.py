@@ -14,7 +14,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import GideonError
+from gideon_cd.errors import GideonError
 
 _CHECKPOINT = re.compile(r"^checkpoint-(\d+)$")
 DEFAULT_LABEL = "default"

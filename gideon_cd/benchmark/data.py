@@ -13,10 +13,10 @@ import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..dataset import read_split
-from ..errors import GideonError
-from ..plans import parse_plan
-from ..task import Task, load_task
+from gideon_cd.data.dataset import read_split
+from gideon_cd.errors import GideonError
+from gideon_cd.pddl.plan_text import parse_plan
+from gideon_cd.pddl.task import Task, load_task
 
 
 @dataclass(frozen=True)

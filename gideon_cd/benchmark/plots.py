@@ -6,7 +6,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from .results import ResultRow
+from gideon_cd.benchmark.results import ResultRow
 
 MODE_COLOURS = {"free": "#d95f02", "grammar": "#7570b3", "state": "#1b9e77", None: "#666666"}
 

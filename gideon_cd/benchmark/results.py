@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from ..errors import GideonError
+from gideon_cd.errors import GideonError
 
 
 @dataclass

@@ -18,14 +18,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..errors import GideonError
-from .checkpoints import ModelSpec
-from .data import BenchProblem, load_split
-from .plots import draw_all
-from .results import ResultsLog
-from .solvers import RunSettings, run_model, run_planner
-from .summary import summarize
-from .tables import render_markdown
+from gideon_cd.benchmark.checkpoints import ModelSpec
+from gideon_cd.benchmark.data import BenchProblem, load_split
+from gideon_cd.benchmark.plots import draw_all
+from gideon_cd.benchmark.results import ResultsLog
+from gideon_cd.benchmark.solvers import RunSettings, run_model, run_planner
+from gideon_cd.benchmark.summary import summarize
+from gideon_cd.benchmark.tables import render_markdown
+from gideon_cd.errors import GideonError
 
 MODES = ("free", "grammar", "state")
 BASELINES = ("fast-downward", "builtin", "probe")
@@ -115,7 +115,7 @@ def run_benchmark(
 
 
 def _load_model(spec: ModelSpec, device: str | None):
-    from ..models import load_model
+    from gideon_cd.lm.loading import load_model
 
     return load_model(spec.source, device=device)
 
@@ -123,7 +123,7 @@ def _load_model(spec: ModelSpec, device: str | None):
 def _planner(baseline):
     if not isinstance(baseline, str):
         return baseline
-    from ..planners import get_planner
+    from gideon_cd.planners import get_planner
 
     planner = get_planner(baseline)
     ok, why = planner.available()

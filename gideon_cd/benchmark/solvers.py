@@ -13,13 +13,13 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-from ..errors import GideonError
-from ..plans import format_plan, parse_plan
-from ..simulator import GroundAction, Simulator
-from ..validate import ValidationReport, replay
-from .data import BenchProblem
-from .results import ResultRow
-from .val import run_val
+from gideon_cd.benchmark.data import BenchProblem
+from gideon_cd.benchmark.results import ResultRow
+from gideon_cd.benchmark.val import run_val
+from gideon_cd.errors import GideonError
+from gideon_cd.pddl.plan_text import format_plan, parse_plan
+from gideon_cd.pddl.simulator import GroundAction, Simulator
+from gideon_cd.pddl.validate import ValidationReport, replay
 
 SOLVED = "solved"
 
@@ -102,7 +102,7 @@ def run_model(
     settings: RunSettings,
 ) -> ResultRow:
     """Plan ``problem`` with an already loaded model in ``mode``."""
-    from ..planning import plan
+    from gideon_cd.lm.planning import plan
 
     row = ResultRow(problem.id, problem.domain, solver, "model", "error", False, 0, 0.0)
     row.model, row.mode, row.train_step = model_label, mode, train_step

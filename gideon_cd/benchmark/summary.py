@@ -13,7 +13,7 @@ from collections import Counter
 from collections.abc import Iterable
 from typing import Any
 
-from .results import ResultRow
+from gideon_cd.benchmark.results import ResultRow
 
 
 def describe(values: Iterable[float | int | None]) -> dict[str, float | int | None]:

@@ -7,7 +7,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from ..errors import GideonError
+from gideon_cd.errors import GideonError
 
 DEFAULT_OUT = Path("runs/bench/latest")
 
@@ -55,8 +55,8 @@ def _names(value: str) -> list[str]:
 def _baselines(value: str | None) -> list[str]:
     if value is not None:
         return _names(value)
-    from ..benchmark import BASELINES
-    from ..planners import available_planners
+    from gideon_cd.benchmark import BASELINES
+    from gideon_cd.planners import available_planners
 
     here = set(available_planners())
     chosen = [b for b in BASELINES if b in here]
@@ -67,8 +67,8 @@ def _baselines(value: str | None) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..benchmark import BenchConfig, RunSettings, expand_models, run_benchmark
-    from ..benchmark.val import find_validate
+    from gideon_cd.benchmark import BenchConfig, RunSettings, expand_models, run_benchmark
+    from gideon_cd.benchmark.val import find_validate
 
     for name, value, low in (("--limit", args.limit, 1), ("--max-steps", args.max_steps, 1)):
         if value is not None and value < low:

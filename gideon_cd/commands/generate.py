@@ -7,7 +7,7 @@ import os
 import sys
 from pathlib import Path
 
-from ..errors import ConfigError, GideonError
+from gideon_cd.errors import ConfigError, GideonError
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -37,8 +37,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def resolve_domain(domain: str, dpgc: Path | None) -> tuple[Path, Path]:
     """A domain path or bundled name, and its config (``dpgc/<name>.json`` by default)."""
-    from ..dpgc import bundled_config
-    from ..resources import bundled_domains, domain_file
+    from gideon_cd.data.dpgc import bundled_config
+    from gideon_cd.resources import bundled_domains, domain_file
 
     path = domain_file(domain)
     if path != Path(domain):
@@ -61,7 +61,7 @@ def write_atomic(path: Path, text: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from ..generator import ProblemGenerator, problem_key_from_text
+    from gideon_cd.data.generator import ProblemGenerator, problem_key_from_text
 
     if args.n < 0:
         raise GideonError(f"-n must be >= 0, not {args.n}")

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from ..errors import GideonError
+from gideon_cd.errors import GideonError
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -33,8 +33,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..dataset import parse_split
-    from ..pipeline import PipelineOptions, parse_spec, run_pipeline
+    from gideon_cd.data.dataset import parse_split
+    from gideon_cd.data.pipeline import PipelineOptions, parse_spec, run_pipeline
 
     if args.total is not None and args.total < 0 or args.add is not None and args.add < 0:
         raise GideonError("--total and --add must be >= 0")

@@ -7,8 +7,8 @@ import json
 import sys
 from pathlib import Path
 
-from ..errors import GideonError
-from ..resources import domain_file
+from gideon_cd.errors import GideonError
+from gideon_cd.resources import domain_file
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -26,8 +26,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..models import load_model
-    from ..planning import PlannedStep, stream_plan
+    from gideon_cd.lm.loading import load_model
+    from gideon_cd.lm.planning import PlannedStep, stream_plan
 
     if args.max_steps < 0:
         raise GideonError(f"--max-steps must be >= 0, got {args.max_steps}")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..errors import GideonError
+from gideon_cd.errors import GideonError
 
 
 def _positive(kind):
@@ -47,8 +47,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..models import load_model
-    from ..service import ServiceConfig, create_app, uvicorn_server
+    from gideon_cd.lm.loading import load_model
+    from gideon_cd.service import ServiceConfig, create_app, uvicorn_server
 
     if args.queue_size < 0:
         raise GideonError("--queue-size must be >= 0")

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from ..errors import GideonError
+from gideon_cd.errors import GideonError
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -23,8 +23,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..resources import domain_file
-    from ..solve import solve_folder
+    from gideon_cd.data.solve import solve_folder
+    from gideon_cd.resources import domain_file
 
     args.domain = domain_file(args.domain)
     if not args.problems.is_dir():

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from ..prompts import PROMPT_FORMATS
+from gideon_cd.lm.prompts import PROMPT_FORMATS
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -56,7 +56,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..training import TrainConfig, train
+    from gideon_cd.lm.training import TrainConfig, train
 
     config = TrainConfig(
         data=args.data,

@@ -7,8 +7,8 @@ import json
 import sys
 from pathlib import Path
 
-from ..errors import GideonError
-from ..resources import domain_file
+from gideon_cd.errors import GideonError
+from gideon_cd.resources import domain_file
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -23,7 +23,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..validate import validate
+    from gideon_cd.pddl.validate import validate
 
     if args.problems or args.plans:
         if not (args.problems and args.plans) or args.problem or args.plan:
@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_batch(args: argparse.Namespace) -> int:
-    from ..validate import validate
+    from gideon_cd.pddl.validate import validate
 
     for folder in (args.problems, args.plans):
         if not folder.is_dir():

@@ -2,6 +2,6 @@
 
 from __future__ import annotations
 
-from .modes import MODES, check_mode, make_processors
+from gideon_cd.decoding.modes import MODES, check_mode, make_processors
 
 __all__ = ["MODES", "check_mode", "make_processors"]

@@ -18,9 +18,9 @@ import weakref
 from functools import lru_cache
 from string import Template
 
-from ..errors import GideonError
-from ..resources import grammar_path
-from ..task import Task
+from gideon_cd.errors import GideonError
+from gideon_cd.pddl.task import Task
+from gideon_cd.resources import grammar_path
 
 TEMPLATE = "actions.lark.template"
 _BACKENDS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -92,8 +92,8 @@ class _TextTokenizer:
     """
 
     def __init__(self, tokenizer) -> None:
-        from .state import eos_id_of
-        from .vocab import vocab_index
+        from gideon_cd.decoding.state import eos_id_of
+        from gideon_cd.decoding.vocab import vocab_index
 
         self._index = vocab_index(tokenizer)
         texts = self._index.texts

@@ -7,13 +7,13 @@
 
 from __future__ import annotations
 
-from ..simulator import Simulator, State
+from gideon_cd.pddl.simulator import Simulator, State
 
 MODES = ("state", "grammar", "free")
 
 
 def check_mode(mode: str) -> str:
-    from ..errors import GideonError
+    from gideon_cd.errors import GideonError
 
     if mode not in MODES:
         raise GideonError(f"unknown decoding mode {mode!r}; choose one of {', '.join(MODES)}")
@@ -37,10 +37,10 @@ def make_processors(
     if mode == "free":
         return []
     if mode == "grammar":
-        from .grammar import grammar_processor
+        from gideon_cd.decoding.grammar import grammar_processor
 
         return [grammar_processor(loaded, sim.task)]
-    from .state import StateConstraintProcessor
+    from gideon_cd.decoding.state import StateConstraintProcessor
 
     return [
         StateConstraintProcessor(

@@ -15,7 +15,7 @@ import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-from ..simulator import GroundAction, Simulator, State
+from gideon_cd.pddl.simulator import GroundAction, Simulator, State
 
 
 @dataclass(frozen=True, slots=True)
@@ -30,7 +30,7 @@ Trie = dict  # char -> Trie | ActionEnd
 
 
 def action_line(action: GroundAction) -> str:
-    """The canonical text of one plan line (see :func:`gideon_cd.plans.format_plan`)."""
+    """The canonical text of one plan line (see :func:`gideon_cd.pddl.plan_text.format_plan`)."""
     return f"{action}\n"
 
 

@@ -56,11 +56,11 @@ import numpy as np
 import torch
 from transformers import LogitsProcessor
 
-from ..errors import ModelError
-from ..simulator import Simulator, State
-from .native import native
-from .plan_tree import ActionEnd, PlanNode, PlanTree, Trie
-from .vocab import LONGER, VocabIndex, vocab_index
+from gideon_cd.decoding.native import native
+from gideon_cd.decoding.plan_tree import ActionEnd, PlanNode, PlanTree, Trie
+from gideon_cd.decoding.vocab import LONGER, VocabIndex, vocab_index
+from gideon_cd.errors import ModelError
+from gideon_cd.pddl.simulator import Simulator, State
 
 _ID_SET_CACHE = 50_000  # distinct allowed-id sets kept per vocabulary (a few MB)
 _BYTE_ORDER = sys.byteorder  # of the int64 token ids read as raw bytes

@@ -28,7 +28,7 @@ from bisect import bisect_left
 from dataclasses import dataclass, field
 from typing import Any
 
-from .native import native
+from gideon_cd.decoding.native import native
 
 _CACHE: weakref.WeakKeyDictionary[Any, VocabIndex] = weakref.WeakKeyDictionary()
 _LOCK = threading.Lock()

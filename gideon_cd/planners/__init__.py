@@ -7,12 +7,25 @@ returns is replayed by our validator before it is reported as solved.
 
 from __future__ import annotations
 
-from .base import DEFAULT_MEMORY_LIMIT_MB, DEFAULT_TIME_LIMIT, STATUSES, PlanFailure, Planner, PlannerResult
-from .builtin import BuiltinPlanner
-from .fast_downward import FastDownwardPlanner
-from .lapkt import LapktPlanner
-from .probe import ProbePlanner
-from .registry import DEFAULT_PLANNER, available_planners, get_planner, planner_names, register_planner
+from gideon_cd.planners.base import (
+    DEFAULT_MEMORY_LIMIT_MB,
+    DEFAULT_TIME_LIMIT,
+    STATUSES,
+    PlanFailure,
+    Planner,
+    PlannerResult,
+)
+from gideon_cd.planners.builtin import BuiltinPlanner
+from gideon_cd.planners.fast_downward import FastDownwardPlanner
+from gideon_cd.planners.lapkt import LapktPlanner
+from gideon_cd.planners.probe import ProbePlanner
+from gideon_cd.planners.registry import (
+    DEFAULT_PLANNER,
+    available_planners,
+    get_planner,
+    planner_names,
+    register_planner,
+)
 
 register_planner("fast-downward", FastDownwardPlanner, aliases=("lama-first", "fd"))
 register_planner("builtin", BuiltinPlanner)

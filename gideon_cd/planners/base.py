@@ -15,10 +15,10 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import GideonError
-from ..simulator import GroundAction, Simulator
-from ..task import Task, load_task
-from ..validate import replay
+from gideon_cd.errors import GideonError
+from gideon_cd.pddl.simulator import GroundAction, Simulator
+from gideon_cd.pddl.task import Task, load_task
+from gideon_cd.pddl.validate import replay
 
 STATUSES = ("solved", "unsolvable", "timeout", "memory", "crash", "invalid", "unavailable")
 DEFAULT_TIME_LIMIT = 60.0

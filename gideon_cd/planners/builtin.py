@@ -18,10 +18,10 @@ import time
 
 import psutil
 
-from ..simulator import GroundAction, Simulator, State
-from ..task import Task
-from .base import PlanFailure, Planner
-from .relaxed import INF, RelaxedTask
+from gideon_cd.pddl.simulator import GroundAction, Simulator, State
+from gideon_cd.pddl.task import Task
+from gideon_cd.planners.base import PlanFailure, Planner
+from gideon_cd.planners.relaxed import INF, RelaxedTask
 
 _BOOST = 1000
 _CHECK_EVERY = 256

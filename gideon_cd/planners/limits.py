@@ -18,8 +18,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..pddl_writer import write_domain, write_problem
-from ..task import Task
+from gideon_cd.pddl.task import Task
+from gideon_cd.pddl.writer import write_domain, write_problem
 
 
 @dataclass

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from ..errors import PlannerError
-from .base import Planner
+from gideon_cd.errors import PlannerError
+from gideon_cd.planners.base import Planner
 
 _FACTORIES: dict[str, Callable[..., Planner]] = {}
 _ALIASES: dict[str, str] = {}

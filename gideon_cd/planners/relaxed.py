@@ -21,8 +21,8 @@ import itertools
 from collections import OrderedDict
 from collections.abc import Iterable
 
-from ..logic import TRUE, And, Atom, Equals, Formula, GroundAtom, Not
-from ..simulator import GroundAction, Simulator, State, _Query
+from gideon_cd.pddl.logic import TRUE, And, Atom, Equals, Formula, GroundAtom, Not
+from gideon_cd.pddl.simulator import GroundAction, Simulator, State, _Query
 
 INF = float("inf")
 

@@ -5,7 +5,7 @@ Importing this package imports FastAPI; the CLI does so only inside ``serve``.
 
 from __future__ import annotations
 
-from .app import ServiceConfig, create_app
-from .server import BackgroundServer, uvicorn_server
+from gideon_cd.service.app import ServiceConfig, create_app
+from gideon_cd.service.server import BackgroundServer, uvicorn_server
 
 __all__ = ["BackgroundServer", "ServiceConfig", "create_app", "uvicorn_server"]

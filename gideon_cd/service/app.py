@@ -25,15 +25,22 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
-from ..errors import GideonError, InternalError
-from ..plans import format_plan, parse_plan
-from ..simulator import Simulator, State
-from ..validate import replay
-from .completions import complete
-from .concurrency import Admission, Job, Overloaded, Worker
-from .limits import BodySizeLimit, InternalErrorGuard
-from .schemas import CompletionRequest, PlanRequest, ValidateRequest, error_body, gideon_error_body, json_path
-from .tasks import as_text, load_request_task, parse_state, resolve_domain
+from gideon_cd.errors import GideonError, InternalError
+from gideon_cd.pddl.plan_text import format_plan, parse_plan
+from gideon_cd.pddl.simulator import Simulator, State
+from gideon_cd.pddl.validate import replay
+from gideon_cd.service.completions import complete
+from gideon_cd.service.concurrency import Admission, Job, Overloaded, Worker
+from gideon_cd.service.limits import BodySizeLimit, InternalErrorGuard
+from gideon_cd.service.schemas import (
+    CompletionRequest,
+    PlanRequest,
+    ValidateRequest,
+    error_body,
+    gideon_error_body,
+    json_path,
+)
+from gideon_cd.service.tasks import as_text, load_request_task, parse_state, resolve_domain
 
 log = logging.getLogger("gideon_cd.service")
 
@@ -82,7 +89,7 @@ class Service:
 
     def stream_plan(self, *args: Any, **kwargs: Any) -> Iterator[Any]:
         if self._stream_plan is None:
-            from ..planning import stream_plan
+            from gideon_cd.lm.planning import stream_plan
 
             self._stream_plan = stream_plan
         return self._stream_plan(*args, **kwargs)
@@ -164,9 +171,9 @@ class Service:
 
 
 def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: StreamPlan | None = None) -> FastAPI:
-    """The service app over ``model`` (a loaded model, see :func:`gideon_cd.models.load_model`).
+    """The service app over ``model`` (a loaded model, see :func:`gideon_cd.lm.loading.load_model`).
 
-    ``stream_plan`` replaces :func:`gideon_cd.planning.stream_plan` (same
+    ``stream_plan`` replaces :func:`gideon_cd.lm.planning.stream_plan` (same
     signature); the default is the real planner.
     """
     service = Service(model, config or ServiceConfig(), stream_plan)

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from ..errors import GideonError
+from gideon_cd.errors import GideonError
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import logging
 
-from .schemas import error_body
+from gideon_cd.service.schemas import error_body
 
 log = logging.getLogger("gideon_cd.service")
 

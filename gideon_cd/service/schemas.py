@@ -6,7 +6,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ..errors import GideonError
+from gideon_cd.errors import GideonError
 
 
 class _Strict(BaseModel):

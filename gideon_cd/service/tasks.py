@@ -8,11 +8,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import GideonError, PlanSyntaxError
-from ..plans import parse_plan
-from ..resources import bundled_domains, domain_path
-from ..simulator import Simulator
-from ..task import Task, load_task
+from gideon_cd.errors import GideonError, PlanSyntaxError
+from gideon_cd.pddl.plan_text import parse_plan
+from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.task import Task, load_task
+from gideon_cd.resources import bundled_domains, domain_path
 
 GroundAtom = tuple[str, ...]
 

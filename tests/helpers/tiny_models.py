@@ -137,7 +137,7 @@ def save_tiny(path: Path, family: str = "byte_bpe", seed: int = 0, prompt_format
 @lru_cache(maxsize=4)
 def planning_problems(generated: int = 2, seed: int = 11) -> tuple[tuple[str, str, str], ...]:
     """(domain name, domain path, problem text) for every bundled domain: its examples plus generated ones."""
-    from gideon_cd.generator import generate_problems
+    from gideon_cd.data.generator import generate_problems
     from gideon_cd.resources import bundled_domains, domain_path, dpgc_dir
 
     out = []
@@ -153,9 +153,9 @@ def planning_problems(generated: int = 2, seed: int = 11) -> tuple[tuple[str, st
 
 def near_goal_states(domain: str, problem: str, plan: str, steps_left: int = 1):
     """(task, state) where ``steps_left`` actions of the reference ``plan`` still reach the goal."""
-    from gideon_cd.plans import parse_plan
-    from gideon_cd.simulator import Simulator
-    from gideon_cd.task import load_task
+    from gideon_cd.pddl.plan_text import parse_plan
+    from gideon_cd.pddl.simulator import Simulator
+    from gideon_cd.pddl.task import load_task
 
     task = load_task(domain, problem)
     sim = Simulator(task)

@@ -1,0 +1,605 @@
+"""Load and check a DPGC file (Domain-Problem Generation Configuration) before anything is drawn.
+
+Three layers, each error a :class:`~gideon_cd.errors.ConfigError` that names its
+place: JSON syntax (line and column), the JSON Schema in ``dpgc/schema.json``
+(JSON path such as ``predicates_pools.grasped.grasp.args[1]``), then the domain:
+predicate names, arities, argument types, sync tags, mutex capacity, mutex
+probabilities and the constant PDDL text. The result is a compiled
+:class:`DPGC` that :mod:`gideon_cd.data.generator` draws from without further checks.
+
+Where ``DPGC.md`` leaves room, the generator does this:
+
+- a plain reference to a sequential pool takes the pool's objects in order,
+  starting again at the first object for each predicate of a predicate pool
+  (so ``in-hand links`` and ``grasp grippers links`` pair up);
+- sync tags are local to one instantiation of a predicate pool and shared by
+  every pool that uses the tag; the base is drawn over the pool of its first
+  use, among the bases that keep every shifted index legal;
+- mutex holds per problem, across init and goal; one mutex object is the same
+  draw when the same tag reaches it again;
+- the j-th instance of a predicate counts whether or not its probability kept it;
+- **ext** ``ring: false`` on an object pool: sync-tag indices do not wrap (two
+  adjacent links are never ``link4 link1``); overlapping pools may give one
+  object a type and a subtype, and it is declared with the subtype.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+
+from gideon_cd.errors import ConfigError, PDDLError
+from gideon_cd.pddl.logic import Atom, Equals, Formula, GroundAtom, Not, Quantified, conjuncts, is_variable
+from gideon_cd.pddl.source import declared_name, read_source
+from gideon_cd.resources import dpgc_dir
+from gideon_cd.pddl.task import Task, load_task
+
+# ``pool``, ``pool$tag``, ``pool$tag+k``, ``pool$tag-k``
+_ARG = re.compile(r"^(?P<pool>[A-Za-z_][A-Za-z0-9_-]*)(?:\$(?P<tag>[A-Za-z0-9_]+)(?P<offset>[+-][0-9]+)?)?$")
+
+
+@dataclass(frozen=True)
+class ObjectPool:
+    """A named set of objects of one type; ``names`` lists them for the largest count."""
+
+    name: str
+    object_type: str
+    names: tuple[str, ...]
+    count: tuple[int, int]
+    mutex: bool
+    sequential: bool
+    ring: bool
+    path: str
+
+
+@dataclass(frozen=True)
+class ArgRef:
+    """One argument of a predicate template: an object pool, optionally a sync tag and a shift."""
+
+    pool: str
+    tag: str | None
+    offset: int
+    path: str
+
+
+@dataclass(frozen=True)
+class PredicateSpec:
+    predicate: str
+    count: tuple[int, int]
+    args: tuple[ArgRef, ...]
+    probability: float
+    path: str
+
+
+@dataclass(frozen=True)
+class PredicatePool:
+    name: str
+    predicates: tuple[PredicateSpec, ...]
+
+
+@dataclass(frozen=True)
+class StateSpec:
+    """The predicate pools of ``init_state`` or ``goal_state``: always-on pools, then mutex groups."""
+
+    pools: tuple[str, ...]
+    mutex_groups: tuple[tuple[tuple[str, ...], tuple[float, ...]], ...]
+
+
+@dataclass(frozen=True, eq=False)
+class DPGC:
+    """A validated, compiled DPGC file, bound to the domain it was checked against."""
+
+    file: str
+    sha256: str
+    raw: dict
+    problem_prefix: str
+    domain_name: str
+    objects_pools: dict[str, ObjectPool]
+    object_types: dict[str, str]
+    predicates_pools: dict[str, PredicatePool]
+    constant_initial_state: str
+    constant_goal_state: str
+    constant_init: tuple[GroundAtom, ...]
+    constant_goal: tuple[Formula, ...]
+    init_state: StateSpec
+    goal_state: StateSpec
+    allow_trivial: bool
+    require_solvable: bool
+    domain: Task
+
+
+# --- entry points ---------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=1)
+def schema() -> dict:
+    """The DPGC JSON Schema shipped in ``dpgc/schema.json``."""
+    return json.loads((dpgc_dir() / "schema.json").read_text(encoding="utf-8"))
+
+
+def load_domain(domain: Task | str | Path) -> Task:
+    """The domain alone, as a :class:`Task` with no problem objects (a path, PDDL text or a Task)."""
+    text = domain.domain_text if isinstance(domain, Task) else domain
+    name = domain.domain_file if isinstance(domain, Task) else None
+    try:
+        src_name = _domain_name_of(text)
+    except PDDLError:
+        src_name = None
+    problem = f"(define (problem dpgc-domain-check) (:domain {src_name or 'd'}) (:objects) (:init) (:goal (and)))"
+    task = load_task(text, problem)
+    if name:
+        task = dataclasses.replace(task, domain_file=name)
+    return task
+
+
+def load_dpgc(path: str | Path | dict, domain: Task | str | Path) -> DPGC:
+    """Read ``path`` (a DPGC file, or an already parsed dict), check it against ``domain`` and compile it."""
+    domain_task = load_domain(domain)
+    if isinstance(path, dict):
+        data, file, digest = path, "<dpgc>", hashlib.sha256(json.dumps(path, sort_keys=True).encode()).hexdigest()
+    else:
+        data, file, digest = _read_json(Path(path))
+    _check_schema(data, file)
+    return _Compiler(data, file, domain_task).compile(digest)
+
+
+# --- JSON and schema ------------------------------------------------------------------------
+
+
+class _Object(dict):
+    """A JSON object that remembers keys given twice (plain json keeps the last silently)."""
+
+    duplicates: tuple[str, ...] = ()
+
+
+def _pairs(pairs: list[tuple[str, Any]]) -> _Object:
+    result = _Object()
+    seen: list[str] = []
+    for key, value in pairs:
+        if key in result:
+            seen.append(key)
+        result[key] = value
+    result.duplicates = tuple(seen)
+    return result
+
+
+def _read_json(path: Path) -> tuple[dict, str, str]:
+    file = str(path)
+    if not path.exists():
+        raise ConfigError("DPGC file not found", file=file)
+    if path.is_dir():
+        raise ConfigError("DPGC path is a directory, not a file", file=file)
+    data = path.read_bytes()
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"not UTF-8 text (byte {exc.start})", file=file) from None
+    try:
+        parsed = json.loads(text, object_pairs_hook=_pairs)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"invalid JSON: {exc.msg}", file=file, line=exc.lineno, column=exc.colno) from None
+    if not isinstance(parsed, dict):
+        raise ConfigError("a DPGC file must hold one JSON object", file=file, json_path="$")
+    _check_duplicates(parsed, "", file)
+    return parsed, file, hashlib.sha256(data).hexdigest()
+
+
+def _check_duplicates(node: Any, path: str, file: str) -> None:
+    if isinstance(node, _Object):
+        if node.duplicates:
+            raise ConfigError(f"key '{node.duplicates[0]}' is given twice", file=file, json_path=path or "$")
+        for key, value in node.items():
+            _check_duplicates(value, _join(path, key), file)
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            _check_duplicates(value, f"{path}[{i}]", file)
+
+
+def _join(path: str, key: str | int) -> str:
+    if isinstance(key, int):
+        return f"{path}[{key}]"
+    return f"{path}.{key}" if path else key
+
+
+def json_path(parts) -> str:
+    """``('a', 'b', 1)`` -> ``a.b[1]``; the root is ``$``."""
+    path = ""
+    for part in parts:
+        path = _join(path, part)
+    return path or "$"
+
+
+def _check_schema(data: dict, file: str) -> None:
+    validator = jsonschema.Draft202012Validator(schema())
+    error = jsonschema.exceptions.best_match(validator.iter_errors(data))
+    if error is None:
+        return
+    raise ConfigError(_schema_message(error), file=file, json_path=json_path(error.absolute_path))
+
+
+def _schema_message(error: jsonschema.ValidationError) -> str:
+    """jsonschema's message, shortened where it would dump a whole sub-document."""
+    if error.validator in ("oneOf", "anyOf"):
+        if error.schema.get("description", "").startswith("A number"):  # the "count" definition
+            return f"count must be a non-negative integer or a range [min, max], not {json.dumps(error.instance)}"
+        if isinstance(error.instance, dict) and "object_type" in error.instance:
+            return "an object pool needs 'names', or 'name_prefix' and 'count'"
+        return f"{json.dumps(error.instance)[:80]} does not match any allowed form"
+    if error.validator == "pattern":
+        return (
+            f"{json.dumps(error.instance)} is not a valid name (letters, digits, '_' and '-', starting with a letter)"
+        )
+    if error.validator == "not" and list(error.path)[-2:] == ["name_pattern", 1]:
+        return "the step of name_pattern must not be 0"
+    if error.validator == "additionalProperties":
+        return error.message.replace("Additional properties are not allowed", "unknown key")
+    return error.message
+
+
+# --- checks against the domain --------------------------------------------------------------
+
+
+def _range(value: Any) -> tuple[int, int]:
+    """A count (int, or an integral float that JSON Schema also calls an integer) as ``(min, max)``."""
+    return (int(value), int(value)) if isinstance(value, (int, float)) else (int(value[0]), int(value[1]))
+
+
+class _Compiler:
+    """Checks one schema-valid config against the domain and builds the :class:`DPGC`."""
+
+    def __init__(self, data: dict, file: str, domain: Task) -> None:
+        self.data = data
+        self.file = file
+        self.domain = domain
+
+    def error(self, message: str, path: str) -> ConfigError:
+        return ConfigError(message, file=self.file, json_path=path)
+
+    def compile(self, digest: str) -> DPGC:
+        data = self.data
+        self._check_reserved()
+        if data["domain_name"].lower() != self.domain.domain_name:
+            raise self.error(
+                f"domain_name '{data['domain_name']}' does not match the domain, which is named "
+                f"'{self.domain.domain_name}'",
+                "domain_name",
+            )
+        objects = self._object_pools()
+        predicates = self._predicate_pools(objects)
+        init_state = self._state("init_state", predicates)
+        goal_state = self._state("goal_state", predicates)
+        self._check_capacity(objects, predicates, init_state, goal_state)
+        const_init_text = data.get("constant_initial_state", "")
+        const_goal_text = data.get("constant_goal_state", "")
+        const_init, const_goal = self._constants(objects, const_init_text, const_goal_text)
+        constraints = data.get("constraints", {})
+        return DPGC(
+            file=self.file,
+            sha256=digest,
+            raw=data,
+            problem_prefix=data["problem_prefix"].lower(),
+            domain_name=self.domain.domain_name,
+            objects_pools=objects,
+            object_types=self.object_types,
+            predicates_pools=predicates,
+            constant_initial_state=const_init_text,
+            constant_goal_state=const_goal_text,
+            constant_init=const_init,
+            constant_goal=const_goal,
+            init_state=init_state,
+            goal_state=goal_state,
+            allow_trivial=bool(constraints.get("allow_trivial", False)),
+            require_solvable=bool(constraints.get("require_solvable", True)),
+            domain=self.domain,
+        )
+
+    def _check_reserved(self) -> None:
+        reserved = [("functions_pools", "functions_pools")]
+        reserved += [(f"{s}.functions", s) for s in ("init_state", "goal_state")]
+        for path, where in reserved:
+            node = self.data.get(where) if "." in path else self.data
+            if isinstance(node, dict) and path.rsplit(".", 1)[-1] in node:
+                raise self.error("numeric fluents ('functions') are not supported yet", path)
+
+    # objects
+
+    def _object_pools(self) -> dict[str, ObjectPool]:
+        pools: dict[str, ObjectPool] = {}
+        declared: dict[str, tuple[str, str]] = {}  # object -> (type, pool)
+        for name, spec in self.data["objects_pools"].items():
+            path = f"objects_pools.{name}"
+            typ = spec["object_type"].lower()
+            if typ not in self.domain.type_parents:
+                known = ", ".join(t for t in self.domain.type_parents if t != "object")
+                raise self.error(f"unknown type '{typ}' (the domain declares: {known})", f"{path}.object_type")
+            if "names" in spec:
+                names = [n.lower() for n in spec["names"]]
+                count = _range(spec.get("count", len(names)))
+                if count[1] > len(names):
+                    raise self.error(f"count {count[1]} is larger than the {len(names)} names given", f"{path}.count")
+            else:
+                count = _range(spec["count"])
+                start, step = (int(x) for x in spec.get("name_pattern", (1, 1)))
+                prefix = spec["name_prefix"].lower()
+                names = [f"{prefix}{start + i * step}" for i in range(count[1])]
+            if count[0] > count[1]:
+                raise self.error(f"count range [{count[0]}, {count[1]}] has min > max", f"{path}.count")
+            if len(set(names)) != len(names):
+                raise self.error("the pool names the same object twice", path)
+            for obj in names[: count[1]]:
+                where = f"{path}.names" if "names" in spec else f"{path}.name_prefix"
+                if obj in self.domain.domain_constants:
+                    raise self.error(f"object '{obj}' is a constant of the domain", where)
+                other_type, other_pool = declared.get(obj, (typ, name))
+                if self.domain.is_subtype(typ, other_type):
+                    declared[obj] = (typ, name)  # the most specific type is the one declared
+                elif not self.domain.is_subtype(other_type, typ):
+                    raise self.error(
+                        f"object '{obj}' has type {typ} here but {other_type} in pool '{other_pool}'", where
+                    )
+            pools[name] = ObjectPool(
+                name=name,
+                object_type=typ,
+                names=tuple(names[: count[1]]),
+                count=count,
+                mutex=bool(spec.get("mutex", False)),
+                sequential=bool(spec.get("sequential", False)),
+                ring=bool(spec.get("ring", True)),
+                path=path,
+            )
+        self.object_types = {obj: typ for obj, (typ, _) in declared.items()}
+        return pools
+
+    # predicates
+
+    def _predicate_pools(self, objects: dict[str, ObjectPool]) -> dict[str, PredicatePool]:
+        result: dict[str, PredicatePool] = {}
+        for pool_name, preds in self.data.get("predicates_pools", {}).items():
+            specs = []
+            for pred, spec in preds.items():
+                path = f"predicates_pools.{pool_name}.{pred}"
+                specs.append(self._predicate(pred.lower(), spec, path, objects))
+            result[pool_name] = PredicatePool(pool_name, tuple(specs))
+            self._check_tags(result[pool_name], objects)
+        return result
+
+    def _predicate(self, pred: str, spec: dict, path: str, objects: dict[str, ObjectPool]) -> PredicateSpec:
+        if pred not in self.domain.predicates:
+            known = ", ".join(self.domain.predicates)
+            raise self.error(f"unknown predicate '{pred}' (the domain has: {known})", path)
+        types = self.domain.predicates[pred]
+        if len(spec["args"]) != len(types):
+            raise self.error(f"'{pred}' takes {len(types)} argument(s), got {len(spec['args'])}", f"{path}.args")
+        count = _range(spec.get("count", 1))
+        if count[0] > count[1]:
+            raise self.error(f"count range [{count[0]}, {count[1]}] has min > max", f"{path}.count")
+        args = []
+        for i, (text, want) in enumerate(zip(spec["args"], types)):
+            arg_path = f"{path}.args[{i}]"
+            match = _ARG.match(text)
+            if not match:
+                what = "a bad sync tag" if "$" in text else "not an object-pool reference"
+                raise self.error(f"'{text}' is {what} (write pool, pool$tag, pool$tag+k or pool$tag-k)", arg_path)
+            pool = objects.get(match.group("pool"))
+            if pool is None:
+                raise self.error(
+                    f"unknown object pool '{match.group('pool')}' (declared: {', '.join(objects)})", arg_path
+                )
+            if not self.domain.is_subtype(pool.object_type, want):
+                raise self.error(
+                    f"pool '{pool.name}' holds objects of type {pool.object_type}, but argument {i + 1} of "
+                    f"'{pred}' must be of type {want}",
+                    arg_path,
+                )
+            if pool.count[0] == 0 and count[1] > 0:
+                raise self.error(f"pool '{pool.name}' may hold no objects (count min 0) but is drawn here", arg_path)
+            offset = int(match.group("offset") or 0)
+            args.append(ArgRef(pool.name, match.group("tag"), offset, arg_path))
+        return PredicateSpec(pred, count, tuple(args), float(spec.get("probability", 1.0)), path)
+
+    def _check_tags(self, pool: PredicatePool, objects: dict[str, ObjectPool]) -> None:
+        """A sync tag on a non-ring pool must fit its span of shifted indices into the pool."""
+        for tag, per_pool in tag_offsets(pool, objects, {s.path: s.count[1] for s in pool.predicates}).items():
+            for obj_pool, (offsets, ref) in per_pool.items():
+                op = objects[obj_pool]
+                width = max(offsets) - min(offsets) + 1
+                if not op.ring and width > op.count[0]:
+                    raise self.error(
+                        f"sync tag '{tag}' spans {width} consecutive objects of pool '{obj_pool}', which is not a "
+                        f"ring and may hold only {op.count[0]}",
+                        ref,
+                    )
+
+    # init_state / goal_state
+
+    def _state(self, key: str, pools: dict[str, PredicatePool]) -> StateSpec:
+        spec = self.data.get(key, {}).get("predicates", {})
+        base = f"{key}.predicates"
+        for i, name in enumerate(spec.get("pools", [])):
+            if name not in pools:
+                raise self.error(f"unknown predicate pool '{name}'", f"{base}.pools[{i}]")
+        groups = spec.get("mutex_pools", [])
+        probs = spec.get("mutex_prob", [])
+        if len(probs) > len(groups):
+            raise self.error(
+                f"{len(probs)} probability lists for {len(groups)} mutex group(s)", f"{base}.mutex_prob[{len(groups)}]"
+            )
+        compiled = []
+        for g, group in enumerate(groups):
+            for i, name in enumerate(group):
+                if name not in pools:
+                    raise self.error(f"unknown predicate pool '{name}'", f"{base}.mutex_pools[{g}][{i}]")
+            weights = probs[g] if g < len(probs) and probs[g] else [1.0 / len(group)] * len(group)
+            if len(weights) != len(group):
+                raise self.error(
+                    f"{len(weights)} probabilities for a group of {len(group)} pools", f"{base}.mutex_prob[{g}]"
+                )
+            if abs(sum(weights) - 1.0) > 1e-6:
+                raise self.error(f"probabilities sum to {sum(weights):g}, not 1", f"{base}.mutex_prob[{g}]")
+            compiled.append((tuple(group), tuple(float(w) for w in weights)))
+        return StateSpec(tuple(spec.get("pools", [])), tuple(compiled))
+
+    def _check_capacity(
+        self,
+        objects: dict[str, ObjectPool],
+        predicates: dict[str, PredicatePool],
+        init_state: StateSpec,
+        goal_state: StateSpec,
+    ) -> None:
+        """A mutex object pool must hold enough objects for the most draws one problem can make.
+
+        Mutex is per problem, so init and goal add up; of a mutex group the member
+        drawing most from the pool counts.
+        """
+        totals: dict[str, int] = {}
+        for state in (init_state, goal_state):
+            demands = [_draws(predicates[p], objects) for p in state.pools]
+            for group, _ in state.mutex_groups:
+                members = [_draws(predicates[p], objects) for p in group]
+                worst: dict[str, tuple[int, str]] = {}
+                for member in members:
+                    for obj_pool, (n, ref) in member.items():
+                        if n > worst.get(obj_pool, (0, ""))[0]:
+                            worst[obj_pool] = (n, ref)
+                demands.append(worst)
+            for demand in demands:
+                for obj_pool, (n, ref) in demand.items():
+                    totals[obj_pool] = totals.get(obj_pool, 0) + n
+                    size = objects[obj_pool].count[0]
+                    if totals[obj_pool] > size:
+                        raise self.error(
+                            f"mutex pool '{obj_pool}' may hold only {size} object(s), but one problem can draw "
+                            f"{totals[obj_pool]} of them",
+                            ref,
+                        )
+
+    # constant PDDL text
+
+    def _constants(
+        self, objects: dict[str, ObjectPool], init_text: str, goal_text: str
+    ) -> tuple[tuple[GroundAtom, ...], tuple[Formula, ...]]:
+        """Parse the constant facts with the real PDDL loader, so types and arities are checked too."""
+        declared = self.object_types
+        always: set[str] = set()
+        for pool in objects.values():
+            always.update(pool.names[: pool.count[0]])
+        for key, text in (("constant_initial_state", init_text), ("constant_goal_state", goal_text)):
+            _check_balanced(text, self.file, key)
+        by_type: dict[str, list[str]] = {}
+        for obj, typ in declared.items():
+            by_type.setdefault(typ, []).append(obj)
+        object_text = " ".join(f"{' '.join(objs)} - {typ}" for typ, objs in by_type.items())
+        head = f"(define (problem dpgc-check) (:domain {self.domain.domain_name}) (:objects {object_text})"
+        init_task = self._probe(f"{head} (:init\n{init_text}\n) (:goal (and)))", "constant_initial_state")
+        goal_task = self._probe(f"{head} (:init) (:goal (and\n{goal_text}\n)))", "constant_goal_state")
+        init_atoms = tuple(sorted(init_task.init))
+        for atom in init_atoms:
+            self._check_always(atom[1:], always, objects, "constant_initial_state")
+        goal_parts = tuple(conjuncts(goal_task.goal))
+        for part in goal_parts:
+            self._check_always(_formula_objects(part), always, objects, "constant_goal_state")
+        return init_atoms, goal_parts
+
+    def _probe(self, text: str, key: str) -> Task:
+        try:
+            return load_task(self.domain.domain_text, text)
+        except PDDLError as exc:
+            where = f"line {exc.line - 1}, column {exc.column}: " if exc.line and exc.line > 1 else ""
+            raise self.error(f"{where}{exc.message}", key) from None
+
+    def _check_always(self, names, always: set[str], objects: dict[str, ObjectPool], key: str) -> None:
+        for name in names:
+            if name in always or name in self.domain.domain_constants:
+                continue
+            pools = [p.name for p in objects.values() if name in p.names]
+            raise self.error(
+                f"'{name}' is not declared in every problem (pool '{pools[0]}' may hold fewer objects)", key
+            )
+
+
+def _formula_objects(formula: Formula) -> list[str]:
+    """Object names a constant goal formula mentions (variables excluded)."""
+    if isinstance(formula, Atom):
+        return [a for a in formula.args if not is_variable(a)]
+    if isinstance(formula, Equals):
+        return [a for a in (formula.left, formula.right) if not is_variable(a)]
+    if isinstance(formula, Not):
+        return _formula_objects(formula.arg)
+    if isinstance(formula, Quantified):
+        return _formula_objects(formula.body)
+    return [name for part in formula.parts for name in _formula_objects(part)]
+
+
+def _check_balanced(text: str, file: str, key: str) -> None:
+    """Constant text is pasted into the problem, so a stray parenthesis would change its structure."""
+    depth = 0
+    line, column = 1, 0
+    for ch in re.sub(r";[^\n]*", lambda m: " " * len(m.group()), text):
+        column += 1
+        if ch == "\n":
+            line, column = line + 1, 0
+        elif ch == "(":
+            depth += 1
+        elif ch == ")":
+            depth -= 1
+            if depth < 0:
+                raise ConfigError(f"line {line}, column {column}: unbalanced ')'", file=file, json_path=key)
+    if depth:
+        raise ConfigError(f"{depth} unclosed '(' in the PDDL text", file=file, json_path=key)
+
+
+def tag_offsets(
+    pool: PredicatePool, objects: dict[str, ObjectPool], counts: dict[str, int]
+) -> dict[str, dict[str, tuple[set[int], str]]]:
+    """For each sync tag of ``pool``: per object pool, the index offsets from the base it takes, and its first use.
+
+    The j-th instance of a predicate takes offset ``j + k`` from a sequential pool and ``k`` otherwise.
+    """
+    result: dict[str, dict[str, tuple[set[int], str]]] = {}
+    for spec in pool.predicates:
+        n = counts[spec.path]
+        if n == 0:
+            continue
+        for ref in spec.args:
+            if ref.tag is None:
+                continue
+            per_pool = result.setdefault(ref.tag, {})
+            offsets, first = per_pool.setdefault(ref.pool, (set(), ref.path))
+            steps = range(n) if objects[ref.pool].sequential else range(1)
+            offsets.update(ref.offset + j for j in steps)
+    return result
+
+
+def _draws(pool: PredicatePool, objects: dict[str, ObjectPool]) -> dict[str, tuple[int, str]]:
+    """The most distinct objects one instantiation of ``pool`` takes from each mutex object pool."""
+    result: dict[str, tuple[int, str]] = {}
+    for spec in pool.predicates:
+        for ref in spec.args:
+            if ref.tag is None and objects[ref.pool].mutex:
+                n, first = result.get(ref.pool, (0, ref.path))
+                result[ref.pool] = (n + spec.count[1], first if n else ref.path)
+    counts = {s.path: s.count[1] for s in pool.predicates}
+    for per_pool in tag_offsets(pool, objects, counts).values():
+        for obj_pool, (offsets, ref) in per_pool.items():
+            if objects[obj_pool].mutex:
+                n, first = result.get(obj_pool, (0, ref))
+                result[obj_pool] = (n + len(offsets), first if n else ref)
+    return result
+
+
+def _domain_name_of(text: str | Path) -> str | None:
+    name, _ = declared_name(read_source(text, "domain"), "domain")
+    return name
+
+
+def bundled_config(domain_name: str) -> Path:
+    """``dpgc/<name>.json`` for a bundled domain."""
+    return dpgc_dir() / f"{domain_name}.json"

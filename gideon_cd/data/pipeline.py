@@ -1,0 +1,551 @@
+"""``gideon-cd pipeline``: domains + DPGC configs -> unique, validated, leak-free train/val/test datasets.
+
+Stages: draw problems by index from the generator, solve them in parallel
+(process pool or Ray), keep the validated plans, then write the Alpaca splits.
+
+Resume design. Everything that happened is in ``DIR/logs/journal.jsonl``: one
+fsynced line per finished problem (domain, generator index, name, key, status).
+A solved problem's ``.pddl`` and ``.plan`` are written atomically *before* its
+journal line, so a journal line always points at complete files; files without a
+line are simply rewritten. A rerun replays the journal, regenerates the same
+problem stream (the generator is deterministic per index), skips the indices it
+already has, first re-solves any gap a kill left below the highest finished
+index, then goes on until every domain has its quota of solved problems. Which
+solved problem goes to which split is a pure function of the journal and of the
+batches recorded in ``DIR/manifest.json``: the solved problems of a domain in
+index order take the slots of the batches in order, each batch's slot labels
+being a seeded shuffle of its train/val/test counts. The split files are
+rewritten (streamed, atomically) at the end of every complete run.
+
+``--add N`` appends a batch: its N items get their own exact split sizes and
+take the next solved problems; items of earlier batches keep their split, so a
+val or test item never moves into train. A rerun of an interrupted ``--add N``
+(same N) resumes that batch instead of adding another.
+
+Identity is :func:`gideon_cd.data.generator.problem_key` (objects, init, goal): the
+generator never repeats a key within a domain, and a problem whose key another
+domain of the same dataset already drew is journaled as a ``duplicate`` and
+replaced, so no problem appears twice or in two splits.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import json
+import os
+import random
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+from gideon_cd.data.dataset import DEFAULT_SPLIT, SPLITS, allocate, record, write_dataset_info, write_json_list
+from gideon_cd.errors import ConfigError, GideonError
+from gideon_cd.data.executors import make_executor
+from gideon_cd.data.journal import Journal, atomic_write_text
+from gideon_cd.planners.base import DEFAULT_MEMORY_LIMIT_MB
+from gideon_cd.planners.registry import DEFAULT_PLANNER, get_planner, resolve_name
+from gideon_cd.resources import bundled_domains, domain_path, dpgc_dir
+
+MANIFEST_VERSION = 1
+_UNBOUNDED = 10**12
+_FAILURE_SAMPLES = 50
+
+
+@dataclass(frozen=True)
+class DomainSpec:
+    """One domain of a dataset: where its PDDL and DPGC files are, and an optional fixed quota."""
+
+    name: str
+    domain_file: Path
+    config_file: Path
+    count: int | None = None
+
+
+def parse_spec(text: str) -> DomainSpec:
+    """``NAME``, ``NAME=COUNT``, ``DOMAIN.pddl:CONFIG.json`` or ``DOMAIN.pddl:CONFIG.json=COUNT``."""
+    body, count = text, None
+    if "=" in text:
+        body, _, raw = text.rpartition("=")
+        try:
+            count = int(raw)
+        except ValueError:
+            raise ConfigError(f"bad quota in spec {text!r}: {raw!r} is not a whole number") from None
+        if count < 0:
+            raise ConfigError(f"bad quota in spec {text!r}: it must be >= 0")
+    if ":" in body:
+        dom, _, cfg = body.partition(":")
+        domain_file, config_file = Path(dom), Path(cfg)
+        for path, what in ((domain_file, "domain"), (config_file, "DPGC config")):
+            if not path.is_file():
+                raise ConfigError(f"{what} file not found (in spec {text!r})", file=str(path))
+        name = None
+    else:
+        if body not in bundled_domains():
+            raise ConfigError(
+                f"unknown domain {body!r}; give a bundled one ({', '.join(bundled_domains())}) "
+                "or DOMAIN.pddl:CONFIG.json"
+            )
+        domain_file, config_file, name = domain_path(body), dpgc_dir() / f"{body}.json", body
+        if not config_file.is_file():
+            raise ConfigError(f"bundled domain {body!r} has no DPGC config", file=str(config_file))
+    if name is None:
+        from gideon_cd.data.dpgc import load_dpgc
+
+        name = load_dpgc(config_file, domain_file).domain_name
+    return DomainSpec(name, domain_file.resolve(), config_file.resolve(), count)
+
+
+def domain_quotas(specs: list[DomainSpec], total: int | None) -> dict[str, int]:
+    """Items per domain: fixed ``=count`` quotas, the rest of ``total`` split evenly (leftovers to the first)."""
+    fixed = sum(s.count for s in specs if s.count is not None)
+    free = [s for s in specs if s.count is None]
+    if total is None:
+        if free:
+            raise ConfigError("give --total N, or a quota for every domain (NAME=COUNT)")
+        total = fixed
+    if fixed > total or (not free and fixed != total):
+        raise ConfigError(f"the domain quotas add up to {fixed}, but --total is {total}")
+    rest = total - fixed
+    quotas = {}
+    for spec in specs:
+        if spec.count is not None:
+            quotas[spec.name] = spec.count
+        else:
+            k = free.index(spec)
+            quotas[spec.name] = rest // len(free) + (1 if k < rest % len(free) else 0)
+    return quotas
+
+
+@dataclass
+class PipelineOptions:
+    specs: list[DomainSpec]
+    out: Path
+    total: int | None = None
+    add: int | None = None
+    split: tuple[float, float, float] = DEFAULT_SPLIT
+    planner: str = DEFAULT_PLANNER
+    planner_options: dict = field(default_factory=dict)
+    workers: int = 0
+    seed: int = 0
+    time_limit: float = 60.0
+    memory_limit_mb: int = DEFAULT_MEMORY_LIMIT_MB
+    executor: str = "process"
+    ray_address: str | None = None
+    progress: bool = True
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def _slot_labels(sizes: list[int], seed: int, domain: str, batch: int) -> list[str]:
+    labels = [split for split, n in zip(SPLITS, sizes) for _ in range(n)]
+    random.Random(f"{seed}/{domain}/{batch}").shuffle(labels)
+    return labels
+
+
+@contextlib.contextmanager
+def _exclusive(path: Path):
+    """Hold an exclusive lock on ``path`` so two runs never write the same dataset at once."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a") as handle:
+        try:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise GideonError("another pipeline run is writing this dataset", file=str(path.parent.parent)) from None
+        try:
+            yield
+        finally:
+            fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
+
+
+class _DomainState:
+    """What the journal says about one domain, plus its live candidate stream."""
+
+    def __init__(self, spec: DomainSpec, seed: int) -> None:
+        self.spec = spec
+        self.seed = seed
+        self.finished: dict[int, str] = {}  # index -> status
+        self.solved: dict[int, tuple[str, str]] = {}  # index -> (name, key)
+        self.inflight = 0
+        self.max_index = 0
+        self.need = 0
+        self._stream: Iterator | None = None
+        self._next_index = 1
+
+    def record(self, entry: dict) -> None:
+        index = entry["index"]
+        self.finished[index] = entry["status"]
+        self.max_index = max(self.max_index, index)
+        if entry["status"] == "solved":
+            self.solved[index] = (entry["name"], entry["key"])
+
+    def next_candidate(self):
+        """The next generator index this run has not finished, and its problem."""
+        from gideon_cd.data.generator import generate_problems
+
+        if self._stream is None:
+            self._stream = generate_problems(self.spec.domain_file, self.spec.config_file, _UNBOUNDED, seed=self.seed)
+        for problem in self._stream:
+            index = self._next_index
+            self._next_index += 1
+            if index not in self.finished:
+                return index, problem
+        return None
+
+    def wants_more(self) -> bool:
+        return len(self.solved) + self.inflight < self.need or self._next_index <= self.max_index
+
+
+def _counts(states: dict[str, _DomainState]) -> dict:
+    out = {}
+    for name, st in states.items():
+        failures: dict[str, int] = {}
+        for status in st.finished.values():
+            if status != "solved":
+                failures[status] = failures.get(status, 0) + 1
+        used = min(len(st.solved), st.need)
+        out[name] = {
+            "attempted": len(st.finished),
+            "solved": len(st.solved),
+            "used": used,
+            "unused_solved": len(st.solved) - used,
+            "failures": dict(sorted(failures.items())),
+        }
+    return out
+
+
+class Pipeline:
+    """One run of the pipeline over an output folder (create, resume or ``--add``)."""
+
+    def __init__(self, options: PipelineOptions) -> None:
+        self.o = options
+        if not options.specs:
+            raise ConfigError("give at least one domain SPEC")
+        names = [s.name for s in options.specs]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"a domain appears twice among the specs: {', '.join(names)}")
+        get_planner(options.planner, **options.planner_options)  # unknown names fail before any work
+        self.out = Path(options.out)
+        self.manifest_path = self.out / "manifest.json"
+        self.journal = Journal(self.out / "logs" / "journal.jsonl")
+        self.log_path = self.out / "logs" / "pipeline.log"
+        self.identity = self._identity()
+
+    # --- manifest and batches -------------------------------------------------------------------
+
+    def _identity(self) -> dict:
+        from gideon_cd.data.dpgc import load_dpgc
+
+        domains = []
+        for i, spec in enumerate(self.o.specs):
+            load_dpgc(spec.config_file, spec.domain_file)  # a bad config fails here, with its JSON path
+            domains.append(
+                {
+                    "name": spec.name,
+                    "domain_file": str(spec.domain_file),
+                    "config_file": str(spec.config_file),
+                    "domain_sha256": _sha256(spec.domain_file),
+                    "config_sha256": _sha256(spec.config_file),
+                    "seed": self.o.seed + i,
+                }
+            )
+        return {
+            "domains": domains,
+            "seed": self.o.seed,
+            "split": list(self.o.split),
+            "planner": resolve_name(self.o.planner),
+            "planner_options": self.o.planner_options,
+        }
+
+    def _load_manifest(self) -> dict | None:
+        if not self.manifest_path.is_file():
+            return None
+        try:
+            manifest = json.loads(self.manifest_path.read_text())
+        except json.JSONDecodeError as exc:
+            raise GideonError(f"manifest is not valid JSON: {exc}", file=str(self.manifest_path)) from None
+        return manifest
+
+    def _check_same(self, manifest: dict) -> None:
+        def strip(ident: dict) -> dict:
+            return {
+                **ident,
+                "domains": [
+                    {k: v for k, v in d.items() if k != "domain_file" and k != "config_file"} for d in ident["domains"]
+                ],
+            }
+
+        old = {k: manifest.get(k) for k in self.identity}
+        if strip(old) != strip(self.identity):
+            changed = [k for k in self.identity if strip(old).get(k) != strip(self.identity).get(k)]
+            raise ConfigError(
+                f"{self.out} holds a dataset built with other settings ({', '.join(changed)} differ); "
+                "rerun it with its own settings or choose another --out",
+                file=str(self.manifest_path),
+            )
+
+    def _batch(self, kind: str, n: int) -> dict:
+        quotas = domain_quotas(self.o.specs, n)
+        return {"kind": kind, "n": n, "quotas": quotas, "sizes": allocate(quotas, self.o.split), "complete": False}
+
+    def _plan_batches(self) -> tuple[dict, list[dict]]:
+        manifest = self._load_manifest()
+        if manifest is None:
+            if self.o.add is not None:
+                raise ConfigError(f"--add grows an existing dataset, but {self.out} has none; use --total")
+            total = self.o.total if self.o.total is not None else sum(domain_quotas(self.o.specs, None).values())
+            return {}, [self._batch("total", total)]
+        self._check_same(manifest)
+        batches = manifest.get("batches", [])
+        if self.o.add is None:
+            first = batches[0]
+            if self.o.total is not None and self.o.total != first["n"]:
+                raise ConfigError(
+                    f"{self.out} was built with --total {first['n']}, not {self.o.total}; use --add N to grow it",
+                    file=str(self.manifest_path),
+                )
+            return manifest, batches
+        last = batches[-1]
+        if not last.get("complete"):
+            if last["kind"] == "add" and last["n"] == self.o.add:
+                return manifest, batches  # resume the interrupted --add
+            raise ConfigError(
+                "the last run on this dataset did not finish; rerun that command first", file=str(self.manifest_path)
+            )
+        return manifest, [*batches, self._batch("add", self.o.add)]
+
+    def _write_manifest(self, batches: list[dict], states, runs: list[dict], failures: list[dict], splits=None):
+        manifest = {
+            "version": MANIFEST_VERSION,
+            **self.identity,
+            "time_limit_s": self.o.time_limit,
+            "memory_limit_mb": self.o.memory_limit_mb,
+            "batches": batches,
+            "counts": _counts(states),
+            "splits": splits,
+            "failures": failures[-_FAILURE_SAMPLES:],
+            "runs": runs,
+        }
+        atomic_write_text(self.manifest_path, json.dumps(manifest, indent=2) + "\n")
+
+    def _log(self, line: str) -> None:
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        with self.log_path.open("a", encoding="utf-8") as handle:
+            handle.write(f"{_now()} {line}\n")
+
+    # --- the run --------------------------------------------------------------------------------
+
+    def run(self) -> dict:
+        manifest, batches = self._plan_batches()
+        self.out.mkdir(parents=True, exist_ok=True)
+        with _exclusive(self.out / "logs" / "lock"):
+            self._remove_stale_temporaries()
+            return self._run(manifest, batches)
+
+    def _remove_stale_temporaries(self) -> None:
+        """Temporary files a kill left mid-write (never renamed, so never part of the dataset)."""
+        folders = [self.out, self.out / "dataset", self.out / "logs"]
+        folders += [self.out / s.name / sub for s in self.o.specs for sub in ("problems", "plans")]
+        for folder in folders:
+            for tmp in folder.glob(".*.tmp"):
+                tmp.unlink(missing_ok=True)
+
+    def _run(self, manifest: dict, batches: list[dict]) -> dict:
+        states = {d["name"]: _DomainState(spec, d["seed"]) for spec, d in zip(self.o.specs, self.identity["domains"])}
+        for st in states.values():
+            st.need = sum(b["quotas"][st.spec.name] for b in batches)
+        claimed: dict[str, str] = {}
+        for entry in self.journal.entries():
+            st = states.get(entry.get("domain"))
+            if st is not None:
+                st.record(entry)
+                claimed.setdefault(entry["key"], entry["domain"])
+        runs = list(manifest.get("runs", []))
+        failures = list(manifest.get("failures", []))
+        run_info = {"started": _now(), "planner": self.identity["planner"], "workers": self._workers()}
+        runs.append(run_info)
+        self._write_manifest(batches, states, runs, failures)
+        self._log(
+            f"run started: {json.dumps({k: b['n'] for k, b in enumerate(batches)})} batches, "
+            f"planner {self.identity['planner']}"
+        )
+        start = time.perf_counter()
+        solved_now, attempted_now, solve_time = self._solve_all(states, claimed, failures)
+        run_info.update(
+            solve_wall_s=round(time.perf_counter() - start, 3),
+            attempted=attempted_now,
+            solved=solved_now,
+            mean_planner_s=round(solve_time / attempted_now, 4) if attempted_now else None,
+        )
+        for st in states.values():
+            if len(st.solved) < st.need:
+                self._write_manifest(batches, states, runs, failures)
+                raise GideonError(f"domain {st.spec.name}: the generator ran out of problems before the quota")
+        t = time.perf_counter()
+        splits = self._assemble(states, batches)
+        run_info["write_wall_s"] = round(time.perf_counter() - t, 3)
+        run_info["finished"] = _now()
+        for b in batches:
+            b["complete"] = True
+        self._write_manifest(batches, states, runs, failures, splits)
+        self._log(f"run finished: splits {splits}, solved {solved_now} of {attempted_now} attempted this run")
+        self.journal.close()
+        return json.loads(self.manifest_path.read_text())
+
+    def _workers(self) -> int:
+        return self.o.workers if self.o.workers and self.o.workers > 0 else (os.cpu_count() or 1)
+
+    def _job(self, st: _DomainState, text: str) -> dict:
+        return {
+            "planner": self.o.planner,
+            "options": self.o.planner_options,
+            "domain": st.spec.domain_file.read_text(),
+            "problem": text,
+            "time_limit": self.o.time_limit,
+            "memory_limit_mb": self.o.memory_limit_mb,
+        }
+
+    def _solve_all(self, states: dict[str, _DomainState], claimed: dict[str, str], failures: list[dict]):
+        from gideon_cd.data.progress import pipeline_progress
+
+        if all(not st.wants_more() for st in states.values()):
+            return 0, 0, 0.0
+        workers = self._workers()
+        executor = make_executor(self.o.executor, workers, self.o.ray_address)
+        inflight: dict = {}
+        solved_now = attempted_now = 0
+        solve_time = 0.0
+        order = list(states.values())
+        try:
+            with pipeline_progress(self.o.progress) as progress:
+                bars = {
+                    st.spec.name: progress.add_task(
+                        f"solve {st.spec.name}", total=st.need, completed=min(len(st.solved), st.need)
+                    )
+                    for st in order
+                }
+                while True:
+                    self._fill(order, executor, inflight, claimed, workers * 2)
+                    if not inflight:
+                        break
+                    for handle, result in executor.wait(inflight):
+                        st, index, problem = inflight.pop(handle)
+                        st.inflight -= 1
+                        entry = self._finish(st, index, problem, result)
+                        attempted_now += 1
+                        solve_time += result.get("time_s", 0.0)
+                        if entry["status"] == "solved":
+                            solved_now += 1
+                        else:
+                            failures.append({k: entry[k] for k in ("domain", "name", "status", "message")})
+                        progress.update(
+                            bars[st.spec.name],
+                            completed=min(len(st.solved), st.need),
+                            description=f"solve {st.spec.name} ({len(st.finished) - len(st.solved)} failed)",
+                        )
+        except BaseException:
+            executor.close(cancel=True)
+            raise
+        executor.close()
+        return solved_now, attempted_now, solve_time
+
+    def _fill(self, order, executor, inflight, claimed, capacity) -> None:
+        progress_made = True
+        while len(inflight) < capacity and progress_made:
+            progress_made = False
+            for st in order:
+                if len(inflight) >= capacity or not st.wants_more():
+                    continue
+                candidate = st.next_candidate()
+                if candidate is None:
+                    continue
+                index, problem = candidate
+                owner = claimed.get(problem.key)
+                if owner is not None and owner != st.spec.name:
+                    self._finish(st, index, problem, {"status": "duplicate", "message": f"same problem as in {owner}"})
+                    progress_made = True
+                    continue
+                claimed[problem.key] = st.spec.name
+                handle = executor.submit(self._job(st, problem.text))
+                inflight[handle] = (st, index, problem)
+                st.inflight += 1
+                progress_made = True
+
+    def _finish(self, st: _DomainState, index: int, problem, result: dict) -> dict:
+        status = result["status"]
+        entry = {
+            "domain": st.spec.name,
+            "index": index,
+            "name": problem.name,
+            "key": problem.key,
+            "status": status,
+            "length": result.get("length", 0),
+            "time_s": result.get("time_s", 0.0),
+            "message": result.get("message", ""),
+        }
+        if status == "solved":
+            folder = self.out / st.spec.name
+            atomic_write_text(folder / "problems" / f"{problem.name}.pddl", problem.text)
+            atomic_write_text(folder / "plans" / f"{problem.name}.plan", result["plan"])
+        else:
+            self._log(f"{st.spec.name} {problem.name}: {status}: {entry['message']}")
+        self.journal.append(entry)
+        st.record(entry)
+        return entry
+
+    # --- assembly -------------------------------------------------------------------------------
+
+    def _assignments(self, states: dict[str, _DomainState], batches: list[dict]) -> dict[str, list]:
+        """Per split: ``(domain, index, name, key)`` in domain order then index order."""
+        out: dict[str, list] = {s: [] for s in SPLITS}
+        seen: dict[str, str] = {}
+        for name, st in states.items():
+            labels = [
+                label
+                for b, batch in enumerate(batches)
+                for label in _slot_labels(batch["sizes"][name], self.o.seed, name, b)
+            ]
+            solved = sorted(st.solved.items())[: len(labels)]
+            for label, (index, (pname, key)) in zip(labels, solved):
+                if key in seen:
+                    raise GideonError(f"internal error: problem {key[:12]} would be in {seen[key]} and {label}")
+                seen[key] = label
+                out[label].append((name, index, pname, key))
+        return out
+
+    def _assemble(self, states: dict[str, _DomainState], batches: list[dict]) -> dict[str, int]:
+        from gideon_cd.data.progress import pipeline_progress
+
+        assignments = self._assignments(states, batches)
+        folder = self.out / "dataset"
+        texts = {name: st.spec.domain_file.read_text() for name, st in states.items()}
+        sizes = {}
+        with pipeline_progress(self.o.progress) as progress:
+            bar = progress.add_task("write dataset", total=sum(len(v) for v in assignments.values()))
+
+            def records(items):
+                for domain, _, pname, key in items:
+                    base = self.out / domain
+                    problem = (base / "problems" / f"{pname}.pddl").read_text()
+                    plan = (base / "plans" / f"{pname}.plan").read_text()
+                    progress.advance(bar)
+                    yield record(domain, texts[domain], problem, plan, key)
+
+            for split in SPLITS:
+                sizes[split] = write_json_list(folder / f"{split}.json", records(assignments[split]))
+        write_dataset_info(folder)
+        return sizes
+
+
+def run_pipeline(options: PipelineOptions) -> dict:
+    """Build (or resume, or grow) the dataset in ``options.out``; returns the final manifest."""
+    return Pipeline(options).run()

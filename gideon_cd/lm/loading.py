@@ -1,0 +1,143 @@
+"""Load a causal language model and its tokenizer for planning.
+
+``model`` may be a local directory, a hub id, an already :class:`LoadedModel`, a
+``(model, tokenizer)`` pair, or ``None`` for the bundled default
+(:func:`gideon_cd.resources.default_model_dir`). The device is CUDA when
+available, else CPU; the dtype is the checkpoint's own. Loaded models are cached
+per (path, device), so a service or a benchmark that plans many problems loads
+once. A trained gideon-cd model records ``gideon_prompt_format`` and
+``gideon_domains`` in its ``config.json``; other models get the ``gideon`` format.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gideon_cd.errors import ModelError
+from gideon_cd.lm.prompts import DEFAULT_FORMAT, PROMPT_FORMATS
+from gideon_cd.resources import default_model_dir
+
+_CACHE: dict[tuple[str, str], LoadedModel] = {}
+_LOCK = threading.Lock()
+
+
+@dataclass(frozen=True)
+class LoadedModel:
+    """A model ready to plan with: weights, tokenizer, prompt format, and what it was trained on."""
+
+    model: Any
+    tokenizer: Any
+    prompt_format: str = DEFAULT_FORMAT
+    name: str = "<in-memory>"
+    domains: tuple[str, ...] = ()
+    device: str = "cpu"
+    extra: dict = field(default_factory=dict, compare=False, repr=False)
+
+
+def default_device() -> str:
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def _describe(model, tokenizer, name: str, device: str | None) -> LoadedModel:
+    config = getattr(model, "config", None)
+    fmt = getattr(config, "gideon_prompt_format", None) or DEFAULT_FORMAT
+    if fmt not in PROMPT_FORMATS:
+        raise ModelError(f"model config names prompt format {fmt!r}; known: {', '.join(PROMPT_FORMATS)}", file=name)
+    domains = tuple(getattr(config, "gideon_domains", None) or ())
+    if tokenizer.pad_token_id is None and tokenizer.eos_token_id is not None:
+        tokenizer.pad_token = tokenizer.eos_token  # batches need a pad token; EOS is the usual stand-in
+    try:
+        current = str(next(model.parameters()).device)
+    except (StopIteration, AttributeError):
+        current = "cpu"
+    if device is not None and current != device:
+        model = model.to(device)
+        current = device
+    model.eval()
+    return LoadedModel(model, tokenizer, fmt, name, domains, current)
+
+
+def load_model(model: Any = None, device: str | None = None) -> LoadedModel:
+    """Resolve ``model`` (see the module docstring) to a :class:`LoadedModel`; errors are one-line ModelErrors."""
+    if isinstance(model, LoadedModel):
+        if device is None or model.device == device:
+            return model
+        return _describe(model.model, model.tokenizer, model.name, device)
+    if isinstance(model, tuple | list) and len(model) == 2:
+        return _describe(model[0], model[1], "<in-memory>", device)
+    if model is None:
+        path = default_model_dir()
+        if not (path / "config.json").is_file():
+            raise ModelError(
+                "no bundled model yet: pass --model / model= with a trained model directory or hub id", file=str(path)
+            )
+        model = path
+    if not isinstance(model, str | Path):
+        raise ModelError(f"cannot use {type(model).__name__} as a model: give a path, hub id or (model, tokenizer)")
+    name = str(model)
+    device = device or default_device()
+    key = (str(Path(name).resolve()) if Path(name).exists() else name, device)
+    with _LOCK:
+        cached = _CACHE.get(key)
+        if cached is None:
+            cached = _CACHE[key] = _load(name, device)
+        return cached
+
+
+def _load(name: str, device: str) -> LoadedModel:
+    path = Path(name)
+    if path.exists() and not (path / "config.json").is_file():
+        raise ModelError("not a model directory (no config.json)", file=name)
+    if not path.exists() and (name.startswith((".", "/", "~")) or name.count("/") > 1):
+        raise ModelError("model directory not found", file=name)
+    from transformers import AutoModelForCausalLM, AutoTokenizer
+    from transformers.utils import logging as hf_logging
+
+    hf_logging.disable_progress_bar()  # a CLI line per action, not loading bars
+    local_only = path.exists() or _hub_cached(name) or not _hub_reachable()
+    try:
+        tokenizer = AutoTokenizer.from_pretrained(name, local_files_only=local_only)
+        weights = AutoModelForCausalLM.from_pretrained(name, dtype="auto", local_files_only=local_only)
+    except OSError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if path.exists():
+            where = "local directory"
+        elif local_only:
+            where = "hub model: not in the local cache and the hub is unreachable (offline?)"
+        else:
+            where = "hub model (unknown id?)"
+        raise ModelError(f"cannot load {where}: {first}", file=name) from None
+    except (ValueError, KeyError) as exc:
+        raise ModelError(f"cannot load model: {str(exc).splitlines()[0] if str(exc) else exc!r}", file=name) from None
+    return _describe(weights.to(device), tokenizer, name, device)
+
+
+def _hub_cached(name: str) -> bool:
+    """Whether the hub model's config is already in the local cache (then no network is needed)."""
+    try:
+        from huggingface_hub import try_to_load_from_cache
+
+        return isinstance(try_to_load_from_cache(name, "config.json"), str)
+    except Exception:  # an id the cache cannot even parse
+        return False
+
+
+def _hub_reachable(timeout: float = 3.0) -> bool:
+    """A quick probe, so an offline machine gets one clear error instead of minutes of retries."""
+    import os
+    import socket
+    from urllib.parse import urlparse
+
+    if os.environ.get("HF_HUB_OFFLINE", "0") not in ("0", "", "false", "False"):
+        return False
+    host = urlparse(os.environ.get("HF_ENDPOINT", "https://huggingface.co")).hostname or "huggingface.co"
+    try:
+        with socket.create_connection((host, 443), timeout=timeout):
+            return True
+    except OSError:
+        return False

@@ -1,0 +1,676 @@
+"""Fine-tuning and from-scratch training of plan-writing language models.
+
+Built on the plain transformers ``Trainer`` so that ``accelerate launch`` and
+``torchrun`` scale it to several GPUs or nodes without changes. The base is a
+local checkpoint directory or hub id of any causal LM, or a named size
+(:mod:`gideon_cd.lm.sizes`) for a Qwen2 model trained from scratch with a BPE
+tokenizer trained on the dataset (:mod:`gideon_cd.lm.tokenizer`).
+
+Samples are built with :mod:`gideon_cd.lm.prompts` (the one prompt definition that
+``plan()`` uses too); the loss covers the plan tokens and EOS only. Samples
+longer than the cut-off are dropped whole and counted. After each evaluation
+(each epoch by default) a callback plans a fixed sample of validation problems
+with :func:`gideon_cd.lm.planning.plan` in free and state modes and appends the
+validity to ``MODEL_DIR/training_log.jsonl`` beside the losses, so validity can
+be drawn against training steps. The output directory records the prompt format
+and the domains in ``config.json`` and needs nothing else to plan with.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import shutil
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gideon_cd.data.dataset import SPLITS, read_split
+from gideon_cd.errors import ConfigError, GideonError, ModelError
+from gideon_cd.lm.prompts import PROMPT_FORMATS, STEPWISE_FORMATS, build_prompt, gideon_prompt, step_samples
+from gideon_cd.lm.sizes import MODEL_SIZES, build_scratch_config, is_scratch_size
+
+IGNORE_INDEX = -100
+LOG_NAME = "training_log.jsonl"
+SUMMARY_NAME = "training_summary.json"
+CHECKPOINT_DIR = "checkpoints"
+TOKENIZER_DIR = "scratch_tokenizer"
+
+# Defaults per kind of base: the paper's recipe for checkpoints, and a recipe that trains
+# a small model from scratch on a CPU in minutes (a higher learning rate, bigger batches,
+# the compact prompt that fits its context).
+CHECKPOINT_DEFAULTS = {
+    "epochs": 4.0,
+    "learning_rate": 5e-5,
+    "batch_size": 1,
+    "grad_accum": 8,
+    "cutoff": 3096,
+    "prompt_format": "gideon",
+    "warmup_ratio": 0.0,
+}
+SCRATCH_DEFAULTS = {
+    "epochs": 4.0,
+    "learning_rate": 2e-3,
+    "batch_size": 16,
+    "grad_accum": 1,
+    "cutoff": 1024,
+    "prompt_format": "compact",
+    "warmup_ratio": 0.05,
+}
+
+
+@dataclass
+class TrainConfig:
+    """Everything one training run needs; ``None`` means the default for the kind of base."""
+
+    data: Path
+    base: str
+    out: Path
+    max_steps: int | None = None
+    epochs: float | None = None
+    learning_rate: float | None = None
+    batch_size: int | None = None
+    grad_accum: int | None = None
+    cutoff: int | None = None
+    prompt_format: str | None = None
+    warmup_ratio: float | None = None
+    weight_decay: float = 0.0
+    lora: bool = False
+    lora_r: int = 16
+    lora_alpha: int = 32
+    lora_dropout: float = 0.05
+    resume: bool = False
+    seed: int = 0
+    vocab_size: int | None = None
+    eval_steps: int | None = None
+    save_steps: int | None = None
+    validity_sample: int = 8
+    validity_modes: tuple[str, ...] = ("free", "state")
+    validity_max_steps: int = 200
+    precision: str = "auto"
+    save_dtype: str = "auto"
+    max_train_samples: int | None = None
+    logging_steps: int = 10
+    group_by_length: bool = False
+    threads: int | None = None  # CPU threads for torch; 1 is fastest on a busy shared machine
+
+    def resolved(self) -> TrainConfig:
+        """A copy with every ``None`` default filled in for this base."""
+        defaults = SCRATCH_DEFAULTS if is_scratch_size(self.base) else CHECKPOINT_DEFAULTS
+        values = asdict(self)
+        for key, value in defaults.items():
+            if values[key] is None:
+                values[key] = value
+        if values["vocab_size"] is None and is_scratch_size(self.base):
+            values["vocab_size"] = MODEL_SIZES[self.base].vocab_size
+        cfg = TrainConfig(**values)
+        cfg.data, cfg.out = Path(cfg.data), Path(cfg.out)
+        cfg.validity_modes = tuple(cfg.validity_modes)
+        cfg.check()
+        return cfg
+
+    def check(self) -> None:
+        if self.prompt_format not in PROMPT_FORMATS:
+            choices = ", ".join(PROMPT_FORMATS)
+            raise ConfigError(f"unknown prompt format {self.prompt_format!r}; choose one of {choices}")
+        if self.lora and is_scratch_size(self.base):
+            raise ConfigError("--lora fine-tunes a checkpoint; a from-scratch model trains all its weights")
+        for name in ("batch_size", "grad_accum", "cutoff"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be at least 1")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ConfigError("max_steps must be at least 1")
+        if self.precision not in ("auto", "fp32", "fp16", "bf16"):
+            raise ConfigError("precision must be auto, fp32, fp16 or bf16")
+        if self.save_dtype not in ("auto", "float32", "float16", "bfloat16"):
+            raise ConfigError("save_dtype must be auto, float32, float16 or bfloat16")
+        for mode in self.validity_modes:
+            if mode not in ("free", "grammar", "state"):
+                raise ConfigError(f"unknown planning mode {mode!r} for validity checks")
+
+
+@dataclass
+class EncodedSplit:
+    """Tokenized samples of one split, plus what was dropped."""
+
+    samples: list[dict[str, list[int]]]
+    kept: list[int]  # index of each sample's record
+    dropped_too_long: int
+    total: int
+    max_length: int = 0
+
+
+@dataclass
+class TrainSummary:
+    """What a run did, also written to ``MODEL_DIR/training_summary.json``."""
+
+    out: str
+    base: str
+    prompt_format: str
+    domains: list[str]
+    train_samples: int
+    val_samples: int
+    dropped_too_long: dict[str, int]
+    steps: int
+    epochs: float
+    train_seconds: float
+    final_val_loss: float | None
+    validity: dict[str, float] = field(default_factory=dict)
+    parameters: int = 0
+    config: dict[str, Any] = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- data
+
+
+def load_split(path: Path) -> list[dict[str, Any]]:
+    """Read one Alpaca JSON split (checked by :func:`gideon_cd.data.dataset.read_split`)."""
+    return read_split(path)
+
+
+def load_dataset_dir(data: Path) -> dict[str, list[dict[str, Any]]]:
+    """The splits of ``DIR/dataset`` (train required, val and test optional)."""
+    data = Path(data)
+    if not data.is_dir():
+        raise GideonError("dataset folder not found (expected DIR/dataset with train.json)", file=str(data))
+    splits = {name: load_split(data / f"{name}.json") for name in SPLITS if (data / f"{name}.json").exists()}
+    if not splits.get("train"):
+        raise GideonError("the dataset has no training records", file=str(data / "train.json"))
+    return splits
+
+
+def record_task(record: dict[str, Any]):
+    """The parsed task of a record (its domain and problem text)."""
+    from gideon_cd.pddl.task import load_task
+
+    return load_task(record["instruction"], record["input"])
+
+
+def record_prompt(record: dict[str, Any], fmt: str) -> str:
+    """The prompt for a record, exactly as ``plan()`` builds it for that problem."""
+    if fmt == "gideon":
+        return gideon_prompt(record["instruction"], record["input"])
+    return build_prompt(record_task(record), fmt)
+
+
+def record_samples(records: Sequence[dict[str, Any]], fmt: str) -> tuple[list[str], list[str], list[int]]:
+    """Prompts, answers and the index of each sample's record.
+
+    One sample a record (prompt, whole plan), except in a stepwise format, where a record
+    gives one sample per state on its plan's path (:func:`gideon_cd.lm.prompts.step_samples`).
+    """
+    from gideon_cd.pddl.plan_text import parse_plan
+
+    prompts: list[str] = []
+    answers: list[str] = []
+    owners: list[int] = []
+    for i, record in enumerate(records):
+        if fmt in STEPWISE_FORMATS:
+            pairs = step_samples(record_task(record), parse_plan(record["output"]).actions)
+        else:
+            pairs = [(record_prompt(record, fmt), record["output"])]
+        for prompt, answer in pairs:
+            prompts.append(prompt)
+            answers.append(answer)
+            owners.append(i)
+    return prompts, answers, owners
+
+
+def record_domain(record: dict[str, Any]) -> str:
+    """The record's domain name (its ``domain`` key, else parsed from the domain text)."""
+    name = record.get("domain")
+    return name if isinstance(name, str) and name else record_task(record).domain_name
+
+
+def encode_sample(tokenizer, prompt: str, answer: str, cutoff: int) -> dict[str, list[int]] | None:
+    """Token ids and labels of one sample, or None when it is longer than ``cutoff``.
+
+    Prompt and answer are tokenized separately (the prompt exactly as at planning
+    time) so that the labels are -100 on exactly the prompt tokens.
+    """
+    prompt_ids = list(tokenizer(prompt)["input_ids"])
+    answer_ids = list(tokenizer(answer, add_special_tokens=False)["input_ids"]) + [tokenizer.eos_token_id]
+    if len(prompt_ids) + len(answer_ids) > cutoff:
+        return None
+    return {"input_ids": prompt_ids + answer_ids, "labels": [IGNORE_INDEX] * len(prompt_ids) + answer_ids}
+
+
+def encode_split(tokenizer, prompts: Sequence[str], answers: Sequence[str], cutoff: int) -> EncodedSplit:
+    samples, kept, longest = [], [], 0
+    for i, (prompt, answer) in enumerate(zip(prompts, answers)):
+        sample = encode_sample(tokenizer, prompt, answer, cutoff)
+        if sample is not None:
+            samples.append(sample)
+            kept.append(i)
+            longest = max(longest, len(sample["input_ids"]))
+    return EncodedSplit(samples, kept, len(prompts) - len(samples), len(prompts), longest)
+
+
+class PadCollator:
+    """Right-pads a batch: pad id for inputs, -100 for labels, and the attention mask."""
+
+    def __init__(self, pad_token_id: int):
+        self.pad_token_id = pad_token_id
+
+    def __call__(self, batch: list[dict[str, list[int]]]) -> dict[str, Any]:
+        import torch
+
+        width = max(len(s["input_ids"]) for s in batch)
+        ids, labels, mask = [], [], []
+        for s in batch:
+            pad = width - len(s["input_ids"])
+            ids.append(s["input_ids"] + [self.pad_token_id] * pad)
+            labels.append(s["labels"] + [IGNORE_INDEX] * pad)
+            mask.append([1] * len(s["input_ids"]) + [0] * pad)
+        return {"input_ids": torch.tensor(ids), "labels": torch.tensor(labels), "attention_mask": torch.tensor(mask)}
+
+
+# ----------------------------------------------------------------------------- logging and validity
+
+
+class JsonlLog:
+    """Append-only JSON-lines log (one object per event); survives interruption and resume."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+
+    def write(self, event: str, **fields: Any) -> None:
+        entry = {"event": event, "time": round(time.time(), 3), **fields}
+        with self.path.open("a", encoding="utf-8") as fh:
+            fh.write(json.dumps(entry, default=_json_default) + "\n")
+
+    def read(self) -> list[dict[str, Any]]:
+        if not self.path.exists():
+            return []
+        return [json.loads(line) for line in self.path.read_text(encoding="utf-8").splitlines() if line.strip()]
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, Path):
+        return str(value)
+    if hasattr(value, "item"):
+        return value.item()
+    return str(value)
+
+
+def measure_validity(
+    model,
+    tokenizer,
+    records: Sequence[dict[str, Any]],
+    prompt_format: str,
+    domains: Sequence[str],
+    modes: Iterable[str] = ("free", "state"),
+    max_steps: int = 200,
+    free_max_new_tokens: int | None = None,
+) -> dict[str, Any]:
+    """Plan each record's problem with ``plan()`` in each mode; the fraction of valid plans per mode.
+
+    ``free_max_new_tokens`` bounds free-mode generation (an early model may never
+    emit EOS; the constrained modes are bounded by ``max_steps`` already).
+    """
+    from gideon_cd.lm.planning import plan
+
+    loaded = _loaded_model(model, tokenizer, prompt_format, domains)
+    result: dict[str, Any] = {"n": len(records)}
+    was_training = model.training
+    model.eval()
+    try:
+        for mode in modes:
+            valid, statuses = 0, {}
+            for record in records:
+                extra = {"max_new_tokens": free_max_new_tokens} if mode == "free" and free_max_new_tokens else {}
+                outcome = plan(
+                    record["instruction"], record["input"], model=loaded, mode=mode, max_steps=max_steps, **extra
+                )
+                valid += bool(outcome.report.valid)
+                statuses[outcome.status] = statuses.get(outcome.status, 0) + 1
+            result[f"{mode}_valid"] = valid / len(records) if records else 0.0
+            result[f"{mode}_statuses"] = statuses
+    finally:
+        model.train(was_training)
+    return result
+
+
+def _loaded_model(model, tokenizer, prompt_format: str, domains: Sequence[str]):
+    """The in-training model as ``plan()`` takes it (a LoadedModel when the class exists)."""
+    try:
+        from gideon_cd.lm.loading import LoadedModel
+    except ImportError:  # pragma: no cover - depends on the planning side being installed
+        return (model, tokenizer)
+    device = str(next(model.parameters()).device)
+    try:
+        return LoadedModel(
+            model=model,
+            tokenizer=tokenizer,
+            prompt_format=prompt_format,
+            name="training",
+            domains=tuple(domains),
+            device=device,
+        )
+    except TypeError:
+        return (model, tokenizer)
+
+
+def _callbacks(
+    log: JsonlLog, validity_records, tokenizer, cfg: TrainConfig, domains: list[str], free_max_new_tokens: int
+):
+    from transformers import TrainerCallback
+
+    class LogCallback(TrainerCallback):
+        """Every Trainer log entry (loss, learning rate, eval loss) into the JSON-lines log."""
+
+        def on_log(self, args, state, control, logs=None, **kwargs):
+            if state.is_world_process_zero and logs:
+                log.write("log", **{"step": state.global_step, "epoch": state.epoch, **logs})
+
+    class ValidityCallback(TrainerCallback):
+        """After each evaluation: planning validity on a fixed validation sample, free and state modes."""
+
+        last_step = -1
+
+        def on_evaluate(self, args, state, control, metrics=None, model=None, **kwargs):
+            if not state.is_world_process_zero or model is None or state.global_step == self.last_step:
+                return
+            self.last_step = state.global_step
+            entry: dict[str, Any] = {"step": state.global_step, "epoch": state.epoch}
+            if metrics and "eval_loss" in metrics:
+                entry["val_loss"] = metrics["eval_loss"]
+            if validity_records and cfg.validity_modes:
+                started = time.perf_counter()
+                entry.update(
+                    measure_validity(
+                        model,
+                        tokenizer,
+                        validity_records,
+                        cfg.prompt_format,
+                        domains,
+                        cfg.validity_modes,
+                        cfg.validity_max_steps,
+                        free_max_new_tokens,
+                    )
+                )
+                entry["seconds"] = round(time.perf_counter() - started, 2)
+            log.write("validity", **entry)
+            summary = ", ".join(f"{m} {entry[f'{m}_valid']:.0%}" for m in cfg.validity_modes if f"{m}_valid" in entry)
+            loss = f"val loss {entry['val_loss']:.4f}" if "val_loss" in entry else "no val loss"
+            print(f"[validity] step {state.global_step}: {loss}; valid plans: {summary or 'not measured'}", flush=True)
+
+    return [LogCallback(), ValidityCallback()]
+
+
+# ----------------------------------------------------------------------------- model and tokenizer
+
+
+def pddl_names(records: Iterable[dict[str, Any]]) -> set[str]:
+    """Domain, action, predicate and object names of the records' tasks (whole tokens for a scratch tokenizer)."""
+    names: set[str] = set()
+    seen_domains: set[str] = set()
+    for record in records:
+        task = record_task(record)
+        names.update(task.objects)
+        if record["instruction"] not in seen_domains:
+            seen_domains.add(record["instruction"])
+            names.add(task.domain_name)
+            names.update(a.name for a in task.actions)
+            names.update(task.predicates)
+            names.update(task.domain_constants)
+    return names
+
+
+def _prepare_base(cfg: TrainConfig, train_texts: Sequence[str], names: Iterable[str] = ()):
+    """(model, tokenizer) to train: a fresh scratch model, or a checkpoint (optionally with LoRA)."""
+    from transformers import AutoModelForCausalLM, AutoTokenizer, Qwen2ForCausalLM
+
+    if is_scratch_size(cfg.base):
+        from gideon_cd.lm.tokenizer import reload_tokenizer, train_tokenizer
+
+        tok_dir = cfg.out / TOKENIZER_DIR
+        if cfg.resume and tok_dir.is_dir():
+            tokenizer = AutoTokenizer.from_pretrained(tok_dir)
+        else:
+            trained = train_tokenizer(train_texts, vocab_size=cfg.vocab_size, names=names)
+            config = build_scratch_config(cfg.base, trained)
+            # Train on the tokenizer exactly as AutoTokenizer will load it beside the model.
+            _save_atomically(lambda tmp: reload_tokenizer(trained, config, tmp), tok_dir)
+            tokenizer = AutoTokenizer.from_pretrained(tok_dir)
+        import torch
+
+        torch.manual_seed(cfg.seed)
+        model = Qwen2ForCausalLM(build_scratch_config(cfg.base, tokenizer))
+        return model, tokenizer
+    try:
+        tokenizer = AutoTokenizer.from_pretrained(cfg.base)
+        model = AutoModelForCausalLM.from_pretrained(cfg.base, dtype="float32")
+    except (OSError, ValueError) as err:
+        raise ModelError(f"cannot load base model {cfg.base!r}: {err}") from None
+    if tokenizer.eos_token_id is None:
+        raise ModelError(f"the tokenizer of {cfg.base!r} has no EOS token; a plan needs one to end")
+    if tokenizer.pad_token_id is None:
+        tokenizer.pad_token = tokenizer.eos_token
+    if cfg.lora:
+        try:
+            from peft import LoraConfig, get_peft_model
+        except ImportError:
+            raise ConfigError("--lora needs peft: pip install 'gideon-cd[lora]'") from None
+        lora = LoraConfig(
+            task_type="CAUSAL_LM",
+            r=cfg.lora_r,
+            lora_alpha=cfg.lora_alpha,
+            lora_dropout=cfg.lora_dropout,
+            target_modules="all-linear",
+        )
+        model = get_peft_model(model, lora)
+    return model, tokenizer
+
+
+def _save_atomically(save, target: Path) -> None:
+    """Run ``save(tmp_dir)`` and move the result to ``target`` so it is never half written."""
+    target = Path(target)
+    tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    save(tmp)
+    if target.exists():
+        shutil.rmtree(target)
+    os.replace(tmp, target)
+
+
+def _on_gpu() -> bool:
+    import torch
+
+    return torch.cuda.is_available()
+
+
+def _precision_flags(precision: str) -> dict[str, bool]:
+    import torch
+
+    if precision == "auto":
+        if not torch.cuda.is_available():
+            return {"bf16": False, "fp16": False}
+        precision = "bf16" if torch.cuda.is_bf16_supported() else "fp16"
+    return {"bf16": precision == "bf16", "fp16": precision == "fp16"}
+
+
+def _save_final(model, tokenizer, cfg: TrainConfig, domains: list[str]) -> None:
+    """Write the trained model, its tokenizer and its planning metadata into ``cfg.out``."""
+    import torch
+
+    if cfg.lora:
+        model = model.merge_and_unload()
+    model.config.gideon_prompt_format = cfg.prompt_format
+    model.config.gideon_domains = list(domains)
+    model.config.use_cache = True  # the Trainer turns the KV cache off; planning wants it
+    if cfg.save_dtype != "auto":
+        model = model.to(getattr(torch, cfg.save_dtype))
+    final = cfg.out / ".final"
+
+    def save(tmp: Path) -> None:
+        model.save_pretrained(tmp)
+        tokenizer.save_pretrained(tmp)
+
+    _save_atomically(save, final)
+    for item in final.iterdir():
+        os.replace(item, cfg.out / item.name)
+    final.rmdir()
+
+
+def count_parameters(model) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+# ----------------------------------------------------------------------------- training
+
+
+def train(config: TrainConfig) -> TrainSummary:
+    """Train ``config.base`` on ``config.data`` and save a plan-ready model to ``config.out``."""
+    cfg = config.resolved()
+    if cfg.threads:
+        import torch
+
+        torch.set_num_threads(cfg.threads)
+    from transformers import Trainer, TrainingArguments
+    from transformers.trainer_utils import get_last_checkpoint
+
+    splits = load_dataset_dir(cfg.data)
+    train_records = splits["train"]
+    if cfg.max_train_samples is not None:
+        train_records = train_records[: cfg.max_train_samples]
+    val_records = splits.get("val", [])
+
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    ckpt_dir = cfg.out / CHECKPOINT_DIR
+    last = get_last_checkpoint(str(ckpt_dir)) if ckpt_dir.is_dir() else None
+    if last and not cfg.resume:
+        raise GideonError(f"{ckpt_dir} holds checkpoints; pass --resume to continue, or choose another --out")
+    log = JsonlLog(cfg.out / LOG_NAME)
+    if not cfg.resume:
+        log.path.unlink(missing_ok=True)
+
+    train_prompts, train_answers, _ = record_samples(train_records, cfg.prompt_format)
+    val_prompts, val_answers, val_owners = record_samples(val_records, cfg.prompt_format)
+    domains = sorted({record_domain(r) for r in train_records})
+
+    texts = [p + a for p, a in zip(train_prompts, train_answers)]
+    names = pddl_names(train_records) if is_scratch_size(cfg.base) and not cfg.resume else ()
+    model, tokenizer = _prepare_base(cfg, texts, names)
+    base_model = model.get_base_model() if cfg.lora else model
+    base_model.config.gideon_prompt_format = cfg.prompt_format
+    base_model.config.gideon_domains = domains
+
+    train_split = encode_split(tokenizer, train_prompts, train_answers, cfg.cutoff)
+    val_split = encode_split(tokenizer, val_prompts, val_answers, cfg.cutoff)
+    if not train_split.samples:
+        raise GideonError(f"every training sample is longer than the cut-off of {cfg.cutoff} tokens")
+    dropped = {"train": train_split.dropped_too_long, "val": val_split.dropped_too_long}
+    log.write(
+        "data",
+        train_records=len(train_records),
+        train_samples=len(train_split.samples),
+        val_records=len(val_records),
+        val_samples=len(val_split.samples),
+        dropped_too_long=dropped,
+        cutoff=cfg.cutoff,
+        longest_sample=max(train_split.max_length, val_split.max_length),
+        prompt_format=cfg.prompt_format,
+        domains=domains,
+        vocab=len(tokenizer),
+        parameters=count_parameters(base_model),
+        resume=bool(cfg.resume and last),
+    )
+    print(
+        f"[data] {len(train_split.samples)} train / {len(val_split.samples)} val samples; dropped as longer than "
+        f"{cfg.cutoff} tokens: {dropped['train']} train, {dropped['val']} val; "
+        f"{count_parameters(base_model):,} parameters, vocabulary {len(tokenizer)}",
+        flush=True,
+    )
+
+    longest_answer = max(len(s["input_ids"]) - s["labels"].count(IGNORE_INDEX) for s in train_split.samples)
+    valid_pool = [val_records[i] for i in sorted({val_owners[k] for k in val_split.kept})]
+    if valid_pool and cfg.validity_modes:
+        try:
+            from gideon_cd.lm import planning  # noqa: F401
+        except ImportError as err:
+            raise ConfigError(f"validity checks need gideon_cd.lm.planning ({err}); pass --validity-modes ''") from None
+    validity_records = random.Random(cfg.seed).sample(valid_pool, min(cfg.validity_sample, len(valid_pool)))
+    has_val = bool(val_split.samples)
+    strategy = "steps" if cfg.eval_steps else "epoch"
+    steps_per_epoch = math.ceil(len(train_split.samples) / (cfg.batch_size * cfg.grad_accum))
+    args = TrainingArguments(
+        output_dir=str(ckpt_dir),
+        num_train_epochs=cfg.epochs,
+        max_steps=cfg.max_steps if cfg.max_steps else -1,
+        learning_rate=cfg.learning_rate,
+        lr_scheduler_type="cosine",
+        warmup_steps=_warmup_steps(cfg, steps_per_epoch),
+        weight_decay=cfg.weight_decay,
+        per_device_train_batch_size=cfg.batch_size,
+        per_device_eval_batch_size=cfg.batch_size,
+        gradient_accumulation_steps=cfg.grad_accum,
+        eval_strategy=strategy if has_val or validity_records else "no",
+        eval_steps=cfg.eval_steps,
+        save_strategy="steps" if cfg.save_steps or cfg.eval_steps else "epoch",
+        save_steps=cfg.save_steps or cfg.eval_steps or 500,
+        save_total_limit=2,
+        logging_steps=cfg.logging_steps,
+        report_to=[],
+        seed=cfg.seed,
+        data_seed=cfg.seed,
+        remove_unused_columns=False,
+        dataloader_num_workers=0,
+        train_sampling_strategy="group_by_length" if cfg.group_by_length else "random",
+        dataloader_pin_memory=_on_gpu(),
+        disable_tqdm=False,
+        **_precision_flags(cfg.precision),
+    )
+    eval_samples = val_split.samples or train_split.samples[:1]
+    trainer = Trainer(
+        model=model,
+        args=args,
+        train_dataset=train_split.samples,
+        eval_dataset=eval_samples,
+        data_collator=PadCollator(tokenizer.pad_token_id),
+        callbacks=_callbacks(log, validity_records, tokenizer, cfg, domains, 2 * longest_answer + 16),
+        processing_class=tokenizer,
+    )
+    started = time.perf_counter()
+    try:
+        trainer.train(resume_from_checkpoint=last if cfg.resume and last else None)
+    except KeyboardInterrupt:
+        log.write("interrupted", step=trainer.state.global_step)
+        raise GideonError(
+            f"training interrupted at step {trainer.state.global_step}; rerun with --resume to continue "
+            f"from the last checkpoint in {ckpt_dir}"
+        ) from None
+    seconds = time.perf_counter() - started
+    metrics = trainer.evaluate()  # the final model's val loss and validity (skipped if just measured)
+    validity = [e for e in log.read() if e["event"] == "validity"]
+    final = validity[-1] if validity else {}
+    _save_final(trainer.model, tokenizer, cfg, domains)
+    summary = TrainSummary(
+        out=str(cfg.out),
+        base=cfg.base,
+        prompt_format=cfg.prompt_format,
+        domains=domains,
+        train_samples=len(train_split.samples),
+        val_samples=len(val_split.samples),
+        dropped_too_long=dropped,
+        steps=trainer.state.global_step,
+        epochs=float(trainer.state.epoch or 0.0),
+        train_seconds=round(seconds, 1),
+        final_val_loss=metrics.get("eval_loss") if has_val else None,
+        validity={k: v for k, v in final.items() if k.endswith("_valid")},
+        parameters=count_parameters(base_model),
+        config={k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
+    )
+    (cfg.out / SUMMARY_NAME).write_text(json.dumps(asdict(summary), indent=2) + "\n", encoding="utf-8")
+    log.write("done", **{k: v for k, v in asdict(summary).items() if k != "config"})
+    return summary
+
+
+def _warmup_steps(cfg: TrainConfig, steps_per_epoch: int) -> int:
+    total = cfg.max_steps or math.ceil(steps_per_epoch * cfg.epochs)
+    return int(total * (cfg.warmup_ratio or 0.0))

@@ -1,0 +1,390 @@
+"""Load a PDDL domain and problem with tarski and compile them into one ``Task``.
+
+The ``Task`` is plain data (strings, tuples, frozen dataclasses from
+:mod:`gideon_cd.pddl.logic`): the simulator, validator, generator and decoders use it
+and never see tarski objects. Loading errors of every kind become
+:class:`~gideon_cd.errors.PDDLError` with a file, line and column.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import threading
+import warnings
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+from tarski import errors as tarski_errors
+from tarski.fstrips import AddEffect, DelEffect, UniversalEffect
+from tarski.io import PDDLReader
+from tarski.io._fstrips.reader import UnsupportedLanguageFeature
+from tarski.syntax import Atom as TAtom
+from tarski.syntax import CompoundFormula, Connective, Contradiction, QuantifiedFormula, Quantifier, Tautology
+from tarski.syntax.builtins import BuiltinPredicateSymbol
+
+from gideon_cd.errors import PDDLError
+from gideon_cd.pddl.logic import (
+    FALSE,
+    TRUE,
+    And,
+    Atom,
+    EffectGroup,
+    Equals,
+    Formula,
+    GroundAtom,
+    Not,
+    Or,
+    Quantified,
+)
+from gideon_cd.pddl.problem_reader import ProblemParts, read_problem
+from gideon_cd.pddl.source import Source, check_requirements, declared_name, read_source
+
+
+@dataclass(frozen=True)
+class ActionSchema:
+    """A lifted action: typed parameters, a precondition and flattened effects."""
+
+    name: str
+    parameters: tuple[tuple[str, str], ...]
+    precondition: Formula
+    effects: tuple[EffectGroup, ...]
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        return tuple(name for name, _ in self.parameters)
+
+
+@dataclass(frozen=True, eq=False)
+class Task:
+    """A compiled planning task: one domain and one problem."""
+
+    domain_name: str
+    problem_name: str
+    type_parents: dict[str, str | None]
+    objects: dict[str, str]
+    domain_constants: frozenset[str]
+    predicates: dict[str, tuple[str, ...]]
+    actions: tuple[ActionSchema, ...]
+    init: frozenset[GroundAtom]
+    goal: Formula
+    domain_text: str = field(repr=False)
+    problem_text: str = field(repr=False)
+    domain_file: str = ""
+    problem_file: str = ""
+
+    @cached_property
+    def action_by_name(self) -> dict[str, ActionSchema]:
+        return {a.name: a for a in self.actions}
+
+    def ancestors(self, type_name: str) -> list[str]:
+        """``type_name`` and every type above it."""
+        chain: list[str] = []
+        current: str | None = type_name
+        while current is not None and current not in chain:
+            chain.append(current)
+            current = self.type_parents.get(current)
+        return chain
+
+    def is_subtype(self, child: str, parent: str) -> bool:
+        return parent == "object" or parent in self.ancestors(child)
+
+    @cached_property
+    def objects_by_type(self) -> dict[str, tuple[str, ...]]:
+        """Objects of each type (subtypes included), in declaration order."""
+        result: dict[str, list[str]] = {t: [] for t in self.type_parents}
+        result.setdefault("object", [])
+        for obj, typ in self.objects.items():
+            for ancestor in {*self.ancestors(typ), "object"}:
+                result.setdefault(ancestor, []).append(obj)
+        return {t: tuple(objs) for t, objs in result.items()}
+
+    def objects_of(self, type_name: str) -> tuple[str, ...]:
+        return self.objects_by_type.get(type_name, ())
+
+    @cached_property
+    def static_predicates(self) -> frozenset[str]:
+        """Predicates no action changes (they are facts of the problem, never of a plan)."""
+        changed = {
+            atom.predicate for schema in self.actions for group in schema.effects for atom in group.adds + group.deletes
+        }
+        return frozenset(self.predicates) - changed
+
+
+@dataclass(frozen=True)
+class _CompiledDomain:
+    """The problem-independent part of a task, compiled once per domain text."""
+
+    name: str | None
+    type_parents: dict[str, str | None]
+    constants: dict[str, str]
+    predicates: dict[str, tuple[str, ...]]
+    actions: tuple[ActionSchema, ...]
+
+    @cached_property
+    def reserved(self) -> frozenset[str]:
+        """Names a problem's object may not take (tarski refuses them)."""
+        return frozenset(self.type_parents) | frozenset(self.predicates)
+
+
+_DOMAIN_CACHE: OrderedDict[str, _CompiledDomain] = OrderedDict()
+_DOMAIN_CACHE_SIZE = 32
+_DOMAIN_CACHE_LOCK = threading.Lock()  # the server loads tasks from several threads
+
+
+def load_task(domain: str | Path, problem: str | Path, *, cache: bool = True) -> Task:
+    """Parse ``domain`` and ``problem`` (paths or PDDL text) into a :class:`Task`.
+
+    A domain is parsed by tarski once per distinct text and cached; a problem
+    over a cached domain is read by :func:`~gideon_cd.pddl.problem_reader.read_problem`
+    when it can, else by tarski (which also reports every error precisely).
+    ``cache=False`` parses both with tarski and leaves the cache alone.
+    """
+    domain_src = read_source(domain, "domain")
+    problem_src = read_source(problem, "problem")
+    with _DOMAIN_CACHE_LOCK:
+        compiled = _DOMAIN_CACHE.get(domain_src.text) if cache else None
+        if compiled is not None:
+            _DOMAIN_CACHE.move_to_end(domain_src.text)
+    if compiled is None:
+        check_requirements(domain_src)  # a cached domain passed this check when it was compiled
+    check_requirements(problem_src)
+    parts = None
+    if compiled is not None:
+        parts = read_problem(
+            problem_src, compiled.type_parents, compiled.predicates, compiled.constants, compiled.reserved
+        )
+    if parts is None:
+        compiled, parts = _parse_with_tarski(domain_src, problem_src)
+        if cache:
+            with _DOMAIN_CACHE_LOCK:
+                _DOMAIN_CACHE[domain_src.text] = compiled
+                while len(_DOMAIN_CACHE) > _DOMAIN_CACHE_SIZE:
+                    _DOMAIN_CACHE.popitem(last=False)
+    _warn_domain_mismatch(compiled.name, problem_src)
+    problem_name, _ = declared_name(problem_src, "problem")
+    return Task(
+        domain_name=compiled.name or "",
+        problem_name=problem_name or "",
+        type_parents=compiled.type_parents,
+        objects=parts.objects,
+        domain_constants=frozenset(compiled.constants),
+        predicates=compiled.predicates,
+        actions=compiled.actions,
+        init=parts.init,
+        goal=parts.goal,
+        domain_text=domain_src.text,
+        problem_text=problem_src.text,
+        domain_file=domain_src.name,
+        problem_file=problem_src.name,
+    )
+
+
+def _parse(parse, source: Source, reader: PDDLReader):
+    """Run one tarski parse on lower-cased text (PDDL ignores case) and translate its errors."""
+    logger = logging.getLogger()
+    level = logger.level
+    logger.setLevel(logging.ERROR)  # tarski logs the domain-name mismatch; we warn ourselves
+    try:
+        return parse(source.text.lower())
+    except UnsupportedLanguageFeature as exc:
+        if "either" in str(exc):
+            raise source.error("'either' types are not supported", source.find_token("either")) from None
+        raise source.error(f"not supported: {exc}") from None
+    except tarski_errors.SyntacticError as exc:
+        raise _located(exc, source, reader) from None
+    except tarski_errors.TarskiError as exc:
+        raise source.error(str(exc)) from None
+    except RecursionError:
+        raise source.error("nesting too deep to parse") from None
+    finally:
+        logger.setLevel(level)
+
+
+_LINE_COL = re.compile(r"line (\d+):(\d+)\s*(.*)", re.S)
+
+
+def _located(exc: Exception, source: Source, reader: PDDLReader) -> PDDLError:
+    """A PDDLError at the place the tarski error is about."""
+    message = str(exc)
+    match = _LINE_COL.match(message)
+    if match:
+        return PDDLError(
+            f"syntax error: {match.group(3).strip()}",
+            file=source.name,
+            line=int(match.group(1)),
+            column=int(match.group(2)) + 1,
+        )
+    if isinstance(exc, tarski_errors.UndefinedElement):
+        name = exc.args[0] if exc.args else message
+        name = str(getattr(exc, "name", name))
+        kind = {
+            tarski_errors.UndefinedPredicate: "predicate",
+            tarski_errors.UndefinedConstant: "object",
+            tarski_errors.UndefinedSort: "type",
+        }.get(type(exc), "name")
+        offset = source.find_token(name)
+        if kind == "name" and offset is not None and source.is_type_position(offset):
+            kind = "type"
+        return source.error(f"undeclared {kind} '{name}'", offset)
+    if isinstance(exc, tarski_errors.ArityMismatch):
+        return _arity_error(exc, source)
+    if isinstance(exc, tarski_errors.SortMismatch):
+        return _sort_error(exc, source, reader)
+    return source.error(message)
+
+
+def _arity_error(exc: Exception, source: Source) -> PDDLError:
+    match = re.search(r"element (\S+)/(\d+)", str(exc))
+    if not match:
+        return source.error(str(exc))
+    name, arity = match.group(1), int(match.group(2))
+    for tokens, offset in source.lists():
+        declaration = any(t.startswith((":", "-")) for t in tokens)
+        if tokens and tokens[0] == name and len(tokens) - 1 != arity and not declaration:
+            return source.error(f"'{name}' takes {arity} argument(s), got {len(tokens) - 1}", offset)
+    return source.error(f"wrong number of arguments for '{name}' (it takes {arity})", source.find_token(name))
+
+
+def _sort_error(exc: Exception, source: Source, reader: PDDLReader) -> PDDLError:
+    match = re.search(r'element (\S+)\. Expected sort was "Sort\((\S+)\)", element has sort "Sort\((\S+)\)"', str(exc))
+    if not match:
+        return source.error(str(exc))
+    element, expected, actual = match.groups()
+    language = reader.problem.language
+    for tokens, offset in source.lists():
+        if element in tokens[1:] and language.has_predicate(tokens[0]):
+            sorts = [s.name for s in language.get_predicate(tokens[0]).sort]
+            for position, token in enumerate(tokens[1:]):
+                if token == element and position < len(sorts) and sorts[position] == expected:
+                    return source.error(
+                        f"'{element}' is of type {actual}, but argument {position + 1} of '{tokens[0]}' "
+                        f"must be of type {expected}",
+                        offset,
+                    )
+    return source.error(f"'{element}' is of type {actual}, expected {expected}", source.find_token(element))
+
+
+def _warn_domain_mismatch(domain_name: str | None, problem_src: Source) -> None:
+    referenced, offset = declared_name(problem_src, ":domain")
+    if domain_name and referenced and domain_name != referenced:
+        line, column = problem_src.position(offset or 0)
+        warnings.warn(
+            f"{problem_src.name}:{line}:{column}: problem declares (:domain {referenced}) "
+            f"but the domain is named {domain_name}; using {domain_name}",
+            stacklevel=3,
+        )
+
+
+# --- compiling tarski objects into gideon_cd.pddl.logic -------------------------------------------
+
+
+def _term(term) -> str:
+    return str(term.symbol).lower()
+
+
+def _formula(f) -> Formula:
+    if isinstance(f, Tautology):
+        return TRUE
+    if isinstance(f, Contradiction):
+        return FALSE
+    if isinstance(f, TAtom):
+        symbol = f.predicate.symbol
+        if symbol == BuiltinPredicateSymbol.EQ:
+            return Equals(_term(f.subterms[0]), _term(f.subterms[1]))
+        if symbol == BuiltinPredicateSymbol.NE:
+            return Not(Equals(_term(f.subterms[0]), _term(f.subterms[1])))
+        if isinstance(symbol, BuiltinPredicateSymbol):
+            raise PDDLError(f"numeric comparison {f} is not supported (requirement :numeric-fluents)")
+        return Atom(str(symbol).lower(), tuple(_term(t) for t in f.subterms))
+    if isinstance(f, CompoundFormula):
+        parts = tuple(_formula(s) for s in f.subformulas)
+        if f.connective == Connective.Not:
+            return Not(parts[0])
+        if f.connective == Connective.And:
+            return And(parts)
+        if f.connective == Connective.Or:
+            return Or(parts)
+        if f.connective == Connective.Implies:
+            return Or((Not(parts[0]), parts[1]))
+        raise PDDLError(f"unsupported connective {f.connective}")
+    if isinstance(f, QuantifiedFormula):
+        kind = "exists" if f.quantifier == Quantifier.Exists else "forall"
+        variables = tuple((_term(v), v.sort.name) for v in f.variables)
+        return Quantified(kind, variables, _formula(f.formula))
+    raise PDDLError(f"unsupported formula {f}")
+
+
+def _effect_groups(effects, variables=(), condition: Formula = TRUE) -> list[EffectGroup]:
+    """Flatten tarski effects into groups sharing their quantified variables and condition."""
+    groups: dict[tuple, tuple[list[Atom], list[Atom]]] = {}
+    order: list[tuple] = []
+    nested: list[EffectGroup] = []
+    for effect in effects:
+        if isinstance(effect, UniversalEffect):
+            inner_vars = variables + tuple((_term(v), v.sort.name) for v in effect.variables)
+            nested.extend(_effect_groups(effect.effects, inner_vars, condition))
+            continue
+        if not isinstance(effect, (AddEffect, DelEffect)):
+            raise PDDLError(f"effect {effect} is not supported (only add, delete, when and forall effects)")
+        cond = _formula(effect.condition)
+        full = condition if cond == TRUE else (cond if condition == TRUE else And((condition, cond)))
+        key = (variables, full)
+        if key not in groups:
+            groups[key] = ([], [])
+            order.append(key)
+        groups[key][0 if isinstance(effect, AddEffect) else 1].append(_formula(effect.atom))
+    result = [EffectGroup(k[0], k[1], tuple(groups[k][0]), tuple(groups[k][1])) for k in order]
+    return result + nested
+
+
+def _parse_with_tarski(domain_src: Source, problem_src: Source) -> tuple[_CompiledDomain, ProblemParts]:
+    reader = PDDLReader(raise_on_error=True, strict_with_requirements=False)
+    _parse(reader.parse_domain_string, domain_src, reader)
+    compiled = _compile_domain(reader.problem, domain_src)
+    tproblem = _parse(reader.parse_instance_string, problem_src, reader)
+    return compiled, _compile_problem(tproblem)
+
+
+_BUILTIN_SORTS = {"object", "Real", "Integer", "Natural", "Boolean", "number"}
+
+
+def _compile_domain(problem, domain_src: Source) -> _CompiledDomain:
+    language = problem.language
+    type_parents: dict[str, str | None] = {"object": None}
+    for sort in language.sorts:
+        if sort.name in _BUILTIN_SORTS:
+            continue
+        parent = language.immediate_parent.get(sort)
+        type_parents[sort.name.lower()] = parent.name.lower() if parent is not None else "object"
+    constants = {str(c.symbol).lower(): c.sort.name.lower() for c in language.constants()}
+    predicates = {
+        str(p.symbol).lower(): tuple(s.name.lower() for s in p.sort)
+        for p in language.predicates
+        if not isinstance(p.symbol, BuiltinPredicateSymbol)
+    }
+    actions = []
+    for action in problem.actions.values():
+        params = tuple((_term(v), v.sort.name.lower()) for v in action.parameters.vars())
+        actions.append(
+            ActionSchema(
+                name=str(action.name).lower(),
+                parameters=params,
+                precondition=_formula(action.precondition),
+                effects=tuple(_effect_groups(action.effects)),
+            )
+        )
+    domain_name, _ = declared_name(domain_src, "domain")
+    return _CompiledDomain(domain_name or str(problem.domain_name), type_parents, constants, predicates, tuple(actions))
+
+
+def _compile_problem(problem) -> ProblemParts:
+    objects = {str(c.symbol).lower(): c.sort.name.lower() for c in problem.language.constants()}
+    init = frozenset(
+        (str(a.predicate.symbol).lower(), *(_term(t) for t in a.subterms))
+        for a in problem.init.as_atoms()
+        if isinstance(a, TAtom)
+    )
+    return ProblemParts(objects, init, _formula(problem.goal))

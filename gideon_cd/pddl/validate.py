@@ -1,0 +1,124 @@
+"""Replay a plan in the simulator and report the first failure precisely.
+
+Semantics follow VAL: a plan is valid when every step is a known action over
+declared objects of the right types, each precondition holds in the state the
+step is applied to, and the goal holds after the last step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from gideon_cd.pddl.plan_text import PlanStep, parse_plan
+from gideon_cd.pddl.simulator import GroundAction, Simulator, State
+from gideon_cd.pddl.task import Task, load_task
+
+
+@dataclass(frozen=True)
+class StepFailure:
+    """Why step ``step`` (1-based) could not be executed."""
+
+    step: int
+    action: str
+    kind: str  # unknown-action | wrong-arity | unknown-object | wrong-type | precondition
+    message: str
+    false_preconditions: tuple[str, ...] = ()
+    line: int | None = None
+    column: int | None = None
+
+
+@dataclass(frozen=True)
+class ValidationReport:
+    valid: bool
+    plan_length: int
+    executable_steps: int
+    goal_reached: bool
+    unmet_goals: tuple[str, ...]
+    failure: StepFailure | None = None
+    final_state: State | None = field(default=None, repr=False, compare=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data.pop("final_state")
+        return data
+
+    def summary(self) -> str:
+        if self.valid:
+            return f"valid plan of {self.plan_length} steps"
+        if self.failure:
+            return f"invalid: step {self.failure.step} {self.failure.action}: {self.failure.message}"
+        return f"invalid: goal not reached after {self.plan_length} steps; unmet: {' '.join(self.unmet_goals)}"
+
+
+def check_step(sim: Simulator, state: State, action: GroundAction, number: int) -> StepFailure | None:
+    """The reason ``action`` cannot be applied in ``state``, or ``None`` when it can."""
+    task = sim.task
+    schema = task.action_by_name.get(action.name)
+    text = str(action)
+    if schema is None:
+        return StepFailure(number, text, "unknown-action", f"unknown action '{action.name}'")
+    if len(action.args) != len(schema.parameters):
+        return StepFailure(
+            number,
+            text,
+            "wrong-arity",
+            f"'{action.name}' takes {len(schema.parameters)} arguments, got {len(action.args)}",
+        )
+    for position, (arg, (param, typ)) in enumerate(zip(action.args, schema.parameters), 1):
+        if arg not in task.objects:
+            return StepFailure(number, text, "unknown-object", f"unknown object '{arg}' (argument {position})")
+        if arg not in sim.typed_objects(typ):
+            return StepFailure(
+                number,
+                text,
+                "wrong-type",
+                f"argument {position} ({param}) must be of type {typ}, '{arg}' is a {task.objects[arg]}",
+            )
+    if sim.holds(schema.precondition, state, sim.binding(action)):
+        return None
+    false = sim.false_preconditions(state, action)
+    if false:
+        return StepFailure(
+            number, text, "precondition", "precondition false: " + " ".join(false), false_preconditions=tuple(false)
+        )
+    return None
+
+
+def replay(sim: Simulator, steps: list[PlanStep] | list[GroundAction], state: State | None = None) -> ValidationReport:
+    """Execute ``steps`` from ``state`` (default: the initial state) and report."""
+    state = sim.initial_state if state is None else state
+    executed = 0
+    failure = None
+    for number, step in enumerate(steps, 1):
+        action = step.action if isinstance(step, PlanStep) else step
+        failure = check_step(sim, state, action, number)
+        if failure is not None:
+            if isinstance(step, PlanStep):
+                failure = StepFailure(**{**asdict(failure), "line": step.line, "column": step.column})
+            break
+        state = sim.apply(state, action, check=False)
+        executed += 1
+    reached = failure is None and sim.goal_reached(state)
+    return ValidationReport(
+        valid=reached,
+        plan_length=len(steps),
+        executable_steps=executed,
+        goal_reached=reached,
+        unmet_goals=tuple(sim.unmet_goals(state)),
+        failure=failure,
+        final_state=state,
+    )
+
+
+def validate(
+    domain: str | Path | Task, problem: str | Path | None = None, plan: str | Path | None = None
+) -> ValidationReport:
+    """Validate ``plan`` for ``domain`` and ``problem``; each is a path or the text itself.
+
+    ``domain`` may also be an already loaded :class:`Task` (then ``problem`` is ``None``).
+    """
+    task = domain if isinstance(domain, Task) else load_task(domain, problem)
+    parsed = parse_plan(plan)
+    return replay(Simulator(task), list(parsed.steps))

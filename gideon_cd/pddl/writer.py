@@ -1,0 +1,89 @@
+"""Write a :class:`Task` back as canonical PDDL text.
+
+Planners get this re-serialisation instead of the user's file, so quirks that
+some parsers reject (``?j -joint``, upper case, odd comments) never reach them;
+the generator writes its problems with it and replanning writes a problem whose
+initial state is the current one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+from gideon_cd.pddl.logic import And, EffectGroup, GroundAtom, format_atom, format_formula
+from gideon_cd.pddl.task import ActionSchema, Task
+
+
+def _typed(pairs: Iterable[tuple[str, str]]) -> str:
+    return " ".join(f"{name} - {typ}" for name, typ in pairs)
+
+
+def _effect_text(group: EffectGroup) -> str:
+    """One group's literals; unconditional ones stand alone, others inside ``when``/``forall``."""
+    literals = [format_formula(a) for a in group.adds] + [f"(not {format_formula(a)})" for a in group.deletes]
+    if group.condition == And(()) and not group.variables:
+        return " ".join(literals)
+    body = literals[0] if len(literals) == 1 else "(and " + " ".join(literals) + ")"
+    if group.condition != And(()):
+        body = f"(when {format_formula(group.condition)} {body})"
+    if group.variables:
+        body = f"(forall ({_typed(group.variables)}) {body})"
+    return body
+
+
+def _action_text(schema: ActionSchema) -> str:
+    effects = " ".join(_effect_text(g) for g in schema.effects)
+    return (
+        f"  (:action {schema.name}\n"
+        f"    :parameters ({_typed(schema.parameters)})\n"
+        f"    :precondition {format_formula(schema.precondition)}\n"
+        f"    :effect (and {effects}))\n"
+    )
+
+
+_REQUIREMENTS = (
+    "(:requirements :strips :typing :equality :negative-preconditions :disjunctive-preconditions "
+    ":quantified-preconditions :conditional-effects)"
+)
+
+
+def write_domain(task: Task) -> str:
+    """The domain of ``task`` as PDDL text with canonical spelling."""
+    types = " ".join(f"{t} - {parent}" for t, parent in task.type_parents.items() if parent is not None)
+    constants = _typed((c, task.objects[c]) for c in sorted(task.domain_constants))
+    predicates = " ".join(
+        "(" + " ".join([name, *(f"?x{i} - {t}" for i, t in enumerate(types_))]) + ")"
+        for name, types_ in task.predicates.items()
+    )
+    parts = [
+        f"(define (domain {task.domain_name})\n",
+        f"  {_REQUIREMENTS}\n",
+        f"  (:types {types})\n",
+        f"  (:constants {constants})\n" if constants else "",
+        f"  (:predicates {predicates})\n",
+        *(_action_text(a) for a in task.actions),
+        ")\n",
+    ]
+    return "".join(parts)
+
+
+def write_problem(
+    task: Task,
+    init: Iterable[GroundAtom] | None = None,
+    name: str | None = None,
+) -> str:
+    """The problem of ``task`` as PDDL text, optionally with another initial state."""
+    objects = [(o, t) for o, t in task.objects.items() if o not in task.domain_constants]
+    by_type: dict[str, list[str]] = {}
+    for obj, typ in objects:
+        by_type.setdefault(typ, []).append(obj)
+    object_lines = "\n".join(f"    {' '.join(objs)} - {typ}" for typ, objs in by_type.items())
+    facts = "\n".join(f"    {format_atom(a)}" for a in sorted(task.init if init is None else init))
+    return (
+        f"(define (problem {name or task.problem_name})\n"
+        f"  (:domain {task.domain_name})\n"
+        f"  (:objects\n{object_lines})\n"
+        f"  (:init\n{facts})\n"
+        f"  (:goal {format_formula(task.goal)})\n"
+        ")\n"
+    )

@@ -1,0 +1,63 @@
+"""``gideon-cd plan``: streamed lines, JSON lines, summary on stderr, exit codes."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from gideon_cd.cli import main
+from gideon_cd.pddl.validate import validate
+from gideon_cd.resources import domain_path, domains_dir
+from tests.helpers.tiny_models import save_tiny
+
+DOMAIN = str(domain_path("joint_bar"))
+PROBLEM = str(domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl")
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory):
+    return str(save_tiny(tmp_path_factory.mktemp("model") / "tiny", family="byte_bpe"))
+
+
+def test_plan_prints_executable_lines_and_summary(model_dir, capsys, tmp_path):
+    code = main(["plan", DOMAIN, PROBLEM, "--model", model_dir, "--max-steps", "3", "--temperature", "1"])
+    out, err = capsys.readouterr()
+    assert code == 1  # a random model does not reach the goal in 3 steps
+    lines = out.splitlines()
+    assert len(lines) == 3 and all(line.startswith("(") for line in lines)
+    plan_file = tmp_path / "p.plan"
+    plan_file.write_text(out)
+    report = validate(DOMAIN, PROBLEM, plan_file)
+    assert report.executable_steps == 3 and report.failure is None
+    assert err.startswith("step-limit: 3 steps") and "first action" in err
+
+
+def test_plan_json_lines(model_dir, capsys):
+    code = main(["plan", DOMAIN, PROBLEM, "--model", model_dir, "--max-steps", "2", "--json", "--mode", "state"])
+    out, _ = capsys.readouterr()
+    records = [json.loads(line) for line in out.splitlines()]
+    assert [r["type"] for r in records] == ["action", "action", "result"]
+    assert records[-1]["status"] == "step-limit" and records[-1]["actions"] == [r["action"] for r in records[:-1]]
+    assert code == 1
+
+
+def test_plan_free_mode_runs(model_dir, capsys):
+    code = main(["plan", DOMAIN, PROBLEM, "--model", model_dir, "--mode", "free", "--max-steps", "1"])
+    _, err = capsys.readouterr()
+    assert code == 1 and err.startswith("invalid")
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["plan", DOMAIN, "missing.pddl", "--model", "x"], "file not found"),
+        (["plan", DOMAIN, PROBLEM, "--model", "/nonexistent/model"], "model directory not found"),
+        (["plan", DOMAIN, PROBLEM, "--max-steps", "-1"], "--max-steps"),
+        (["plan", DOMAIN, DOMAIN, "--model", "x"], ""),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(args, message, capsys):
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and message in err and err.count("\n") == 1

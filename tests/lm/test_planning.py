@@ -1,0 +1,270 @@
+"""plan() / stream_plan() and load_model(): statuses, streaming, replanning, cancellation, bad input."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gideon_cd.errors import GideonError, InternalError, ModelError
+from gideon_cd.lm.loading import LoadedModel, load_model
+from gideon_cd.lm.planning import PlannedStep, PlanResult, parse_line, plan, prompt_for, stream_plan
+from gideon_cd.pddl.simulator import GroundAction, Simulator
+from gideon_cd.pddl.task import load_task
+from gideon_cd.pddl.validate import replay
+from gideon_cd.resources import domain_path, domains_dir
+from tests.helpers.tiny_models import near_goal_states, save_tiny, tiny
+
+DOMAIN = domain_path("joint_bar")
+EXAMPLE = domains_dir() / "joint_bar" / "examples" / "problem_00001"
+PROBLEM = EXAMPLE.with_suffix(".pddl")
+
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+@pytest.fixture(scope="module")
+def bpe():
+    return tiny("byte_bpe")
+
+
+def test_stream_yields_each_action_then_one_result(bpe):
+    items = list(stream_plan(DOMAIN, PROBLEM, bpe, "state", max_steps=3, temperature=1.0))
+    steps, results = items[:-1], items[-1:]
+    assert all(isinstance(s, PlannedStep) for s in steps) and isinstance(results[0], PlanResult)
+    result = results[0]
+    assert [s.action for s in steps] == result.actions and [s.index for s in steps] == [0, 1, 2]
+    assert result.status == "step-limit" and len(result.actions) == 3
+    assert result.action_times_s == [s.elapsed_s for s in steps] == sorted(result.action_times_s)
+    assert result.time_to_first_action_s == steps[0].elapsed_s <= result.total_time_s
+    assert result.report.failure is None and result.report.executable_steps == 3
+    assert result.text == "".join(f"{a}\n" for a in result.actions)
+    assert result.tokens_generated >= 3
+    assert result.to_dict()["actions"] == [str(a) for a in result.actions]
+
+
+def test_replanning_from_a_mid_plan_state_reaches_the_goal(bpe):
+    task, state, rest = near_goal_states(DOMAIN, PROBLEM, EXAMPLE.with_suffix(".plan").read_text(), 1)
+    sim = Simulator(task)
+    solved = 0
+    for seed in range(6):
+        torch.manual_seed(seed)
+        result = plan(DOMAIN, PROBLEM, bpe, initial_state=sorted(state), max_steps=4, temperature=1.0)
+        report = replay(sim, result.actions, state)  # independent check, from the replanning state
+        assert report.failure is None
+        assert result.report.valid == report.valid
+        solved += result.status == "solved"
+        if result.status == "solved":
+            assert report.goal_reached and result.text.endswith("\n")
+    # also with atoms given as PDDL strings; the prompt carries the new state
+    strings = [f"({' '.join(a)})" for a in state]
+    prompt = prompt_for(task, "compact", state)
+    assert prompt != prompt_for(task, "compact")
+    result = plan(DOMAIN, PROBLEM, bpe, initial_state=strings, max_steps=1)
+    assert replay(sim, result.actions, state).failure is None
+
+
+def test_goal_already_true_gives_the_empty_solved_plan(bpe):
+    task, state, rest = near_goal_states(DOMAIN, PROBLEM, EXAMPLE.with_suffix(".plan").read_text(), 1)
+    goal_state = Simulator(task).apply(state, rest[0])
+    result = plan(DOMAIN, PROBLEM, bpe, initial_state=goal_state)
+    assert result.status == "solved" and result.actions == [] and result.tokens_generated == 1
+    assert result.time_to_first_action_s is None
+
+
+def test_gideon_prompt_replanning_rewrites_the_problem_init():
+    task = load_task(DOMAIN, PROBLEM)
+    sim = Simulator(task)
+    state = sim.apply(sim.initial_state, sim.applicable(sim.initial_state)[0])
+    prompt = prompt_for(task, "gideon", state)
+    assert prompt.startswith("### Instruction:\n") and prompt.endswith("### Response:\n")
+    changed = next(iter(state - sim.initial_state))
+    assert f"({' '.join(changed)})" in prompt
+
+
+@pytest.mark.parametrize("mode", ["free", "grammar"])
+def test_free_and_grammar_output_is_validated_never_crashes(bpe, mode):
+    for seed in range(3):
+        torch.manual_seed(seed)
+        result = plan(DOMAIN, PROBLEM, bpe, mode, max_steps=3, temperature=1.0, max_new_tokens=60)
+        assert result.status in ("solved", "invalid") and result.mode == mode
+        assert result.report.valid == (result.status == "solved")
+
+
+def test_beam_search_through_plan(bpe):
+    result = plan(DOMAIN, PROBLEM, bpe, "state", max_steps=2, num_beams=3)
+    assert result.status == "step-limit" and len(result.actions) == 2 and result.report.failure is None
+
+
+def test_cancel_and_timeout(bpe):
+    event = threading.Event()
+    event.set()
+    assert plan(DOMAIN, PROBLEM, bpe, max_steps=50, stop_event=event, temperature=1.0).status == "cancelled"
+    assert plan(DOMAIN, PROBLEM, bpe, max_steps=50, time_limit=0.0, temperature=1.0).status == "timeout"
+
+
+def test_closing_the_stream_stops_generation(bpe):
+    stream = stream_plan(DOMAIN, PROBLEM, bpe, max_steps=100, temperature=1.0)
+    first = next(stream)
+    assert isinstance(first, PlannedStep)
+    stream.close()  # must return promptly: the worker sees the closed flag at its next token
+
+
+def test_bad_arguments_are_gideon_errors(bpe):
+    with pytest.raises(GideonError, match="unknown decoding mode"):
+        plan(DOMAIN, PROBLEM, bpe, "magic")
+    with pytest.raises(GideonError, match="unknown predicate"):
+        plan(DOMAIN, PROBLEM, bpe, initial_state=["(flying link1)"])
+    with pytest.raises(GideonError, match="unknown object"):
+        plan(DOMAIN, PROBLEM, bpe, initial_state=[("in-centre", "link99")])
+    with pytest.raises(GideonError):
+        plan("(define (domain", PROBLEM, bpe)
+
+
+def test_a_crash_inside_generation_is_an_internal_error_not_bad_input(bpe):
+    def boom(input_ids, scores):
+        raise RuntimeError("processor exploded")
+
+    with pytest.raises(InternalError, match="generation failed: RuntimeError: processor exploded"):
+        plan(DOMAIN, PROBLEM, bpe, max_steps=3, logits_processor=[boom])
+    with pytest.raises(GideonError) as bad_input:  # the user's mistakes stay plain GideonErrors
+        plan(DOMAIN, PROBLEM, bpe, "magic")
+    assert not isinstance(bad_input.value, InternalError)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=80))
+def test_parse_line_never_raises(text):
+    action = parse_line(text)
+    assert action is None or isinstance(action, GroundAction)
+
+
+def test_parse_line_accepts_canonical_and_other_spellings():
+    assert parse_line("(move a b)") == GroundAction("move", ("a", "b"))
+    assert parse_line("0.001: (MOVE A B) [1]") == GroundAction("move", ("a", "b"))
+    assert parse_line("(move a") is None and parse_line("garbage") is None and parse_line("") is None
+
+
+def test_load_model_from_directory_reads_format_and_caches(tmp_path):
+    path = save_tiny(tmp_path / "m", prompt_format="compact")
+    loaded = load_model(str(path))
+    assert isinstance(loaded, LoadedModel) and loaded.prompt_format == "compact" and loaded.device == "cpu"
+    assert load_model(path) is loaded  # cached per path
+    assert load_model(loaded) is loaded
+    pair = load_model(tiny("char"))
+    assert pair.prompt_format == "compact" and pair.tokenizer.pad_token_id is not None
+
+
+def test_load_model_errors_are_one_line(tmp_path, monkeypatch):
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    for bad, match in [
+        (str(tmp_path), "no config.json"),
+        (str(tmp_path / "missing"), "not found"),
+        ("someone/not-cached-model", "unreachable"),
+        (42, "cannot use int"),
+    ]:
+        with pytest.raises(ModelError, match=match) as info:
+            load_model(bad)
+        assert "\n" not in str(info.value)
+
+
+def test_bundled_default_model_plans_executably():
+    """``model=None`` is the model shipped in the package; its state-mode steps are executable."""
+    from gideon_cd.resources import default_model_dir
+
+    if not (default_model_dir() / "config.json").is_file():
+        with pytest.raises(ModelError, match="no bundled model yet"):
+            load_model(None)
+        return
+    loaded = load_model(None)
+    assert loaded.prompt_format == "step"
+    assert {"joint_bar", "joint_bar_25"} <= set(loaded.domains)
+    # the README's main command: the bundled model solves the bundled example it streams
+    result = plan(DOMAIN, PROBLEM, model=None, max_steps=50)
+    report = replay(Simulator(load_task(DOMAIN, PROBLEM)), result.actions)
+    assert result.status == "solved" and report.valid and report.executable_steps == len(result.actions)
+
+
+# --- stepwise (``step`` prompt format) models: one generation per action, prompted with the state
+
+
+@pytest.fixture(scope="module")
+def stepwise():
+    from tests.helpers.tiny_models import build_model
+
+    tokenizer = tiny("byte_bpe")[1]
+    return build_model(tokenizer, seed=1, prompt_format="step"), tokenizer
+
+
+def test_stepwise_model_is_prompted_with_each_new_state(stepwise, monkeypatch):
+    import gideon_cd.lm.planning as planning
+
+    prompts: list[str] = []
+    real = planning.prompt_for
+
+    def recording(task, fmt, state=None, sim=None):
+        prompts.append(fmt)
+        return real(task, fmt, state, sim)
+
+    monkeypatch.setattr(planning, "prompt_for", recording)
+    torch.manual_seed(0)
+    result = plan(DOMAIN, PROBLEM, stepwise, "state", max_steps=4, temperature=1.0)
+    task = load_task(DOMAIN, PROBLEM)
+    sim = Simulator(task)
+    assert result.status == "step-limit" and len(result.actions) == 4 and result.report.failure is None
+    assert prompts == ["step"] * 4  # one generation per action
+    states = [sim.initial_state]
+    for action in result.actions:
+        states.append(sim.apply(states[-1], action))
+    assert len(set(states)) == len(states)  # loop avoidance spans the calls
+    assert result.text == "".join(f"{a}\n" for a in result.actions)
+    assert result.action_times_s == sorted(result.action_times_s) and result.tokens_generated >= 4
+
+
+@pytest.mark.parametrize("mode", ["state", "free", "grammar"])
+def test_stepwise_plans_are_validated_in_every_mode(stepwise, mode):
+    sim = Simulator(load_task(DOMAIN, PROBLEM))
+    for seed in range(3):
+        torch.manual_seed(seed)
+        items = list(stream_plan(DOMAIN, PROBLEM, stepwise, mode, max_steps=3, temperature=1.0))
+        result = items[-1]
+        assert [s.action for s in items[:-1]] == result.actions[: len(items) - 1]
+        assert result.report == replay(sim, result.actions)
+        if mode == "state":
+            assert result.status in ("solved", "step-limit") and result.report.failure is None
+        else:
+            assert result.status in ("solved", "invalid", "step-limit")
+            assert (result.status == "invalid") == (result.report.failure is not None or not result.actions)
+
+
+def test_stepwise_dead_end_ends_the_plan_without_looping():
+    from tests.helpers.tiny_models import build_model
+    from tests.decoding.test_state_constraint import DEAD_END_DOMAIN, DEAD_END_PROBLEM
+
+    tokenizer = tiny("char")[1]
+    model = build_model(tokenizer, seed=2, prompt_format="step")
+    for seed in range(4):
+        torch.manual_seed(seed)
+        result = plan(DEAD_END_DOMAIN, DEAD_END_PROBLEM, (model, tokenizer), max_steps=20, temperature=1.0)
+        # s1 -> s2 -> s1 may be forced once, but never again: then s3, a dead end
+        assert result.status == "dead-end" and len(result.actions) in (1, 3)
+        assert str(result.actions[-1]) == "(go s1 s3)"
+
+
+def test_stepwise_replanning_and_goal_already_true(stepwise):
+    task, state, rest = near_goal_states(DOMAIN, PROBLEM, EXAMPLE.with_suffix(".plan").read_text(), 1)
+    goal_state = Simulator(task).apply(state, rest[0])
+    done = plan(DOMAIN, PROBLEM, stepwise, initial_state=goal_state)
+    assert done.status == "solved" and done.actions == [] and done.tokens_generated == 0
+    result = plan(DOMAIN, PROBLEM, stepwise, initial_state=sorted(state), max_steps=1)
+    assert result.report == replay(Simulator(task), result.actions, state) and result.report.failure is None
+
+
+def test_stepwise_cancel_and_timeout(stepwise):
+    event = threading.Event()
+    event.set()
+    assert plan(DOMAIN, PROBLEM, stepwise, max_steps=50, stop_event=event).status == "cancelled"
+    assert plan(DOMAIN, PROBLEM, stepwise, max_steps=50, time_limit=0.0).status == "timeout"

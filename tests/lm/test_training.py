@@ -1,0 +1,309 @@
+"""Training: prompt masking, cut-off, from-scratch and checkpoint fine-tuning, resume, planning with the result."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+from gideon_cd.cli import main
+from gideon_cd.errors import GideonError
+from gideon_cd.lm.prompts import build_prompt, step_samples
+from gideon_cd.lm.tokenizer import train_tokenizer
+from gideon_cd.lm.training import (
+    IGNORE_INDEX,
+    LOG_NAME,
+    JsonlLog,
+    TrainConfig,
+    encode_sample,
+    encode_split,
+    load_split,
+    pddl_names,
+    record_prompt,
+    record_samples,
+    train,
+)
+from gideon_cd.pddl.plan_text import format_plan, parse_plan
+from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.task import load_task
+from gideon_cd.resources import domain_path, domains_dir
+
+DOMAINS = ("joint_bar", "joint_bar_25")
+HAVE_PLANNING = importlib.util.find_spec("gideon_cd.lm.planning") is not None
+
+
+def example_records() -> list[dict]:
+    """Alpaca records of the bundled example problems (both joint-bar domains), as the pipeline writes them."""
+    records = []
+    for name in DOMAINS:
+        domain_text = domain_path(name).read_text()
+        for problem in sorted((domains_dir() / name / "examples").glob("*.pddl")):
+            plan = format_plan(parse_plan(problem.with_suffix(".plan")).actions)
+            records.append(
+                {
+                    "instruction": domain_text,
+                    "input": problem.read_text(),
+                    "output": plan,
+                    "domain": name,
+                    "id": f"{name}/{problem.stem}",
+                }
+            )
+    return records
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    records = example_records()
+    folder = tmp_path_factory.mktemp("data") / "dataset"
+    folder.mkdir()
+    (folder / "train.json").write_text(json.dumps(records * 2))
+    (folder / "val.json").write_text(json.dumps([records[0], records[3]]))
+    (folder / "test.json").write_text(json.dumps([records[1], records[4]]))
+    return folder
+
+
+@pytest.fixture(scope="module")
+def tokenizer():
+    texts = [record_prompt(r, fmt) + r["output"] for r in example_records() for fmt in ("compact", "gideon")]
+    return train_tokenizer(texts, vocab_size=800, min_frequency=1, names=pddl_names(example_records()))
+
+
+@pytest.fixture(scope="module")
+def tiny_model(dataset, tmp_path_factory) -> Path:
+    """A ``tiny`` model trained from scratch for a few steps, with validity measured once."""
+    out = tmp_path_factory.mktemp("models") / "tiny"
+    code = main(
+        [
+            "train",
+            *("--data", str(dataset), "--base", "tiny", "--out", str(out)),
+            *("--max-steps", "6", "--batch-size", "4", "--lr", "3e-3"),
+            *("--validity-sample", "1", "--validity-max-steps", "4"),
+            *(() if HAVE_PLANNING else ("--validity-modes", "")),
+        ]
+    )
+    assert code == 0
+    return out
+
+
+def test_tokenizer_keeps_pddl_names_whole(tokenizer):
+    text = "(increase_angle_first_child link4 link3 joint3 angle240 angle255 gright gleft)\n"
+    tokens = tokenizer.tokenize(text)
+    assert tokens[:8] == ["(increase_angle_first_child", " link4", " link3", " joint3", " angle240", " angle255"] + [
+        " gright",
+        " gleft",
+    ]
+    assert tokenizer.decode(tokenizer(text)["input_ids"]) == text
+    # a name inside a longer word is not split out of it
+    assert " angle15" not in tokenizer.tokenize("(angle_joint angle150x joint1)")
+
+
+def test_saved_tokenizer_reloads_identically_with_autotokenizer(tiny_model, dataset):
+    """AutoTokenizer loads a qwen2 model's tokenizer as Qwen2Tokenizer: it must give the training ids."""
+    from transformers import AutoTokenizer
+
+    trained = AutoTokenizer.from_pretrained(tiny_model / "scratch_tokenizer")
+    loaded = AutoTokenizer.from_pretrained(tiny_model)
+    for record in json.loads((dataset / "val.json").read_text()):
+        text = record_prompt(record, "compact") + record["output"]
+        assert loaded(text)["input_ids"] == trained(text)["input_ids"]
+        assert loaded.decode(loaded(text)["input_ids"]) == text
+
+
+def test_labels_mask_exactly_the_prompt(tokenizer):
+    record = example_records()[0]
+    prompt = record_prompt(record, "compact")
+    sample = encode_sample(tokenizer, prompt, record["output"], cutoff=10_000)
+    n_prompt = len(tokenizer(prompt)["input_ids"])
+    labels, ids = sample["labels"], sample["input_ids"]
+    assert labels[:n_prompt] == [IGNORE_INDEX] * n_prompt
+    assert IGNORE_INDEX not in labels[n_prompt:]
+    assert labels[n_prompt:] == ids[n_prompt:]
+    assert ids[-1] == tokenizer.eos_token_id
+    assert tokenizer.decode(ids[n_prompt:-1]) == record["output"]
+    assert tokenizer.decode(ids[:n_prompt]) == prompt
+
+
+def test_prompt_is_the_shared_definition():
+    record = example_records()[0]
+    task = load_task(record["instruction"], record["input"])
+    assert record_prompt(record, "compact") == build_prompt(task, "compact")
+    assert record_prompt(record, "gideon") == build_prompt(task, "gideon")
+
+
+def test_step_samples_follow_the_plan_state_by_state():
+    from gideon_cd.lm.planning import prompt_for
+
+    record = example_records()[0]
+    task = load_task(record["instruction"], record["input"])
+    actions = parse_plan(record["output"]).actions
+    pairs = step_samples(task, actions)
+    sim, state = Simulator(task), Simulator(task).initial_state
+    assert len(pairs) == len(actions)
+    for (prompt, answer), action in zip(pairs, actions):
+        assert prompt == prompt_for(task, "step", state) and answer == f"{action}\n"
+        state = sim.apply(state, action)
+    assert pairs[0][0] == build_prompt(task, "step")
+    assert pairs[0][0].replace(f"todo: {' '.join(sim.unmet_goals(sim.initial_state))}\n", "") == build_prompt(
+        task, "compact"
+    )
+    assert "".join(a for _, a in pairs) == record["output"]
+    records = example_records()
+    prompts, answers, owners = record_samples(records, "step")
+    assert len(prompts) == len(answers) == sum(len(parse_plan(r["output"]).actions) for r in records)
+    assert owners == sorted(owners) and set(owners) == set(range(len(records)))
+    assert record_samples(records, "compact") == (
+        [record_prompt(r, "compact") for r in records],
+        [r["output"] for r in records],
+        list(range(len(records))),
+    )
+
+
+def test_stepwise_training_records_its_format_and_plans(dataset, tmp_path):
+    out = tmp_path / "step"
+    summary = train(
+        TrainConfig(
+            data=dataset,
+            base="tiny",
+            out=out,
+            max_steps=3,
+            batch_size=8,
+            prompt_format="step",
+            validity_sample=1,
+            validity_max_steps=3,
+        )
+    )
+    records = json.loads((dataset / "train.json").read_text())
+    assert summary.prompt_format == "step"
+    assert summary.train_samples == sum(len(parse_plan(r["output"]).actions) for r in records)
+    assert "state_valid" in summary.validity
+    planning = pytest.importorskip("gideon_cd.lm.planning")
+    problem = domains_dir() / "joint_bar" / "examples" / "problem_00002.pddl"
+    result = planning.plan(domain_path("joint_bar"), problem, model=str(out), mode="state", max_steps=3)
+    assert result.report.failure is None and len(result.actions) == 3
+
+
+def test_overlong_samples_are_dropped_whole_and_counted(tokenizer):
+    records = example_records()
+    prompts = [record_prompt(r, "compact") for r in records]
+    answers = [r["output"] for r in records]
+    lengths = [len(encode_sample(tokenizer, p, a, 10_000)["input_ids"]) for p, a in zip(prompts, answers)]
+    cutoff = sorted(lengths)[len(lengths) // 2]
+    split = encode_split(tokenizer, prompts, answers, cutoff)
+    assert split.dropped_too_long == sum(n > cutoff for n in lengths) > 0
+    assert len(split.samples) == sum(n <= cutoff for n in lengths)
+    assert all(len(s["input_ids"]) == lengths[i] for s, i in zip(split.samples, split.kept))
+
+
+def test_tiny_model_loads_records_metadata_and_logs(tiny_model):
+    from transformers import AutoConfig, AutoModelForCausalLM, AutoTokenizer
+
+    config = AutoConfig.from_pretrained(tiny_model)
+    assert config.gideon_prompt_format == "compact"
+    assert list(config.gideon_domains) == list(DOMAINS)
+    tok = AutoTokenizer.from_pretrained(tiny_model)
+    assert tok.eos_token is not None and tok.pad_token is not None
+    AutoModelForCausalLM.from_pretrained(tiny_model)
+    events = JsonlLog(tiny_model / LOG_NAME).read()
+    data = next(e for e in events if e["event"] == "data")
+    assert data["train_samples"] == 12 and data["dropped_too_long"] == {"train": 0, "val": 0}
+    validity = [e for e in events if e["event"] == "validity"]
+    assert validity and validity[-1]["step"] == 6 and "val_loss" in validity[-1]
+
+
+def test_plan_with_trained_tiny_model(tiny_model):
+    planning = pytest.importorskip("gideon_cd.lm.planning")
+    problem = domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl"
+    result = planning.plan(domain_path("joint_bar"), problem, model=str(tiny_model), mode="state", max_steps=5)
+    assert result.actions, "state mode always emits applicable actions"
+    assert result.report.executable_steps == len(result.actions)
+    events = JsonlLog(tiny_model / LOG_NAME).read()
+    last = [e for e in events if e["event"] == "validity"][-1]
+    assert 0.0 <= last["state_valid"] <= 1.0 and 0.0 <= last["free_valid"] <= 1.0
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory, tokenizer) -> Path:
+    """A small random Qwen2 checkpoint with its own tokenizer: the stand-in for a Qwen2.5 folder."""
+    import torch
+    from transformers import Qwen2Config, Qwen2ForCausalLM
+
+    folder = tmp_path_factory.mktemp("base") / "qwen-stand-in"
+    torch.manual_seed(0)
+    config = Qwen2Config(
+        vocab_size=len(tokenizer),
+        hidden_size=32,
+        intermediate_size=64,
+        num_hidden_layers=1,
+        num_attention_heads=2,
+        num_key_value_heads=1,
+        eos_token_id=tokenizer.eos_token_id,
+        pad_token_id=tokenizer.pad_token_id,
+        max_position_embeddings=4096,
+    )
+    Qwen2ForCausalLM(config).save_pretrained(folder)
+    tokenizer.save_pretrained(folder)
+    return folder
+
+
+def test_finetune_checkpoint_and_plan(dataset, checkpoint, tmp_path):
+    out = tmp_path / "ft"
+    summary = train(
+        TrainConfig(data=dataset, base=str(checkpoint), out=out, max_steps=2, grad_accum=2, validity_modes=())
+    )
+    assert summary.prompt_format == "gideon"  # the paper's format is the default for checkpoints
+    assert summary.config["learning_rate"] == 5e-5 and summary.config["cutoff"] == 3096
+    assert summary.steps == 2
+    planning = pytest.importorskip("gideon_cd.lm.planning")
+    problem = domains_dir() / "joint_bar_25" / "examples" / "problem_00001.pddl"
+    result = planning.plan(domain_path("joint_bar_25"), problem, model=str(out), mode="state", max_steps=3)
+    assert result.report.executable_steps == len(result.actions) > 0
+
+
+def test_lora_adapters_are_merged_into_a_plain_model(dataset, checkpoint, tmp_path):
+    pytest.importorskip("peft")
+    from transformers import AutoModelForCausalLM
+
+    out = tmp_path / "lora"
+    train(
+        TrainConfig(
+            data=dataset,
+            base=str(checkpoint),
+            out=out,
+            max_steps=1,
+            grad_accum=1,
+            lora=True,
+            prompt_format="compact",
+            validity_modes=(),
+        )
+    )
+    assert not (out / "adapter_config.json").exists()
+    model = AutoModelForCausalLM.from_pretrained(out)
+    assert model.config.gideon_prompt_format == "compact"
+
+
+def test_resume_continues_from_the_last_checkpoint(dataset, tmp_path):
+    out = tmp_path / "resume"
+    base = {"data": dataset, "base": "tiny", "out": out, "batch_size": 4, "save_steps": 2, "validity_modes": ()}
+    first = train(TrainConfig(max_steps=2, **base))
+    assert first.steps == 2 and (out / "checkpoints" / "checkpoint-2").is_dir()
+    with pytest.raises(GideonError, match="--resume"):
+        train(TrainConfig(max_steps=4, **base))
+    second = train(TrainConfig(max_steps=4, resume=True, **base))
+    assert second.steps == 4
+    data_events = [e for e in JsonlLog(out / LOG_NAME).read() if e["event"] == "data"]
+    assert [e["resume"] for e in data_events] == [False, True]
+
+
+def test_bad_dataset_is_reported_with_its_json_path(tmp_path):
+    split = tmp_path / "train.json"
+    split.write_text(json.dumps([{"instruction": "x", "input": "y"}]))
+    with pytest.raises(GideonError) as err:
+        load_split(split)
+    assert err.value.json_path == "$[0].output"
+    split.write_text("[{")
+    with pytest.raises(GideonError) as err:
+        load_split(split)
+    assert err.value.line == 1
+    assert main(["train", "--data", str(tmp_path / "missing"), "--base", "tiny", "--out", str(tmp_path / "m")]) == 2

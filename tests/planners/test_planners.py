@@ -1,0 +1,239 @@
+"""Planners: the builtin search, the Fast Downward and Probe adapters, the registry, failure statuses."""
+
+from __future__ import annotations
+
+import os
+import stat
+from pathlib import Path
+
+import pytest
+
+from gideon_cd.errors import PlannerError
+from gideon_cd.pddl.plan_text import format_plan, parse_plan
+from gideon_cd.pddl.simulator import GroundAction, Simulator
+from gideon_cd.pddl.task import load_task
+from gideon_cd.pddl.validate import validate
+from gideon_cd.planners import (
+    BuiltinPlanner,
+    FastDownwardPlanner,
+    PlanFailure,
+    Planner,
+    available_planners,
+    get_planner,
+    planner_names,
+)
+from gideon_cd.planners.relaxed import RelaxedTask
+from gideon_cd.resources import domain_path, domains_dir
+
+REFERENCE = Path("/work/shared/reference/joint-bar")
+EXAMPLES = [
+    (name, p)
+    for name in ("joint_bar", "joint_bar_25")
+    for p in sorted((domains_dir() / name / "examples").glob("*.pddl"))
+]
+
+
+def _example(name: str = "joint_bar", i: int = 1) -> tuple[Path, Path]:
+    return domain_path(name), domains_dir() / name / "examples" / f"problem_0000{i}.pddl"
+
+
+@pytest.mark.parametrize("name,problem", EXAMPLES, ids=[f"{n}-{p.stem}" for n, p in EXAMPLES])
+def test_builtin_solves_bundled_examples_with_valid_plans(name, problem):
+    result = get_planner("builtin").solve(domain_path(name), problem, time_limit=60)
+    assert result.status == "solved", result.message
+    report = validate(domain_path(name), problem, format_plan(result.plan))
+    assert report.valid
+    # as short as the reference (Probe) plan or at most a little longer
+    reference = parse_plan(problem.with_suffix(".plan"))
+    assert len(result.plan) <= 1.3 * len(reference.actions)
+
+
+def test_builtin_is_deterministic():
+    domain, problem = _example("joint_bar", 2)
+    first = get_planner("builtin").solve(domain, problem)
+    second = get_planner("builtin").solve(domain, problem)
+    assert first.solved and first.plan == second.plan
+
+
+def test_builtin_reports_unsolvable_when_goal_is_unreachable():
+    domain, problem = _example()
+    # no action adds (fixed ?j): the relaxation proves the goal unreachable
+    text = problem.read_text().replace("(angle_joint angle285 joint1)", "(fixed joint1)")
+    result = get_planner("builtin").solve(domain, text)
+    assert result.status == "unsolvable"
+    assert result.plan is None
+
+
+def test_builtin_times_out_without_raising():
+    domain, problem = _example("joint_bar", 2)
+    result = get_planner("builtin").solve(domain, problem, time_limit=0.0)
+    assert result.status == "timeout" and result.plan is None and "time limit" in result.message
+
+
+def test_relaxed_heuristic_is_zero_at_goal_and_positive_before():
+    domain, problem = _example()
+    task = load_task(domain, problem)
+    sim = Simulator(task)
+    relaxed = RelaxedTask(sim)
+    h0, helpful = relaxed.evaluate(sim.initial_state)
+    assert h0 > 0 and helpful
+    assert all(sim.is_applicable(sim.initial_state, a) for a in helpful)
+    state = sim.initial_state
+    for action in parse_plan(problem.with_suffix(".plan")).actions:
+        state = sim.apply(state, action)
+    assert relaxed.evaluate(state)[0] == 0
+
+
+class _Wrong(Planner):
+    """Returns a plan that is not executable: the base class must catch it."""
+
+    name = "wrong"
+
+    def _plan(self, task, time_limit, memory_limit_mb, stats):
+        return [GroundAction("release-links", ("link1", "link2", "joint1", "gleft", "gright"))]
+
+
+class _Broken(Planner):
+    name = "broken"
+
+    def _plan(self, task, time_limit, memory_limit_mb, stats):
+        raise RuntimeError("segfault-ish")
+
+
+class _Failing(Planner):
+    name = "failing"
+
+    def _plan(self, task, time_limit, memory_limit_mb, stats):
+        raise PlanFailure("memory", "too big")
+
+
+@pytest.mark.parametrize(
+    "planner,status",
+    [(_Wrong(), "invalid"), (_Broken(), "crash"), (_Failing(), "memory")],
+    ids=["invalid", "crash", "memory"],
+)
+def test_failures_become_statuses_never_exceptions(planner, status):
+    result = planner.solve(*_example())
+    assert result.status == status and result.plan is None and result.message
+
+
+def test_registry_names_aliases_and_unknown():
+    assert {"builtin", "fast-downward", "probe", "lapkt"} <= set(planner_names())
+    assert "builtin" in available_planners() and "fast-downward" in available_planners()
+    assert isinstance(get_planner("lama-first"), FastDownwardPlanner)
+    assert isinstance(get_planner("builtin", weight=None), BuiltinPlanner)
+    with pytest.raises(PlannerError, match="unknown planner"):
+        get_planner("nope")
+    with pytest.raises(PlannerError, match="bad options"):
+        get_planner("builtin", colour="red")
+
+
+def _fake_probe(folder: Path, plan_text: str) -> Path:
+    """A stand-in ``probe`` executable that prints a fixed plan (it tests our adapter, not Probe)."""
+    script = folder / "probe"
+    (folder / "plan.txt").write_text(plan_text)
+    script.write_text(
+        "#!/bin/sh\n"
+        'while [ $# -gt 0 ]; do case "$1" in -o) out="$2"; shift;; esac; shift; done\n'
+        "test -f domain.pddl && test -f problem.pddl || exit 3\n"
+        f'cat "{folder / "plan.txt"}"\n'
+    )
+    script.chmod(script.stat().st_mode | stat.S_IEXEC)
+    return script
+
+
+def test_probe_adapter_converts_upper_case_output(tmp_path):
+    domain, problem = _example()
+    upper = problem.with_suffix(".plan").read_text().upper()
+    assert upper.startswith("(MOVE")
+    planner = get_planner("probe", executable=_fake_probe(tmp_path, "; probe output\n" + upper))
+    result = planner.solve(domain, problem)
+    assert result.status == "solved", result.message
+    assert format_plan(result.plan) == format_plan(parse_plan(problem.with_suffix(".plan")).actions)
+    assert format_plan(result.plan).startswith("(move-link-to-central ")
+
+
+def test_probe_adapter_rejects_a_wrong_plan_and_reports_absence(tmp_path, monkeypatch):
+    domain, problem = _example()
+    other = _example("joint_bar", 2)[1].with_suffix(".plan").read_text().upper()
+    result = get_planner("probe", executable=_fake_probe(tmp_path, other)).solve(domain, problem)
+    assert result.status == "invalid"
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+    missing = get_planner("probe").solve(domain, problem)
+    assert missing.status == "unavailable" and "probe" in missing.message
+    assert "probe" not in available_planners()
+
+
+def test_probe_on_path_is_found(tmp_path, monkeypatch):
+    domain, problem = _example("joint_bar", 3)
+    _fake_probe(tmp_path, problem.with_suffix(".plan").read_text().upper())
+    monkeypatch.setenv("PATH", str(tmp_path) + os.pathsep + os.environ["PATH"])
+    assert "probe" in available_planners()
+    assert get_planner("probe").solve(domain, problem).status == "solved"
+
+
+@pytest.mark.slow
+def test_fast_downward_solves_the_quirky_reference_domain():
+    """The reference domain writes ``?j -joint``; FD gets our canonical re-serialisation instead."""
+    domain = REFERENCE / "domains" / "domain_m_0.pddl"
+    if not domain.is_file():
+        domain = domain_path("joint_bar")
+    problem = _example()[1]
+    result = get_planner("fast-downward").solve(domain, problem, time_limit=120)
+    assert result.status == "solved", result.message
+    assert validate(domain, problem, format_plan(result.plan)).valid
+
+
+@pytest.mark.slow
+def test_fast_downward_time_limit_is_a_status():
+    # its translator alone needs several seconds on joint_bar (conditional effects)
+    result = get_planner("fast-downward").solve(*_example("joint_bar", 2), time_limit=1)
+    assert result.status == "timeout", result.message
+    assert result.plan is None
+
+
+@pytest.mark.slow
+def test_lapkt_bfws_when_installed():
+    planner = get_planner("lapkt")
+    if not planner.available()[0]:
+        pytest.skip(planner.available()[1])
+    domain, problem = _example()
+    result = planner.solve(domain, problem, time_limit=120)
+    assert result.status == "solved", result.message
+    assert validate(domain, problem, format_plan(result.plan)).valid
+
+
+def test_solve_command_writes_validated_plans_and_skips_on_rerun(tmp_path, capsys):
+    import json as _json
+    import shutil
+
+    from gideon_cd.cli import main
+
+    problems = tmp_path / "problems"
+    problems.mkdir()
+    for p in sorted((domains_dir() / "joint_bar" / "examples").glob("*.pddl"))[:2]:
+        shutil.copy(p, problems / p.name)
+    (problems / "broken.pddl").write_text("(define (problem broken) (:domain joint_bar) (:objects x - link)\n")
+    out = tmp_path / "plans"
+    args = ["solve", str(domain_path("joint_bar")), "--problems", str(problems), "--out", str(out)]
+    args += ["--planner", "builtin", "--workers", "2", "--quiet"]
+    assert main(args) == 1  # one problem failed
+    counts = _json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert counts["solved"] == 2 and counts["failed"] == 1 and counts["crash"] == 1
+    assert sorted(p.name for p in out.glob("*.plan")) == ["problem_00001.plan", "problem_00002.plan"]
+    for plan in out.glob("*.plan"):
+        assert validate(domain_path("joint_bar"), problems / f"{plan.stem}.pddl", plan).valid
+    assert "broken.pddl" in (out / "solve.log").read_text()
+    (problems / "broken.pddl").unlink()
+    assert main(args) == 0
+    assert _json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == {"skipped": 2, "failed": 0}
+    # A bundled domain may be named instead of given by path, as in `gideon-cd generate`.
+    assert main(["solve", "joint_bar", *args[2:]]) == 0
+    assert _json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == {"skipped": 2, "failed": 0}
+
+
+@pytest.mark.slow
+def test_fast_downward_memory_limit_is_a_status():
+    result = get_planner("fast-downward").solve(*_example(), time_limit=60, memory_limit_mb=40)
+    assert result.status == "memory", result.message
+    assert result.plan is None and "40 MB" in result.message
