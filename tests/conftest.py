@@ -29,9 +29,16 @@ def core_fixtures() -> Path:
 
 @pytest.fixture(scope="session")
 def reference_dir() -> Path:
-    """The read-only joint-bar reference data; tests using it skip cleanly where it is absent."""
+    """The read-only joint-bar reference data beside the checkout (``../shared``).
+
+    A developer's machine without it skips the tests that need it; CI (``CI`` set) has it
+    by construction, so there its absence fails those tests instead of silently passing them.
+    """
     if not (REFERENCE / "domains" / "domain_m_0.pddl").is_file():
-        pytest.skip(f"reference data not found at {REFERENCE}")
+        message = f"reference data not found at {REFERENCE}"
+        if os.environ.get("CI"):
+            pytest.fail(f"{message} (CI must have ../shared beside the checkout)")
+        pytest.skip(message)
     return REFERENCE
 
 
