@@ -185,8 +185,13 @@ def _domain_task(candidate: Task | str | Path) -> Task:
     """A candidate domain as a :class:`Task` (a file or text is loaded with an empty problem)."""
     if isinstance(candidate, Task):
         return candidate
-    name, _ = declared_name(read_source(candidate, "domain"), "domain")
-    return load_task(candidate, _EMPTY_PROBLEM.format(name=name or "unnamed"))
+    source = read_source(candidate, "domain")
+
+    def load() -> Task:
+        name, _ = declared_name(source, "domain")
+        return load_task(candidate, _EMPTY_PROBLEM.format(name=name or "unnamed"))
+
+    return _CANDIDATES.get((source.name, source.text), load)
 
 
 def _identity_match(name: str, task: Task, known: Task) -> DomainMatch:
@@ -594,24 +599,35 @@ class _DomainGraph:
         return node
 
 
-_GRAPHS: OrderedDict[str, _DomainGraph] = OrderedDict()
-_GRAPHS_SIZE = 32
-_GRAPHS_LOCK = threading.Lock()  # the server matches from several threads
+class _Cache:
+    """A small least-recently-used map, safe to share between threads (the server matches from several)."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._items: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key, make: Callable):
+        """The value of ``key``, made by ``make()`` (outside the lock) when it is not here."""
+        with self._lock:
+            if key in self._items:
+                self._items.move_to_end(key)
+                return self._items[key]
+        value = make()
+        with self._lock:
+            value = self._items.setdefault(key, value)
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+        return value
+
+
+_GRAPHS = _Cache(32)  # domain text -> _DomainGraph
+_CANDIDATES = _Cache(32)  # (file name, domain text) -> the candidate loaded with an empty problem
 
 
 def _domain_graph(task: Task) -> _DomainGraph:
     """The graph of ``task``'s domain, built once per domain text."""
-    with _GRAPHS_LOCK:
-        graph = _GRAPHS.get(task.domain_text)
-        if graph is not None:
-            _GRAPHS.move_to_end(task.domain_text)
-            return graph
-    graph = _DomainGraph(task)
-    with _GRAPHS_LOCK:
-        graph = _GRAPHS.setdefault(task.domain_text, graph)
-        while len(_GRAPHS) > _GRAPHS_SIZE:
-            _GRAPHS.popitem(last=False)
-    return graph
+    return _GRAPHS.get(task.domain_text, lambda: _DomainGraph(task))
 
 
 # --- canonical problems ----------------------------------------------------------------------------
