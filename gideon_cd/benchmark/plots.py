@@ -7,8 +7,9 @@ from pathlib import Path
 from typing import Any
 
 from gideon_cd.benchmark.results import ResultRow
+from gideon_cd.decoding.modes import Mode
 
-MODE_COLOURS = {"free": "#d95f02", "grammar": "#7570b3", "state": "#1b9e77", None: "#666666"}
+MODE_COLOURS = {Mode.FREE: "#d95f02", Mode.GRAMMAR: "#7570b3", Mode.STATE: "#1b9e77", None: "#666666"}
 
 
 def _save(fig, path: Path) -> None:

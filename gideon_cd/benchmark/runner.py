@@ -25,9 +25,9 @@ from gideon_cd.benchmark.results import ResultsLog
 from gideon_cd.benchmark.solvers import RunSettings, run_model, run_planner
 from gideon_cd.benchmark.summary import summarize
 from gideon_cd.benchmark.tables import render_markdown
+from gideon_cd.decoding.modes import MODES, Mode, check_mode
 from gideon_cd.errors import GideonError
 
-MODES = ("free", "grammar", "state")
 BASELINES = ("fast-downward", "builtin", "probe")
 COMPARABLE = ("data_sha256", "time_limit", "memory_limit_mb", "max_steps", "temperature")
 
@@ -37,7 +37,7 @@ class BenchConfig:
     data: Path
     out: Path
     models: list[ModelSpec] = field(default_factory=list)
-    modes: tuple[str, ...] = MODES
+    modes: tuple[Mode, ...] = MODES
     baselines: tuple = ()  # planner names, or Planner instances
     settings: RunSettings = field(default_factory=RunSettings)
     limit: int | None = None
@@ -64,8 +64,7 @@ def run_benchmark(
 ) -> BenchOutcome:
     """Run what is missing from ``config.out/results.jsonl``, then write summary, tables and plots."""
     for mode in config.modes:
-        if mode not in MODES:
-            raise GideonError(f"unknown mode {mode!r}; choose from {', '.join(MODES)}")
+        check_mode(mode)
     problems = load_split(config.data, config.limit)
     planners = [_planner(b) for b in config.baselines]
     out = config.out

@@ -7,6 +7,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from gideon_cd.decoding.modes import MODES, check_mode
 from gideon_cd.errors import GideonError
 
 DEFAULT_OUT = Path("runs/bench/latest")
@@ -27,7 +28,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         metavar="M",
         help="model folder, hub id, or folder of checkpoint-N (repeatable; default: the bundled model)",
     )
-    p.add_argument("--modes", default="free,grammar,state", help="comma-separated decoding modes, or 'none'")
+    p.add_argument("--modes", default=",".join(MODES), help="comma-separated decoding modes, or 'none'")
     p.add_argument(
         "--baselines",
         default=None,
@@ -75,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
             raise GideonError(f"{name} must be at least {low}")
     if args.time_limit <= 0:
         raise GideonError("--time-limit must be positive")
-    modes = _names(args.modes)
+    modes = [check_mode(m) for m in _names(args.modes)]
     config = BenchConfig(
         data=args.data,
         out=args.out,

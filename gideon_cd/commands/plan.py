@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from gideon_cd.decoding.modes import DEFAULT_MODE, MODES
 from gideon_cd.errors import GideonError
 from gideon_cd.resources import domain_file
 
@@ -16,7 +17,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("domain", type=domain_file, help="domain file, or the name of a bundled domain (e.g. joint_bar)")
     p.add_argument("problem", type=Path)
     p.add_argument("--model", help="model directory or hub id (default: the bundled model)")
-    p.add_argument("--mode", choices=("state", "grammar", "free"), default="state", help="decoding constraint")
+    modes = [m.value for m in MODES]  # plain strings: argparse shows the choices with repr()
+    p.add_argument(
+        "--mode", choices=modes, default=DEFAULT_MODE.value, help=f"decoding constraint (default {DEFAULT_MODE})"
+    )
     p.add_argument("--max-steps", type=int, default=200, help="most actions to write (default 200)")
     p.add_argument("--temperature", type=float, default=0.0, help="0 for greedy (default), >0 to sample")
     p.add_argument("--time-limit", type=float, default=None, help="seconds before generation stops")

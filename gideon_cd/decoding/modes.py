@@ -7,17 +7,31 @@
 
 from __future__ import annotations
 
+from enum import StrEnum
+
 from gideon_cd.pddl.simulator import Simulator, State
 
-MODES = ("state", "grammar", "free")
+
+class Mode(StrEnum):
+    """The decoding modes, from no constraint to the full one; members are their own names as strings."""
+
+    FREE = "free"
+    GRAMMAR = "grammar"
+    STATE = "state"
 
 
-def check_mode(mode: str) -> str:
+MODES: tuple[Mode, ...] = tuple(Mode)  # argparse ``choices`` and every "which modes" check
+DEFAULT_MODE = Mode.STATE
+
+
+def check_mode(mode: str) -> Mode:
+    """``mode`` as a :class:`Mode`; anything else is a one-line :class:`~gideon_cd.errors.GideonError`."""
     from gideon_cd.errors import GideonError
 
-    if mode not in MODES:
-        raise GideonError(f"unknown decoding mode {mode!r}; choose one of {', '.join(MODES)}")
-    return mode
+    try:
+        return Mode(mode)
+    except ValueError:
+        raise GideonError(f"unknown decoding mode {mode!r}; choose one of {', '.join(MODES)}") from None
 
 
 def make_processors(

@@ -19,10 +19,11 @@ import threading
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
-from gideon_cd.decoding.modes import check_mode, make_processors
+from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode, make_processors
 from gideon_cd.errors import GideonError, InternalError, PlanSyntaxError
 from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt
 from gideon_cd.pddl.logic import GroundAtom
@@ -31,7 +32,19 @@ from gideon_cd.pddl.simulator import GroundAction, Simulator, State
 from gideon_cd.pddl.task import Task, load_task
 from gideon_cd.pddl.validate import ValidationReport, replay
 
-STATUSES = ("solved", "dead-end", "step-limit", "invalid", "cancelled", "timeout")
+
+class Status(StrEnum):
+    """Why a plan ended; members are their own names as strings (``Status.SOLVED == "solved"``)."""
+
+    SOLVED = "solved"  # the goal holds after the last action, every action applicable
+    DEAD_END = "dead-end"  # state mode: no applicable action left (loop avoidance included)
+    STEP_LIMIT = "step-limit"  # max_steps actions written without reaching the goal
+    INVALID = "invalid"  # free or grammar mode: a line that is not an applicable action, or no goal
+    CANCELLED = "cancelled"  # stop_event, or the consumer closed the stream
+    TIMEOUT = "timeout"  # time_limit ran out
+
+
+STATUSES: tuple[Status, ...] = tuple(Status)
 _LINE = re.compile(r"\(([^\s()]+)((?: [^\s()]+)*)\)")
 
 
@@ -52,18 +65,18 @@ class PlanResult:
     """The finished plan, why it ended, its validation and its timings."""
 
     actions: list[GroundAction]
-    status: str
+    status: Status
     report: ValidationReport
     tokens_generated: int
     time_to_first_action_s: float | None
     total_time_s: float
     action_times_s: list[float] = field(default_factory=list)
-    mode: str = "state"
+    mode: Mode = DEFAULT_MODE
     text: str = ""
 
     @property
     def solved(self) -> bool:
-        return self.status == "solved"
+        return self.status == Status.SOLVED
 
     @property
     def plan_text(self) -> str:
@@ -88,7 +101,7 @@ def plan(
     domain: str | Path | Task,
     problem: str | Path | None = None,
     model: Any = None,
-    mode: str = "state",
+    mode: Mode | str = DEFAULT_MODE,
     *,
     initial_state: Iterable[GroundAtom | str] | None = None,
     max_steps: int = 200,
@@ -124,7 +137,7 @@ def stream_plan(
     domain: str | Path | Task,
     problem: str | Path | None = None,
     model: Any = None,
-    mode: str = "state",
+    mode: Mode | str = DEFAULT_MODE,
     *,
     initial_state: Iterable[GroundAtom | str] | None = None,
     max_steps: int = 200,
@@ -146,7 +159,7 @@ def stream_plan(
     """
     from gideon_cd.lm.loading import load_model
 
-    check_mode(mode)
+    mode = check_mode(mode)
     if max_steps < 0:
         raise GideonError(f"max_steps must be >= 0, got {max_steps}")
     task = domain if isinstance(domain, Task) else load_task(domain, problem)
@@ -224,7 +237,7 @@ class _Run:
         self.temperature, self.stop_event, self.time_limit, self.start = temperature, stop_event, time_limit, start
         self.closed = threading.Event()
         self.constraint: dict[str, bool] = {}
-        self.reason: str | None = None
+        self.reason: Status | None = None
         self.lines = 0
 
     def run(self, kwargs: dict[str, Any]) -> Iterator[PlannedStep | PlanResult]:
@@ -241,7 +254,7 @@ class _Run:
         prompt_len = enc["input_ids"].shape[1]
         if kwargs.get("num_return_sequences", 1) != 1:
             raise GideonError("plan() returns one plan: num_return_sequences must be 1 (call generate directly)")
-        if self.mode == "grammar" and int(kwargs.get("num_beams", 1) or 1) > 1:
+        if self.mode == Mode.GRAMMAR and int(kwargs.get("num_beams", 1) or 1) > 1:
             raise GideonError("grammar mode cannot follow beam search (its matchers do not reorder); use state mode")
         processors = make_processors(
             self.mode,
@@ -256,7 +269,7 @@ class _Run:
 
         class _Stop(StoppingCriteria):
             def __call__(self, input_ids, scores, **_):
-                if run.mode != "state":  # count finished lines here, in the generating thread
+                if run.mode != Mode.STATE:  # count finished lines here, in the generating thread
                     token = int(input_ids[0, -1])
                     text = texts[token] if token < len(texts) else None
                     run.lines += text.count("\n") if text else 0
@@ -348,7 +361,7 @@ class _Run:
             generated = new_ids
         cut = next((i for i, t in enumerate(generated) if t in eos), None)
         body = generated if cut is None else generated[:cut]
-        if self.mode == "state" and all(t < len(texts) and texts[t] is not None for t in body):
+        if self.mode == Mode.STATE and all(t < len(texts) and texts[t] is not None for t in body):
             text = "".join(texts[t] for t in body)
         else:
             text = tokenizer.decode(body, skip_special_tokens=True)
@@ -376,27 +389,27 @@ class _Run:
             text=text,
         )
 
-    def stop_reason(self) -> str | None:
+    def stop_reason(self) -> Status | None:
         if self.closed.is_set() or (self.stop_event is not None and self.stop_event.is_set()):
-            return "cancelled"
+            return Status.CANCELLED
         if self.time_limit is not None and time.monotonic() - self.start > self.time_limit:
-            return "timeout"
-        if self.mode != "state" and self.lines >= self.max_steps:
-            return "step-limit"
+            return Status.TIMEOUT
+        if self.mode != Mode.STATE and self.lines >= self.max_steps:
+            return Status.STEP_LIMIT
         return None
 
-    def _status(self, report: ValidationReport, text: str, saw_eos: bool, steps: int) -> str:
+    def _status(self, report: ValidationReport, text: str, saw_eos: bool, steps: int) -> Status:
         if report.valid:
-            return "solved"
-        if self.reason in ("cancelled", "timeout"):
+            return Status.SOLVED
+        if self.reason in (Status.CANCELLED, Status.TIMEOUT):
             return self.reason
-        if self.mode != "state":
-            return "invalid"
+        if self.mode != Mode.STATE:
+            return Status.INVALID
         if report.failure is not None:  # cannot happen with the constraint on; never hide it
-            return "invalid"
+            return Status.INVALID
         if steps >= self.max_steps or not saw_eos:
-            return "step-limit"
-        return "dead-end"
+            return Status.STEP_LIMIT
+        return Status.DEAD_END
 
 
 class _StepwiseRun:
@@ -421,11 +434,11 @@ class _StepwiseRun:
         times: list[float] = []
         texts: list[str] = []
         tokens = 0
-        ended: str | None = None  # the status a sub-run ended the plan with, if any
+        ended: Status | None = None  # the status a sub-run ended the plan with, if any
         while len(actions) < self.max_steps and not (constraint["stop_at_goal"] and self.sim.goal_reached(state)):
             remaining = None if self.time_limit is None else self.time_limit - (time.monotonic() - self.start)
             if remaining is not None and remaining <= 0:
-                ended = "timeout"
+                ended = Status.TIMEOUT
                 break
             step = _Run(
                 self.loaded,
@@ -449,11 +462,15 @@ class _StepwiseRun:
             texts.append(result.text)
             if not result.actions:  # EOS at once: fine at the goal, else a dead end (or garbage text)
                 if not self.sim.goal_reached(state):
-                    ended = result.status if result.status in ("cancelled", "timeout", "dead-end") else "invalid"
+                    ended = (
+                        result.status
+                        if result.status in (Status.CANCELLED, Status.TIMEOUT, Status.DEAD_END)
+                        else Status.INVALID
+                    )
                 break
             if result.report.failure is not None:  # free or grammar mode wrote an inapplicable action
                 actions.append(result.actions[0])  # kept, so the report says where the plan fails
-                ended = "invalid"
+                ended = Status.INVALID
                 break
             action = result.actions[0]
             state = result.report.final_state  # the sub-run's replay already applied it
@@ -461,16 +478,16 @@ class _StepwiseRun:
             actions.append(action)
             times.append(time.monotonic() - self.start)
             yield PlannedStep(len(actions) - 1, action, times[-1])
-            if result.status in ("cancelled", "timeout"):
+            if result.status in (Status.CANCELLED, Status.TIMEOUT):
                 ended = result.status
                 break
         report = replay(self.sim, actions, self.initial)
         if report.valid:
-            status = "solved"
+            status = Status.SOLVED
         elif ended is not None:
             status = ended
         else:
-            status = "step-limit" if self.mode == "state" else "invalid"
+            status = Status.STEP_LIMIT if self.mode == Mode.STATE else Status.INVALID
         yield PlanResult(
             actions=actions,
             status=status,

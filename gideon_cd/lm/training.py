@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from gideon_cd.data.dataset import SPLITS, read_split
+from gideon_cd.decoding.modes import Mode, check_mode
 from gideon_cd.errors import ConfigError, GideonError, ModelError
 from gideon_cd.lm.prompts import PROMPT_FORMATS, STEPWISE_FORMATS, build_prompt, gideon_prompt, step_samples
 from gideon_cd.lm.sizes import MODEL_SIZES, build_scratch_config, is_scratch_size
@@ -89,7 +90,7 @@ class TrainConfig:
     eval_steps: int | None = None
     save_steps: int | None = None
     validity_sample: int = 8
-    validity_modes: tuple[str, ...] = ("free", "state")
+    validity_modes: tuple[Mode, ...] = (Mode.FREE, Mode.STATE)
     validity_max_steps: int = 200
     precision: str = "auto"
     save_dtype: str = "auto"
@@ -109,8 +110,8 @@ class TrainConfig:
             values["vocab_size"] = MODEL_SIZES[self.base].vocab_size
         cfg = TrainConfig(**values)
         cfg.data, cfg.out = Path(cfg.data), Path(cfg.out)
-        cfg.validity_modes = tuple(cfg.validity_modes)
         cfg.check()
+        cfg.validity_modes = tuple(Mode(m) for m in cfg.validity_modes)
         return cfg
 
     def check(self) -> None:
@@ -129,8 +130,10 @@ class TrainConfig:
         if self.save_dtype not in ("auto", "float32", "float16", "bfloat16"):
             raise ConfigError("save_dtype must be auto, float32, float16 or bfloat16")
         for mode in self.validity_modes:
-            if mode not in ("free", "grammar", "state"):
-                raise ConfigError(f"unknown planning mode {mode!r} for validity checks")
+            try:
+                check_mode(mode)
+            except GideonError as exc:
+                raise ConfigError(f"validity checks: {exc.message}") from None
 
 
 @dataclass
@@ -303,7 +306,7 @@ def measure_validity(
     records: Sequence[dict[str, Any]],
     prompt_format: str,
     domains: Sequence[str],
-    modes: Iterable[str] = ("free", "state"),
+    modes: Iterable[Mode] = (Mode.FREE, Mode.STATE),
     max_steps: int = 200,
     free_max_new_tokens: int | None = None,
 ) -> dict[str, Any]:
@@ -322,7 +325,7 @@ def measure_validity(
         for mode in modes:
             valid, statuses = 0, {}
             for record in records:
-                extra = {"max_new_tokens": free_max_new_tokens} if mode == "free" and free_max_new_tokens else {}
+                extra = {"max_new_tokens": free_max_new_tokens} if mode == Mode.FREE and free_max_new_tokens else {}
                 outcome = plan(
                     record["instruction"], record["input"], model=loaded, mode=mode, max_steps=max_steps, **extra
                 )

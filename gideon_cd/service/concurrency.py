@@ -135,5 +135,5 @@ class Job:
         """The next ``("item"|"done"|"error", value)``, or ``None`` after ``timeout`` seconds."""
         try:
             return await asyncio.wait_for(self.items.get(), timeout)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             return None

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from gideon_cd.decoding.modes import DEFAULT_MODE, Mode
 from gideon_cd.errors import GideonError
 
 
@@ -28,7 +29,7 @@ class _TaskSource(_Strict):
 
 
 class PlanRequest(_TaskSource):
-    mode: Literal["free", "grammar", "state"] = "state"
+    mode: Mode = DEFAULT_MODE
     max_steps: int = Field(200, ge=1)
     temperature: float = Field(0.0, ge=0.0, le=5.0)
     state: list[str] | None = Field(
