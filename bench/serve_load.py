@@ -82,7 +82,7 @@ async def one_request(client: httpx.AsyncClient, body: dict) -> dict:
                     return {
                         "http": 200,
                         "status": event.get("status", "error"),
-                        "steps": event.get("length", 0),
+                        "steps": event.get("steps", 0),
                         "ttfa_s": first,
                         "total_s": time.perf_counter() - start,
                         "server_ttfa_s": event.get("time_to_first_action_s"),

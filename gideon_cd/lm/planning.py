@@ -73,6 +73,7 @@ class PlanResult:
     action_times_s: list[float] = field(default_factory=list)
     mode: Mode = DEFAULT_MODE
     text: str = ""
+    from_state: str = "problem"  # "problem": its :init; "given": the caller's initial_state (replanning)
 
     @property
     def solved(self) -> bool:
@@ -83,9 +84,12 @@ class PlanResult:
         return format_plan(self.actions)
 
     def to_dict(self) -> dict[str, Any]:
+        """The one JSON shape of a plan: ``gideon-cd plan --json``, ``POST /v1/plan`` and the library."""
         return {
-            "status": self.status,
-            "mode": self.mode,
+            "status": str(self.status),
+            "mode": str(self.mode),
+            "from_state": self.from_state,
+            "plan": self.plan_text,
             "actions": [str(a) for a in self.actions],
             "steps": len(self.actions),
             "valid": self.report.valid,
@@ -93,7 +97,7 @@ class PlanResult:
             "tokens_generated": self.tokens_generated,
             "time_to_first_action_s": self.time_to_first_action_s,
             "total_time_s": self.total_time_s,
-            "action_times_s": self.action_times_s,
+            "action_times_s": list(self.action_times_s),
         }
 
 
@@ -387,6 +391,7 @@ class _Run:
             action_times_s=times,
             mode=self.mode,
             text=text,
+            from_state="problem" if self.state is None else "given",
         )
 
     def stop_reason(self) -> Status | None:
@@ -424,6 +429,7 @@ class _StepwiseRun:
 
     def __init__(self, loaded, task, sim, state, mode, max_steps, temperature, stop_event, time_limit, start):
         self.loaded, self.task, self.sim = loaded, task, sim
+        self.given = state
         self.initial = sim.initial_state if state is None else state
         self.mode, self.max_steps, self.temperature = mode, max_steps, temperature
         self.stop_event, self.time_limit, self.start = stop_event, time_limit, start
@@ -498,4 +504,5 @@ class _StepwiseRun:
             action_times_s=times,
             mode=self.mode,
             text="".join(texts),
+            from_state="problem" if self.given is None else "given",
         )

@@ -26,7 +26,8 @@ from fastapi.responses import JSONResponse, Response, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
 from gideon_cd.errors import GideonError, InternalError
-from gideon_cd.pddl.plan_text import format_plan, parse_plan
+from gideon_cd.lm.planning import PlanResult
+from gideon_cd.pddl.plan_text import parse_plan
 from gideon_cd.pddl.simulator import Simulator, State
 from gideon_cd.pddl.validate import replay
 from gideon_cd.service.completions import complete
@@ -237,7 +238,7 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
                 stop_event=stop_event,
                 time_limit=max(0.001, deadline - time.monotonic()),
             ):
-                if hasattr(item, "status"):
+                if isinstance(item, PlanResult):
                     result = item
                 else:
                     emit(item)
@@ -247,16 +248,15 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
 
         job = await service.start(request, work, wait_s=time_limit)
         outcomes = service.outcomes(request, job, deadline)
-        from_state = "request" if initial is not None else "problem"
         if _wants_events(request):
             first = await _first(outcomes)
             if first is None:
                 return Response(status_code=499)
-            return _sse(_plan_events(first, outcomes, from_state), service.config.keepalive_s)
+            return _sse(_plan_events(first, outcomes), service.config.keepalive_s)
         result = await _last(outcomes)
         if result is None:
             return Response(status_code=499)  # the client left; nobody reads this
-        return JSONResponse(_result_json(result, from_state))
+        return JSONResponse(result.to_dict())
 
     @app.post("/v1/completions")
     async def completions(request: Request, body: CompletionRequest) -> Response:
@@ -337,9 +337,7 @@ def _event(kind: str, data: dict[str, Any]) -> str:
     return f"event: {kind}\ndata: {json.dumps({'type': kind, **data})}\n\n"
 
 
-async def _plan_events(
-    first: tuple[str, Any], outcomes: AsyncIterator[tuple[str, Any]], from_state: str
-) -> AsyncIterator[str | None]:
+async def _plan_events(first: tuple[str, Any], outcomes: AsyncIterator[tuple[str, Any]]) -> AsyncIterator[str | None]:
     """SSE text: one ``action`` event per planned step, then one ``result`` event (or ``error``)."""
 
     async def all_outcomes():
@@ -352,10 +350,9 @@ async def _plan_events(
             if kind == "tick":
                 yield None
             elif kind == "item":
-                step = {"index": value.index, "action": str(value.action), "elapsed_s": value.elapsed_s}
-                yield _event("action", {**step, "time": time.time()})
+                yield _event("action", {**value.to_dict(), "time": time.time()})
             else:
-                yield _event("result", {**_result_json(value, from_state), "time": time.time()})
+                yield _event("result", {**value.to_dict(), "time": time.time()})
     except Exception as exc:
         yield _event("error", _error_json(exc))  # {"type": "error", "error": {"type", "message", ...}}
     finally:
@@ -409,26 +406,6 @@ def _sse(events: AsyncIterator[str | None], keepalive_s: float) -> StreamingResp
 
     headers = {"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
     return StreamingResponse(body(), media_type="text/event-stream", headers=headers)
-
-
-def _result_json(result: Any, from_state: str) -> dict[str, Any]:
-    """A PlanResult as JSON: status, the canonical plan, its validation report and timings."""
-    actions = list(result.actions)
-    report = result.report
-    return {
-        "status": result.status,
-        "mode": getattr(result, "mode", None),
-        "plan": format_plan(actions),
-        "actions": [str(a) for a in actions],
-        "length": len(actions),
-        "valid": bool(report.valid) if report is not None else False,
-        "from_state": from_state,
-        "report": report.to_dict() if report is not None else None,
-        "tokens_generated": getattr(result, "tokens_generated", None),
-        "time_to_first_action_s": getattr(result, "time_to_first_action_s", None),
-        "total_time_s": getattr(result, "total_time_s", None),
-        "action_times_s": list(getattr(result, "action_times_s", None) or []),
-    }
 
 
 def _usage(completion: Any) -> dict[str, int]:

@@ -111,12 +111,12 @@ def test_json_plan_is_executable_and_reports_itself(client):
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["status"] in {"solved", "dead-end", "step-limit", "timeout"}
-    assert 0 < body["length"] <= 3
+    assert 0 < body["steps"] <= 3
     assert body["plan"] == "".join(a + "\n" for a in body["actions"])
     executable, reached = _executable_from(None, body["actions"])
     assert executable
     assert body["valid"] == reached == (body["status"] == "solved")
-    assert body["report"]["executable_steps"] == body["length"]
+    assert body["report"]["executable_steps"] == body["steps"]
     assert body["from_state"] == "problem"
 
 
@@ -137,6 +137,33 @@ def test_streamed_plan_sends_actions_before_the_plan_is_complete(client):
     assert _executable_from(None, result["actions"])[0]
 
 
+TIMINGS = ("elapsed_s", "time_to_first_action_s", "total_time_s", "action_times_s")
+
+
+def _untimed(record: dict) -> dict:
+    return {k: v for k, v in record.items() if k not in TIMINGS}
+
+
+def test_cli_json_and_the_service_describe_a_plan_with_the_same_dict(client, model_dir, capsys):
+    """One serialiser: ``gideon-cd plan --json`` and ``POST /v1/plan`` (JSON and SSE) give one shape, one content."""
+    from gideon_cd.cli import main
+
+    problem = str(EXAMPLES / "problem_00001.pddl")
+    main(["plan", str(domain_path("joint_bar")), problem, "--model", str(model_dir), "--max-steps", "3", "--json"])
+    *cli_steps, cli_result = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert cli_result.pop("type") == "result" and {s.pop("type") for s in cli_steps} == {"action"}
+    served = client.post("/v1/plan", json=_plan_request(max_steps=3)).json()
+    with client.stream("POST", "/v1/plan", json=_plan_request(max_steps=3), headers=SSE) as r:
+        *events, last = [e for _, e in _events(r)]
+    for record in (*events, last):
+        assert record.pop("type") in ("action", "result") and record.pop("time") > 0
+    assert served.keys() == last.keys() == cli_result.keys()
+    assert _untimed(served) == _untimed(last) == _untimed(cli_result)  # greedy: the same plan, described alike
+    assert cli_result["steps"] == len(cli_result["action_times_s"]) == len(served["action_times_s"]) > 0
+    assert [_untimed(e) for e in events] == [_untimed(s) for s in cli_steps]
+    assert events[0].keys() == cli_steps[0].keys()
+
+
 def test_replanning_from_a_mid_plan_state(client):
     sim = Simulator(load_task(domain_path("joint_bar"), PROBLEM))
     prefix = parse_plan(REFERENCE_PLAN).actions[:6]
@@ -149,10 +176,10 @@ def test_replanning_from_a_mid_plan_state(client):
     r = client.post("/v1/plan", json=_plan_request(state=atoms, max_steps=50, time_limit=6))
     assert r.status_code == 200, r.text
     body = r.json()
-    assert body["from_state"] == "request"
+    assert body["from_state"] == "given"
     executable, reached = _executable_from(state, body["actions"])
     assert executable, "the plan must run from the given state"
-    assert body["report"]["executable_steps"] == body["length"]
+    assert body["report"]["executable_steps"] == body["steps"]
     assert body["valid"] == reached
     if body["status"] == "solved":
         assert reached
@@ -160,7 +187,7 @@ def test_replanning_from_a_mid_plan_state(client):
     v = client.post(
         "/v1/validate", json={"domain_name": "joint_bar", "problem": PROBLEM, "plan": body["plan"], "state": atoms}
     )
-    assert v.status_code == 200 and v.json()["executable_steps"] == body["length"]
+    assert v.status_code == 200 and v.json()["executable_steps"] == body["steps"]
 
 
 def test_replanning_state_may_omit_static_facts(client):
@@ -467,7 +494,7 @@ def test_cli_serve_starts_and_answers(model_dir):
                 time.sleep(0.2)
         assert health["model"] == str(model) and health["max_concurrency"] == 1
         r = httpx.post(f"http://127.0.0.1:{port}/v1/plan", json=_plan_request(max_steps=1), timeout=60)
-        assert r.status_code == 200 and r.json()["length"] >= 1
+        assert r.status_code == 200 and r.json()["steps"] >= 1
     finally:
         proc.terminate()
         proc.wait(15)
