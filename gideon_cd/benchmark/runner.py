@@ -1,8 +1,9 @@
 """The benchmark loop: every problem with every model mode and every baseline planner, resumably.
 
-Each model is loaded once and runs all its problems and modes before the next
-is loaded; a model whose runs are all in ``results.jsonl`` already is not loaded
-at all. ``run.json`` records the settings that make runs comparable (the split,
+Each model is loaded once and runs all its problems and modes, then is
+released before the next is loaded (a folder of checkpoints is held one at a
+time); a model whose runs are all in ``results.jsonl`` already is not loaded at
+all. ``run.json`` records the settings that make runs comparable (the split,
 the time limit, decoding settings); resuming with different ones is refused
 rather than mixing results. Summary, tables and plots are rewritten at the end
 from every row of this run's problems and solvers.
@@ -27,6 +28,7 @@ from gideon_cd.benchmark.summary import summarize
 from gideon_cd.benchmark.tables import render_markdown
 from gideon_cd.decoding.modes import MODES, Mode, check_mode
 from gideon_cd.errors import GideonError
+from gideon_cd.lm.loading import release_model
 
 BASELINES = ("fast-downward", "builtin", "probe")
 COMPARABLE = ("data_sha256", "time_limit", "memory_limit_mb", "max_steps", "temperature")
@@ -80,11 +82,8 @@ def run_benchmark(
     skipped = len(problems) * len(solvers) - len(todo)
     with _Progress(len(todo), enabled=progress) as bar:
         for spec in config.models:
-            mine = [
-                (p, mode) for mode in config.modes for p in problems if (p.id, model_solver_name(spec, mode)) not in log
-            ]
-            if not mine:
-                continue
+            if all((p.id, model_solver_name(spec, mode)) in log for mode in config.modes for p in problems):
+                continue  # every run of this model is done: do not load it
             loaded = (load or _load_model)(spec, config.device)
             for problem in problems:
                 for mode in config.modes:
@@ -94,6 +93,7 @@ def run_benchmark(
                     bar.describe(solver, problem.id)
                     log.append(run_model(problem, loaded, mode, solver, spec.label, spec.train_step, config.settings))
                     bar.advance()
+            release_model(loaded)  # one checkpoint in memory at a time, however many the folder holds
             del loaded
         for planner in planners:
             for problem in problems:

@@ -3,15 +3,20 @@
 ``model`` may be a local directory, a hub id, an already :class:`LoadedModel`, a
 ``(model, tokenizer)`` pair, or ``None`` for the bundled default
 (:func:`gideon_cd.resources.default_model_dir`). The device is CUDA when
-available, else CPU; the dtype is the checkpoint's own. Loaded models are cached
-per (path, device), so a service or a benchmark that plans many problems loads
-once. A trained gideon-cd model records ``gideon_prompt_format`` and
-``gideon_domains`` in its ``config.json``; other models get the ``gideon`` format.
+available, else CPU; the dtype is the checkpoint's own. The last model loaded
+by path is kept (:data:`MODEL_CACHE_SIZE`), so a service or a loop that plans many
+problems with ``model="DIR"`` loads it once, while a benchmark over a folder of
+checkpoints holds one model at a time: a new one is loaded only after the old
+one is dropped from the cache (and its memory collected). :func:`release_model`
+forgets one early. A trained gideon-cd model records ``gideon_prompt_format``
+and ``gideon_domains`` in its ``config.json``; other models get the ``gideon`` format.
 """
 
 from __future__ import annotations
 
+import gc
 import threading
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,7 +25,8 @@ from gideon_cd.errors import ModelError
 from gideon_cd.lm.prompts import DEFAULT_FORMAT, PROMPT_FORMATS
 from gideon_cd.resources import default_model_dir
 
-_CACHE: dict[tuple[str, str], LoadedModel] = {}
+MODEL_CACHE_SIZE = 1  # models kept by (path, device); one 1.5B checkpoint is several GB
+_CACHE: OrderedDict[tuple[str, str], LoadedModel] = OrderedDict()
 _LOCK = threading.Lock()
 
 
@@ -84,9 +90,21 @@ def load_model(model: Any = None, device: str | None = None) -> LoadedModel:
     key = (str(Path(name).resolve()) if Path(name).exists() else name, device)
     with _LOCK:
         cached = _CACHE.get(key)
-        if cached is None:
-            cached = _CACHE[key] = _load(name, device)
-        return cached
+        if cached is not None:
+            _CACHE.move_to_end(key)
+            return cached
+        while len(_CACHE) >= MODEL_CACHE_SIZE:
+            _CACHE.popitem(last=False)
+        gc.collect()  # free a model just dropped (by us or the caller) before the next one's weights arrive
+        loaded = _CACHE[key] = _load(name, device)
+        return loaded
+
+
+def release_model(model: LoadedModel | None = None) -> None:
+    """Forget ``model`` (every model when ``None``) from the cache, so it is freed once the caller drops it too."""
+    with _LOCK:
+        for key in [k for k, v in _CACHE.items() if model is None or v is model]:
+            del _CACHE[key]
 
 
 def _load(name: str, device: str) -> LoadedModel:

@@ -5,9 +5,11 @@ is not installed here: it only checks that the adapter reads VAL's verdicts)."""
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import stat
+import weakref
 from pathlib import Path
 
 import pytest
@@ -284,14 +286,20 @@ def test_checkpoint_folder_gives_a_training_curve(tmp_path, tiny_model):
     config = BenchConfig(
         data=data, out=tmp_path / "out", models=specs, modes=("state",), settings=RunSettings(max_steps=2), limit=1
     )
-    calls = []
+    calls, models = [], []
 
     def counting_load(spec, device):
+        gc.collect()
+        assert all(ref() is None for ref in models), "the previous checkpoint is still in memory"
         calls.append(spec.label)
-        return load_model(spec.source, device=device)
+        loaded = load_model(spec.source, device=device)
+        models.append(weakref.ref(loaded.model))
+        return loaded
 
     summary = run_benchmark(config, progress=False, load=counting_load).summary
     assert calls == ["checkpoint-2", "checkpoint-10"]  # each model once, in step order
+    gc.collect()
+    assert all(ref() is None for ref in models)  # the last one was released too
     assert [(p["train_step"], p["mode"]) for p in summary["checkpoints"]] == [(2, "state"), (10, "state")]
     assert (tmp_path / "out" / "validity_vs_steps.png").read_bytes()[:8] == PNG_MAGIC
     assert "## Validity against training steps" in (tmp_path / "out" / "summary.md").read_text()

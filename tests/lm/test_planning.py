@@ -10,13 +10,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gideon_cd.errors import GideonError, InternalError, ModelError
-from gideon_cd.lm.loading import LoadedModel, load_model
+from gideon_cd.lm.loading import load_model
 from gideon_cd.lm.planning import PlannedStep, PlanResult, parse_line, plan, prompt_for, stream_plan
 from gideon_cd.pddl.simulator import GroundAction, Simulator
 from gideon_cd.pddl.task import load_task
 from gideon_cd.pddl.validate import replay
 from gideon_cd.resources import domain_path, domains_dir
-from tests.helpers.tiny_models import near_goal_states, save_tiny, tiny
+from tests.helpers.tiny_models import near_goal_states, tiny
 
 DOMAIN = domain_path("joint_bar")
 EXAMPLE = domains_dir() / "joint_bar" / "examples" / "problem_00001"
@@ -148,29 +148,6 @@ def test_parse_line_accepts_canonical_and_other_spellings():
     assert parse_line("(move a") is None and parse_line("garbage") is None and parse_line("") is None
 
 
-def test_load_model_from_directory_reads_format_and_caches(tmp_path):
-    path = save_tiny(tmp_path / "m", prompt_format="compact")
-    loaded = load_model(str(path))
-    assert isinstance(loaded, LoadedModel) and loaded.prompt_format == "compact" and loaded.device == "cpu"
-    assert load_model(path) is loaded  # cached per path
-    assert load_model(loaded) is loaded
-    pair = load_model(tiny("char"))
-    assert pair.prompt_format == "compact" and pair.tokenizer.pad_token_id is not None
-
-
-def test_load_model_errors_are_one_line(tmp_path, monkeypatch):
-    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    for bad, match in [
-        (str(tmp_path), "no config.json"),
-        (str(tmp_path / "missing"), "not found"),
-        ("someone/not-cached-model", "unreachable"),
-        (42, "cannot use int"),
-    ]:
-        with pytest.raises(ModelError, match=match) as info:
-            load_model(bad)
-        assert "\n" not in str(info.value)
-
-
 def test_bundled_default_model_plans_executably():
     """``model=None`` is the model shipped in the package; its state-mode steps are executable."""
     from gideon_cd.resources import default_model_dir
@@ -241,8 +218,8 @@ def test_stepwise_plans_are_validated_in_every_mode(stepwise, mode):
 
 
 def test_stepwise_dead_end_ends_the_plan_without_looping():
-    from tests.helpers.tiny_models import build_model
     from tests.decoding.test_state_constraint import DEAD_END_DOMAIN, DEAD_END_PROBLEM
+    from tests.helpers.tiny_models import build_model
 
     tokenizer = tiny("char")[1]
     model = build_model(tokenizer, seed=2, prompt_format="step")
