@@ -1,4 +1,10 @@
-"""PNG figures with matplotlib's Agg backend (no display needed), each written atomically."""
+"""PNG figures drawn on matplotlib's Agg canvas (no display needed), each written atomically.
+
+Figures are plain :class:`matplotlib.figure.Figure` objects on a
+:class:`~matplotlib.backends.backend_agg.FigureCanvasAgg`: no pyplot state and no
+backend switch, so a caller's own matplotlib setup (an interactive backend, open
+figures) is left as it was.
+"""
 
 from __future__ import annotations
 
@@ -12,25 +18,25 @@ from gideon_cd.decoding.modes import Mode
 MODE_COLOURS = {Mode.FREE: "#d95f02", Mode.GRAMMAR: "#7570b3", Mode.STATE: "#1b9e77", None: "#666666"}
 
 
+def _figure(width: float, height: float):
+    """A figure with one axes on its own Agg canvas."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height))
+    FigureCanvasAgg(fig)
+    return fig, fig.add_subplot()
+
+
 def _save(fig, path: Path) -> None:
     tmp = path.with_name(path.name + ".tmp")
     fig.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
     os.replace(tmp, path)
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_validity(solvers: list[dict[str, Any]], path: Path) -> None:
     """One bar per solver, coloured by decoding mode (grey: classical planners)."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(max(4.0, 0.9 * len(solvers) + 1.5), 3.6))
+    fig, ax = _figure(max(4.0, 0.9 * len(solvers) + 1.5), 3.6)
     names = [s["solver"] for s in solvers]
     values = [s["validity_pct"] for s in solvers]
     bars = ax.bar(names, values, color=[MODE_COLOURS.get(s["mode"], "#666666") for s in solvers])
@@ -55,7 +61,6 @@ def plot_validity(solvers: list[dict[str, Any]], path: Path) -> None:
     ax.set_title("Validity per solver and mode")
     ax.tick_params(axis="x", labelrotation=30)
     _save(fig, path)
-    plt.close(fig)
 
 
 def plot_box(
@@ -66,8 +71,7 @@ def plot_box(
     data = {s: v for s, v in data.items() if v}
     if not data:
         return False
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(max(4.0, 0.9 * len(data) + 1.5), 3.6))
+    fig, ax = _figure(max(4.0, 0.9 * len(data) + 1.5), 3.6)
     ax.boxplot(list(data.values()))
     if limit is not None:
         ax.axhline(limit, linestyle="--", color="#999999", linewidth=1, label=f"time limit {limit:g} s")
@@ -76,7 +80,6 @@ def plot_box(
     ax.set_ylabel("seconds")
     ax.set_title(title)
     _save(fig, path)
-    plt.close(fig)
     return True
 
 
@@ -84,8 +87,7 @@ def plot_checkpoints(curve: list[dict[str, Any]], path: Path) -> bool:
     """Validity against training step, one line per mode; False when there is no curve."""
     if not curve:
         return False
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    fig, ax = _figure(5.5, 3.6)
     for mode in dict.fromkeys(p["mode"] for p in curve):
         points = sorted((p["train_step"], p["validity_pct"]) for p in curve if p["mode"] == mode)
         ax.plot(*zip(*points), marker="o", label=mode, color=MODE_COLOURS.get(mode))
@@ -95,7 +97,6 @@ def plot_checkpoints(curve: list[dict[str, Any]], path: Path) -> bool:
     ax.set_title("Validity against training steps")
     ax.legend()
     _save(fig, path)
-    plt.close(fig)
     return True
 
 

@@ -96,6 +96,10 @@ def run(args: argparse.Namespace) -> int:
     )
     if not config.models and not config.baselines:
         raise GideonError("nothing to run: no modes and no baselines")
+    if config.models:
+        from gideon_cd.lm.loading import hide_loading_bars
+
+        hide_loading_bars()  # the benchmark's own progress bar, not one per checkpoint loaded
     outcome = run_benchmark(config, progress=not args.quiet)
     print(f"{outcome.ran} runs done, {outcome.skipped} already in {args.out / 'results.jsonl'}")
     for s in outcome.summary["solvers"]:

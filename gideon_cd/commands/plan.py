@@ -30,7 +30,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gideon_cd.lm.loading import load_model
+    from gideon_cd.lm.loading import hide_loading_bars, load_model
     from gideon_cd.lm.planning import PlannedStep, stream_plan
 
     if args.max_steps < 0:
@@ -40,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
     for path in (args.domain, args.problem):
         if not path.is_file():
             raise GideonError("file not found", file=str(path))
+    hide_loading_bars()  # one line per action on the terminal, no loading bars
     loaded = load_model(args.model, device=args.device)
     result = None
     for item in stream_plan(

@@ -47,7 +47,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gideon_cd.lm.loading import load_model
+    from gideon_cd.lm.loading import hide_loading_bars, load_model
     from gideon_cd.service import ServiceConfig, create_app, uvicorn_server
 
     if args.queue_size < 0:
@@ -60,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
         request_timeout=args.request_timeout,
         max_body_bytes=args.max_body_bytes,
     )
+    hide_loading_bars()
     loaded = load_model(args.model, device=args.device)
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"warning: listening on {args.host} without authentication", file=sys.stderr)

@@ -43,6 +43,22 @@ class LoadedModel:
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
 
+def pad_token_id(tokenizer: Any) -> int | None:
+    """The id to pad with: the tokenizer's pad token, else EOS (the usual stand-in). The tokenizer is not changed."""
+    return tokenizer.pad_token_id if tokenizer.pad_token_id is not None else tokenizer.eos_token_id
+
+
+def hide_loading_bars() -> None:
+    """Turn off transformers' (and the hub's) progress bars, process-wide.
+
+    For programs that own their process: ``gideon-cd plan`` prints one line per
+    action, not loading bars. Library functions never call it.
+    """
+    from transformers.utils import logging as hf_logging
+
+    hf_logging.disable_progress_bar()
+
+
 def default_device() -> str:
     import torch
 
@@ -55,8 +71,6 @@ def _describe(model, tokenizer, name: str, device: str | None) -> LoadedModel:
     if fmt not in PROMPT_FORMATS:
         raise ModelError(f"model config names prompt format {fmt!r}; known: {', '.join(PROMPT_FORMATS)}", file=name)
     domains = tuple(getattr(config, "gideon_domains", None) or ())
-    if tokenizer.pad_token_id is None and tokenizer.eos_token_id is not None:
-        tokenizer.pad_token = tokenizer.eos_token  # batches need a pad token; EOS is the usual stand-in
     try:
         current = str(next(model.parameters()).device)
     except (StopIteration, AttributeError):
@@ -114,9 +128,7 @@ def _load(name: str, device: str) -> LoadedModel:
     if not path.exists() and (name.startswith((".", "/", "~")) or name.count("/") > 1):
         raise ModelError("model directory not found", file=name)
     from transformers import AutoModelForCausalLM, AutoTokenizer
-    from transformers.utils import logging as hf_logging
 
-    hf_logging.disable_progress_bar()  # a CLI line per action, not loading bars
     local_only = path.exists() or _hub_cached(name) or not _hub_reachable()
     try:
         tokenizer = AutoTokenizer.from_pretrained(name, local_files_only=local_only)

@@ -25,6 +25,7 @@ from typing import Any
 
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode, make_processors
 from gideon_cd.errors import GideonError, InternalError, PlanSyntaxError
+from gideon_cd.lm.loading import load_model, pad_token_id
 from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt
 from gideon_cd.pddl.logic import GroundAtom
 from gideon_cd.pddl.plan_text import format_plan, parse_plan
@@ -161,8 +162,6 @@ def stream_plan(
     :class:`gideon_cd.decoding.state.StateConstraintProcessor`); other keyword arguments go to
     ``model.generate`` (``num_beams``, ``top_p``, ``max_new_tokens``, ``repetition_penalty``...).
     """
-    from gideon_cd.lm.loading import load_model
-
     mode = check_mode(mode)
     if max_steps < 0:
         raise GideonError(f"max_steps must be >= 0, got {max_steps}")
@@ -301,7 +300,7 @@ class _Run:
         beams = int(kwargs.get("num_beams", 1) or 1)
         gen_kwargs: dict[str, Any] = {
             "max_new_tokens": self.max_steps * (max_line_chars(self.task) + 1) + 2,
-            "pad_token_id": tokenizer.pad_token_id if tokenizer.pad_token_id is not None else tokenizer.eos_token_id,
+            "pad_token_id": pad_token_id(tokenizer),
             "eos_token_id": tokenizer.eos_token_id,
         }
         if self.temperature and self.temperature > 0:

@@ -32,6 +32,7 @@ from typing import Any
 from gideon_cd.data.dataset import SPLITS, read_split
 from gideon_cd.decoding.modes import Mode, check_mode
 from gideon_cd.errors import ConfigError, GideonError, ModelError
+from gideon_cd.lm.loading import pad_token_id
 from gideon_cd.lm.prompts import PROMPT_FORMATS, STEPWISE_FORMATS, build_prompt, gideon_prompt, step_samples
 from gideon_cd.lm.sizes import MODEL_SIZES, build_scratch_config, is_scratch_size
 
@@ -452,8 +453,6 @@ def _prepare_base(cfg: TrainConfig, train_texts: Sequence[str], names: Iterable[
         raise ModelError(f"cannot load base model {cfg.base!r}: {err}") from None
     if tokenizer.eos_token_id is None:
         raise ModelError(f"the tokenizer of {cfg.base!r} has no EOS token; a plan needs one to end")
-    if tokenizer.pad_token_id is None:
-        tokenizer.pad_token = tokenizer.eos_token
     if cfg.lora:
         try:
             from peft import LoraConfig, get_peft_model
@@ -635,7 +634,7 @@ def train(config: TrainConfig) -> TrainSummary:
         args=args,
         train_dataset=train_split.samples,
         eval_dataset=eval_samples,
-        data_collator=PadCollator(tokenizer.pad_token_id),
+        data_collator=PadCollator(pad_token_id(tokenizer)),
         callbacks=_callbacks(log, validity_records, tokenizer, cfg, domains, 2 * longest_answer + 16),
         processing_class=tokenizer,
     )

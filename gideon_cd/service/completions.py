@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from gideon_cd.errors import GideonError
+from gideon_cd.lm.loading import pad_token_id
 
 
 @dataclass(frozen=True)
@@ -114,7 +115,7 @@ def complete(
             max_new_tokens=max_new,
             streamer=pieces,
             stopping_criteria=StoppingCriteriaList([Halt()]),
-            pad_token_id=tokenizer.pad_token_id if tokenizer.pad_token_id is not None else eos,
+            pad_token_id=pad_token_id(tokenizer),
             **sampling,
         )
     ended_by_eos = bool(pieces.ids) and eos is not None and pieces.ids[-1] == eos

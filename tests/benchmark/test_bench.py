@@ -140,6 +140,28 @@ def test_plots_are_png_files(bench_run):
     assert not (out / "validity_vs_steps.png").exists()  # one model: no training curve
 
 
+def test_drawing_leaves_matplotlib_as_the_caller_set_it(bench_run, tmp_path):
+    """No backend switch and no pyplot figures: the plots use Figure + FigureCanvasAgg only."""
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    from gideon_cd.benchmark.plots import draw_all
+
+    _, out, _ = bench_run
+    summary = json.loads((out / "summary.json").read_text())
+    rows = list(ResultsLog(out / "results.jsonl").rows.values())
+    solvers = [s["solver"] for s in summary["solvers"]]
+    before = matplotlib.get_backend()
+    matplotlib.use("svg")  # the caller's choice
+    try:
+        figures = plt.get_fignums()
+        written = draw_all(summary, rows, solvers, tmp_path)
+        assert matplotlib.get_backend() == "svg" and plt.get_fignums() == figures
+    finally:
+        matplotlib.use(before)
+    assert written and all((tmp_path / name).read_bytes()[:8] == PNG_MAGIC for name in written)
+
+
 def test_resume_skips_finished_lines_and_redoes_a_truncated_one(bench_run, capsys):
     _, out, argv = bench_run
     results = out / "results.jsonl"

@@ -56,3 +56,33 @@ def test_load_model_errors_are_one_line(tmp_path, monkeypatch):
         with pytest.raises(ModelError, match=match) as info:
             load_model(bad)
         assert "\n" not in str(info.value)
+
+
+def test_loading_never_changes_the_callers_tokenizer():
+    """A tokenizer without a pad token stays so: plan() passes EOS as pad_token_id to generate instead."""
+    from gideon_cd.lm.planning import plan
+    from gideon_cd.resources import domain_path, domains_dir
+    from tests.helpers.tiny_models import build_model, build_tokenizer
+
+    tokenizer = build_tokenizer("char", extra_tokens=(")\n(",))
+    tokenizer.pad_token = None
+    model = build_model(tokenizer)
+    loaded = load_model((model, tokenizer))
+    assert loaded.tokenizer is tokenizer and tokenizer.pad_token is None and tokenizer.pad_token_id is None
+    problem = domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl"
+    result = plan(domain_path("joint_bar"), problem, loaded, "state", max_steps=2)
+    assert len(result.actions) == 2 and result.report.failure is None
+    assert tokenizer.pad_token is None
+
+
+def test_loading_leaves_transformers_progress_bars_alone(model_dir, tmp_path):
+    """Turning the loading bars off is the CLI's business (hide_loading_bars), not the library's."""
+    from transformers.utils import logging as hf_logging
+
+    was_enabled = hf_logging.is_progress_bar_enabled()
+    hf_logging.enable_progress_bar()  # as a caller may have it
+    try:
+        load_model(shutil.copytree(model_dir, tmp_path / "fresh"), device="cpu")  # a real load, not the cache
+        assert hf_logging.is_progress_bar_enabled()
+    finally:
+        (hf_logging.enable_progress_bar if was_enabled else hf_logging.disable_progress_bar)()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -10,6 +9,7 @@ import pytest
 
 from gideon_cd.cli import main
 from gideon_cd.errors import GideonError
+from gideon_cd.lm.planning import plan, prompt_for
 from gideon_cd.lm.prompts import build_prompt, step_samples
 from gideon_cd.lm.tokenizer import train_tokenizer
 from gideon_cd.lm.training import (
@@ -31,7 +31,6 @@ from gideon_cd.pddl.task import load_task
 from gideon_cd.resources import domain_path, domains_dir
 
 DOMAINS = ("joint_bar", "joint_bar_25")
-HAVE_PLANNING = importlib.util.find_spec("gideon_cd.lm.planning") is not None
 
 
 def example_records() -> list[dict]:
@@ -40,12 +39,12 @@ def example_records() -> list[dict]:
     for name in DOMAINS:
         domain_text = domain_path(name).read_text()
         for problem in sorted((domains_dir() / name / "examples").glob("*.pddl")):
-            plan = format_plan(parse_plan(problem.with_suffix(".plan")).actions)
+            plan_text = format_plan(parse_plan(problem.with_suffix(".plan")).actions)
             records.append(
                 {
                     "instruction": domain_text,
                     "input": problem.read_text(),
-                    "output": plan,
+                    "output": plan_text,
                     "domain": name,
                     "id": f"{name}/{problem.stem}",
                 }
@@ -80,7 +79,6 @@ def tiny_model(dataset, tmp_path_factory) -> Path:
             *("--data", str(dataset), "--base", "tiny", "--out", str(out)),
             *("--max-steps", "6", "--batch-size", "4", "--lr", "3e-3"),
             *("--validity-sample", "1", "--validity-max-steps", "4"),
-            *(() if HAVE_PLANNING else ("--validity-modes", "")),
         ]
     )
     assert code == 0
@@ -133,8 +131,6 @@ def test_prompt_is_the_shared_definition():
 
 
 def test_step_samples_follow_the_plan_state_by_state():
-    from gideon_cd.lm.planning import prompt_for
-
     record = example_records()[0]
     task = load_task(record["instruction"], record["input"])
     actions = parse_plan(record["output"]).actions
@@ -178,9 +174,8 @@ def test_stepwise_training_records_its_format_and_plans(dataset, tmp_path):
     assert summary.prompt_format == "step"
     assert summary.train_samples == sum(len(parse_plan(r["output"]).actions) for r in records)
     assert "state_valid" in summary.validity
-    planning = pytest.importorskip("gideon_cd.lm.planning")
     problem = domains_dir() / "joint_bar" / "examples" / "problem_00002.pddl"
-    result = planning.plan(domain_path("joint_bar"), problem, model=str(out), mode="state", max_steps=3)
+    result = plan(domain_path("joint_bar"), problem, model=str(out), mode="state", max_steps=3)
     assert result.report.failure is None and len(result.actions) == 3
 
 
@@ -213,22 +208,32 @@ def test_tiny_model_loads_records_metadata_and_logs(tiny_model):
 
 
 def test_plan_with_trained_tiny_model(tiny_model):
-    planning = pytest.importorskip("gideon_cd.lm.planning")
     problem = domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl"
-    result = planning.plan(domain_path("joint_bar"), problem, model=str(tiny_model), mode="state", max_steps=5)
+    result = plan(domain_path("joint_bar"), problem, model=str(tiny_model), mode="state", max_steps=5)
     assert result.actions, "state mode always emits applicable actions"
     assert result.report.executable_steps == len(result.actions)
     events = JsonlLog(tiny_model / LOG_NAME).read()
     last = [e for e in events if e["event"] == "validity"][-1]
-    assert 0.0 <= last["state_valid"] <= 1.0 and 0.0 <= last["free_valid"] <= 1.0
+    for mode in ("free", "state"):  # the logged fraction is the solved share of the planned sample
+        statuses = last[f"{mode}_statuses"]
+        assert sum(statuses.values()) == last["n"] == 1
+        assert last[f"{mode}_valid"] == statuses.get("solved", 0) / last["n"]
 
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory, tokenizer) -> Path:
-    """A small random Qwen2 checkpoint with its own tokenizer: the stand-in for a Qwen2.5 folder."""
+    """A small random Qwen2 checkpoint with its own tokenizer: the stand-in for a hub folder.
+
+    Its tokenizer has no pad token, as many base models' do not: training must pad with EOS
+    without adding one to the saved tokenizer.
+    """
+    import copy
+
     import torch
     from transformers import Qwen2Config, Qwen2ForCausalLM
 
+    tokenizer = copy.deepcopy(tokenizer)
+    tokenizer.pad_token = None
     folder = tmp_path_factory.mktemp("base") / "qwen-stand-in"
     torch.manual_seed(0)
     config = Qwen2Config(
@@ -248,6 +253,8 @@ def checkpoint(tmp_path_factory, tokenizer) -> Path:
 
 
 def test_finetune_checkpoint_and_plan(dataset, checkpoint, tmp_path):
+    from transformers import AutoTokenizer
+
     out = tmp_path / "ft"
     summary = train(
         TrainConfig(data=dataset, base=str(checkpoint), out=out, max_steps=2, grad_accum=2, validity_modes=())
@@ -255,9 +262,9 @@ def test_finetune_checkpoint_and_plan(dataset, checkpoint, tmp_path):
     assert summary.prompt_format == "gideon"  # the paper's format is the default for checkpoints
     assert summary.config["learning_rate"] == 5e-5 and summary.config["cutoff"] == 3096
     assert summary.steps == 2
-    planning = pytest.importorskip("gideon_cd.lm.planning")
+    assert AutoTokenizer.from_pretrained(out).pad_token is None  # the base's tokenizer, unchanged
     problem = domains_dir() / "joint_bar_25" / "examples" / "problem_00001.pddl"
-    result = planning.plan(domain_path("joint_bar_25"), problem, model=str(out), mode="state", max_steps=3)
+    result = plan(domain_path("joint_bar_25"), problem, model=str(out), mode="state", max_steps=3)
     assert result.report.executable_steps == len(result.actions) > 0
 
 
