@@ -2,8 +2,11 @@
 
 Each command module defines ``add_parser(subparsers)`` and ``run(args) -> int``
 and imports its heavy dependencies (torch, transformers) inside ``run``, so
-``gideon-cd --help`` stays fast. Every :class:`GideonError` is printed on one
-line and exits 2; nothing a user types produces a traceback.
+``gideon-cd --help`` stays fast. Exit codes: 0 success, 1 a negative answer
+(plan not solved, plan invalid), 2 bad input (every :class:`GideonError`, printed
+on one line: nothing a user types produces a traceback), 3 an internal error (an
+:class:`InternalError` on one line; any other exception with its traceback, since
+it is a bug), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -11,10 +14,13 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import traceback
 import warnings
 
-from gideon_cd.errors import GideonError
+from gideon_cd.errors import GideonError, InternalError
 
+EXIT_BAD_INPUT = 2
+EXIT_INTERNAL_ERROR = 3
 COMMANDS = ["validate", "generate", "solve", "pipeline", "plan", "train", "bench", "serve"]
 
 
@@ -45,18 +51,25 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not getattr(args, "handler", None):
         parser.print_help()
-        return 2
+        return EXIT_BAD_INPUT
     warnings.showwarning = _one_line_warning
     try:
         return int(args.handler(args) or 0)
+    except InternalError as exc:  # before GideonError, its base: not the user's fault
+        print(f"internal error: {exc}", file=sys.stderr)
+        return EXIT_INTERNAL_ERROR
     except GideonError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
         return 0
+    except Exception as exc:  # a bug: keep the traceback for the report, and never exit 1 ("not solved")
+        traceback.print_exc()
+        print(f"internal error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_INTERNAL_ERROR
 
 
 if __name__ == "__main__":

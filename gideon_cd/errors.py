@@ -1,7 +1,8 @@
 """One exception family for everything a user can get wrong.
 
 Every error carries where it happened (file, line, column, or a JSON path) so the
-CLI can print it on one line and exit 2 instead of showing a traceback.
+CLI can print it on one line and exit 2 instead of showing a traceback
+(:class:`InternalError`, which is not the user's fault, exits 3).
 """
 
 from __future__ import annotations
@@ -73,4 +74,9 @@ class PlannerError(GideonError):
 
 
 class InternalError(GideonError):
-    """A failure that is not the user's fault (a crash inside generation, say); the service answers it with 500."""
+    """A failure that is not the user's fault (a crash inside generation, say).
+
+    A GideonError so that code which records failures and carries on (the benchmark,
+    the service) handles it with the rest; but the service answers it with 500, not
+    400, and the CLI exits 3, not 2.
+    """

@@ -61,3 +61,38 @@ def test_bad_input_exits_2_with_one_line(args, message, capsys):
     assert main(args) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and message in err and err.count("\n") == 1
+
+
+@pytest.fixture(scope="module")
+def broken_model_dir(tmp_path_factory):
+    """A model whose embedding table is smaller than its tokenizer: its first forward pass fails inside generate."""
+    from tests.helpers.tiny_models import build_model, build_tokenizer
+
+    tokenizer = build_tokenizer("byte_bpe", extra_tokens=(")\n(",))
+    model = build_model(tokenizer)
+    model.resize_token_embeddings(16)
+    folder = tmp_path_factory.mktemp("broken") / "model"
+    model.save_pretrained(folder)
+    tokenizer.save_pretrained(folder)
+    return str(folder)
+
+
+def test_an_internal_crash_exits_3_not_2(broken_model_dir, capsys):
+    """Exit 2 means the user's input was bad; a crash inside generation is not that (the real CLI, a real crash)."""
+    assert main(["plan", DOMAIN, PROBLEM, "--model", broken_model_dir]) == 3
+    out, err = capsys.readouterr()
+    assert err.startswith("internal error: generation failed: IndexError: ") and err.count("\n") == 1
+    assert out == ""
+
+
+def test_an_unexpected_exception_exits_3_with_its_traceback(monkeypatch, capsys):
+    """A bug anywhere in a command is reported as one (exit 3), never as exit 1, which means "not solved"."""
+    import gideon_cd.commands.plan as command
+
+    def buggy(args):
+        raise KeyError("oops")
+
+    monkeypatch.setattr(command, "run", buggy)
+    assert main(["plan", DOMAIN, PROBLEM]) == 3
+    err = capsys.readouterr().err
+    assert err.startswith("Traceback") and err.endswith("internal error: KeyError: 'oops'\n")
