@@ -13,12 +13,13 @@ model writes can never crash anything, it only makes the result ``invalid``.
 
 from __future__ import annotations
 
+import functools
 import queue
 import re
 import threading
 import time
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from pathlib import Path
 from typing import Any
@@ -102,7 +103,7 @@ class PlanResult:
         }
 
 
-def plan(
+def plan(  # noqa: PLR0913 -- the public API: keyword options, as generate() has
     domain: str | Path | Task,
     problem: str | Path | None = None,
     model: Any = None,
@@ -118,27 +119,25 @@ def plan(
     **generation_kwargs: Any,
 ) -> PlanResult:
     """Plan ``problem`` with ``model`` in ``mode``; see :func:`stream_plan` for the arguments."""
-    result = None
-    for item in stream_plan(
-        domain,
-        problem,
-        model,
-        mode,
-        initial_state=initial_state,
-        max_steps=max_steps,
-        temperature=temperature,
-        stop_event=stop_event,
-        time_limit=time_limit,
-        stop_at_goal=stop_at_goal,
-        avoid_loops=avoid_loops,
-        **generation_kwargs,
-    ):
-        result = item
-    assert isinstance(result, PlanResult)
-    return result
+    return _last(
+        stream_plan(
+            domain,
+            problem,
+            model,
+            mode,
+            initial_state=initial_state,
+            max_steps=max_steps,
+            temperature=temperature,
+            stop_event=stop_event,
+            time_limit=time_limit,
+            stop_at_goal=stop_at_goal,
+            avoid_loops=avoid_loops,
+            **generation_kwargs,
+        )
+    )
 
 
-def stream_plan(
+def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generate() has
     domain: str | Path | Task,
     problem: str | Path | None = None,
     model: Any = None,
@@ -170,15 +169,13 @@ def stream_plan(
     start = time.monotonic()
     sim = Simulator(task)
     state = None if initial_state is None else parse_state(task, initial_state)
-    constraint = {"stop_at_goal": stop_at_goal, "avoid_loops": avoid_loops}
+    options = _Options(
+        mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs
+    )
     if loaded.prompt_format in STEPWISE_FORMATS:
-        steps = _StepwiseRun(loaded, task, sim, state, mode, max_steps, temperature, stop_event, time_limit, start)
-        yield from steps.run(constraint, generation_kwargs)
-        return
-    prompt = prompt_for(task, loaded.prompt_format, state)
-    run = _Run(loaded, task, sim, state, prompt, mode, max_steps, temperature, stop_event, time_limit, start)
-    run.constraint = constraint
-    yield from run.run(generation_kwargs)
+        yield from _StepwiseRun(loaded, sim, state, options, start).run()
+    else:
+        yield from _Run(loaded, sim, state, prompt_for(task, loaded.prompt_format, state), options, start).run()
 
 
 def parse_state(task: Task, atoms: Iterable[GroundAtom | str]) -> State:
@@ -231,187 +228,276 @@ def max_line_chars(task: Task) -> int:
     return longest
 
 
-class _Run:
-    """One generation: threads, streaming, stopping and the final result."""
+@dataclass(frozen=True)
+class _Options:
+    """What the caller asked of one plan; every generation of a stepwise plan shares it."""
 
-    def __init__(self, loaded, task, sim, state, prompt, mode, max_steps, temperature, stop_event, time_limit, start):
-        self.loaded, self.task, self.sim, self.state = loaded, task, sim, state
-        self.prompt, self.mode, self.max_steps = prompt, mode, max_steps
-        self.temperature, self.stop_event, self.time_limit, self.start = temperature, stop_event, time_limit, start
-        self.closed = threading.Event()
-        self.constraint: dict[str, bool] = {}
-        self.reason: Status | None = None
-        self.lines = 0
+    mode: Mode
+    max_steps: int
+    temperature: float
+    stop_event: threading.Event | None
+    time_limit: float | None  # seconds from the run's start
+    stop_at_goal: bool
+    avoid_loops: bool
+    generate: dict[str, Any]  # passed on to ``model.generate``
 
-    def run(self, kwargs: dict[str, Any]) -> Iterator[PlannedStep | PlanResult]:
+    @property
+    def beams(self) -> int:
+        return int(self.generate.get("num_beams", 1) or 1)
+
+
+def _last(items: Iterator[PlannedStep | PlanResult]) -> PlanResult:
+    """Run a plan stream to its end and return its one result."""
+    result = None
+    for item in items:
+        result = item
+    assert isinstance(result, PlanResult)
+    return result
+
+
+def _sampling(temperature: float) -> dict[str, Any]:
+    """``generate`` settings for ``temperature``: plain sampling above 0, greedy at 0 (model defaults overridden)."""
+    if temperature and temperature > 0:
+        return {"do_sample": True, "temperature": float(temperature), "top_k": 0, "top_p": 1.0}
+    return {"do_sample": False, "temperature": None, "top_k": None, "top_p": None}
+
+
+@functools.cache
+def _generate_hooks():
+    """The stopping criterion and streamer classes ``generate`` calls back (transformers is imported on first use)."""
+    import torch
+    from transformers import StoppingCriteria, StoppingCriteriaList
+    from transformers.generation.streamers import BaseStreamer
+
+    class StopWhenRunSays(StoppingCriteria):
+        """Ends generation once :meth:`_Run.should_stop` says so (cancelled, timed out, enough lines)."""
+
+        def __init__(self, run: _Run) -> None:
+            self.run = run
+
+        def __call__(self, input_ids, scores, **kwargs):
+            done = self.run.should_stop(int(input_ids[0, -1]))
+            return torch.full((input_ids.shape[0],), done, dtype=torch.bool, device=input_ids.device)
+
+    class TokenStreamer(BaseStreamer):
+        """Hands each step's new token ids to the consuming thread; the prompt, sent first, is skipped."""
+
+        def __init__(self, sink: queue.Queue) -> None:
+            self.sink = sink
+            self.prompt_seen = False
+
+        def put(self, value) -> None:
+            if not self.prompt_seen:
+                self.prompt_seen = True
+                return
+            self.sink.put(value.reshape(-1).tolist())
+
+        def end(self) -> None:
+            pass
+
+    return StopWhenRunSays, TokenStreamer, StoppingCriteriaList
+
+
+class _Generation:
+    """``model.generate`` in a worker thread; the streamer's token ids reach the caller through :attr:`queue`."""
+
+    def __init__(self) -> None:
+        self.queue: queue.Queue = queue.Queue()  # lists of token ids, then None when generate returned
+        self.ids: Any = None
+        self.error: BaseException | None = None
+        self._thread: threading.Thread | None = None
+
+    def start(self, model: Any, inputs: dict[str, Any], kwargs: dict[str, Any]) -> None:
+        self._thread = threading.Thread(
+            target=self._work, args=(model, inputs, kwargs), name="gideon-cd-generate", daemon=True
+        )
+        self._thread.start()
+
+    def _work(self, model: Any, inputs: dict[str, Any], kwargs: dict[str, Any]) -> None:
         import torch
-        from transformers import StoppingCriteria, StoppingCriteriaList
-        from transformers.generation.streamers import BaseStreamer
 
+        try:
+            with torch.inference_mode():
+                self.ids = model.generate(**inputs, **kwargs)
+        except BaseException as exc:  # handed to the consuming thread
+            self.error = exc
+        finally:
+            self.queue.put(None)
+
+    def tokens(self) -> Iterator[int]:
+        """Every streamed token id, until generation ends."""
+        while (batch := self.queue.get()) is not None:
+            yield from batch
+
+    def join(self) -> None:
+        if self._thread is not None:
+            self._thread.join()
+
+
+@dataclass
+class _Streamed:
+    """What the consumer saw while generation ran: the token ids, and when each action's line was complete."""
+
+    tokens: list[int] = field(default_factory=list)
+    times: list[float] = field(default_factory=list)
+
+
+class _Run:
+    """One generation: a worker thread runs ``generate``; this one streams its actions, then builds the result."""
+
+    def __init__(self, loaded, sim: Simulator, state: State | None, prompt: str, options: _Options, start: float):
         from gideon_cd.decoding.vocab import vocab_index
 
-        loaded, tokenizer = self.loaded, self.loaded.tokenizer
-        texts = vocab_index(tokenizer).texts
-        enc = tokenizer(self.prompt, return_tensors="pt")
-        enc = {k: v.to(loaded.device) for k, v in enc.items()}
-        prompt_len = enc["input_ids"].shape[1]
-        if kwargs.get("num_return_sequences", 1) != 1:
+        self.loaded, self.sim, self.state, self.prompt = loaded, sim, state, prompt
+        self.options, self.start = options, start
+        self.visited: tuple[State, ...] = ()  # earlier states of a stepwise plan, for loop avoidance
+        self.texts = vocab_index(loaded.tokenizer).texts
+        tokenizer = loaded.tokenizer
+        self.end_ids = {i for i in (tokenizer.eos_token_id, tokenizer.pad_token_id) if i is not None}
+        self.closed = threading.Event()
+        self.reason: Status | None = None  # why generation was stopped early, if it was
+        self.lines = 0  # lines finished so far (free and grammar modes; counted in the generating thread)
+
+    def run(self) -> Iterator[PlannedStep | PlanResult]:
+        self._check_options()
+        inputs = self.loaded.tokenizer(self.prompt, return_tensors="pt")
+        inputs = {k: v.to(self.loaded.device) for k, v in inputs.items()}
+        prompt_len = inputs["input_ids"].shape[1]
+        kwargs = self._generate_kwargs(prompt_len)
+        generation = _Generation()
+        if self.options.beams == 1:
+            kwargs["streamer"] = _generate_hooks()[1](generation.queue)
+        generation.start(self.loaded.model, inputs, kwargs)
+        seen = _Streamed()
+        try:
+            yield from self._stream(generation, seen)
+        finally:
+            self.closed.set()
+            generation.join()
+        yield from self._finish(generation, seen, prompt_len)
+
+    def _check_options(self) -> None:
+        if self.options.generate.get("num_return_sequences", 1) != 1:
             raise GideonError("plan() returns one plan: num_return_sequences must be 1 (call generate directly)")
-        if self.mode == Mode.GRAMMAR and int(kwargs.get("num_beams", 1) or 1) > 1:
+        if self.options.mode == Mode.GRAMMAR and self.options.beams > 1:
             raise GideonError("grammar mode cannot follow beam search (its matchers do not reorder); use state mode")
+
+    def _generate_kwargs(self, prompt_len: int) -> dict[str, Any]:
+        """The caller's ``generate`` options over ours: length bound, pad/EOS, sampling, constraint, stopping."""
+        opts, tokenizer = self.options, self.loaded.tokenizer
+        stop_when, _, criteria = _generate_hooks()
         processors = make_processors(
-            self.mode,
-            loaded,
+            opts.mode,
+            self.loaded,
             self.sim,
             initial_state=self.state,
             prompt_length=prompt_len,
-            max_steps=self.max_steps,
-            **self.constraint,
+            max_steps=opts.max_steps,
+            stop_at_goal=opts.stop_at_goal,
+            avoid_loops=opts.avoid_loops,
+            visited_states=self.visited,
         )
-        run = self
-
-        class _Stop(StoppingCriteria):
-            def __call__(self, input_ids, scores, **_):
-                if run.mode != Mode.STATE:  # count finished lines here, in the generating thread
-                    token = int(input_ids[0, -1])
-                    text = texts[token] if token < len(texts) else None
-                    run.lines += text.count("\n") if text else 0
-                reason = run.stop_reason()
-                done = reason is not None
-                if done and run.reason is None:
-                    run.reason = reason
-                return torch.full((input_ids.shape[0],), done, dtype=torch.bool, device=input_ids.device)
-
-        tokens: queue.Queue = queue.Queue()
-
-        class _Streamer(BaseStreamer):
-            def __init__(self):
-                self.prompt_seen = False
-
-            def put(self, value):
-                if not self.prompt_seen:
-                    self.prompt_seen = True
-                    return
-                tokens.put(("tok", value.reshape(-1).tolist()))
-
-            def end(self):
-                pass
-
-        beams = int(kwargs.get("num_beams", 1) or 1)
-        gen_kwargs: dict[str, Any] = {
-            "max_new_tokens": self.max_steps * (max_line_chars(self.task) + 1) + 2,
+        kwargs: dict[str, Any] = {
+            "max_new_tokens": opts.max_steps * (max_line_chars(self.sim.task) + 1) + 2,
             "pad_token_id": pad_token_id(tokenizer),
             "eos_token_id": tokenizer.eos_token_id,
+            **_sampling(opts.temperature),
+            **opts.generate,
         }
-        if self.temperature and self.temperature > 0:
-            gen_kwargs.update(do_sample=True, temperature=float(self.temperature), top_k=0, top_p=1.0)
-        else:
-            gen_kwargs.update(do_sample=False, temperature=None, top_k=None, top_p=None)
-        gen_kwargs.update(kwargs)
-        gen_kwargs["logits_processor"] = [*processors, *kwargs.get("logits_processor", [])]
-        gen_kwargs["stopping_criteria"] = StoppingCriteriaList([_Stop(), *kwargs.get("stopping_criteria", [])])
-        if beams == 1:
-            gen_kwargs["streamer"] = _Streamer()
-        outcome: dict[str, Any] = {}
+        kwargs["logits_processor"] = [*processors, *opts.generate.get("logits_processor", [])]
+        kwargs["stopping_criteria"] = criteria([stop_when(self), *opts.generate.get("stopping_criteria", [])])
+        return kwargs
 
-        def work():
-            try:
-                with torch.inference_mode():
-                    outcome["ids"] = loaded.model.generate(**enc, **gen_kwargs)
-            except BaseException as exc:  # handed to the consumer thread
-                outcome["error"] = exc
-            finally:
-                tokens.put(("end", None))
+    def _text(self, token: int) -> str | None:
+        return self.texts[token] if token < len(self.texts) else None
 
-        worker = threading.Thread(target=work, name="gideon-cd-generate", daemon=True)
-        worker.start()
-        eos = set(i for i in (tokenizer.eos_token_id, tokenizer.pad_token_id) if i is not None)
-        generated: list[int] = []
+    def _stream(self, generation: _Generation, seen: _Streamed) -> Iterator[PlannedStep]:
+        """Yield each action the moment its line is complete; nothing after the first EOS counts."""
         buffer = ""
-        actions: list[GroundAction] = []
-        times: list[float] = []
-        ended = False
-        try:
-            while True:
-                kind, value = tokens.get()
-                if kind == "end":
-                    break
-                for token in value:
-                    if ended:
-                        continue
-                    generated.append(token)
-                    if token in eos:
-                        ended = True
-                        continue
-                    buffer += texts[token] if token < len(texts) and texts[token] is not None else ""
-                    while "\n" in buffer:
-                        line, buffer = buffer.split("\n", 1)
-                        action = parse_line(line)
-                        if action is not None and len(actions) < self.max_steps:
-                            actions.append(action)
-                            times.append(time.monotonic() - self.start)
-                            yield PlannedStep(len(actions) - 1, action, times[-1])
-        finally:
-            self.closed.set()
-            worker.join()
-        if "error" in outcome:
-            exc = outcome["error"]
+        for token in generation.tokens():
+            if seen.tokens and seen.tokens[-1] in self.end_ids:
+                continue  # drain the queue: generation is ending
+            seen.tokens.append(token)
+            if token in self.end_ids:
+                continue
+            buffer += self._text(token) or ""
+            while "\n" in buffer:
+                line, buffer = buffer.split("\n", 1)
+                action = parse_line(line)
+                if action is not None and len(seen.times) < self.options.max_steps:
+                    seen.times.append(time.monotonic() - self.start)
+                    yield PlannedStep(len(seen.times) - 1, action, seen.times[-1])
+
+    def _finish(self, generation: _Generation, seen: _Streamed, prompt_len: int) -> Iterator[PlannedStep | PlanResult]:
+        """The plan as generated, replayed in the simulator (plus its steps, when beam search streamed none)."""
+        if generation.error is not None:
+            exc = generation.error
             if isinstance(exc, GideonError):
                 raise exc
             raise InternalError(f"generation failed: {type(exc).__name__}: {exc}") from exc
-        new_ids = outcome["ids"][0, prompt_len:].tolist()
-        if beams > 1 or not generated:
-            generated = new_ids
-        cut = next((i for i, t in enumerate(generated) if t in eos), None)
-        body = generated if cut is None else generated[:cut]
-        if self.mode == Mode.STATE and all(t < len(texts) and texts[t] is not None for t in body):
-            text = "".join(texts[t] for t in body)
-        else:
-            text = tokenizer.decode(body, skip_special_tokens=True)
+        generated = seen.tokens
+        if self.options.beams > 1 or not generated:
+            generated = generation.ids[0, prompt_len:].tolist()
+        cut = next((i for i, t in enumerate(generated) if t in self.end_ids), None)
+        text = self._decode(generated if cut is None else generated[:cut])
         lines = text.split("\n")[: text.count("\n")]  # complete lines only
-        final_actions = [a for a in map(parse_line, lines) if a][: self.max_steps]
-        if beams > 1:  # nothing was streamed: yield the steps now
-            now = time.monotonic() - self.start
-            times = [now] * len(final_actions)
-            for i, action in enumerate(final_actions):
+        actions = [a for a in map(parse_line, lines) if a][: self.options.max_steps]
+        times = seen.times[: len(actions)]
+        now = time.monotonic() - self.start
+        if self.options.beams > 1:  # nothing was streamed: yield the steps now
+            times = [now] * len(actions)
+            for i, action in enumerate(actions):
                 yield PlannedStep(i, action, now)
-        actions = final_actions
-        times = times[: len(actions)] + [time.monotonic() - self.start] * (len(actions) - len(times))
+        times += [now] * (len(actions) - len(times))
         report = replay(self.sim, actions, self.state)
-        total = time.monotonic() - self.start
-        status = self._status(report, text, cut is not None, len(actions))
         yield PlanResult(
             actions=actions,
-            status=status,
+            status=self._status(report, cut is not None, len(actions)),
             report=report,
             tokens_generated=len(generated) if cut is None else cut + 1,
             time_to_first_action_s=times[0] if times else None,
-            total_time_s=total,
+            total_time_s=time.monotonic() - self.start,
             action_times_s=times,
-            mode=self.mode,
+            mode=self.options.mode,
             text=text,
             from_state="problem" if self.state is None else "given",
         )
 
+    def _decode(self, body: list[int]) -> str:
+        """The text of ``body``: the vocabulary's own token texts in state mode (what the constraint tracked)."""
+        if self.options.mode == Mode.STATE and all(self._text(t) is not None for t in body):
+            return "".join(self.texts[t] for t in body)
+        return self.loaded.tokenizer.decode(body, skip_special_tokens=True)
+
+    def should_stop(self, last_token: int) -> bool:
+        """After each token, in the generating thread: count finished lines, and whether to stop now."""
+        if self.options.mode != Mode.STATE:
+            self.lines += (self._text(last_token) or "").count("\n")
+        reason = self.stop_reason()
+        if reason is not None and self.reason is None:
+            self.reason = reason
+        return reason is not None
+
     def stop_reason(self) -> Status | None:
-        if self.closed.is_set() or (self.stop_event is not None and self.stop_event.is_set()):
+        opts = self.options
+        if self.closed.is_set() or (opts.stop_event is not None and opts.stop_event.is_set()):
             return Status.CANCELLED
-        if self.time_limit is not None and time.monotonic() - self.start > self.time_limit:
+        if opts.time_limit is not None and time.monotonic() - self.start > opts.time_limit:
             return Status.TIMEOUT
-        if self.mode != Mode.STATE and self.lines >= self.max_steps:
+        if opts.mode != Mode.STATE and self.lines >= opts.max_steps:
             return Status.STEP_LIMIT
         return None
 
-    def _status(self, report: ValidationReport, text: str, saw_eos: bool, steps: int) -> Status:
+    def _status(self, report: ValidationReport, saw_eos: bool, steps: int) -> Status:
         if report.valid:
             return Status.SOLVED
         if self.reason in (Status.CANCELLED, Status.TIMEOUT):
             return self.reason
-        if self.mode != Mode.STATE:
+        if self.options.mode != Mode.STATE:
             return Status.INVALID
         if report.failure is not None:  # cannot happen with the constraint on; never hide it
             return Status.INVALID
-        if steps >= self.max_steps or not saw_eos:
+        if steps >= self.options.max_steps or not saw_eos:
             return Status.STEP_LIMIT
         return Status.DEAD_END
 
@@ -426,82 +512,81 @@ class _StepwiseRun:
     modes) at the first line that is not an applicable action, which makes it ``invalid``.
     """
 
-    def __init__(self, loaded, task, sim, state, mode, max_steps, temperature, stop_event, time_limit, start):
-        self.loaded, self.task, self.sim = loaded, task, sim
+    def __init__(self, loaded, sim: Simulator, state: State | None, options: _Options, start: float):
+        self.loaded, self.sim, self.options, self.start = loaded, sim, options, start
         self.given = state
         self.initial = sim.initial_state if state is None else state
-        self.mode, self.max_steps, self.temperature = mode, max_steps, temperature
-        self.stop_event, self.time_limit, self.start = stop_event, time_limit, start
 
-    def run(self, constraint: dict[str, bool], kwargs: dict[str, Any]) -> Iterator[PlannedStep | PlanResult]:
+    def run(self) -> Iterator[PlannedStep | PlanResult]:
+        opts = self.options
         state, visited = self.initial, [self.initial]
         actions: list[GroundAction] = []
         times: list[float] = []
         texts: list[str] = []
         tokens = 0
-        ended: Status | None = None  # the status a sub-run ended the plan with, if any
-        while len(actions) < self.max_steps and not (constraint["stop_at_goal"] and self.sim.goal_reached(state)):
-            remaining = None if self.time_limit is None else self.time_limit - (time.monotonic() - self.start)
+        ended: Status | None = None  # the status a generation ended the plan with, if any
+        while len(actions) < opts.max_steps and not (opts.stop_at_goal and self.sim.goal_reached(state)):
+            remaining = self._remaining()
             if remaining is not None and remaining <= 0:
                 ended = Status.TIMEOUT
                 break
-            step = _Run(
-                self.loaded,
-                self.task,
-                self.sim,
-                state,
-                prompt_for(self.task, self.loaded.prompt_format, state, self.sim),
-                self.mode,
-                1,
-                self.temperature,
-                self.stop_event,
-                remaining,
-                time.monotonic(),
-            )
-            step.constraint = {**constraint, "visited_states": tuple(visited)}
-            result = None
-            for item in step.run(kwargs):
-                result = item
-            assert isinstance(result, PlanResult)
+            result = self._next_action(state, visited, remaining)
             tokens += result.tokens_generated
             texts.append(result.text)
             if not result.actions:  # EOS at once: fine at the goal, else a dead end (or garbage text)
-                if not self.sim.goal_reached(state):
-                    ended = (
-                        result.status
-                        if result.status in (Status.CANCELLED, Status.TIMEOUT, Status.DEAD_END)
-                        else Status.INVALID
-                    )
+                ended = None if self.sim.goal_reached(state) else _without_action(result.status)
                 break
+            actions.append(result.actions[0])
             if result.report.failure is not None:  # free or grammar mode wrote an inapplicable action
-                actions.append(result.actions[0])  # kept, so the report says where the plan fails
-                ended = Status.INVALID
+                ended = Status.INVALID  # the action stays in the plan, so the report says where it fails
                 break
-            action = result.actions[0]
-            state = result.report.final_state  # the sub-run's replay already applied it
+            state = result.report.final_state  # the generation's replay already applied the action
             visited.append(state)
-            actions.append(action)
             times.append(time.monotonic() - self.start)
-            yield PlannedStep(len(actions) - 1, action, times[-1])
+            yield PlannedStep(len(actions) - 1, actions[-1], times[-1])
             if result.status in (Status.CANCELLED, Status.TIMEOUT):
                 ended = result.status
                 break
+        yield self._result(actions, times, "".join(texts), tokens, ended)
+
+    def _remaining(self) -> float | None:
+        """Seconds left of the plan's time limit (``None`` without one)."""
+        limit = self.options.time_limit
+        return None if limit is None else limit - (time.monotonic() - self.start)
+
+    def _next_action(self, state: State, visited: list[State], remaining: float | None) -> PlanResult:
+        """One generation of one action from ``state``, within the plan's remaining time."""
+        prompt = prompt_for(self.sim.task, self.loaded.prompt_format, state, self.sim)
+        options = replace(self.options, max_steps=1, time_limit=remaining)
+        step = _Run(self.loaded, self.sim, state, prompt, options, time.monotonic())
+        step.visited = tuple(visited)
+        return _last(step.run())
+
+    def _result(
+        self, actions: list[GroundAction], times: list[float], text: str, tokens: int, ended: Status | None
+    ) -> PlanResult:
         report = replay(self.sim, actions, self.initial)
-        if report.valid:
-            status = Status.SOLVED
-        elif ended is not None:
-            status = ended
-        else:
-            status = Status.STEP_LIMIT if self.mode == Mode.STATE else Status.INVALID
-        yield PlanResult(
+        return PlanResult(
             actions=actions,
-            status=status,
+            status=self._status(report, ended),
             report=report,
             tokens_generated=tokens,
             time_to_first_action_s=times[0] if times else None,
             total_time_s=time.monotonic() - self.start,
             action_times_s=times,
-            mode=self.mode,
-            text="".join(texts),
+            mode=self.options.mode,
+            text=text,
             from_state="problem" if self.given is None else "given",
         )
+
+    def _status(self, report: ValidationReport, ended: Status | None) -> Status:
+        if report.valid:
+            return Status.SOLVED
+        if ended is not None:
+            return ended
+        return Status.STEP_LIMIT if self.options.mode == Mode.STATE else Status.INVALID
+
+
+def _without_action(status: Status) -> Status:
+    """How a plan ends when a generation gave no action short of the goal: its own stop, else invalid text."""
+    return status if status in (Status.CANCELLED, Status.TIMEOUT, Status.DEAD_END) else Status.INVALID
