@@ -189,26 +189,8 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
     app.add_middleware(BodySizeLimit, max_bytes=service.config.max_body_bytes)
     app.add_middleware(InternalErrorGuard)  # added last: outermost of ours
     _add_error_handlers(app)
-
-    @app.get("/health")
-    async def health() -> dict[str, Any]:
-        return service.health()
-
-    @app.get("/v1/models")
-    async def models() -> dict[str, Any]:
-        return {
-            "object": "list",
-            "data": [
-                {
-                    "id": service.model_name,
-                    "object": "model",
-                    "created": int(service.started),
-                    "owned_by": "gideon-cd",
-                    "prompt_format": getattr(model, "prompt_format", None),
-                    "domains": list(getattr(model, "domains", None) or []),
-                }
-            ],
-        }
+    _add_info_routes(app, service)
+    _add_completion_route(app, service)
 
     @app.post("/v1/validate")
     async def validate_plan(body: ValidateRequest) -> dict[str, Any]:
@@ -247,17 +229,48 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
             return result
 
         job = await service.start(request, work, wait_s=time_limit)
-        outcomes = service.outcomes(request, job, deadline)
-        if _wants_events(request):
-            first = await _first(outcomes)
-            if first is None:
-                return Response(status_code=499)
-            return _sse(_plan_events(first, outcomes), service.config.keepalive_s)
-        result = await _last(outcomes)
-        if result is None:
-            return Response(status_code=499)  # the client left; nobody reads this
-        return JSONResponse(result.to_dict())
+        return await _plan_response(service, request, job, deadline)
 
+    return app
+
+
+def _add_info_routes(app: FastAPI, service: Service) -> None:
+    @app.get("/health")
+    async def health() -> dict[str, Any]:
+        return service.health()
+
+    @app.get("/v1/models")
+    async def models() -> dict[str, Any]:
+        return {
+            "object": "list",
+            "data": [
+                {
+                    "id": service.model_name,
+                    "object": "model",
+                    "created": int(service.started),
+                    "owned_by": "gideon-cd",
+                    "prompt_format": getattr(service.model, "prompt_format", None),
+                    "domains": list(getattr(service.model, "domains", None) or []),
+                }
+            ],
+        }
+
+
+async def _plan_response(service: Service, request: Request, job: Job, deadline: float) -> Response:
+    """The plan as server-sent events (one per action, then the result) when asked for, else one JSON result."""
+    outcomes = service.outcomes(request, job, deadline)
+    if _wants_events(request):
+        first = await _first(outcomes)
+        if first is None:
+            return Response(status_code=499)
+        return _sse(_plan_events(first, outcomes), service.config.keepalive_s)
+    result = await _last(outcomes)
+    if result is None:
+        return Response(status_code=499)  # the client left; nobody reads this
+    return JSONResponse(result.to_dict())
+
+
+def _add_completion_route(app: FastAPI, service: Service) -> None:
     @app.post("/v1/completions")
     async def completions(request: Request, body: CompletionRequest) -> Response:
         cfg = service.config
@@ -267,17 +280,7 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
         prompt = str(body.prompt)
 
         def work(emit: Callable[[Any], None], stop_event: Any) -> Any:
-            return complete(
-                model,
-                prompt,
-                max_tokens=body.max_tokens,
-                temperature=body.temperature,
-                top_p=body.top_p,
-                stop=body.stop_strings,
-                stop_event=stop_event,
-                deadline=deadline,
-                emit=emit,
-            )
+            return complete(service.model, body, stop_event=stop_event, deadline=deadline, emit=emit)
 
         job = await service.start(request, work, wait_s=cfg.request_timeout)
         outcomes = service.outcomes(request, job, deadline)
@@ -298,8 +301,6 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
         text = (prompt if body.echo else "") + done.text
         choice = {"text": text, "index": 0, "logprobs": None, "finish_reason": done.finish_reason}
         return JSONResponse({**head, "choices": [choice], "usage": _usage(done)})
-
-    return app
 
 
 def _validate(body: ValidateRequest) -> dict[str, Any]:
