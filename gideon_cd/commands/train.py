@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import fields
 from pathlib import Path
 
 from gideon_cd.lm.prompts import PROMPT_FORMATS
+from gideon_cd.lm.training import TrainConfig
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -25,70 +27,67 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--data", type=Path, required=True, help="dataset folder with train.json (and val.json)")
     p.add_argument("--base", required=True, help="checkpoint folder, hub id, or tiny/small/medium")
     p.add_argument("--out", type=Path, required=True, help="model folder to write (checkpoints go under it)")
-    p.add_argument("--max-steps", type=int, help="stop after this many optimizer steps (overrides --epochs)")
-    p.add_argument("--epochs", type=float)
-    p.add_argument("--lr", "--learning-rate", dest="learning_rate", type=float)
-    p.add_argument("--batch-size", type=int, help="per-device batch size")
-    p.add_argument("--grad-accum", type=int, help="gradient accumulation steps")
-    p.add_argument("--cutoff", type=int, help="longest sample in tokens; longer ones are dropped and counted")
-    p.add_argument("--prompt-format", choices=PROMPT_FORMATS)
-    p.add_argument("--warmup-ratio", type=float)
-    p.add_argument("--weight-decay", type=float, default=0.0)
-    p.add_argument("--vocab-size", type=int, help="BPE vocabulary size for from-scratch models")
-    p.add_argument("--lora", action="store_true", help="train LoRA adapters (peft), merged into the saved model")
-    p.add_argument("--lora-r", type=int, default=16)
-    p.add_argument("--lora-alpha", type=int, default=32)
-    p.add_argument("--resume", action="store_true", help="continue from the last checkpoint in OUT/checkpoints")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--eval-steps", type=int, help="evaluate (and checkpoint) every N steps instead of each epoch")
-    p.add_argument("--save-steps", type=int, help="checkpoint every N steps instead of each epoch")
-    p.add_argument("--validity-sample", type=int, default=8, help="val problems planned at each evaluation")
-    p.add_argument("--validity-modes", default="free,state", help="comma-separated planning modes to measure")
-    p.add_argument("--validity-max-steps", type=int, default=200)
-    p.add_argument("--precision", choices=("auto", "fp32", "fp16", "bf16"), default="auto")
-    p.add_argument("--save-dtype", choices=("auto", "float32", "float16", "bfloat16"), default="auto")
-    p.add_argument("--max-train-samples", type=int, help="use only the first N training records")
-    p.add_argument("--logging-steps", type=int, default=10)
-    p.add_argument("--group-by-length", action="store_true", help="batch samples of similar length (less padding)")
-    p.add_argument("--threads", type=int, help="CPU threads for torch (1 is fastest on a busy shared machine)")
+    # Every option below is the TrainConfig field of the same name; left out, the field's default holds.
+    option = _options_of(p)
+    option("--max-steps", type=int, help="stop after this many optimizer steps (overrides --epochs)")
+    option("--epochs", type=float)
+    option("--lr", "--learning-rate", dest="learning_rate", type=float)
+    option("--batch-size", type=int, help="per-device batch size")
+    option("--grad-accum", type=int, help="gradient accumulation steps")
+    option("--cutoff", type=int, help="longest sample in tokens; longer ones are dropped and counted")
+    option("--prompt-format", choices=PROMPT_FORMATS)
+    option("--warmup-ratio", type=float)
+    option("--weight-decay", type=float)
+    option("--vocab-size", type=int, help="BPE vocabulary size for from-scratch models")
+    option("--lora", action="store_true", help="train LoRA adapters (peft), merged into the saved model")
+    option("--lora-r", type=int)
+    option("--lora-alpha", type=int)
+    option("--resume", action="store_true", help="continue from the last checkpoint in OUT/checkpoints")
+    option("--seed", type=int)
+    option("--eval-steps", type=int, help="evaluate (and checkpoint) every N steps instead of each epoch")
+    option("--save-steps", type=int, help="checkpoint every N steps instead of each epoch")
+    option("--validity-sample", type=int, help="val problems planned at each evaluation")
+    option("--validity-modes", type=_names, help="comma-separated planning modes to measure ('' for none)")
+    option("--validity-max-steps", type=int)
+    option("--precision", choices=("auto", "fp32", "fp16", "bf16"))
+    option("--save-dtype", choices=("auto", "float32", "float16", "bfloat16"))
+    option("--max-train-samples", type=int, help="use only the first N training records")
+    option("--logging-steps", type=int)
+    option("--group-by-length", action="store_true", help="batch samples of similar length (less padding)")
+    option("--threads", type=int, help="CPU threads for torch (1 is fastest on a busy shared machine)")
     p.add_argument("--json", action="store_true", help="print the run summary as JSON")
     return p
 
 
-def run(args: argparse.Namespace) -> int:
-    from gideon_cd.lm.training import TrainConfig, train
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(name.strip() for name in text.split(",") if name.strip())
 
-    config = TrainConfig(
-        data=args.data,
-        base=args.base,
-        out=args.out,
-        max_steps=args.max_steps,
-        epochs=args.epochs,
-        learning_rate=args.learning_rate,
-        batch_size=args.batch_size,
-        grad_accum=args.grad_accum,
-        cutoff=args.cutoff,
-        prompt_format=args.prompt_format,
-        warmup_ratio=args.warmup_ratio,
-        weight_decay=args.weight_decay,
-        lora=args.lora,
-        lora_r=args.lora_r,
-        lora_alpha=args.lora_alpha,
-        resume=args.resume,
-        seed=args.seed,
-        vocab_size=args.vocab_size,
-        eval_steps=args.eval_steps,
-        save_steps=args.save_steps,
-        validity_sample=args.validity_sample,
-        validity_modes=tuple(m for m in args.validity_modes.split(",") if m),
-        validity_max_steps=args.validity_max_steps,
-        precision=args.precision,
-        save_dtype=args.save_dtype,
-        max_train_samples=args.max_train_samples,
-        logging_steps=args.logging_steps,
-        group_by_length=args.group_by_length,
-        threads=args.threads,
-    )
+
+def _options_of(parser: argparse.ArgumentParser):
+    """``add_argument`` for TrainConfig fields: absent unless given, and the help says the field's default."""
+    defaults = {f.name: f.default for f in fields(TrainConfig)}
+
+    def option(*flags: str, **kwargs) -> None:
+        dest = kwargs.get("dest") or flags[0].lstrip("-").replace("-", "_")
+        default = defaults[dest]  # a KeyError here is an option that is no TrainConfig field
+        if default is not None and kwargs.get("action") != "store_true":
+            shown = ",".join(default) if isinstance(default, tuple) else default
+            kwargs["help"] = f"{kwargs.get('help', '')} (default {shown})".lstrip()
+        parser.add_argument(*flags, default=argparse.SUPPRESS, **kwargs)
+
+    return option
+
+
+def train_config(args: argparse.Namespace) -> TrainConfig:
+    """The one place a TrainConfig is made from the command line: each option sets the field of its name."""
+    names = {f.name for f in fields(TrainConfig)}
+    return TrainConfig(**{name: value for name, value in vars(args).items() if name in names})
+
+
+def run(args: argparse.Namespace) -> int:
+    from gideon_cd.lm.training import train
+
+    config = train_config(args)
     summary = train(config)
     if args.json:
         from dataclasses import asdict

@@ -32,7 +32,7 @@ from typing import Any
 from gideon_cd.data.dataset import SPLITS, read_split
 from gideon_cd.decoding.modes import Mode, check_mode
 from gideon_cd.errors import ConfigError, GideonError, ModelError
-from gideon_cd.lm.loading import pad_token_id
+from gideon_cd.lm.loading import LoadedModel, pad_token_id
 from gideon_cd.lm.prompts import PROMPT_FORMATS, STEPWISE_FORMATS, build_prompt, gideon_prompt, step_samples
 from gideon_cd.lm.sizes import MODEL_SIZES, build_scratch_config, is_scratch_size
 
@@ -339,24 +339,10 @@ def measure_validity(
     return result
 
 
-def _loaded_model(model, tokenizer, prompt_format: str, domains: Sequence[str]):
-    """The in-training model as ``plan()`` takes it (a LoadedModel when the class exists)."""
-    try:
-        from gideon_cd.lm.loading import LoadedModel
-    except ImportError:  # pragma: no cover - depends on the planning side being installed
-        return (model, tokenizer)
+def _loaded_model(model, tokenizer, prompt_format: str, domains: Sequence[str]) -> LoadedModel:
+    """The in-training model as ``plan()`` takes it, with the prompt format it is being trained in."""
     device = str(next(model.parameters()).device)
-    try:
-        return LoadedModel(
-            model=model,
-            tokenizer=tokenizer,
-            prompt_format=prompt_format,
-            name="training",
-            domains=tuple(domains),
-            device=device,
-        )
-    except TypeError:
-        return (model, tokenizer)
+    return LoadedModel(model, tokenizer, prompt_format, name="training", domains=tuple(domains), device=device)
 
 
 def _callbacks(
@@ -592,11 +578,6 @@ def train(config: TrainConfig) -> TrainSummary:
 
     longest_answer = max(len(s["input_ids"]) - s["labels"].count(IGNORE_INDEX) for s in train_split.samples)
     valid_pool = [val_records[i] for i in sorted({val_owners[k] for k in val_split.kept})]
-    if valid_pool and cfg.validity_modes:
-        try:
-            from gideon_cd.lm import planning  # noqa: F401
-        except ImportError as err:
-            raise ConfigError(f"validity checks need gideon_cd.lm.planning ({err}); pass --validity-modes ''") from None
     validity_records = random.Random(cfg.seed).sample(valid_pool, min(cfg.validity_sample, len(valid_pool)))
     has_val = bool(val_split.samples)
     strategy = "steps" if cfg.eval_steps else "epoch"

@@ -314,3 +314,19 @@ def test_bad_dataset_is_reported_with_its_json_path(tmp_path):
         load_split(split)
     assert err.value.line == 1
     assert main(["train", "--data", str(tmp_path / "missing"), "--base", "tiny", "--out", str(tmp_path / "m")]) == 2
+
+
+def test_train_config_comes_from_the_command_line_in_one_place():
+    """Every train option is the TrainConfig field of its name, and its default is the field's own."""
+    from gideon_cd.cli import build_parser
+    from gideon_cd.commands.train import train_config
+
+    parser = build_parser()
+    required = ["train", "--data", "d", "--base", "tiny", "--out", "o"]
+    assert train_config(parser.parse_args(required)) == TrainConfig(data=Path("d"), base="tiny", out=Path("o"))
+    given = parser.parse_args([*required, "--lr", "0.1", "--validity-modes", "state", "--lora", "--seed", "3"])
+    expected = TrainConfig(
+        data=Path("d"), base="tiny", out=Path("o"), learning_rate=0.1, validity_modes=("state",), lora=True, seed=3
+    )
+    assert train_config(given) == expected
+    assert train_config(parser.parse_args([*required, "--validity-modes", ""])).validity_modes == ()
