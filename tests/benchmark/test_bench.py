@@ -79,7 +79,7 @@ def test_results_have_one_line_per_problem_and_solver(bench_run):
     for row in rows:
         for key in ("domain", "status", "valid", "steps", "time_s", "first_action_s", "tokens"):
             assert key in row
-        assert row["time_s"] >= 0
+        assert row["time_s"] >= (row["solver_time_s"] or 0.0)  # the benchmark's clock runs around the solver's
         if row["kind"] == "model":
             assert row["tokens"] is not None and row["mode"] in ("free", "state")
         if row["valid"]:

@@ -110,7 +110,8 @@ def test_closing_the_stream_stops_generation(bpe):
     stream = stream_plan(DOMAIN, PROBLEM, bpe, max_steps=100, temperature=1.0)
     first = next(stream)
     assert isinstance(first, PlannedStep)
-    stream.close()  # must return promptly: the worker sees the closed flag at its next token
+    stream.close()  # returns once the worker, seeing the closed flag at its next token, has ended
+    assert not [t for t in threading.enumerate() if t.name == "gideon-cd-generate"]
 
 
 def test_bad_arguments_are_gideon_errors(bpe):

@@ -500,11 +500,9 @@ def test_cli_serve_starts_and_answers(model_dir):
         proc.wait(15)
 
 
-def test_cli_serve_refuses_a_missing_model(tmp_path):
-    result = subprocess.run(
-        [sys.executable, "-m", "gideon_cd.cli", "serve", "--model", str(tmp_path / "nothing"), "--port", "0"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert result.returncode == 2 and result.stderr.startswith("error:") and "Traceback" not in result.stderr
+def test_cli_serve_refuses_a_missing_model(tmp_path, capsys):
+    from gideon_cd.cli import main
+
+    assert main(["serve", "--model", str(tmp_path / "nothing"), "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "model directory not found" in err and err.count("\n") == 1
