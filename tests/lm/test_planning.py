@@ -1,4 +1,4 @@
-"""plan() / stream_plan() and load_model(): statuses, streaming, replanning, cancellation, bad input."""
+"""plan() / stream_plan(): statuses, streaming, replanning, cancellation, bad input."""
 
 from __future__ import annotations
 
@@ -9,9 +9,10 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from gideon_cd.decoding.modes import Mode
 from gideon_cd.errors import GideonError, InternalError, ModelError
 from gideon_cd.lm.loading import load_model
-from gideon_cd.lm.planning import PlannedStep, PlanResult, parse_line, plan, prompt_for, stream_plan
+from gideon_cd.lm.planning import PlannedStep, PlanResult, Status, parse_line, plan, prompt_for, stream_plan
 from gideon_cd.pddl.simulator import GroundAction, Simulator
 from gideon_cd.pddl.task import load_task
 from gideon_cd.pddl.validate import replay
@@ -43,7 +44,10 @@ def test_stream_yields_each_action_then_one_result(bpe):
     assert result.report.failure is None and result.report.executable_steps == 3
     assert result.text == "".join(f"{a}\n" for a in result.actions)
     assert result.tokens_generated >= 3
-    assert result.to_dict()["actions"] == [str(a) for a in result.actions]
+    assert result.status is Status.STEP_LIMIT and result.mode is Mode.STATE  # the enums, equal to their names
+    as_json = result.to_dict()
+    assert as_json["actions"] == [str(a) for a in result.actions] and as_json["steps"] == 3
+    assert type(as_json["status"]) is str and as_json["status"] == "step-limit" and as_json["from_state"] == "problem"
 
 
 def test_replanning_from_a_mid_plan_state_reaches_the_goal(bpe):
