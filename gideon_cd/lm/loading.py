@@ -28,6 +28,7 @@ from gideon_cd.resources import default_model_dir
 MODEL_CACHE_SIZE = 1  # models kept by (path, device); one 1.5B checkpoint is several GB
 _CACHE: OrderedDict[tuple[str, str], LoadedModel] = OrderedDict()
 _LOCK = threading.Lock()
+_dropped = False  # a model left the cache since the last load: collect garbage before loading the next
 
 
 @dataclass(frozen=True)
@@ -102,6 +103,7 @@ def load_model(model: Any = None, device: str | None = None) -> LoadedModel:
     name = str(model)
     device = device or default_device()
     key = (str(Path(name).resolve()) if Path(name).exists() else name, device)
+    global _dropped
     with _LOCK:
         cached = _CACHE.get(key)
         if cached is not None:
@@ -109,16 +111,21 @@ def load_model(model: Any = None, device: str | None = None) -> LoadedModel:
             return cached
         while len(_CACHE) >= MODEL_CACHE_SIZE:
             _CACHE.popitem(last=False)
-        gc.collect()  # free a model just dropped (by us or the caller) before the next one's weights arrive
+            _dropped = True
+        if _dropped:  # a model in a reference cycle is freed only by a collection: do it before the next arrives
+            gc.collect()
+            _dropped = False
         loaded = _CACHE[key] = _load(name, device)
         return loaded
 
 
 def release_model(model: LoadedModel | None = None) -> None:
     """Forget ``model`` (every model when ``None``) from the cache, so it is freed once the caller drops it too."""
+    global _dropped
     with _LOCK:
         for key in [k for k, v in _CACHE.items() if model is None or v is model]:
             del _CACHE[key]
+            _dropped = True
 
 
 def _load(name: str, device: str) -> LoadedModel:

@@ -311,8 +311,9 @@ def test_checkpoint_folder_gives_a_training_curve(tmp_path, tiny_model):
     calls, models = [], []
 
     def counting_load(spec, device):
-        gc.collect()
-        assert all(ref() is None for ref in models), "the previous checkpoint is still in memory"
+        if models:
+            gc.collect()
+            assert all(ref() is None for ref in models), "the previous checkpoint is still in memory"
         calls.append(spec.label)
         loaded = load_model(spec.source, device=device)
         models.append(weakref.ref(loaded.model))

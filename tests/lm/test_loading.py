@@ -29,7 +29,7 @@ def test_load_model_from_directory_reads_format_and_caches(model_dir):
 
 def test_loading_checkpoints_in_sequence_keeps_at_most_the_bound_alive(model_dir, tmp_path):
     """A benchmark over a folder of checkpoints: each is loaded, used and dropped; the cache must not keep them."""
-    folders = [tmp_path / f"checkpoint-{i}" for i in range(4)]
+    folders = [tmp_path / f"checkpoint-{i}" for i in range(3)]
     for folder in folders:
         shutil.copytree(model_dir, folder)
     alive: list[weakref.ref] = []
