@@ -34,10 +34,9 @@ def test_loading_checkpoints_in_sequence_keeps_at_most_the_bound_alive(model_dir
         shutil.copytree(model_dir, folder)
     alive: list[weakref.ref] = []
     for folder in folders:
-        loaded = load_model(folder, device="cpu")
+        loaded = load_model(folder, device="cpu")  # the one it evicts is collected before this one loads
         alive.append(weakref.ref(loaded.model))
         del loaded
-        gc.collect()
         assert sum(ref() is not None for ref in alive) <= MODEL_CACHE_SIZE
     assert load_model(folders[-1], device="cpu").model is alive[-1]()  # the last one is still cached
     release_model(load_model(folders[-1], device="cpu"))

@@ -292,13 +292,13 @@ def test_lora_adapters_are_merged_into_a_plain_model(dataset, checkpoint, tmp_pa
 
 def test_resume_continues_from_the_last_checkpoint(dataset, tmp_path):
     out = tmp_path / "resume"
-    base = {"data": dataset, "base": "tiny", "out": out, "batch_size": 4, "save_steps": 2, "validity_modes": ()}
-    first = train(TrainConfig(max_steps=2, **base))
-    assert first.steps == 2 and (out / "checkpoints" / "checkpoint-2").is_dir()
+    base = {"data": dataset, "base": "tiny", "out": out, "batch_size": 4, "save_steps": 1, "validity_modes": ()}
+    first = train(TrainConfig(max_steps=1, **base))
+    assert first.steps == 1 and (out / "checkpoints" / "checkpoint-1").is_dir()
     with pytest.raises(GideonError, match="--resume"):
-        train(TrainConfig(max_steps=4, **base))
-    second = train(TrainConfig(max_steps=4, resume=True, **base))
-    assert second.steps == 4
+        train(TrainConfig(max_steps=2, **base))
+    second = train(TrainConfig(max_steps=2, resume=True, **base))
+    assert second.steps == 2 and (out / "checkpoints" / "checkpoint-2").is_dir()
     data_events = [e for e in JsonlLog(out / LOG_NAME).read() if e["event"] == "data"]
     assert [e["resume"] for e in data_events] == [False, True]
 
