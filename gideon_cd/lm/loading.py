@@ -3,15 +3,20 @@
 ``model`` may be a local directory, a hub id, an already :class:`LoadedModel`, a
 ``(model, tokenizer)`` pair, or ``None`` for the bundled default
 (:func:`gideon_cd.resources.default_model_dir`). The device is CUDA when
-available, else CPU; the dtype is the checkpoint's own. Loaded models are cached
-per (path, device), so a service or a benchmark that plans many problems loads
-once. A trained gideon-cd model records ``gideon_prompt_format`` and
-``gideon_domains`` in its ``config.json``; other models get the ``gideon`` format.
+available, else CPU; the dtype is the checkpoint's own. The last model loaded
+by path is kept (:data:`MODEL_CACHE_SIZE`), so a service or a loop that plans many
+problems with ``model="DIR"`` loads it once, while a benchmark over a folder of
+checkpoints holds one model at a time: a new one is loaded only after the old
+one is dropped from the cache (and its memory collected). :func:`release_model`
+forgets one early. A trained gideon-cd model records ``gideon_prompt_format``
+and ``gideon_domains`` in its ``config.json``; other models get the ``gideon`` format.
 """
 
 from __future__ import annotations
 
+import gc
 import threading
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,8 +25,10 @@ from gideon_cd.errors import ModelError
 from gideon_cd.lm.prompts import DEFAULT_FORMAT, PROMPT_FORMATS
 from gideon_cd.resources import default_model_dir
 
-_CACHE: dict[tuple[str, str], LoadedModel] = {}
+MODEL_CACHE_SIZE = 1  # models kept by (path, device); one 1.5B checkpoint is several GB
+_CACHE: OrderedDict[tuple[str, str], LoadedModel] = OrderedDict()
 _LOCK = threading.Lock()
+_dropped = False  # a model left the cache since the last load: collect garbage before loading the next
 
 
 @dataclass(frozen=True)
@@ -37,6 +44,22 @@ class LoadedModel:
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
 
+def pad_token_id(tokenizer: Any) -> int | None:
+    """The id to pad with: the tokenizer's pad token, else EOS (the usual stand-in). The tokenizer is not changed."""
+    return tokenizer.pad_token_id if tokenizer.pad_token_id is not None else tokenizer.eos_token_id
+
+
+def hide_loading_bars() -> None:
+    """Turn off transformers' (and the hub's) progress bars, process-wide.
+
+    For programs that own their process: ``gideon-cd plan`` prints one line per
+    action, not loading bars. Library functions never call it.
+    """
+    from transformers.utils import logging as hf_logging
+
+    hf_logging.disable_progress_bar()
+
+
 def default_device() -> str:
     import torch
 
@@ -49,8 +72,6 @@ def _describe(model, tokenizer, name: str, device: str | None) -> LoadedModel:
     if fmt not in PROMPT_FORMATS:
         raise ModelError(f"model config names prompt format {fmt!r}; known: {', '.join(PROMPT_FORMATS)}", file=name)
     domains = tuple(getattr(config, "gideon_domains", None) or ())
-    if tokenizer.pad_token_id is None and tokenizer.eos_token_id is not None:
-        tokenizer.pad_token = tokenizer.eos_token  # batches need a pad token; EOS is the usual stand-in
     try:
         current = str(next(model.parameters()).device)
     except (StopIteration, AttributeError):
@@ -82,11 +103,29 @@ def load_model(model: Any = None, device: str | None = None) -> LoadedModel:
     name = str(model)
     device = device or default_device()
     key = (str(Path(name).resolve()) if Path(name).exists() else name, device)
+    global _dropped
     with _LOCK:
         cached = _CACHE.get(key)
-        if cached is None:
-            cached = _CACHE[key] = _load(name, device)
-        return cached
+        if cached is not None:
+            _CACHE.move_to_end(key)
+            return cached
+        while len(_CACHE) >= MODEL_CACHE_SIZE:
+            _CACHE.popitem(last=False)
+            _dropped = True
+        if _dropped:  # a model in a reference cycle is freed only by a collection: do it before the next arrives
+            gc.collect()
+            _dropped = False
+        loaded = _CACHE[key] = _load(name, device)
+        return loaded
+
+
+def release_model(model: LoadedModel | None = None) -> None:
+    """Forget ``model`` (every model when ``None``) from the cache, so it is freed once the caller drops it too."""
+    global _dropped
+    with _LOCK:
+        for key in [k for k, v in _CACHE.items() if model is None or v is model]:
+            del _CACHE[key]
+            _dropped = True
 
 
 def _load(name: str, device: str) -> LoadedModel:
@@ -96,9 +135,7 @@ def _load(name: str, device: str) -> LoadedModel:
     if not path.exists() and (name.startswith((".", "/", "~")) or name.count("/") > 1):
         raise ModelError("model directory not found", file=name)
     from transformers import AutoModelForCausalLM, AutoTokenizer
-    from transformers.utils import logging as hf_logging
 
-    hf_logging.disable_progress_bar()  # a CLI line per action, not loading bars
     local_only = path.exists() or _hub_cached(name) or not _hub_reachable()
     try:
         tokenizer = AutoTokenizer.from_pretrained(name, local_files_only=local_only)

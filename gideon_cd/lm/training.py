@@ -30,7 +30,9 @@ from pathlib import Path
 from typing import Any
 
 from gideon_cd.data.dataset import SPLITS, read_split
+from gideon_cd.decoding.modes import Mode, check_mode
 from gideon_cd.errors import ConfigError, GideonError, ModelError
+from gideon_cd.lm.loading import LoadedModel, pad_token_id
 from gideon_cd.lm.prompts import PROMPT_FORMATS, STEPWISE_FORMATS, build_prompt, gideon_prompt, step_samples
 from gideon_cd.lm.sizes import MODEL_SIZES, build_scratch_config, is_scratch_size
 
@@ -89,7 +91,7 @@ class TrainConfig:
     eval_steps: int | None = None
     save_steps: int | None = None
     validity_sample: int = 8
-    validity_modes: tuple[str, ...] = ("free", "state")
+    validity_modes: tuple[Mode, ...] = (Mode.FREE, Mode.STATE)
     validity_max_steps: int = 200
     precision: str = "auto"
     save_dtype: str = "auto"
@@ -109,8 +111,8 @@ class TrainConfig:
             values["vocab_size"] = MODEL_SIZES[self.base].vocab_size
         cfg = TrainConfig(**values)
         cfg.data, cfg.out = Path(cfg.data), Path(cfg.out)
-        cfg.validity_modes = tuple(cfg.validity_modes)
         cfg.check()
+        cfg.validity_modes = tuple(Mode(m) for m in cfg.validity_modes)
         return cfg
 
     def check(self) -> None:
@@ -129,8 +131,10 @@ class TrainConfig:
         if self.save_dtype not in ("auto", "float32", "float16", "bfloat16"):
             raise ConfigError("save_dtype must be auto, float32, float16 or bfloat16")
         for mode in self.validity_modes:
-            if mode not in ("free", "grammar", "state"):
-                raise ConfigError(f"unknown planning mode {mode!r} for validity checks")
+            try:
+                check_mode(mode)
+            except GideonError as exc:
+                raise ConfigError(f"validity checks: {exc.message}") from None
 
 
 @dataclass
@@ -303,7 +307,7 @@ def measure_validity(
     records: Sequence[dict[str, Any]],
     prompt_format: str,
     domains: Sequence[str],
-    modes: Iterable[str] = ("free", "state"),
+    modes: Iterable[Mode] = (Mode.FREE, Mode.STATE),
     max_steps: int = 200,
     free_max_new_tokens: int | None = None,
 ) -> dict[str, Any]:
@@ -322,7 +326,7 @@ def measure_validity(
         for mode in modes:
             valid, statuses = 0, {}
             for record in records:
-                extra = {"max_new_tokens": free_max_new_tokens} if mode == "free" and free_max_new_tokens else {}
+                extra = {"max_new_tokens": free_max_new_tokens} if mode == Mode.FREE and free_max_new_tokens else {}
                 outcome = plan(
                     record["instruction"], record["input"], model=loaded, mode=mode, max_steps=max_steps, **extra
                 )
@@ -335,24 +339,10 @@ def measure_validity(
     return result
 
 
-def _loaded_model(model, tokenizer, prompt_format: str, domains: Sequence[str]):
-    """The in-training model as ``plan()`` takes it (a LoadedModel when the class exists)."""
-    try:
-        from gideon_cd.lm.loading import LoadedModel
-    except ImportError:  # pragma: no cover - depends on the planning side being installed
-        return (model, tokenizer)
+def _loaded_model(model, tokenizer, prompt_format: str, domains: Sequence[str]) -> LoadedModel:
+    """The in-training model as ``plan()`` takes it, with the prompt format it is being trained in."""
     device = str(next(model.parameters()).device)
-    try:
-        return LoadedModel(
-            model=model,
-            tokenizer=tokenizer,
-            prompt_format=prompt_format,
-            name="training",
-            domains=tuple(domains),
-            device=device,
-        )
-    except TypeError:
-        return (model, tokenizer)
+    return LoadedModel(model, tokenizer, prompt_format, name="training", domains=tuple(domains), device=device)
 
 
 def _callbacks(
@@ -449,8 +439,6 @@ def _prepare_base(cfg: TrainConfig, train_texts: Sequence[str], names: Iterable[
         raise ModelError(f"cannot load base model {cfg.base!r}: {err}") from None
     if tokenizer.eos_token_id is None:
         raise ModelError(f"the tokenizer of {cfg.base!r} has no EOS token; a plan needs one to end")
-    if tokenizer.pad_token_id is None:
-        tokenizer.pad_token = tokenizer.eos_token
     if cfg.lora:
         try:
             from peft import LoraConfig, get_peft_model
@@ -590,11 +578,6 @@ def train(config: TrainConfig) -> TrainSummary:
 
     longest_answer = max(len(s["input_ids"]) - s["labels"].count(IGNORE_INDEX) for s in train_split.samples)
     valid_pool = [val_records[i] for i in sorted({val_owners[k] for k in val_split.kept})]
-    if valid_pool and cfg.validity_modes:
-        try:
-            from gideon_cd.lm import planning  # noqa: F401
-        except ImportError as err:
-            raise ConfigError(f"validity checks need gideon_cd.lm.planning ({err}); pass --validity-modes ''") from None
     validity_records = random.Random(cfg.seed).sample(valid_pool, min(cfg.validity_sample, len(valid_pool)))
     has_val = bool(val_split.samples)
     strategy = "steps" if cfg.eval_steps else "epoch"
@@ -632,7 +615,7 @@ def train(config: TrainConfig) -> TrainSummary:
         args=args,
         train_dataset=train_split.samples,
         eval_dataset=eval_samples,
-        data_collator=PadCollator(tokenizer.pad_token_id),
+        data_collator=PadCollator(pad_token_id(tokenizer)),
         callbacks=_callbacks(log, validity_records, tokenizer, cfg, domains, 2 * longest_answer + 16),
         processing_class=tokenizer,
     )

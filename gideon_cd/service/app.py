@@ -26,7 +26,8 @@ from fastapi.responses import JSONResponse, Response, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
 from gideon_cd.errors import GideonError, InternalError
-from gideon_cd.pddl.plan_text import format_plan, parse_plan
+from gideon_cd.lm.planning import PlanResult
+from gideon_cd.pddl.plan_text import parse_plan
 from gideon_cd.pddl.simulator import Simulator, State
 from gideon_cd.pddl.validate import replay
 from gideon_cd.service.completions import complete
@@ -188,26 +189,8 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
     app.add_middleware(BodySizeLimit, max_bytes=service.config.max_body_bytes)
     app.add_middleware(InternalErrorGuard)  # added last: outermost of ours
     _add_error_handlers(app)
-
-    @app.get("/health")
-    async def health() -> dict[str, Any]:
-        return service.health()
-
-    @app.get("/v1/models")
-    async def models() -> dict[str, Any]:
-        return {
-            "object": "list",
-            "data": [
-                {
-                    "id": service.model_name,
-                    "object": "model",
-                    "created": int(service.started),
-                    "owned_by": "gideon-cd",
-                    "prompt_format": getattr(model, "prompt_format", None),
-                    "domains": list(getattr(model, "domains", None) or []),
-                }
-            ],
-        }
+    _add_info_routes(app, service)
+    _add_completion_route(app, service)
 
     @app.post("/v1/validate")
     async def validate_plan(body: ValidateRequest) -> dict[str, Any]:
@@ -237,7 +220,7 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
                 stop_event=stop_event,
                 time_limit=max(0.001, deadline - time.monotonic()),
             ):
-                if hasattr(item, "status"):
+                if isinstance(item, PlanResult):
                     result = item
                 else:
                     emit(item)
@@ -246,18 +229,48 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
             return result
 
         job = await service.start(request, work, wait_s=time_limit)
-        outcomes = service.outcomes(request, job, deadline)
-        from_state = "request" if initial is not None else "problem"
-        if _wants_events(request):
-            first = await _first(outcomes)
-            if first is None:
-                return Response(status_code=499)
-            return _sse(_plan_events(first, outcomes, from_state), service.config.keepalive_s)
-        result = await _last(outcomes)
-        if result is None:
-            return Response(status_code=499)  # the client left; nobody reads this
-        return JSONResponse(_result_json(result, from_state))
+        return await _plan_response(service, request, job, deadline)
 
+    return app
+
+
+def _add_info_routes(app: FastAPI, service: Service) -> None:
+    @app.get("/health")
+    async def health() -> dict[str, Any]:
+        return service.health()
+
+    @app.get("/v1/models")
+    async def models() -> dict[str, Any]:
+        return {
+            "object": "list",
+            "data": [
+                {
+                    "id": service.model_name,
+                    "object": "model",
+                    "created": int(service.started),
+                    "owned_by": "gideon-cd",
+                    "prompt_format": getattr(service.model, "prompt_format", None),
+                    "domains": list(getattr(service.model, "domains", None) or []),
+                }
+            ],
+        }
+
+
+async def _plan_response(service: Service, request: Request, job: Job, deadline: float) -> Response:
+    """The plan as server-sent events (one per action, then the result) when asked for, else one JSON result."""
+    outcomes = service.outcomes(request, job, deadline)
+    if _wants_events(request):
+        first = await _first(outcomes)
+        if first is None:
+            return Response(status_code=499)
+        return _sse(_plan_events(first, outcomes), service.config.keepalive_s)
+    result = await _last(outcomes)
+    if result is None:
+        return Response(status_code=499)  # the client left; nobody reads this
+    return JSONResponse(result.to_dict())
+
+
+def _add_completion_route(app: FastAPI, service: Service) -> None:
     @app.post("/v1/completions")
     async def completions(request: Request, body: CompletionRequest) -> Response:
         cfg = service.config
@@ -267,17 +280,7 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
         prompt = str(body.prompt)
 
         def work(emit: Callable[[Any], None], stop_event: Any) -> Any:
-            return complete(
-                model,
-                prompt,
-                max_tokens=body.max_tokens,
-                temperature=body.temperature,
-                top_p=body.top_p,
-                stop=body.stop_strings,
-                stop_event=stop_event,
-                deadline=deadline,
-                emit=emit,
-            )
+            return complete(service.model, body, stop_event=stop_event, deadline=deadline, emit=emit)
 
         job = await service.start(request, work, wait_s=cfg.request_timeout)
         outcomes = service.outcomes(request, job, deadline)
@@ -298,8 +301,6 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
         text = (prompt if body.echo else "") + done.text
         choice = {"text": text, "index": 0, "logprobs": None, "finish_reason": done.finish_reason}
         return JSONResponse({**head, "choices": [choice], "usage": _usage(done)})
-
-    return app
 
 
 def _validate(body: ValidateRequest) -> dict[str, Any]:
@@ -337,9 +338,7 @@ def _event(kind: str, data: dict[str, Any]) -> str:
     return f"event: {kind}\ndata: {json.dumps({'type': kind, **data})}\n\n"
 
 
-async def _plan_events(
-    first: tuple[str, Any], outcomes: AsyncIterator[tuple[str, Any]], from_state: str
-) -> AsyncIterator[str | None]:
+async def _plan_events(first: tuple[str, Any], outcomes: AsyncIterator[tuple[str, Any]]) -> AsyncIterator[str | None]:
     """SSE text: one ``action`` event per planned step, then one ``result`` event (or ``error``)."""
 
     async def all_outcomes():
@@ -352,10 +351,9 @@ async def _plan_events(
             if kind == "tick":
                 yield None
             elif kind == "item":
-                step = {"index": value.index, "action": str(value.action), "elapsed_s": value.elapsed_s}
-                yield _event("action", {**step, "time": time.time()})
+                yield _event("action", {**value.to_dict(), "time": time.time()})
             else:
-                yield _event("result", {**_result_json(value, from_state), "time": time.time()})
+                yield _event("result", {**value.to_dict(), "time": time.time()})
     except Exception as exc:
         yield _event("error", _error_json(exc))  # {"type": "error", "error": {"type", "message", ...}}
     finally:
@@ -409,26 +407,6 @@ def _sse(events: AsyncIterator[str | None], keepalive_s: float) -> StreamingResp
 
     headers = {"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
     return StreamingResponse(body(), media_type="text/event-stream", headers=headers)
-
-
-def _result_json(result: Any, from_state: str) -> dict[str, Any]:
-    """A PlanResult as JSON: status, the canonical plan, its validation report and timings."""
-    actions = list(result.actions)
-    report = result.report
-    return {
-        "status": result.status,
-        "mode": getattr(result, "mode", None),
-        "plan": format_plan(actions),
-        "actions": [str(a) for a in actions],
-        "length": len(actions),
-        "valid": bool(report.valid) if report is not None else False,
-        "from_state": from_state,
-        "report": report.to_dict() if report is not None else None,
-        "tokens_generated": getattr(result, "tokens_generated", None),
-        "time_to_first_action_s": getattr(result, "time_to_first_action_s", None),
-        "total_time_s": getattr(result, "total_time_s", None),
-        "action_times_s": list(getattr(result, "action_times_s", None) or []),
-    }
 
 
 def _usage(completion: Any) -> dict[str, int]:

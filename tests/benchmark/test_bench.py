@@ -5,9 +5,11 @@ is not installed here: it only checks that the adapter reads VAL's verdicts)."""
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import stat
+import weakref
 from pathlib import Path
 
 import pytest
@@ -77,7 +79,7 @@ def test_results_have_one_line_per_problem_and_solver(bench_run):
     for row in rows:
         for key in ("domain", "status", "valid", "steps", "time_s", "first_action_s", "tokens"):
             assert key in row
-        assert row["time_s"] >= 0
+        assert row["time_s"] >= (row["solver_time_s"] or 0.0)  # the benchmark's clock runs around the solver's
         if row["kind"] == "model":
             assert row["tokens"] is not None and row["mode"] in ("free", "state")
         if row["valid"]:
@@ -136,6 +138,28 @@ def test_plots_are_png_files(bench_run):
         assert matplotlib.image.imread(path).shape[0] > 50
         assert f"]({name})" in (out / "summary.md").read_text()
     assert not (out / "validity_vs_steps.png").exists()  # one model: no training curve
+
+
+def test_drawing_leaves_matplotlib_as_the_caller_set_it(bench_run, tmp_path):
+    """No backend switch and no pyplot figures: the plots use Figure + FigureCanvasAgg only."""
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    from gideon_cd.benchmark.plots import draw_all
+
+    _, out, _ = bench_run
+    summary = json.loads((out / "summary.json").read_text())
+    rows = list(ResultsLog(out / "results.jsonl").rows.values())
+    solvers = [s["solver"] for s in summary["solvers"]]
+    before = matplotlib.get_backend()
+    matplotlib.use("svg")  # the caller's choice
+    try:
+        figures = plt.get_fignums()
+        written = draw_all(summary, rows, solvers, tmp_path)
+        assert matplotlib.get_backend() == "svg" and plt.get_fignums() == figures
+    finally:
+        matplotlib.use(before)
+    assert written and all((tmp_path / name).read_bytes()[:8] == PNG_MAGIC for name in written)
 
 
 def test_resume_skips_finished_lines_and_redoes_a_truncated_one(bench_run, capsys):
@@ -284,14 +308,21 @@ def test_checkpoint_folder_gives_a_training_curve(tmp_path, tiny_model):
     config = BenchConfig(
         data=data, out=tmp_path / "out", models=specs, modes=("state",), settings=RunSettings(max_steps=2), limit=1
     )
-    calls = []
+    calls, models = [], []
 
     def counting_load(spec, device):
+        if models:
+            gc.collect()
+            assert all(ref() is None for ref in models), "the previous checkpoint is still in memory"
         calls.append(spec.label)
-        return load_model(spec.source, device=device)
+        loaded = load_model(spec.source, device=device)
+        models.append(weakref.ref(loaded.model))
+        return loaded
 
     summary = run_benchmark(config, progress=False, load=counting_load).summary
     assert calls == ["checkpoint-2", "checkpoint-10"]  # each model once, in step order
+    gc.collect()
+    assert all(ref() is None for ref in models)  # the last one was released too
     assert [(p["train_step"], p["mode"]) for p in summary["checkpoints"]] == [(2, "state"), (10, "state")]
     assert (tmp_path / "out" / "validity_vs_steps.png").read_bytes()[:8] == PNG_MAGIC
     assert "## Validity against training steps" in (tmp_path / "out" / "summary.md").read_text()
