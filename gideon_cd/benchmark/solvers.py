@@ -17,8 +17,9 @@ from gideon_cd.benchmark.data import BenchProblem
 from gideon_cd.benchmark.results import ResultRow
 from gideon_cd.benchmark.val import run_val
 from gideon_cd.errors import GideonError
+from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.plan_text import format_plan, parse_plan
-from gideon_cd.pddl.simulator import GroundAction, Simulator
+from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.validate import ValidationReport, replay
 
 SOLVED = "solved"

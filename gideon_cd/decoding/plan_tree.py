@@ -15,7 +15,8 @@ import time
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-from gideon_cd.pddl.simulator import GroundAction, Simulator, State
+from gideon_cd.pddl.logic import GroundAction
+from gideon_cd.pddl.simulator import Simulator, State
 
 
 @dataclass(frozen=True, slots=True)

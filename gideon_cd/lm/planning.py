@@ -25,9 +25,9 @@ from typing import Any
 from gideon_cd.decoding.modes import check_mode, make_processors
 from gideon_cd.errors import GideonError, InternalError, PlanSyntaxError
 from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt
-from gideon_cd.pddl.logic import GroundAtom
+from gideon_cd.pddl.logic import GroundAction, GroundAtom
 from gideon_cd.pddl.plan_text import format_plan, parse_plan
-from gideon_cd.pddl.simulator import GroundAction, Simulator, State
+from gideon_cd.pddl.simulator import Simulator, State
 from gideon_cd.pddl.task import Task, load_task
 from gideon_cd.pddl.validate import ValidationReport, replay
 

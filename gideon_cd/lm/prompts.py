@@ -29,7 +29,8 @@ from gideon_cd.pddl.logic import GroundAtom, conjuncts, format_atom, format_form
 from gideon_cd.pddl.task import Task
 
 if TYPE_CHECKING:
-    from gideon_cd.pddl.simulator import GroundAction, Simulator
+    from gideon_cd.pddl.logic import GroundAction
+    from gideon_cd.pddl.simulator import Simulator
 
 PROMPT_FORMATS = ("gideon", "compact", "step")
 STEPWISE_FORMATS = frozenset({"step"})  # formats answered one action at a time

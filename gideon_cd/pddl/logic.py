@@ -3,7 +3,8 @@
 Formulas and effects are frozen dataclasses over plain strings: a term is either
 a variable (``"?x"``) or an object name, and a ground atom is a tuple
 ``(predicate, arg1, ..., argn)``. Keeping this independent of tarski makes the
-simulator fast and lets the rest of the package never see parser objects.
+simulator fast and lets the rest of the package never see parser objects;
+:class:`GroundAction` lives here too, so plan text can be parsed without tarski.
 """
 
 from __future__ import annotations
@@ -100,6 +101,17 @@ def conjuncts(formula: Formula) -> list[Formula]:
     if isinstance(formula, And):
         return [c for part in formula.parts for c in conjuncts(part)]
     return [formula]
+
+
+@dataclass(frozen=True, order=True)
+class GroundAction:
+    """An action schema applied to objects; ``str()`` is the canonical ``(name arg1 ... argn)``."""
+
+    name: str
+    args: tuple[str, ...]
+
+    def __str__(self) -> str:
+        return "(" + " ".join((self.name, *self.args)) + ")"
 
 
 def format_atom(atom: GroundAtom) -> str:

@@ -17,7 +17,7 @@ from lark import Lark, Token, Transformer
 from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput
 
 from gideon_cd.errors import PlanSyntaxError
-from gideon_cd.pddl.simulator import GroundAction
+from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.resources import grammar_path
 
 

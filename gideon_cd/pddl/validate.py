@@ -11,8 +11,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.plan_text import PlanStep, parse_plan
-from gideon_cd.pddl.simulator import GroundAction, Simulator, State
+from gideon_cd.pddl.simulator import Simulator, State
 from gideon_cd.pddl.task import Task, load_task
 
 

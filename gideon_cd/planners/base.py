@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gideon_cd.errors import GideonError
-from gideon_cd.pddl.simulator import GroundAction, Simulator
+from gideon_cd.pddl.logic import GroundAction
+from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import Task, load_task
 from gideon_cd.pddl.validate import replay
 

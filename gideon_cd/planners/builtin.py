@@ -18,7 +18,8 @@ import time
 
 import psutil
 
-from gideon_cd.pddl.simulator import GroundAction, Simulator, State
+from gideon_cd.pddl.logic import GroundAction
+from gideon_cd.pddl.simulator import Simulator, State
 from gideon_cd.pddl.task import Task
 from gideon_cd.planners.base import PlanFailure, Planner
 from gideon_cd.planners.relaxed import INF, RelaxedTask

@@ -11,8 +11,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.plan_text import parse_plan
-from gideon_cd.pddl.simulator import GroundAction
 from gideon_cd.pddl.task import Task
 from gideon_cd.planners.base import PlanFailure, Planner
 from gideon_cd.planners.limits import run_limited, task_folder

@@ -21,8 +21,10 @@ import itertools
 from collections import OrderedDict
 from collections.abc import Iterable
 
-from gideon_cd.pddl.logic import TRUE, And, Atom, Equals, Formula, GroundAtom, Not
-from gideon_cd.pddl.simulator import GroundAction, Simulator, State, _Query
+from gideon_cd.pddl.logic import TRUE, And, Atom, Equals, Formula, GroundAction, GroundAtom, Not
+from gideon_cd.pddl.query import Query
+from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.state import State
 
 INF = float("inf")
 
@@ -75,9 +77,9 @@ class Grounding:
         task = sim.task
         static = task.static_predicates
         schemas = [(s, relax(s.precondition)) for s in task.actions]
-        pre_queries = {s.name: _Query(sim, s.parameters, pre) for s, pre in schemas}
+        pre_queries = {s.name: Query(sim, s.parameters, pre) for s, pre in schemas}
         eff_queries = {
-            s.name: [(_Query(sim, g.variables, relax(g.condition)), relax(g.condition), g) for g in s.effects]
+            s.name: [(Query(sim, g.variables, relax(g.condition)), relax(g.condition), g) for g in s.effects]
             for s in task.actions
         }
         reach: set[GroundAtom] = set(seed)

@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 from gideon_cd.errors import GideonError, InternalError, ModelError
 from gideon_cd.lm.loading import LoadedModel, load_model
 from gideon_cd.lm.planning import PlannedStep, PlanResult, parse_line, plan, prompt_for, stream_plan
-from gideon_cd.pddl.simulator import GroundAction, Simulator
+from gideon_cd.pddl.logic import GroundAction
+from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import load_task
 from gideon_cd.pddl.validate import replay
 from gideon_cd.resources import domain_path, domains_dir
@@ -241,8 +242,8 @@ def test_stepwise_plans_are_validated_in_every_mode(stepwise, mode):
 
 
 def test_stepwise_dead_end_ends_the_plan_without_looping():
-    from tests.helpers.tiny_models import build_model
     from tests.decoding.test_state_constraint import DEAD_END_DOMAIN, DEAD_END_PROBLEM
+    from tests.helpers.tiny_models import build_model
 
     tokenizer = tiny("char")[1]
     model = build_model(tokenizer, seed=2, prompt_format="step")

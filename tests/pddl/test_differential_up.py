@@ -13,8 +13,9 @@ from pathlib import Path
 
 import pytest
 
+from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.plan_text import parse_plan
-from gideon_cd.pddl.simulator import GroundAction, Simulator
+from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import Task, load_task
 from gideon_cd.pddl.validate import replay
 from gideon_cd.pddl.writer import write_domain, write_problem

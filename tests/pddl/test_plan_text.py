@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gideon_cd.errors import PlanSyntaxError
+from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.plan_text import _parse_lines, format_plan, parse_plan, parse_plan_with_lark
-from gideon_cd.pddl.simulator import GroundAction
 from tests.helpers.paths import CORE_FIXTURES
 
 JB = CORE_FIXTURES / "joint_bar"

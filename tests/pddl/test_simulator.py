@@ -13,9 +13,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gideon_cd.errors import GideonError, InapplicableActionError
-from gideon_cd.pddl.logic import conjuncts, free_variables
+from gideon_cd.pddl.logic import GroundAction, conjuncts, free_variables
 from gideon_cd.pddl.plan_text import parse_plan
-from gideon_cd.pddl.simulator import GroundAction, Simulator, State
+from gideon_cd.pddl.simulator import Simulator, State
 from gideon_cd.pddl.task import Task, load_task
 from gideon_cd.pddl.validate import replay
 from tests.helpers.paths import CORE_FIXTURES

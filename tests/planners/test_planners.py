@@ -9,8 +9,9 @@ from pathlib import Path
 import pytest
 
 from gideon_cd.errors import PlannerError
+from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.plan_text import format_plan, parse_plan
-from gideon_cd.pddl.simulator import GroundAction, Simulator
+from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import load_task
 from gideon_cd.pddl.validate import validate
 from gideon_cd.planners import (

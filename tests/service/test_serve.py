@@ -384,7 +384,7 @@ def test_a_crash_inside_real_generation_gets_500_not_400(loaded):
 
 def test_failure_mid_stream_ends_the_stream_with_an_error_event(loaded):
     from gideon_cd.lm.planning import PlannedStep
-    from gideon_cd.pddl.simulator import GroundAction
+    from gideon_cd.pddl.logic import GroundAction
 
     def fails_after_one_step(*args, **kwargs):
         yield PlannedStep(0, GroundAction("take-links-to-move", ("link2", "link1", "joint1", "gleft", "gright")), 0.0)
