@@ -66,7 +66,7 @@ def collect_jobs(
 ):
     """The (set, problem, mode) jobs, and how many reference problems were excluded as seen in training."""
     from gideon_cd.data.generator import problem_key_from_text
-    from gideon_cd.pddl.plan_text import parse_plan
+    from gideon_cd.pddl.plan_text import parse_plan, read_plan
     from gideon_cd.resources import domain_path
 
     seen = set()
@@ -91,10 +91,10 @@ def collect_jobs(
             excluded[sub] = 0
             plan_dir = reference / sub / ("plans" if sub == "macro" else "plans-val-format")
             for f in files:
-                if problem_key_from_text(domain_text, f) in seen:
+                if problem_key_from_text(domain_text, f.read_text()) in seen:
                     excluded[sub] += 1
                     continue
-                length = len(parse_plan(plan_dir / f.name.replace(".pddl", ".plan")).actions)
+                length = len(read_plan(plan_dir / f.name.replace(".pddl", ".plan")).actions)
                 problems.append((f"reference/{sub}", domain, f.name, domain_text, f.read_text(), length))
     jobs = [
         {

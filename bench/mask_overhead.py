@@ -153,7 +153,7 @@ def trie_build(tokenizer) -> dict:
 
 def problems(per_domain: int, seed: int):
     from gideon_cd.data.generator import generate_problems
-    from gideon_cd.pddl.task import load_task
+    from gideon_cd.pddl.task import parse_task
     from gideon_cd.resources import bundled_domains, domain_path, domains_dir, dpgc_dir
 
     out = []
@@ -163,7 +163,7 @@ def problems(per_domain: int, seed: int):
         config = dpgc_dir() / f"{name}.json"
         if config.is_file():
             texts += [g.text for g in generate_problems(domain, config, max(0, per_domain - len(texts)), seed=seed)]
-        out += [(name, load_task(domain, t)) for t in texts[:per_domain]]
+        out += [(name, parse_task(domain.read_text(), t)) for t in texts[:per_domain]]
     return out
 
 

@@ -22,8 +22,8 @@ import sys
 from pathlib import Path
 
 from gideon_cd.data.generator import problem_key, problem_key_from_text
-from gideon_cd.pddl.plan_text import format_plan, parse_plan
-from gideon_cd.pddl.task import load_task
+from gideon_cd.pddl.plan_text import format_plan, read_plan
+from gideon_cd.pddl.task import parse_task
 from gideon_cd.resources import domain_path
 
 FOLDERS = {
@@ -54,11 +54,11 @@ def build(reference: Path, per_domain: int | None = None, exclude: set[str] = fr
         for problem in sorted((reference / problems).glob("*.pddl")):
             if per_domain is not None and kept >= per_domain:
                 break
-            if exclude and problem_key(load_task(domain_text, problem.read_text())) in exclude:
+            if exclude and problem_key(parse_task(domain_text, problem.read_text())) in exclude:
                 excluded += 1
                 continue
             kept += 1
-            plan = parse_plan(reference / plans / (problem.stem + ".plan"))
+            plan = read_plan(reference / plans / (problem.stem + ".plan"))
             records.append(
                 {
                     "instruction": domain_text,

@@ -30,7 +30,7 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-from gideon_cd.pddl.plan_text import parse_plan
+from gideon_cd.pddl.plan_text import read_plan
 from gideon_cd.pddl.simulator import Simulator, State
 from gideon_cd.pddl.task import Task, load_task
 from gideon_cd.pddl.validate import replay, validate
@@ -95,7 +95,7 @@ def time_validate_only(cases: list[Case], tasks: list[Task], repeat: int) -> flo
     start = time.perf_counter()
     for _ in range(repeat):
         for case, task in zip(cases, tasks):
-            check(case, replay(Simulator(task), list(parse_plan(case.plan).steps)).valid)
+            check(case, replay(Simulator(task), list(read_plan(case.plan).steps)).valid)
     return time.perf_counter() - start
 
 
@@ -105,7 +105,7 @@ def applicable_times(cases: list[Case], tasks: list[Task]) -> list[float]:
     for case, task in zip(cases, tasks):
         sim = Simulator(task)
         state = sim.initial_state
-        for action in parse_plan(case.plan).actions:
+        for action in read_plan(case.plan).actions:
             fresh = State(state)
             start = time.perf_counter()
             options = sim.applicable(fresh)
@@ -130,7 +130,7 @@ def time_unified_planning(cases: list[Case]) -> list[dict]:
             task = load_task(case.domain, case.problem)
             (Path(tmp) / "d.pddl").write_text(write_domain(task))
             (Path(tmp) / "p.pddl").write_text(write_problem(task))
-            actions = parse_plan(case.plan).actions
+            actions = read_plan(case.plan).actions
             start = time.perf_counter()
             problem = PDDLReader().parse_problem(str(Path(tmp) / "d.pddl"), str(Path(tmp) / "p.pddl"))
             plan = SequentialPlan(
@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     cases = reference_cases(args.reference)
     if len(cases) != 200:
         raise SystemExit(f"expected 200 reference plans under {args.reference}, found {len(cases)}")
-    steps = sum(len(parse_plan(c.plan).steps) for c in cases)
+    steps = sum(len(read_plan(c.plan).steps) for c in cases)
 
     tarski_cases = cases[::10]
     tarski_s = time_tarski_only(tarski_cases)

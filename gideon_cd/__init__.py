@@ -1,7 +1,9 @@
 """gideon-cd: neurosymbolic PDDL planning with simulator-constrained decoding.
 
-Public API: :func:`load_task`, :func:`validate`, and (once a model is given or
-bundled) :func:`plan` and :func:`stream_plan`.
+Public API: :func:`load_task` (files) and :func:`parse_task` (text) give a
+:class:`Task` (its :class:`Domain` plus a problem); :func:`validate` (files) and
+:func:`validate_text` (text) check a plan; and (once a model is given or
+bundled) :func:`plan` and :func:`stream_plan` write one.
 
 Names are imported on first use, so ``import gideon_cd`` (and any submodule,
 such as the tarski-free plan-text parser) stays cheap.
@@ -23,10 +25,14 @@ _EXPORTS = {
     "stream_plan": "gideon_cd.lm.planning",
     "Simulator": "gideon_cd.pddl.simulator",
     "State": "gideon_cd.pddl.state",
+    "state_from_atoms": "gideon_cd.pddl.state",
+    "Domain": "gideon_cd.pddl.task",
     "Task": "gideon_cd.pddl.task",
     "load_task": "gideon_cd.pddl.task",
+    "parse_task": "gideon_cd.pddl.task",
     "ValidationReport": "gideon_cd.pddl.validate",
     "validate": "gideon_cd.pddl.validate",
+    "validate_text": "gideon_cd.pddl.validate",
 }
 
 if TYPE_CHECKING:
@@ -35,11 +41,30 @@ if TYPE_CHECKING:
     from gideon_cd.lm.planning import PlannedStep, PlanResult, plan, stream_plan
     from gideon_cd.pddl.logic import GroundAction
     from gideon_cd.pddl.simulator import Simulator
-    from gideon_cd.pddl.state import State
-    from gideon_cd.pddl.task import Task, load_task
-    from gideon_cd.pddl.validate import ValidationReport, validate
+    from gideon_cd.pddl.state import State, state_from_atoms
+    from gideon_cd.pddl.task import Domain, Task, load_task, parse_task
+    from gideon_cd.pddl.validate import ValidationReport, validate, validate_text
 
-__all__ = sorted(_EXPORTS)
+__all__ = [
+    "Domain",
+    "GideonError",
+    "GroundAction",
+    "LoadedModel",
+    "PlanResult",
+    "PlannedStep",
+    "Simulator",
+    "State",
+    "Task",
+    "ValidationReport",
+    "load_model",
+    "load_task",
+    "parse_task",
+    "plan",
+    "state_from_atoms",
+    "stream_plan",
+    "validate",
+    "validate_text",
+]
 __version__ = "0.1.0"
 
 

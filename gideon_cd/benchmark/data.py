@@ -16,7 +16,7 @@ from pathlib import Path
 from gideon_cd.data.dataset import read_split
 from gideon_cd.errors import GideonError
 from gideon_cd.pddl.plan_text import parse_plan
-from gideon_cd.pddl.task import Task, load_task
+from gideon_cd.pddl.task import Task, parse_task
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,7 @@ def load_split(path: str | Path, limit: int | None = None) -> list[BenchProblem]
             raise GideonError(f"duplicate problem (same id as $[{seen[pid]}])", file=name, json_path=where)
         seen[pid] = index
         try:
-            task = load_task(record["instruction"], record["input"])
+            task = parse_task(record["instruction"], record["input"])
         except GideonError as exc:
             raise GideonError(f"cannot load the record's PDDL: {exc}", file=name, json_path=where) from None
         problems.append(

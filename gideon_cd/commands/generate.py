@@ -61,7 +61,7 @@ def write_atomic(path: Path, text: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from gideon_cd.data.generator import ProblemGenerator, problem_key_from_text
+    from gideon_cd.data.generator import ProblemGenerator, problem_key_from_file
 
     if args.n < 0:
         raise GideonError(f"-n must be >= 0, not {args.n}")
@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     for folder in args.exclude:
         if not folder.is_dir():
             raise GideonError("not a folder", file=str(folder))
-        seen.update(problem_key_from_text(generator.config.domain, p) for p in sorted(folder.glob("*.pddl")))
+        seen.update(problem_key_from_file(domain, p) for p in sorted(folder.glob("*.pddl")))
     args.out.mkdir(parents=True, exist_ok=True)
     written = kept = 0
     columns = (

@@ -23,8 +23,8 @@ import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-from gideon_cd.errors import ConfigError, GideonError
 from gideon_cd.data.journal import AtomicWriter, atomic_write_text
+from gideon_cd.errors import ConfigError, GideonError
 
 SPLITS = ("train", "val", "test")
 DEFAULT_SPLIT = (0.8, 0.1, 0.1)

@@ -25,10 +25,10 @@ Where ``DPGC.md`` leaves room, the generator does this:
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import hashlib
 import json
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,9 +38,9 @@ import jsonschema
 
 from gideon_cd.errors import ConfigError, PDDLError
 from gideon_cd.pddl.logic import Atom, Equals, Formula, GroundAtom, Not, Quantified, conjuncts, is_variable
-from gideon_cd.pddl.source import declared_name, read_source
+from gideon_cd.pddl.source import Source, declared_name
+from gideon_cd.pddl.task import Task, parse_task, task_from_sources
 from gideon_cd.resources import dpgc_dir
-from gideon_cd.pddl.task import Task, load_task
 
 # ``pool``, ``pool$tag``, ``pool$tag+k``, ``pool$tag-k``
 _ARG = re.compile(r"^(?P<pool>[A-Za-z_][A-Za-z0-9_-]*)(?:\$(?P<tag>[A-Za-z0-9_]+)(?P<offset>[+-][0-9]+)?)?$")
@@ -125,22 +125,16 @@ def schema() -> dict:
     return json.loads((dpgc_dir() / "schema.json").read_text(encoding="utf-8"))
 
 
-def load_domain(domain: Task | str | Path) -> Task:
-    """The domain alone, as a :class:`Task` with no problem objects (a path, PDDL text or a Task)."""
-    text = domain.domain_text if isinstance(domain, Task) else domain
-    name = domain.domain_file if isinstance(domain, Task) else None
-    try:
-        src_name = _domain_name_of(text)
-    except PDDLError:
-        src_name = None
-    problem = f"(define (problem dpgc-domain-check) (:domain {src_name or 'd'}) (:objects) (:init) (:goal (and)))"
-    task = load_task(text, problem)
-    if name:
-        task = dataclasses.replace(task, domain_file=name)
-    return task
+def load_domain(domain: Task | str | os.PathLike) -> Task:
+    """The domain alone (a file path, or the domain of a loaded Task), as a :class:`Task` with no problem objects."""
+    source = Source(domain.domain_text, domain.domain_file) if isinstance(domain, Task) else None
+    source = source or Source.from_file(domain, "domain")
+    name, _ = declared_name(source, "domain")
+    problem = f"(define (problem dpgc-domain-check) (:domain {name or 'd'}) (:objects) (:init) (:goal (and)))"
+    return task_from_sources(source, Source.from_text(problem, "problem", "<dpgc-domain-check>"))
 
 
-def load_dpgc(path: str | Path | dict, domain: Task | str | Path) -> DPGC:
+def load_dpgc(path: str | Path | dict, domain: Task | str | os.PathLike) -> DPGC:
     """Read ``path`` (a DPGC file, or an already parsed dict), check it against ``domain`` and compile it."""
     domain_task = load_domain(domain)
     if isinstance(path, dict):
@@ -510,7 +504,7 @@ class _Compiler:
 
     def _probe(self, text: str, key: str) -> Task:
         try:
-            return load_task(self.domain.domain_text, text)
+            return parse_task(self.domain.domain_text, text, domain_file=self.domain.domain_file)
         except PDDLError as exc:
             where = f"line {exc.line - 1}, column {exc.column}: " if exc.line and exc.line > 1 else ""
             raise self.error(f"{where}{exc.message}", key) from None
@@ -593,11 +587,6 @@ def _draws(pool: PredicatePool, objects: dict[str, ObjectPool]) -> dict[str, tup
                 n, first = result.get(obj_pool, (0, ref))
                 result[obj_pool] = (n + len(offsets), first if n else ref)
     return result
-
-
-def _domain_name_of(text: str | Path) -> str | None:
-    name, _ = declared_name(read_source(text, "domain"), "domain")
-    return name
 
 
 def bundled_config(domain_name: str) -> Path:

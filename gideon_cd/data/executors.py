@@ -15,6 +15,7 @@ from typing import Any
 
 from gideon_cd.errors import GideonError
 from gideon_cd.pddl.plan_text import format_plan
+from gideon_cd.pddl.task import parse_task
 
 
 def solve_job(job: dict) -> dict:
@@ -23,9 +24,8 @@ def solve_job(job: dict) -> dict:
 
     planner = get_planner(job["planner"], **job.get("options", {}))
     try:
-        result = planner.solve(
-            job["domain"], job["problem"], time_limit=job["time_limit"], memory_limit_mb=job["memory_limit_mb"]
-        )
+        task = parse_task(job["domain"], job["problem"])
+        result = planner.solve(task, time_limit=job["time_limit"], memory_limit_mb=job["memory_limit_mb"])
     except GideonError as exc:
         return {"status": "crash", "plan": None, "length": 0, "time_s": 0.0, "message": f"input: {exc}"}
     return {

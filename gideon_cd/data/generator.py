@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import random
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, replace
@@ -23,9 +24,20 @@ from pathlib import Path
 
 from gideon_cd.data.dpgc import DPGC, ObjectPool, PredicatePool, StateSpec, load_dpgc, tag_offsets
 from gideon_cd.errors import ConfigError
-from gideon_cd.pddl.logic import And, Atom, Equals, Formula, GroundAtom, Not, Or, Quantified, format_atom, format_formula
+from gideon_cd.pddl.logic import (
+    And,
+    Atom,
+    Equals,
+    Formula,
+    GroundAtom,
+    Not,
+    Or,
+    Quantified,
+    format_atom,
+    format_formula,
+)
 from gideon_cd.pddl.simulator import Simulator, State
-from gideon_cd.pddl.task import Task, load_task
+from gideon_cd.pddl.task import Task, load_task, parse_task
 
 MAX_ATTEMPTS = 1000
 """Draws allowed for one problem index before the config is declared unable to give more problems."""
@@ -87,10 +99,14 @@ def problem_key(task: Task) -> str:
     return _key(objects, task.init, task.goal)
 
 
-def problem_key_from_text(domain: Task | str | Path, problem: str | Path) -> str:
-    """:func:`problem_key` of a problem given as PDDL text or path (parsed with :func:`load_task`)."""
-    domain_text = domain.domain_text if isinstance(domain, Task) else domain
-    return problem_key(load_task(domain_text, problem))
+def problem_key_from_text(domain: str, problem: str) -> str:
+    """:func:`problem_key` of a problem given as PDDL text, over a domain given as text."""
+    return problem_key(parse_task(domain, problem))
+
+
+def problem_key_from_file(domain: str | os.PathLike, problem: str | os.PathLike) -> str:
+    """:func:`problem_key` of the problem file ``problem`` over the domain file ``domain``."""
+    return problem_key(load_task(domain, problem))
 
 
 # --- drawing --------------------------------------------------------------------------------
@@ -234,7 +250,7 @@ class _Draw:
 class ProblemGenerator:
     """Draws problem ``i`` of a config deterministically; keeps counts of discarded draws."""
 
-    def __init__(self, domain: Task | str | Path, config: DPGC | str | Path | dict, seed: int = 0) -> None:
+    def __init__(self, domain: Task | str | os.PathLike, config: DPGC | str | Path | dict, seed: int = 0) -> None:
         self.config = config if isinstance(config, DPGC) else load_dpgc(config, domain)
         self.seed = seed
         self.duplicates = 0
@@ -322,7 +338,7 @@ def _indent(text: str) -> list[str]:
 
 
 def generate_problems(
-    domain_path: Task | str | Path,
+    domain_path: Task | str | os.PathLike,
     config_path: DPGC | str | Path | dict,
     n: int,
     seed: int = 0,

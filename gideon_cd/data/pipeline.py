@@ -43,9 +43,9 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from gideon_cd.data.dataset import DEFAULT_SPLIT, SPLITS, allocate, record, write_dataset_info, write_json_list
-from gideon_cd.errors import ConfigError, GideonError
 from gideon_cd.data.executors import make_executor
 from gideon_cd.data.journal import Journal, atomic_write_text
+from gideon_cd.errors import ConfigError, GideonError
 from gideon_cd.planners.base import DEFAULT_MEMORY_LIMIT_MB
 from gideon_cd.planners.registry import DEFAULT_PLANNER, get_planner, resolve_name
 from gideon_cd.resources import bundled_domains, domain_path, dpgc_dir

@@ -13,8 +13,8 @@ from pathlib import Path
 
 from gideon_cd.data.executors import make_executor
 from gideon_cd.data.journal import atomic_write_text
-from gideon_cd.planners.registry import get_planner
 from gideon_cd.data.progress import pipeline_progress
+from gideon_cd.planners.registry import get_planner
 
 
 def solve_folder(

@@ -27,7 +27,8 @@ from gideon_cd.errors import GideonError, InternalError, PlanSyntaxError
 from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt
 from gideon_cd.pddl.logic import GroundAction, GroundAtom
 from gideon_cd.pddl.plan_text import format_plan, parse_plan
-from gideon_cd.pddl.simulator import Simulator, State
+from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.state import state_from_atoms
 from gideon_cd.pddl.task import Task, load_task
 from gideon_cd.pddl.validate import ValidationReport, replay
 
@@ -137,9 +138,11 @@ def stream_plan(
 ) -> Iterator[PlannedStep | PlanResult]:
     """Yield a :class:`PlannedStep` per generated action, then exactly one :class:`PlanResult`.
 
-    ``domain``/``problem`` are paths or PDDL text (or a loaded :class:`Task` and ``None``);
+    ``domain``/``problem`` are file paths (or a loaded :class:`Task` and ``None``; for PDDL text,
+    :func:`gideon_cd.pddl.task.parse_task` gives the Task);
     ``model`` is anything :func:`gideon_cd.lm.loading.load_model` accepts; ``initial_state``
-    replaces the problem's init (replanning with the same goal); ``temperature`` 0 is greedy;
+    replaces the problem's init (replanning with the same goal; the fluent facts that hold now,
+    static ones come from the problem: :func:`gideon_cd.pddl.state.state_from_atoms`); ``temperature`` 0 is greedy;
     ``stop_at_goal`` and ``avoid_loops`` tune the state constraint (see
     :class:`gideon_cd.decoding.state.StateConstraintProcessor`); other keyword arguments go to
     ``model.generate`` (``num_beams``, ``top_p``, ``max_new_tokens``, ``repetition_penalty``...).
@@ -153,7 +156,7 @@ def stream_plan(
     loaded = load_model(model)
     start = time.monotonic()
     sim = Simulator(task)
-    state = None if initial_state is None else parse_state(task, initial_state)
+    state = None if initial_state is None else state_from_atoms(task, initial_state, where="initial_state")
     constraint = {"stop_at_goal": stop_at_goal, "avoid_loops": avoid_loops}
     if loaded.prompt_format in STEPWISE_FORMATS:
         steps = _StepwiseRun(loaded, task, sim, state, mode, max_steps, temperature, stop_event, time_limit, start)
@@ -163,27 +166,6 @@ def stream_plan(
     run = _Run(loaded, task, sim, state, prompt, mode, max_steps, temperature, stop_event, time_limit, start)
     run.constraint = constraint
     yield from run.run(generation_kwargs)
-
-
-def parse_state(task: Task, atoms: Iterable[GroundAtom | str]) -> State:
-    """Ground atoms from tuples or ``"(pred a b)"`` strings, checked against the task's predicates and objects."""
-    facts = set()
-    known = task.objects.keys() | task.domain_constants
-    for item in atoms:
-        atom = tuple(item) if not isinstance(item, str) else tuple(item.strip().strip("()").lower().split())
-        if not atom or atom[0] not in task.predicates:
-            raise GideonError(f"initial_state: unknown predicate in {item!r}", json_path="initial_state")
-        if len(atom) - 1 != len(task.predicates[atom[0]]):
-            raise GideonError(
-                f"initial_state: {atom[0]} takes {len(task.predicates[atom[0]])} arguments, got {item!r}",
-                json_path="initial_state",
-            )
-        unknown = [a for a in atom[1:] if a not in known]
-        if unknown:
-            raise GideonError(f"initial_state: unknown object {unknown[0]!r} in {item!r}", json_path="initial_state")
-        facts.add(atom)
-    static = {a for a in task.init if a[0] in task.static_predicates}
-    return State(facts | {a for a in static if a[0] not in {f[0] for f in facts}})
 
 
 prompt_for = build_prompt  # the prompt of a task in a format, from a given state (one definition: prompts.py)

@@ -185,9 +185,9 @@ def load_dataset_dir(data: Path) -> dict[str, list[dict[str, Any]]]:
 
 def record_task(record: dict[str, Any]):
     """The parsed task of a record (its domain and problem text)."""
-    from gideon_cd.pddl.task import load_task
+    from gideon_cd.pddl.task import parse_task
 
-    return load_task(record["instruction"], record["input"])
+    return parse_task(record["instruction"], record["input"])
 
 
 def record_prompt(record: dict[str, Any], fmt: str) -> str:

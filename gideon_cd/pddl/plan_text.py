@@ -7,17 +7,18 @@ what the constrained decoder allows.
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import lru_cache
-from pathlib import Path
 
 from lark import Lark, Token, Transformer
 from lark.exceptions import UnexpectedCharacters, UnexpectedEOF, UnexpectedInput
 
 from gideon_cd.errors import PlanSyntaxError
 from gideon_cd.pddl.logic import GroundAction
+from gideon_cd.pddl.source import read_file_bytes
 from gideon_cd.resources import grammar_path
 
 
@@ -61,23 +62,21 @@ def _parser() -> Lark:
     return Lark(grammar_path("plan.lark").read_text(), parser="lalr", maybe_placeholders=False)
 
 
-def read_plan_text(text_or_path: str | Path) -> tuple[str, str]:
-    """Return (text, name to report): a path is read; a string with a '(' or newline, or blank, is plan text."""
-    text = str(text_or_path)
-    if isinstance(text_or_path, Path) or ("(" not in text and "\n" not in text and text.strip()):
-        path = Path(text_or_path)
-        if not path.exists():
-            raise PlanSyntaxError("plan file not found", file=str(path))
-        if path.is_dir():
-            raise PlanSyntaxError("plan path is a directory, not a file", file=str(path))
-        data = path.read_bytes()
-        if b"\x00" in data:
-            raise PlanSyntaxError("plan is a binary file, not text", file=str(path))
-        try:
-            return data.decode("utf-8"), str(path)
-        except UnicodeDecodeError:
-            raise PlanSyntaxError("plan is not UTF-8 text", file=str(path)) from None
-    return str(text_or_path), "<plan>"
+def read_plan(path: str | os.PathLike) -> ParsedPlan:
+    """Read and parse the plan *file* at ``path`` (plan text goes to :func:`parse_plan`).
+
+    A missing, binary or non-UTF-8 file raises :class:`PlanSyntaxError` naming the file.
+    """
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"a plan path must be a str or os.PathLike, not {type(path).__name__}")
+    data = read_file_bytes(path, "plan", PlanSyntaxError, text_reader="parse_plan")
+    if b"\x00" in data:
+        raise PlanSyntaxError("plan is a binary file, not text", file=str(path))
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise PlanSyntaxError("plan is not UTF-8 text", file=str(path)) from None
+    return parse_plan(text, str(path))
 
 
 # A line-by-line reading of the same grammar, for speed (lark's lexer dominates validation time).
@@ -118,9 +117,13 @@ def _parse_lines(text: str) -> ParsedPlan | None:
     return ParsedPlan(tuple(steps), cost)
 
 
-def parse_plan(text_or_path: str | Path) -> ParsedPlan:
-    """Parse plan text (or a file) into steps; malformed text raises :class:`PlanSyntaxError` with its place."""
-    text, name = read_plan_text(text_or_path)
+def parse_plan(text: str, name: str = "<plan>") -> ParsedPlan:
+    """Parse plan *text* into steps; malformed text raises :class:`PlanSyntaxError` at its place in ``name``.
+
+    Plan files go to :func:`read_plan`.
+    """
+    if not isinstance(text, str):
+        raise TypeError(f"plan text must be a str, not {type(text).__name__} (files go to read_plan)")
     fast = _parse_lines(text)
     if fast is not None:
         return fast

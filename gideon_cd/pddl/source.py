@@ -8,12 +8,13 @@ every load error points at a line and column.
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
-from gideon_cd.errors import PDDLError, UnsupportedRequirementError
+from gideon_cd.errors import GideonError, PDDLError, UnsupportedRequirementError
 
 SUPPORTED_REQUIREMENTS = frozenset(
     {
@@ -59,6 +60,39 @@ class Source:
 
     text: str
     name: str
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike, kind: str) -> Source:
+        """The PDDL file at ``path`` (``kind``: ``domain`` or ``problem``); unreadable, binary, non-UTF-8
+        and empty files are refused with an error naming the file."""
+        if not isinstance(path, (str, os.PathLike)):
+            raise TypeError(f"a {kind} path must be a str or os.PathLike, not {type(path).__name__}")
+        data = read_file_bytes(path, kind, PDDLError, text_reader="parse_task")
+        name = str(path)
+        if b"\x00" in data:
+            raise PDDLError(f"{kind} is a binary file, not PDDL text", file=name)
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            source = cls(data.decode("utf-8", errors="replace"), name)
+            raise source.error(f"{kind} is not UTF-8 text", exc.start) from None
+        return cls._checked(text, name, kind)
+
+    @classmethod
+    def from_text(cls, text: str, kind: str, name: str | None = None) -> Source:
+        """PDDL ``text``, reported under ``name`` (default ``<domain>``/``<problem>``); never opens a file."""
+        if not isinstance(text, str):
+            raise TypeError(f"{kind} text must be a str, not {type(text).__name__} (files go to load_task)")
+        name = name or f"<{kind}>"
+        if "\x00" in text:
+            raise PDDLError(f"{kind} is binary data, not PDDL text", file=name)
+        return cls._checked(text, name, kind)
+
+    @classmethod
+    def _checked(cls, text: str, name: str, kind: str) -> Source:
+        if not text.strip() or not _COMMENT.sub("", text).strip():
+            raise PDDLError(f"{kind} is empty", file=name)
+        return cls(text, name)
 
     def position(self, offset: int) -> tuple[int, int]:
         """1-based line and column of a character offset."""
@@ -114,30 +148,29 @@ class Source:
         return False
 
 
-def read_source(text_or_path: str | Path, kind: str) -> Source:
-    """Accept a path or PDDL text; reject empty, binary and unreadable input with a clear error."""
-    text_like = "(" in str(text_or_path) or "\n" in str(text_or_path) or len(str(text_or_path)) >= 4096
-    if isinstance(text_or_path, Path) or not text_like:
-        path = Path(text_or_path)
-        if not path.exists():
-            raise PDDLError(f"{kind} file not found", file=str(path))
-        if path.is_dir():
-            raise PDDLError(f"{kind} path is a directory, not a file", file=str(path))
-        data = path.read_bytes()
-        name = str(path)
-    else:
-        data = str(text_or_path).encode("utf-8")
-        name = f"<{kind}>"
-    if b"\x00" in data:
-        raise PDDLError(f"{kind} is a binary file, not PDDL text", file=name)
+def read_file_bytes(path: str | os.PathLike, kind: str, error: type[GideonError], text_reader: str) -> bytes:
+    """The bytes of the file at ``path``; a missing file, a folder or an unreadable one raise ``error``.
+
+    A path that does not exist but reads like text (it has a parenthesis or a
+    newline) gets a hint that text goes to ``text_reader``: the loaders never
+    take text for a path or a path for text.
+    """
+    name = str(path)
     try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        source = Source(data.decode("utf-8", errors="replace"), name)
-        raise source.error(f"{kind} is not UTF-8 text", exc.start) from None
-    if not text.strip() or not _COMMENT.sub("", text).strip():
-        raise PDDLError(f"{kind} is empty", file=name)
-    return Source(text, name)
+        is_dir, exists = Path(path).is_dir(), Path(path).exists()
+    except (OSError, ValueError):  # a name too long for the file system, or with a NUL in it
+        is_dir = exists = False
+    if not exists:
+        if "(" in name or "\n" in name:
+            where = f"<{kind}>"
+            raise error(f"{kind} file not found: this is text, not a path (text goes to {text_reader})", file=where)
+        raise error(f"{kind} file not found", file=name)
+    if is_dir:
+        raise error(f"{kind} path is a directory, not a file", file=name)
+    try:
+        return Path(path).read_bytes()
+    except OSError as exc:
+        raise error(f"{kind} file cannot be read: {exc.strerror}", file=name) from None
 
 
 def check_requirements(source: Source) -> None:

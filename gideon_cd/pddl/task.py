@@ -9,14 +9,15 @@ and never see tarski objects. Loading errors of every kind become
 from __future__ import annotations
 
 import logging
+import os
 import re
 import threading
 import warnings
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from functools import cached_property
-from pathlib import Path
 
+import tarski
 from tarski import errors as tarski_errors
 from tarski.fstrips import AddEffect, DelEffect, UniversalEffect
 from tarski.io import PDDLReader
@@ -40,7 +41,7 @@ from gideon_cd.pddl.logic import (
     Quantified,
 )
 from gideon_cd.pddl.problem_reader import ProblemParts, read_problem
-from gideon_cd.pddl.source import Source, check_requirements, declared_name, read_source
+from gideon_cd.pddl.source import Source, check_requirements, declared_name
 
 
 @dataclass(frozen=True)
@@ -58,26 +59,93 @@ class ActionSchema:
 
 
 @dataclass(frozen=True, eq=False)
-class Task:
-    """A compiled planning task: one domain and one problem."""
+class Domain:
+    """A compiled domain: the problem-independent half of a :class:`Task`, compiled once per domain text.
 
-    domain_name: str
-    problem_name: str
+    ``type_parents`` maps each type to its parent (``object`` to ``None``),
+    ``constants`` each domain constant to its type, ``predicates`` each predicate
+    to its argument types; ``text`` is the PDDL it was compiled from.
+    """
+
+    name: str
     type_parents: dict[str, str | None]
-    objects: dict[str, str]
-    domain_constants: frozenset[str]
+    constants: dict[str, str]
     predicates: dict[str, tuple[str, ...]]
     actions: tuple[ActionSchema, ...]
-    init: frozenset[GroundAtom]
-    goal: Formula
-    domain_text: str = field(repr=False)
-    problem_text: str = field(repr=False)
-    domain_file: str = ""
-    problem_file: str = ""
+    text: str = field(default="", repr=False)
 
     @cached_property
     def action_by_name(self) -> dict[str, ActionSchema]:
         return {a.name: a for a in self.actions}
+
+    @cached_property
+    def constant_names(self) -> frozenset[str]:
+        return frozenset(self.constants)
+
+    @cached_property
+    def static_predicates(self) -> frozenset[str]:
+        """Predicates no action changes (they are facts of the problem, never of a plan)."""
+        changed = {
+            atom.predicate for schema in self.actions for group in schema.effects for atom in group.adds + group.deletes
+        }
+        return frozenset(self.predicates) - changed
+
+    @cached_property
+    def reserved(self) -> frozenset[str]:
+        """Names a problem's object may not take (tarski refuses them)."""
+        return frozenset(self.type_parents) | frozenset(self.predicates)
+
+
+@dataclass(frozen=True, eq=False)
+class Task:
+    """A compiled planning task: one :class:`Domain` and one problem (its objects, init and goal).
+
+    ``objects`` maps every object, the domain's constants included, to its type.
+    The domain's parts are also readable from the task (``task.actions``,
+    ``task.predicates``...), as every caller of the simulator does.
+    """
+
+    domain: Domain
+    problem_name: str
+    objects: dict[str, str]
+    init: frozenset[GroundAtom]
+    goal: Formula
+    problem_text: str = field(repr=False)
+    domain_file: str = ""
+    problem_file: str = ""
+
+    @property
+    def domain_name(self) -> str:
+        return self.domain.name
+
+    @property
+    def domain_text(self) -> str:
+        return self.domain.text
+
+    @property
+    def type_parents(self) -> dict[str, str | None]:
+        return self.domain.type_parents
+
+    @property
+    def domain_constants(self) -> frozenset[str]:
+        return self.domain.constant_names
+
+    @property
+    def predicates(self) -> dict[str, tuple[str, ...]]:
+        return self.domain.predicates
+
+    @property
+    def actions(self) -> tuple[ActionSchema, ...]:
+        return self.domain.actions
+
+    @property
+    def action_by_name(self) -> dict[str, ActionSchema]:
+        return self.domain.action_by_name
+
+    @property
+    def static_predicates(self) -> frozenset[str]:
+        """Predicates no action changes (they are facts of the problem, never of a plan)."""
+        return self.domain.static_predicates
 
     def ancestors(self, type_name: str) -> list[str]:
         """``type_name`` and every type above it."""
@@ -104,89 +172,108 @@ class Task:
     def objects_of(self, type_name: str) -> tuple[str, ...]:
         return self.objects_by_type.get(type_name, ())
 
-    @cached_property
-    def static_predicates(self) -> frozenset[str]:
-        """Predicates no action changes (they are facts of the problem, never of a plan)."""
-        changed = {
-            atom.predicate for schema in self.actions for group in schema.effects for atom in group.adds + group.deletes
-        }
-        return frozenset(self.predicates) - changed
 
-
-@dataclass(frozen=True)
-class _CompiledDomain:
-    """The problem-independent part of a task, compiled once per domain text."""
-
-    name: str | None
-    type_parents: dict[str, str | None]
-    constants: dict[str, str]
-    predicates: dict[str, tuple[str, ...]]
-    actions: tuple[ActionSchema, ...]
-
-    @cached_property
-    def reserved(self) -> frozenset[str]:
-        """Names a problem's object may not take (tarski refuses them)."""
-        return frozenset(self.type_parents) | frozenset(self.predicates)
-
-
-_DOMAIN_CACHE: OrderedDict[str, _CompiledDomain] = OrderedDict()
+_DOMAIN_CACHE: OrderedDict[str, Domain] = OrderedDict()
 _DOMAIN_CACHE_SIZE = 32
 _DOMAIN_CACHE_LOCK = threading.Lock()  # the server loads tasks from several threads
 
 
-def load_task(domain: str | Path, problem: str | Path, *, cache: bool = True) -> Task:
-    """Parse ``domain`` and ``problem`` (paths or PDDL text) into a :class:`Task`.
+def load_task(domain: str | os.PathLike, problem: str | os.PathLike, *, cache: bool = True) -> Task:
+    """Load the domain and problem *files* at these paths into a :class:`Task`.
+
+    Errors are :class:`~gideon_cd.errors.PDDLError` naming the file, line and
+    column. PDDL given as text goes to :func:`parse_task` instead. ``cache``: see
+    :func:`task_from_sources`.
+    """
+    return task_from_sources(Source.from_file(domain, "domain"), Source.from_file(problem, "problem"), cache=cache)
+
+
+def parse_task(
+    domain: str,
+    problem: str,
+    *,
+    domain_file: str = "<domain>",
+    problem_file: str = "<problem>",
+    cache: bool = True,
+) -> Task:
+    """Parse domain and problem PDDL *text* into a :class:`Task`.
+
+    ``domain_file`` and ``problem_file`` are the names errors (and the task) report
+    the texts under. Files go to :func:`load_task` instead.
+    """
+    return task_from_sources(
+        Source.from_text(domain, "domain", domain_file), Source.from_text(problem, "problem", problem_file), cache=cache
+    )
+
+
+def task_from_sources(domain_src: Source, problem_src: Source, *, cache: bool = True) -> Task:
+    """Compile a read domain and problem (:meth:`Source.from_file` or :meth:`Source.from_text`) into a Task.
 
     A domain is parsed by tarski once per distinct text and cached; a problem
     over a cached domain is read by :func:`~gideon_cd.pddl.problem_reader.read_problem`
     when it can, else by tarski (which also reports every error precisely).
     ``cache=False`` parses both with tarski and leaves the cache alone.
     """
-    domain_src = read_source(domain, "domain")
-    problem_src = read_source(problem, "problem")
     with _DOMAIN_CACHE_LOCK:
-        compiled = _DOMAIN_CACHE.get(domain_src.text) if cache else None
-        if compiled is not None:
+        domain = _DOMAIN_CACHE.get(domain_src.text) if cache else None
+        if domain is not None:
             _DOMAIN_CACHE.move_to_end(domain_src.text)
-    if compiled is None:
+    if domain is None:
         check_requirements(domain_src)  # a cached domain passed this check when it was compiled
     check_requirements(problem_src)
     parts = None
-    if compiled is not None:
-        parts = read_problem(
-            problem_src, compiled.type_parents, compiled.predicates, compiled.constants, compiled.reserved
-        )
+    if domain is not None:
+        parts = read_problem(problem_src, domain.type_parents, domain.predicates, domain.constants, domain.reserved)
     if parts is None:
-        compiled, parts = _parse_with_tarski(domain_src, problem_src)
+        domain, parts = _parse_with_tarski(domain_src, problem_src)
         if cache:
             with _DOMAIN_CACHE_LOCK:
-                _DOMAIN_CACHE[domain_src.text] = compiled
+                _DOMAIN_CACHE[domain_src.text] = domain
                 while len(_DOMAIN_CACHE) > _DOMAIN_CACHE_SIZE:
                     _DOMAIN_CACHE.popitem(last=False)
-    _warn_domain_mismatch(compiled.name, problem_src)
+    _warn_domain_mismatch(domain.name, problem_src)
     problem_name, _ = declared_name(problem_src, "problem")
     return Task(
-        domain_name=compiled.name or "",
+        domain=domain,
         problem_name=problem_name or "",
-        type_parents=compiled.type_parents,
         objects=parts.objects,
-        domain_constants=frozenset(compiled.constants),
-        predicates=compiled.predicates,
-        actions=compiled.actions,
         init=parts.init,
         goal=parts.goal,
-        domain_text=domain_src.text,
         problem_text=problem_src.text,
         domain_file=domain_src.name,
         problem_file=problem_src.name,
     )
 
 
+class _BelowError(logging.Filter):
+    """Drops tarski's own records below ERROR (it logs a domain-name mismatch we warn about ourselves).
+
+    tarski logs through the root logger (``logging.warning(...)``), so the filter
+    sits there and matches records by the file they come from: nothing else is touched.
+    """
+
+    def __init__(self, package_dir: str) -> None:
+        super().__init__()
+        self.package_dir = package_dir
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.levelno >= logging.ERROR or not record.pathname.startswith(self.package_dir)
+
+
+_TARSKI_FILTER = _BelowError(os.path.dirname(tarski.__file__) + os.sep)
+_FILTER_LOCK = threading.Lock()
+
+
+def _silence_tarski() -> None:
+    """Install :class:`_BelowError` once (idempotent; never changes a logger's level)."""
+    with _FILTER_LOCK:
+        for logger in (logging.getLogger(), logging.getLogger("tarski")):
+            logger.addFilter(_TARSKI_FILTER)  # a no-op when it is there already
+
+
 def _parse(parse, source: Source, reader: PDDLReader):
     """Run one tarski parse on lower-cased text (PDDL ignores case) and translate its errors."""
-    logger = logging.getLogger()
-    level = logger.level
-    logger.setLevel(logging.ERROR)  # tarski logs the domain-name mismatch; we warn ourselves
+    _silence_tarski()
     try:
         return parse(source.text.lower())
     except UnsupportedLanguageFeature as exc:
@@ -199,8 +286,6 @@ def _parse(parse, source: Source, reader: PDDLReader):
         raise source.error(str(exc)) from None
     except RecursionError:
         raise source.error("nesting too deep to parse") from None
-    finally:
-        logger.setLevel(level)
 
 
 _LINE_COL = re.compile(r"line (\d+):(\d+)\s*(.*)", re.S)
@@ -340,7 +425,7 @@ def _effect_groups(effects, variables=(), condition: Formula = TRUE) -> list[Eff
     return result + nested
 
 
-def _parse_with_tarski(domain_src: Source, problem_src: Source) -> tuple[_CompiledDomain, ProblemParts]:
+def _parse_with_tarski(domain_src: Source, problem_src: Source) -> tuple[Domain, ProblemParts]:
     reader = PDDLReader(raise_on_error=True, strict_with_requirements=False)
     _parse(reader.parse_domain_string, domain_src, reader)
     compiled = _compile_domain(reader.problem, domain_src)
@@ -351,7 +436,7 @@ def _parse_with_tarski(domain_src: Source, problem_src: Source) -> tuple[_Compil
 _BUILTIN_SORTS = {"object", "Real", "Integer", "Natural", "Boolean", "number"}
 
 
-def _compile_domain(problem, domain_src: Source) -> _CompiledDomain:
+def _compile_domain(problem, domain_src: Source) -> Domain:
     language = problem.language
     type_parents: dict[str, str | None] = {"object": None}
     for sort in language.sorts:
@@ -377,7 +462,8 @@ def _compile_domain(problem, domain_src: Source) -> _CompiledDomain:
             )
         )
     domain_name, _ = declared_name(domain_src, "domain")
-    return _CompiledDomain(domain_name or str(problem.domain_name), type_parents, constants, predicates, tuple(actions))
+    name = domain_name or str(problem.domain_name or "")
+    return Domain(name, type_parents, constants, predicates, tuple(actions), domain_src.text)
 
 
 def _compile_problem(problem) -> ProblemParts:

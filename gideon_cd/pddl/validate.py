@@ -7,14 +7,14 @@ step is applied to, and the goal holds after the last step.
 
 from __future__ import annotations
 
+import os
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Any
 
 from gideon_cd.pddl.logic import GroundAction
-from gideon_cd.pddl.plan_text import PlanStep, parse_plan
+from gideon_cd.pddl.plan_text import PlanStep, parse_plan, read_plan
 from gideon_cd.pddl.simulator import Simulator, State
-from gideon_cd.pddl.task import Task, load_task
+from gideon_cd.pddl.task import Task, load_task, parse_task
 
 
 @dataclass(frozen=True)
@@ -114,12 +114,28 @@ def replay(sim: Simulator, steps: list[PlanStep] | list[GroundAction], state: St
 
 
 def validate(
-    domain: str | Path | Task, problem: str | Path | None = None, plan: str | Path | None = None
+    domain: str | os.PathLike | Task, problem: str | os.PathLike | None = None, plan: str | os.PathLike | None = None
 ) -> ValidationReport:
-    """Validate ``plan`` for ``domain`` and ``problem``; each is a path or the text itself.
+    """Validate the plan *file* ``plan`` for the domain and problem *files* (paths).
 
-    ``domain`` may also be an already loaded :class:`Task` (then ``problem`` is ``None``).
+    ``domain`` may also be an already loaded :class:`Task` (then ``problem`` is
+    ``None``). PDDL and plans given as text go to :func:`validate_text`.
     """
-    task = domain if isinstance(domain, Task) else load_task(domain, problem)
-    parsed = parse_plan(plan)
+    task = domain if isinstance(domain, Task) else load_task(domain, _required(problem, "problem"))
+    parsed = read_plan(_required(plan, "plan"))
     return replay(Simulator(task), list(parsed.steps))
+
+
+def validate_text(domain: str | Task, problem: str | None = None, plan: str = "") -> ValidationReport:
+    """Validate plan *text* for domain and problem PDDL *text* (or a loaded :class:`Task` and ``None``).
+
+    Errors name ``<domain>``, ``<problem>`` and ``<plan>`` with a line and column.
+    """
+    task = domain if isinstance(domain, Task) else parse_task(domain, _required(problem, "problem"))
+    return replay(Simulator(task), list(parse_plan(plan).steps))
+
+
+def _required(value, what: str):
+    if value is None:
+        raise TypeError(f"give the {what} (only a loaded Task as the domain makes the problem optional)")
+    return value

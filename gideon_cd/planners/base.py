@@ -10,10 +10,10 @@ returned plan with our own validator, so an invalid plan is reported as
 
 from __future__ import annotations
 
+import os
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from pathlib import Path
 
 from gideon_cd.errors import GideonError
 from gideon_cd.pddl.logic import GroundAction
@@ -61,12 +61,14 @@ class Planner(ABC):
 
     def solve(
         self,
-        domain: str | Path | Task,
-        problem: str | Path | None = None,
+        domain: str | os.PathLike | Task,
+        problem: str | os.PathLike | None = None,
         time_limit: float = DEFAULT_TIME_LIMIT,
         memory_limit_mb: int = DEFAULT_MEMORY_LIMIT_MB,
     ) -> PlannerResult:
-        """Solve ``problem`` (paths, PDDL text, or a loaded :class:`Task` as ``domain``).
+        """Solve the problem: domain and problem file paths, or a loaded :class:`Task` as ``domain``.
+
+        PDDL text is loaded with :func:`gideon_cd.pddl.task.parse_task` first.
 
         Invalid input (a PDDL file that does not load) raises :class:`GideonError`;
         everything that goes wrong inside the planner becomes a result status.

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from gideon_cd.pddl.logic import GroundAction
-from gideon_cd.pddl.plan_text import parse_plan
+from gideon_cd.pddl.plan_text import read_plan
 from gideon_cd.pddl.task import Task
 from gideon_cd.planners.base import PlanFailure, Planner
 from gideon_cd.planners.limits import run_limited, task_folder
@@ -61,7 +61,7 @@ class FastDownwardPlanner(Planner):
             code = outcome.returncode
             plan_file = folder / "sas_plan"
             if plan_file.is_file() and code in _PLAN_FOUND:
-                return parse_plan(plan_file.read_text()).actions
+                return read_plan(plan_file).actions
             tail = (outcome.stderr or outcome.stdout).strip().splitlines()[-3:]
             detail = f"exit code {code}: " + " | ".join(tail)
             if outcome.timed_out or code in _TIMEOUT:

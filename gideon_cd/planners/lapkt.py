@@ -13,7 +13,7 @@ from importlib.util import find_spec
 from pathlib import Path
 
 from gideon_cd.pddl.logic import GroundAction
-from gideon_cd.pddl.plan_text import parse_plan
+from gideon_cd.pddl.plan_text import read_plan
 from gideon_cd.pddl.task import Task
 from gideon_cd.planners.base import PlanFailure, Planner
 from gideon_cd.planners.limits import run_limited, task_folder
@@ -57,7 +57,7 @@ class LapktPlanner(Planner):
                 raise PlanFailure("timeout", f"LAPKT ran out of time ({time_limit:g} s)")
             plan_file = folder / "plan.ipc"
             if plan_file.is_file() and "PLANNER_EXIT_CODE: SUCCESS" in outcome.stdout:
-                return parse_plan(plan_file.read_text()).actions
+                return read_plan(plan_file).actions
             text = outcome.stdout + outcome.stderr
             if "MemoryError" in text or "bad_alloc" in text:
                 raise PlanFailure("memory", f"LAPKT ran out of memory ({memory_limit_mb} MB)")

@@ -27,7 +27,8 @@ from starlette.concurrency import run_in_threadpool
 
 from gideon_cd.errors import GideonError, InternalError
 from gideon_cd.pddl.plan_text import format_plan, parse_plan
-from gideon_cd.pddl.simulator import Simulator, State
+from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.state import state_from_atoms
 from gideon_cd.pddl.validate import replay
 from gideon_cd.service.completions import complete
 from gideon_cd.service.concurrency import Admission, Job, Overloaded, Worker
@@ -40,7 +41,7 @@ from gideon_cd.service.schemas import (
     gideon_error_body,
     json_path,
 )
-from gideon_cd.service.tasks import as_text, load_request_task, parse_state, resolve_domain
+from gideon_cd.service.tasks import load_request_task
 
 log = logging.getLogger("gideon_cd.service")
 
@@ -219,16 +220,15 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
         if body.max_steps > cfg.max_steps_limit:
             raise GideonError(f"max_steps is limited to {cfg.max_steps_limit}", json_path="$.max_steps")
         task = await run_in_threadpool(load_request_task, body.domain, body.domain_name, body.problem)
-        initial = parse_state(task, body.state) if body.state is not None else None
+        initial = state_from_atoms(task, body.state, where="$.state") if body.state is not None else None
         time_limit = min(body.time_limit or cfg.request_timeout, cfg.request_timeout)
         deadline = time.monotonic() + time_limit
-        domain = resolve_domain(body.domain, body.domain_name)
 
         def work(emit: Callable[[Any], None], stop_event: Any) -> Any:
             result = None
             for item in service.stream_plan(
-                domain,
-                as_text(body.problem),
+                task,
+                None,
                 model=model,
                 mode=body.mode,
                 initial_state=initial,
@@ -305,8 +305,8 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
 def _validate(body: ValidateRequest) -> dict[str, Any]:
     task = load_request_task(body.domain, body.domain_name, body.problem)
     sim = Simulator(task)
-    state = State(parse_state(task, body.state)) if body.state is not None else None
-    report = replay(sim, list(parse_plan(as_text(body.plan)).steps), state)
+    state = state_from_atoms(task, body.state, where="$.state") if body.state is not None else None
+    report = replay(sim, list(parse_plan(body.plan).steps), state)
     return {"summary": report.summary(), **report.to_dict()}
 
 

@@ -19,7 +19,7 @@ from gideon_cd.benchmark.results import ResultsLog
 from gideon_cd.benchmark.solvers import score_plan
 from gideon_cd.benchmark.val import parse_val_output
 from gideon_cd.cli import main
-from gideon_cd.pddl.plan_text import format_plan, parse_plan
+from gideon_cd.pddl.plan_text import format_plan, read_plan
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.resources import bundled_domains, domain_path
 from tests.helpers.tiny_models import save_tiny
@@ -33,7 +33,7 @@ def write_split(path: Path, per_domain: int = 2) -> Path:
     for name in bundled_domains():
         domain = domain_path(name)
         for problem in sorted(domain.parent.glob("examples/*.pddl"))[:per_domain]:
-            plan = parse_plan(problem.with_suffix(".plan"))
+            plan = read_plan(problem.with_suffix(".plan"))
             records.append(
                 {
                     "instruction": domain.read_text(),
@@ -168,7 +168,7 @@ def test_resume_refuses_other_settings(bench_run, capsys):
 def swapped_plan(problem):
     """The example plan with two steps swapped: applying all effects blindly still reaches the goal."""
     sim = Simulator(problem.task)
-    plan = parse_plan(domain_path(problem.domain).parent / "examples" / "problem_00001.plan").actions
+    plan = read_plan(domain_path(problem.domain).parent / "examples" / "problem_00001.plan").actions
     bad = plan[:]
     bad[0], bad[1] = bad[1], bad[0]
     state = sim.initial_state
@@ -318,7 +318,7 @@ def test_free_text_with_a_line_that_is_no_action_is_invalid(tmp_path):
     from gideon_cd.lm.planning import PlanResult
 
     problem = load_split(write_split(tmp_path / "test.json", per_domain=1))[0]
-    plan = parse_plan(domain_path(problem.domain).parent / "examples" / "problem_00001.plan").actions
+    plan = read_plan(domain_path(problem.domain).parent / "examples" / "problem_00001.plan").actions
     text = "".join(f"{a}\n" for a in plan[:3]) + "the next step is\n" + "".join(f"{a}\n" for a in plan[3:])
     lenient = PlanResult(plan, "solved", score_plan(problem, plan), 99, 0.1, 1.0, mode="free", text=text)
     actions, error = model_plan(lenient)

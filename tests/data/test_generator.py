@@ -23,11 +23,12 @@ from gideon_cd.data.generator import (
     ProblemGenerator,
     generate_problems,
     problem_key,
+    problem_key_from_file,
     problem_key_from_text,
 )
 from gideon_cd.errors import ConfigError
 from gideon_cd.pddl.simulator import Simulator
-from gideon_cd.pddl.task import load_task
+from gideon_cd.pddl.task import Task, parse_task
 from gideon_cd.resources import domain_path, dpgc_dir
 from tests.helpers.paths import DPGC_FIXTURES
 
@@ -37,6 +38,11 @@ TOY = FIXTURES / "toy.json"
 JOINT_BAR = domain_path("joint_bar")
 JOINT_BAR_CFG = dpgc_dir() / "joint_bar.json"
 FACT = re.compile(r"\(([^()]+)\)")
+
+
+def task_of(domain: Path, problem_text: str) -> Task:
+    """A generated problem's task over the domain file ``domain``."""
+    return parse_task(domain.read_text(), problem_text, domain_file=str(domain))
 
 
 def _toy(n: int = 200, **kwargs) -> list[GeneratedProblem]:
@@ -56,17 +62,17 @@ def test_problems_load_and_their_key_is_problem_key_of_the_loaded_task():
     problems = _toy(150, seed=7)
     assert [p.name for p in problems] == [f"toy_{i}" for i in range(1, 151)]
     for p in problems:
-        task = load_task(TOY_DOMAIN, p.text)
+        task = task_of(TOY_DOMAIN, p.text)
         assert task.problem_name == p.name and task.domain_name == "toy"
         assert "(:domain toy)" in p.text
-        assert problem_key(task) == p.key == problem_key_from_text(TOY_DOMAIN, p.text)
+        assert problem_key(task) == p.key == problem_key_from_text(TOY_DOMAIN.read_text(), p.text)
     assert len({p.key for p in problems}) == len(problems)
 
 
 def test_joint_bar_problems_load_and_keys_match():
     problems = list(generate_problems(JOINT_BAR, JOINT_BAR_CFG, 30, seed=1))
     for p in problems:
-        assert problem_key(load_task(JOINT_BAR, p.text)) == p.key
+        assert problem_key(task_of(JOINT_BAR, p.text)) == p.key
 
 
 def test_same_seed_same_bytes_other_seed_other_problems():
@@ -157,11 +163,11 @@ def test_trivial_problems_are_discarded_unless_allowed(tmp_path):
     problems = [gen.problem(i) for i in range(1, 40)]
     assert gen.trivial > 0
     for p in problems:
-        sim = Simulator(load_task(JOINT_BAR, p.text))
+        sim = Simulator(task_of(JOINT_BAR, p.text))
         assert not sim.goal_reached(sim.initial_state)
     cfg["constraints"]["allow_trivial"] = True
     allowed = [ProblemGenerator(JOINT_BAR, _write_config(tmp_path, cfg)).problem(i) for i in range(1, 40)]
-    sims = [Simulator(load_task(JOINT_BAR, p.text)) for p in allowed]
+    sims = [Simulator(task_of(JOINT_BAR, p.text)) for p in allowed]
     assert any(sim.goal_reached(sim.initial_state) for sim in sims)
 
 
@@ -169,7 +175,7 @@ def test_trivial_check_evaluates_quantified_constant_goals():
     # toy goal: (forall (?b - ball) (not (in ?b blue))) and (marked X); boxes are filled in order red, green.
     problems = _toy(200)
     for p in problems:
-        sim = Simulator(load_task(TOY_DOMAIN, p.text))
+        sim = Simulator(task_of(TOY_DOMAIN, p.text))
         assert not sim.goal_reached(sim.initial_state)
 
 
@@ -190,9 +196,9 @@ def test_problem_key_ignores_order_names_and_layout(random):
         f"(:init {' '.join(f'({f})' for f in init_facts)})\n"
         f"(:goal (and {' '.join(f'({f})' for f in goal_facts)} (and ({goal_facts[0]}))))\n)"
     )
-    assert problem_key_from_text(JOINT_BAR, shuffled) == p.key
+    assert problem_key_from_text(JOINT_BAR.read_text(), shuffled) == p.key
     changed = shuffled.replace(f"({init_facts[0]})", "", 1)
-    assert problem_key_from_text(JOINT_BAR, changed) != p.key
+    assert problem_key_from_text(JOINT_BAR.read_text(), changed) != p.key
 
 
 _JB_SAMPLE = list(generate_problems(JOINT_BAR, JOINT_BAR_CFG, 10, seed=11))
@@ -211,7 +217,7 @@ def _facts(problem: GeneratedProblem, section: str) -> list[tuple[str, ...]]:
 def test_object_pools_counts_patterns_names_and_overlap():
     counts = collections.Counter()
     for p in _toy(200):
-        task = load_task(TOY_DOMAIN, p.text)
+        task = task_of(TOY_DOMAIN, p.text)
         rooms = [o for o, t in task.objects.items() if t == "room" and o != "hall"]
         assert rooms == [f"room{i}" for i in range(1, len(rooms) + 1)]
         counts[len(rooms)] += 1
@@ -388,7 +394,7 @@ def test_cli_exclude_avoids_problems_of_another_folder(tmp_path, capsys):
     base = ["generate", str(JOINT_BAR), "--dpgc", str(config), "--quiet"]
     assert main([*base, "-n", "2", "--out", str(first)]) == 0
     assert main([*base, "-n", "2", "--out", str(second), "--exclude", str(first), "--start-index", "3"]) == 0
-    keys = lambda d: {problem_key_from_text(JOINT_BAR, f) for f in d.glob("*.pddl")}  # noqa: E731
+    keys = lambda d: {problem_key_from_file(JOINT_BAR, f) for f in d.glob("*.pddl")}  # noqa: E731
     assert len(keys(first) | keys(second)) == 4
     assert (
         main([*base, "-n", "1", "--out", str(tmp_path / "c"), "--exclude", str(first), "--exclude", str(second)]) == 2
@@ -478,7 +484,7 @@ def test_random_configs_fail_cleanly_or_give_loadable_problems(cfg, seed):
         return
     assert len({p.key for p in problems}) == len(problems) == 6
     for p in problems:
-        task = load_task(TOY_DOMAIN, p.text)
+        task = task_of(TOY_DOMAIN, p.text)
         assert problem_key(task) == p.key
         if not config.allow_trivial:
             sim = Simulator(task)

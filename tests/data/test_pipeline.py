@@ -16,7 +16,7 @@ import pytest
 
 from gideon_cd.data.pipeline import PipelineOptions, domain_quotas, parse_spec, run_pipeline
 from gideon_cd.errors import ConfigError, GideonError
-from gideon_cd.pddl.validate import validate
+from gideon_cd.pddl.validate import validate_text
 from gideon_cd.planners import BuiltinPlanner, PlanFailure, register_planner
 
 
@@ -65,8 +65,8 @@ def test_single_domain_layout_records_and_manifest(tmp_path):
     splits = _check_dataset(out, (8, 1, 1))
     record = splits["val"][0]
     assert record["domain"] == "joint_bar" and record["instruction"].startswith("(define (domain joint_bar)")
-    assert validate(record["instruction"], record["input"], record["output"]).valid
-    assert all(validate(r["instruction"], r["input"], r["output"]).valid for r in splits["train"])
+    assert validate_text(record["instruction"], record["input"], record["output"]).valid
+    assert all(validate_text(r["instruction"], r["input"], r["output"]).valid for r in splits["train"])
     assert len(list((out / "joint_bar" / "problems").glob("*.pddl"))) >= 10
     assert len(list((out / "joint_bar" / "plans").glob("*.plan"))) >= 10
     info = json.loads((out / "dataset" / "dataset_info.json").read_text())
@@ -192,7 +192,7 @@ def test_resume_after_kill_at_a_random_point(tmp_path, seed):
     splits = _check_dataset(out, (8, 1, 1))
     for recs in splits.values():
         for r in recs:
-            assert validate(r["instruction"], r["input"], r["output"]).valid
+            assert validate_text(r["instruction"], r["input"], r["output"]).valid
     entries = [json.loads(line) for line in journal.read_text().splitlines()]
     indices = [e["index"] for e in entries]
     assert len(indices) == len(set(indices)), "a problem was solved twice"

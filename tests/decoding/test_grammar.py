@@ -8,9 +8,9 @@ import torch
 from gideon_cd.decoding.grammar import grammar_processor, parses, plan_grammar
 from gideon_cd.lm.loading import load_model
 from gideon_cd.lm.planning import plan
-from gideon_cd.pddl.plan_text import format_plan, parse_plan
+from gideon_cd.pddl.plan_text import format_plan, read_plan
 from gideon_cd.pddl.simulator import Simulator
-from gideon_cd.pddl.task import load_task
+from gideon_cd.pddl.task import load_task, parse_task
 from gideon_cd.pddl.validate import check_step
 from gideon_cd.resources import domain_path, domains_dir
 from tests.helpers.tiny_models import FAMILIES, planning_problems, tiny
@@ -26,7 +26,7 @@ def test_grammar_accepts_reference_plans_and_rejects_bad_ones(domain):
     for problem in sorted((domains_dir() / domain / "examples").glob("*.pddl")):
         task = load_task(domain_path(domain), problem)
         grammar = plan_grammar(task)
-        good = format_plan(parse_plan(problem.with_suffix(".plan")).actions)
+        good = format_plan(read_plan(problem.with_suffix(".plan")).actions)
         assert parses(grammar, good) and parses(grammar, "")
         first = good.splitlines()[0]
         name, *args = first[1:-1].split()
@@ -50,7 +50,7 @@ def test_sampled_grammar_plans_parse_and_type_check(family):
     model, tokenizer = tiny(family)
     checked = 0
     for _, domain, problem in planning_problems()[::2]:
-        task = load_task(domain, problem)
+        task = parse_task(domain, problem)
         grammar = plan_grammar(task)
         sim = Simulator(task)
         for seed in range(2):

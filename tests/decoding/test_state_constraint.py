@@ -11,7 +11,7 @@ from gideon_cd.decoding.state import StateConstraintProcessor
 from gideon_cd.lm.planning import prompt_for
 from gideon_cd.pddl.plan_text import parse_plan
 from gideon_cd.pddl.simulator import Simulator
-from gideon_cd.pddl.task import load_task
+from gideon_cd.pddl.task import load_task, parse_task
 from gideon_cd.pddl.validate import replay
 from gideon_cd.resources import domain_path, domains_dir
 from tests.helpers.tiny_models import FAMILIES, near_goal_states, planning_problems, tiny
@@ -174,7 +174,7 @@ def test_goal_makes_eos_the_only_choice(family):
 
 
 def test_dead_end_forces_eos_and_oracle_agrees():
-    task = load_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM)
+    task = parse_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM)
     sim = Simulator(task)
     tokenizer = tiny("char")[1]
     proc = StateConstraintProcessor(tokenizer, sim, avoid_loops=False)
@@ -184,7 +184,7 @@ def test_dead_end_forces_eos_and_oracle_agrees():
 
 
 def test_loop_avoidance_masks_returns_unless_only_way():
-    task = load_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM)
+    task = parse_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM)
     sim = Simulator(task)
     tokenizer = tiny("char")[1]
     proc = StateConstraintProcessor(tokenizer, sim)
@@ -199,14 +199,14 @@ def test_loop_avoidance_masks_returns_unless_only_way():
 
 
 def test_step_limit_forces_eos():
-    task = load_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM)
+    task = parse_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM)
     tokenizer = tiny("char")[1]
     proc = StateConstraintProcessor(tokenizer, Simulator(task), max_steps=1)
     assert allowed_ids(proc, tokenizer("(go s1 s2)\n", add_special_tokens=False)["input_ids"]) == {proc.eos_id}
 
 
 def test_violating_token_ends_the_row():
-    task = load_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM)
+    task = parse_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM)
     tokenizer = tiny("char")[1]
     proc = StateConstraintProcessor(tokenizer, Simulator(task))
     assert allowed_ids(proc, tokenizer("(fly", add_special_tokens=False)["input_ids"]) == {proc.eos_id}
@@ -253,7 +253,7 @@ def test_sampled_left_padded_batches_are_executable(family):
     """Every domain, examples + generated problems + near-goal states, one left-padded batch, temperature 1."""
     model, tokenizer = tiny(family)
     problems = planning_problems()
-    tasks = [load_task(d, p) for _, d, p in problems]
+    tasks = [parse_task(d, p) for _, d, p in problems]
     sims = [Simulator(t) for t in tasks]
     states = [s.initial_state for s in sims]
     for name in ("joint_bar", "joint_bar_25"):  # one step from the goal: sampling sometimes gets there
@@ -304,7 +304,7 @@ def test_beam_search_plans_are_executable(family):
 
 
 def test_visited_states_of_earlier_calls_count_for_loop_avoidance():
-    task = load_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM)
+    task = parse_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM)
     sim = Simulator(task)
     tokenizer = tiny("char")[1]
     at_s2 = sim.apply(sim.initial_state, next(a for a in sim.applicable(sim.initial_state) if a.args == ("s1", "s2")))

@@ -136,18 +136,18 @@ def save_tiny(path: Path, family: str = "byte_bpe", seed: int = 0, prompt_format
 
 @lru_cache(maxsize=4)
 def planning_problems(generated: int = 2, seed: int = 11) -> tuple[tuple[str, str, str], ...]:
-    """(domain name, domain path, problem text) for every bundled domain: its examples plus generated ones."""
+    """(domain name, domain text, problem text) for every bundled domain: its examples plus generated ones."""
     from gideon_cd.data.generator import generate_problems
     from gideon_cd.resources import bundled_domains, domain_path, dpgc_dir
 
     out = []
     for name in bundled_domains():
-        domain = str(domain_path(name))
+        domain, text = domain_path(name), domain_path(name).read_text()
         for problem in sorted((Path(domains_dir()) / name / "examples").glob("*.pddl")):
-            out.append((name, domain, problem.read_text()))
+            out.append((name, text, problem.read_text()))
         config = Path(dpgc_dir()) / f"{name}.json"
         if generated and config.is_file():
-            out.extend((name, domain, g.text) for g in generate_problems(domain, config, generated, seed=seed))
+            out.extend((name, text, g.text) for g in generate_problems(domain, config, generated, seed=seed))
     return tuple(out)
 
 

@@ -25,9 +25,9 @@ from gideon_cd.lm.training import (
     record_samples,
     train,
 )
-from gideon_cd.pddl.plan_text import format_plan, parse_plan
+from gideon_cd.pddl.plan_text import format_plan, parse_plan, read_plan
 from gideon_cd.pddl.simulator import Simulator
-from gideon_cd.pddl.task import load_task
+from gideon_cd.pddl.task import parse_task
 from gideon_cd.resources import domain_path, domains_dir
 
 DOMAINS = ("joint_bar", "joint_bar_25")
@@ -40,7 +40,7 @@ def example_records() -> list[dict]:
     for name in DOMAINS:
         domain_text = domain_path(name).read_text()
         for problem in sorted((domains_dir() / name / "examples").glob("*.pddl")):
-            plan = format_plan(parse_plan(problem.with_suffix(".plan")).actions)
+            plan = format_plan(read_plan(problem.with_suffix(".plan")).actions)
             records.append(
                 {
                     "instruction": domain_text,
@@ -127,7 +127,7 @@ def test_labels_mask_exactly_the_prompt(tokenizer):
 
 def test_prompt_is_the_shared_definition():
     record = example_records()[0]
-    task = load_task(record["instruction"], record["input"])
+    task = parse_task(record["instruction"], record["input"])
     assert record_prompt(record, "compact") == build_prompt(task, "compact")
     assert record_prompt(record, "gideon") == build_prompt(task, "gideon")
 
@@ -136,7 +136,7 @@ def test_step_samples_follow_the_plan_state_by_state():
     from gideon_cd.lm.planning import prompt_for
 
     record = example_records()[0]
-    task = load_task(record["instruction"], record["input"])
+    task = parse_task(record["instruction"], record["input"])
     actions = parse_plan(record["output"]).actions
     pairs = step_samples(task, actions)
     sim, state = Simulator(task), Simulator(task).initial_state

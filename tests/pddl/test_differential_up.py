@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from gideon_cd.pddl.logic import GroundAction
-from gideon_cd.pddl.plan_text import parse_plan
+from gideon_cd.pddl.plan_text import parse_plan, read_plan
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import Task, load_task
 from gideon_cd.pddl.validate import replay
@@ -124,6 +124,6 @@ def test_agrees_on_a_joint_bar_plan(tmp_path) -> None:
         warnings.simplefilter("ignore")
         task = load_task(JB / "no-macro" / "domain.pddl", JB / "no-macro" / "00001.pddl")
     problem = up_problem(task, tmp_path)
-    plan = parse_plan(JB / "no-macro" / "00001.probe.plan").actions
+    plan = read_plan(JB / "no-macro" / "00001.probe.plan").actions
     valid, invalid = agree(task, problem, [plan, plan[:3] + plan[4:]])
     assert (valid, invalid) == (1, 1)

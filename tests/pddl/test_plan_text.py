@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from gideon_cd.errors import PlanSyntaxError
 from gideon_cd.pddl.logic import GroundAction
-from gideon_cd.pddl.plan_text import _parse_lines, format_plan, parse_plan, parse_plan_with_lark
+from gideon_cd.pddl.plan_text import _parse_lines, format_plan, parse_plan, parse_plan_with_lark, read_plan
 from tests.helpers.paths import CORE_FIXTURES
 
 JB = CORE_FIXTURES / "joint_bar"
@@ -18,8 +18,8 @@ FIRST = GroundAction("move-link-to-central", ("link2", "joint3", "joint1", "grig
 
 
 def test_three_spellings_give_the_same_plan() -> None:
-    probe = parse_plan(JB / "no-macro" / "00001.probe.plan")
-    val = parse_plan(JB / "no-macro" / "00001.val.plan")
+    probe = read_plan(JB / "no-macro" / "00001.probe.plan")
+    val = read_plan(JB / "no-macro" / "00001.val.plan")
     assert probe.actions == val.actions and probe.actions[0] == FIRST
     lower = parse_plan(format_plan(probe.actions))
     assert lower.actions == probe.actions
@@ -31,11 +31,9 @@ def test_reference_plans_parse_in_all_spellings(reference_dir: Path) -> None:
     raw = sorted((reference_dir / "no-macro" / "plans-probe-raw").glob("*.plan"))
     assert len(raw) == 100
     for path in raw:
-        assert (
-            parse_plan(path).actions == parse_plan(reference_dir / "no-macro" / "plans-val-format" / path.name).actions
-        )
+        assert read_plan(path).actions == read_plan(reference_dir / "no-macro" / "plans-val-format" / path.name).actions
     for path in sorted((reference_dir / "macro" / "plans").glob("*.plan")):
-        assert parse_plan(path).actions
+        assert read_plan(path).actions
 
 
 def test_comments_blank_lines_durations_and_cost() -> None:
@@ -119,16 +117,16 @@ def test_syntax_errors_have_line_and_column(text, line, column, message) -> None
 def test_plan_files(tmp_path) -> None:
     (tmp_path / "p.plan").write_text("(a b)\n(c\n")
     with pytest.raises(PlanSyntaxError) as info:
-        parse_plan(tmp_path / "p.plan")
+        read_plan(tmp_path / "p.plan")
     assert str(info.value).startswith(f"{tmp_path / 'p.plan'}:2:3: ")
     with pytest.raises(PlanSyntaxError, match="plan file not found"):
-        parse_plan(tmp_path / "missing.plan")
+        read_plan(tmp_path / "missing.plan")
     (tmp_path / "bin.plan").write_bytes(b"\x00\x01\x02")
     with pytest.raises(PlanSyntaxError, match="binary"):
-        parse_plan(str(tmp_path / "bin.plan"))
+        read_plan(str(tmp_path / "bin.plan"))
     (tmp_path / "latin.plan").write_bytes(b"(caf\xe9)\n")
     with pytest.raises(PlanSyntaxError, match="UTF-8"):
-        parse_plan(tmp_path / "latin.plan")
+        read_plan(tmp_path / "latin.plan")
 
 
 FRAGMENTS = st.sampled_from(

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from gideon_cd.errors import GideonError, InapplicableActionError
 from gideon_cd.pddl.logic import GroundAction, conjuncts, free_variables
-from gideon_cd.pddl.plan_text import parse_plan
+from gideon_cd.pddl.plan_text import read_plan
 from gideon_cd.pddl.simulator import Simulator, State
 from gideon_cd.pddl.task import Task, load_task
 from gideon_cd.pddl.validate import replay
@@ -81,7 +81,7 @@ JB_MACRO = load(JB / "macro" / "domain.pddl", JB / "macro" / "00001.pddl")
 def plan_states(task: Task, plan: Path) -> list[State]:
     sim = Simulator(task)
     states = [sim.initial_state]
-    for action in parse_plan(plan).actions:
+    for action in read_plan(plan).actions:
         states.append(sim.apply(states[-1], action))
     return states
 

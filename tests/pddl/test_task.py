@@ -12,13 +12,15 @@ from hypothesis import strategies as st
 from gideon_cd.errors import GideonError, PDDLError, UnsupportedRequirementError
 from gideon_cd.pddl.logic import TRUE, And, Atom, Equals, Not, Or, Quantified
 from gideon_cd.pddl.problem_reader import read_problem
-from gideon_cd.pddl.source import read_source
-from gideon_cd.pddl.task import Task, load_task
+from gideon_cd.pddl.source import Source
+from gideon_cd.pddl.task import Domain, Task, load_task, parse_task
 from tests.helpers.paths import CORE_FIXTURES
 
 FIXTURES = CORE_FIXTURES
-BLOCKS = (FIXTURES / "blocks.pddl").read_text()
-BLOCKS_P1 = (FIXTURES / "blocks-p1.pddl").read_text()
+BLOCKS_FILE = FIXTURES / "blocks.pddl"
+BLOCKS_P1_FILE = FIXTURES / "blocks-p1.pddl"
+BLOCKS = BLOCKS_FILE.read_text()
+BLOCKS_P1 = BLOCKS_P1_FILE.read_text()
 JB = FIXTURES / "joint_bar"
 
 TASK_FIELDS = ("domain_name", "problem_name", "type_parents", "objects", "domain_constants", "predicates")
@@ -89,7 +91,7 @@ PROBLEM_ERRORS = [
 @pytest.mark.parametrize("old,new,line,column,token,message", PROBLEM_ERRORS)
 def test_problem_errors_are_located(tmp_path, old, new, line, column, token, message) -> None:
     text = BLOCKS_P1.replace(old, new)
-    load_task(BLOCKS, BLOCKS_P1)  # the domain is cached: errors must still come out located
+    parse_task(BLOCKS, BLOCKS_P1)  # the domain is cached: errors must still come out located
     err = load_error(tmp_path, BLOCKS, text)
     assert (err.file, err.line, err.column) == (str(tmp_path / "p.pddl"), line, column)
     assert message in err.message
@@ -109,34 +111,34 @@ def test_empty_and_binary_files(tmp_path, content, message) -> None:
 
 def test_empty_text_and_non_utf8(tmp_path) -> None:
     with pytest.raises(PDDLError, match="problem is empty"):
-        load_task(BLOCKS, "\n ; nothing\n")
+        parse_task(BLOCKS, "\n ; nothing\n")
     (tmp_path / "p.pddl").write_bytes(b"(define (problem \xff\xfe))")
     with pytest.raises(PDDLError, match="not UTF-8") as info:
-        load_task(BLOCKS, tmp_path / "p.pddl")
+        load_task(BLOCKS_FILE, tmp_path / "p.pddl")
     assert (info.value.line, info.value.column) == (1, 18)
 
 
 def test_missing_file_and_directory(tmp_path) -> None:
     with pytest.raises(PDDLError, match="domain file not found") as info:
-        load_task(tmp_path / "nope.pddl", BLOCKS_P1)
+        load_task(tmp_path / "nope.pddl", BLOCKS_P1_FILE)
     assert info.value.file == str(tmp_path / "nope.pddl")
     with pytest.raises(PDDLError, match="directory"):
-        load_task(BLOCKS, tmp_path)
+        load_task(BLOCKS_FILE, tmp_path)
 
 
 # --- what real files contain --------------------------------------------------------------------
 
 
 def test_letter_case_is_ignored() -> None:
-    lower = load_task(BLOCKS, BLOCKS_P1)
-    assert same_task(load_task(BLOCKS.upper(), BLOCKS_P1.upper()), lower)
-    assert same_task(load_task(BLOCKS.title(), BLOCKS_P1.swapcase(), cache=False), lower)
+    lower = parse_task(BLOCKS, BLOCKS_P1)
+    assert same_task(parse_task(BLOCKS.upper(), BLOCKS_P1.upper()), lower)
+    assert same_task(parse_task(BLOCKS.title(), BLOCKS_P1.swapcase(), cache=False), lower)
 
 
 def test_comments_anywhere() -> None:
     domain = BLOCKS.replace("(clear ?x) (clear ?y)", "(clear ?x) ; (broken (\n (clear ?y)")
     problem = BLOCKS_P1.replace("(:init", "; (:init nothing)\n  (:init ;; facts (\n")
-    assert same_task(load_task(domain, problem), load_task(BLOCKS, BLOCKS_P1))
+    assert same_task(parse_task(domain, problem), parse_task(BLOCKS, BLOCKS_P1))
 
 
 def test_unspaced_type_dash() -> None:
@@ -145,14 +147,14 @@ def test_unspaced_type_dash() -> None:
     assert "?j -joint" in task.domain_text
     assert task.predicates["affected"] == ("joint", "link", "joint")
     problem = BLOCKS_P1.replace("a b - block t - table", "a b -block t -table")
-    assert same_task(load_task(BLOCKS.replace("?y - block)", "?y -block)"), problem), load_task(BLOCKS, BLOCKS_P1))
+    assert same_task(parse_task(BLOCKS.replace("?y - block)", "?y -block)"), problem), parse_task(BLOCKS, BLOCKS_P1))
 
 
 def test_domain_name_mismatch_warns_but_loads(tmp_path) -> None:
     (tmp_path / "p.pddl").write_text(BLOCKS_P1.replace("(:domain blocks)", "(:domain Tower)"))
     with pytest.warns(UserWarning, match=r"\(:domain tower\) but the domain is named blocks") as record:
-        task = load_task(BLOCKS, tmp_path / "p.pddl")
-    assert task.domain_name == "blocks" and task.init == load_task(BLOCKS, BLOCKS_P1).init
+        task = load_task(BLOCKS_FILE, tmp_path / "p.pddl")
+    assert task.domain_name == "blocks" and task.init == parse_task(BLOCKS, BLOCKS_P1).init
     assert str(record[0].message).startswith(f"{tmp_path / 'p.pddl'}:2:12: ")
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -171,7 +173,7 @@ def test_domain_name_mismatch_warns_but_loads(tmp_path) -> None:
 def test_unsupported_requirements_are_named(declared, named) -> None:
     domain = BLOCKS.replace(":typing)", f":typing {declared})")
     with pytest.raises(UnsupportedRequirementError, match=named) as info:
-        load_task(domain, BLOCKS_P1)
+        parse_task(domain, BLOCKS_P1)
     assert (info.value.line, info.value.column) == (3, 34)
 
 
@@ -186,13 +188,13 @@ def test_unsupported_requirements_are_named(declared, named) -> None:
 def test_unsupported_constructs_without_requirement(construct, named) -> None:
     domain = BLOCKS.replace("  (:action stack", f"  {construct}\n  (:action stack")
     with pytest.raises(UnsupportedRequirementError, match=named) as info:
-        load_task(domain, BLOCKS_P1)
+        parse_task(domain, BLOCKS_P1)
     assert (info.value.line, info.value.column) == (6, 3)
 
 
 def test_unknown_requirement() -> None:
     with pytest.raises(PDDLError, match="unknown requirement :teleport"):
-        load_task(BLOCKS.replace(":typing)", ":typing :teleport)"), BLOCKS_P1)
+        parse_task(BLOCKS.replace(":typing)", ":typing :teleport)"), BLOCKS_P1)
 
 
 # --- the ADL fixture: every supported construct compiles ----------------------------------------
@@ -243,7 +245,7 @@ def test_goal_is_an_arbitrary_formula(adl: Task) -> None:
     assert forall == Quantified("forall", (("?r", "room"),), Or((Not(Atom("locked", ("?r",))), Atom("lit", ("?r",)))))
     assert either == Or((Atom("robot-at", ("vault",)), Atom("robot-at", ("hall",))))
     assert negated == Not(Atom("holding", ("k1",)))
-    assert load_task(BLOCKS, BLOCKS_P1.replace("(on a b)", "(and)")).goal == TRUE
+    assert parse_task(BLOCKS, BLOCKS_P1.replace("(on a b)", "(and)")).goal == TRUE
 
 
 # --- the fast problem reader agrees with tarski ---------------------------------------------------
@@ -266,7 +268,7 @@ def test_fast_reader_matches_tarski_on_fixtures() -> None:
             assert same_task(fast, slow), problem
             assert fast.problem_file == str(problem) and fast.domain_file == str(domain)
             parts = read_problem(
-                read_source(problem, "problem"),
+                Source.from_file(problem, "problem"),
                 slow.type_parents,
                 slow.predicates,
                 {c: slow.objects[c] for c in slow.domain_constants},
@@ -308,15 +310,15 @@ def test_fast_reader_matches_tarski_on_reference(reference_dir: Path) -> None:
 def test_fast_reader_agrees_or_falls_back(old, new) -> None:
     problem = BLOCKS_P1.replace(old, new)
     try:
-        slow = load_task(BLOCKS, problem, cache=False)
+        slow = parse_task(BLOCKS, problem, cache=False)
     except GideonError as exc:
-        load_task(BLOCKS, BLOCKS_P1)
+        parse_task(BLOCKS, BLOCKS_P1)
         with pytest.raises(GideonError) as info:
-            load_task(BLOCKS, problem)
+            parse_task(BLOCKS, problem)
         assert str(info.value) == str(exc)
         return
-    load_task(BLOCKS, BLOCKS_P1)
-    assert same_task(load_task(BLOCKS, problem), slow)
+    parse_task(BLOCKS, BLOCKS_P1)
+    assert same_task(parse_task(BLOCKS, problem), slow)
 
 
 # --- robustness: truncated and mutated inputs never give anything but a GideonError -------------
@@ -350,7 +352,7 @@ def test_truncated_and_mutated_inputs(which, cut, problem_side, mutation) -> Non
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            load_task(domain, text) if problem_side else load_task(text, problem)
+            parse_task(domain, text) if problem_side else parse_task(text, problem)
     except GideonError as exc:
         assert "\n" not in str(exc)
 
@@ -404,7 +406,7 @@ def test_fast_reader_equals_tarski_on_random_problems(objects, init, goal) -> No
     outcomes = []
     for cache in (False, True):
         try:
-            outcomes.append(load_task(BLOCKS, problem, cache=cache))
+            outcomes.append(parse_task(BLOCKS, problem, cache=cache))
         except GideonError as exc:
             outcomes.append(str(exc))
     slow, fast = outcomes
@@ -446,6 +448,96 @@ def test_truncated_bundled_domains_and_problems(name) -> None:
                 text = domain_text if cut_domain else problem_text
                 cut = text[: int(len(text) * fraction)]
                 try:
-                    load_task(cut, problem_text) if cut_domain else load_task(domain_text, cut)
+                    parse_task(cut, problem_text) if cut_domain else parse_task(domain_text, cut)
                 except GideonError as exc:
                     assert "\n" not in str(exc)
+
+
+# --- files and text are separate APIs --------------------------------------------------------------
+
+
+def test_load_task_reads_files_and_parse_task_reads_text() -> None:
+    from_files = load_task(BLOCKS_FILE, BLOCKS_P1_FILE)
+    from_text = parse_task(BLOCKS, BLOCKS_P1)
+    assert same_task(from_files, from_text)
+    assert (from_files.domain_file, from_files.problem_file) == (str(BLOCKS_FILE), str(BLOCKS_P1_FILE))
+    assert (from_text.domain_file, from_text.problem_file) == ("<domain>", "<problem>")
+    named = parse_task(BLOCKS, BLOCKS_P1, domain_file="request.domain", problem_file="request.problem")
+    assert (named.domain_file, named.problem_file) == ("request.domain", "request.problem")
+
+
+def test_text_is_never_opened_and_a_path_is_never_parsed() -> None:
+    # a path given as text is parsed as (bad) PDDL text: the file is never read
+    with pytest.raises(PDDLError) as info:
+        parse_task(str(BLOCKS_FILE), BLOCKS_P1)
+    assert info.value.file == "<domain>"
+    # PDDL text given as a path is a missing file, with a hint; it is never parsed
+    with pytest.raises(PDDLError, match="this is text, not a path") as info:
+        load_task(BLOCKS, BLOCKS_P1_FILE)
+    assert info.value.file == "<domain>"
+    # short text without parentheses or newlines, and very long text: still files, still missing
+    for name in ("(clear a)"[1:-1], "x" * 5000):
+        with pytest.raises(PDDLError, match="problem file not found"):
+            load_task(BLOCKS_FILE, name)
+    with pytest.raises(TypeError, match="load_task"):
+        parse_task(BLOCKS_FILE, BLOCKS_P1)  # type: ignore[arg-type]
+
+
+def test_errors_in_text_name_the_given_name() -> None:
+    with pytest.raises(PDDLError) as info:
+        parse_task(BLOCKS, BLOCKS_P1.replace("(clear b)", "(free b)"), problem_file="req.pddl")
+    assert (info.value.file, info.value.line) == ("req.pddl", 4)
+
+
+def test_domain_is_the_compiled_domain_half_shared_by_its_tasks() -> None:
+    one = parse_task(BLOCKS, BLOCKS_P1)
+    other = parse_task(BLOCKS, BLOCKS_P1.replace("(on a b)", "(on b a)"))
+    assert isinstance(one.domain, Domain) and one.domain is other.domain  # compiled once, cached by text
+    domain = one.domain
+    assert (domain.name, domain.text) == ("blocks", BLOCKS)
+    assert domain.predicates == one.predicates and domain.actions == one.actions
+    assert domain.type_parents == {"object": None, "block": "object", "table": "object"}
+    assert domain.constants == {} and domain.static_predicates == one.static_predicates == frozenset({"ontable"})
+    assert domain.action_by_name["stack"] is one.action_by_name["stack"]
+
+
+def test_concurrent_loads_leave_the_root_logger_alone() -> None:
+    """Loading silences tarski with a filter on its records, never by changing a logger's level."""
+    import logging
+    import threading
+
+    root = logging.getLogger()
+    before = root.level
+    root.setLevel(logging.INFO)
+    try:
+        failures: list[BaseException] = []
+
+        def load_all() -> None:
+            try:
+                for _ in range(4):
+                    parse_task(BLOCKS, BLOCKS_P1, cache=False)  # tarski parses every one
+            except BaseException as exc:  # reported below
+                failures.append(exc)
+
+        threads = [threading.Thread(target=load_all) for _ in range(6)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        assert not failures
+        assert root.level == logging.INFO
+    finally:
+        root.setLevel(before)
+
+
+def test_tarski_records_are_dropped_and_others_kept(caplog) -> None:
+    import logging
+
+    problem = BLOCKS_P1.replace("(:domain blocks)", "(:domain tower)")
+    with caplog.at_level(logging.DEBUG), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        parse_task(BLOCKS, problem, cache=False)  # tarski logs the domain-name mismatch as a warning
+        parse_task(BLOCKS, problem, cache=False)  # installing the filter again changes nothing
+        logging.getLogger().warning("ours")
+    assert [r.getMessage() for r in caplog.records] == ["ours"]
+    assert sum(type(f).__name__ == "_BelowError" for f in logging.getLogger().filters) == 1

@@ -13,7 +13,7 @@ from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.plan_text import format_plan, parse_plan
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import load_task
-from gideon_cd.pddl.validate import replay, validate
+from gideon_cd.pddl.validate import replay, validate, validate_text
 from tests.helpers.paths import CORE_FIXTURES
 
 FIXTURES = CORE_FIXTURES
@@ -86,6 +86,11 @@ BLOCKS = FIXTURES / "blocks.pddl"
 BLOCKS_P1 = FIXTURES / "blocks-p1.pddl"
 
 
+def blocks(plan: str):
+    """The report for plan text on the blocks fixture."""
+    return validate_text(load_task(BLOCKS, BLOCKS_P1), plan=plan)
+
+
 @pytest.mark.parametrize(
     "plan,kind,message",
     [
@@ -96,7 +101,7 @@ BLOCKS_P1 = FIXTURES / "blocks-p1.pddl"
     ],
 )
 def test_ill_formed_steps(plan, kind, message) -> None:
-    report = validate(BLOCKS, BLOCKS_P1, plan)
+    report = blocks(plan)
     failure = report.failure
     assert not report.valid and failure.kind == kind and failure.message == message
     assert failure.step == report.executable_steps + 1 == len(plan.splitlines())
@@ -105,27 +110,27 @@ def test_ill_formed_steps(plan, kind, message) -> None:
 
 
 def test_false_precondition_lists_exactly_the_false_atoms() -> None:
-    report = validate(BLOCKS, BLOCKS_P1, "(stack a b)\n(stack b b)\n")
+    report = blocks("(stack a b)\n(stack b b)\n")
     failure = report.failure
     assert (failure.step, failure.action, failure.kind) == (2, "(stack b b)", "precondition")
     assert failure.false_preconditions == ("(clear b)", "(not (= b b))")  # (clear ?x), (clear ?y): listed once
     assert report.executable_steps == 1 and not report.goal_reached
     assert report.summary() == "invalid: step 2 (stack b b): precondition false: (clear b) (not (= b b))"
-    again = validate(BLOCKS, BLOCKS_P1, "(stack a b)\n(stack a b)\n").failure
+    again = blocks("(stack a b)\n(stack a b)\n").failure
     assert again.false_preconditions == ("(clear b)",)  # (clear a) still holds and is not listed
 
 
 def test_goal_not_reached() -> None:
-    report = validate(BLOCKS, BLOCKS_P1, "(stack b a)\n")
+    report = blocks("(stack b a)\n")
     assert not report.valid and report.failure is None and report.executable_steps == 1
     assert report.unmet_goals == ("(on a b)",)
     assert report.summary() == "invalid: goal not reached after 1 steps; unmet: (on a b)"
-    empty = validate(BLOCKS, BLOCKS_P1, "")
+    empty = blocks("")
     assert not empty.valid and empty.plan_length == 0 and empty.unmet_goals == ("(on a b)",)
 
 
 def test_adl_goal_formula_and_unmet_goals() -> None:
-    domain, problem = FIXTURES / "adl.pddl", FIXTURES / "adl-p1.pddl"
+    task = load_task(FIXTURES / "adl.pddl", FIXTURES / "adl-p1.pddl")
     plan = [
         "(pick k1 hall)",
         "(move hall kitchen)",
@@ -134,32 +139,38 @@ def test_adl_goal_formula_and_unmet_goals() -> None:
         "(light vault)",  # every key that opens the vault is held
         "(drop-all vault)",
     ]
-    report = validate(domain, problem, format_plan(plan))
+    report = validate_text(task, plan=format_plan(plan))
     assert report.valid, report.summary()
     assert ("inside", "master", "crate") in report.final_state and ("at", "master", "vault") in report.final_state
-    half = validate(domain, problem, format_plan(plan[:5]))
+    half = validate_text(task, plan=format_plan(plan[:5]))
     assert half.failure is None and half.unmet_goals == (
         "(exists (?i - item) (and (at ?i vault) (inside ?i crate)))",
         "(not (holding k1))",
     )
-    early = validate(domain, problem, format_plan(plan[:3] + plan[4:]))
+    early = validate_text(task, plan=format_plan(plan[:3] + plan[4:]))
     assert early.failure.step == 4 and early.failure.false_preconditions == ("(robot-at vault)",)
 
 
 def test_report_to_dict_is_json() -> None:
-    report = validate(BLOCKS, BLOCKS_P1, "(stack b b)\n")
+    report = blocks("(stack b b)\n")
     data = json.loads(json.dumps(report.to_dict()))
     assert data["valid"] is False and data["failure"]["false_preconditions"] == ["(not (= b b))"]
     assert set(data) >= {"valid", "plan_length", "executable_steps", "goal_reached", "unmet_goals", "failure"}
     assert "final_state" not in data
 
 
-def test_inputs_as_text_task_or_path() -> None:
-    text = validate(BLOCKS.read_text(), BLOCKS_P1.read_text(), "(stack a b)")
+def test_files_text_or_a_task(tmp_path) -> None:
+    (tmp_path / "p.plan").write_text("(STACK A B)\n")
+    assert validate(BLOCKS, BLOCKS_P1, tmp_path / "p.plan").valid  # files
+    assert validate(str(BLOCKS), str(BLOCKS_P1), str(tmp_path / "p.plan")).valid
+    assert validate_text(BLOCKS.read_text(), BLOCKS_P1.read_text(), "(stack a b)").valid  # text
     task = load_task(BLOCKS, BLOCKS_P1)
-    assert (
-        text.valid and validate(task, plan="(stack a b)\n").valid and validate(BLOCKS, BLOCKS_P1, "(STACK A B)").valid
-    )
+    assert validate(task, plan=tmp_path / "p.plan").valid and validate_text(task, plan="(stack a b)\n").valid
+    with pytest.raises(PlanSyntaxError, match="this is text, not a path"):
+        validate(task, plan="(stack a b)\n")  # text is never taken for a file, nor a file for text
+    with pytest.raises(PDDLError) as info:
+        validate_text(str(BLOCKS), BLOCKS_P1.read_text(), "")
+    assert info.value.file == "<domain>"
     sim = Simulator(task)
     assert replay(sim, [GroundAction("stack", ("a", "b"))]).valid
     assert replay(sim, parse_plan("(stack a b)").steps).valid
@@ -167,10 +178,13 @@ def test_inputs_as_text_task_or_path() -> None:
 
 def test_bad_inputs_raise_located_errors(tmp_path) -> None:
     with pytest.raises(PlanSyntaxError) as info:
-        validate(BLOCKS, BLOCKS_P1, "(stack a b\n")
+        blocks("(stack a b\n")
     assert (info.value.line, info.value.column) == (1, 11)
     with pytest.raises(PDDLError, match="not found"):
-        validate(tmp_path / "none.pddl", BLOCKS_P1, "(stack a b)")
+        validate(tmp_path / "none.pddl", BLOCKS_P1, tmp_path / "p.plan")
+    with pytest.raises(PlanSyntaxError, match="plan file not found") as info:
+        validate(BLOCKS, BLOCKS_P1, tmp_path / "p.plan")
+    assert info.value.file == str(tmp_path / "p.plan")
 
 
 def test_bundled_example_plans_validate() -> None:

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from gideon_cd.pddl.simulator import Simulator
-from gideon_cd.pddl.task import Task, load_task
-from gideon_cd.pddl.validate import validate
+from gideon_cd.pddl.task import Task, load_task, parse_task
+from gideon_cd.pddl.validate import validate_text
 from gideon_cd.pddl.writer import write_domain, write_problem
 from tests.helpers.paths import CORE_FIXTURES
 
@@ -35,7 +35,7 @@ def test_round_trip(domain: Path, problem: Path) -> None:
     task = load(domain, problem)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the written problem names the domain it was written with
-        again = load_task(write_domain(task), write_problem(task), cache=False)
+        again = parse_task(write_domain(task), write_problem(task), cache=False)
     for field in FIELDS:
         assert getattr(again, field) == getattr(task, field), field
     assert [(a.name, a.parameters, a.precondition) for a in again.actions] == [
@@ -49,7 +49,7 @@ def test_round_trip(domain: Path, problem: Path) -> None:
 def test_written_files_validate_the_same_plans() -> None:
     task = load(JB / "no-macro" / "domain.pddl", JB / "no-macro" / "00001.pddl")
     plan = (JB / "no-macro" / "00001.probe.plan").read_text()
-    assert validate(write_domain(task), write_problem(task), plan).valid
+    assert validate_text(write_domain(task), write_problem(task), plan).valid
 
 
 def test_write_problem_with_another_initial_state() -> None:
@@ -57,5 +57,5 @@ def test_write_problem_with_another_initial_state() -> None:
     sim = Simulator(task)
     state = sim.apply(sim.initial_state, sim.applicable(sim.initial_state)[0])
     text = write_problem(task, init=state, name="replan-1")
-    again = load_task(task.domain_text, text)
+    again = parse_task(task.domain_text, text)
     assert again.problem_name == "replan-1" and again.init == state and again.goal == task.goal

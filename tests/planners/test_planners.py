@@ -10,10 +10,10 @@ import pytest
 
 from gideon_cd.errors import PlannerError
 from gideon_cd.pddl.logic import GroundAction
-from gideon_cd.pddl.plan_text import format_plan, parse_plan
+from gideon_cd.pddl.plan_text import format_plan, read_plan
 from gideon_cd.pddl.simulator import Simulator
-from gideon_cd.pddl.task import load_task
-from gideon_cd.pddl.validate import validate
+from gideon_cd.pddl.task import load_task, parse_task
+from gideon_cd.pddl.validate import validate, validate_text
 from gideon_cd.planners import (
     BuiltinPlanner,
     FastDownwardPlanner,
@@ -42,10 +42,10 @@ def _example(name: str = "joint_bar", i: int = 1) -> tuple[Path, Path]:
 def test_builtin_solves_bundled_examples_with_valid_plans(name, problem):
     result = get_planner("builtin").solve(domain_path(name), problem, time_limit=60)
     assert result.status == "solved", result.message
-    report = validate(domain_path(name), problem, format_plan(result.plan))
+    report = validate_text(load_task(domain_path(name), problem), plan=format_plan(result.plan))
     assert report.valid
     # as short as the reference (Probe) plan or at most a little longer
-    reference = parse_plan(problem.with_suffix(".plan"))
+    reference = read_plan(problem.with_suffix(".plan"))
     assert len(result.plan) <= 1.3 * len(reference.actions)
 
 
@@ -60,7 +60,7 @@ def test_builtin_reports_unsolvable_when_goal_is_unreachable():
     domain, problem = _example()
     # no action adds (fixed ?j): the relaxation proves the goal unreachable
     text = problem.read_text().replace("(angle_joint angle285 joint1)", "(fixed joint1)")
-    result = get_planner("builtin").solve(domain, text)
+    result = get_planner("builtin").solve(parse_task(domain.read_text(), text))
     assert result.status == "unsolvable"
     assert result.plan is None
 
@@ -80,7 +80,7 @@ def test_relaxed_heuristic_is_zero_at_goal_and_positive_before():
     assert h0 > 0 and helpful
     assert all(sim.is_applicable(sim.initial_state, a) for a in helpful)
     state = sim.initial_state
-    for action in parse_plan(problem.with_suffix(".plan")).actions:
+    for action in read_plan(problem.with_suffix(".plan")).actions:
         state = sim.apply(state, action)
     assert relaxed.evaluate(state)[0] == 0
 
@@ -150,7 +150,7 @@ def test_probe_adapter_converts_upper_case_output(tmp_path):
     planner = get_planner("probe", executable=_fake_probe(tmp_path, "; probe output\n" + upper))
     result = planner.solve(domain, problem)
     assert result.status == "solved", result.message
-    assert format_plan(result.plan) == format_plan(parse_plan(problem.with_suffix(".plan")).actions)
+    assert format_plan(result.plan) == format_plan(read_plan(problem.with_suffix(".plan")).actions)
     assert format_plan(result.plan).startswith("(move-link-to-central ")
 
 
@@ -182,7 +182,7 @@ def test_fast_downward_solves_the_quirky_reference_domain():
     problem = _example()[1]
     result = get_planner("fast-downward").solve(domain, problem, time_limit=120)
     assert result.status == "solved", result.message
-    assert validate(domain, problem, format_plan(result.plan)).valid
+    assert validate_text(load_task(domain, problem), plan=format_plan(result.plan)).valid
 
 
 @pytest.mark.slow
@@ -201,7 +201,7 @@ def test_lapkt_bfws_when_installed():
     domain, problem = _example()
     result = planner.solve(domain, problem, time_limit=120)
     assert result.status == "solved", result.message
-    assert validate(domain, problem, format_plan(result.plan)).valid
+    assert validate_text(load_task(domain, problem), plan=format_plan(result.plan)).valid
 
 
 def test_solve_command_writes_validated_plans_and_skips_on_rerun(tmp_path, capsys):

@@ -84,7 +84,7 @@ def _plan_request(**extra) -> dict:
 
 def _executable_from(state: State | None, actions: list[str]) -> tuple[bool, bool]:
     """(every step executable, goal reached) when ``actions`` run from ``state`` (default: initial)."""
-    sim = Simulator(load_task(domain_path("joint_bar"), PROBLEM))
+    sim = Simulator(load_task(domain_path("joint_bar"), EXAMPLES / "problem_00001.pddl"))
     report = replay(sim, parse_plan("".join(a + "\n" for a in actions)).actions if actions else [], state)
     return report.executable_steps == len(actions), report.goal_reached
 
@@ -138,7 +138,7 @@ def test_streamed_plan_sends_actions_before_the_plan_is_complete(client):
 
 
 def test_replanning_from_a_mid_plan_state(client):
-    sim = Simulator(load_task(domain_path("joint_bar"), PROBLEM))
+    sim = Simulator(load_task(domain_path("joint_bar"), EXAMPLES / "problem_00001.pddl"))
     prefix = parse_plan(REFERENCE_PLAN).actions[:6]
     state = sim.initial_state
     for action in prefix:
@@ -164,7 +164,7 @@ def test_replanning_from_a_mid_plan_state(client):
 
 
 def test_replanning_state_may_omit_static_facts(client):
-    task = load_task(domain_path("joint_bar"), PROBLEM)
+    task = load_task(domain_path("joint_bar"), EXAMPLES / "problem_00001.pddl")
     fluent = [f"({' '.join(a)})" for a in sorted(task.init) if a[0] not in task.static_predicates]
     r = client.post("/v1/plan", json=_plan_request(state=fluent, max_steps=1))
     assert r.status_code == 200, r.text
