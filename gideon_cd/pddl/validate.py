@@ -54,7 +54,7 @@ class ValidationReport:
 
 
 def check_step(sim: Simulator, state: State, action: GroundAction, number: int) -> StepFailure | None:
-    """The reason ``action`` cannot be applied in ``state``, or ``None`` when it can."""
+    """The reason ``action`` cannot be applied in ``state``, or ``None`` only when its precondition holds."""
     task = sim.task
     schema = task.action_by_name.get(action.name)
     text = str(action)
@@ -79,12 +79,10 @@ def check_step(sim: Simulator, state: State, action: GroundAction, number: int) 
             )
     if sim.holds(schema.precondition, state, sim.binding(action)):
         return None
-    false = sim.false_preconditions(state, action)
-    if false:
-        return StepFailure(
-            number, text, "precondition", "precondition false: " + " ".join(false), false_preconditions=tuple(false)
-        )
-    return None
+    false = tuple(sim.false_preconditions(state, action))
+    # Fail closed: a false precondition is a failure even if no single conjunct can be named.
+    message = "precondition false: " + " ".join(false) if false else "precondition false"
+    return StepFailure(number, text, "precondition", message, false_preconditions=false)
 
 
 def replay(sim: Simulator, steps: list[PlanStep] | list[GroundAction], state: State | None = None) -> ValidationReport:

@@ -197,3 +197,18 @@ def test_bundled_example_plans_validate() -> None:
             assert report.valid, (name, plan.name, report.summary())
             checked += 1
     assert checked >= 6
+
+
+def test_check_step_fails_closed_when_no_false_conjunct_is_named() -> None:
+    """A false precondition is a failure even when the conjunct-by-conjunct account comes back empty."""
+    from gideon_cd.pddl.validate import check_step
+
+    class Unexplained(Simulator):
+        def false_preconditions(self, state, action):  # an account that disagrees with holds()
+            return []
+
+    sim = Unexplained(load_task(BLOCKS, BLOCKS_P1))
+    failure = check_step(sim, sim.initial_state, GroundAction("stack", ("b", "b")), 1)
+    assert failure is not None and failure.kind == "precondition" and failure.message == "precondition false"
+    assert failure.false_preconditions == ()
+    assert check_step(sim, sim.initial_state, GroundAction("stack", ("a", "b")), 1) is None
