@@ -2,19 +2,18 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
 from gideon_cd.benchmark.results import ResultRow
+from gideon_cd.data.storage import atomic_writer
 
 MODE_COLOURS = {"free": "#d95f02", "grammar": "#7570b3", "state": "#1b9e77", None: "#666666"}
 
 
 def _save(fig, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    fig.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
-    os.replace(tmp, path)
+    with atomic_writer(path, binary=True) as handle:
+        fig.savefig(handle, format="png", dpi=120, bbox_inches="tight")
 
 
 def _pyplot():

@@ -9,11 +9,11 @@ line is an error, since it means the file was edited or belongs to something els
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from gideon_cd.data.storage import JsonLines
 from gideon_cd.errors import GideonError
 
 
@@ -64,44 +64,20 @@ class ResultsLog:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self.rows: dict[tuple[str, str], ResultRow] = {}
-        self.dropped_partial_line = False
-        if self.path.exists():
-            self._load()
-
-    def _load(self) -> None:
-        data = self.path.read_bytes()
-        good = 0  # bytes of complete, parseable lines
-        lines = data.split(b"\n")
-        for number, raw in enumerate(lines, 1):
-            is_last = number == len(lines)
-            if is_last and raw == b"":
-                break
+        self._lines = JsonLines(self.path)
+        for number, data in self._lines.read(strict=True):
             try:
-                row = ResultRow.from_dict(json.loads(raw))
+                row = ResultRow.from_dict(data)
             except (ValueError, TypeError) as exc:
-                if is_last:
-                    self.dropped_partial_line = True
-                    break
                 raise GideonError(f"not a results line ({exc})", file=str(self.path), line=number) from None
-            if is_last:  # parseable but without its newline: the write was cut short
-                self.dropped_partial_line = True
-                break
             self.rows[row.key] = row
-            good += len(raw) + 1
-        if good != len(data):
-            with open(self.path, "r+b") as handle:
-                handle.truncate(good)
-                handle.flush()
-                os.fsync(handle.fileno())
+        self.dropped_partial_line = self._lines.torn
+        self._lines.cut_torn_tail()
 
     def __contains__(self, key: tuple[str, str]) -> bool:
         return key in self.rows
 
     def append(self, row: ResultRow) -> None:
         """Write ``row`` as one line and make sure it reached the disk before returning."""
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.path, "a", encoding="utf-8") as handle:
-            handle.write(row.to_json() + "\n")
-            handle.flush()
-            os.fsync(handle.fileno())
+        self._lines.append(asdict(row))
         self.rows[row.key] = row

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +24,8 @@ from gideon_cd.benchmark.results import ResultsLog
 from gideon_cd.benchmark.solvers import RunSettings, run_model, run_planner
 from gideon_cd.benchmark.summary import summarize
 from gideon_cd.benchmark.tables import render_markdown
+from gideon_cd.data.progress import progress_bar
+from gideon_cd.data.storage import atomic_write_json, atomic_write_text
 from gideon_cd.errors import GideonError
 
 MODES = ("free", "grammar", "state")
@@ -72,14 +73,15 @@ def run_benchmark(
     out.mkdir(parents=True, exist_ok=True)
     run_info = _run_info(config, problems, planners)
     _check_resumable(out / "run.json", run_info)
-    _write_atomic(out / "run.json", json.dumps(run_info, indent=2) + "\n")
+    atomic_write_json(out / "run.json", run_info)
     log = ResultsLog(out / "results.jsonl")
     solvers = [model_solver_name(m, mode) for m in config.models for mode in config.modes] + [p.name for p in planners]
     if len(set(solvers)) != len(solvers):
         raise GideonError("two solvers have the same name: " + ", ".join(solvers))
     todo = [(p, s) for s in solvers for p in problems if (p.id, s) not in log]
     skipped = len(problems) * len(solvers) - len(todo)
-    with _Progress(len(todo), enabled=progress) as bar:
+    with progress_bar(progress and bool(todo)) as bar:
+        bench = bar.add_task("bench", total=len(todo))
         for spec in config.models:
             mine = [
                 (p, mode) for mode in config.modes for p in problems if (p.id, model_solver_name(spec, mode)) not in log
@@ -92,24 +94,24 @@ def run_benchmark(
                     solver = model_solver_name(spec, mode)
                     if (problem.id, solver) in log:
                         continue
-                    bar.describe(solver, problem.id)
+                    bar.update(bench, description=f"{solver} {problem.id[:12]}")
                     log.append(run_model(problem, loaded, mode, solver, spec.label, spec.train_step, config.settings))
-                    bar.advance()
+                    bar.advance(bench)
             del loaded
         for planner in planners:
             for problem in problems:
                 if (problem.id, planner.name) in log:
                     continue
-                bar.describe(planner.name, problem.id)
+                bar.update(bench, description=f"{planner.name} {problem.id[:12]}")
                 log.append(run_planner(problem, planner, config.settings))
-                bar.advance()
+                bar.advance(bench)
     ids = {p.id for p in problems}
     rows = [r for r in log.rows.values() if r.problem_id in ids and r.solver in set(solvers)]
     summary_config = {**run_info, "domains": sorted({p.domain for p in problems}), "problems": len(problems)}
     summary = summarize(rows, solvers, summary_config)
     plots = draw_all(summary, rows, solvers, out)
-    _write_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
-    _write_atomic(out / "summary.md", render_markdown(summary, plots))
+    atomic_write_json(out / "summary.json", summary)
+    atomic_write_text(out / "summary.md", render_markdown(summary, plots))
     files = [out / "results.jsonl", out / "summary.json", out / "summary.md", *(out / p for p in plots)]
     return BenchOutcome(summary, len(todo), skipped, files)
 
@@ -165,54 +167,3 @@ def _check_resumable(path: Path, info: dict[str, Any]) -> None:
                 "use another --out, or the same settings to resume",
                 file=str(path),
             )
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
-class _Progress:
-    """A rich progress bar with ETA over the runs still to do (silent when disabled)."""
-
-    def __init__(self, total: int, enabled: bool) -> None:
-        self.total = total
-        self.enabled = enabled and total > 0
-        self._progress = None
-
-    def __enter__(self) -> _Progress:
-        if self.enabled:
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                Progress,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-
-            self._progress = Progress(
-                TextColumn("[bold]{task.description}"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TimeElapsedColumn(),
-                TextColumn("ETA"),
-                TimeRemainingColumn(),
-                transient=False,
-            )
-            self._progress.__enter__()
-            self._task = self._progress.add_task("bench", total=self.total)
-        return self
-
-    def describe(self, solver: str, problem_id: str) -> None:
-        if self._progress is not None:
-            self._progress.update(self._task, description=f"{solver} {problem_id[:12]}")
-
-    def advance(self) -> None:
-        if self._progress is not None:
-            self._progress.advance(self._task)
-
-    def __exit__(self, *exc) -> None:
-        if self._progress is not None:
-            self._progress.__exit__(*exc)

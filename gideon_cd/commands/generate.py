@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -48,20 +47,10 @@ def resolve_domain(domain: str, dpgc: Path | None) -> tuple[Path, Path]:
     return path, dpgc
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename, so no half-written file is ever seen."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def run(args: argparse.Namespace) -> int:
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
     from gideon_cd.data.generator import ProblemGenerator, problem_key_from_file
+    from gideon_cd.data.progress import progress_bar
+    from gideon_cd.data.storage import atomic_write_text
 
     if args.n < 0:
         raise GideonError(f"-n must be >= 0, not {args.n}")
@@ -74,15 +63,8 @@ def run(args: argparse.Namespace) -> int:
         seen.update(problem_key_from_file(domain, p) for p in sorted(folder.glob("*.pddl")))
     args.out.mkdir(parents=True, exist_ok=True)
     written = kept = 0
-    columns = (
-        TextColumn("generating"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[rate]}"),
-        TimeRemainingColumn(),
-    )
-    with Progress(*columns, disable=args.quiet or not sys.stderr.isatty(), transient=True) as progress:
-        bar = progress.add_task("generate", total=args.n, rate="")
+    with progress_bar(not args.quiet and sys.stderr.isatty(), transient=True) as progress:
+        bar = progress.add_task("generate", total=args.n)
         for index in range(args.start_index, args.start_index + args.n):
             problem = generator.problem(index, seen)
             seen.add(problem.key)
@@ -96,10 +78,9 @@ def run(args: argparse.Namespace) -> int:
                     )
                 kept += 1
             else:
-                write_atomic(path, problem.text)
+                atomic_write_text(path, problem.text)
                 written += 1
-            speed = progress.tasks[0].speed
-            progress.update(bar, advance=1, rate=f"{speed:,.0f}/s" if speed else "")
+            progress.advance(bar)
     skipped = f", {kept} already there" if kept else ""
     redrawn = generator.duplicates + generator.trivial
     print(

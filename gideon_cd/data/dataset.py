@@ -23,7 +23,7 @@ import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-from gideon_cd.data.journal import AtomicWriter, atomic_write_text
+from gideon_cd.data.storage import atomic_write_json, atomic_writer
 from gideon_cd.errors import ConfigError, GideonError
 
 SPLITS = ("train", "val", "test")
@@ -132,7 +132,7 @@ def record(domain_name: str, domain_text: str, problem_text: str, plan_text: str
 def write_json_list(path: Path, records: Iterable[dict]) -> int:
     """Stream ``records`` into ``path`` as one JSON list, atomically; returns how many were written."""
     count = 0
-    with AtomicWriter(path) as handle:
+    with atomic_writer(path) as handle:
         handle.write("[")
         for rec in records:
             handle.write(",\n" if count else "\n")
@@ -152,4 +152,4 @@ def dataset_info(prefix: str = "gideon") -> dict:
 
 
 def write_dataset_info(folder: Path, prefix: str = "gideon") -> None:
-    atomic_write_text(Path(folder) / "dataset_info.json", json.dumps(dataset_info(prefix), indent=2) + "\n")
+    atomic_write_json(Path(folder) / "dataset_info.json", dataset_info(prefix))

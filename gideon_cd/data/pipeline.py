@@ -44,7 +44,7 @@ from pathlib import Path
 
 from gideon_cd.data.dataset import DEFAULT_SPLIT, SPLITS, allocate, record, write_dataset_info, write_json_list
 from gideon_cd.data.executors import make_executor
-from gideon_cd.data.journal import Journal, atomic_write_text
+from gideon_cd.data.storage import JsonLines, atomic_write_json, atomic_write_text, remove_temporaries
 from gideon_cd.errors import ConfigError, GideonError
 from gideon_cd.planners.base import DEFAULT_MEMORY_LIMIT_MB
 from gideon_cd.planners.registry import DEFAULT_PLANNER, get_planner, resolve_name
@@ -236,7 +236,7 @@ class Pipeline:
         get_planner(options.planner, **options.planner_options)  # unknown names fail before any work
         self.out = Path(options.out)
         self.manifest_path = self.out / "manifest.json"
-        self.journal = Journal(self.out / "logs" / "journal.jsonl")
+        self.journal = JsonLines(self.out / "logs" / "journal.jsonl", sort_keys=True)
         self.log_path = self.out / "logs" / "pipeline.log"
         self.identity = self._identity()
 
@@ -335,7 +335,7 @@ class Pipeline:
             "failures": failures[-_FAILURE_SAMPLES:],
             "runs": runs,
         }
-        atomic_write_text(self.manifest_path, json.dumps(manifest, indent=2) + "\n")
+        atomic_write_json(self.manifest_path, manifest)
 
     def _log(self, line: str) -> None:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -356,8 +356,7 @@ class Pipeline:
         folders = [self.out, self.out / "dataset", self.out / "logs"]
         folders += [self.out / s.name / sub for s in self.o.specs for sub in ("problems", "plans")]
         for folder in folders:
-            for tmp in folder.glob(".*.tmp"):
-                tmp.unlink(missing_ok=True)
+            remove_temporaries(folder)
 
     def _run(self, manifest: dict, batches: list[dict]) -> dict:
         states = {d["name"]: _DomainState(spec, d["seed"]) for spec, d in zip(self.o.specs, self.identity["domains"])}
@@ -415,7 +414,7 @@ class Pipeline:
         }
 
     def _solve_all(self, states: dict[str, _DomainState], claimed: dict[str, str], failures: list[dict]):
-        from gideon_cd.data.progress import pipeline_progress
+        from gideon_cd.data.progress import progress_bar
 
         if all(not st.wants_more() for st in states.values()):
             return 0, 0, 0.0
@@ -426,7 +425,7 @@ class Pipeline:
         solve_time = 0.0
         order = list(states.values())
         try:
-            with pipeline_progress(self.o.progress) as progress:
+            with progress_bar(self.o.progress) as progress:
                 bars = {
                     st.spec.name: progress.add_task(
                         f"solve {st.spec.name}", total=st.need, completed=min(len(st.solved), st.need)
@@ -523,13 +522,13 @@ class Pipeline:
         return out
 
     def _assemble(self, states: dict[str, _DomainState], batches: list[dict]) -> dict[str, int]:
-        from gideon_cd.data.progress import pipeline_progress
+        from gideon_cd.data.progress import progress_bar
 
         assignments = self._assignments(states, batches)
         folder = self.out / "dataset"
         texts = {name: st.spec.domain_file.read_text() for name, st in states.items()}
         sizes = {}
-        with pipeline_progress(self.o.progress) as progress:
+        with progress_bar(self.o.progress) as progress:
             bar = progress.add_task("write dataset", total=sum(len(v) for v in assignments.values()))
 
             def records(items):

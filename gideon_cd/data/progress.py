@@ -1,9 +1,10 @@
-"""Rich progress bars with count, rate and ETA, shared by the long-running commands."""
+"""The one progress bar of the long-running commands (generate, solve, pipeline, bench): count, rate, ETA."""
 
 from __future__ import annotations
 
 import contextlib
 import sys
+from collections.abc import Iterator
 
 from rich.console import Console
 from rich.progress import (
@@ -27,8 +28,11 @@ class RateColumn(ProgressColumn):
 
 
 @contextlib.contextmanager
-def pipeline_progress(enabled: bool = True):
-    """A :class:`rich.progress.Progress` (on stderr), or a silent stand-in when ``enabled`` is false."""
+def progress_bar(enabled: bool = True, *, transient: bool = False) -> Iterator[Progress]:
+    """A :class:`rich.progress.Progress` on stderr (silent when ``enabled`` is false); add tasks to it.
+
+    ``transient`` clears the bars when done instead of leaving their last state on screen.
+    """
     progress = Progress(
         TextColumn("{task.description}"),
         BarColumn(),
@@ -39,7 +43,7 @@ def pipeline_progress(enabled: bool = True):
         TextColumn("eta"),
         TimeRemainingColumn(),
         disable=not enabled,
-        transient=False,
+        transient=transient,
         redirect_stdout=False,
         redirect_stderr=False,
         console=Console(file=sys.stderr),

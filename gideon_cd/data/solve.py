@@ -7,13 +7,12 @@ has one. Failures go to ``OUT/solve.log`` (one JSON line each) and the counts.
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
 from gideon_cd.data.executors import make_executor
-from gideon_cd.data.journal import atomic_write_text
-from gideon_cd.data.progress import pipeline_progress
+from gideon_cd.data.progress import progress_bar
+from gideon_cd.data.storage import JsonLines, atomic_write_text
 from gideon_cd.planners.registry import get_planner
 
 
@@ -42,7 +41,7 @@ def solve_folder(
     pending = iter(todo)
     inflight: dict = {}
     try:
-        with pipeline_progress(progress) as bar, (out / "solve.log").open("a", encoding="utf-8") as log:
+        with progress_bar(progress) as bar, JsonLines(out / "solve.log") as log:
             task = bar.add_task("solve", total=len(todo))
             while True:
                 while len(inflight) < 2 * n:
@@ -68,8 +67,7 @@ def solve_folder(
                     else:
                         counts["failed"] += 1
                         entry = {"problem": str(problem), "status": status, "message": result["message"]}
-                        log.write(json.dumps(entry) + "\n")
-                        log.flush()
+                        log.append(entry)
                     bar.update(task, advance=1, description=f"solve ({counts['failed']} failed)")
     except BaseException:
         executor.close(cancel=True)

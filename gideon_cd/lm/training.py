@@ -18,11 +18,9 @@ and the domains in ``config.json`` and needs nothing else to plan with.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import random
-import shutil
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -30,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from gideon_cd.data.dataset import SPLITS, read_split
+from gideon_cd.data.storage import JsonLines, atomic_directory, atomic_write_json
 from gideon_cd.errors import ConfigError, GideonError, ModelError
 from gideon_cd.lm.prompts import PROMPT_FORMATS, STEPWISE_FORMATS, build_prompt, gideon_prompt, step_samples
 from gideon_cd.lm.sizes import MODEL_SIZES, build_scratch_config, is_scratch_size
@@ -277,16 +276,13 @@ class JsonlLog:
 
     def __init__(self, path: Path):
         self.path = Path(path)
+        self._lines = JsonLines(self.path, default=_json_default)
 
     def write(self, event: str, **fields: Any) -> None:
-        entry = {"event": event, "time": round(time.time(), 3), **fields}
-        with self.path.open("a", encoding="utf-8") as fh:
-            fh.write(json.dumps(entry, default=_json_default) + "\n")
+        self._lines.append({"event": event, "time": round(time.time(), 3), **fields})
 
     def read(self) -> list[dict[str, Any]]:
-        if not self.path.exists():
-            return []
-        return [json.loads(line) for line in self.path.read_text(encoding="utf-8").splitlines() if line.strip()]
+        return list(self._lines.entries())
 
 
 def _json_default(value: Any) -> Any:
@@ -469,14 +465,8 @@ def _prepare_base(cfg: TrainConfig, train_texts: Sequence[str], names: Iterable[
 
 def _save_atomically(save, target: Path) -> None:
     """Run ``save(tmp_dir)`` and move the result to ``target`` so it is never half written."""
-    target = Path(target)
-    tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    save(tmp)
-    if target.exists():
-        shutil.rmtree(target)
-    os.replace(tmp, target)
+    with atomic_directory(target) as tmp:
+        save(tmp)
 
 
 def _on_gpu() -> bool:
@@ -666,7 +656,7 @@ def train(config: TrainConfig) -> TrainSummary:
         parameters=count_parameters(base_model),
         config={k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
     )
-    (cfg.out / SUMMARY_NAME).write_text(json.dumps(asdict(summary), indent=2) + "\n", encoding="utf-8")
+    atomic_write_json(cfg.out / SUMMARY_NAME, asdict(summary))
     log.write("done", **{k: v for k, v in asdict(summary).items() if k != "config"})
     return summary
 

@@ -17,8 +17,8 @@ from gideon_cd.data.dataset import (
     split_sizes,
     write_json_list,
 )
-from gideon_cd.data.journal import Journal, atomic_write_text
-from gideon_cd.errors import ConfigError
+from gideon_cd.data.storage import JsonLines, atomic_directory, atomic_write_text, atomic_writer
+from gideon_cd.errors import ConfigError, GideonError
 
 
 @pytest.mark.parametrize(
@@ -113,13 +113,42 @@ def test_dataset_info_is_llama_factory_alpaca():
 
 
 def test_journal_skips_and_cuts_a_torn_last_line(tmp_path):
-    journal = Journal(tmp_path / "j.jsonl")
+    journal = JsonLines(tmp_path / "j.jsonl")
     journal.append({"i": 1})
     journal.close()
     with (tmp_path / "j.jsonl").open("a") as handle:
         handle.write('{"i": 2, "trunc')  # what a kill -9 mid-write leaves
-    assert list(Journal(tmp_path / "j.jsonl").entries()) == [{"i": 1}]
-    journal = Journal(tmp_path / "j.jsonl")
+    assert list(JsonLines(tmp_path / "j.jsonl").entries()) == [{"i": 1}]
+    journal = JsonLines(tmp_path / "j.jsonl")
     journal.append({"i": 3})
     journal.close()
-    assert list(Journal(tmp_path / "j.jsonl").entries()) == [{"i": 1}, {"i": 3}]
+    assert list(JsonLines(tmp_path / "j.jsonl").entries()) == [{"i": 1}, {"i": 3}]
+
+
+def test_json_lines_strict_reading_names_the_bad_line(tmp_path):
+    path = tmp_path / "log.jsonl"
+    path.write_text('{"i": 1}\nnot json\n{"i": 3}\n[4]\n{"i": 5')
+    log = JsonLines(path)
+    assert list(log.entries()) == [{"i": 1}, {"i": 3}] and log.torn  # the torn last line is left out
+    with pytest.raises(GideonError) as info:
+        list(log.read(strict=True))
+    assert (info.value.file, info.value.line) == (str(path), 2)
+    assert log.cut_torn_tail() and path.read_text().endswith("[4]\n") and not log.cut_torn_tail()
+
+
+def test_atomic_writers_leave_the_old_version_on_error(tmp_path):
+    path = tmp_path / "figure.png"
+    with atomic_writer(path, binary=True) as handle:
+        handle.write(b"\x89PNG one")
+    with pytest.raises(RuntimeError), atomic_writer(path, binary=True) as handle:
+        handle.write(b"half")
+        raise RuntimeError("disk full")
+    assert path.read_bytes() == b"\x89PNG one"
+    folder = tmp_path / "model"
+    with atomic_directory(folder) as tmp:
+        (tmp / "weights").write_text("1")
+    with pytest.raises(RuntimeError), atomic_directory(folder) as tmp:
+        (tmp / "weights").write_text("2")
+        raise RuntimeError("killed")
+    assert (folder / "weights").read_text() == "1"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["figure.png", "model"]  # no temporaries left
