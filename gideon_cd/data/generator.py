@@ -38,6 +38,7 @@ from gideon_cd.pddl.logic import (
 )
 from gideon_cd.pddl.simulator import Simulator, State
 from gideon_cd.pddl.task import Task, load_task, parse_task
+from gideon_cd.pddl.writer import format_problem
 
 MAX_ATTEMPTS = 1000
 """Draws allowed for one problem index before the config is declared unable to give more problems."""
@@ -258,8 +259,7 @@ class ProblemGenerator:
         self.unsatisfiable = 0
         self._simulators: dict[tuple, Simulator] = {}
         self._const_init = frozenset(self.config.constant_init)
-        self._const_init_text = _indent(self.config.constant_initial_state)
-        self._const_goal_text = _indent(self.config.constant_goal_state)
+        self._const_init_order = tuple(self.config.constant_init)  # sorted: the config compiles them so
 
     def problem(self, index: int, seen: set[str] | frozenset[str] = frozenset()) -> GeneratedProblem:
         """Problem ``index``: the first draw of its stream that is new (not in ``seen``) and not trivial."""
@@ -283,7 +283,9 @@ class ProblemGenerator:
             if not self.config.allow_trivial and self._holds(goal, objects, all_init):
                 self.trivial += 1
                 continue
-            return GeneratedProblem(name, self._text(name, objects, init, goal_atoms), key)
+            facts = [*self._const_init_order, *init]
+            text = format_problem(name, self.config.domain_name, objects.items(), facts, goal)
+            return GeneratedProblem(name, text, key)
         raise ConfigError(
             f"the config cannot produce another distinct problem: {MAX_ATTEMPTS} draws for {name} were all "
             f"duplicates ({self.duplicates} so far), trivial ({self.trivial}) or could not satisfy the mutex "
@@ -302,23 +304,6 @@ class ProblemGenerator:
             sim = self._simulators[signature] = Simulator(replace(domain, objects=all_objects))
         return sim.holds(goal, State(init), {})
 
-    def _text(self, name: str, objects: dict[str, str], init: list[GroundAtom], goal: list[GroundAtom]) -> str:
-        by_type: dict[str, list[str]] = {}
-        for obj, typ in objects.items():
-            by_type.setdefault(typ, []).append(obj)
-        lines = [f"(define (problem {name})", f"(:domain {self.config.domain_name})", "(:objects"]
-        lines += [f"    {' '.join(objs)} - {typ}" for typ, objs in by_type.items()]
-        lines[-1] += ")"
-        lines.append("(:init")
-        body = list(self._const_init_text)
-        if body and init:
-            body.append("")
-        body += [f"    {format_atom(a)}" for a in init]
-        lines += body
-        lines[-1] += ")"
-        lines += ["(:goal", "(and", *self._const_goal_text, *(f"    {format_atom(a)}" for a in goal), "    )", ")", ")"]
-        return "\n".join(lines) + "\n"
-
 
 def _unique(facts: list[GroundAtom], known: Iterable[GroundAtom]) -> list[GroundAtom]:
     """``facts`` without repeats and without those already in ``known``, first occurrences kept."""
@@ -329,12 +314,6 @@ def _unique(facts: list[GroundAtom], known: Iterable[GroundAtom]) -> list[Ground
             seen.add(fact)
             result.append(fact)
     return result
-
-
-def _indent(text: str) -> list[str]:
-    """Constant PDDL text as lines indented by four spaces (blank lines kept, outer ones dropped)."""
-    lines = [line.strip() for line in text.strip().splitlines()]
-    return [f"    {line}" if line else "" for line in lines]
 
 
 def generate_problems(

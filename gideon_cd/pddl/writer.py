@@ -2,15 +2,15 @@
 
 Planners get this re-serialisation instead of the user's file, so quirks that
 some parsers reject (``?j -joint``, upper case, odd comments) never reach them;
-the generator writes its problems with it and replanning writes a problem whose
-initial state is the current one.
+the problem generator writes its problems with :func:`format_problem` and
+replanning writes a problem whose initial state is the current one.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
 
-from gideon_cd.pddl.logic import And, EffectGroup, GroundAtom, format_atom, format_formula
+from gideon_cd.pddl.logic import And, EffectGroup, Formula, GroundAtom, format_atom, format_formula
 from gideon_cd.pddl.task import ActionSchema, Task
 
 
@@ -72,18 +72,31 @@ def write_problem(
     init: Iterable[GroundAtom] | None = None,
     name: str | None = None,
 ) -> str:
-    """The problem of ``task`` as PDDL text, optionally with another initial state."""
+    """The problem of ``task`` as PDDL text, optionally with another initial state (facts written sorted)."""
     objects = [(o, t) for o, t in task.objects.items() if o not in task.domain_constants]
+    facts = sorted(task.init if init is None else init)
+    return format_problem(name or task.problem_name, task.domain_name, objects, facts, task.goal)
+
+
+def format_problem(
+    name: str,
+    domain_name: str,
+    objects: Iterable[tuple[str, str]],
+    init: Iterable[GroundAtom],
+    goal: Formula,
+) -> str:
+    """A problem as canonical PDDL text from its parts: ``objects`` (name, type) grouped by type in
+    first-seen order, the ``init`` facts in the order given, the ``goal`` formula."""
     by_type: dict[str, list[str]] = {}
     for obj, typ in objects:
         by_type.setdefault(typ, []).append(obj)
     object_lines = "\n".join(f"    {' '.join(objs)} - {typ}" for typ, objs in by_type.items())
-    facts = "\n".join(f"    {format_atom(a)}" for a in sorted(task.init if init is None else init))
+    facts = "\n".join(f"    {format_atom(a)}" for a in init)
     return (
-        f"(define (problem {name or task.problem_name})\n"
-        f"  (:domain {task.domain_name})\n"
+        f"(define (problem {name})\n"
+        f"  (:domain {domain_name})\n"
         f"  (:objects\n{object_lines})\n"
         f"  (:init\n{facts})\n"
-        f"  (:goal {format_formula(task.goal)})\n"
+        f"  (:goal {format_formula(goal)})\n"
         ")\n"
     )

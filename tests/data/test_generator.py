@@ -28,7 +28,8 @@ from gideon_cd.data.generator import (
 )
 from gideon_cd.errors import ConfigError
 from gideon_cd.pddl.simulator import Simulator
-from gideon_cd.pddl.task import Task, parse_task
+from gideon_cd.pddl.task import Task, load_task, parse_task
+from gideon_cd.pddl.writer import format_problem
 from gideon_cd.resources import domain_path, dpgc_dir
 from tests.helpers.paths import DPGC_FIXTURES
 
@@ -296,7 +297,7 @@ def _parse_reference_like(text: str) -> dict:
     var = [tuple(f.split()) for f in FACT.findall(init) if f not in static]
     return {
         "objects": " ".join(objects.split()),
-        "static": static,
+        "static": sorted(static),  # the order of facts means nothing (the generator writes them sorted)
         "var": var,
         "goal": [tuple(f.split()) for f in FACT.findall(goal) if f != "and"],
     }
@@ -361,9 +362,13 @@ def test_joint_bar_configs_match_the_bundled_examples(name):
     assert {p["objects"] for p in generated} == {p["objects"] for p in parsed}
     assert {tuple(p["static"]) for p in generated} == {tuple(p["static"]) for p in parsed}
     _profile(parsed + generated)  # the structural checks hold for both
-    text = examples[0].read_text()
-    head = text[: text.index("(angle_joint")].replace("(problem joint_bar)", f"(problem {name}_1)")
-    assert next(generate_problems(domain_path(name), dpgc_dir() / f"{name}.json", 1)).text.startswith(head)
+    first = next(generate_problems(domain_path(name), dpgc_dir() / f"{name}.json", 1))
+    task = task_of(domain_path(name), first.text)
+    # written by the PDDL writer, byte for byte (the generator keeps the drawn order of the facts)
+    facts = _facts(first, "init")
+    assert set(facts) == task.init
+    objects = [(o, t) for o, t in task.objects.items() if o not in task.domain_constants]
+    assert first.text == format_problem(f"{name}_1", task.domain_name, objects, facts, task.goal)
 
 
 # --- the CLI -------------------------------------------------------------------------------
@@ -489,3 +494,14 @@ def test_random_configs_fail_cleanly_or_give_loadable_problems(cfg, seed):
         if not config.allow_trivial:
             sim = Simulator(task)
             assert not sim.goal_reached(sim.initial_state)
+
+
+def test_generated_files_round_trip_through_load_task(tmp_path):
+    """Written to disk, a generated problem loads (as a file) into the task its key was drawn from."""
+    for p in _JB_SAMPLE[:3]:
+        path = tmp_path / f"{p.name}.pddl"
+        path.write_text(p.text)
+        task = load_task(JOINT_BAR, path)
+        assert problem_key(task) == p.key and task.problem_name == p.name
+    again = list(generate_problems(JOINT_BAR, JOINT_BAR_CFG, 10, seed=11))
+    assert [q.text for q in again] == [q.text for q in _JB_SAMPLE]  # deterministic
