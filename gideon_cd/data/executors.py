@@ -1,8 +1,8 @@
 """Where planner jobs run: a local process pool (default) or a Ray cluster, behind one small interface.
 
-A job is a plain dict (planner name and options, domain and problem text,
-limits) and its result a plain dict, so both executors ship them as they are.
-:func:`solve_job` is the one function that runs inside a worker.
+A :class:`SolveJob` (planner name and options, domain and problem text, limits)
+and its :class:`SolveResult` are plain picklable records, so both executors
+ship them as they are. :func:`solve_job` is the one function that runs inside a worker.
 """
 
 from __future__ import annotations
@@ -11,30 +11,59 @@ import concurrent.futures as cf
 import multiprocessing
 import os
 from collections.abc import Iterable
+from dataclasses import dataclass, field
 from typing import Any
 
 from gideon_cd.errors import GideonError
 from gideon_cd.pddl.plan_text import format_plan
-from gideon_cd.pddl.task import parse_task
 
 
-def solve_job(job: dict) -> dict:
+@dataclass(frozen=True)
+class SolveJob:
+    """One planner call: which planner (and its options), the PDDL texts, the limits."""
+
+    planner: str
+    domain: str
+    problem: str
+    time_limit: float
+    memory_limit_mb: int
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """What a planner call gave: a status, the canonical plan text when solved, timings, a message."""
+
+    status: str
+    plan: str | None = None
+    length: int = 0
+    time_s: float = 0.0
+    message: str = ""
+
+    @classmethod
+    def crash(cls, message: str) -> SolveResult:
+        return cls("crash", message=message)
+
+
+def solve_job(job: SolveJob) -> SolveResult:
     """Run one planner call and return its outcome; never raises for a planner or PDDL problem."""
+    from gideon_cd.pddl.task import parse_task
     from gideon_cd.planners import get_planner
 
-    planner = get_planner(job["planner"], **job.get("options", {}))
+    planner = get_planner(job.planner, **job.options)
     try:
-        task = parse_task(job["domain"], job["problem"])
-        result = planner.solve(task, time_limit=job["time_limit"], memory_limit_mb=job["memory_limit_mb"])
+        task = parse_task(job.domain, job.problem)
+        result = planner.solve(task, time_limit=job.time_limit, memory_limit_mb=job.memory_limit_mb)
     except GideonError as exc:
-        return {"status": "crash", "plan": None, "length": 0, "time_s": 0.0, "message": f"input: {exc}"}
-    return {
-        "status": result.status,
-        "plan": format_plan(result.plan) if result.plan is not None else None,
-        "length": len(result.plan) if result.plan is not None else 0,
-        "time_s": round(result.time_s, 4),
-        "message": result.message,
-    }
+        return SolveResult.crash(f"input: {exc}")
+    solved = result.plan is not None
+    return SolveResult(
+        status=result.status,
+        plan=format_plan(result.plan) if solved else None,
+        length=len(result.plan) if solved else 0,
+        time_s=round(result.time_s, 4),
+        message=result.message,
+    )
 
 
 def _noop() -> int:
@@ -51,10 +80,10 @@ class ProcessExecutor:
         for future in [self._pool.submit(_noop) for _ in range(self.workers)]:
             future.result()
 
-    def submit(self, job: dict) -> Any:
+    def submit(self, job: SolveJob) -> Any:
         return self._pool.submit(solve_job, job)
 
-    def wait(self, handles: Iterable[Any]) -> list[tuple[Any, dict]]:
+    def wait(self, handles: Iterable[Any]) -> list[tuple[Any, SolveResult]]:
         """Block until at least one handle is done; return every finished ``(handle, result)``."""
         done, _ = cf.wait(list(handles), return_when=cf.FIRST_COMPLETED)
         return [(h, _result(h)) for h in done]
@@ -66,11 +95,11 @@ class ProcessExecutor:
         self._pool.shutdown(wait=not cancel, cancel_futures=cancel)
 
 
-def _result(future: cf.Future) -> dict:
+def _result(future: cf.Future) -> SolveResult:
     try:
         return future.result()
     except Exception as exc:  # a worker killed by the OS (e.g. out of memory) breaks its future only
-        return {"status": "crash", "plan": None, "length": 0, "time_s": 0.0, "message": f"worker died: {exc}"}
+        return SolveResult.crash(f"worker died: {exc}")
 
 
 class RayExecutor:
@@ -88,10 +117,10 @@ class RayExecutor:
         self._remote = ray.remote(num_cpus=1)(solve_job)
         self.workers = max(1, workers)
 
-    def submit(self, job: dict) -> Any:
+    def submit(self, job: SolveJob) -> Any:
         return self._remote.remote(job)
 
-    def wait(self, handles: Iterable[Any]) -> list[tuple[Any, dict]]:
+    def wait(self, handles: Iterable[Any]) -> list[tuple[Any, SolveResult]]:
         pending = list(handles)
         done, _ = self.ray.wait(pending, num_returns=1)
         out = []
@@ -99,7 +128,7 @@ class RayExecutor:
             try:
                 out.append((ref, self.ray.get(ref)))
             except Exception as exc:
-                out.append((ref, {"status": "crash", "plan": None, "length": 0, "time_s": 0.0, "message": str(exc)}))
+                out.append((ref, SolveResult.crash(str(exc))))
         return out
 
     def close(self, cancel: bool = False) -> None:

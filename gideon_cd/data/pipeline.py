@@ -38,17 +38,21 @@ import os
 import random
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from gideon_cd.data.dataset import DEFAULT_SPLIT, SPLITS, allocate, record, write_dataset_info, write_json_list
-from gideon_cd.data.executors import make_executor
+from gideon_cd.data.executors import SolveJob, SolveResult, make_executor
 from gideon_cd.data.storage import JsonLines, atomic_write_json, atomic_write_text, remove_temporaries
 from gideon_cd.errors import ConfigError, GideonError
 from gideon_cd.planners.base import DEFAULT_MEMORY_LIMIT_MB
 from gideon_cd.planners.registry import DEFAULT_PLANNER, get_planner, resolve_name
 from gideon_cd.resources import bundled_domains, domain_path, dpgc_dir
+
+if TYPE_CHECKING:
+    from gideon_cd.data.generator import GeneratedProblem
 
 MANIFEST_VERSION = 1
 _UNBOUNDED = 10**12
@@ -167,6 +171,57 @@ def _exclusive(path: Path):
             fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
 
 
+@dataclass(frozen=True)
+class JournalEntry:
+    """One finished problem, as one line of ``logs/journal.jsonl``."""
+
+    domain: str
+    index: int  # the generator index of the problem in its domain's stream
+    name: str
+    key: str  # :func:`gideon_cd.data.generator.problem_key`
+    status: str  # "solved", a planner failure status, or "duplicate"
+    length: int = 0
+    time_s: float = 0.0
+    message: str = ""
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> JournalEntry:
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in names})
+
+    @property
+    def solved(self) -> bool:
+        return self.status == "solved"
+
+    def failure(self) -> dict[str, str]:
+        """What the manifest keeps of a failure."""
+        return {"domain": self.domain, "name": self.name, "status": self.status, "message": self.message}
+
+
+@dataclass
+class Batch:
+    """One ``--total`` or ``--add`` run's share of the dataset: its quotas and exact split sizes."""
+
+    kind: str  # "total" | "add"
+    n: int
+    quotas: dict[str, int]
+    sizes: dict[str, list[int]]  # per domain: [train, val, test]
+    complete: bool = False
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Batch:
+        return cls(data["kind"], data["n"], data["quotas"], data["sizes"], bool(data.get("complete")))
+
+
+@dataclass(frozen=True)
+class _Attempt:
+    """A problem handed to a planner and not finished yet."""
+
+    state: _DomainState
+    index: int
+    problem: GeneratedProblem
+
+
 class _DomainState:
     """What the journal says about one domain, plus its live candidate stream."""
 
@@ -174,21 +229,28 @@ class _DomainState:
         self.spec = spec
         self.seed = seed
         self.finished: dict[int, str] = {}  # index -> status
-        self.solved: dict[int, tuple[str, str]] = {}  # index -> (name, key)
+        self.solved: dict[int, JournalEntry] = {}  # index -> its entry
         self.inflight = 0
         self.max_index = 0
         self.need = 0
-        self._stream: Iterator | None = None
+        self._stream: Iterator[GeneratedProblem] | None = None
         self._next_index = 1
 
-    def record(self, entry: dict) -> None:
-        index = entry["index"]
-        self.finished[index] = entry["status"]
-        self.max_index = max(self.max_index, index)
-        if entry["status"] == "solved":
-            self.solved[index] = (entry["name"], entry["key"])
+    @property
+    def name(self) -> str:
+        return self.spec.name
 
-    def next_candidate(self):
+    @property
+    def failed(self) -> int:
+        return len(self.finished) - len(self.solved)
+
+    def record(self, entry: JournalEntry) -> None:
+        self.finished[entry.index] = entry.status
+        self.max_index = max(self.max_index, entry.index)
+        if entry.solved:
+            self.solved[entry.index] = entry
+
+    def next_candidate(self) -> tuple[int, GeneratedProblem] | None:
         """The next generator index this run has not finished, and its problem."""
         from gideon_cd.data.generator import generate_problems
 
@@ -204,23 +266,33 @@ class _DomainState:
     def wants_more(self) -> bool:
         return len(self.solved) + self.inflight < self.need or self._next_index <= self.max_index
 
-
-def _counts(states: dict[str, _DomainState]) -> dict:
-    out = {}
-    for name, st in states.items():
+    def counts(self) -> dict[str, Any]:
         failures: dict[str, int] = {}
-        for status in st.finished.values():
+        for status in self.finished.values():
             if status != "solved":
                 failures[status] = failures.get(status, 0) + 1
-        used = min(len(st.solved), st.need)
-        out[name] = {
-            "attempted": len(st.finished),
-            "solved": len(st.solved),
+        used = min(len(self.solved), self.need)
+        return {
+            "attempted": len(self.finished),
+            "solved": len(self.solved),
             "used": used,
-            "unused_solved": len(st.solved) - used,
+            "unused_solved": len(self.solved) - used,
             "failures": dict(sorted(failures.items())),
         }
-    return out
+
+
+@dataclass
+class _RunStats:
+    """What this run did, for the manifest's ``runs`` entry."""
+
+    solved: int = 0
+    attempted: int = 0
+    planner_s: float = 0.0
+
+    def add(self, entry: JournalEntry) -> None:
+        self.attempted += 1
+        self.planner_s += entry.time_s
+        self.solved += entry.solved
 
 
 class Pipeline:
@@ -239,6 +311,9 @@ class Pipeline:
         self.journal = JsonLines(self.out / "logs" / "journal.jsonl", sort_keys=True)
         self.log_path = self.out / "logs" / "pipeline.log"
         self.identity = self._identity()
+        self.states: dict[str, _DomainState] = {}
+        self.claimed: dict[str, str] = {}  # problem key -> the domain that drew it first
+        self.failures: list[dict[str, str]] = []
 
     # --- manifest and batches -------------------------------------------------------------------
 
@@ -293,11 +368,11 @@ class Pipeline:
                 file=str(self.manifest_path),
             )
 
-    def _batch(self, kind: str, n: int) -> dict:
+    def _batch(self, kind: str, n: int) -> Batch:
         quotas = domain_quotas(self.o.specs, n)
-        return {"kind": kind, "n": n, "quotas": quotas, "sizes": allocate(quotas, self.o.split), "complete": False}
+        return Batch(kind, n, quotas, allocate(quotas, self.o.split))
 
-    def _plan_batches(self) -> tuple[dict, list[dict]]:
+    def _plan_batches(self) -> tuple[dict, list[Batch]]:
         manifest = self._load_manifest()
         if manifest is None:
             if self.o.add is not None:
@@ -305,34 +380,34 @@ class Pipeline:
             total = self.o.total if self.o.total is not None else sum(domain_quotas(self.o.specs, None).values())
             return {}, [self._batch("total", total)]
         self._check_same(manifest)
-        batches = manifest.get("batches", [])
+        batches = [Batch.from_dict(b) for b in manifest.get("batches", [])]
         if self.o.add is None:
             first = batches[0]
-            if self.o.total is not None and self.o.total != first["n"]:
+            if self.o.total is not None and self.o.total != first.n:
                 raise ConfigError(
-                    f"{self.out} was built with --total {first['n']}, not {self.o.total}; use --add N to grow it",
+                    f"{self.out} was built with --total {first.n}, not {self.o.total}; use --add N to grow it",
                     file=str(self.manifest_path),
                 )
             return manifest, batches
         last = batches[-1]
-        if not last.get("complete"):
-            if last["kind"] == "add" and last["n"] == self.o.add:
+        if not last.complete:
+            if last.kind == "add" and last.n == self.o.add:
                 return manifest, batches  # resume the interrupted --add
             raise ConfigError(
                 "the last run on this dataset did not finish; rerun that command first", file=str(self.manifest_path)
             )
         return manifest, [*batches, self._batch("add", self.o.add)]
 
-    def _write_manifest(self, batches: list[dict], states, runs: list[dict], failures: list[dict], splits=None):
+    def _write_manifest(self, batches: list[Batch], runs: list[dict], splits: dict[str, int] | None = None) -> None:
         manifest = {
             "version": MANIFEST_VERSION,
             **self.identity,
             "time_limit_s": self.o.time_limit,
             "memory_limit_mb": self.o.memory_limit_mb,
-            "batches": batches,
-            "counts": _counts(states),
+            "batches": [asdict(b) for b in batches],
+            "counts": {name: st.counts() for name, st in self.states.items()},
             "splits": splits,
-            "failures": failures[-_FAILURE_SAMPLES:],
+            "failures": self.failures[-_FAILURE_SAMPLES:],
             "runs": runs,
         }
         atomic_write_json(self.manifest_path, manifest)
@@ -358,186 +433,187 @@ class Pipeline:
         for folder in folders:
             remove_temporaries(folder)
 
-    def _run(self, manifest: dict, batches: list[dict]) -> dict:
-        states = {d["name"]: _DomainState(spec, d["seed"]) for spec, d in zip(self.o.specs, self.identity["domains"])}
-        for st in states.values():
-            st.need = sum(b["quotas"][st.spec.name] for b in batches)
-        claimed: dict[str, str] = {}
-        for entry in self.journal.entries():
-            st = states.get(entry.get("domain"))
+    def _replay_journal(self, batches: list[Batch]) -> None:
+        """The domains' states as the journal left them, and which domain drew each problem."""
+        self.states = {
+            d["name"]: _DomainState(spec, d["seed"]) for spec, d in zip(self.o.specs, self.identity["domains"])
+        }
+        for st in self.states.values():
+            st.need = sum(b.quotas[st.name] for b in batches)
+        for data in self.journal.entries():
+            st = self.states.get(data.get("domain"))
             if st is not None:
+                entry = JournalEntry.from_dict(data)
                 st.record(entry)
-                claimed.setdefault(entry["key"], entry["domain"])
+                self.claimed.setdefault(entry.key, entry.domain)
+
+    def _run(self, manifest: dict, batches: list[Batch]) -> dict:
+        self._replay_journal(batches)
         runs = list(manifest.get("runs", []))
-        failures = list(manifest.get("failures", []))
+        self.failures = list(manifest.get("failures", []))
         run_info = {"started": _now(), "planner": self.identity["planner"], "workers": self._workers()}
         runs.append(run_info)
-        self._write_manifest(batches, states, runs, failures)
+        self._write_manifest(batches, runs)
         self._log(
-            f"run started: {json.dumps({k: b['n'] for k, b in enumerate(batches)})} batches, "
+            f"run started: {json.dumps({k: b.n for k, b in enumerate(batches)})} batches, "
             f"planner {self.identity['planner']}"
         )
         start = time.perf_counter()
-        solved_now, attempted_now, solve_time = self._solve_all(states, claimed, failures)
+        stats = self._solve_all()
         run_info.update(
             solve_wall_s=round(time.perf_counter() - start, 3),
-            attempted=attempted_now,
-            solved=solved_now,
-            mean_planner_s=round(solve_time / attempted_now, 4) if attempted_now else None,
+            attempted=stats.attempted,
+            solved=stats.solved,
+            mean_planner_s=round(stats.planner_s / stats.attempted, 4) if stats.attempted else None,
         )
-        for st in states.values():
+        for st in self.states.values():
             if len(st.solved) < st.need:
-                self._write_manifest(batches, states, runs, failures)
-                raise GideonError(f"domain {st.spec.name}: the generator ran out of problems before the quota")
+                self._write_manifest(batches, runs)
+                raise GideonError(f"domain {st.name}: the generator ran out of problems before the quota")
         t = time.perf_counter()
-        splits = self._assemble(states, batches)
+        splits = self._assemble(batches)
         run_info["write_wall_s"] = round(time.perf_counter() - t, 3)
         run_info["finished"] = _now()
         for b in batches:
-            b["complete"] = True
-        self._write_manifest(batches, states, runs, failures, splits)
-        self._log(f"run finished: splits {splits}, solved {solved_now} of {attempted_now} attempted this run")
+            b.complete = True
+        self._write_manifest(batches, runs, splits)
+        self._log(f"run finished: splits {splits}, solved {stats.solved} of {stats.attempted} attempted this run")
         self.journal.close()
         return json.loads(self.manifest_path.read_text())
 
     def _workers(self) -> int:
         return self.o.workers if self.o.workers and self.o.workers > 0 else (os.cpu_count() or 1)
 
-    def _job(self, st: _DomainState, text: str) -> dict:
-        return {
-            "planner": self.o.planner,
-            "options": self.o.planner_options,
-            "domain": st.spec.domain_file.read_text(),
-            "problem": text,
-            "time_limit": self.o.time_limit,
-            "memory_limit_mb": self.o.memory_limit_mb,
-        }
+    def _job(self, st: _DomainState, text: str) -> SolveJob:
+        return SolveJob(
+            planner=self.o.planner,
+            domain=st.spec.domain_file.read_text(),
+            problem=text,
+            time_limit=self.o.time_limit,
+            memory_limit_mb=self.o.memory_limit_mb,
+            options=self.o.planner_options,
+        )
 
-    def _solve_all(self, states: dict[str, _DomainState], claimed: dict[str, str], failures: list[dict]):
+    def _solve_all(self) -> _RunStats:
+        """Solve until every domain has its quota (and any gap below its highest index is filled)."""
         from gideon_cd.data.progress import progress_bar
 
-        if all(not st.wants_more() for st in states.values()):
-            return 0, 0, 0.0
+        stats = _RunStats()
+        if all(not st.wants_more() for st in self.states.values()):
+            return stats
         workers = self._workers()
         executor = make_executor(self.o.executor, workers, self.o.ray_address)
-        inflight: dict = {}
-        solved_now = attempted_now = 0
-        solve_time = 0.0
-        order = list(states.values())
+        inflight: dict[Any, _Attempt] = {}
         try:
             with progress_bar(self.o.progress) as progress:
                 bars = {
-                    st.spec.name: progress.add_task(
-                        f"solve {st.spec.name}", total=st.need, completed=min(len(st.solved), st.need)
+                    st.name: progress.add_task(
+                        f"solve {st.name}", total=st.need, completed=min(len(st.solved), st.need)
                     )
-                    for st in order
+                    for st in self.states.values()
                 }
-                while True:
-                    self._fill(order, executor, inflight, claimed, workers * 2)
-                    if not inflight:
-                        break
+                while self._fill(executor, inflight, workers * 2):
                     for handle, result in executor.wait(inflight):
-                        st, index, problem = inflight.pop(handle)
+                        attempt = inflight.pop(handle)
+                        st = attempt.state
                         st.inflight -= 1
-                        entry = self._finish(st, index, problem, result)
-                        attempted_now += 1
-                        solve_time += result.get("time_s", 0.0)
-                        if entry["status"] == "solved":
-                            solved_now += 1
-                        else:
-                            failures.append({k: entry[k] for k in ("domain", "name", "status", "message")})
+                        stats.add(self._finish(attempt, result))
                         progress.update(
-                            bars[st.spec.name],
+                            bars[st.name],
                             completed=min(len(st.solved), st.need),
-                            description=f"solve {st.spec.name} ({len(st.finished) - len(st.solved)} failed)",
+                            description=f"solve {st.name} ({st.failed} failed)",
                         )
         except BaseException:
             executor.close(cancel=True)
             raise
         executor.close()
-        return solved_now, attempted_now, solve_time
+        return stats
 
-    def _fill(self, order, executor, inflight, claimed, capacity) -> None:
+    def _fill(self, executor, inflight: dict[Any, _Attempt], capacity: int) -> bool:
+        """Submit candidates, domain by domain in turn, up to ``capacity`` in flight; whether any is in flight."""
         progress_made = True
         while len(inflight) < capacity and progress_made:
             progress_made = False
-            for st in order:
+            for st in self.states.values():
                 if len(inflight) >= capacity or not st.wants_more():
                     continue
                 candidate = st.next_candidate()
                 if candidate is None:
                     continue
-                index, problem = candidate
-                owner = claimed.get(problem.key)
-                if owner is not None and owner != st.spec.name:
-                    self._finish(st, index, problem, {"status": "duplicate", "message": f"same problem as in {owner}"})
-                    progress_made = True
-                    continue
-                claimed[problem.key] = st.spec.name
-                handle = executor.submit(self._job(st, problem.text))
-                inflight[handle] = (st, index, problem)
-                st.inflight += 1
                 progress_made = True
+                attempt = _Attempt(st, *candidate)
+                owner = self.claimed.setdefault(attempt.problem.key, st.name)
+                if owner != st.name:
+                    self._finish(attempt, SolveResult("duplicate", message=f"same problem as in {owner}"))
+                    continue
+                inflight[executor.submit(self._job(st, attempt.problem.text))] = attempt
+                st.inflight += 1
+        return bool(inflight)
 
-    def _finish(self, st: _DomainState, index: int, problem, result: dict) -> dict:
-        status = result["status"]
-        entry = {
-            "domain": st.spec.name,
-            "index": index,
-            "name": problem.name,
-            "key": problem.key,
-            "status": status,
-            "length": result.get("length", 0),
-            "time_s": result.get("time_s", 0.0),
-            "message": result.get("message", ""),
-        }
-        if status == "solved":
-            folder = self.out / st.spec.name
+    def _finish(self, attempt: _Attempt, result: SolveResult) -> JournalEntry:
+        """Keep a solved problem's files, then journal the outcome (files first: a line means complete files)."""
+        st, problem = attempt.state, attempt.problem
+        entry = JournalEntry(
+            st.name,
+            attempt.index,
+            problem.name,
+            problem.key,
+            result.status,
+            result.length,
+            result.time_s,
+            result.message,
+        )
+        if entry.solved:
+            folder = self.out / st.name
             atomic_write_text(folder / "problems" / f"{problem.name}.pddl", problem.text)
-            atomic_write_text(folder / "plans" / f"{problem.name}.plan", result["plan"])
+            atomic_write_text(folder / "plans" / f"{problem.name}.plan", result.plan)
         else:
-            self._log(f"{st.spec.name} {problem.name}: {status}: {entry['message']}")
-        self.journal.append(entry)
+            self._log(f"{st.name} {problem.name}: {entry.status}: {entry.message}")
+            if entry.status != "duplicate":
+                self.failures.append(entry.failure())
+        self.journal.append(asdict(entry))
         st.record(entry)
         return entry
 
     # --- assembly -------------------------------------------------------------------------------
 
-    def _assignments(self, states: dict[str, _DomainState], batches: list[dict]) -> dict[str, list]:
-        """Per split: ``(domain, index, name, key)`` in domain order then index order."""
-        out: dict[str, list] = {s: [] for s in SPLITS}
+    def _assignments(self, batches: list[Batch]) -> dict[str, list[JournalEntry]]:
+        """Per split: the solved entries that take its slots, in domain order then index order."""
+        out: dict[str, list[JournalEntry]] = {s: [] for s in SPLITS}
         seen: dict[str, str] = {}
-        for name, st in states.items():
+        for name, st in self.states.items():
             labels = [
                 label
                 for b, batch in enumerate(batches)
-                for label in _slot_labels(batch["sizes"][name], self.o.seed, name, b)
+                for label in _slot_labels(batch.sizes[name], self.o.seed, name, b)
             ]
-            solved = sorted(st.solved.items())[: len(labels)]
-            for label, (index, (pname, key)) in zip(labels, solved):
-                if key in seen:
-                    raise GideonError(f"internal error: problem {key[:12]} would be in {seen[key]} and {label}")
-                seen[key] = label
-                out[label].append((name, index, pname, key))
+            solved = [st.solved[i] for i in sorted(st.solved)][: len(labels)]
+            for label, entry in zip(labels, solved):
+                if entry.key in seen:
+                    raise GideonError(
+                        f"internal error: problem {entry.key[:12]} would be in {seen[entry.key]} and {label}"
+                    )
+                seen[entry.key] = label
+                out[label].append(entry)
         return out
 
-    def _assemble(self, states: dict[str, _DomainState], batches: list[dict]) -> dict[str, int]:
+    def _assemble(self, batches: list[Batch]) -> dict[str, int]:
         from gideon_cd.data.progress import progress_bar
 
-        assignments = self._assignments(states, batches)
+        assignments = self._assignments(batches)
         folder = self.out / "dataset"
-        texts = {name: st.spec.domain_file.read_text() for name, st in states.items()}
+        texts = {name: st.spec.domain_file.read_text() for name, st in self.states.items()}
         sizes = {}
         with progress_bar(self.o.progress) as progress:
             bar = progress.add_task("write dataset", total=sum(len(v) for v in assignments.values()))
 
-            def records(items):
-                for domain, _, pname, key in items:
-                    base = self.out / domain
-                    problem = (base / "problems" / f"{pname}.pddl").read_text()
-                    plan = (base / "plans" / f"{pname}.plan").read_text()
+            def records(entries: list[JournalEntry]) -> Iterator[dict]:
+                for entry in entries:
+                    base = self.out / entry.domain
+                    problem = (base / "problems" / f"{entry.name}.pddl").read_text()
+                    plan = (base / "plans" / f"{entry.name}.plan").read_text()
                     progress.advance(bar)
-                    yield record(domain, texts[domain], problem, plan, key)
+                    yield record(entry.domain, texts[entry.domain], problem, plan, entry.key)
 
             for split in SPLITS:
                 sizes[split] = write_json_list(folder / f"{split}.json", records(assignments[split]))

@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from gideon_cd.data.executors import make_executor
+from gideon_cd.data.executors import SolveJob, make_executor
 from gideon_cd.data.progress import progress_bar
 from gideon_cd.data.storage import JsonLines, atomic_write_text
 from gideon_cd.planners.registry import get_planner
@@ -48,26 +48,19 @@ def solve_folder(
                     problem = next(pending, None)
                     if problem is None:
                         break
-                    job = {
-                        "planner": planner,
-                        "domain": domain_text,
-                        "problem": problem.read_text(),
-                        "time_limit": time_limit,
-                        "memory_limit_mb": memory_limit_mb,
-                    }
+                    job = SolveJob(planner, domain_text, problem.read_text(), time_limit, memory_limit_mb)
                     inflight[executor.submit(job)] = problem
                 if not inflight:
                     break
                 for handle, result in executor.wait(inflight):
                     problem = inflight.pop(handle)
-                    status = result["status"]
+                    status = result.status
                     counts[status] = counts.get(status, 0) + 1
                     if status == "solved":
-                        atomic_write_text(out / f"{problem.stem}.plan", result["plan"])
+                        atomic_write_text(out / f"{problem.stem}.plan", result.plan)
                     else:
                         counts["failed"] += 1
-                        entry = {"problem": str(problem), "status": status, "message": result["message"]}
-                        log.append(entry)
+                        log.append({"problem": str(problem), "status": status, "message": result.message})
                     bar.update(task, advance=1, description=f"solve ({counts['failed']} failed)")
     except BaseException:
         executor.close(cancel=True)
