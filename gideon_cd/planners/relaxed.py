@@ -20,8 +20,10 @@ import heapq
 import itertools
 from collections import OrderedDict
 from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import NamedTuple
 
-from gideon_cd.pddl.logic import TRUE, And, Atom, Equals, Formula, GroundAction, GroundAtom, Not
+from gideon_cd.pddl.logic import TRUE, And, Atom, EffectGroup, Equals, Formula, GroundAction, GroundAtom, Not
 from gideon_cd.pddl.query import Query
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import State
@@ -68,90 +70,155 @@ def _saturated(task, schema, group, reach: set[GroundAtom]) -> bool:
     return True
 
 
+class RelaxedOperator(NamedTuple):
+    """A relaxed operator over atom ids: when every ``pre`` holds, its ``adds`` do; ``action`` indexes
+    :attr:`Grounding.actions` (one ground action may give several operators, one per conditional effect)."""
+
+    pre: tuple[int, ...]
+    adds: tuple[int, ...]
+    action: int
+
+
+class ConditionalAdd(NamedTuple):
+    """A ground conditional effect: its (relaxed) condition atoms and the atoms it adds."""
+
+    condition: list[GroundAtom]
+    adds: list[GroundAtom]
+
+
+@dataclass
+class GroundedAction:
+    """One reachable ground action: its relaxed precondition atoms, what it adds, and its binding."""
+
+    preconditions: list[GroundAtom]
+    unconditional_adds: set[GroundAtom]
+    conditional: list[ConditionalAdd]
+    binding: dict[str, str]
+
+
+class _EffectQuery(NamedTuple):
+    """An effect group with its relaxed condition and the query binding its variables."""
+
+    query: Query
+    condition: Formula  # relaxed
+    group: EffectGroup
+
+    @classmethod
+    def of(cls, sim: Simulator, group: EffectGroup) -> _EffectQuery:
+        condition = relax(group.condition)
+        return cls(Query(sim, group.variables, condition), condition, group)
+
+    @property
+    def unconditional(self) -> bool:
+        return not self.group.variables and self.condition == TRUE
+
+
+class _Grounder:
+    """The reachability fixpoint behind a :class:`Grounding` (thrown away once it is reached)."""
+
+    def __init__(self, sim: Simulator, conditional: str) -> None:
+        task = sim.task
+        self.task = task
+        self.conditional = conditional
+        self.schemas = [(s, relax(s.precondition)) for s in task.actions]
+        self.preconditions = {s.name: Query(sim, s.parameters, pre) for s, pre in self.schemas}
+        self.effects = {s.name: [_EffectQuery.of(sim, g) for g in s.effects] for s in task.actions}
+        self.grounded: dict[GroundAction, GroundedAction] = {}
+
+    def run(self, seed: frozenset[GroundAtom]) -> set[GroundAtom]:
+        """Alternate two fixpoints until neither adds an atom: preconditions with unconditional adds
+        (cheap, many rounds), then one pass over the conditional effects. Returns the reachable atoms."""
+        reach: set[GroundAtom] = set(seed)
+        while True:
+            self._close_unconditional(reach)
+            new_atoms = self._conditional_pass(reach)
+            if not new_atoms:
+                return reach
+            reach |= new_atoms
+
+    def _close_unconditional(self, reach: set[GroundAtom]) -> None:
+        while True:
+            state = State(reach)
+            new_atoms: set[GroundAtom] = set()
+            for schema, pre in self.schemas:
+                names = schema.parameter_names
+                for b in self.preconditions[schema.name].solutions(state, {}):
+                    action = GroundAction(schema.name, tuple(b[n] for n in names))
+                    if action in self.grounded:
+                        continue
+                    uncond = {a.ground(b) for e in self.effects[schema.name] if e.unconditional for a in e.group.adds}
+                    self.grounded[action] = GroundedAction(positive_atoms(pre, b), uncond, [], b)
+                    new_atoms.update(a for a in uncond if a not in reach)
+            if not new_atoms:
+                return
+            reach |= new_atoms
+
+    def _conditional_pass(self, reach: set[GroundAtom]) -> set[GroundAtom]:
+        """Ground every action's conditional effects in ``reach``; the atoms they add that are new."""
+        state = State(reach)
+        new_atoms: set[GroundAtom] = set()
+        # In "needed" mode a conditional effect whose every add is already reached in all
+        # its type-correct groundings cannot matter: skip grounding it (often most of the work).
+        skip = {
+            (schema.name, k)
+            for schema in self.task.actions
+            for k, group in enumerate(schema.effects)
+            if self.conditional != "all" and _saturated(self.task, schema, group, reach)
+        }
+        for action, ground in self.grounded.items():
+            ground.conditional.clear()
+            for k, effect in enumerate(self.effects[action.name]):
+                if not effect.group.adds or effect.unconditional or (action.name, k) in skip:
+                    continue
+                for eb in effect.query.solutions(state, ground.binding):
+                    adds = [a.ground(eb) for a in effect.group.adds]
+                    ground.conditional.append(ConditionalAdd(positive_atoms(effect.condition, eb), adds))
+                    new_atoms.update(a for a in adds if a not in reach)
+        return new_atoms
+
+
 class Grounding:
     """Reachable ground actions as relaxed operators over integer atom ids (see the module docstring)."""
 
     def __init__(self, sim: Simulator, conditional: str, seed: frozenset[GroundAtom]) -> None:
         if conditional not in ("needed", "all", "none"):
             raise ValueError("conditional must be 'needed', 'all' or 'none'")
-        task = sim.task
-        static = task.static_predicates
-        schemas = [(s, relax(s.precondition)) for s in task.actions]
-        pre_queries = {s.name: Query(sim, s.parameters, pre) for s, pre in schemas}
-        eff_queries = {
-            s.name: [(Query(sim, g.variables, relax(g.condition)), relax(g.condition), g) for g in s.effects]
-            for s in task.actions
-        }
-        reach: set[GroundAtom] = set(seed)
-        # ground action -> (preconditions, unconditional adds, [(condition atoms, adds)])
-        grounded: dict[GroundAction, tuple[list, set, list, dict]] = {}
-        # Alternate two fixpoints: preconditions with unconditional adds (cheap, many
-        # rounds), then one pass over the conditional effects; stop when neither adds.
-        while True:
-            while True:
-                state = State(reach)
-                new_atoms: set[GroundAtom] = set()
-                for schema, pre in schemas:
-                    names = schema.parameter_names
-                    for b in pre_queries[schema.name].solutions(state, {}):
-                        action = GroundAction(schema.name, tuple(b[n] for n in names))
-                        if action in grounded:
-                            continue
-                        uncond: set[GroundAtom] = set()
-                        for _, cond, group in eff_queries[schema.name]:
-                            if not group.variables and cond == TRUE:
-                                uncond.update(a.ground(b) for a in group.adds)
-                        grounded[action] = (positive_atoms(pre, b), uncond, [], b)
-                        new_atoms.update(a for a in uncond if a not in reach)
-                if not new_atoms:
-                    break
-                reach |= new_atoms
-            state = State(reach)
-            new_atoms = set()
-            # In "needed" mode a conditional effect whose every add is already reached in all
-            # its type-correct groundings cannot matter: skip grounding it (often most of the work).
-            skip = {
-                (schema.name, k)
-                for schema in task.actions
-                for k, group in enumerate(schema.effects)
-                if conditional != "all" and _saturated(task, schema, group, reach)
-            }
-            for action, (_, _, conds, b) in grounded.items():
-                conds.clear()
-                for k, (query, cond, group) in enumerate(eff_queries[action.name]):
-                    if not group.adds or (not group.variables and cond == TRUE) or (action.name, k) in skip:
-                        continue
-                    for eb in query.solutions(state, b):
-                        adds = [a.ground(eb) for a in group.adds]
-                        conds.append((positive_atoms(cond, eb), adds))
-                        new_atoms.update(a for a in adds if a not in reach)
-            if not new_atoms:
-                break
-            reach |= new_atoms
+        grounder = _Grounder(sim, conditional)
+        reach = grounder.run(seed)
         self.reachable = frozenset(reach)
-        fluent = sorted(a for a in reach if a[0] not in static)
-        self.atom_id = {a: i for i, a in enumerate(fluent)}
-        self.atoms = fluent
-        unconditional_adds = {a for _, uncond, _, _ in grounded.values() for a in uncond}
-        self.actions: list[GroundAction] = sorted(grounded)
-        ops: list[tuple[tuple[int, ...], tuple[int, ...], int]] = []
-        aid = self.atom_id
-        for index, action in enumerate(self.actions):
-            pre, uncond, conds, _ = grounded[action]
-            pre_ids = tuple(sorted({aid[a] for a in pre if a in aid}))
-            if uncond:
-                ops.append((pre_ids, tuple(sorted(aid[a] for a in uncond if a in aid)), index))
-            for catoms, adds in conds:
-                if conditional == "none" or (conditional == "needed" and set(adds) <= unconditional_adds):
-                    continue
-                cpre = tuple(sorted(set(pre_ids) | {aid[a] for a in catoms if a in aid}))
-                ops.append((cpre, tuple(sorted(aid[a] for a in adds if a in aid)), index))
-        self.ops = ops
-        self.pre_of: list[list[int]] = [[] for _ in fluent]
-        for o, (pre, _, _) in enumerate(ops):
-            for p in pre:
+        static = sim.task.static_predicates
+        self.atoms: list[GroundAtom] = sorted(a for a in reach if a[0] not in static)
+        self.atom_id = {a: i for i, a in enumerate(self.atoms)}
+        self.actions: list[GroundAction] = sorted(grounder.grounded)
+        self.ops = self._operators(grounder.grounded, conditional)
+        self.pre_of: list[list[int]] = [[] for _ in self.atoms]
+        for o, op in enumerate(self.ops):
+            for p in op.pre:
                 self.pre_of[p].append(o)
-        self.no_pre_ops = [o for o, (pre, _, _) in enumerate(ops) if not pre]
+        self.no_pre_ops = [o for o, op in enumerate(self.ops) if not op.pre]
+        # the same operators as flat columns, for the inner loops of h_add (index access is the fast one)
+        self.op_adds: list[tuple[int, ...]] = [op.adds for op in self.ops]
+        self.op_pre_count: list[int] = [len(op.pre) for op in self.ops]
+
+    def _operators(self, grounded: dict[GroundAction, GroundedAction], conditional: str) -> list[RelaxedOperator]:
+        unconditional_adds = {a for g in grounded.values() for a in g.unconditional_adds}
+        aid = self.atom_id
+
+        def ids(atoms: Iterable[GroundAtom]) -> set[int]:
+            return {aid[a] for a in atoms if a in aid}
+
+        ops: list[RelaxedOperator] = []
+        for index, action in enumerate(self.actions):
+            ground = grounded[action]
+            pre = ids(ground.preconditions)
+            if ground.unconditional_adds:
+                ops.append(RelaxedOperator(tuple(sorted(pre)), tuple(sorted(ids(ground.unconditional_adds))), index))
+            for effect in ground.conditional:
+                if conditional == "none" or (conditional == "needed" and set(effect.adds) <= unconditional_adds):
+                    continue
+                adds = tuple(sorted(aid[a] for a in effect.adds if a in aid))
+                ops.append(RelaxedOperator(tuple(sorted(pre | ids(effect.condition))), adds, index))
+        return ops
 
 
 _SUPERSET_LIMIT = 20_000
@@ -209,6 +276,7 @@ class RelaxedTask:
         self.grounding = g
         self.atoms, self.atom_id, self.actions, self.ops = g.atoms, g.atom_id, g.actions, g.ops
         self.pre_of, self.no_pre_ops = g.pre_of, g.no_pre_ops
+        self.op_adds, self.op_pre_count = g.op_adds, g.op_pre_count
         aid = self.atom_id
         goal = positive_atoms(relax(sim.task.goal), {})
         self.goal_unreachable = any(a not in g.reachable for a in goal)
@@ -223,28 +291,25 @@ class RelaxedTask:
         """
         if self.goal_unreachable:
             return INF, []
-        aid = self.atom_id
+        cost, achiever = self._h_add(state)
+        if any(cost[g] == INF for g in self.goal_ids):
+            return INF, []
+        chosen = self._relaxed_plan(cost, achiever)
         ops = self.ops
-        n = len(self.atoms)
-        cost = [INF] * n
-        achiever = [-1] * n
-        remaining = [len(pre) for pre, _, _ in ops]
-        total = [0.0] * len(ops)
-        heap: list[tuple[float, int]] = []
-        for atom in state:
-            i = aid.get(atom)
-            if i is not None:
-                cost[i] = 0.0
-                heap.append((0.0, i))
-        heapq.heapify(heap)
-        for o in self.no_pre_ops:
-            for q in ops[o][1]:
-                if 1.0 < cost[q]:
-                    cost[q], achiever[q] = 1.0, o
-                    heapq.heappush(heap, (1.0, q))
+        actions = {ops[o].action for o in chosen}
+        helpful = sorted(self.actions[ops[o].action] for o in chosen if all(cost[q] == 0 for q in ops[o].pre))
+        return float(len(actions)), helpful
+
+    def _h_add(self, state: Iterable[GroundAtom]) -> tuple[list[float], list[int]]:
+        """Each atom's h_add cost from ``state`` and the operator achieving it cheapest (-1: none),
+        computed until every goal has its cost."""
+        adds = self.op_adds
+        cost, achiever, heap = self._initial_costs(state)
+        remaining = self.op_pre_count.copy()
+        total = [0.0] * len(remaining)
         goals = self.goal_ids
-        open_goals = sum(1 for g in goals if cost[g] == INF)
-        done = [False] * n
+        open_goals = sum(1 for g in goals if cost[g] == INF)  # a goal reached at zero cost is counted here
+        done = [False] * len(cost)
         pre_of = self.pre_of
         while heap and open_goals:
             c, p = heapq.heappop(heap)
@@ -256,19 +321,39 @@ class RelaxedTask:
                 remaining[o] -= 1
                 if remaining[o] == 0:
                     new = total[o] + 1.0
-                    for q in ops[o][1]:
+                    for q in adds[o]:
                         if new < cost[q]:
                             if cost[q] == INF and q in goals:
                                 open_goals -= 1
                             cost[q], achiever[q] = new, o
                             heapq.heappush(heap, (new, q))
-            # a goal reached at zero cost is counted at initialisation
-        if any(cost[g] == INF for g in goals):
-            return INF, []
-        # relaxed plan extraction
+        return cost, achiever
+
+    def _initial_costs(self, state: Iterable[GroundAtom]) -> tuple[list[float], list[int], list[tuple[float, int]]]:
+        """Costs 0 for the atoms of ``state`` and 1 for what operators without preconditions add; the heap."""
+        aid, adds = self.atom_id, self.op_adds
+        cost = [INF] * len(self.atoms)
+        achiever = [-1] * len(self.atoms)
+        heap: list[tuple[float, int]] = []
+        for atom in state:
+            i = aid.get(atom)
+            if i is not None:
+                cost[i] = 0.0
+                heap.append((0.0, i))
+        heapq.heapify(heap)
+        for o in self.no_pre_ops:
+            for q in adds[o]:
+                if 1.0 < cost[q]:
+                    cost[q], achiever[q] = 1.0, o
+                    heapq.heappush(heap, (1.0, q))
+        return cost, achiever, heap
+
+    def _relaxed_plan(self, cost: list[float], achiever: list[int]) -> set[int]:
+        """The operators of the relaxed plan: the goals' achievers, then their preconditions' achievers."""
+        ops = self.ops
         chosen: set[int] = set()
-        marked = [False] * n
-        stack = [g for g in goals if cost[g] > 0]
+        marked = [False] * len(cost)
+        stack = [g for g in self.goal_ids if cost[g] > 0]
         while stack:
             p = stack.pop()
             if marked[p]:
@@ -278,7 +363,5 @@ class RelaxedTask:
             if o < 0:
                 continue
             chosen.add(o)
-            stack.extend(q for q in ops[o][0] if cost[q] > 0 and not marked[q])
-        actions = {ops[o][2] for o in chosen}
-        helpful = sorted(self.actions[ops[o][2]] for o in chosen if all(cost[q] == 0 for q in ops[o][0]))
-        return float(len(actions)), helpful
+            stack.extend(q for q in ops[o].pre if cost[q] > 0 and not marked[q])
+        return chosen
