@@ -48,19 +48,14 @@ def resolve_domain(domain: str, dpgc: Path | None) -> tuple[Path, Path]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gideon_cd.data.generator import ProblemGenerator, problem_key_from_file
+    from gideon_cd.data.generator import ProblemGenerator
     from gideon_cd.data.progress import progress_bar
-    from gideon_cd.data.storage import atomic_write_text
 
     if args.n < 0:
         raise GideonError(f"-n must be >= 0, not {args.n}")
     domain, config = resolve_domain(args.domain, args.dpgc)
     generator = ProblemGenerator(domain, config, args.seed)
-    seen: set[str] = set()
-    for folder in args.exclude:
-        if not folder.is_dir():
-            raise GideonError("not a folder", file=str(folder))
-        seen.update(problem_key_from_file(domain, p) for p in sorted(folder.glob("*.pddl")))
+    seen = excluded_keys(domain, args.exclude)
     args.out.mkdir(parents=True, exist_ok=True)
     written = kept = 0
     with progress_bar(not args.quiet and sys.stderr.isatty(), transient=True) as progress:
@@ -68,25 +63,43 @@ def run(args: argparse.Namespace) -> int:
         for index in range(args.start_index, args.start_index + args.n):
             problem = generator.problem(index, seen)
             seen.add(problem.key)
-            path = args.out / f"{problem.name}.pddl"
-            if path.exists():
-                if path.read_text(encoding="utf-8") != problem.text:
-                    raise ConfigError(
-                        "exists with other content (generated with another config or seed?); "
-                        "use a new --out folder or remove it",
-                        file=str(path),
-                    )
-                kept += 1
-            else:
-                atomic_write_text(path, problem.text)
+            if write_new(args.out / f"{problem.name}.pddl", problem.text):
                 written += 1
+            else:
+                kept += 1
             progress.advance(bar)
-    skipped = f", {kept} already there" if kept else ""
-    redrawn = generator.duplicates + generator.trivial
-    print(
-        f"{written} problem(s) written to {args.out}{skipped} "
-        f"({generator.duplicates} duplicate and {generator.trivial} trivial draw(s) redrawn)"
-        if redrawn
-        else f"{written} problem(s) written to {args.out}{skipped}"
-    )
+    summary = f"{written} problem(s) written to {args.out}" + (f", {kept} already there" if kept else "")
+    if generator.duplicates + generator.trivial:
+        summary += f" ({generator.duplicates} duplicate and {generator.trivial} trivial draw(s) redrawn)"
+    print(summary)
     return 0
+
+
+def excluded_keys(domain: Path, folders: list[Path]) -> set[str]:
+    """The problem keys of every ``*.pddl`` in ``folders`` (the problems ``--exclude`` keeps out)."""
+    from gideon_cd.data.generator import problem_key_from_file
+
+    keys: set[str] = set()
+    for folder in folders:
+        if not folder.is_dir():
+            raise GideonError("not a folder", file=str(folder))
+        keys.update(problem_key_from_file(domain, p) for p in sorted(folder.glob("*.pddl")))
+    return keys
+
+
+def write_new(path: Path, text: str) -> bool:
+    """Write ``text`` to ``path`` atomically; ``False`` when the file is already there with that text.
+
+    A file there with other text is an error: it was generated with another config or seed.
+    """
+    from gideon_cd.data.storage import atomic_write_text
+
+    if not path.exists():
+        atomic_write_text(path, text)
+        return True
+    if path.read_text(encoding="utf-8") != text:
+        raise ConfigError(
+            "exists with other content (generated with another config or seed?); use a new --out folder or remove it",
+            file=str(path),
+        )
+    return False

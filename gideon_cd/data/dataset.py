@@ -52,19 +52,23 @@ def read_split(path: str | Path, what: str = "dataset split") -> list[dict]:
     if not isinstance(records, list):
         raise GideonError("a split is a JSON array of Alpaca records", file=name, json_path="$")
     for index, record in enumerate(records):
-        where = f"$[{index}]"
-        if not isinstance(record, dict):
-            raise GideonError("a record must be a JSON object", file=name, json_path=where)
-        for key in RECORD_KEYS:
-            if key not in record:
-                raise GideonError(f"record lacks {key!r}", file=name, json_path=f"{where}.{key}")
-        for key in (*RECORD_KEYS, *OPTIONAL_KEYS):
-            if key in record and not isinstance(record[key], str):
-                raise GideonError("must be a string", file=name, json_path=f"{where}.{key}")
-        for key in ("instruction", "input"):
-            if "(" not in record[key]:
-                raise GideonError("not PDDL text", file=name, json_path=f"{where}.{key}")
+        _check_record(record, name, f"$[{index}]")
     return records
+
+
+def _check_record(record: object, name: str, where: str) -> None:
+    """One Alpaca record: an object with string fields, whose domain and problem are PDDL text."""
+    if not isinstance(record, dict):
+        raise GideonError("a record must be a JSON object", file=name, json_path=where)
+    for key in RECORD_KEYS:
+        if key not in record:
+            raise GideonError(f"record lacks {key!r}", file=name, json_path=f"{where}.{key}")
+    for key in (*RECORD_KEYS, *OPTIONAL_KEYS):
+        if key in record and not isinstance(record[key], str):
+            raise GideonError("must be a string", file=name, json_path=f"{where}.{key}")
+    for key in ("instruction", "input"):
+        if "(" not in record[key]:
+            raise GideonError("not PDDL text", file=name, json_path=f"{where}.{key}")
 
 
 def parse_split(text: str) -> tuple[float, float, float]:

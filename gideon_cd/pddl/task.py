@@ -376,30 +376,38 @@ def _formula(f) -> Formula:
     if isinstance(f, Contradiction):
         return FALSE
     if isinstance(f, TAtom):
-        symbol = f.predicate.symbol
-        if symbol == BuiltinPredicateSymbol.EQ:
-            return Equals(_term(f.subterms[0]), _term(f.subterms[1]))
-        if symbol == BuiltinPredicateSymbol.NE:
-            return Not(Equals(_term(f.subterms[0]), _term(f.subterms[1])))
-        if isinstance(symbol, BuiltinPredicateSymbol):
-            raise PDDLError(f"numeric comparison {f} is not supported (requirement :numeric-fluents)")
-        return Atom(str(symbol).lower(), tuple(_term(t) for t in f.subterms))
+        return _atom(f)
     if isinstance(f, CompoundFormula):
-        parts = tuple(_formula(s) for s in f.subformulas)
-        if f.connective == Connective.Not:
-            return Not(parts[0])
-        if f.connective == Connective.And:
-            return And(parts)
-        if f.connective == Connective.Or:
-            return Or(parts)
-        if f.connective == Connective.Implies:
-            return Or((Not(parts[0]), parts[1]))
-        raise PDDLError(f"unsupported connective {f.connective}")
+        return _compound(f)
     if isinstance(f, QuantifiedFormula):
         kind = "exists" if f.quantifier == Quantifier.Exists else "forall"
         variables = tuple((_term(v), v.sort.name) for v in f.variables)
         return Quantified(kind, variables, _formula(f.formula))
     raise PDDLError(f"unsupported formula {f}")
+
+
+def _atom(f: TAtom) -> Formula:
+    symbol = f.predicate.symbol
+    if symbol == BuiltinPredicateSymbol.EQ:
+        return Equals(_term(f.subterms[0]), _term(f.subterms[1]))
+    if symbol == BuiltinPredicateSymbol.NE:
+        return Not(Equals(_term(f.subterms[0]), _term(f.subterms[1])))
+    if isinstance(symbol, BuiltinPredicateSymbol):
+        raise PDDLError(f"numeric comparison {f} is not supported (requirement :numeric-fluents)")
+    return Atom(str(symbol).lower(), tuple(_term(t) for t in f.subterms))
+
+
+def _compound(f: CompoundFormula) -> Formula:
+    parts = tuple(_formula(s) for s in f.subformulas)
+    if f.connective == Connective.Not:
+        return Not(parts[0])
+    if f.connective == Connective.And:
+        return And(parts)
+    if f.connective == Connective.Or:
+        return Or(parts)
+    if f.connective == Connective.Implies:
+        return Or((Not(parts[0]), parts[1]))
+    raise PDDLError(f"unsupported connective {f.connective}")
 
 
 def _effect_groups(effects, variables=(), condition: Formula = TRUE) -> list[EffectGroup]:

@@ -15,6 +15,7 @@ import heapq
 import itertools
 import os
 import time
+from typing import NamedTuple
 
 import psutil
 
@@ -54,39 +55,60 @@ class BuiltinPlanner(Planner):
         return plan
 
 
+class _Node(NamedTuple):
+    state: State
+    parent: int  # index of the parent node, -1 for the root
+    action: GroundAction | None  # the action from the parent
+    g: int  # steps from the root
+
+
+class _Budget:
+    """The search's time and memory limits; :meth:`check` raises :class:`PlanFailure` past either."""
+
+    def __init__(self, deadline: float, memory_limit_mb: int) -> None:
+        self.deadline = deadline
+        self.limit = memory_limit_mb * 1024 * 1024
+        self.process = psutil.Process(os.getpid())
+        self.base_rss = self.process.memory_info().rss
+        self.memory_limit_mb = memory_limit_mb
+
+    def check(self, expanded: int) -> None:
+        if time.perf_counter() > self.deadline:
+            raise PlanFailure("timeout", f"no plan within the time limit ({expanded} expansions)")
+        if expanded % _CHECK_EVERY == 0 and self.process.memory_info().rss - self.base_rss > self.limit:
+            raise PlanFailure("memory", f"search exceeded {self.memory_limit_mb} MB ({expanded} expansions)")
+
+
 def _lazy_search(
     sim: Simulator, relaxed: RelaxedTask, weight: float | None, deadline: float, memory_limit_mb: int, stats: dict
 ) -> list[GroundAction]:
-    """Lazy best-first search: priority h (greedy) or g + weight * h, both with the parent's h."""
-    process = psutil.Process(os.getpid())
-    base_rss = process.memory_info().rss
+    """Lazy best-first search: priority h (greedy) or g + weight * h, both with the parent's h.
+
+    Preferred successors (the relaxed plan's helpful actions) get their own queue,
+    popped every other step and in a row of ``_BOOST`` after each new best h.
+    """
+    budget = _Budget(deadline, memory_limit_mb)
     counter = itertools.count()
-    root = sim.initial_state
-    # node id -> (state, parent id, action, g)
-    nodes: list[tuple[State, int, GroundAction | None, int]] = []
-    regular: list = []
+    nodes: list[_Node] = []
+    regular: list = [(0.0, next(counter), -1, None)]
     preferred: list = []
     closed: set[State] = set()
-    heapq.heappush(regular, (0.0, next(counter), -1, None))
     best_h = INF
-    boost = 0
-    expanded = evaluated = 0
+    boost = expanded = evaluated = 0
     while regular or preferred:
         if preferred and (boost > 0 or expanded % 2 == 0 or not regular):
             _, _, parent, action = heapq.heappop(preferred)
             boost = max(0, boost - 1)
         else:
             _, _, parent, action = heapq.heappop(regular)
-        state = root if parent < 0 else sim.apply(nodes[parent][0], action)
+        state = sim.initial_state if parent < 0 else sim.apply(nodes[parent].state, action)
         if state in closed:
             continue
         closed.add(state)
-        node = len(nodes)
-        g = 0 if parent < 0 else nodes[parent][3] + 1
-        nodes.append((state, parent, action, g))
+        nodes.append(_Node(state, parent, action, 0 if parent < 0 else nodes[parent].g + 1))
         if sim.goal_reached(state):
             stats.update(expanded=expanded, evaluated=evaluated)
-            return _path(nodes, node)
+            return _path(nodes, len(nodes) - 1)
         h, helpful = relaxed.evaluate(state)
         evaluated += 1
         if h == INF:
@@ -94,29 +116,24 @@ def _lazy_search(
         if h < best_h:
             best_h, boost = h, boost + _BOOST
         expanded += 1
+        key = h if weight is None else nodes[-1].g + 1 + weight * h
         helpful_set = set(helpful)
-        key = h if weight is None else g + 1 + weight * h
         for succ in sim.applicable(state):
-            entry = (key, next(counter), node, succ)
+            entry = (key, next(counter), len(nodes) - 1, succ)
             heapq.heappush(regular, entry)
             if succ in helpful_set:
                 heapq.heappush(preferred, entry)
-        if time.perf_counter() > deadline:
-            raise PlanFailure("timeout", f"no plan within the time limit ({expanded} expansions)")
-        if expanded % _CHECK_EVERY == 0:
-            if process.memory_info().rss - base_rss > memory_limit_mb * 1024 * 1024:
-                raise PlanFailure("memory", f"search exceeded {memory_limit_mb} MB ({expanded} expansions)")
+        budget.check(expanded)
     stats.update(expanded=expanded, evaluated=evaluated)
     raise PlanFailure("unsolvable", f"search space exhausted after {expanded} expansions")
 
 
-def _path(nodes, node: int) -> list[GroundAction]:
+def _path(nodes: list[_Node], node: int) -> list[GroundAction]:
     plan = []
     while node >= 0:
-        _, parent, action, _ = nodes[node]
-        if action is not None:
-            plan.append(action)
-        node = parent
+        if nodes[node].action is not None:
+            plan.append(nodes[node].action)
+        node = nodes[node].parent
     return plan[::-1]
 
 
