@@ -93,6 +93,7 @@ def test_quotas_are_met_despite_planner_failures(tmp_path):
     assert all(f["message"] == "injected failure" for f in manifest["failures"])
 
 
+@pytest.mark.slow  # 20 problems solved: about 5 s on 2 cores
 def test_multi_domain_balance_and_no_leakage(tmp_path):
     out = tmp_path / "ds"
     run_pipeline(_options(out, "joint_bar", "joint_bar_25", total=20))
@@ -107,6 +108,7 @@ def test_multi_domain_balance_and_no_leakage(tmp_path):
     assert len(set(inputs)) == len(inputs)
 
 
+@pytest.mark.slow  # 20 problems solved and three reruns: 5-6 s on 2 cores
 def test_add_grows_without_moving_held_out_items(tmp_path):
     out = tmp_path / "ds"
     run_pipeline(_options(out, "joint_bar", total=10))
@@ -169,6 +171,7 @@ def _cli(out: Path, total: int) -> list[str]:
     return [sys.executable, "-m", "gideon_cd.cli", "pipeline", "joint_bar", "--total", str(total), "--out", str(out)]
 
 
+@pytest.mark.slow  # a subprocess run, a kill and a rerun: 5-7 s on 2 cores
 @pytest.mark.parametrize("seed", [1, 2])
 def test_resume_after_kill_at_a_random_point(tmp_path, seed):
     """SIGKILL the whole pipeline (main process and workers) mid-run, rerun, and get exact quotas."""
