@@ -1,9 +1,11 @@
-"""Load a PDDL domain and problem with tarski and compile them into one ``Task``.
+"""Load a PDDL domain and problem with tarski and compile them into one ``Task`` (a ``Domain`` plus a problem).
 
-The ``Task`` is plain data (strings, tuples, frozen dataclasses from
-:mod:`gideon_cd.pddl.logic`): the simulator, validator, generator and decoders use it
-and never see tarski objects. Loading errors of every kind become
-:class:`~gideon_cd.errors.PDDLError` with a file, line and column.
+Files and text are separate entry points: :func:`load_task` reads files,
+:func:`parse_task` reads text; nothing is guessed from the string. The ``Task``
+is plain data (strings, tuples, frozen dataclasses of :mod:`gideon_cd.pddl.logic`):
+the simulator, validator, generator and decoders use it and never see tarski objects.
+Loading errors of every kind become :class:`~gideon_cd.errors.PDDLError` with a
+file, line and column.
 """
 
 from __future__ import annotations
