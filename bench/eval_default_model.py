@@ -42,12 +42,12 @@ def _init(model: str, threads: int) -> None:
 
 def _plan_one(job: dict) -> dict:
     from gideon_cd.lm.planning import plan
+    from gideon_cd.pddl.task import parse_task
 
     started = time.perf_counter()
     extra = {"max_new_tokens": job["free_max_new_tokens"]} if job["mode"] == "free" else {}
-    result = plan(
-        job["domain_text"], job["problem_text"], model=_MODEL, mode=job["mode"], max_steps=job["max_steps"], **extra
-    )
+    task = parse_task(job["domain_text"], job["problem_text"])
+    result = plan(task, None, model=_MODEL, mode=job["mode"], max_steps=job["max_steps"], **extra)
     return {
         "set": job["set"],
         "domain": job["domain"],

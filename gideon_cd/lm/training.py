@@ -319,9 +319,7 @@ def measure_validity(
             valid, statuses = 0, {}
             for record in records:
                 extra = {"max_new_tokens": free_max_new_tokens} if mode == "free" and free_max_new_tokens else {}
-                outcome = plan(
-                    record["instruction"], record["input"], model=loaded, mode=mode, max_steps=max_steps, **extra
-                )
+                outcome = plan(record_task(record), None, model=loaded, mode=mode, max_steps=max_steps, **extra)
                 valid += bool(outcome.report.valid)
                 statuses[outcome.status] = statuses.get(outcome.status, 0) + 1
             result[f"{mode}_valid"] = valid / len(records) if records else 0.0

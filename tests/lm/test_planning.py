@@ -14,7 +14,7 @@ from gideon_cd.lm.loading import LoadedModel, load_model
 from gideon_cd.lm.planning import PlannedStep, PlanResult, parse_line, plan, prompt_for, stream_plan
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator
-from gideon_cd.pddl.task import load_task
+from gideon_cd.pddl.task import load_task, parse_task
 from gideon_cd.pddl.validate import replay
 from gideon_cd.resources import domain_path, domains_dir
 from tests.helpers.tiny_models import near_goal_states, save_tiny, tiny
@@ -249,7 +249,9 @@ def test_stepwise_dead_end_ends_the_plan_without_looping():
     model = build_model(tokenizer, seed=2, prompt_format="step")
     for seed in range(4):
         torch.manual_seed(seed)
-        result = plan(DEAD_END_DOMAIN, DEAD_END_PROBLEM, (model, tokenizer), max_steps=20, temperature=1.0)
+        result = plan(
+            parse_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM), None, (model, tokenizer), max_steps=20, temperature=1.0
+        )
         # s1 -> s2 -> s1 may be forced once, but never again: then s3, a dead end
         assert result.status == "dead-end" and len(result.actions) in (1, 3)
         assert str(result.actions[-1]) == "(go s1 s3)"
