@@ -59,6 +59,7 @@ def _check_dataset(out: Path, sizes: tuple[int, int, int]) -> dict[str, list[dic
     return splits
 
 
+@pytest.mark.slow  # 10 problems solved twice over: 4-6 s on 2 cores
 def test_single_domain_layout_records_and_manifest(tmp_path):
     out = tmp_path / "ds"
     manifest = run_pipeline(_options(out, "joint_bar", total=10))
@@ -81,6 +82,7 @@ def test_single_domain_layout_records_and_manifest(tmp_path):
     assert {s: [r["id"] for r in recs] for s, recs in _splits(out).items()} == before
 
 
+@pytest.mark.slow  # 10+ problems solved with failures: 4-6 s on 2 cores
 def test_quotas_are_met_despite_planner_failures(tmp_path):
     out = tmp_path / "ds"
     manifest = run_pipeline(_options(out, "joint_bar", total=10, planner="flaky"))
