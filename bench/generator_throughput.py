@@ -1,7 +1,7 @@
 """Problem-generator throughput: problems per second for each bundled DPGC config.
 
 The baseline, measured in the same run, is parsing each generated problem
-with ``parse_task`` (what computing the key or the trivial-goal check from the
+with the package's loader (what computing the key or the trivial-goal check from the
 loaded task would cost): the generator keys problems from its own sets, so the
 ratio shows how much that saves. Prints a table and writes
 ``bench/results/generator_throughput.json``.
@@ -18,7 +18,8 @@ import time
 from pathlib import Path
 
 from gideon_cd.data.generator import generate_problems
-from gideon_cd.pddl.task import parse_task
+from gideon_cd.pddl.source import Source
+from gideon_cd.pddl.task import task_from_sources
 from gideon_cd.resources import bundled_domains, domain_path, dpgc_dir
 
 RESULTS = Path(__file__).parent / "results" / "generator_throughput.json"
@@ -33,7 +34,7 @@ def measure(name: str, n: int, seed: int) -> dict:
     sample = problems[: min(n, 200)]
     start = time.perf_counter()
     for p in sample:
-        parse_task(domain.read_text(), p.text)  # the domain file is read each time, as a loader would
+        task_from_sources(Source.from_file(domain, "domain"), Source.from_text(p.text, "problem"))  # file + text
     load_s = (time.perf_counter() - start) / len(sample)
     rate = n / generate_s
     return {
