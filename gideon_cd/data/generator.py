@@ -38,7 +38,7 @@ from gideon_cd.pddl.logic import (
 )
 from gideon_cd.pddl.simulator import Simulator, State
 from gideon_cd.pddl.task import Task, load_task, parse_task
-from gideon_cd.pddl.writer import format_problem
+from gideon_cd.pddl.writer import ProblemWriter
 
 MAX_ATTEMPTS = 1000
 """Draws allowed for one problem index before the config is declared unable to give more problems."""
@@ -259,7 +259,7 @@ class ProblemGenerator:
         self.unsatisfiable = 0
         self._simulators: dict[tuple, Simulator] = {}
         self._const_init = frozenset(self.config.constant_init)
-        self._const_init_order = tuple(self.config.constant_init)  # sorted: the config compiles them so
+        self._writer = ProblemWriter(self.config.domain_name, self.config.constant_init)  # constant facts first
 
     def problem(self, index: int, seen: set[str] | frozenset[str] = frozenset()) -> GeneratedProblem:
         """Problem ``index``: the first draw of its stream that is new (not in ``seen``) and not trivial."""
@@ -283,9 +283,7 @@ class ProblemGenerator:
             if not self.config.allow_trivial and self._holds(goal, objects, all_init):
                 self.trivial += 1
                 continue
-            facts = [*self._const_init_order, *init]
-            text = format_problem(name, self.config.domain_name, objects.items(), facts, goal)
-            return GeneratedProblem(name, text, key)
+            return GeneratedProblem(name, self._writer(name, objects.items(), init, goal), key)
         raise ConfigError(
             f"the config cannot produce another distinct problem: {MAX_ATTEMPTS} draws for {name} were all "
             f"duplicates ({self.duplicates} so far), trivial ({self.trivial}) or could not satisfy the mutex "

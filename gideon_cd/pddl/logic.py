@@ -122,7 +122,7 @@ def format_formula(formula: Formula, binding: Binding | None = None) -> str:
     """PDDL text of ``formula`` with the variables of ``binding`` replaced by objects."""
     b = binding or {}
     if isinstance(formula, Atom):
-        return format_atom(formula.ground(b))
+        return format_atom(formula.ground(b) if b else (formula.predicate, *formula.args))
     if isinstance(formula, Equals):
         return f"(= {b.get(formula.left, formula.left)} {b.get(formula.right, formula.right)})"
     if isinstance(formula, Not):

@@ -2,7 +2,7 @@
 
 Planners get this re-serialisation instead of the user's file, so quirks that
 some parsers reject (``?j -joint``, upper case, odd comments) never reach them;
-the problem generator writes its problems with :func:`format_problem` and
+the problem generator writes its problems with :class:`ProblemWriter` and
 replanning writes a problem whose initial state is the current one.
 """
 
@@ -87,16 +87,32 @@ def format_problem(
 ) -> str:
     """A problem as canonical PDDL text from its parts: ``objects`` (name, type) grouped by type in
     first-seen order, the ``init`` facts in the order given, the ``goal`` formula."""
-    by_type: dict[str, list[str]] = {}
-    for obj, typ in objects:
-        by_type.setdefault(typ, []).append(obj)
-    object_lines = "\n".join(f"    {' '.join(objs)} - {typ}" for typ, objs in by_type.items())
-    facts = "\n".join(f"    {format_atom(a)}" for a in init)
-    return (
-        f"(define (problem {name})\n"
-        f"  (:domain {domain_name})\n"
-        f"  (:objects\n{object_lines})\n"
-        f"  (:init\n{facts})\n"
-        f"  (:goal {format_formula(goal)})\n"
-        ")\n"
-    )
+    return ProblemWriter(domain_name)(name, objects, init, goal)
+
+
+class ProblemWriter:
+    """:func:`format_problem` for many problems of one domain whose init starts with the same facts.
+
+    The generator writes thousands of problems that share the config's constant
+    facts; they are formatted once here instead of once per problem.
+    """
+
+    def __init__(self, domain_name: str, leading_facts: Iterable[GroundAtom] = ()) -> None:
+        self.domain_name = domain_name
+        self._leading = [f"    {format_atom(a)}" for a in leading_facts]
+
+    def __call__(self, name: str, objects: Iterable[tuple[str, str]], init: Iterable[GroundAtom], goal: Formula) -> str:
+        """The problem whose init is the leading facts followed by ``init``."""
+        by_type: dict[str, list[str]] = {}
+        for obj, typ in objects:
+            by_type.setdefault(typ, []).append(obj)
+        object_lines = "\n".join(f"    {' '.join(objs)} - {typ}" for typ, objs in by_type.items())
+        facts = "\n".join([*self._leading, *(f"    {format_atom(a)}" for a in init)])
+        return (
+            f"(define (problem {name})\n"
+            f"  (:domain {self.domain_name})\n"
+            f"  (:objects\n{object_lines})\n"
+            f"  (:init\n{facts})\n"
+            f"  (:goal {format_formula(goal)})\n"
+            ")\n"
+        )
