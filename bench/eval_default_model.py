@@ -42,12 +42,12 @@ def _init(model: str, threads: int) -> None:
 
 def _plan_one(job: dict) -> dict:
     from gideon_cd.lm.planning import plan
+    from gideon_cd.pddl.task import parse_task
 
     started = time.perf_counter()
     extra = {"max_new_tokens": job["free_max_new_tokens"]} if job["mode"] == "free" else {}
-    result = plan(
-        job["domain_text"], job["problem_text"], model=_MODEL, mode=job["mode"], max_steps=job["max_steps"], **extra
-    )
+    task = parse_task(job["domain_text"], job["problem_text"])
+    result = plan(task, None, model=_MODEL, mode=job["mode"], max_steps=job["max_steps"], **extra)
     return {
         "set": job["set"],
         "domain": job["domain"],
@@ -66,7 +66,7 @@ def collect_jobs(
 ):
     """The (set, problem, mode) jobs, and how many reference problems were excluded as seen in training."""
     from gideon_cd.data.generator import problem_key_from_text
-    from gideon_cd.pddl.plan_text import parse_plan
+    from gideon_cd.pddl.plan_text import parse_plan, read_plan
     from gideon_cd.resources import domain_path
 
     seen = set()
@@ -91,10 +91,10 @@ def collect_jobs(
             excluded[sub] = 0
             plan_dir = reference / sub / ("plans" if sub == "macro" else "plans-val-format")
             for f in files:
-                if problem_key_from_text(domain_text, f) in seen:
+                if problem_key_from_text(domain_text, f.read_text()) in seen:
                     excluded[sub] += 1
                     continue
-                length = len(parse_plan(plan_dir / f.name.replace(".pddl", ".plan")).actions)
+                length = len(read_plan(plan_dir / f.name.replace(".pddl", ".plan")).actions)
                 problems.append((f"reference/{sub}", domain, f.name, domain_text, f.read_text(), length))
     jobs = [
         {

@@ -8,11 +8,11 @@ figures) is left as it was.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
 from gideon_cd.benchmark.results import ResultRow
+from gideon_cd.data.storage import atomic_writer
 from gideon_cd.decoding.modes import Mode
 
 MODE_COLOURS = {Mode.FREE: "#d95f02", Mode.GRAMMAR: "#7570b3", Mode.STATE: "#1b9e77", None: "#666666"}
@@ -29,9 +29,8 @@ def _figure(width: float, height: float):
 
 
 def _save(fig, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    fig.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
-    os.replace(tmp, path)
+    with atomic_writer(path, binary=True) as handle:
+        fig.savefig(handle, format="png", dpi=120, bbox_inches="tight")
 
 
 def plot_validity(solvers: list[dict[str, Any]], path: Path) -> None:

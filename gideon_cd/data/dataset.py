@@ -23,8 +23,8 @@ import math
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
+from gideon_cd.data.storage import atomic_write_json, atomic_writer
 from gideon_cd.errors import ConfigError, GideonError
-from gideon_cd.data.journal import AtomicWriter, atomic_write_text
 
 SPLITS = ("train", "val", "test")
 DEFAULT_SPLIT = (0.8, 0.1, 0.1)
@@ -52,19 +52,23 @@ def read_split(path: str | Path, what: str = "dataset split") -> list[dict]:
     if not isinstance(records, list):
         raise GideonError("a split is a JSON array of Alpaca records", file=name, json_path="$")
     for index, record in enumerate(records):
-        where = f"$[{index}]"
-        if not isinstance(record, dict):
-            raise GideonError("a record must be a JSON object", file=name, json_path=where)
-        for key in RECORD_KEYS:
-            if key not in record:
-                raise GideonError(f"record lacks {key!r}", file=name, json_path=f"{where}.{key}")
-        for key in (*RECORD_KEYS, *OPTIONAL_KEYS):
-            if key in record and not isinstance(record[key], str):
-                raise GideonError("must be a string", file=name, json_path=f"{where}.{key}")
-        for key in ("instruction", "input"):
-            if "(" not in record[key]:
-                raise GideonError("not PDDL text", file=name, json_path=f"{where}.{key}")
+        _check_record(record, name, f"$[{index}]")
     return records
+
+
+def _check_record(record: object, name: str, where: str) -> None:
+    """One Alpaca record: an object with string fields, whose domain and problem are PDDL text."""
+    if not isinstance(record, dict):
+        raise GideonError("a record must be a JSON object", file=name, json_path=where)
+    for key in RECORD_KEYS:
+        if key not in record:
+            raise GideonError(f"record lacks {key!r}", file=name, json_path=f"{where}.{key}")
+    for key in (*RECORD_KEYS, *OPTIONAL_KEYS):
+        if key in record and not isinstance(record[key], str):
+            raise GideonError("must be a string", file=name, json_path=f"{where}.{key}")
+    for key in ("instruction", "input"):
+        if "(" not in record[key]:
+            raise GideonError("not PDDL text", file=name, json_path=f"{where}.{key}")
 
 
 def parse_split(text: str) -> tuple[float, float, float]:
@@ -132,7 +136,7 @@ def record(domain_name: str, domain_text: str, problem_text: str, plan_text: str
 def write_json_list(path: Path, records: Iterable[dict]) -> int:
     """Stream ``records`` into ``path`` as one JSON list, atomically; returns how many were written."""
     count = 0
-    with AtomicWriter(path) as handle:
+    with atomic_writer(path) as handle:
         handle.write("[")
         for rec in records:
             handle.write(",\n" if count else "\n")
@@ -152,4 +156,4 @@ def dataset_info(prefix: str = "gideon") -> dict:
 
 
 def write_dataset_info(folder: Path, prefix: str = "gideon") -> None:
-    atomic_write_text(Path(folder) / "dataset_info.json", json.dumps(dataset_info(prefix), indent=2) + "\n")
+    atomic_write_json(Path(folder) / "dataset_info.json", dataset_info(prefix))

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import random
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, replace
@@ -23,9 +24,21 @@ from pathlib import Path
 
 from gideon_cd.data.dpgc import DPGC, ObjectPool, PredicatePool, StateSpec, load_dpgc, tag_offsets
 from gideon_cd.errors import ConfigError
-from gideon_cd.pddl.logic import And, Atom, Equals, Formula, GroundAtom, Not, Or, Quantified, format_atom, format_formula
+from gideon_cd.pddl.logic import (
+    And,
+    Atom,
+    Equals,
+    Formula,
+    GroundAtom,
+    Not,
+    Or,
+    Quantified,
+    format_atom,
+    format_formula,
+)
 from gideon_cd.pddl.simulator import Simulator, State
-from gideon_cd.pddl.task import Task, load_task
+from gideon_cd.pddl.task import Task, load_task, parse_task
+from gideon_cd.pddl.writer import ProblemWriter
 
 MAX_ATTEMPTS = 1000
 """Draws allowed for one problem index before the config is declared unable to give more problems."""
@@ -87,10 +100,14 @@ def problem_key(task: Task) -> str:
     return _key(objects, task.init, task.goal)
 
 
-def problem_key_from_text(domain: Task | str | Path, problem: str | Path) -> str:
-    """:func:`problem_key` of a problem given as PDDL text or path (parsed with :func:`load_task`)."""
-    domain_text = domain.domain_text if isinstance(domain, Task) else domain
-    return problem_key(load_task(domain_text, problem))
+def problem_key_from_text(domain: str, problem: str) -> str:
+    """:func:`problem_key` of a problem given as PDDL text, over a domain given as text."""
+    return problem_key(parse_task(domain, problem))
+
+
+def problem_key_from_file(domain: str | os.PathLike, problem: str | os.PathLike) -> str:
+    """:func:`problem_key` of the problem file ``problem`` over the domain file ``domain``."""
+    return problem_key(load_task(domain, problem))
 
 
 # --- drawing --------------------------------------------------------------------------------
@@ -234,7 +251,7 @@ class _Draw:
 class ProblemGenerator:
     """Draws problem ``i`` of a config deterministically; keeps counts of discarded draws."""
 
-    def __init__(self, domain: Task | str | Path, config: DPGC | str | Path | dict, seed: int = 0) -> None:
+    def __init__(self, domain: Task | str | os.PathLike, config: DPGC | str | Path | dict, seed: int = 0) -> None:
         self.config = config if isinstance(config, DPGC) else load_dpgc(config, domain)
         self.seed = seed
         self.duplicates = 0
@@ -242,8 +259,7 @@ class ProblemGenerator:
         self.unsatisfiable = 0
         self._simulators: dict[tuple, Simulator] = {}
         self._const_init = frozenset(self.config.constant_init)
-        self._const_init_text = _indent(self.config.constant_initial_state)
-        self._const_goal_text = _indent(self.config.constant_goal_state)
+        self._writer = ProblemWriter(self.config.domain_name, self.config.constant_init)  # constant facts first
 
     def problem(self, index: int, seen: set[str] | frozenset[str] = frozenset()) -> GeneratedProblem:
         """Problem ``index``: the first draw of its stream that is new (not in ``seen``) and not trivial."""
@@ -267,7 +283,7 @@ class ProblemGenerator:
             if not self.config.allow_trivial and self._holds(goal, objects, all_init):
                 self.trivial += 1
                 continue
-            return GeneratedProblem(name, self._text(name, objects, init, goal_atoms), key)
+            return GeneratedProblem(name, self._writer(name, objects.items(), init, goal), key)
         raise ConfigError(
             f"the config cannot produce another distinct problem: {MAX_ATTEMPTS} draws for {name} were all "
             f"duplicates ({self.duplicates} so far), trivial ({self.trivial}) or could not satisfy the mutex "
@@ -286,23 +302,6 @@ class ProblemGenerator:
             sim = self._simulators[signature] = Simulator(replace(domain, objects=all_objects))
         return sim.holds(goal, State(init), {})
 
-    def _text(self, name: str, objects: dict[str, str], init: list[GroundAtom], goal: list[GroundAtom]) -> str:
-        by_type: dict[str, list[str]] = {}
-        for obj, typ in objects.items():
-            by_type.setdefault(typ, []).append(obj)
-        lines = [f"(define (problem {name})", f"(:domain {self.config.domain_name})", "(:objects"]
-        lines += [f"    {' '.join(objs)} - {typ}" for typ, objs in by_type.items()]
-        lines[-1] += ")"
-        lines.append("(:init")
-        body = list(self._const_init_text)
-        if body and init:
-            body.append("")
-        body += [f"    {format_atom(a)}" for a in init]
-        lines += body
-        lines[-1] += ")"
-        lines += ["(:goal", "(and", *self._const_goal_text, *(f"    {format_atom(a)}" for a in goal), "    )", ")", ")"]
-        return "\n".join(lines) + "\n"
-
 
 def _unique(facts: list[GroundAtom], known: Iterable[GroundAtom]) -> list[GroundAtom]:
     """``facts`` without repeats and without those already in ``known``, first occurrences kept."""
@@ -315,14 +314,8 @@ def _unique(facts: list[GroundAtom], known: Iterable[GroundAtom]) -> list[Ground
     return result
 
 
-def _indent(text: str) -> list[str]:
-    """Constant PDDL text as lines indented by four spaces (blank lines kept, outer ones dropped)."""
-    lines = [line.strip() for line in text.strip().splitlines()]
-    return [f"    {line}" if line else "" for line in lines]
-
-
 def generate_problems(
-    domain_path: Task | str | Path,
+    domain_path: Task | str | os.PathLike,
     config_path: DPGC | str | Path | dict,
     n: int,
     seed: int = 0,

@@ -7,14 +7,13 @@ has one. Failures go to ``OUT/solve.log`` (one JSON line each) and the counts.
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
-from gideon_cd.data.executors import make_executor
-from gideon_cd.data.journal import atomic_write_text
+from gideon_cd.data.executors import SolveJob, make_executor
+from gideon_cd.data.progress import progress_bar
+from gideon_cd.data.storage import JsonLines, atomic_write_text
 from gideon_cd.planners.registry import get_planner
-from gideon_cd.data.progress import pipeline_progress
 
 
 def solve_folder(
@@ -42,34 +41,26 @@ def solve_folder(
     pending = iter(todo)
     inflight: dict = {}
     try:
-        with pipeline_progress(progress) as bar, (out / "solve.log").open("a", encoding="utf-8") as log:
+        with progress_bar(progress) as bar, JsonLines(out / "solve.log") as log:
             task = bar.add_task("solve", total=len(todo))
             while True:
                 while len(inflight) < 2 * n:
                     problem = next(pending, None)
                     if problem is None:
                         break
-                    job = {
-                        "planner": planner,
-                        "domain": domain_text,
-                        "problem": problem.read_text(),
-                        "time_limit": time_limit,
-                        "memory_limit_mb": memory_limit_mb,
-                    }
+                    job = SolveJob(planner, domain_text, problem.read_text(), time_limit, memory_limit_mb)
                     inflight[executor.submit(job)] = problem
                 if not inflight:
                     break
                 for handle, result in executor.wait(inflight):
                     problem = inflight.pop(handle)
-                    status = result["status"]
+                    status = result.status
                     counts[status] = counts.get(status, 0) + 1
                     if status == "solved":
-                        atomic_write_text(out / f"{problem.stem}.plan", result["plan"])
+                        atomic_write_text(out / f"{problem.stem}.plan", result.plan)
                     else:
                         counts["failed"] += 1
-                        entry = {"problem": str(problem), "status": status, "message": result["message"]}
-                        log.write(json.dumps(entry) + "\n")
-                        log.flush()
+                        log.append({"problem": str(problem), "status": status, "message": result.message})
                     bar.update(task, advance=1, description=f"solve ({counts['failed']} failed)")
     except BaseException:
         executor.close(cancel=True)

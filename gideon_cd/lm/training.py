@@ -18,11 +18,9 @@ and the domains in ``config.json`` and needs nothing else to plan with.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import random
-import shutil
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -30,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from gideon_cd.data.dataset import SPLITS, read_split
+from gideon_cd.data.storage import JsonLines, atomic_directory, atomic_write_json
 from gideon_cd.decoding.modes import Mode, check_mode
 from gideon_cd.errors import ConfigError, GideonError, ModelError
 from gideon_cd.lm.loading import LoadedModel, pad_token_id
@@ -189,9 +188,9 @@ def load_dataset_dir(data: Path) -> dict[str, list[dict[str, Any]]]:
 
 def record_task(record: dict[str, Any]):
     """The parsed task of a record (its domain and problem text)."""
-    from gideon_cd.pddl.task import load_task
+    from gideon_cd.pddl.task import parse_task
 
-    return load_task(record["instruction"], record["input"])
+    return parse_task(record["instruction"], record["input"])
 
 
 def record_prompt(record: dict[str, Any], fmt: str) -> str:
@@ -281,16 +280,13 @@ class JsonlLog:
 
     def __init__(self, path: Path):
         self.path = Path(path)
+        self._lines = JsonLines(self.path, default=_json_default)
 
     def write(self, event: str, **fields: Any) -> None:
-        entry = {"event": event, "time": round(time.time(), 3), **fields}
-        with self.path.open("a", encoding="utf-8") as fh:
-            fh.write(json.dumps(entry, default=_json_default) + "\n")
+        self._lines.append({"event": event, "time": round(time.time(), 3), **fields})
 
     def read(self) -> list[dict[str, Any]]:
-        if not self.path.exists():
-            return []
-        return [json.loads(line) for line in self.path.read_text(encoding="utf-8").splitlines() if line.strip()]
+        return list(self._lines.entries())
 
 
 def _json_default(value: Any) -> Any:
@@ -327,9 +323,7 @@ def measure_validity(
             valid, statuses = 0, {}
             for record in records:
                 extra = {"max_new_tokens": free_max_new_tokens} if mode == Mode.FREE and free_max_new_tokens else {}
-                outcome = plan(
-                    record["instruction"], record["input"], model=loaded, mode=mode, max_steps=max_steps, **extra
-                )
+                outcome = plan(record_task(record), None, model=loaded, mode=mode, max_steps=max_steps, **extra)
                 valid += bool(outcome.report.valid)
                 statuses[outcome.status] = statuses.get(outcome.status, 0) + 1
             result[f"{mode}_valid"] = valid / len(records) if records else 0.0
@@ -457,14 +451,8 @@ def _prepare_base(cfg: TrainConfig, train_texts: Sequence[str], names: Iterable[
 
 def _save_atomically(save, target: Path) -> None:
     """Run ``save(tmp_dir)`` and move the result to ``target`` so it is never half written."""
-    target = Path(target)
-    tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    save(tmp)
-    if target.exists():
-        shutil.rmtree(target)
-    os.replace(tmp, target)
+    with atomic_directory(target) as tmp:
+        save(tmp)
 
 
 def _on_gpu() -> bool:
@@ -649,7 +637,7 @@ def train(config: TrainConfig) -> TrainSummary:
         parameters=count_parameters(base_model),
         config={k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()},
     )
-    (cfg.out / SUMMARY_NAME).write_text(json.dumps(asdict(summary), indent=2) + "\n", encoding="utf-8")
+    atomic_write_json(cfg.out / SUMMARY_NAME, asdict(summary))
     log.write("done", **{k: v for k, v in asdict(summary).items() if k != "config"})
     return summary
 

@@ -3,7 +3,8 @@
 Formulas and effects are frozen dataclasses over plain strings: a term is either
 a variable (``"?x"``) or an object name, and a ground atom is a tuple
 ``(predicate, arg1, ..., argn)``. Keeping this independent of tarski makes the
-simulator fast and lets the rest of the package never see parser objects.
+simulator fast and lets the rest of the package never see parser objects;
+:class:`GroundAction` lives here too, so plan text can be parsed without tarski.
 """
 
 from __future__ import annotations
@@ -102,6 +103,17 @@ def conjuncts(formula: Formula) -> list[Formula]:
     return [formula]
 
 
+@dataclass(frozen=True, order=True)
+class GroundAction:
+    """An action schema applied to objects; ``str()`` is the canonical ``(name arg1 ... argn)``."""
+
+    name: str
+    args: tuple[str, ...]
+
+    def __str__(self) -> str:
+        return "(" + " ".join((self.name, *self.args)) + ")"
+
+
 def format_atom(atom: GroundAtom) -> str:
     return "(" + " ".join(atom) + ")"
 
@@ -110,7 +122,7 @@ def format_formula(formula: Formula, binding: Binding | None = None) -> str:
     """PDDL text of ``formula`` with the variables of ``binding`` replaced by objects."""
     b = binding or {}
     if isinstance(formula, Atom):
-        return format_atom(formula.ground(b))
+        return format_atom(formula.ground(b) if b else (formula.predicate, *formula.args))
     if isinstance(formula, Equals):
         return f"(= {b.get(formula.left, formula.left)} {b.get(formula.right, formula.right)})"
     if isinstance(formula, Not):

@@ -16,7 +16,7 @@ import pytest
 
 from gideon_cd.data.pipeline import PipelineOptions, domain_quotas, parse_spec, run_pipeline
 from gideon_cd.errors import ConfigError, GideonError
-from gideon_cd.pddl.validate import validate
+from gideon_cd.pddl.validate import validate_text
 from gideon_cd.planners import BuiltinPlanner, PlanFailure, register_planner
 
 
@@ -59,14 +59,15 @@ def _check_dataset(out: Path, sizes: tuple[int, int, int]) -> dict[str, list[dic
     return splits
 
 
+@pytest.mark.slow  # 10 problems solved twice over: 4-6 s on 2 cores
 def test_single_domain_layout_records_and_manifest(tmp_path):
     out = tmp_path / "ds"
     manifest = run_pipeline(_options(out, "joint_bar", total=10))
     splits = _check_dataset(out, (8, 1, 1))
     record = splits["val"][0]
     assert record["domain"] == "joint_bar" and record["instruction"].startswith("(define (domain joint_bar)")
-    assert validate(record["instruction"], record["input"], record["output"]).valid
-    assert all(validate(r["instruction"], r["input"], r["output"]).valid for r in splits["train"])
+    assert validate_text(record["instruction"], record["input"], record["output"]).valid
+    assert all(validate_text(r["instruction"], r["input"], r["output"]).valid for r in splits["train"])
     assert len(list((out / "joint_bar" / "problems").glob("*.pddl"))) >= 10
     assert len(list((out / "joint_bar" / "plans").glob("*.plan"))) >= 10
     info = json.loads((out / "dataset" / "dataset_info.json").read_text())
@@ -81,6 +82,7 @@ def test_single_domain_layout_records_and_manifest(tmp_path):
     assert {s: [r["id"] for r in recs] for s, recs in _splits(out).items()} == before
 
 
+@pytest.mark.slow  # 10+ problems solved with failures: 4-6 s on 2 cores
 def test_quotas_are_met_despite_planner_failures(tmp_path):
     out = tmp_path / "ds"
     manifest = run_pipeline(_options(out, "joint_bar", total=10, planner="flaky"))
@@ -93,6 +95,7 @@ def test_quotas_are_met_despite_planner_failures(tmp_path):
     assert all(f["message"] == "injected failure" for f in manifest["failures"])
 
 
+@pytest.mark.slow  # 20 problems solved: about 5 s on 2 cores
 def test_multi_domain_balance_and_no_leakage(tmp_path):
     out = tmp_path / "ds"
     run_pipeline(_options(out, "joint_bar", "joint_bar_25", total=20))
@@ -107,6 +110,7 @@ def test_multi_domain_balance_and_no_leakage(tmp_path):
     assert len(set(inputs)) == len(inputs)
 
 
+@pytest.mark.slow  # 20 problems solved and three reruns: 5-6 s on 2 cores
 def test_add_grows_without_moving_held_out_items(tmp_path):
     out = tmp_path / "ds"
     run_pipeline(_options(out, "joint_bar", total=10))
@@ -169,6 +173,7 @@ def _cli(out: Path, total: int) -> list[str]:
     return [sys.executable, "-m", "gideon_cd.cli", "pipeline", "joint_bar", "--total", str(total), "--out", str(out)]
 
 
+@pytest.mark.slow  # a subprocess run, a kill and a rerun: 5-7 s on 2 cores
 @pytest.mark.parametrize("seed", [1, 2])
 def test_resume_after_kill_at_a_random_point(tmp_path, seed):
     """SIGKILL the whole pipeline (main process and workers) mid-run, rerun, and get exact quotas."""
@@ -192,7 +197,7 @@ def test_resume_after_kill_at_a_random_point(tmp_path, seed):
     splits = _check_dataset(out, (8, 1, 1))
     for recs in splits.values():
         for r in recs:
-            assert validate(r["instruction"], r["input"], r["output"]).valid
+            assert validate_text(r["instruction"], r["input"], r["output"]).valid
     entries = [json.loads(line) for line in journal.read_text().splitlines()]
     indices = [e["index"] for e in entries]
     assert len(indices) == len(set(indices)), "a problem was solved twice"
