@@ -28,6 +28,7 @@ smallest canonical problem, so the choice does not depend on the user's names ei
 from __future__ import annotations
 
 import dataclasses
+import os
 import threading
 import zlib
 from collections import Counter, OrderedDict
@@ -42,6 +43,7 @@ from gideon_cd.pddl.logic import (
     Atom,
     Equals,
     Formula,
+    GroundAction,
     GroundAtom,
     Not,
     Or,
@@ -49,9 +51,8 @@ from gideon_cd.pddl.logic import (
     format_formula,
     is_variable,
 )
-from gideon_cd.pddl.simulator import GroundAction
-from gideon_cd.pddl.source import declared_name, read_source
-from gideon_cd.pddl.task import ActionSchema, Task, load_task
+from gideon_cd.pddl.source import Source, declared_name
+from gideon_cd.pddl.task import ActionSchema, Task, parse_task, task_from_sources
 from gideon_cd.pddl.writer import write_problem
 from gideon_cd.resources import bundled_domains, domain_path
 
@@ -154,7 +155,7 @@ def known_domains() -> dict[str, Path]:
 
 
 def match_domain(
-    task: Task, candidates: Mapping[str, Task | str | Path] | None = None, *, budget: int = SEARCH_BUDGET
+    task: Task, candidates: Mapping[str, Task | str | os.PathLike] | None = None, *, budget: int = SEARCH_BUDGET
 ) -> DomainMatch | None:
     """The first candidate whose domain is ``task``'s domain up to renaming, with the renaming; else ``None``.
 
@@ -181,15 +182,16 @@ def match_domain(
 _EMPTY_PROBLEM = "(define (problem empty) (:domain {name}) (:objects) (:init) (:goal (and)))"
 
 
-def _domain_task(candidate: Task | str | Path) -> Task:
-    """A candidate domain as a :class:`Task` (a file or text is loaded with an empty problem)."""
+def _domain_task(candidate: Task | str | os.PathLike) -> Task:
+    """A candidate domain as a :class:`Task` (a domain file is loaded with an empty problem)."""
     if isinstance(candidate, Task):
         return candidate
-    source = read_source(candidate, "domain")
+    source = Source.from_file(candidate, "domain")
 
     def load() -> Task:
         name, _ = declared_name(source, "domain")
-        return load_task(candidate, _EMPTY_PROBLEM.format(name=name or "unnamed"))
+        empty = Source.from_text(_EMPTY_PROBLEM.format(name=name or "unnamed"), "problem")
+        return task_from_sources(source, empty)
 
     return _CANDIDATES.get((source.name, source.text), load)
 
@@ -654,8 +656,8 @@ def canonical_task(task: Task, match: DomainMatch) -> tuple[Task, Renaming]:
     problem = dataclasses.replace(
         known, problem_name=task.problem_name or "problem", objects=best.declared, init=best.init, goal=best.goal
     )
-    source = known.domain_file if known.domain_file and Path(known.domain_file).is_file() else known.domain_text
-    return load_task(source, write_problem(problem)), Renaming(best.match, best.objects)
+    task = parse_task(known.domain_text, write_problem(problem), domain_file=known.domain_file or "<domain>")
+    return task, Renaming(best.match, best.objects)
 
 
 def _composed(match: DomainMatch, symmetry: DomainMatch) -> DomainMatch:

@@ -21,10 +21,10 @@ from gideon_cd.pddl.matching import (
     match_domain,
     signature_types,
 )
-from gideon_cd.pddl.plan_text import format_plan, parse_plan
+from gideon_cd.pddl.plan_text import format_plan, read_plan
 from gideon_cd.pddl.simulator import GroundAction
-from gideon_cd.pddl.task import ActionSchema, Task, load_task
-from gideon_cd.pddl.validate import validate
+from gideon_cd.pddl.task import ActionSchema, Domain, Task, load_task, parse_task
+from gideon_cd.pddl.validate import validate_text
 from gideon_cd.pddl.writer import write_domain, write_problem
 from gideon_cd.planners import get_planner
 from gideon_cd.resources import domains_dir
@@ -58,7 +58,7 @@ def test_every_bundled_domain_matches_itself_and_no_other(name):
     match = match_domain(task)
     assert match is not None and match.domain == name and match.is_identity
     # By structure too (a comment makes the text differ): the same names are preferred, so the identity.
-    commented = load_task(task.domain_text + "\n; someone's copy\n", example(name)[0])
+    commented = parse_task(task.domain_text + "\n; someone's copy\n", example(name)[0].read_text())
     by_structure = match_domain(commented, BUNDLED)
     assert by_structure == match and by_structure.is_identity
     for other in sorted(set(BUNDLED) - {name}):
@@ -91,7 +91,7 @@ def test_a_copy_matches_its_bundled_domain_and_its_plan_comes_back_valid(copy):
     match, canonical, plan = solve_in_user_names(domain, problem)
     assert match.domain == COPIES[copy]
     assert canonical.domain_text == BUNDLED[match.domain].read_text()  # a task over the bundled domain itself
-    report = validate(domain, problem, format_plan(plan))
+    report = validate_text(load_task(domain, problem), plan=format_plan(plan))
     assert report.valid, report.summary()
 
 
@@ -171,20 +171,20 @@ PASSAGES_PROBLEM = """(DEFINE (PROBLEM TWO-PASSAGES) (:DOMAIN PASSAGES)
 
 
 def test_constants_types_and_a_quantified_goal_are_renamed_too():
-    known = load_task(DOORS, DOORS_PROBLEM)  # a candidate may be a loaded task, or domain text
-    copy = load_task(PASSAGES, PASSAGES_PROBLEM)
+    known = parse_task(DOORS, DOORS_PROBLEM)  # a candidate may be a loaded task, or a domain file
+    copy = parse_task(PASSAGES, PASSAGES_PROBLEM)
     match = match_domain(copy, {"doors": known})
     assert match is not None and match.domain == "doors"
     assert match.constants == {"lobby": "hall"}
     assert match.types == {"object": "object", "token": "key", "chamber": "room"}
     assert match.actions["walk"] == SymbolMap("go", (2, 1, 0))
     canonical, renaming = canonical_task(copy, match)
-    original, _ = canonical_task(known, match_domain(known, {"doors": DOORS}))
+    original, _ = canonical_task(known, match_domain(known, {"doors": known}))
     assert (canonical.init, canonical.goal, canonical.objects) == (original.init, original.goal, original.objects)
     assert "hall" in canonical.objects and any(isinstance(p, Quantified) for p in canonical.goal.parts)
     result = get_planner("builtin").solve(canonical, time_limit=30)
     plan = renaming.plan_to_user(result.plan)
-    assert validate(PASSAGES, PASSAGES_PROBLEM, format_plan(plan)).valid
+    assert validate_text(PASSAGES, PASSAGES_PROBLEM, format_plan(plan)).valid
     assert {a.name for a in plan} == {"grab", "walk"}
 
 
@@ -192,7 +192,7 @@ def test_objects_no_signature_can_use_are_left_out():
     problem = (RENAMED / "blocksworld-copy-p1.pddl").read_text().replace("yellow - object", "yellow - block x")
     domain = (RENAMED / "blocksworld-copy.pddl").read_text().replace(":typing)", ":typing) (:types block)")
     domain = domain.replace("- object", "- block")
-    task = load_task(domain, problem)
+    task = parse_task(domain, problem)
     assert task.objects["x"] == "object"
     canonical, renaming = canonical_task(task, match_domain(task))
     assert len(canonical.objects) == 4 and "x" not in renaming.objects
@@ -204,7 +204,7 @@ def test_objects_no_signature_can_use_are_left_out():
 def edited_blocksworld(old: str, new: str) -> Task:
     text = BUNDLED["blocksworld"].read_text()
     assert old in text
-    return load_task(text.replace(old, new, 1), example("blocksworld")[0])
+    return parse_task(text.replace(old, new, 1), example("blocksworld")[0].read_text())
 
 
 @pytest.mark.parametrize(
@@ -232,12 +232,12 @@ def test_type_predicates_and_types_are_different_domains():
         :precondition (and (carry ?obj ?gripper) (at-robby ?room))
         :effect (and (at ?obj ?room) (free ?gripper) (not (carry ?obj ?gripper)))))"""
     problem = "(define (problem p) (:domain gripper-typed) (:objects r - room) (:init (at-robby r)) (:goal (and)))"
-    assert match_domain(load_task(typed, problem)) is None
+    assert match_domain(parse_task(typed, problem)) is None
 
 
 def test_the_search_gives_up_within_its_budget():
     task = bundled_task("joint_bar_25")
-    copy = load_task(task.domain_text + "\n; a copy\n", example("joint_bar_25")[0])
+    copy = parse_task(task.domain_text + "\n; a copy\n", example("joint_bar_25")[0].read_text())
     assert match_domain(copy, BUNDLED, budget=1) is None
     assert match_domain(copy, BUNDLED).domain == "joint_bar_25"
 
@@ -386,23 +386,25 @@ class _Renamer:
 
     def copy(self) -> RandomCopy:
         task = self.task
-        renamed = Task(
-            domain_name=self.names.fresh(),
-            problem_name=self.names.fresh(),
+        domain = Domain(
+            name=self.names.fresh(),
             type_parents=self.type_parents,
-            objects={self.objects[o]: self.types[t] for o, t in self.shuffled(task.objects.items())},
-            domain_constants=frozenset(self.objects[c] for c in task.domain_constants),
+            constants={self.objects[c]: self.types[task.objects[c]] for c in task.domain_constants},
             predicates={
                 self.predicates[p][0]: tuple(self.types[args[i]] for i in self.predicates[p][1])
                 for p, args in self.shuffled(task.predicates.items())
             },
             actions=tuple(self.shuffled(self.action(a) for a in task.actions)),
+        )
+        renamed = Task(
+            domain=domain,
+            problem_name=self.names.fresh(),
+            objects={self.objects[o]: self.types[t] for o, t in self.shuffled(task.objects.items())},
             init=frozenset(
                 (self.predicates[a[0]][0], *(self.objects[a[1:][i]] for i in self.predicates[a[0]][1]))
                 for a in task.init
             ),
             goal=self.formula(task.goal, {}),
-            domain_text="",
             problem_text="",
         )
         return RandomCopy(
@@ -423,8 +425,8 @@ def canonical_example(name: str):
     """The canonical task of a bundled example, its renaming, and its plan in canonical names."""
     task = bundled_task(name)
     canonical, renaming = canonical_task(task, match_domain(task))
-    plan = [renaming.action_to_canonical(a) for a in parse_plan(example(name)[1]).actions]
-    assert validate(canonical, plan=format_plan(plan)).valid
+    plan = [renaming.action_to_canonical(a) for a in read_plan(example(name)[1]).actions]
+    assert validate_text(canonical, plan=format_plan(plan)).valid
     return canonical, renaming, plan
 
 
@@ -435,7 +437,7 @@ def ground_atoms(formula: Formula) -> set[tuple[str, ...]]:
 def check_random_copy(name: str, rnd: random.Random) -> None:
     canonical, renaming, plan = canonical_example(name)
     copy = _Renamer(bundled_task(name), rnd).copy()
-    task = load_task(copy.domain, copy.problem)
+    task = parse_task(copy.domain, copy.problem)
     match = match_domain(task)
     assert match is not None and match.domain == name
     copy_canonical, copy_renaming = canonical_task(task, match)
@@ -445,13 +447,13 @@ def check_random_copy(name: str, rnd: random.Random) -> None:
     assert copy_canonical.domain_text == canonical.domain_text
     # So a deterministic planner makes the same canonical plan, and in the copy's names it is valid.
     user_plan = copy_renaming.plan_to_user(plan)
-    report = validate(task, plan=format_plan(user_plan))
+    report = validate_text(task, plan=format_plan(user_plan))
     assert report.valid, report.summary()
     # It is the original's plan renamed, up to a symmetry of the problem: where objects are
     # interchangeable (two balls in one room), either may take a canonical name. The two renamings
     # then differ by an automorphism of the canonical task.
     renamed_original = [copy.action(a) for a in renaming.plan_to_user(plan)]
-    assert validate(task, plan=format_plan(renamed_original)).valid
+    assert validate_text(task, plan=format_plan(renamed_original)).valid
     original_of = {new: old for old, new in copy.objects.items()}
     symmetry = {copy_renaming.objects[o]: renaming.objects[original_of[o]] for o in task.objects}
 
