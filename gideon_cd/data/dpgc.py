@@ -36,6 +36,7 @@ from typing import Any
 
 import jsonschema
 
+from gideon_cd.data.samplers import SAMPLERS, SamplerKind, Structure
 from gideon_cd.errors import ConfigError, PDDLError
 from gideon_cd.pddl.logic import Atom, Equals, Formula, GroundAtom, Not, Quantified, conjuncts, is_variable
 from gideon_cd.pddl.source import Source, declared_name
@@ -58,6 +59,9 @@ class ObjectPool:
     sequential: bool
     ring: bool
     path: str
+    count_of: str | None = None
+    """**ext**: the pool whose drawn size this pool's size follows, plus a number drawn from ``count_add``."""
+    count_add: tuple[int, int] = (0, 0)
 
 
 @dataclass(frozen=True)
@@ -91,6 +95,8 @@ class StateSpec:
 
     pools: tuple[str, ...]
     mutex_groups: tuple[tuple[tuple[str, ...], tuple[float, ...]], ...]
+    structures: tuple[str, ...] = ()
+    """**ext**: the structures whose facts this state gets."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,6 +117,8 @@ class DPGC:
     constant_goal: tuple[Formula, ...]
     init_state: StateSpec
     goal_state: StateSpec
+    structures: tuple[Structure, ...]
+    """**ext**: every structure, in the order they are drawn (see :mod:`gideon_cd.data.samplers`)."""
     allow_trivial: bool
     require_solvable: bool
     domain: Task
@@ -268,8 +276,9 @@ class _Compiler:
             )
         objects = self._object_pools()
         predicates = self._predicate_pools(objects)
-        init_state = self._state("init_state", predicates)
-        goal_state = self._state("goal_state", predicates)
+        structures = _StructureCompiler(self, objects).compile(self.data.get("structures", {}))
+        init_state = self._state("init_state", predicates, structures)
+        goal_state = self._state("goal_state", predicates, structures)
         self._check_capacity(objects, predicates, init_state, goal_state)
         const_init_text = data.get("constant_initial_state", "")
         const_goal_text = data.get("constant_goal_state", "")
@@ -290,6 +299,7 @@ class _Compiler:
             constant_goal=const_goal,
             init_state=init_state,
             goal_state=goal_state,
+            structures=structures,
             allow_trivial=bool(constraints.get("allow_trivial", False)),
             require_solvable=bool(constraints.get("require_solvable", True)),
             domain=self.domain,
@@ -314,13 +324,18 @@ class _Compiler:
             if typ not in self.domain.type_parents:
                 known = ", ".join(t for t in self.domain.type_parents if t != "object")
                 raise self.error(f"unknown type '{typ}' (the domain declares: {known})", f"{path}.object_type")
+            count_of, count_add = None, (0, 0)
+            if isinstance(spec.get("count"), dict):
+                count_of, count_add, count = self._relative_count(spec["count"], pools, f"{path}.count")
             if "names" in spec:
                 names = [n.lower() for n in spec["names"]]
-                count = _range(spec.get("count", len(names)))
+                if count_of is None:
+                    count = _range(spec.get("count", len(names)))
                 if count[1] > len(names):
                     raise self.error(f"count {count[1]} is larger than the {len(names)} names given", f"{path}.count")
             else:
-                count = _range(spec["count"])
+                if count_of is None:
+                    count = _range(spec["count"])
                 start, step = (int(x) for x in spec.get("name_pattern", (1, 1)))
                 prefix = spec["name_prefix"].lower()
                 names = [f"{prefix}{start + i * step}" for i in range(count[1])]
@@ -348,9 +363,26 @@ class _Compiler:
                 sequential=bool(spec.get("sequential", False)),
                 ring=bool(spec.get("ring", True)),
                 path=path,
+                count_of=count_of,
+                count_add=count_add,
             )
         self.object_types = {obj: typ for obj, (typ, _) in declared.items()}
         return pools
+
+    def _relative_count(self, spec: dict, pools: dict[str, ObjectPool], path: str) -> tuple[str, tuple[int, int]]:
+        """``{"pool": other, "add": k or [lo, hi]}``: the other pool's size plus ``k`` (a range is drawn)."""
+        other = pools.get(spec["pool"])
+        if other is None:
+            raise self.error(
+                f"count follows pool '{spec['pool']}', which is not declared before this pool", f"{path}.pool"
+            )
+        add = _range(spec.get("add", 0))
+        if add[0] > add[1]:
+            raise self.error(f"add range [{add[0]}, {add[1]}] has min > max", f"{path}.add")
+        low = other.count[0] + add[0]
+        if low < 0:
+            raise self.error(f"the pool may get {low} objects", f"{path}.add")
+        return other.name, add, (low, other.count[1] + add[1])
 
     # predicates
 
@@ -414,7 +446,14 @@ class _Compiler:
 
     # init_state / goal_state
 
-    def _state(self, key: str, pools: dict[str, PredicatePool]) -> StateSpec:
+    def _state(self, key: str, pools: dict[str, PredicatePool], structures: tuple[Structure, ...]) -> StateSpec:
+        known = {s.name for s in structures}
+        listed = self.data.get(key, {}).get("structures", [])
+        for i, name in enumerate(listed):
+            if name not in known:
+                raise self.error(
+                    f"unknown structure '{name}' (declared: {', '.join(known) or 'none'})", f"{key}.structures[{i}]"
+                )
         spec = self.data.get(key, {}).get("predicates", {})
         base = f"{key}.predicates"
         for i, name in enumerate(spec.get("pools", [])):
@@ -439,7 +478,7 @@ class _Compiler:
             if abs(sum(weights) - 1.0) > 1e-6:
                 raise self.error(f"probabilities sum to {sum(weights):g}, not 1", f"{base}.mutex_prob[{g}]")
             compiled.append((tuple(group), tuple(float(w) for w in weights)))
-        return StateSpec(tuple(spec.get("pools", [])), tuple(compiled))
+        return StateSpec(tuple(spec.get("pools", [])), tuple(compiled), tuple(listed))
 
     def _check_capacity(
         self,
@@ -517,6 +556,78 @@ class _Compiler:
             raise self.error(
                 f"'{name}' is not declared in every problem (pool '{pools[0]}' may hold fewer objects)", key
             )
+
+
+class _StructureCompiler:
+    """Checks the ``structures`` entries against the pools, earlier structures and the domain's predicates."""
+
+    def __init__(self, owner: _Compiler, objects: dict[str, ObjectPool]) -> None:
+        self.owner = owner
+        self.domain = owner.domain
+        self.pool_types = {name: pool.object_type for name, pool in objects.items()}
+        self.partitions: dict[str, tuple[str, ...]] = {}  # partition structure -> its items' types
+
+    def compile(self, entries: dict) -> tuple[Structure, ...]:
+        return tuple(self._structure(name, spec, f"structures.{name}") for name, spec in entries.items())
+
+    def _structure(self, name: str, spec: dict, path: str) -> Structure:
+        kind = SAMPLERS[spec["sampler"]]
+        params = {k: v for k, v in spec.items() if k not in ("sampler", "description")}
+        for key in kind.pool_params:
+            if key in params:
+                self._types(params[key], f"{path}.{key}")
+        if kind.uses_partition and params["partition"] not in self.partitions:
+            known = ", ".join(self.partitions) or "none"
+            raise self.owner.error(
+                f"'{params['partition']}' is not a partition structure declared before this one (declared: {known})",
+                f"{path}.partition",
+            )
+        for key, sources in kind.arguments.items():
+            if key in params:
+                params[key] = params[key].lower()
+                self._check_predicate(params[key], sources, params, f"{path}.{key}")
+        if spec["sampler"] == "partition":
+            self.partitions[name] = self._types(params["items"], f"{path}.items")
+        if kind.defines_pool:
+            self._define_pool(kind, params, f"{path}.{kind.defines_pool}")
+        return Structure(name, spec["sampler"], params, path)
+
+    def _define_pool(self, kind: SamplerKind, params: dict, path: str) -> None:
+        pool = params[kind.defines_pool]
+        if pool in self.pool_types:
+            raise self.owner.error(f"pool '{pool}' is already declared", path)
+        types = self.partitions[params["partition"]]
+        self.pool_types[pool] = types[0]  # checked as the first items pool's type
+
+    def _types(self, pools: str | list[str], path: str) -> tuple[str, ...]:
+        """The object types of the pools a parameter names (every pool must be declared by now)."""
+        names = [pools] if isinstance(pools, str) else pools
+        for i, pool in enumerate(names):
+            if pool not in self.pool_types:
+                where = path if isinstance(pools, str) else f"{path}[{i}]"
+                known = ", ".join(self.pool_types)
+                raise self.owner.error(f"unknown object pool '{pool}' (declared before here: {known})", where)
+        return tuple(self.pool_types[pool] for pool in names)
+
+    def _check_predicate(self, pred: str, sources: tuple[str, ...], params: dict, path: str) -> None:
+        if pred not in self.domain.predicates:
+            raise self.owner.error(
+                f"unknown predicate '{pred}' (the domain has: {', '.join(self.domain.predicates)})", path
+            )
+        want = self.domain.predicates[pred]
+        if len(want) != len(sources):
+            raise self.owner.error(f"'{pred}' takes {len(want)} argument(s), this sampler gives {len(sources)}", path)
+        for i, (source, typ) in enumerate(zip(sources, want)):
+            if source == "partition":
+                types = self.partitions[params["partition"]]
+            else:
+                types = self._types(params[source], f"{path.rsplit('.', 1)[0]}.{source}")
+            bad = next((t for t in types if not self.domain.is_subtype(t, typ)), None)
+            if bad is not None:
+                raise self.owner.error(
+                    f"argument {i + 1} of '{pred}' must be of type {typ}, but '{source}' holds objects of type {bad}",
+                    path,
+                )
 
 
 def _formula_objects(formula: Formula) -> list[str]:

@@ -23,6 +23,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from gideon_cd.data.dpgc import DPGC, ObjectPool, PredicatePool, StateSpec, load_dpgc, tag_offsets
+from gideon_cd.data.samplers import SamplerRefusal, StructureDraw
 from gideon_cd.errors import ConfigError
 from gideon_cd.pddl.logic import (
     And,
@@ -125,10 +126,21 @@ class _Draw:
         self.rng = rng
         self.sizes: dict[str, int] = {}
         for name, pool in config.objects_pools.items():
-            lo, hi = pool.count
-            self.sizes[name] = lo if lo == hi else rng.randint(lo, hi)
+            lo, hi = pool.count if pool.count_of is None else pool.count_add
+            size = lo if lo == hi else rng.randint(lo, hi)
+            self.sizes[name] = size if pool.count_of is None else self.sizes[pool.count_of] + size
         self.used: dict[str, dict[int, object]] = {name: {} for name in config.objects_pools}
         self.instance = 0
+        self.structure_facts = self._structures() if config.structures else {}
+
+    def _structures(self) -> dict[str, tuple[GroundAtom, ...]]:
+        """Every structure of the config, drawn in order; a sampler that cannot be satisfied redraws."""
+        pools = self.config.objects_pools
+        draw = StructureDraw({name: pool.names[: self.sizes[name]] for name, pool in pools.items()})
+        try:
+            return {s.name: draw.run(s, self.rng) for s in self.config.structures}
+        except SamplerRefusal:
+            raise _Redraw from None
 
     def objects(self) -> dict[str, str]:
         types = self.config.object_types
@@ -145,6 +157,8 @@ class _Draw:
         facts: list[GroundAtom] = []
         for name in pools:
             facts.extend(self.instantiate(self.config.predicates_pools[name]))
+        for name in spec.structures:
+            facts.extend(self.structure_facts[name])
         return facts
 
     def _choose_pool(self, group: tuple[str, ...], weights: tuple[float, ...]) -> str:

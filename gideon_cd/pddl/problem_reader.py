@@ -141,7 +141,7 @@ class _Reader:
             return Or((Not(self.formula(expr[1], variables)), self.formula(expr[2], variables)))
         if head in ("exists", "forall") and len(expr) == 3 and isinstance(expr[1], list):
             bound = _typed_list(expr[1], _VARIABLE, self.type_parents)
-            if not bound:
+            if not bound or any(name in variables for name, _ in bound):  # tarski refuses a rebound variable
                 raise _Fallback
             inner = {**variables, **dict(bound)}
             return Quantified(head, tuple(bound), self.formula(expr[2], inner))

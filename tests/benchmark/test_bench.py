@@ -23,16 +23,19 @@ from gideon_cd.benchmark.val import parse_val_output
 from gideon_cd.cli import main
 from gideon_cd.pddl.plan_text import format_plan, read_plan
 from gideon_cd.pddl.simulator import Simulator
-from gideon_cd.resources import bundled_domains, domain_path
+from gideon_cd.resources import domain_path
 from tests.helpers.tiny_models import save_tiny
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-def write_split(path: Path, per_domain: int = 2) -> Path:
-    """An Alpaca split (as the pipeline writes it) from the bundled domains' example problems."""
+JOINT_BAR = ("joint_bar", "joint_bar_25")
+
+
+def write_split(path: Path, per_domain: int = 2, domains: tuple[str, ...] = JOINT_BAR) -> Path:
+    """An Alpaca split (as the pipeline writes it) from the example problems of ``domains``."""
     records = []
-    for name in bundled_domains():
+    for name in domains:
         domain = domain_path(name)
         for problem in sorted(domain.parent.glob("examples/*.pddl"))[:per_domain]:
             plan = read_plan(problem.with_suffix(".plan"))
@@ -56,7 +59,7 @@ def tiny_model(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def bench_run(tmp_path_factory, tiny_model):
-    """One CLI run over 2 problems (one per bundled domain): the tiny model in free and state mode, and builtin."""
+    """One CLI run over 2 problems (one per joint-bar domain): the tiny model in free and state mode, and builtin."""
     root = tmp_path_factory.mktemp("bench")
     data = write_split(root / "test.json", per_domain=1)
     out = root / "out"

@@ -1,0 +1,17 @@
+(define (problem blocksworld_1)
+  (:domain blocksworld)
+  (:objects
+    b1 b2 b3 b4 b5 b6 - object)
+  (:init
+    (handempty)
+    (ontable b2)
+    (clear b2)
+    (ontable b3)
+    (on b6 b3)
+    (on b1 b6)
+    (on b4 b1)
+    (clear b4)
+    (ontable b5)
+    (clear b5))
+  (:goal (and (on b1 b3) (on b5 b1) (on b6 b2) (on b4 b6)))
+)

@@ -1,0 +1,18 @@
+(define (problem gripper_2)
+  (:domain gripper)
+  (:objects
+    room1 room2 room3 room4 ball1 left right - object)
+  (:init
+    (at-robby room1)
+    (room room1)
+    (room room2)
+    (room room3)
+    (room room4)
+    (ball ball1)
+    (gripper left)
+    (gripper right)
+    (free left)
+    (free right)
+    (at ball1 room1))
+  (:goal (and (at ball1 room3)))
+)

@@ -1,0 +1,18 @@
+(define (problem gripper_3)
+  (:domain gripper)
+  (:objects
+    room1 room2 ball1 ball2 left right - object)
+  (:init
+    (at-robby room1)
+    (room room1)
+    (room room2)
+    (ball ball1)
+    (ball ball2)
+    (gripper left)
+    (gripper right)
+    (free left)
+    (free right)
+    (at ball1 room2)
+    (at ball2 room1))
+  (:goal (and (at ball1 room1) (at ball2 room2)))
+)
