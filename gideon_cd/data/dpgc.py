@@ -319,55 +319,59 @@ class _Compiler:
         pools: dict[str, ObjectPool] = {}
         declared: dict[str, tuple[str, str]] = {}  # object -> (type, pool)
         for name, spec in self.data["objects_pools"].items():
-            path = f"objects_pools.{name}"
-            typ = spec["object_type"].lower()
-            if typ not in self.domain.type_parents:
-                known = ", ".join(t for t in self.domain.type_parents if t != "object")
-                raise self.error(f"unknown type '{typ}' (the domain declares: {known})", f"{path}.object_type")
-            count_of, count_add = None, (0, 0)
-            if isinstance(spec.get("count"), dict):
-                count_of, count_add, count = self._relative_count(spec["count"], pools, f"{path}.count")
-            if "names" in spec:
-                names = [n.lower() for n in spec["names"]]
-                if count_of is None:
-                    count = _range(spec.get("count", len(names)))
-                if count[1] > len(names):
-                    raise self.error(f"count {count[1]} is larger than the {len(names)} names given", f"{path}.count")
-            else:
-                if count_of is None:
-                    count = _range(spec["count"])
-                start, step = (int(x) for x in spec.get("name_pattern", (1, 1)))
-                prefix = spec["name_prefix"].lower()
-                names = [f"{prefix}{start + i * step}" for i in range(count[1])]
-            if count[0] > count[1]:
-                raise self.error(f"count range [{count[0]}, {count[1]}] has min > max", f"{path}.count")
-            if len(set(names)) != len(names):
-                raise self.error("the pool names the same object twice", path)
-            for obj in names[: count[1]]:
-                where = f"{path}.names" if "names" in spec else f"{path}.name_prefix"
-                if obj in self.domain.domain_constants:
-                    raise self.error(f"object '{obj}' is a constant of the domain", where)
-                other_type, other_pool = declared.get(obj, (typ, name))
-                if self.domain.is_subtype(typ, other_type):
-                    declared[obj] = (typ, name)  # the most specific type is the one declared
-                elif not self.domain.is_subtype(other_type, typ):
-                    raise self.error(
-                        f"object '{obj}' has type {typ} here but {other_type} in pool '{other_pool}'", where
-                    )
-            pools[name] = ObjectPool(
-                name=name,
-                object_type=typ,
-                names=tuple(names[: count[1]]),
-                count=count,
-                mutex=bool(spec.get("mutex", False)),
-                sequential=bool(spec.get("sequential", False)),
-                ring=bool(spec.get("ring", True)),
-                path=path,
-                count_of=count_of,
-                count_add=count_add,
-            )
+            pools[name] = self._object_pool(name, spec, pools)
+            self._declare(pools[name], declared, "names" in spec)
         self.object_types = {obj: typ for obj, (typ, _) in declared.items()}
         return pools
+
+    def _object_pool(self, name: str, spec: dict, pools: dict[str, ObjectPool]) -> ObjectPool:
+        path = f"objects_pools.{name}"
+        typ = spec["object_type"].lower()
+        if typ not in self.domain.type_parents:
+            known = ", ".join(t for t in self.domain.type_parents if t != "object")
+            raise self.error(f"unknown type '{typ}' (the domain declares: {known})", f"{path}.object_type")
+        count_of, count_add, count = None, (0, 0), None
+        if isinstance(spec.get("count"), dict):
+            count_of, count_add, count = self._relative_count(spec["count"], pools, f"{path}.count")
+        if "names" in spec:
+            names = [n.lower() for n in spec["names"]]
+            count = count or _range(spec.get("count", len(names)))
+            if count[1] > len(names):
+                raise self.error(f"count {count[1]} is larger than the {len(names)} names given", f"{path}.count")
+        else:
+            count = count or _range(spec["count"])
+            start, step = (int(x) for x in spec.get("name_pattern", (1, 1)))
+            prefix = spec["name_prefix"].lower()
+            names = [f"{prefix}{start + i * step}" for i in range(count[1])]
+        if count[0] > count[1]:
+            raise self.error(f"count range [{count[0]}, {count[1]}] has min > max", f"{path}.count")
+        if len(set(names)) != len(names):
+            raise self.error("the pool names the same object twice", path)
+        return ObjectPool(
+            name=name,
+            object_type=typ,
+            names=tuple(names[: count[1]]),
+            count=count,
+            mutex=bool(spec.get("mutex", False)),
+            sequential=bool(spec.get("sequential", False)),
+            ring=bool(spec.get("ring", True)),
+            path=path,
+            count_of=count_of,
+            count_add=count_add,
+        )
+
+    def _declare(self, pool: ObjectPool, declared: dict[str, tuple[str, str]], named: bool) -> None:
+        """Record each object's type; overlapping pools may give it a type and a subtype (the subtype wins)."""
+        where = f"{pool.path}.names" if named else f"{pool.path}.name_prefix"
+        typ = pool.object_type
+        for obj in pool.names:
+            if obj in self.domain.domain_constants:
+                raise self.error(f"object '{obj}' is a constant of the domain", where)
+            other_type, other_pool = declared.get(obj, (typ, pool.name))
+            if self.domain.is_subtype(typ, other_type):
+                declared[obj] = (typ, pool.name)  # the most specific type is the one declared
+            elif not self.domain.is_subtype(other_type, typ):
+                raise self.error(f"object '{obj}' has type {typ} here but {other_type} in pool '{other_pool}'", where)
 
     def _relative_count(self, spec: dict, pools: dict[str, ObjectPool], path: str) -> tuple[str, tuple[int, int]]:
         """``{"pool": other, "add": k or [lo, hi]}``: the other pool's size plus ``k`` (a range is drawn)."""
