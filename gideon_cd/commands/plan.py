@@ -26,6 +26,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--time-limit", type=float, default=None, help="seconds before generation stops")
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1... (default: cuda when available)")
     p.add_argument("--json", action="store_true", help="one JSON object per action, then one for the result")
+    p.add_argument(
+        "--any-domain",
+        action="store_true",
+        help="plan even when the model was not trained on this domain (its steps stay executable, not purposeful)",
+    )
     return p
 
 
@@ -51,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         temperature=args.temperature,
         time_limit=args.time_limit,
+        any_domain=args.any_domain,
     ):
         if isinstance(item, PlannedStep):
             print(json.dumps({"type": "action", **item.to_dict()}) if args.json else str(item.action), flush=True)

@@ -80,7 +80,8 @@ def _describe(model, tokenizer, name: str, device: str | None) -> LoadedModel:
         model = model.to(device)
         current = device
     model.eval()
-    return LoadedModel(model, tokenizer, fmt, name, domains, current)
+    extra = {"canonical_names": bool(getattr(config, "gideon_canonical_names", False))}
+    return LoadedModel(model, tokenizer, fmt, name, domains, current, extra=extra)
 
 
 def load_model(model: Any = None, device: str | None = None) -> LoadedModel:

@@ -28,6 +28,7 @@ from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode, make_proces
 from gideon_cd.errors import GideonError, InternalError, PlanSyntaxError
 from gideon_cd.lm.loading import load_model, pad_token_id
 from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt
+from gideon_cd.lm.recognition import ModelView, model_view
 from gideon_cd.pddl.logic import GroundAction, GroundAtom
 from gideon_cd.pddl.plan_text import format_plan, parse_plan
 from gideon_cd.pddl.simulator import Simulator
@@ -117,6 +118,7 @@ def plan(  # noqa: PLR0913 -- the public API: keyword options, as generate() has
     time_limit: float | None = None,
     stop_at_goal: bool = True,
     avoid_loops: bool = True,
+    any_domain: bool = False,
     **generation_kwargs: Any,
 ) -> PlanResult:
     """Plan ``problem`` with ``model`` in ``mode``; see :func:`stream_plan` for the arguments."""
@@ -133,6 +135,7 @@ def plan(  # noqa: PLR0913 -- the public API: keyword options, as generate() has
             time_limit=time_limit,
             stop_at_goal=stop_at_goal,
             avoid_loops=avoid_loops,
+            any_domain=any_domain,
             **generation_kwargs,
         )
     )
@@ -151,6 +154,7 @@ def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generat
     time_limit: float | None = None,
     stop_at_goal: bool = True,
     avoid_loops: bool = True,
+    any_domain: bool = False,
     **generation_kwargs: Any,
 ) -> Iterator[PlannedStep | PlanResult]:
     """Yield a :class:`PlannedStep` per generated action, then exactly one :class:`PlanResult`.
@@ -161,7 +165,9 @@ def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generat
     replaces the problem's init (replanning with the same goal; the fluent facts that hold now,
     static ones come from the problem: :func:`gideon_cd.pddl.state.state_from_atoms`); ``temperature`` 0 is greedy;
     ``stop_at_goal`` and ``avoid_loops`` tune the state constraint (see
-    :class:`gideon_cd.decoding.state.StateConstraintProcessor`); other keyword arguments go to
+    :class:`gideon_cd.decoding.state.StateConstraintProcessor`); a domain the model was not
+    trained on raises :class:`~gideon_cd.lm.recognition.UnknownDomainError` unless ``any_domain``
+    (one it knows under other names is planned in its names and mapped back); other keyword arguments go to
     ``model.generate`` (``num_beams``, ``top_p``, ``max_new_tokens``, ``repetition_penalty``...).
     """
     mode = check_mode(mode)
@@ -170,15 +176,34 @@ def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generat
     task = domain if isinstance(domain, Task) else load_task(domain, problem)
     loaded = load_model(model)
     start = time.monotonic()
-    sim = Simulator(task)
-    state = None if initial_state is None else state_from_atoms(task, initial_state, where="initial_state")
+    view = model_view(task, loaded, any_domain=any_domain)
+    user_state = None if initial_state is None else state_from_atoms(task, initial_state, where="initial_state")
+    state = None if user_state is None else view.state_to_model(user_state)
+    sim = Simulator(view.task)
     options = _Options(
         mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs
     )
     if loaded.prompt_format in STEPWISE_FORMATS:
-        yield from _StepwiseRun(loaded, sim, state, options, start).run()
+        items = _StepwiseRun(loaded, sim, state, options, start).run()
     else:
-        yield from _Run(loaded, sim, state, prompt_for(task, loaded.prompt_format, state), options, start).run()
+        items = _Run(loaded, sim, state, prompt_for(view.task, loaded.prompt_format, state), options, start).run()
+    yield from items if view.renaming is None else _in_user_names(items, view, task, user_state)
+
+
+def _in_user_names(
+    items: Iterator[PlannedStep | PlanResult], view: ModelView, task: Task, state: State | None
+) -> Iterator[PlannedStep | PlanResult]:
+    """Steps and result of a plan made on the model's view, in the user's action and object names.
+
+    The result's report replays the mapped plan on the user's own task, so what is
+    reported valid is valid for the files the user gave.
+    """
+    for item in items:
+        if isinstance(item, PlannedStep):
+            yield replace(item, action=view.action_to_user(item.action))
+            continue
+        actions = [view.action_to_user(a) for a in item.actions]
+        yield replace(item, actions=actions, report=replay(Simulator(task), actions, state))
 
 
 prompt_for = build_prompt  # the prompt of a task in a format, from a given state (one definition: prompts.py)

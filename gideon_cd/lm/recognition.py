@@ -1,0 +1,92 @@
+"""Which of its domains a model is asked to plan in, under which names, and the way back to the user's.
+
+A model knows the domains it was trained on (``gideon_domains`` in its config).
+A user's domain is recognised by structure (:func:`gideon_cd.pddl.matching.match_domain`),
+so another copy of a bundled domain (other names, case, order, ``- object``
+typing) is planned in the bundled names and the plan is mapped back. A domain the
+model does not know is refused with an error that says what the model knows and
+how to train one that knows this domain, unless the caller asks to try anyway:
+a model prompted with a domain it never saw writes executable but aimless plans
+(the state constraint keeps every step legal, not purposeful).
+
+Models trained on canonical object names (``gideon_canonical_names`` in the
+config) always get the canonical task; older ones get the user's task unchanged
+when its domain is a bundled domain under its own names.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+from gideon_cd.errors import GideonError
+from gideon_cd.lm.loading import LoadedModel
+from gideon_cd.pddl.logic import GroundAction, GroundAtom
+from gideon_cd.pddl.matching import Renaming, canonical_task, match_domain
+from gideon_cd.pddl.state import State
+from gideon_cd.pddl.task import Task
+
+
+class UnknownDomainError(GideonError):
+    """The model was not trained on this domain (not even under other names)."""
+
+
+@dataclass(frozen=True)
+class ModelView:
+    """A user's task as the model sees it: the task to prompt and decode, and the renaming back."""
+
+    task: Task
+    renaming: Renaming | None = None
+
+    def action_to_user(self, action: GroundAction) -> GroundAction:
+        return action if self.renaming is None else self.renaming.action_to_user(action)
+
+    def state_to_model(self, state: Iterable[GroundAtom]) -> State:
+        """A state in the user's names as the model's task names it (facts of dropped objects go)."""
+        if self.renaming is None:
+            return State(state)
+        predicates, objects = self.renaming.match.predicates, self.renaming.objects
+        facts = []
+        for atom in state:
+            symbol = predicates[atom[0]]
+            if all(arg in objects for arg in atom[1:]):
+                facts.append((symbol.name, *(objects[a] for a in symbol.to_canonical(atom[1:]))))
+        return State(facts)
+
+
+def model_view(task: Task, loaded: LoadedModel, *, any_domain: bool = False) -> ModelView:
+    """The view of ``task`` that ``loaded`` plans in; raises :class:`UnknownDomainError` for a domain it does not know.
+
+    A model that records no domains (a checkpoint not trained by gideon-cd) is given
+    the task as it is. ``any_domain`` plans an unknown domain anyway, in the user's names.
+    """
+    known = loaded.domains
+    if not known:
+        return ModelView(task)
+    match = match_domain(task)
+    if match is not None and match.domain in known:
+        canonical_names = bool(loaded.extra.get("canonical_names"))
+        if match.is_identity and not canonical_names:
+            return ModelView(task)
+        canonical, renaming = canonical_task(task, match)
+        return ModelView(canonical, renaming)
+    if task.domain_name in known and match is None:  # the user's own domain, trained under its own name
+        return ModelView(task)
+    if any_domain:
+        return ModelView(task)
+    raise UnknownDomainError(unknown_domain_message(task, loaded, match.domain if match else None))
+
+
+def unknown_domain_message(task: Task, loaded: LoadedModel, recognised: str | None) -> str:
+    """What the model knows, and the two commands that train one for this domain."""
+    where = task.domain_file or "<domain>"
+    if recognised:
+        what, spec = f"is the bundled domain '{recognised}', which the model was not trained on", recognised
+    else:
+        what, spec = "is not one of them (not even under other names)", "DOMAIN.pddl:CONFIG.json"
+    return (
+        f"{where}: the model {loaded.name} knows the domains {', '.join(loaded.domains)}; this domain {what}. "
+        f"Train a model for it: gideon-cd pipeline {spec} --total 2000 --out data/mine && gideon-cd train "
+        f"--data data/mine/dataset --base medium --prompt-format step --out runs/mine (README, 'Training'), "
+        f"or pass --any-domain (any_domain=True) to plan with this model anyway"
+    )
