@@ -44,20 +44,3 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
-
-
-@pytest.fixture(scope="session")
-def native_module():
-    """The compiled constraint module; skips only where no C compiler exists (elsewhere it must build)."""
-    import shlex
-    import shutil
-    import sysconfig
-
-    from gideon_cd.decoding.native import native
-
-    compiler = shlex.split(sysconfig.get_config_var("CC") or "cc")[0]
-    if shutil.which(compiler) is None:
-        pytest.skip(f"no C compiler ({compiler}): the pure-Python path serves")
-    module = native()
-    assert module is not None, "a C compiler is here, yet gideon_cd/decoding/_native.c did not build"
-    return module

@@ -1,54 +1,30 @@
 """The state constraint: a ``transformers`` logits processor that only lets executable plans through.
 
-For every row the processor keeps a cursor into the :class:`PlanTree` (the
-node of the completed actions and the position inside the current action's
-continuation trie). A row's cursor is found from the previous step's row with
-the same tokens (the same row index for greedy search and sampling, any row for
-beam search, which reorders them), so one step costs one token's characters;
-a row with no known parent is replayed from its text. The allowed tokens are
-found by walking the vocabulary's trie (compiled, or its flat prefix table) and
-the continuation trie together, and cached per trie position (rows and beams
-that share a prefix share the work): a token is allowed when its whole text is a path in the trie, crossing the end of
-an action into the successor node's trie when a token such as ``)\\n(`` does.
-End-of-sequence is allowed only when the goal holds (then it is the only choice
-with ``stop_at_goal``), and forced at a dead end or at the step limit.
+Two parts, apart:
 
-Use: ``model.generate(**inputs, logits_processor=[StateConstraintProcessor(tokenizer, sim)])``
-with any search, batch size and left padding (all rows' generated text starts
-at the padded prompt length). Every row decodes the same problem unless a list
-of simulators (one per prompt, in prompt order; ``generate`` expands each prompt
-into a run of consecutive rows for beams and return sequences) is given. The prompt
-length is taken from the first call unless ``prompt_length`` is passed; a call
-whose length is not the previous one plus one starts a new generation (pass
-``prompt_length`` for generation loops that add several tokens per step). A given
-``prompt_length`` must be the prompt length of every ``generate`` call the
-processor serves: then a single row is followed by its length alone, without
-comparing its tokens.
-A finished row (EOS or PAD) is left alone; a row holding a token the constraint
-never allowed (a forced first token, say) can only end.
+- :class:`TokenConstraint` says which token ids may come next. A :class:`Cursor` is where
+  a row is in the :class:`PlanTree` (the node of the completed actions and the position
+  inside the current action's continuation trie); a token moves it along the token's
+  characters, and the allowed ids are found by walking the vocabulary's prefix table and
+  the continuation trie together, cached per trie position (rows and beams that share a
+  prefix share the work). A token is allowed when its whole text is a path in the trie,
+  crossing the end of an action into the successor node's trie when a token such as
+  ``)\\n(`` does. End-of-sequence is allowed only when the goal holds (then it is the only
+  choice with ``stop_at_goal``), and forced at a dead end or at the step limit.
+- :func:`masked_scores` applies the allowed ids: a new tensor with each row's allowed
+  scores and ``-inf`` elsewhere (numpy on CPU, torch ops on other devices); the caller's
+  scores are never written, so scores kept by ``generate`` (``output_scores``) stay as
+  they were.
 
-Masking costs O(allowed tokens) a row, not O(vocabulary): on CPU the processor
-returns its own all ``-inf`` buffer with the allowed scores copied in, and next
-time puts ``-inf`` back at just those positions (writing ``-inf`` over a
-150,000-entry row costs more than the rest of a step). The returned tensor is
-therefore not ``scores``; a buffer is reused only once the tensor handed out from
-it has been dropped, so scores that ``generate`` keeps (``output_scores``) are
-never overwritten. GPU scores are always masked in place with torch ops.
-
-The per-token work (reading the sampled token, walking the prefix table, writing
-the buffer) runs in a small compiled module when one could be built
-(:mod:`gideon_cd.decoding.native`; ``use_native=False`` or ``GIDEON_CD_NATIVE=0``
-turn it off): inside ``generate`` every call starts with the caches cold from the
-forward pass, where each numpy or torch call costs microseconds. Without it the
-same steps run in Python and numpy, and below 32,768 tokens (where an O(vocab)
-fill is then cheaper than the bookkeeping) and with ``reuse_buffer=False``
-``scores`` is masked in place through a numpy view.
+:class:`StateConstraintProcessor` joins them: each call it finds every row's cursor from
+the previous step's row with the same tokens (the same row for greedy search and
+sampling, any row of the same prompt for beam search, which reorders them), so one step
+costs one token's characters; a row with no known parent is replayed from its text.
 """
 
 from __future__ import annotations
 
 import sys
-from array import array as typed_array
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -56,83 +32,23 @@ import numpy as np
 import torch
 from transformers import LogitsProcessor
 
-from gideon_cd.decoding.native import native
 from gideon_cd.decoding.plan_tree import ActionEnd, PlanNode, PlanTree, Trie
 from gideon_cd.decoding.vocab import LONGER, VocabIndex, vocab_index
 from gideon_cd.errors import ModelError
 from gideon_cd.pddl.simulator import Simulator, State
 
-_ID_SET_CACHE = 50_000  # distinct allowed-id sets kept per vocabulary (a few MB)
-_BYTE_ORDER = sys.byteorder  # of the int64 token ids read as raw bytes
-# From this many tokens a row, writing -inf over it costs more than keeping a buffer (measured
-# on CPU inside generate: an O(vocab) fill is ~0.3 ns a token, the buffer ~10 us a step)
-_BUFFER_MIN_VOCAB = 32_768
-_NUMPY_DTYPES = (torch.float32, torch.float64, torch.float16)
+_NUMPY_DTYPES = frozenset({torch.float16, torch.float32, torch.float64})
+_BYTE_ORDER = sys.byteorder  # of the int64 token ids read from their bytes
 
 
-def _readable_by_address(ids: torch.Tensor) -> bool:
-    """Token ids the compiled module may read by raw address: CPU int64 with contiguous rows."""
-    return ids.is_cpu and ids.dtype is torch.int64 and ids.is_contiguous()
-
-
-class _MaskBuffer:
-    """An all ``-inf`` scores buffer, its rows, and the positions each row set last time."""
-
-    __slots__ = ("tensor", "shape", "dtype", "rows", "dirty", "address", "own_refs")
-
-    def __init__(self, shape: tuple[int, int], dtype: torch.dtype) -> None:
-        self.tensor = torch.full(shape, float("-inf"), dtype=dtype)
-        self.shape, self.dtype = tuple(shape), dtype  # plain Python: comparing costs no torch call
-        array = self.tensor.numpy()
-        self.rows = list(array)  # 1-D row views: 1-D fancy indexing is the cheapest numpy path
-        self.dirty: list[AllowedIds | None] = [_NOTHING] * shape[0]
-        self.address = self.tensor.data_ptr()
-        self.own_refs = sys.getrefcount(self.tensor)  # this object and the arrays over it
-
-    def reusable(self, shape: tuple[int, int], dtype: torch.dtype) -> bool:
-        """Same shape and dtype, and nobody else holds the tensor handed out last time.
-
-        Safe by construction: a reference anywhere (a tuple of ``output_scores``, a user's
-        variable) raises the count, and then a fresh buffer is taken.
-        """
-        if self.shape != shape or self.dtype is not dtype:
-            return False
-        return sys.getrefcount(self.tensor) <= self.own_refs
-
-
-class AllowedIds:
-    """One allowed-id set: its raw native-order int64 bytes and, made on first use, a numpy array.
-
-    The compiled path reads and writes only the bytes; the array is built lazily because a
-    numpy call in a cold ``generate`` step costs several microseconds.
-    """
-
-    __slots__ = ("raw", "_array")
-
-    def __init__(self, raw: bytes) -> None:
-        self.raw = raw
-        self._array: np.ndarray | None = None
-
-    @classmethod
-    def of(cls, ids: Sequence[int]) -> AllowedIds:
-        return cls(typed_array("q", ids).tobytes())
-
-    @property
-    def array(self) -> np.ndarray:
-        if self._array is None:
-            self._array = np.frombuffer(self.raw, dtype=np.int64).copy()
-        return self._array
-
-    def __len__(self) -> int:
-        return len(self.raw) // 8
-
-
-_NOTHING = AllowedIds(b"")
-
-
-@dataclass(slots=True)
+@dataclass(slots=True, eq=False)
 class Cursor:
-    """Where a row is: ``node`` (completed actions) and ``pos`` inside ``node.trie``; ``ended`` once it stopped."""
+    """Where a row is: ``node`` (completed actions) and ``pos`` inside ``node.trie``; a value, never changed.
+
+    ``ended``: the row emitted EOS or PAD; ``violated``: it holds a token the constraint
+    never allowed (a forced first token, say). Either way only EOS may follow. (Not
+    frozen: a frozen dataclass costs a microsecond more to build, once a token.)
+    """
 
     node: PlanNode
     pos: Trie
@@ -151,279 +67,33 @@ def eos_id_of(tokenizer) -> int:
     return int(eos[0] if isinstance(eos, list) else eos)
 
 
-class StateConstraintProcessor(LogitsProcessor):
-    """Mask every token that would make the plan text stop being a prefix of an executable plan.
+# --- which token ids may come next ---------------------------------------------------------------
 
-    ``use_native``: ``None`` (default) runs the compiled inner loops when they could be
-    built, ``False`` always the pure-Python path, ``True`` requires the compiled one
-    (a :class:`ModelError` where it cannot be built). Both give the same masks.
-    """
 
-    def __init__(
-        self,
-        tokenizer,
-        simulators: Simulator | Sequence[Simulator],
-        *,
-        initial_states: State | Sequence[State | None] | None = None,
-        prompt_length: int | None = None,
-        max_steps: int = 10**9,
-        stop_at_goal: bool = True,
-        avoid_loops: bool = True,
-        visited_states: Sequence[State] = (),
-        reuse_buffer: bool | None = None,
-        use_native: bool | None = None,
-    ) -> None:
-        sims = [simulators] if isinstance(simulators, Simulator) else list(simulators)
-        if initial_states is None or isinstance(initial_states, State | frozenset):
-            states = [initial_states] * len(sims)
-        else:
-            states = list(initial_states)
-        self.trees = [
-            PlanTree(
-                s, st, max_steps=max_steps, stop_at_goal=stop_at_goal, avoid_loops=avoid_loops, visited=visited_states
-            )
-            for s, st in zip(sims, states)
-        ]
+class TokenConstraint:
+    """The state constraint over one vocabulary, apart from any tensor: cursors and allowed ids."""
+
+    def __init__(self, tokenizer) -> None:
         self.vocab: VocabIndex = vocab_index(tokenizer)
+        self.table = self.vocab.prefixes  # built here, not inside the first generate step
         self.eos_id = eos_id_of(tokenizer)
-        self.end_ids = {self.eos_id, *(i for i in (tokenizer.pad_token_id,) if i is not None)}
-        self.prompt_length = prompt_length
-        self.reuse_buffer = reuse_buffer
-        self._eos_only = AllowedIds.of((self.eos_id,))
-        self._native = None if use_native is False else native()
-        if use_native and self._native is None:
-            raise ModelError("the compiled constraint (gideon_cd/decoding/_native.c) could not be built here")
-        self._device_ids: dict[tuple[int, torch.device], tuple[np.ndarray, torch.Tensor]] = {}
-        self._buffers: list[_MaskBuffer | None] = [None, None]
-        self._turn = 0
-        self.reset()
+        self.end_ids = frozenset({self.eos_id, *(i for i in (tokenizer.pad_token_id,) if i is not None)})
+        self.eos_only = np.array([self.eos_id], dtype=np.int64)
 
-    def reset(self) -> None:
-        """Forget the rows of the previous ``generate`` call."""
-        self._start: int | None = None
-        self._last_len = -1
-        self._prev_rows: list[bytes] = []  # the previous step's rows as raw token bytes
-        self._prev: list[Cursor] = []
+    @staticmethod
+    def start(tree: PlanTree) -> Cursor:
+        """The cursor of an empty plan."""
+        return Cursor(tree.root, tree.root.trie)
 
-    # --- public inspection -----------------------------------------------------------------------
-
-    @property
-    def cursors(self) -> list[Cursor]:
-        """The rows' cursors after the last call (row order of that call)."""
-        return list(self._prev)
-
-    # --- the processor ---------------------------------------------------------------------------
-
-    def __call__(self, input_ids: torch.LongTensor, scores: torch.FloatTensor) -> torch.FloatTensor:
-        length = input_ids.shape[1]
-        if self._start is None or length != self._last_len + 1:
-            self.reset()
-            self._start = self.prompt_length if self.prompt_length is not None else length
-        self._last_len = length
-        dtype = scores.dtype
-        if not (scores.is_cpu and dtype in _NUMPY_DTYPES and not scores.requires_grad):
-            return self._mask_with_torch(self._track(input_ids), scores)
-        shape = scores.shape
-        compiled = self._native is not None and dtype is torch.float32 and scores.is_contiguous()
-        if not (self.reuse_buffer or (self.reuse_buffer is None and (compiled or shape[1] >= _BUFFER_MIN_VOCAB))):
-            return self._mask_in_place(self._track(input_ids), scores)
-        buffer = self._take_buffer(shape, dtype)
-        if not compiled:
-            return self._mask_into_buffer(self._track(input_ids), scores, buffer)
-        if self._compiled_step(input_ids, scores, buffer):
-            return buffer.tensor
-        return self._mask_into_buffer_native(self._track(input_ids), scores, shape[1], buffer)
-
-    def _track(self, input_ids: torch.Tensor) -> list[Cursor]:
-        """Follow every row to this step (see :meth:`_cursors`) and keep the cursors for the next."""
-        cursors = self._prev = self._cursors(input_ids)
-        return cursors
-
-    def _compiled_step(self, input_ids: torch.Tensor, scores: torch.Tensor, buffer: _MaskBuffer) -> bool:
-        """The common step of one row inside an action, in one C call; False when Python must take it.
-
-        The conditions are those of the batch-1 fast path of :meth:`_cursors`, plus ids
-        whose address is safe to read and a row still inside the plan.
-        """
-        if not (self._one_row_on(input_ids.shape[0]) and _readable_by_address(input_ids)):
-            return False
-        cursor = self._prev[0]
-        if cursor.ended or cursor.violated:
-            return False
-        previous = buffer.dirty[0]
-        done = self._native.step(
-            input_ids.data_ptr(),
-            self._last_len - 1,
-            self.vocab.texts,
-            cursor.pos,
-            cursor.node.masks,
-            AllowedIds,
-            self.vocab.compiled_trie(),
-            scores.data_ptr(),
-            buffer.address,
-            buffer.shape[1],
-            None if previous is None else previous.raw,
-        )
-        if done is None:
-            return False
-        pos, allowed = done
-        self._prev = [Cursor(cursor.node, pos)]
-        self._prev_rows = []
-        buffer.dirty[0] = allowed
-        return True
-
-    def _take_buffer(self, shape: tuple[int, int], dtype: torch.dtype) -> _MaskBuffer:
-        """This step's all ``-inf`` buffer (except where it was written last time).
-
-        Each buffer remembers which positions it set last time, and the masking puts
-        ``-inf`` back there only. Two buffers alternate (``generate`` still holds the last
-        one while it asks for the next), and a buffer is reused only when nobody else holds
-        it; when something kept it (``output_scores=True``), a fresh buffer is taken, so
-        returned scores are never overwritten.
-        """
-        turn = self._turn = 1 - self._turn
-        buffer = self._buffers[turn]
-        if buffer is None or not buffer.reusable(shape, dtype):
-            buffer = self._buffers[turn] = _MaskBuffer(shape, dtype)
-        return buffer
-
-    def _mask_into_buffer(self, cursors: list[Cursor], scores: torch.Tensor, buffer: _MaskBuffer) -> torch.Tensor:
-        """Write the allowed scores into ``buffer`` through numpy views: O(allowed) a row, nothing O(vocab)."""
-        source, rows, dirty = scores.numpy(), buffer.rows, buffer.dirty
-        allowed_of = self._allowed_ids
-        for r, cursor in enumerate(cursors):
-            target, previous = rows[r], dirty[r]
-            if cursor.ended:  # generate pads finished rows itself; hand their scores on untouched
-                target[:] = source[r]
-                dirty[r] = None
-                continue
-            allowed = allowed_of(cursor)
-            if previous is None:
-                target.fill(-np.inf)
-            elif previous is not allowed and len(previous):  # the same set is overwritten anyway
-                target[previous.array] = -np.inf
-            target[allowed.array] = source[r][allowed.array]
-            dirty[r] = allowed
-        return buffer.tensor
-
-    def _mask_into_buffer_native(
-        self, cursors: list[Cursor], scores: torch.Tensor, width: int, buffer: _MaskBuffer
-    ) -> torch.Tensor:
-        """The same as :meth:`_mask_into_buffer` in C, from raw addresses (float32, contiguous rows)."""
-        mask_row, dirty = self._native.mask_row, buffer.dirty
-        source, target, row_bytes = scores.data_ptr(), buffer.address, 4 * width
-        allowed_of = self._allowed_ids
-        for r, cursor in enumerate(cursors):
-            if cursor.ended:
-                buffer.rows[r][:] = scores.numpy()[r]
-                dirty[r] = None
-                continue
-            allowed, previous = allowed_of(cursor), dirty[r]
-            offset = r * row_bytes
-            mask_row(source + offset, target + offset, width, allowed.raw, None if previous is None else previous.raw)
-            dirty[r] = allowed
-        return buffer.tensor
-
-    def _mask_in_place(self, cursors: list[Cursor], scores: torch.Tensor) -> torch.Tensor:
-        """Mask ``scores`` itself through a numpy view (an O(vocab) fill a row)."""
-        array = scores.numpy()
-        allowed_of = self._allowed_ids
-        for r, cursor in enumerate(cursors):
-            if cursor.ended:
-                continue
-            allowed = allowed_of(cursor).array
-            row = array[r]  # 1-D fancy indexing: far cheaper than array[r, allowed] in a cold step
-            kept = row[allowed]
-            row.fill(-np.inf)
-            row[allowed] = kept
-        return scores
-
-    def _mask_with_torch(self, cursors: list[Cursor], scores: torch.Tensor) -> torch.Tensor:
-        """Mask ``scores`` in place with torch ops (GPU scores, or dtypes numpy lacks)."""
-        inf = float("-inf")
-        for r, cursor in enumerate(cursors):
-            if cursor.ended:
-                continue
-            allowed = self._allowed_tensor(cursor, scores.device)
-            row = scores[r]
-            kept = row.index_select(0, allowed)
-            row.fill_(inf)  # in place: scores is this step's fresh tensor
-            row.index_copy_(0, allowed, kept)
-        return scores
-
-    def _tree_index(self, row: int, batch: int) -> int:
-        per = max(1, batch // len(self.trees))
-        return min(row // per, len(self.trees) - 1)
-
-    def _tree_of(self, row: int, batch: int) -> PlanTree:
-        return self.trees[self._tree_index(row, batch)]
-
-    def _cursors(self, input_ids: torch.Tensor) -> list[Cursor]:
-        """Each row's cursor: its parent row of the previous step advanced by one token, else a replay.
-
-        Rows are compared as raw token bytes (one C-level compare or dict probe a row):
-        inside ``generate`` every call runs with caches cold from the forward pass, where
-        a few bytes operations cost far less than array comparisons.
-        """
-        batch = input_ids.shape[0]
-        prev, prev_rows = self._prev, self._prev_rows
-        if self._one_row_on(batch):
-            self._prev_rows = []
-            lib = self._native
-            if lib is not None and _readable_by_address(input_ids):
-                last = lib.read_int64(input_ids.data_ptr(), self._last_len - 1)
-            else:
-                last = int(input_ids.numpy()[0, -1] if input_ids.is_cpu else input_ids[0, -1])
-            return [self._advance(prev[0], last)]
-        if not input_ids.is_cpu or input_ids.dtype != torch.int64:
-            input_ids = input_ids.to("cpu", torch.int64)
-        data = input_ids.numpy().tobytes()
-        if batch == 1:
-            rows = [data]
-            if len(prev_rows) == 1 and data.startswith(prev_rows[0]):  # one row, one token on: the common case
-                self._prev_rows = rows
-                return [self._advance(prev[0], int.from_bytes(data[-8:], _BYTE_ORDER, signed=True))]
-        else:
-            width = len(data) // batch
-            rows = [data[r * width : (r + 1) * width] for r in range(batch)]
-        self._prev_rows = rows
-        same_shape = len(prev_rows) == batch
-        parents = None
-        cursors = []
-        for r, row in enumerate(rows):
-            head = row[:-8]
-            if same_shape and prev_rows[r] == head:  # greedy search and sampling keep the row order
-                parent = r
-            else:  # beams reorder rows: any previous row of the same problem
-                if parents is None:
-                    parents = {(self._tree_index(q, batch), b): q for q, b in reversed(list(enumerate(prev_rows)))}
-                parent = parents.get((self._tree_index(r, batch), head))
-            if parent is not None:
-                cursors.append(self._advance(prev[parent], int.from_bytes(row[-8:], _BYTE_ORDER, signed=True)))
-                continue
-            tree = self._tree_of(r, batch)
-            cursor = Cursor(tree.root, tree.root.trie)
-            for token in input_ids[r, self._start :].tolist():
-                cursor = self._advance(cursor, token)
-            cursors.append(cursor)
-        return cursors
-
-    def _one_row_on(self, batch: int) -> bool:
-        """One row, one token on, and a known prompt length: the row's cursor follows by one token.
-
-        Every new generation starts at the prompt length, never at the previous length
-        plus one (see :meth:`__call__`), so nothing needs comparing.
-        """
-        return batch == 1 and len(self._prev) == 1 and self.prompt_length is not None
-
-    def _advance(self, cursor: Cursor, token: int) -> Cursor:
-        """The cursor after ``token``; a row ends at EOS/PAD and at any token the constraint did not allow."""
+    def advance(self, cursor: Cursor, token: int) -> Cursor:
+        """The cursor after ``token``: ended at EOS/PAD, violated at any token the constraint did not allow."""
         if cursor.ended:
             return cursor
         if token in self.end_ids:
             return Cursor(cursor.node, cursor.pos, ended=True)
-        text = self.vocab.texts[token] if token < len(self.vocab.texts) else None
-        if text is None:
+        texts = self.vocab.texts
+        text = texts[token] if 0 <= token < len(texts) else None
+        if cursor.violated or text is None:
             return Cursor(cursor.node, cursor.pos, violated=True)
         node, pos = cursor.node, cursor.pos
         for ch in text:
@@ -437,59 +107,37 @@ class StateConstraintProcessor(LogitsProcessor):
                 pos = nxt
         return Cursor(node, pos)
 
-    def _allowed_ids(self, cursor: Cursor) -> AllowedIds:
-        """Token ids allowed after ``cursor`` (cached per trie position; identical sets share one array)."""
-        if cursor.violated:
-            return self._eos_only
+    def replay(self, tree: PlanTree, tokens: Sequence[int]) -> Cursor:
+        """The cursor after ``tokens`` from the empty plan."""
+        cursor = self.start(tree)
+        for token in tokens:
+            cursor = self.advance(cursor, token)
+        return cursor
+
+    def allowed(self, cursor: Cursor) -> np.ndarray:
+        """The token ids allowed after ``cursor`` (int64; cached per trie position of its node)."""
+        if cursor.ended or cursor.violated:
+            return self.eos_only
         node, pos = cursor.node, cursor.pos
-        key = id(pos)
-        cached = node.masks.get(key)
-        if cached is not None:
-            return cached
-        may_end = False
-        if pos is node.trie:
-            if node.must_end:
-                node.masks[key] = self._eos_only
-                return self._eos_only
-            may_end = node.may_end
-        if self._native is not None:
-            raw = bytearray(self._eos_only.raw if may_end else b"")
-            self._walk_compiled(node, pos, 0, raw)
-            result = AllowedIds(bytes(raw)) if raw else self._eos_only
-        else:
-            found = [self.eos_id] if may_end else []
-            self._walk(node, pos, "", found)
-            result = self._id_set(tuple(found) or (self.eos_id,))
-        node.masks[key] = result
-        return result
-
-    def _id_set(self, ids: tuple[int, ...]) -> AllowedIds:
-        """The :class:`AllowedIds` of ``ids``, shared by every position that allows the same set.
-
-        Allowed sets are small and repeat (inside an object name, one token), and building
-        an array costs far more than a dict probe: the cache lives on the vocabulary index,
-        so every processor of one tokenizer shares it (bounded: cleared when it grows large).
-        """
-        cache = self.vocab.id_sets
-        found = cache.get(ids)
+        key = id(pos)  # the trie's dicts live as long as the node: their ids are stable
+        found = node.masks.get(key)
         if found is None:
-            if len(cache) >= _ID_SET_CACHE:
-                cache.clear()
-            found = cache[ids] = AllowedIds.of(ids)
+            found = node.masks[key] = self._allowed_at(node, pos)
         return found
 
-    def _allowed_tensor(self, cursor: Cursor, device: torch.device) -> torch.Tensor:
-        """The allowed ids as a tensor on ``device`` (one copy per array and device)."""
-        array = self._allowed_ids(cursor).array
-        key = (id(array), device)
-        entry = self._device_ids.get(key)
-        if entry is None or entry[0] is not array:
-            entry = self._device_ids[key] = (array, torch.from_numpy(array).to(device))
-        return entry[1]
+    def _allowed_at(self, node: PlanNode, pos: Trie) -> np.ndarray:
+        ids: list[int] = []
+        if pos is node.trie:
+            if node.must_end:
+                return self.eos_only
+            if node.may_end:
+                ids.append(self.eos_id)
+        self._walk(node, pos, "", ids)
+        return np.array(ids, dtype=np.int64) if ids else self.eos_only  # no token spells on: the row can only end
 
     def _walk(self, node: PlanNode, pos: Trie, prefix: str, found: list[int]) -> None:
         """Collect the tokens whose text is a path from ``pos`` (crossing into successor nodes' tries)."""
-        table = self.vocab.prefixes
+        table = self.table
         for ch, nxt in pos.items():
             text = prefix + ch
             entry = table.get(text)
@@ -505,12 +153,176 @@ class StateConstraintProcessor(LogitsProcessor):
             else:
                 self._walk(node, nxt, text, found)
 
-    def _walk_compiled(self, node: PlanNode, pos: Trie, vnode: int, found: bytearray) -> None:
-        """:meth:`_walk` in C over the compiled vocabulary trie, from its node ``vnode``; ids as raw bytes.
 
-        The C walk stops where tokens run past an action's end and hands those back; they
-        go on here in the successor's trie (expanding it is the simulator's work).
+# --- applying them ---------------------------------------------------------------------------------
+
+
+def masked_scores(scores: torch.Tensor, allowed: Sequence[np.ndarray]) -> torch.Tensor:
+    """A new tensor: ``scores[r, allowed[r]]`` for every row ``r``, ``-inf`` everywhere else.
+
+    ``scores`` is only read. All rows are indexed flat in one operation: numpy on CPU
+    (``take``/``put`` on a fresh array cost a fraction of the torch calls there, inside
+    ``generate`` where each call starts with the caches cold from the forward pass),
+    torch ops on other devices and for dtypes numpy lacks (bfloat16) or scores that
+    require grad.
+    """
+    width = scores.shape[-1]
+    flat = allowed[0] if len(allowed) == 1 else np.concatenate([ids + r * width for r, ids in enumerate(allowed)])
+    if scores.is_cpu and scores.dtype in _NUMPY_DTYPES and not scores.requires_grad:
+        source = scores.numpy()
+        out = np.empty_like(source, order="C")
+        out.fill(-np.inf)
+        out.put(flat, source.take(flat))  # both index the C-order flattening: row * width + id
+        return torch.from_numpy(out)
+    index = torch.from_numpy(flat).to(scores.device)
+    out = torch.full_like(scores, float("-inf"), memory_format=torch.contiguous_format)
+    out.view(-1).index_copy_(0, index, scores.reshape(-1).index_select(0, index))
+    return out
+
+
+# --- the processor -------------------------------------------------------------------------------
+
+
+class StateConstraintProcessor(LogitsProcessor):
+    """Mask every token that would make the plan text stop being a prefix of an executable plan.
+
+    ``simulators``: one :class:`Simulator` decodes the same problem in every row; a
+    sequence gives one per prompt, in prompt order, and then ``generate`` expands each
+    prompt into ``max(num_beams, num_return_sequences)`` consecutive rows: pass the
+    same ``num_beams`` and ``num_return_sequences`` here (as for ``transformers``'
+    ``PrefixConstrainedLogitsProcessor``). ``initial_states`` (one, or one per
+    simulator) replace the problems' initial states; ``visited_states`` count as
+    visited for loop avoidance (``avoid_loops``: an action returning to a visited state
+    is masked unless it is the only way on); ``max_steps`` bounds the plan length;
+    ``stop_at_goal`` makes EOS the only choice once the goal holds.
+
+    Works with greedy search, sampling, beam search and left-padded batches (all rows'
+    generated text starts at the padded prompt length). The prompt length is taken
+    from the first call unless ``prompt_length`` is given; a call whose length is not
+    the previous one plus one starts a new generation, so one processor serves
+    consecutive ``generate`` calls (pass ``prompt_length`` for loops that add several
+    tokens per step). A finished row (EOS or PAD) may only take EOS.
+
+    Example, with the bundled model (every generated line is an applicable action):
+
+    >>> import torch
+    >>> from gideon_cd.lm.loading import load_model
+    >>> from gideon_cd.lm.prompts import build_prompt
+    >>> from gideon_cd.pddl.plan_text import parse_plan
+    >>> from gideon_cd.pddl.simulator import Simulator
+    >>> from gideon_cd.pddl.task import load_task
+    >>> from gideon_cd.pddl.validate import replay
+    >>> from gideon_cd.resources import domain_path, domains_dir
+    >>> loaded = load_model(None)
+    >>> task = load_task(domain_path("joint_bar"), domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl")
+    >>> sim = Simulator(task)
+    >>> inputs = loaded.tokenizer([build_prompt(task, loaded.prompt_format)], return_tensors="pt")
+    >>> constraint = StateConstraintProcessor(loaded.tokenizer, [sim], num_beams=2)
+    >>> with torch.inference_mode():
+    ...     out = loaded.model.generate(
+    ...         **inputs, logits_processor=[constraint], num_beams=2, do_sample=False, max_new_tokens=40,
+    ...         pad_token_id=loaded.tokenizer.pad_token_id,
+    ...     )
+    >>> text = loaded.tokenizer.decode(out[0, inputs["input_ids"].shape[1] :], skip_special_tokens=True)
+    >>> actions = parse_plan(text[: text.rfind("\\n") + 1]).actions
+    >>> len(actions) >= 1 and replay(sim, actions).failure is None
+    True
+    """
+
+    def __init__(  # noqa: PLR0913 -- the constraint's public keyword options
+        self,
+        tokenizer,
+        simulators: Simulator | Sequence[Simulator],
+        *,
+        num_beams: int = 1,
+        num_return_sequences: int = 1,
+        initial_states: State | Sequence[State | None] | None = None,
+        prompt_length: int | None = None,
+        max_steps: int = 10**9,
+        stop_at_goal: bool = True,
+        avoid_loops: bool = True,
+        visited_states: Sequence[State] = (),
+    ) -> None:
+        self.per_prompt = isinstance(simulators, Sequence)
+        sims = list(simulators) if self.per_prompt else [simulators]
+        if initial_states is None or isinstance(initial_states, frozenset):  # State is a frozenset
+            states = [initial_states] * len(sims)
+        else:
+            states = list(initial_states)
+        if not sims or len(states) != len(sims):
+            raise ModelError(f"{len(sims)} simulators and {len(states)} initial states: give one state per simulator")
+        self.trees = [
+            PlanTree(
+                s, st, max_steps=max_steps, stop_at_goal=stop_at_goal, avoid_loops=avoid_loops, visited=visited_states
+            )
+            for s, st in zip(sims, states)
+        ]
+        self.rows_per_prompt = max(1, num_beams, num_return_sequences)
+        self.constraint = TokenConstraint(tokenizer)
+        self.vocab = self.constraint.vocab
+        self.eos_id = self.constraint.eos_id
+        self.prompt_length = prompt_length
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the rows of the previous ``generate`` call."""
+        self._start: int | None = None
+        self._last_len = -1
+        self._known: dict[tuple[int, bytes], Cursor] = {}  # (prompt, generated tokens) -> cursor
+        self._cursors: list[Cursor] = []
+
+    @property
+    def cursors(self) -> list[Cursor]:
+        """The rows' cursors after the last call (row order of that call)."""
+        return list(self._cursors)
+
+    def __call__(self, input_ids: torch.LongTensor, scores: torch.FloatTensor) -> torch.FloatTensor:
+        length = input_ids.shape[1]
+        if self._start is None or length != self._last_len + 1:
+            self.reset()
+            self._start = self.prompt_length if self.prompt_length is not None else length
+        self._last_len = length
+        self._cursors = self._follow(input_ids)
+        allowed = self.constraint.allowed
+        return masked_scores(scores, [allowed(c) for c in self._cursors])
+
+    def _prompt_of(self, row: int) -> int:
+        return row // self.rows_per_prompt if self.per_prompt else 0
+
+    def _follow(self, input_ids: torch.Tensor) -> list[Cursor]:
+        """Each row's cursor: its parent row of the previous step advanced by one token, else a replay.
+
+        One row after one row is its own parent (nothing to compare: inside ``generate``
+        each call starts with the caches cold from the forward pass, where reading the
+        last token alone costs a fraction of converting the rows). Otherwise rows are
+        matched on their generated tokens as bytes, one dict probe a row: greedy search
+        and sampling keep the row order, beam search reorders rows within a prompt.
         """
-        for vchild, end in self._native.walk_vocab(self.vocab.compiled_trie(), pos, vnode, found):
-            child = node.child(end.action)
-            self._walk_compiled(child, child.trie, vchild, found)
+        batch = input_ids.shape[0]
+        if self.per_prompt and batch != len(self.trees) * self.rows_per_prompt:
+            raise ModelError(
+                f"{batch} rows for {len(self.trees)} prompts of {self.rows_per_prompt} rows each: pass the "
+                "num_beams and num_return_sequences of generate to StateConstraintProcessor"
+            )
+        if batch == 1 and len(self._cursors) == 1:
+            (token,) = input_ids[:, -1].tolist()
+            return [self.constraint.advance(self._cursors[0], token)]
+        if not (input_ids.is_cpu and input_ids.dtype is torch.int64):
+            input_ids = input_ids.to("cpu", torch.int64)
+        generated = input_ids.numpy()[:, self._start :]
+        data = generated.tobytes()  # one copy; a row's tokens are then a bytes slice
+        width = len(data) // batch if batch else 0
+        known, advance = self._known, self.constraint.advance
+        now: dict[tuple[int, bytes], Cursor] = {}
+        cursors = []
+        for r in range(batch):
+            prompt, tokens = self._prompt_of(r), data[r * width : (r + 1) * width]
+            parent = known.get((prompt, tokens[:-8])) if tokens else None
+            if parent is not None:
+                cursor = advance(parent, int.from_bytes(tokens[-8:], _BYTE_ORDER, signed=True))
+            else:
+                cursor = self.constraint.replay(self.trees[prompt], generated[r].tolist())
+            now[(prompt, tokens)] = cursor
+            cursors.append(cursor)
+        self._known = now
+        return cursors

@@ -28,8 +28,6 @@ from bisect import bisect_left
 from dataclasses import dataclass, field
 from typing import Any
 
-from gideon_cd.decoding.native import native
-
 _CACHE: weakref.WeakKeyDictionary[Any, VocabIndex] = weakref.WeakKeyDictionary()
 _LOCK = threading.Lock()
 
@@ -137,8 +135,6 @@ class VocabIndex:
     max_len: int = 0
     _full: tuple[int, int] = field(default=(0, 0), repr=False)
     _prefixes: dict[str, tuple[int, ...]] | None = field(default=None, repr=False)
-    _compiled: Any = field(default=None, repr=False, compare=False)
-    id_sets: dict = field(default_factory=dict, repr=False, compare=False)  # allowed-id tuple -> AllowedIds (state.py)
 
     @classmethod
     def build(cls, tokenizer) -> VocabIndex:
@@ -161,8 +157,6 @@ class VocabIndex:
         index = cls(strings, [tuple(by_text[s]) for s in strings], texts, len(texts))
         index.max_len = max((len(s) for s in strings), default=0)
         index._full = (0, len(strings))
-        if index.compiled_trie() is None:  # no compiled module: the Python walk needs the table
-            index._prefixes = _prefix_table(strings, index.ids)
         return index
 
     @property
@@ -177,18 +171,6 @@ class VocabIndex:
                 if enabled:
                     gc.enable()
         return self._prefixes
-
-    def compiled_trie(self) -> Any:
-        """The vocabulary trie in C (:mod:`gideon_cd.decoding.native`), built on first use; ``None`` without it.
-
-        Tens of MB where the prefix table spreads hundreds of MB of Python objects: the
-        walk inside a cold ``generate`` step costs the cache lines it touches.
-        """
-        if self._compiled is None:
-            lib = native()
-            if lib is not None:
-                self._compiled = lib.build_vocab_trie(self.strings, self.ids)
-        return self._compiled
 
     @property
     def root(self) -> tuple[int, int]:

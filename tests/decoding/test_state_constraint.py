@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from gideon_cd.decoding.state import StateConstraintProcessor
+from gideon_cd.errors import ModelError
 from gideon_cd.lm.planning import prompt_for
 from gideon_cd.pddl.plan_text import parse_plan
 from gideon_cd.pddl.simulator import Simulator
@@ -35,18 +36,24 @@ class Oracle:
     def __init__(self, sim: Simulator, state, stop_at_goal: bool = True):
         self.sim, self.state, self.stop_at_goal = sim, state, stop_at_goal
         self._applicable: dict = {}
+        self._goal: dict = {}
 
     def lines(self, state) -> dict[str, object]:
         if state not in self._applicable:
             self._applicable[state] = {f"{a}\n": a for a in self.sim.applicable(state)}
         return self._applicable[state]
 
-    def walk(self, text: str):
+    def goal(self, state) -> bool:
+        if state not in self._goal:
+            self._goal[state] = self.sim.goal_reached(state)
+        return self._goal[state]
+
+    def walk(self, text: str, state=None):
         """(state after the complete lines, partial line) or None when a complete line is not applicable."""
-        state = self.state
+        state = self.state if state is None else state
         *complete, partial = text.split("\n")
         for line in complete:
-            if self.stop_at_goal and self.sim.goal_reached(state):
+            if self.stop_at_goal and self.goal(state):
                 return None
             action = self.lines(state).get(line + "\n")
             if action is None:
@@ -54,24 +61,26 @@ class Oracle:
             state = self.sim.apply(state, action)
         return state, partial
 
-    def viable(self, text: str) -> bool:
-        walked = self.walk(text)
+    def viable(self, text: str, state=None) -> bool:
+        """Whether ``text``, written after ``state``, can still become an executable plan."""
+        walked = self.walk(text, state)
         if walked is None:
             return False
         state, partial = walked
         if not partial:
             return True
-        if self.stop_at_goal and self.sim.goal_reached(state):
+        if self.stop_at_goal and self.goal(state):
             return False
         return any(line.startswith(partial) for line in self.lines(state))
 
     def allowed(self, text: str, texts: list, eos: int) -> set[int]:
         state, partial = self.walk(text)
-        goal = self.sim.goal_reached(state)
+        goal = self.goal(state)
         dead = not self.lines(state)
         if partial == "" and (goal and self.stop_at_goal or dead):
             return {eos}
-        ids = {i for i, t in enumerate(texts) if t is not None and self.viable(text + t)}
+        # every token after the walked lines: the same check as viable(text + t), without re-walking text
+        ids = {i for i, t in enumerate(texts) if t is not None and self.viable(partial + t, state)}
         if partial == "" and goal:
             ids.add(eos)
         return ids
@@ -100,55 +109,39 @@ def random_walk(proc, oracle, tokenizer, steps: int, seed: int) -> None:
         text += texts[ids[-1]]
 
 
-@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "python"])
 @pytest.mark.parametrize("family", FAMILIES)
 @pytest.mark.parametrize("domain", ["joint_bar", "joint_bar_25"])
-def test_mask_equals_oracle_on_random_walks(family, domain, compiled, request):
-    if compiled:
-        request.getfixturevalue("native_module")
+def test_mask_equals_oracle_on_random_walks(family, domain):
     task = load_task(domain_path(domain), domains_dir() / domain / "examples" / "problem_00002.pddl")
     sim = Simulator(task)
     tokenizer = tiny(family)[1]
-    proc = StateConstraintProcessor(tokenizer, sim, avoid_loops=False, use_native=compiled)
-    random_walk(proc, Oracle(sim, sim.initial_state), tokenizer, steps=25, seed=hash((family, domain)) % 1000)
+    proc = StateConstraintProcessor(tokenizer, sim, avoid_loops=False)
+    random_walk(proc, Oracle(sim, sim.initial_state), tokenizer, steps=25, seed=f"{family}/{domain}")
 
 
-class CountingProcessor(StateConstraintProcessor):
-    """The processor, counting the steps its one-call compiled path took."""
-
-    compiled_steps = 0
-
-    def _compiled_step(self, input_ids, scores, buffer) -> bool:
-        taken = super()._compiled_step(input_ids, scores, buffer)
-        self.compiled_steps += taken
-        return taken
-
-
-@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "python"])
 @pytest.mark.parametrize("family", FAMILIES)
-def test_token_by_token_masks_equal_oracle(family, compiled, request):
+def test_token_by_token_masks_equal_oracle(family):
     """As inside generate (one token a call, known prompt length): every mask is the oracle's, scores unchanged."""
-    if compiled:
-        request.getfixturevalue("native_module")
     task = load_task(domain_path("joint_bar"), domains_dir() / "joint_bar" / "examples" / "problem_00002.pddl")
     sim = Simulator(task)
     tokenizer = tiny(family)[1]
-    proc = CountingProcessor(tokenizer, sim, avoid_loops=False, use_native=compiled, prompt_length=3)
+    proc = StateConstraintProcessor(tokenizer, sim, avoid_loops=False, prompt_length=3)
     oracle, texts, rng = Oracle(sim, sim.initial_state), proc.vocab.texts, random.Random(11)
     prompt, ids, text = [proc.eos_id] * 3, [], ""
     for _ in range(200):  # enough for two actions even one character a token
         scores = torch.randn(1, proc.vocab.vocab_size)
-        out = proc(torch.tensor([prompt + ids]), scores.clone())
+        original = scores.clone()
+        out = proc(torch.tensor([prompt + ids]), scores)
         got = torch.isfinite(out[0]).nonzero().flatten().tolist()
         assert set(got) == oracle.allowed(text, texts, proc.eos_id), f"after {text!r}"
-        assert torch.equal(out[0, got], scores[0, got])
+        assert torch.equal(out[0, got], original[0, got])
+        assert torch.equal(scores, original)  # the caller's scores are never written
         choices = sorted(set(got) - {proc.eos_id})
         if not choices:
             break
         ids.append(rng.choice(choices))
         text += texts[ids[-1]]
     assert text.count("\n") >= 2  # the walk crossed action ends
-    assert (proc.compiled_steps > 0) == compiled
 
 
 @pytest.mark.parametrize("family", FAMILIES)
@@ -264,7 +257,9 @@ def test_sampled_left_padded_batches_are_executable(family):
         tasks.append(task), sims.append(Simulator(task)), states.append(state)
     prompts = [prompt_for(t, "compact", s) for t, s in zip(tasks, states)]
     repeat = 2
-    proc = StateConstraintProcessor(tokenizer, sims, initial_states=states, prompt_length=None, max_steps=10**6)
+    proc = StateConstraintProcessor(
+        tokenizer, sims, num_return_sequences=repeat, initial_states=states, prompt_length=None, max_steps=10**6
+    )
     texts, ended = _generate(
         model,
         tokenizer,
@@ -317,32 +312,75 @@ def test_visited_states_of_earlier_calls_count_for_loop_avoidance():
 
 
 @pytest.mark.parametrize("family", ["byte_bpe", "char"])
-def test_buffer_in_place_and_torch_masks_agree(family, native_module):
-    """The kept-buffer mask (compiled and numpy), the in-place numpy mask and the torch path allow the same tokens."""
+def test_numpy_and_torch_writers_give_the_same_new_tensor(family):
+    """float32/float16 (numpy), bfloat16 and scores that need grad (torch ops): same mask, scores untouched."""
     _, tokenizer = tiny(family)
     sim = Simulator(load_task(EXAMPLE.parent.parent / "domain.pddl", EXAMPLE.with_suffix(".pddl")))
-    kept = StateConstraintProcessor(tokenizer, sim, use_native=True)
-    kept_numpy = StateConstraintProcessor(tokenizer, sim, reuse_buffer=True, use_native=False)
-    plain = StateConstraintProcessor(tokenizer, sim, reuse_buffer=False)
+    proc = StateConstraintProcessor(tokenizer, sim)
     rng = random.Random(5)
     ids: list[int] = []
-    prompt = [kept.eos_id] * 2
+    prompt = [proc.eos_id] * 2
+    proc.prompt_length = len(prompt)
     for step in range(60):
         masks = []
-        variants = ((kept, torch.float32), (kept_numpy, torch.float32), (plain, torch.float32), (plain, torch.bfloat16))
-        for proc, dtype in variants:
-            scores = torch.randn(2, kept.vocab.vocab_size).to(dtype)
-            original = scores.clone()
-            proc.prompt_length = len(prompt)
+        variants = ((torch.float32, False), (torch.float16, False), (torch.bfloat16, False), (torch.float32, True))
+        for dtype, grad in variants:
+            scores = torch.randn(2, proc.vocab.vocab_size).to(dtype).requires_grad_(grad)
+            original = scores.detach().clone()
             out = proc(torch.tensor([prompt + ids] * 2), scores)
-            finite = torch.isfinite(out)
+            assert out is not scores and out.dtype == dtype
+            assert torch.equal(scores.detach(), original)
+            finite = torch.isfinite(out.detach())
             masks.append(finite)
-            assert torch.equal(out[finite], original[finite])  # allowed scores are handed on unchanged
+            assert torch.equal(out.detach()[finite], original[finite])  # allowed scores are handed on unchanged
+            proc.reset()
         assert all(torch.equal(masks[0], m) for m in masks[1:]), f"step {step}"
-        choices = sorted(set(masks[0][0].nonzero().flatten().tolist()) - {kept.eos_id})
+        assert torch.equal(masks[0][0], masks[0][1])
+        choices = sorted(set(masks[0][0].nonzero().flatten().tolist()) - {proc.eos_id})
         if not choices:
             break
         ids.append(rng.choice(choices))
+
+
+def test_rows_map_to_prompts_as_given():
+    """A list of simulators takes rows_per_prompt = max(num_beams, num_return_sequences) consecutive rows each."""
+    tokenizer = tiny("char")[1]
+    one_way = Simulator(load_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM))
+    joint = Simulator(load_task(EXAMPLE.parent.parent / "domain.pddl", EXAMPLE.with_suffix(".pddl")))
+    proc = StateConstraintProcessor(tokenizer, [one_way, joint], num_beams=2)
+    prefix = tokenizer("(", add_special_tokens=False)["input_ids"]
+    proc.prompt_length = 1
+    out = proc(torch.tensor([[proc.eos_id, *prefix]] * 4), torch.zeros(4, proc.vocab.vocab_size))
+    first = [{proc.vocab.texts[i] for i in torch.isfinite(row).nonzero().flatten().tolist()} for row in out]
+    assert first[0] == first[1] == {"g"}  # go is the one-way domain's only applicable action name
+    assert first[2] == first[3] and "g" not in first[2]
+    proc.reset()
+    with pytest.raises(ModelError, match="num_beams"):
+        proc(torch.tensor([[proc.eos_id]] * 3), torch.zeros(3, proc.vocab.vocab_size))
+
+
+def test_beam_search_over_two_problems_keeps_each_rows_problem():
+    model, tokenizer = tiny("byte_bpe")
+    tasks = [
+        load_task(domain_path(name), domains_dir() / name / "examples" / "problem_00001.pddl")
+        for name in ("joint_bar", "joint_bar_25")
+    ]
+    sims = [Simulator(t) for t in tasks]
+    proc = StateConstraintProcessor(tokenizer, sims, num_beams=3)
+    texts, ended = _generate(
+        model,
+        tokenizer,
+        [prompt_for(t, "compact") for t in tasks],
+        proc,
+        num_beams=3,
+        num_return_sequences=2,
+        do_sample=False,
+        max_new_tokens=50,
+    )
+    assert len(texts) == 4
+    rows = [0, 0, 1, 1]
+    _check_rows(texts, [sims[i] for i in rows], [sims[i].initial_state for i in rows], ended)
+    assert all(t.count("\n") >= 1 for t in texts)
 
 
 def test_scores_kept_by_generate_are_never_overwritten():
