@@ -11,17 +11,16 @@ appear inside a plan.
 The trie is held two ways, both flat (a dict-of-dicts trie of a 150,000-token
 vocabulary takes hundreds of megabytes): a sorted array of the distinct token
 texts, where the tokens that start with a prefix form one contiguous range found
-by binary search (used for tokenizing and inspection), and a prefix table that
-maps every prefix of every token text to the ids spelled exactly so plus a flag
-for "longer tokens start here" (the trie's nodes, one dict probe per character;
-the state constraint walks this). Both build in well under a second for 150k
-tokens and take tens of megabytes; a walk costs time in proportion to the
-characters it visits, never to the vocabulary.
+by binary search (the grammar constraint's tokenizing and inspection use it), and
+a prefix table, built on first use, that maps every prefix of every token text to
+the ids spelled exactly so plus a flag for "longer tokens start here" (the trie's
+nodes, one dict probe per character; the state constraint walks this). Both build
+in well under a second for 150k tokens and take tens of megabytes; a walk costs
+time in proportion to the characters it visits, never to the vocabulary.
 """
 
 from __future__ import annotations
 
-import gc
 import threading
 import weakref
 from bisect import bisect_left
@@ -138,16 +137,6 @@ class VocabIndex:
 
     @classmethod
     def build(cls, tokenizer) -> VocabIndex:
-        enabled = gc.isenabled()
-        gc.disable()  # hundreds of thousands of new objects, none cyclic: skip the collector's rescans
-        try:
-            return cls._build(tokenizer)
-        finally:
-            if enabled:
-                gc.enable()
-
-    @classmethod
-    def _build(cls, tokenizer) -> VocabIndex:
         texts = token_texts(tokenizer)
         by_text: dict[str, list[int]] = {}
         for i, text in enumerate(texts):
@@ -161,15 +150,9 @@ class VocabIndex:
 
     @property
     def prefixes(self) -> dict[str, tuple[int, ...]]:
-        """The flat prefix table (see :func:`_prefix_table`), built on first use."""
+        """The flat prefix table (see :func:`_prefix_table`), built on first use (the grammar constraint needs none)."""
         if self._prefixes is None:
-            enabled = gc.isenabled()
-            gc.disable()
-            try:
-                self._prefixes = _prefix_table(self.strings, self.ids)
-            finally:
-                if enabled:
-                    gc.enable()
+            self._prefixes = _prefix_table(self.strings, self.ids)
         return self._prefixes
 
     @property

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import gc
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -95,3 +97,22 @@ def test_byte_level_fast_path_agrees_with_generic_decoding():
     fast, generic = token_texts(tokenizer), token_texts(tokenizer, fast=False)
     assert fast == generic and fast[tokenizer.convert_tokens_to_ids(")\n(")] == ")\n("
     assert fast[tokenizer.convert_tokens_to_ids("é")] is None  # already the byte 0xE9: partial UTF-8
+
+
+def test_building_leaves_the_garbage_collector_running():
+    """Library code has no process-wide side effects: the index builds with the collector on, as the caller left it."""
+    tokenizer = build_tokenizer("byte_bpe")
+    tokenizer.add_tokens([f"(piece{i})" for i in range(5000)])  # thousands of new containers while building
+    collections = []
+
+    def count(phase, info):
+        if phase == "start":
+            collections.append(info["generation"])
+
+    gc.callbacks.append(count)
+    try:
+        index = VocabIndex.build(tokenizer)
+        assert index.prefixes
+    finally:
+        gc.callbacks.remove(count)
+    assert gc.isenabled() and collections
