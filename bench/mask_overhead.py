@@ -1,30 +1,29 @@
-"""Cost of the decoding constraints: per-token mask time, state update per action, throughput, trie build.
+"""Cost of the decoding constraints: throughput against free mode, per-token mask time, state update, trie build.
 
 Usage (what produced bench/results/mask_overhead/)::
 
-    python3 bench/mask_overhead.py --out bench/results/mask_overhead
+    python3 bench/mask_overhead.py --out bench/results/mask_overhead --repeat 3
 
-One run, one random-weight Qwen2 model per vocabulary, the same problems (the
-bundled examples and generated ones, both domains) and the same sampling
-settings for the three modes, interleaved per problem so machine load hits all
+One random-weight Qwen2 model per vocabulary, the same problems (the bundled
+examples and generated ones, both domains) and the same sampling settings for
+every mode, interleaved per problem (the order rotated) so machine load hits all
 modes alike. Two vocabularies: the small byte-level BPE the tests use, and the
 same tokenizer extended with added tokens to >= 150,000 entries (Qwen2.5 has
-151,646), whose trie build time and memory are measured too. Per-token mask
-time is the wall time of the mode's logits processors in each ``generate``
-step; the state update is the time to expand one plan node (successor
-generation, successor states, loop check, continuation trie). Throughput is
-generated tokens over ``generate`` wall time; state mode is reported as a ratio
-of free mode from the same run, free mode made to run the full token budget (it
-could stop at an EOS, and tokens late in a sequence cost more than early ones).
-Targets (issue 4): median mask <= 50 us/token, state update <= 1 ms/action on
-joint_bar, state throughput >= 90% of free, trie of a 150k vocabulary built in
-< 2 s and held in < 200 MB. Mode ``state-python`` is state mode with the
-compiled inner loops switched off (``use_native=False``): the baseline for what
-the compiled module buys, measured in the same run. Mode ``floor`` is not a
-decoding mode: the state processor's own masking code with a fixed set of
-allowed ids and no plan tracking or trie walk, so its mask time is what masking
-alone costs inside ``generate`` on this machine (caches cold after each forward
-pass), and state minus floor is the cost of following the plan.
+151,646), whose index build time and memory are measured too.
+
+Throughput is generated tokens over ``generate`` wall time, for each of
+``--repeat`` passes over all problems and modes; the table gives the median
+pass and its ratio to free mode's median pass from the same run (free mode is
+made to run the full token budget: it could stop at an EOS, and tokens late in a
+sequence cost more than early ones). Target (issue 12): state mode >= 95 % of
+free mode at both vocabularies, median of 3. Per-token mask time is the wall time
+of the mode's logits processors in each ``generate`` step; the state update is
+the time to expand one plan node (successor generation, successor states, loop
+check, continuation trie). Mode ``floor`` is not a decoding mode: the state
+processor's mask writer with a fixed set of allowed ids and no plan tracking, so
+its mask time is what writing the mask alone costs inside ``generate`` (caches
+cold after each forward pass), and state minus floor is the cost of following
+the plan.
 """
 
 from __future__ import annotations
@@ -41,8 +40,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-# floor: state mode's masking alone (fixed ids, no tracking); state-python: state mode without the compiled module
-MODES = ("free", "grammar", "state", "state-python", "floor")
+MODES = ("free", "grammar", "state", "floor")  # floor: state mode's mask writer alone (fixed ids, no tracking)
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -67,36 +65,27 @@ class Timed:
         return scores
 
 
-def floor_mask(tokenizer, sim):
-    """The state processor with its row tracking and trie walk replaced by a fixed allowed set.
+class FloorMask:
+    """The state processor's mask writer with a fixed allowed set: no row tracking, no trie walk.
 
-    It masks with exactly the processor's own code (in place below 32,768 tokens, into
-    its kept buffer above), so its time is the floor of that masking inside ``generate``
-    on this machine, where every step starts with caches cold from the forward pass;
-    state mode minus floor is what tracking the plan and walking the trie cost.
+    Its time is the floor of writing the mask inside ``generate`` on this machine, where
+    every step starts with caches cold from the forward pass; state mode minus floor is
+    what following the plan costs.
     """
-    from gideon_cd.decoding.state import AllowedIds, Cursor, StateConstraintProcessor
 
-    class FloorMask(StateConstraintProcessor):
-        def __init__(self) -> None:
-            super().__init__(tokenizer, sim)
-            texts = self.vocab.texts
-            chars = set("abcdefghijklmnopqrstuvwxyz0123456789_-() \n")
-            fixed = [i for i, t in enumerate(texts) if t is not None and len(t) == 1 and t in chars]
-            self.fixed = AllowedIds.of(fixed)
-            root = self.trees[0].root
-            self.cursor = Cursor(root, root.trie)
+    def __init__(self, tokenizer) -> None:
+        import numpy as np
 
-        def _cursors(self, input_ids):
-            return [self.cursor] * input_ids.shape[0]
+        from gideon_cd.decoding.vocab import vocab_index
 
-        def _allowed_ids(self, cursor):
-            return self.fixed
+        chars = set("abcdefghijklmnopqrstuvwxyz0123456789_-() \n")
+        texts = vocab_index(tokenizer).texts
+        self.fixed = np.array([i for i, t in enumerate(texts) if t is not None and len(t) == 1 and t in chars])
 
-        def _compiled_step(self, input_ids, scores, buffer):
-            return False  # the one-call step follows the plan; floor masks its fixed ids only
+    def __call__(self, input_ids, scores):
+        from gideon_cd.decoding.state import masked_scores
 
-    return FloorMask()
+        return masked_scores(scores, [self.fixed] * scores.shape[0])
 
 
 def extend_vocab(tokenizer, size: int, seed: int = 0):
@@ -130,24 +119,22 @@ def _timed_build(build) -> tuple[object, float, float, float]:
 
 
 def trie_build(tokenizer) -> dict:
-    """The vocabulary index as the processor builds it (compiled trie), and the pure-Python prefix table.
+    """The vocabulary index as the state processor needs it: token texts, sorted array and prefix table."""
+    from gideon_cd.decoding.vocab import VocabIndex
 
-    The compiled trie's arrays come from Python's raw allocator, so tracemalloc counts them.
-    """
-    from gideon_cd.decoding.vocab import VocabIndex, _prefix_table
+    def build():
+        index = VocabIndex.build(tokenizer)
+        _ = index.prefixes
+        return index
 
-    index, seconds, held, peak = _timed_build(lambda: VocabIndex.build(tokenizer))
-    _, table_s, table_held, table_peak = _timed_build(lambda: _prefix_table(index.strings, index.ids))
+    index, seconds, held, peak = _timed_build(build)
     return {
         "vocab": len(tokenizer),
         "distinct_texts": len(index.strings),
-        "compiled": index.compiled_trie() is not None,
+        "prefixes": len(index.prefixes),
         "build_s": seconds,
         "held_mb": held,
         "peak_mb": peak,
-        "python_table_build_s": table_s,
-        "python_table_held_mb": table_held,
-        "python_table_peak_mb": table_peak,
     }
 
 
@@ -167,83 +154,142 @@ def problems(per_domain: int, seed: int):
     return out
 
 
-def run_vocab(label: str, model, tokenizer, tasks, new_tokens: int, seed: int) -> dict:
+def processors_for(mode: str, loaded, sim, prompt_length: int) -> list:
+    from gideon_cd.decoding.modes import make_processors
+
+    if mode == "floor":
+        return [FloorMask(loaded.tokenizer)]
+    return make_processors(mode, loaded, sim, prompt_length=prompt_length, max_steps=10**6)
+
+
+def generate_once(model, tokenizer, enc, timed: Timed, mode: str, new_tokens: int, seed: int) -> tuple[int, float]:
+    """Tokens generated and seconds taken by one sampled ``generate`` call."""
     import torch
 
-    from gideon_cd.decoding.modes import make_processors
-    from gideon_cd.decoding.state import StateConstraintProcessor
-    from gideon_cd.decoding.vocab import vocab_index
-    from gideon_cd.lm.loading import load_model
+    torch.manual_seed(seed)
+    start = time.perf_counter()
+    with torch.inference_mode():
+        out = model.generate(
+            **enc,
+            logits_processor=[timed],
+            do_sample=True,
+            temperature=1.0,
+            top_k=0,
+            max_new_tokens=new_tokens,
+            # free mode may stop at EOS, and shorter sequences make cheaper tokens; it runs
+            # the same number of tokens as state mode (which never stops early here)
+            min_new_tokens=new_tokens if mode == "free" else 0,
+            pad_token_id=tokenizer.pad_token_id,
+            eos_token_id=tokenizer.eos_token_id,
+        )
+    return out.shape[1] - enc["input_ids"].shape[1], time.perf_counter() - start
+
+
+def one_pass(loaded, tasks, new_tokens: int, seed: int, stats: dict, expand: dict | None) -> None:
+    """Every problem in every mode once; adds each mode's tokens, seconds and mask times to ``stats``."""
     from gideon_cd.lm.planning import prompt_for
     from gideon_cd.pddl.simulator import Simulator
 
-    loaded = load_model((model, tokenizer))
-    _ = vocab_index(tokenizer).prefixes  # the pure-Python table, built now rather than inside a timed generate
-    stats = {m: {"mask": [], "tokens": 0, "seconds": 0.0} for m in MODES}
-    expand: dict[str, list[float]] = {}
+    model, tokenizer = loaded.model, loaded.tokenizer
     for index, (domain, task) in enumerate(tasks):
         sim = Simulator(task)
         enc = tokenizer(prompt_for(task, loaded.prompt_format), return_tensors="pt")
         order = MODES[index % len(MODES) :] + MODES[: index % len(MODES)]  # rotate: no mode always runs first
         for mode in order:
-            prompt_length = enc["input_ids"].shape[1]
-            if mode == "floor":
-                processors = [floor_mask(tokenizer, sim)]
-            elif mode == "state-python":
-                processors = [
-                    StateConstraintProcessor(
-                        tokenizer, sim, prompt_length=prompt_length, max_steps=10**6, use_native=False
-                    )
-                ]
-            else:
-                processors = make_processors(mode, loaded, sim, prompt_length=prompt_length, max_steps=10**6)
-            if mode == "state":
+            processors = processors_for(mode, loaded, sim, enc["input_ids"].shape[1])
+            if mode == "state" and expand is not None:
                 processors[0].trees[0].expand_times = expand.setdefault(domain, [])
             timed = Timed(processors)
-            torch.manual_seed(seed + index)
-            start = time.perf_counter()
-            with torch.inference_mode():
-                out = model.generate(
-                    **enc,
-                    logits_processor=[timed],
-                    do_sample=True,
-                    temperature=1.0,
-                    top_k=0,
-                    max_new_tokens=new_tokens,
-                    # free mode may stop at EOS, and shorter sequences make cheaper tokens; it runs
-                    # the same number of tokens as state mode (which never stops early here)
-                    min_new_tokens=new_tokens if mode == "free" else 0,
-                    pad_token_id=tokenizer.pad_token_id,
-                    eos_token_id=tokenizer.eos_token_id,
-                )
-            stats[mode]["seconds"] += time.perf_counter() - start
-            stats[mode]["tokens"] += out.shape[1] - enc["input_ids"].shape[1]
+            tokens, seconds = generate_once(model, tokenizer, enc, timed, mode, new_tokens, seed + index)
+            stats[mode]["tokens"] += tokens
+            stats[mode]["seconds"] += seconds
             stats[mode]["mask"] += timed.times[1:]  # the first call also builds per-generation state
-    result: dict = {"vocab": len(tokenizer), "label": label, "modes": {}}
-    free_rate = stats["free"]["tokens"] / stats["free"]["seconds"]
+
+
+def run_vocab(label: str, model, tokenizer, tasks, new_tokens: int, seed: int, repeat: int) -> dict:
+    from gideon_cd.lm.loading import load_model
+
+    loaded = load_model((model, tokenizer))
+    passes, masks = [], {m: [] for m in MODES}
+    expand: dict[str, list[float]] = {}
+    for k in range(repeat):
+        stats = {m: {"mask": [], "tokens": 0, "seconds": 0.0} for m in MODES}
+        one_pass(loaded, tasks, new_tokens, seed, stats, expand if k == 0 else None)
+        rates = {m: {"tokens": v["tokens"], "tokens_per_s": v["tokens"] / v["seconds"]} for m, v in stats.items()}
+        passes.append(rates)
+        for m in MODES:
+            masks[m] += stats[m]["mask"]
+    result: dict = {"vocab": len(tokenizer), "label": label, "passes": passes, "modes": {}}
+    free_rate = statistics.median(p["free"]["tokens_per_s"] for p in passes)
     for mode in MODES:
-        s = stats[mode]
-        rate = s["tokens"] / s["seconds"]
+        rates = [p[mode]["tokens_per_s"] for p in passes]
         result["modes"][mode] = {
-            "tokens": s["tokens"],
-            "tokens_per_s": rate,
-            "ratio_to_free": rate / free_rate,
-            "mask_median_us": statistics.median(s["mask"]) * 1e6 if s["mask"] else 0.0,
-            "mask_p99_us": _pct(s["mask"], 0.99) * 1e6 if s["mask"] else 0.0,
+            "tokens": passes[0][mode]["tokens"],
+            "tokens_per_s": statistics.median(rates),
+            "tokens_per_s_passes": rates,
+            "ratio_to_free": statistics.median(rates) / free_rate,
+            "ratio_to_free_passes": [p[mode]["tokens_per_s"] / p["free"]["tokens_per_s"] for p in passes],
+            "mask_median_us": statistics.median(masks[mode]) * 1e6 if masks[mode] else 0.0,
+            "mask_p99_us": _pct(masks[mode], 0.99) * 1e6 if masks[mode] else 0.0,
         }
-    scores = torch.zeros(1, len(tokenizer))
-    fills = []
-    for _ in range(200):  # the O(vocab) floor every mask pays: writing -inf over one row of logits
-        start = time.perf_counter()
-        scores.fill_(float("-inf"))
-        fills.append(time.perf_counter() - start)
-    result["fill_floor_median_us"] = statistics.median(fills) * 1e6
+    result["fill_floor_median_us"] = fill_floor_us(len(tokenizer))
     result["state_update_ms"] = {
         d: {"median": statistics.median(v) * 1e3, "p99": _pct(v, 0.99) * 1e3, "nodes": len(v)}
         for d, v in expand.items()
         if v
     }
     return result
+
+
+def fill_floor_us(width: int) -> float:
+    """The O(vocab) floor every mask pays: writing -inf over one row of logits, in a hot loop (median µs)."""
+    import torch
+
+    scores = torch.zeros(1, width)
+    fills = []
+    for _ in range(200):
+        start = time.perf_counter()
+        scores.fill_(float("-inf"))
+        fills.append(time.perf_counter() - start)
+    return statistics.median(fills) * 1e6
+
+
+def render(results: dict) -> str:
+    """The markdown tables of ``results``."""
+    lines = [
+        f"{results['settings']['repeat']} passes over {results['problems']} problems, "
+        f"{results['settings']['new_tokens']} tokens each; tokens/s is the median pass, "
+        "vs free its ratio to free mode's median pass (per-pass ratios in brackets)",
+        "",
+        "| vocab | mode | tokens a pass | tokens/s | vs free | mask median µs | mask p99 µs |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for run in results["runs"]:
+        for mode, m in run["modes"].items():
+            per_pass = ", ".join(f"{r:.2f}" for r in m["ratio_to_free_passes"])
+            lines.append(
+                f"| {run['vocab']} | {mode} | {m['tokens']} | {m['tokens_per_s']:.1f} | {m['ratio_to_free']:.2f} "
+                f"({per_pass}) | {m['mask_median_us']:.1f} | {m['mask_p99_us']:.1f} |"
+            )
+    lines += [""] + [
+        f"vocab {run['vocab']}: filling one row of logits with -inf takes {run['fill_floor_median_us']:.1f} µs "
+        f"(median) in a hot loop; the mask writer alone (mode floor) takes "
+        f"{run['modes']['floor']['mask_median_us']:.1f} µs a token inside generate; state mode's median is "
+        f"{run['modes']['state']['mask_median_us'] - run['modes']['floor']['mask_median_us']:.1f} µs above it"
+        for run in results["runs"]
+    ]
+    lines += ["", "| vocab | domain | state update median ms | p99 ms | nodes |", "|---|---|---|---|---|"]
+    for run in results["runs"]:
+        for domain, s in run["state_update_ms"].items():
+            lines.append(f"| {run['vocab']} | {domain} | {s['median']:.3f} | {s['p99']:.3f} | {s['nodes']} |")
+    t = results["trie"]
+    lines += [
+        "",
+        f"vocabulary index of {t['vocab']} tokens ({t['distinct_texts']} distinct texts, {t['prefixes']} prefixes; "
+        f"token texts, sorted array and prefix table): built in {t['build_s']:.2f} s, {t['held_mb']:.1f} MB held, "
+        f"{t['peak_mb']:.1f} MB peak while building",
+    ]
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -255,6 +301,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--hidden", type=int, default=64, help="hidden size of the random model")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--repeat", type=int, default=3, help="passes over all problems and modes (default 3)")
     args = parser.parse_args(argv)
 
     import torch
@@ -263,45 +310,14 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(args.threads)
     tasks = problems(args.problems, args.seed)
-    results: dict = {"settings": vars(args) | {"out": str(args.out)}, "runs": []}
+    results: dict = {"settings": vars(args) | {"out": str(args.out)}, "problems": len(tasks), "runs": []}
     small = build_tokenizer("byte_bpe", extra_tokens=(")\n(",))
     large = extend_vocab(build_tokenizer("byte_bpe", extra_tokens=(")\n(",)), args.large_vocab, args.seed)
     results["trie"] = trie_build(large)
     for label, tok in (("small", small), ("large", large)):
         model = build_model(tok, seed=args.seed, hidden=args.hidden)
-        results["runs"].append(run_vocab(label, model, tok, tasks, args.new_tokens, args.seed))
-
-    lines = [
-        "| vocab | mode | tokens | tokens/s | vs free | mask median µs | mask p99 µs |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for run in results["runs"]:
-        for mode, m in run["modes"].items():
-            lines.append(
-                f"| {run['vocab']} | {mode} | {m['tokens']} | {m['tokens_per_s']:.1f} | {m['ratio_to_free']:.2f} "
-                f"| {m['mask_median_us']:.1f} | {m['mask_p99_us']:.1f} |"
-            )
-    lines += [""] + [
-        f"vocab {run['vocab']}: filling one row of logits with -inf takes {run['fill_floor_median_us']:.1f} µs "
-        f"(median) in a hot loop; state mode's masking alone (mode floor) takes "
-        f"{run['modes']['floor']['mask_median_us']:.1f} µs inside generate; state mode's median is "
-        f"{run['modes']['state']['mask_median_us'] - run['modes']['floor']['mask_median_us']:.1f} µs above it"
-        for run in results["runs"]
-    ]
-    lines += ["", "| vocab | domain | state update median ms | p99 ms | nodes |", "|---|---|---|---|---|"]
-    for run in results["runs"]:
-        for domain, s in run["state_update_ms"].items():
-            lines.append(f"| {run['vocab']} | {domain} | {s['median']:.3f} | {s['p99']:.3f} | {s['nodes']} |")
-    t = results["trie"]
-    kind = "compiled trie" if t["compiled"] else "prefix table (no compiled module)"
-    lines += [
-        "",
-        f"vocabulary index of {t['vocab']} tokens ({t['distinct_texts']} distinct texts, {kind}): built in "
-        f"{t['build_s']:.2f} s, {t['held_mb']:.1f} MB held, {t['peak_mb']:.1f} MB peak while building; "
-        f"the pure-Python prefix table (built only for state-python): {t['python_table_build_s']:.2f} s, "
-        f"{t['python_table_held_mb']:.1f} MB held, {t['python_table_peak_mb']:.1f} MB peak",
-    ]
-    table = "\n".join(lines)
+        results["runs"].append(run_vocab(label, model, tok, tasks, args.new_tokens, args.seed, args.repeat))
+    table = render(results)
     print(table)
     args.out.mkdir(parents=True, exist_ok=True)
     tmp = args.out / "results.json.tmp"
