@@ -160,23 +160,20 @@ class TokenConstraint:
 def masked_scores(scores: torch.Tensor, allowed: Sequence[np.ndarray]) -> torch.Tensor:
     """A new tensor: ``scores[r, allowed[r]]`` for every row ``r``, ``-inf`` everywhere else.
 
-    ``scores`` is only read. All rows are indexed flat in one operation: numpy on CPU
-    (``take``/``put`` on a fresh array cost a fraction of the torch calls there, inside
-    ``generate`` where each call starts with the caches cold from the forward pass),
+    ``scores`` is only read. All rows are indexed flat (``row * width + id``) in one
+    operation: numpy ``take``/``put`` on CPU (inside ``generate``, where each call starts
+    with the caches cold from the forward pass, they cost a fraction of torch's indexing),
     torch ops on other devices and for dtypes numpy lacks (bfloat16) or scores that
     require grad.
     """
     width = scores.shape[-1]
     flat = allowed[0] if len(allowed) == 1 else np.concatenate([ids + r * width for r, ids in enumerate(allowed)])
-    if scores.is_cpu and scores.dtype in _NUMPY_DTYPES and not scores.requires_grad:
-        source = scores.numpy()
-        out = np.empty_like(source, order="C")
-        out.fill(-np.inf)
-        out.put(flat, source.take(flat))  # both index the C-order flattening: row * width + id
-        return torch.from_numpy(out)
-    index = torch.from_numpy(flat).to(scores.device)
     out = torch.full_like(scores, float("-inf"), memory_format=torch.contiguous_format)
-    out.view(-1).index_copy_(0, index, scores.reshape(-1).index_select(0, index))
+    if scores.is_cpu and scores.dtype in _NUMPY_DTYPES and not scores.requires_grad:
+        out.numpy().put(flat, scores.numpy().take(flat))  # take reads any layout in C order
+    else:
+        index = torch.from_numpy(flat).to(scores.device)
+        out.view(-1).index_copy_(0, index, scores.reshape(-1).index_select(0, index))
     return out
 
 

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import random
 
+import numpy as np
 import pytest
 import torch
 
-from gideon_cd.decoding.state import StateConstraintProcessor
+from gideon_cd.decoding.state import StateConstraintProcessor, masked_scores
 from gideon_cd.errors import ModelError
 from gideon_cd.lm.planning import prompt_for
 from gideon_cd.pddl.plan_text import parse_plan
@@ -340,6 +341,20 @@ def test_numpy_and_torch_writers_give_the_same_new_tensor(family):
         if not choices:
             break
         ids.append(rng.choice(choices))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_mask_writer_reads_non_contiguous_scores(dtype):
+    """Scores that are a view (columns of a larger tensor) are read by position, and only read."""
+    base = torch.randn(7, 3).to(dtype)
+    scores = base.t()  # 3 rows of 7, not contiguous
+    allowed = [np.array([0, 6]), np.array([2]), np.array([1, 3, 5])]
+    out = masked_scores(scores, allowed)
+    expected = torch.full((3, 7), float("-inf"), dtype=dtype)
+    for r, ids in enumerate(allowed):
+        expected[r, ids] = scores[r, ids]
+    assert out.is_contiguous() and torch.equal(out, expected)
+    assert torch.equal(base.t(), scores)
 
 
 def test_rows_map_to_prompts_as_given():
