@@ -17,9 +17,10 @@ Two parts, apart:
   they were.
 
 :class:`StateConstraintProcessor` joins them: each call it finds every row's cursor from
-the previous step's row with the same tokens (the same row for greedy search and
-sampling, any row of the same prompt for beam search, which reorders them), so one step
-costs one token's characters; a row with no known parent is replayed from its text.
+its parent, the previous step's row with the same tokens (the same row for greedy search
+and sampling, any row of the same prompt for beam search, which reorders them; one row
+after one row is its own parent), so one step costs one token's characters; a row with no
+known parent is replayed from its text.
 """
 
 from __future__ import annotations
@@ -78,7 +79,7 @@ class TokenConstraint:
         self.table = self.vocab.prefixes  # built here, not inside the first generate step
         self.eos_id = eos_id_of(tokenizer)
         self.end_ids = frozenset({self.eos_id, *(i for i in (tokenizer.pad_token_id,) if i is not None)})
-        self.eos_only = np.array([self.eos_id], dtype=np.int64)
+        self.eos_only = _frozen([self.eos_id])
 
     @staticmethod
     def start(tree: PlanTree) -> Cursor:
@@ -133,7 +134,7 @@ class TokenConstraint:
             if node.may_end:
                 ids.append(self.eos_id)
         self._walk(node, pos, "", ids)
-        return np.array(ids, dtype=np.int64) if ids else self.eos_only  # no token spells on: the row can only end
+        return _frozen(ids) if ids else self.eos_only  # no token spells on: the row can only end
 
     def _walk(self, node: PlanNode, pos: Trie, prefix: str, found: list[int]) -> None:
         """Collect the tokens whose text is a path from ``pos`` (crossing into successor nodes' tries)."""
@@ -154,6 +155,13 @@ class TokenConstraint:
                 self._walk(node, nxt, text, found)
 
 
+def _frozen(ids: list[int]) -> np.ndarray:
+    """A read-only int64 array: allowed sets are cached and shared by every row at their position."""
+    array = np.array(ids, dtype=np.int64)
+    array.flags.writeable = False
+    return array
+
+
 # --- applying them ---------------------------------------------------------------------------------
 
 
@@ -172,7 +180,7 @@ def masked_scores(scores: torch.Tensor, allowed: Sequence[np.ndarray]) -> torch.
     if scores.is_cpu and scores.dtype in _NUMPY_DTYPES and not scores.requires_grad:
         out.numpy().put(flat, scores.numpy().take(flat))  # take reads any layout in C order
     else:
-        index = torch.from_numpy(flat).to(scores.device)
+        index = torch.tensor(flat, device=scores.device)  # a copy: the cached sets are read-only
         out.view(-1).index_copy_(0, index, scores.reshape(-1).index_select(0, index))
     return out
 
