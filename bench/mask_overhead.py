@@ -162,12 +162,12 @@ def processors_for(mode: str, loaded, sim, prompt_length: int) -> list:
     return make_processors(mode, loaded, sim, prompt_length=prompt_length, max_steps=10**6)
 
 
-def generate_once(model, tokenizer, enc, timed: Timed, mode: str, new_tokens: int, seed: int) -> tuple[int, float]:
-    """Tokens generated and seconds taken by one sampled ``generate`` call."""
+def generate_once(model, tokenizer, enc, timed: Timed, mode: str, tokens: int, seed: int) -> tuple[int, float, float]:
+    """Tokens generated, wall seconds and CPU seconds (the process, all threads) of one sampled ``generate`` call."""
     import torch
 
     torch.manual_seed(seed)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     with torch.inference_mode():
         out = model.generate(
             **enc,
@@ -175,14 +175,14 @@ def generate_once(model, tokenizer, enc, timed: Timed, mode: str, new_tokens: in
             do_sample=True,
             temperature=1.0,
             top_k=0,
-            max_new_tokens=new_tokens,
+            max_new_tokens=tokens,
             # free mode may stop at EOS, and shorter sequences make cheaper tokens; it runs
             # the same number of tokens as state mode (which never stops early here)
-            min_new_tokens=new_tokens if mode == "free" else 0,
+            min_new_tokens=tokens if mode == "free" else 0,
             pad_token_id=tokenizer.pad_token_id,
             eos_token_id=tokenizer.eos_token_id,
         )
-    return out.shape[1] - enc["input_ids"].shape[1], time.perf_counter() - start
+    return out.shape[1] - enc["input_ids"].shape[1], time.perf_counter() - start, time.process_time() - cpu_start
 
 
 def one_pass(loaded, tasks, new_tokens: int, seed: int, stats: dict, expand: dict | None) -> None:
@@ -200,9 +200,10 @@ def one_pass(loaded, tasks, new_tokens: int, seed: int, stats: dict, expand: dic
             if mode == "state" and expand is not None:
                 processors[0].trees[0].expand_times = expand.setdefault(domain, [])
             timed = Timed(processors)
-            tokens, seconds = generate_once(model, tokenizer, enc, timed, mode, new_tokens, seed + index)
+            tokens, seconds, cpu_seconds = generate_once(model, tokenizer, enc, timed, mode, new_tokens, seed + index)
             stats[mode]["tokens"] += tokens
             stats[mode]["seconds"] += seconds
+            stats[mode]["cpu_seconds"] += cpu_seconds
             stats[mode]["mask"] += timed.times[1:]  # the first call also builds per-generation state
 
 
@@ -213,22 +214,25 @@ def run_vocab(label: str, model, tokenizer, tasks, new_tokens: int, seed: int, r
     passes, masks = [], {m: [] for m in MODES}
     expand: dict[str, list[float]] = {}
     for k in range(repeat):
-        stats = {m: {"mask": [], "tokens": 0, "seconds": 0.0} for m in MODES}
+        stats = {m: {"mask": [], "tokens": 0, "seconds": 0.0, "cpu_seconds": 0.0} for m in MODES}
         one_pass(loaded, tasks, new_tokens, seed, stats, expand if k == 0 else None)
-        rates = {m: {"tokens": v["tokens"], "tokens_per_s": v["tokens"] / v["seconds"]} for m, v in stats.items()}
-        passes.append(rates)
+        passes.append({m: _rates(v) for m, v in stats.items()})
         for m in MODES:
             masks[m] += stats[m]["mask"]
     result: dict = {"vocab": len(tokenizer), "label": label, "passes": passes, "modes": {}}
     free_rate = statistics.median(p["free"]["tokens_per_s"] for p in passes)
+    free_cpu_rate = statistics.median(p["free"]["tokens_per_cpu_s"] for p in passes)
     for mode in MODES:
         rates = [p[mode]["tokens_per_s"] for p in passes]
+        cpu_rates = [p[mode]["tokens_per_cpu_s"] for p in passes]
         result["modes"][mode] = {
             "tokens": passes[0][mode]["tokens"],
             "tokens_per_s": statistics.median(rates),
             "tokens_per_s_passes": rates,
             "ratio_to_free": statistics.median(rates) / free_rate,
             "ratio_to_free_passes": [p[mode]["tokens_per_s"] / p["free"]["tokens_per_s"] for p in passes],
+            "tokens_per_cpu_s": statistics.median(cpu_rates),
+            "ratio_to_free_cpu": statistics.median(cpu_rates) / free_cpu_rate,
             "mask_median_us": statistics.median(masks[mode]) * 1e6 if masks[mode] else 0.0,
             "mask_p99_us": _pct(masks[mode], 0.99) * 1e6 if masks[mode] else 0.0,
         }
@@ -239,6 +243,14 @@ def run_vocab(label: str, model, tokenizer, tasks, new_tokens: int, seed: int, r
         if v
     }
     return result
+
+
+def _rates(stats: dict) -> dict:
+    return {
+        "tokens": stats["tokens"],
+        "tokens_per_s": stats["tokens"] / stats["seconds"],
+        "tokens_per_cpu_s": stats["tokens"] / stats["cpu_seconds"],
+    }
 
 
 def fill_floor_us(width: int) -> float:
@@ -259,17 +271,18 @@ def render(results: dict) -> str:
     lines = [
         f"{results['settings']['repeat']} passes over {results['problems']} problems, "
         f"{results['settings']['new_tokens']} tokens each; tokens/s is the median pass, "
-        "vs free its ratio to free mode's median pass (per-pass ratios in brackets)",
+        "vs free its ratio to free mode's median pass (per-pass ratios in brackets); vs free, CPU: the same "
+        "ratio in tokens per CPU-second of the process, which other processes on the machine do not slow",
         "",
-        "| vocab | mode | tokens a pass | tokens/s | vs free | mask median µs | mask p99 µs |",
-        "|---|---|---|---|---|---|---|",
+        "| vocab | mode | tokens a pass | tokens/s | vs free | vs free, CPU | mask median µs | mask p99 µs |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for run in results["runs"]:
         for mode, m in run["modes"].items():
             per_pass = ", ".join(f"{r:.2f}" for r in m["ratio_to_free_passes"])
             lines.append(
                 f"| {run['vocab']} | {mode} | {m['tokens']} | {m['tokens_per_s']:.1f} | {m['ratio_to_free']:.2f} "
-                f"({per_pass}) | {m['mask_median_us']:.1f} | {m['mask_p99_us']:.1f} |"
+                f"({per_pass}) | {m['ratio_to_free_cpu']:.2f} | {m['mask_median_us']:.1f} | {m['mask_p99_us']:.1f} |"
             )
     lines += [""] + [
         f"vocab {run['vocab']}: filling one row of logits with -inf takes {run['fill_floor_median_us']:.1f} µs "
