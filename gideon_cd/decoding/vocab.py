@@ -11,24 +11,21 @@ appear inside a plan.
 The trie is held two ways, both flat (a dict-of-dicts trie of a 150,000-token
 vocabulary takes hundreds of megabytes): a sorted array of the distinct token
 texts, where the tokens that start with a prefix form one contiguous range found
-by binary search (used for tokenizing and inspection), and a prefix table that
-maps every prefix of every token text to the ids spelled exactly so plus a flag
-for "longer tokens start here" (the trie's nodes, one dict probe per character;
-the state constraint walks this). Both build in well under a second for 150k
-tokens and take tens of megabytes; a walk costs time in proportion to the
-characters it visits, never to the vocabulary.
+by binary search (the grammar constraint's tokenizing and inspection use it), and
+a prefix table, built on first use, that maps every prefix of every token text to
+the ids spelled exactly so plus a flag for "longer tokens start here" (the trie's
+nodes, one dict probe per character; the state constraint walks this). Both build
+in well under a second for 150k tokens and take tens of megabytes; a walk costs
+time in proportion to the characters it visits, never to the vocabulary.
 """
 
 from __future__ import annotations
 
-import gc
 import threading
 import weakref
 from bisect import bisect_left
 from dataclasses import dataclass, field
 from typing import Any
-
-from gideon_cd.decoding.native import native
 
 _CACHE: weakref.WeakKeyDictionary[Any, VocabIndex] = weakref.WeakKeyDictionary()
 _LOCK = threading.Lock()
@@ -137,21 +134,9 @@ class VocabIndex:
     max_len: int = 0
     _full: tuple[int, int] = field(default=(0, 0), repr=False)
     _prefixes: dict[str, tuple[int, ...]] | None = field(default=None, repr=False)
-    _compiled: Any = field(default=None, repr=False, compare=False)
-    id_sets: dict = field(default_factory=dict, repr=False, compare=False)  # allowed-id tuple -> AllowedIds (state.py)
 
     @classmethod
     def build(cls, tokenizer) -> VocabIndex:
-        enabled = gc.isenabled()
-        gc.disable()  # hundreds of thousands of new objects, none cyclic: skip the collector's rescans
-        try:
-            return cls._build(tokenizer)
-        finally:
-            if enabled:
-                gc.enable()
-
-    @classmethod
-    def _build(cls, tokenizer) -> VocabIndex:
         texts = token_texts(tokenizer)
         by_text: dict[str, list[int]] = {}
         for i, text in enumerate(texts):
@@ -161,34 +146,14 @@ class VocabIndex:
         index = cls(strings, [tuple(by_text[s]) for s in strings], texts, len(texts))
         index.max_len = max((len(s) for s in strings), default=0)
         index._full = (0, len(strings))
-        if index.compiled_trie() is None:  # no compiled module: the Python walk needs the table
-            index._prefixes = _prefix_table(strings, index.ids)
         return index
 
     @property
     def prefixes(self) -> dict[str, tuple[int, ...]]:
-        """The flat prefix table (see :func:`_prefix_table`), built on first use."""
+        """The flat prefix table (see :func:`_prefix_table`), built on first use (the grammar constraint needs none)."""
         if self._prefixes is None:
-            enabled = gc.isenabled()
-            gc.disable()
-            try:
-                self._prefixes = _prefix_table(self.strings, self.ids)
-            finally:
-                if enabled:
-                    gc.enable()
+            self._prefixes = _prefix_table(self.strings, self.ids)
         return self._prefixes
-
-    def compiled_trie(self) -> Any:
-        """The vocabulary trie in C (:mod:`gideon_cd.decoding.native`), built on first use; ``None`` without it.
-
-        Tens of MB where the prefix table spreads hundreds of MB of Python objects: the
-        walk inside a cold ``generate`` step costs the cache lines it touches.
-        """
-        if self._compiled is None:
-            lib = native()
-            if lib is not None:
-                self._compiled = lib.build_vocab_trie(self.strings, self.ids)
-        return self._compiled
 
     @property
     def root(self) -> tuple[int, int]:
