@@ -34,7 +34,7 @@ def check_mode(mode: str) -> Mode:
         raise GideonError(f"unknown decoding mode {mode!r}; choose one of {', '.join(MODES)}") from None
 
 
-def make_processors(
+def make_processors(  # noqa: PLR0913 -- the state constraint's keyword options, passed through
     mode: str,
     loaded,
     sim: Simulator,
