@@ -360,7 +360,7 @@ def test_mask_writer_reads_non_contiguous_scores(dtype):
 def test_rows_map_to_prompts_as_given():
     """A list of simulators takes rows_per_prompt = max(num_beams, num_return_sequences) consecutive rows each."""
     tokenizer = tiny("char")[1]
-    one_way = Simulator(load_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM))
+    one_way = Simulator(parse_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM))
     joint = Simulator(load_task(EXAMPLE.parent.parent / "domain.pddl", EXAMPLE.with_suffix(".pddl")))
     proc = StateConstraintProcessor(tokenizer, [one_way, joint], num_beams=2)
     prefix = tokenizer("(", add_special_tokens=False)["input_ids"]
