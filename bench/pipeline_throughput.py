@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--total", type=int, help="problems per planner (default: per-planner sizes)")
     parser.add_argument("--rss-totals", type=int, nargs="*", default=[25, 100, 400])
     args = parser.parse_args(argv)
-    planners = args.planners or available_planners()
+    planners = args.planners or [p for p in available_planners() if p != "random"]  # a policy, not a planner
     rows = []
     with tempfile.TemporaryDirectory(prefix="gideon-bench-") as tmp:
         folder = Path(tmp)

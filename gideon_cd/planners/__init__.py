@@ -1,8 +1,9 @@
 """Classical planners behind one interface: ``get_planner(name).solve(domain, problem, ...)``.
 
 Registered: ``fast-downward`` (default, alias ``lama-first``), ``builtin``
-(search on our simulator), ``probe`` (external binary), ``lapkt`` (BFWS, optional extra). Every plan a planner
-returns is replayed by our validator before it is reported as solved.
+(search on our simulator), ``probe`` (external binary), ``lapkt`` (BFWS, optional extra),
+and ``random`` (alias ``no-model``: the benchmark's no-model baseline, a random walk with loop
+avoidance). Every plan a planner returns is replayed by our validator before it is reported as solved.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from gideon_cd.planners.builtin import BuiltinPlanner
 from gideon_cd.planners.fast_downward import FastDownwardPlanner
 from gideon_cd.planners.lapkt import LapktPlanner
 from gideon_cd.planners.probe import ProbePlanner
+from gideon_cd.planners.random_policy import RandomPolicy
 from gideon_cd.planners.registry import (
     DEFAULT_PLANNER,
     available_planners,
@@ -31,6 +33,7 @@ register_planner("fast-downward", FastDownwardPlanner, aliases=("lama-first", "f
 register_planner("builtin", BuiltinPlanner)
 register_planner("probe", ProbePlanner)
 register_planner("lapkt", LapktPlanner, aliases=("bfws",))
+register_planner("random", RandomPolicy, aliases=("no-model",))
 
 __all__ = [
     "DEFAULT_MEMORY_LIMIT_MB",
@@ -44,6 +47,7 @@ __all__ = [
     "Planner",
     "PlannerResult",
     "ProbePlanner",
+    "RandomPolicy",
     "available_planners",
     "get_planner",
     "planner_names",

@@ -21,7 +21,8 @@ from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import Task, load_task
 from gideon_cd.pddl.validate import replay
 
-STATUSES = ("solved", "unsolvable", "timeout", "memory", "crash", "invalid", "unavailable")
+STATUSES = ("solved", "unsolvable", "timeout", "memory", "crash", "invalid", "unavailable", "step-limit", "dead-end")
+"""Why a call ended; ``step-limit`` and ``dead-end`` are a policy's (``random``), not a complete search's."""
 DEFAULT_TIME_LIMIT = 60.0
 DEFAULT_MEMORY_LIMIT_MB = 2048
 

@@ -1,0 +1,57 @@
+"""``random``: the no-model baseline: a uniformly random choice among the actions the state constraint allows.
+
+It walks like state mode without a model: at each state it takes one of the
+applicable actions at random, skipping those that lead back to a state already
+on its path unless nothing else is left (the constraint's loop avoidance), and
+stops at the goal, at a dead end, or after ``max_steps``. What a model adds over
+this row is what it learned; a domain where this row scores close to the model
+tests nothing. It never backtracks, so it is a policy, not a complete planner.
+The walk of a problem is seeded by the problem's own text, so a rerun draws the
+same plan.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import random
+import time
+
+from gideon_cd.pddl.logic import GroundAction
+from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.task import Task
+from gideon_cd.planners.base import PlanFailure, Planner
+
+DEFAULT_MAX_STEPS = 200
+
+
+class RandomPolicy(Planner):
+    """Uniform random applicable actions with loop avoidance; ``seed`` mixes into each problem's own seed."""
+
+    name = "random"
+
+    def __init__(self, max_steps: int = DEFAULT_MAX_STEPS, seed: int = 0) -> None:
+        self.max_steps = max_steps
+        self.seed = seed
+
+    def _plan(self, task: Task, time_limit: float, memory_limit_mb: int, stats: dict) -> list[GroundAction]:
+        deadline = time.perf_counter() + time_limit
+        digest = hashlib.sha256(f"{self.seed}\n{task.domain_text}\n{task.problem_text}".encode()).digest()
+        rng = random.Random(digest)
+        sim = Simulator(task)
+        state = sim.initial_state
+        visited = {state}
+        plan: list[GroundAction] = []
+        while not sim.goal_reached(state):
+            if len(plan) >= self.max_steps:
+                raise PlanFailure("step-limit", f"goal not reached in {self.max_steps} random steps")
+            if time.perf_counter() > deadline:
+                raise PlanFailure("timeout", f"goal not reached within {time_limit:g} s")
+            moves = list(sim.successors(state))
+            if not moves:
+                raise PlanFailure("dead-end", f"no applicable action after {len(plan)} steps")
+            fresh = [(a, s) for a, s in moves if s not in visited] or moves
+            action, state = fresh[rng.randrange(len(fresh))]
+            visited.add(state)
+            plan.append(action)
+        stats["steps"] = len(plan)
+        return plan
