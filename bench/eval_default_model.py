@@ -194,9 +194,9 @@ def main(argv: list[str] | None = None) -> int:
         "wall_seconds": round(time.perf_counter() - started, 1),
         "results": table,
     }
-    tmp = args.out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2) + "\n")
-    tmp.replace(args.out / "summary.json")
+    from gideon_cd.data.storage import atomic_write_text
+
+    atomic_write_text(args.out / "summary.json", json.dumps(summary, indent=2) + "\n")
     print(f"{'set':<22} {'mode':<6} {'n':>4} {'valid':>7}  statuses")
     for s, modes in table.items():
         for m, t in modes.items():

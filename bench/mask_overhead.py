@@ -333,10 +333,10 @@ def main(argv: list[str] | None = None) -> int:
     table = render(results)
     print(table)
     args.out.mkdir(parents=True, exist_ok=True)
-    tmp = args.out / "results.json.tmp"
-    tmp.write_text(json.dumps(results, indent=2) + "\n")
-    tmp.replace(args.out / "results.json")
-    (args.out / "table.md").write_text(table + "\n")
+    from gideon_cd.data.storage import atomic_write_text
+
+    atomic_write_text(args.out / "results.json", json.dumps(results, indent=2) + "\n")
+    atomic_write_text(args.out / "table.md", table + "\n")
     return 0
 
 

@@ -17,11 +17,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
 from gideon_cd.data.generator import problem_key, problem_key_from_text
+from gideon_cd.data.storage import atomic_write_text
 from gideon_cd.pddl.plan_text import format_plan, read_plan
 from gideon_cd.pddl.task import parse_task
 from gideon_cd.resources import domain_path
@@ -83,9 +83,7 @@ def main(argv: list[str]) -> int:
     exclude = seen_keys(args.exclude_seen) if args.exclude_seen else set()
     records, excluded = build(args.reference, args.per_domain, exclude)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_name(args.out.name + ".tmp")
-    tmp.write_text(json.dumps(records, indent=1) + "\n")
-    os.replace(tmp, args.out)
+    atomic_write_text(args.out, json.dumps(records, indent=1) + "\n")
     note = f" ({excluded} left out: seen in {args.exclude_seen})" if args.exclude_seen else ""
     print(f"{len(records)} records -> {args.out}{note}")
     return 0

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import httpx
 
+from gideon_cd.data.storage import atomic_write_text
 from gideon_cd.resources import domain_path, domains_dir
 from gideon_cd.service import BackgroundServer, ServiceConfig, create_app
 
@@ -202,9 +203,7 @@ def main() -> int:
         ("serve_load.json", json.dumps(record, indent=2) + "\n"),
         ("serve_load.md", _markdown(record, table)),
     ):
-        tmp = args.out / (name + ".tmp")
-        tmp.write_text(text)
-        tmp.replace(args.out / name)
+        atomic_write_text(args.out / name, text)
     print(f"wrote {args.out}/serve_load.json and serve_load.md")
     return 0
 

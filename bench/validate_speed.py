@@ -30,6 +30,7 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
+from gideon_cd.data.storage import atomic_write_text
 from gideon_cd.pddl.plan_text import read_plan
 from gideon_cd.pddl.simulator import Simulator, State
 from gideon_cd.pddl.task import Task, load_task
@@ -210,9 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     print(table)
     args.out.mkdir(parents=True, exist_ok=True)
     for name, text in (("results.json", json.dumps(results, indent=2) + "\n"), ("table.txt", table + "\n")):
-        tmp = args.out / f".{name}.tmp"
-        tmp.write_text(text)
-        tmp.replace(args.out / name)
+        atomic_write_text(args.out / name, text)
     return 0
 
 
