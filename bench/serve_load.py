@@ -133,15 +133,16 @@ def summarise(label: str, clients: int, results: list[dict], wall: float) -> dic
 def direct_baseline(model, requests: int, body: dict) -> dict:
     """``stream_plan`` in-process, no HTTP: the same measurements without the service."""
     from gideon_cd.lm.planning import stream_plan
+    from gideon_cd.pddl.task import parse_task
 
+    domain_text = domain_path(body["domain_name"]).read_bytes().decode("utf-8")  # as the service reads it
     results = []
     start = time.perf_counter()
     for _ in range(requests):
         t0 = time.perf_counter()
         first = None
-        for item in stream_plan(
-            domain_path(body["domain_name"]), body["problem"], model=model, max_steps=body["max_steps"]
-        ):
+        task = parse_task(domain_text, body["problem"])  # the service parses each request's text too
+        for item in stream_plan(task, None, model=model, max_steps=body["max_steps"]):
             if hasattr(item, "status"):
                 results.append(
                     {"http": 200, "status": item.status, "steps": len(item.actions), "ttfa_s": first,
