@@ -15,6 +15,29 @@ Three formats:
   angles change without ever appearing in a plan's text). A training record with
   an n-action plan gives n samples, one per state on its path.
 
+Static facts (of predicates no action changes) decide which actions apply, which
+the state constraint enforces exactly, but also which ones lead anywhere: a
+logistics model must know which city a location is in, a miconic model where each
+passenger goes, a spanner model how the corridor runs. A model trained with them
+records, per domain, the static facts every training problem shares
+(``gideon_constant_facts``, :func:`shared_static_facts`); its compact and step
+prompts then carry a ``static:`` line, right after the domain (the part of the
+prompt that no step changes), with the problem's other static facts
+(:func:`static_facts`): those of the shared ones it lacks are written
+``(not ...)``. The line stays linear in the problem's size:
+
+- a unary fact ``(p x)`` whose object is named ``p`` and an index (``(ball
+  ball3)``, as canonical names are) is what the name says, and is left out; other
+  unary facts stay (``(location airport1)``: one per object at most);
+- a binary relation that is a strict order in the problem (transitive and
+  irreflexive, as miconic's ``above``) is given by its covering pairs, n-1 facts
+  for a chain of n instead of n(n-1)/2 (the order is their transitive closure).
+
+The line is left out where it would be empty (joint-bar, whose static facts are
+the same in every problem; blocksworld, which has none), and a model that records
+no constant facts (every model trained before them) gets no static line at all,
+exactly the prompts it was trained on.
+
 The model's answer is the canonical plan text (:func:`gideon_cd.pddl.plan_text.format_plan`),
 or its first line in the ``step`` format. A trained model records its format in
 its config (``gideon_prompt_format``).
@@ -22,10 +45,11 @@ its config (``gideon_prompt_format``).
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING
 
 from gideon_cd.pddl.logic import GroundAtom, conjuncts, format_atom, format_formula
+from gideon_cd.pddl.state import parse_atom
 from gideon_cd.pddl.task import Task
 
 if TYPE_CHECKING:
@@ -39,11 +63,17 @@ RESPONSE_MARKER = "### Response:\n"
 
 
 def build_prompt(
-    task: Task, fmt: str = DEFAULT_FORMAT, state: Iterable[GroundAtom] | None = None, sim: Simulator | None = None
+    task: Task,
+    fmt: str = DEFAULT_FORMAT,
+    state: Iterable[GroundAtom] | None = None,
+    sim: Simulator | None = None,
+    constant_facts: Collection[GroundAtom] | None = None,
 ) -> str:
     """The text the model sees before it writes the plan, from ``state`` (default: the problem's init).
 
     ``sim`` (the task's simulator) saves building one for the ``step`` format's unmet goals.
+    ``constant_facts`` are the static facts the model's training problems of this domain
+    all shared; given (even empty), the compact and step prompts carry the ``static:`` line.
     """
     if fmt == "gideon":
         if state is None:
@@ -53,9 +83,9 @@ def build_prompt(
         return gideon_prompt(task.domain_text, write_problem(task, init=state))
     facts = task.init if state is None else state
     if fmt == "compact":
-        return compact_prompt(task, fluent_facts(task, facts))
+        return compact_prompt(task, fluent_facts(task, facts), constant_facts=constant_facts)
     if fmt == "step":
-        return step_prompt(task, facts, sim)
+        return step_prompt(task, facts, sim, constant_facts)
     raise ValueError(f"unknown prompt format {fmt!r}; choose one of {', '.join(PROMPT_FORMATS)}")
 
 
@@ -69,7 +99,9 @@ def fluent_facts(task: Task, facts: Iterable[GroundAtom]) -> list[GroundAtom]:
     return sorted(a for a in facts if a[0] not in task.static_predicates)
 
 
-def step_samples(task: Task, actions: Sequence[GroundAction]) -> list[tuple[str, str]]:
+def step_samples(
+    task: Task, actions: Sequence[GroundAction], constant_facts: Collection[GroundAtom] | None = None
+) -> list[tuple[str, str]]:
     """(prompt, answer) pairs of the ``step`` format along a plan: each state on its path, then its next action.
 
     The plan is replayed in the simulator; it must be executable (datasets hold validated plans).
@@ -80,12 +112,17 @@ def step_samples(task: Task, actions: Sequence[GroundAction]) -> list[tuple[str,
     state = sim.initial_state
     pairs = []
     for action in actions:
-        pairs.append((step_prompt(task, state, sim), f"{action}\n"))
+        pairs.append((step_prompt(task, state, sim, constant_facts), f"{action}\n"))
         state = sim.apply(state, action)
     return pairs
 
 
-def step_prompt(task: Task, state: Iterable[GroundAtom], sim: Simulator | None = None) -> str:
+def step_prompt(
+    task: Task,
+    state: Iterable[GroundAtom],
+    sim: Simulator | None = None,
+    constant_facts: Collection[GroundAtom] | None = None,
+) -> str:
     """The ``step`` prompt: the compact prompt of ``state`` and the goal conjuncts still false in it.
 
     The ``todo`` line is what the simulator knows and a small model finds hard to
@@ -95,15 +132,116 @@ def step_prompt(task: Task, state: Iterable[GroundAtom], sim: Simulator | None =
 
     sim = sim or Simulator(task)
     facts = state if isinstance(state, frozenset) else State(state)
-    return compact_prompt(task, fluent_facts(task, facts), todo=sim.unmet_goals(facts))
+    return compact_prompt(task, fluent_facts(task, facts), todo=sim.unmet_goals(facts), constant_facts=constant_facts)
 
 
-def compact_prompt(task: Task, fluent_facts: list[tuple[str, ...]], todo: list[str] | None = None) -> str:
-    """The compact prompt for ``task`` with the given fluent facts (and, for ``step``, the unmet goals)."""
+def compact_prompt(
+    task: Task,
+    fluent_facts: list[tuple[str, ...]],
+    todo: list[str] | None = None,
+    constant_facts: Collection[GroundAtom] | None = None,
+) -> str:
+    """The compact prompt for ``task`` with the given fluent facts (and, for ``step``, the unmet goals).
+
+    With ``constant_facts`` (see the module docstring) a ``static:`` line follows the domain.
+    """
     facts = " ".join(format_atom(a) for a in fluent_facts)
     goal = " ".join(format_formula(g) for g in conjuncts(task.goal))
     todo_line = "" if todo is None else f"todo: {' '.join(todo)}\n"
-    return f"domain: {task.domain_name}\ninit: {facts}\ngoal: {goal}\n{todo_line}{RESPONSE_MARKER}"
+    static = [] if constant_facts is None else static_line(task, constant_facts)
+    static_text = f"static: {' '.join(static)}\n" if static else ""
+    return f"domain: {task.domain_name}\n{static_text}init: {facts}\ngoal: {goal}\n{todo_line}{RESPONSE_MARKER}"
+
+
+# --- static facts -------------------------------------------------------------------------------
+
+
+def static_line(task: Task, constant_facts: Collection[GroundAtom]) -> list[str]:
+    """The ``static:`` line's facts: the problem's :func:`static_facts` but the shared ones, then ``(not ...)``
+    for each shared fact this problem lacks (so leaving the shared facts out never says something false)."""
+    facts = static_facts(task)
+    present = set(facts)
+    shown = [format_atom(a) for a in facts if a not in constant_facts]
+    missing = sorted((a for a in constant_facts if a not in present), key=fact_order)
+    return shown + [f"(not {format_atom(a)})" for a in missing]
+
+
+def static_facts(task: Task) -> list[GroundAtom]:
+    """The static facts of ``task``'s problem as prompts state them, in :func:`fact_order`.
+
+    Unary facts that the object's name states are left out, and each strict order is
+    reduced to its covering pairs (see the module docstring); nothing else is lost.
+    """
+    static = task.static_predicates
+    facts = [a for a in task.init if a[0] in static and not _named_by(a)]
+    by_predicate: dict[str, set[GroundAtom]] = {}
+    for atom in facts:
+        if len(atom) == 3:
+            by_predicate.setdefault(atom[0], set()).add(atom)
+    for predicate, pairs in by_predicate.items():
+        covering = covering_pairs({(a[1], a[2]) for a in pairs})
+        if covering is not None:
+            kept = {(predicate, x, y) for x, y in covering}
+            facts = [a for a in facts if a[0] != predicate or a in kept]
+    return sorted(set(facts), key=fact_order)
+
+
+def _named_by(atom: GroundAtom) -> bool:
+    """Whether ``atom`` is ``(p x)`` with ``x`` named ``p`` and an index (``(ball ball3)``)."""
+    if len(atom) != 2:
+        return False
+    predicate, name = atom
+    return name.startswith(predicate) and len(name) > len(predicate) and name[len(predicate) :].isdigit()
+
+
+def covering_pairs(pairs: set[tuple[str, str]]) -> set[tuple[str, str]] | None:
+    """The covering pairs (transitive reduction) of a strict order, or ``None`` when ``pairs`` is not one.
+
+    A strict order is irreflexive and transitive; it is the transitive closure of its
+    covering pairs, so they say the same. Other relations (a one-way corridor's ``link``,
+    not transitive) are returned as ``None`` and stay as they are.
+    """
+    above: dict[str, set[str]] = {}
+    for x, y in pairs:
+        if x == y:
+            return None
+        above.setdefault(x, set()).add(y)
+    for ys in above.values():
+        if any(not above.get(y, set()) <= ys for y in ys):
+            return None
+    return {(x, y) for x, ys in above.items() for y in ys if not any(y in above.get(z, ()) for z in ys)}
+
+
+def fact_order(atom: GroundAtom) -> tuple:
+    """Facts by predicate, then arguments with their indices compared as numbers (``floor2`` before ``floor10``)."""
+    return (atom[0], *(_index_key(arg) for arg in atom[1:]))
+
+
+def _index_key(name: str) -> tuple[str, int, str]:
+    digits = len(name) - len(name.rstrip("0123456789"))
+    stem = name[: len(name) - digits]
+    return (stem, int(name[len(stem) :] or -1), name)
+
+
+def shared_static_facts(tasks: Iterable[Task]) -> frozenset[GroundAtom]:
+    """The :func:`static_facts` every one of ``tasks`` has (the ones the ``static:`` line leaves out)."""
+    shared: set[GroundAtom] | None = None
+    for task in tasks:
+        facts = set(static_facts(task))
+        shared = facts if shared is None else shared & facts
+    return frozenset(shared or ())
+
+
+def constant_facts_to_config(table: Mapping[str, Collection[GroundAtom]]) -> dict[str, list[str]]:
+    """``gideon_constant_facts`` as a model config stores it: per domain, the facts as PDDL text."""
+    return {name: [format_atom(a) for a in sorted(facts, key=fact_order)] for name, facts in sorted(table.items())}
+
+
+def constant_facts_from_config(value: object) -> dict[str, frozenset[GroundAtom]] | None:
+    """The config's ``gideon_constant_facts`` back as atoms; ``None`` where the model has none."""
+    if not isinstance(value, Mapping):
+        return None
+    return {str(name): frozenset(parse_atom(f) for f in facts) for name, facts in value.items()}
 
 
 def training_text(prompt: str, plan_text: str, eos_token: str) -> str:
