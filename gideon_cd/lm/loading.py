@@ -9,7 +9,8 @@ problems with ``model="DIR"`` loads it once, while a benchmark over a folder of
 checkpoints holds one model at a time: a new one is loaded only after the old
 one is dropped from the cache (and its memory collected). :func:`release_model`
 forgets one early. A trained gideon-cd model records ``gideon_prompt_format``
-and ``gideon_domains`` in its ``config.json``; other models get the ``gideon`` format.
+and ``gideon_domains`` in its ``config.json`` (newer ones also ``gideon_canonical_names``
+and ``gideon_constant_facts``, kept in :attr:`LoadedModel.extra`); other models get the ``gideon`` format.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from gideon_cd.errors import ModelError
-from gideon_cd.lm.prompts import DEFAULT_FORMAT, PROMPT_FORMATS
+from gideon_cd.lm.prompts import DEFAULT_FORMAT, PROMPT_FORMATS, constant_facts_from_config
 from gideon_cd.resources import default_model_dir
 
 MODEL_CACHE_SIZE = 1  # models kept by (path, device); one 1.5B checkpoint is several GB
@@ -80,7 +81,10 @@ def _describe(model, tokenizer, name: str, device: str | None) -> LoadedModel:
         model = model.to(device)
         current = device
     model.eval()
-    extra = {"canonical_names": bool(getattr(config, "gideon_canonical_names", False))}
+    extra = {
+        "canonical_names": bool(getattr(config, "gideon_canonical_names", False)),
+        "constant_facts": constant_facts_from_config(getattr(config, "gideon_constant_facts", None)),
+    }
     return LoadedModel(model, tokenizer, fmt, name, domains, current, extra=extra)
 
 

@@ -184,9 +184,10 @@ def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generat
         mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs
     )
     if loaded.prompt_format in STEPWISE_FORMATS:
-        items = _StepwiseRun(loaded, sim, state, options, start).run()
+        items = _StepwiseRun(loaded, sim, state, options, start, view.constant_facts).run()
     else:
-        items = _Run(loaded, sim, state, prompt_for(view.task, loaded.prompt_format, state), options, start).run()
+        prompt = prompt_for(view.task, loaded.prompt_format, state, constant_facts=view.constant_facts)
+        items = _Run(loaded, sim, state, prompt, options, start).run()
     yield from items if view.renaming is None else _in_user_names(items, view, task, user_state)
 
 
@@ -519,8 +520,17 @@ class _StepwiseRun:
     modes) at the first line that is not an applicable action, which makes it ``invalid``.
     """
 
-    def __init__(self, loaded, sim: Simulator, state: State | None, options: _Options, start: float):
+    def __init__(
+        self,
+        loaded,
+        sim: Simulator,
+        state: State | None,
+        options: _Options,
+        start: float,
+        constant_facts: frozenset | None = None,
+    ):
         self.loaded, self.sim, self.options, self.start = loaded, sim, options, start
+        self.constant_facts = constant_facts  # the prompts' left-out static facts (None: no static line)
         self.given = state
         self.initial = sim.initial_state if state is None else state
 
@@ -563,7 +573,7 @@ class _StepwiseRun:
 
     def _next_action(self, state: State, visited: list[State], remaining: float | None) -> PlanResult:
         """One generation of one action from ``state``, within the plan's remaining time."""
-        prompt = prompt_for(self.sim.task, self.loaded.prompt_format, state, self.sim)
+        prompt = prompt_for(self.sim.task, self.loaded.prompt_format, state, self.sim, self.constant_facts)
         options = replace(self.options, max_steps=1, time_limit=remaining)
         step = _Run(self.loaded, self.sim, state, prompt, options, time.monotonic())
         step.visited = tuple(visited)

@@ -11,13 +11,16 @@ a model prompted with a domain it never saw writes executable but aimless plans
 
 Models trained on canonical object names (``gideon_canonical_names`` in the
 config) always get the canonical task; older ones get the user's task unchanged
-when its domain is a bundled domain under its own names.
+when its domain is a bundled domain under its own names. The view also carries
+the static facts the model's training problems of the domain all shared
+(``gideon_constant_facts``), which its prompts leave out
+(:mod:`gideon_cd.lm.prompts`); ``None`` for a model that records none.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from gideon_cd.errors import GideonError
 from gideon_cd.lm.loading import LoadedModel
@@ -33,10 +36,12 @@ class UnknownDomainError(GideonError):
 
 @dataclass(frozen=True)
 class ModelView:
-    """A user's task as the model sees it: the task to prompt and decode, and the renaming back."""
+    """A user's task as the model sees it: the task to prompt and decode, the renaming back, and the
+    static facts its prompts leave out (``None``: a model without a ``static:`` line)."""
 
     task: Task
     renaming: Renaming | None = None
+    constant_facts: frozenset[GroundAtom] | None = None
 
     def action_to_user(self, action: GroundAction) -> GroundAction:
         return action if self.renaming is None else self.renaming.action_to_user(action)
@@ -65,16 +70,21 @@ def model_view(task: Task, loaded: LoadedModel, *, any_domain: bool = False) -> 
         return ModelView(task)
     match = match_domain(task)
     if match is not None and match.domain in known:
-        canonical_names = bool(loaded.extra.get("canonical_names"))
-        if match.is_identity and not canonical_names:
-            return ModelView(task)
-        canonical, renaming = canonical_task(task, match)
-        return ModelView(canonical, renaming)
-    if task.domain_name in known and match is None:  # the user's own domain, trained under its own name
-        return ModelView(task)
-    if any_domain:
-        return ModelView(task)
+        view = ModelView(task) if match.is_identity and not loaded.extra.get("canonical_names") else None
+        if view is None:
+            canonical, renaming = canonical_task(task, match)
+            view = ModelView(canonical, renaming)
+        return replace(view, constant_facts=model_constant_facts(loaded, match.domain))
+    if (task.domain_name in known and match is None) or any_domain:  # the user's own domain, or try anyway
+        return ModelView(task, constant_facts=model_constant_facts(loaded, task.domain_name))
     raise UnknownDomainError(unknown_domain_message(task, loaded, match.domain if match else None))
+
+
+def model_constant_facts(loaded: LoadedModel, domain: str) -> frozenset[GroundAtom] | None:
+    """The static facts ``loaded``'s training problems of ``domain`` all shared (none for a domain it has none
+    of), or ``None`` for a model that records no constant facts (its prompts have no ``static:`` line)."""
+    table = loaded.extra.get("constant_facts")
+    return None if table is None else table.get(domain, frozenset())
 
 
 def unknown_domain_message(task: Task, loaded: LoadedModel, recognised: str | None) -> str:
