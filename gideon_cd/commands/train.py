@@ -55,6 +55,12 @@ def add_parser(sub) -> argparse.ArgumentParser:
     option("--logging-steps", type=int)
     option("--group-by-length", action="store_true", help="batch samples of similar length (less padding)")
     option("--threads", type=int, help="CPU threads for torch (1 is fastest on a busy shared machine)")
+    option(
+        "--canonical-names",
+        action=argparse.BooleanOptionalAction,
+        help="train on the bundled domains' names and canonical object names, as plan() then prompts the model "
+        "(default: on for tiny/small/medium/large, off for checkpoints)",
+    )
     p.add_argument("--json", action="store_true", help="print the run summary as JSON")
     return p
 

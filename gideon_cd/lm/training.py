@@ -14,6 +14,15 @@ with :func:`gideon_cd.lm.planning.plan` in free and state modes and appends the
 validity to ``MODEL_DIR/training_log.jsonl`` beside the losses, so validity can
 be drawn against training steps. The output directory records the prompt format
 and the domains in ``config.json`` and needs nothing else to plan with.
+
+With ``canonical_names`` (the default for from-scratch models) every record is first
+rewritten into the names of the bundled domain it is a copy of, with canonical object
+names (:func:`gideon_cd.pddl.matching.canonical_task`), as ``plan()`` rewrites a problem
+for such a model (:mod:`gideon_cd.lm.recognition`): the model, and the tokenizer trained
+for it, see only canonical names, whatever names the data used. A record of a domain
+that is not bundled keeps its own names. The compact and step formats also record, per
+domain, the static facts all training problems share (``gideon_constant_facts``), which
+their prompts leave out (:mod:`gideon_cd.lm.prompts`).
 """
 
 from __future__ import annotations
@@ -32,8 +41,17 @@ from gideon_cd.data.storage import JsonLines, atomic_directory, atomic_write_jso
 from gideon_cd.decoding.modes import Mode, check_mode
 from gideon_cd.errors import ConfigError, GideonError, ModelError
 from gideon_cd.lm.loading import LoadedModel, pad_token_id
-from gideon_cd.lm.prompts import PROMPT_FORMATS, STEPWISE_FORMATS, build_prompt, gideon_prompt, step_samples
+from gideon_cd.lm.prompts import (
+    PROMPT_FORMATS,
+    STEPWISE_FORMATS,
+    build_prompt,
+    constant_facts_to_config,
+    gideon_prompt,
+    shared_static_facts,
+    step_samples,
+)
 from gideon_cd.lm.sizes import MODEL_SIZES, build_scratch_config, is_scratch_size
+from gideon_cd.pddl.logic import GroundAtom
 
 IGNORE_INDEX = -100
 LOG_NAME = "training_log.jsonl"
@@ -98,6 +116,7 @@ class TrainConfig:
     logging_steps: int = 10
     group_by_length: bool = False
     threads: int | None = None  # CPU threads for torch; 1 is fastest on a busy shared machine
+    canonical_names: bool | None = None  # train in bundled domains' names and canonical object names
 
     def resolved(self) -> TrainConfig:
         """A copy with every ``None`` default filled in for this base."""
@@ -108,6 +127,10 @@ class TrainConfig:
                 values[key] = value
         if values["vocab_size"] is None and is_scratch_size(self.base):
             values["vocab_size"] = MODEL_SIZES[self.base].vocab_size
+        if values["canonical_names"] is None:
+            # A from-scratch model's vocabulary is its data's names: canonical names make it every user's.
+            # A checkpoint already reads any name, and by default trains on the paper's prompts unchanged.
+            values["canonical_names"] = is_scratch_size(self.base)
         cfg = TrainConfig(**values)
         cfg.data, cfg.out = Path(cfg.data), Path(cfg.out)
         cfg.check()
@@ -193,18 +216,25 @@ def record_task(record: dict[str, Any]):
     return parse_task(record["instruction"], record["input"])
 
 
-def record_prompt(record: dict[str, Any], fmt: str) -> str:
-    """The prompt for a record, exactly as ``plan()`` builds it for that problem."""
+def record_prompt(record: dict[str, Any], fmt: str, constant_facts: frozenset[GroundAtom] | None = None) -> str:
+    """The prompt for a record, exactly as ``plan()`` builds it for that problem (``constant_facts``: its
+    domain's, for a model that records them)."""
     if fmt == "gideon":
         return gideon_prompt(record["instruction"], record["input"])
-    return build_prompt(record_task(record), fmt)
+    return build_prompt(record_task(record), fmt, constant_facts=constant_facts)
 
 
-def record_samples(records: Sequence[dict[str, Any]], fmt: str) -> tuple[list[str], list[str], list[int]]:
+ConstantFacts = dict[str, frozenset[GroundAtom]]  # per domain (as record_domain names it), the shared static facts
+
+
+def record_samples(
+    records: Sequence[dict[str, Any]], fmt: str, constant_facts: ConstantFacts | None = None
+) -> tuple[list[str], list[str], list[int]]:
     """Prompts, answers and the index of each sample's record.
 
     One sample a record (prompt, whole plan), except in a stepwise format, where a record
     gives one sample per state on its plan's path (:func:`gideon_cd.lm.prompts.step_samples`).
+    ``constant_facts`` (see :func:`domain_constant_facts`) gives the prompts their ``static:`` line.
     """
     from gideon_cd.pddl.plan_text import parse_plan
 
@@ -212,10 +242,11 @@ def record_samples(records: Sequence[dict[str, Any]], fmt: str) -> tuple[list[st
     answers: list[str] = []
     owners: list[int] = []
     for i, record in enumerate(records):
+        shared = None if constant_facts is None else constant_facts.get(record_domain(record), frozenset())
         if fmt in STEPWISE_FORMATS:
-            pairs = step_samples(record_task(record), parse_plan(record["output"]).actions)
+            pairs = step_samples(record_task(record), parse_plan(record["output"]).actions, shared)
         else:
-            pairs = [(record_prompt(record, fmt), record["output"])]
+            pairs = [(record_prompt(record, fmt, shared), record["output"])]
         for prompt, answer in pairs:
             prompts.append(prompt)
             answers.append(answer)
@@ -227,6 +258,72 @@ def record_domain(record: dict[str, Any]) -> str:
     """The record's domain name (its ``domain`` key, else parsed from the domain text)."""
     name = record.get("domain")
     return name if isinstance(name, str) and name else record_task(record).domain_name
+
+
+def canonical_record(record: dict[str, Any]) -> dict[str, Any]:
+    """``record`` as a model trained on canonical names sees it, the way ``plan()`` shows such a model a problem.
+
+    A copy of a bundled domain becomes the bundled domain's text, the problem its canonical
+    problem (:func:`gideon_cd.pddl.matching.canonical_task`) and the plan the same plan in
+    those names; ``domain`` is the bundled name. A record of another domain keeps its names,
+    and its ``domain`` is the name its domain file declares (what ``plan()`` looks it up by).
+    """
+    from gideon_cd.pddl.matching import canonical_task, match_domain
+    from gideon_cd.pddl.plan_text import format_plan, parse_plan
+
+    task = record_task(record)
+    match = match_domain(task)
+    if match is None:
+        return {**record, "domain": task.domain_name}
+    canonical, renaming = canonical_task(task, match)
+    actions = [renaming.action_to_canonical(a) for a in parse_plan(record["output"]).actions]
+    return {
+        **record,
+        "instruction": canonical.domain_text,
+        "input": canonical.problem_text,
+        "output": format_plan(actions),
+        "domain": match.domain,
+    }
+
+
+def domain_constant_facts(records: Iterable[dict[str, Any]]) -> ConstantFacts:
+    """Per domain of ``records``, the static facts all its problems share (:func:`.prompts.shared_static_facts`)."""
+    tasks: dict[str, list] = {}
+    for record in records:
+        tasks.setdefault(record_domain(record), []).append(record_task(record))
+    return {name: shared_static_facts(group) for name, group in tasks.items()}
+
+
+@dataclass(frozen=True)
+class ModelMetadata:
+    """What a trained model records in its config for planning (the ``gideon_*`` keys), read back by
+    :func:`gideon_cd.lm.loading.load_model`."""
+
+    prompt_format: str
+    domains: list[str]
+    canonical_names: bool = False
+    constant_facts: ConstantFacts | None = None  # None: prompts without a static line
+
+    def write(self, config) -> None:
+        config.gideon_prompt_format = self.prompt_format
+        config.gideon_domains = list(self.domains)
+        config.gideon_canonical_names = self.canonical_names
+        if self.constant_facts is not None:
+            config.gideon_constant_facts = constant_facts_to_config(self.constant_facts)
+
+    def loaded(self, model, tokenizer) -> LoadedModel:
+        """The in-training ``model`` as ``plan()`` takes it, planning exactly as it will once saved."""
+        device = str(next(model.parameters()).device)
+        extra = {"canonical_names": self.canonical_names, "constant_facts": self.constant_facts}
+        return LoadedModel(
+            model,
+            tokenizer,
+            self.prompt_format,
+            name="training",
+            domains=tuple(self.domains),
+            device=device,
+            extra=extra,
+        )
 
 
 def encode_sample(tokenizer, prompt: str, answer: str, cutoff: int) -> dict[str, list[int]] | None:
@@ -301,8 +398,7 @@ def measure_validity(
     model,
     tokenizer,
     records: Sequence[dict[str, Any]],
-    prompt_format: str,
-    domains: Sequence[str],
+    metadata: ModelMetadata,
     modes: Iterable[Mode] = (Mode.FREE, Mode.STATE),
     max_steps: int = 200,
     free_max_new_tokens: int | None = None,
@@ -314,7 +410,7 @@ def measure_validity(
     """
     from gideon_cd.lm.planning import plan
 
-    loaded = _loaded_model(model, tokenizer, prompt_format, domains)
+    loaded = metadata.loaded(model, tokenizer)
     result: dict[str, Any] = {"n": len(records)}
     was_training = model.training
     model.eval()
@@ -333,14 +429,8 @@ def measure_validity(
     return result
 
 
-def _loaded_model(model, tokenizer, prompt_format: str, domains: Sequence[str]) -> LoadedModel:
-    """The in-training model as ``plan()`` takes it, with the prompt format it is being trained in."""
-    device = str(next(model.parameters()).device)
-    return LoadedModel(model, tokenizer, prompt_format, name="training", domains=tuple(domains), device=device)
-
-
 def _callbacks(
-    log: JsonlLog, validity_records, tokenizer, cfg: TrainConfig, domains: list[str], free_max_new_tokens: int
+    log: JsonlLog, validity_records, tokenizer, cfg: TrainConfig, metadata: ModelMetadata, free_max_new_tokens: int
 ):
     from transformers import TrainerCallback
 
@@ -370,8 +460,7 @@ def _callbacks(
                         model,
                         tokenizer,
                         validity_records,
-                        cfg.prompt_format,
-                        domains,
+                        metadata,
                         cfg.validity_modes,
                         cfg.validity_max_steps,
                         free_max_new_tokens,
@@ -471,14 +560,13 @@ def _precision_flags(precision: str) -> dict[str, bool]:
     return {"bf16": precision == "bf16", "fp16": precision == "fp16"}
 
 
-def _save_final(model, tokenizer, cfg: TrainConfig, domains: list[str]) -> None:
+def _save_final(model, tokenizer, cfg: TrainConfig, metadata: ModelMetadata) -> None:
     """Write the trained model, its tokenizer and its planning metadata into ``cfg.out``."""
     import torch
 
     if cfg.lora:
         model = model.merge_and_unload()
-    model.config.gideon_prompt_format = cfg.prompt_format
-    model.config.gideon_domains = list(domains)
+    metadata.write(model.config)
     model.config.use_cache = True  # the Trainer turns the KV cache off; planning wants it
     if cfg.save_dtype != "auto":
         model = model.to(getattr(torch, cfg.save_dtype))
@@ -516,6 +604,9 @@ def train(config: TrainConfig) -> TrainSummary:
     if cfg.max_train_samples is not None:
         train_records = train_records[: cfg.max_train_samples]
     val_records = splits.get("val", [])
+    if cfg.canonical_names:
+        train_records = [canonical_record(r) for r in train_records]
+        val_records = [canonical_record(r) for r in val_records]
 
     cfg.out.mkdir(parents=True, exist_ok=True)
     ckpt_dir = cfg.out / CHECKPOINT_DIR
@@ -526,16 +617,17 @@ def train(config: TrainConfig) -> TrainSummary:
     if not cfg.resume:
         log.path.unlink(missing_ok=True)
 
-    train_prompts, train_answers, _ = record_samples(train_records, cfg.prompt_format)
-    val_prompts, val_answers, val_owners = record_samples(val_records, cfg.prompt_format)
     domains = sorted({record_domain(r) for r in train_records})
+    constants = None if cfg.prompt_format == "gideon" else domain_constant_facts(train_records)
+    metadata = ModelMetadata(cfg.prompt_format, domains, cfg.canonical_names, constants)
+    train_prompts, train_answers, _ = record_samples(train_records, cfg.prompt_format, constants)
+    val_prompts, val_answers, val_owners = record_samples(val_records, cfg.prompt_format, constants)
 
     texts = [p + a for p, a in zip(train_prompts, train_answers)]
     names = pddl_names(train_records) if is_scratch_size(cfg.base) and not cfg.resume else ()
     model, tokenizer = _prepare_base(cfg, texts, names)
     base_model = model.get_base_model() if cfg.lora else model
-    base_model.config.gideon_prompt_format = cfg.prompt_format
-    base_model.config.gideon_domains = domains
+    metadata.write(base_model.config)
 
     train_split = encode_split(tokenizer, train_prompts, train_answers, cfg.cutoff)
     val_split = encode_split(tokenizer, val_prompts, val_answers, cfg.cutoff)
@@ -553,6 +645,7 @@ def train(config: TrainConfig) -> TrainSummary:
         longest_sample=max(train_split.max_length, val_split.max_length),
         prompt_format=cfg.prompt_format,
         domains=domains,
+        canonical_names=cfg.canonical_names,
         vocab=len(tokenizer),
         parameters=count_parameters(base_model),
         resume=bool(cfg.resume and last),
@@ -604,7 +697,7 @@ def train(config: TrainConfig) -> TrainSummary:
         train_dataset=train_split.samples,
         eval_dataset=eval_samples,
         data_collator=PadCollator(pad_token_id(tokenizer)),
-        callbacks=_callbacks(log, validity_records, tokenizer, cfg, domains, 2 * longest_answer + 16),
+        callbacks=_callbacks(log, validity_records, tokenizer, cfg, metadata, 2 * longest_answer + 16),
         processing_class=tokenizer,
     )
     started = time.perf_counter()
@@ -620,7 +713,7 @@ def train(config: TrainConfig) -> TrainSummary:
     metrics = trainer.evaluate()  # the final model's val loss and validity (skipped if just measured)
     validity = [e for e in log.read() if e["event"] == "validity"]
     final = validity[-1] if validity else {}
-    _save_final(trainer.model, tokenizer, cfg, domains)
+    _save_final(trainer.model, tokenizer, cfg, metadata)
     summary = TrainSummary(
         out=str(cfg.out),
         base=cfg.base,
