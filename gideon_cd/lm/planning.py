@@ -573,7 +573,9 @@ class _StepwiseRun:
 
     def _next_action(self, state: State, visited: list[State], remaining: float | None) -> PlanResult:
         """One generation of one action from ``state``, within the plan's remaining time."""
-        prompt = prompt_for(self.sim.task, self.loaded.prompt_format, state, self.sim, self.constant_facts)
+        prompt = prompt_for(
+            self.sim.task, self.loaded.prompt_format, state, self.sim, constant_facts=self.constant_facts
+        )
         options = replace(self.options, max_steps=1, time_limit=remaining)
         step = _Run(self.loaded, self.sim, state, prompt, options, time.monotonic())
         step.visited = tuple(visited)

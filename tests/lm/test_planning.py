@@ -188,9 +188,9 @@ def test_stepwise_model_is_prompted_with_each_new_state(stepwise, monkeypatch):
     prompts: list[str] = []
     real = planning.prompt_for
 
-    def recording(task, fmt, state=None, sim=None):
+    def recording(task, fmt, state=None, sim=None, **options):
         prompts.append(fmt)
-        return real(task, fmt, state, sim)
+        return real(task, fmt, state, sim, **options)
 
     monkeypatch.setattr(planning, "prompt_for", recording)
     torch.manual_seed(0)
