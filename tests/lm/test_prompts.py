@@ -1,0 +1,177 @@
+"""The static line of compact and step prompts: what it carries, what it leaves out, and how it grows."""
+
+from __future__ import annotations
+
+import json
+import random
+from functools import cache
+from pathlib import Path
+
+import pytest
+
+from gideon_cd.data.generator import generate_problems
+from gideon_cd.lm.loading import LoadedModel, load_model
+from gideon_cd.lm.planning import prompt_for
+from gideon_cd.lm.prompts import (
+    RESPONSE_MARKER,
+    build_prompt,
+    covering_pairs,
+    fluent_facts,
+    shared_static_facts,
+    static_facts,
+    static_line,
+)
+from gideon_cd.lm.recognition import model_view
+from gideon_cd.pddl.logic import conjuncts, format_atom, format_formula
+from gideon_cd.pddl.matching import canonical_task, match_domain
+from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.task import Task, load_task, parse_task
+from gideon_cd.resources import default_model_dir, domain_path, domains_dir, dpgc_dir
+from tests.pddl.test_matching import _Renamer
+
+CLASSIC = ("blocksworld", "ferry", "gripper", "logistics", "miconic", "spanner")
+
+
+def canonical(task: Task) -> Task:
+    return canonical_task(task, match_domain(task))[0]
+
+
+def config(name: str, factor: int = 1) -> dict:
+    """The bundled generator config of ``name`` with every ranged pool fixed at ``factor`` times its largest count."""
+    data = json.loads((dpgc_dir() / f"{name}.json").read_text())
+    for pool in data["objects_pools"].values():
+        if isinstance(pool.get("count"), list):
+            pool["count"] = pool["count"][1] * factor
+    return data
+
+
+@cache
+def generated(name: str, n: int, seed: int, factor: int | None = None) -> tuple[Task, ...]:
+    """``n`` canonical problems of a bundled domain: drawn from its config, or all at ``factor`` x its largest size."""
+    domain = domain_path(name)
+    source = dpgc_dir() / f"{name}.json" if factor is None else config(name, factor)
+    text = domain.read_text()
+    return tuple(canonical(parse_task(text, g.text)) for g in generate_problems(domain, source, n, seed=seed))
+
+
+def shared(name: str) -> frozenset:
+    """The constant facts a model trained on 40 generated problems of ``name`` would record."""
+    return shared_static_facts(generated(name, 40, 1))
+
+
+def knowing(domains: tuple[str, ...], constants: dict | None) -> LoadedModel:
+    """A model's planning metadata without weights (choosing the view and the prompt needs no weights)."""
+    extra = {"canonical_names": constants is not None, "constant_facts": constants}
+    return LoadedModel(None, None, "step", "metadata only", domains, extra=extra)
+
+
+@pytest.mark.parametrize("name", CLASSIC)
+def test_a_renamed_copy_gets_the_prompt_of_the_original(name: str, tmp_path: Path) -> None:
+    original = load_task(domain_path(name), domains_dir() / name / "examples" / "problem_00001.pddl")
+    copy = _Renamer(original, random.Random(f"prompts/{name}")).copy()
+    (tmp_path / "d.pddl").write_text(copy.domain)
+    (tmp_path / "p.pddl").write_text(copy.problem)
+    renamed = load_task(tmp_path / "d.pddl", tmp_path / "p.pddl")
+    loaded = knowing((name,), {name: shared(name)})
+    prompts = []
+    for task in (original, renamed):
+        view = model_view(task, loaded)
+        prompts.append(prompt_for(view.task, "step", constant_facts=view.constant_facts))
+    assert prompts[0] == prompts[1]
+    assert prompts[0] == build_prompt(canonical(original), "step", constant_facts=shared(name))
+
+
+def test_the_static_line_carries_what_differs_and_not_what_all_share() -> None:
+    tasks = generated("logistics", 40, 1)
+    constants = shared("logistics")
+    lines = [static_line(task, constants) for task in tasks]
+    assert len({tuple(line) for line in lines}) > 30, "maps differ between problems, and so do their lines"
+    for task, line in zip(tasks, lines):
+        assert not {format_atom(a) for a in constants} & set(line)
+        cities = {format_atom(a) for a in task.init if a[0] == "in-city"}
+        assert cities <= set(line), "which city each location is in is problem-specific"
+        assert not any(a.startswith(("(airport airport", "(city city", "(truck truck")) for a in line)
+    joint_bar = generated("joint_bar", 10, 1)
+    ring = shared_static_facts(joint_bar)
+    assert {a for t in joint_bar for a in t.init if a[0] == "angle-before"} <= ring
+    assert not any("angle-before" in fact for t in joint_bar for fact in static_line(t, ring))
+
+
+def test_a_shared_fact_a_problem_lacks_is_said_to_be_false() -> None:
+    big = generated("miconic", 5, 2, factor=1)  # 8 floors: (above floor1 floor2) ... (above floor7 floor8)
+    constants = shared_static_facts(big)
+    small = canonical(load_task(domain_path("miconic"), domains_dir() / "miconic" / "examples" / "problem_00001.pddl"))
+    line = static_line(small, constants)  # 3 floors
+    assert "(not (above floor3 floor4))" in line and "(not (above floor7 floor8))" in line
+    assert "(above floor1 floor2)" not in line and "(not (above floor1 floor2))" not in line
+
+
+def test_miconic_above_is_reduced_to_its_n_minus_1_covering_pairs() -> None:
+    for task in generated("miconic", 5, 3, factor=3):
+        floors = [o for o, t in task.objects.items() if t == "floor"]
+        above = {a[1:] for a in task.init if a[0] == "above"}
+        assert len(above) == len(floors) * (len(floors) - 1) // 2
+        kept = {a[1:] for a in static_facts(task) if a[0] == "above"}
+        assert len(kept) == len(floors) - 1
+        closure = set(kept)
+        while more := {(x, w) for x, y in closure for z, w in closure if y == z} - closure:
+            closure |= more
+        assert closure == above, "the covering pairs say everything the order said"
+    corridor = {("l1", "l2"), ("l2", "l3")}  # spanner's link: not transitive, kept as it is
+    assert covering_pairs(corridor) is None
+    assert covering_pairs({("a", "a")}) is None
+    assert covering_pairs({("a", "b"), ("b", "c"), ("a", "c")}) == {("a", "b"), ("b", "c")}
+    spanner = generated("spanner", 3, 1, factor=3)[0]
+    assert {a for a in spanner.init if a[0] == "link"} <= set(static_facts(spanner))
+
+
+@pytest.mark.parametrize("name", ["logistics", "miconic"])
+def test_prompts_grow_linearly_to_three_times_the_training_size(name: str) -> None:
+    constants = shared(name)
+
+    def mean_length(factor: int) -> float:
+        prompts = [build_prompt(t, "step", constant_facts=constants) for t in generated(name, 5, 4, factor=factor)]
+        return sum(map(len, prompts)) / len(prompts)
+
+    ratio = mean_length(3) / mean_length(1)
+    assert 2.5 < ratio < 3.5, f"3x the objects gives {ratio:.2f}x the prompt: linear, not quadratic"
+    for task in generated(name, 5, 4, factor=3):
+        objects = len(task.objects)
+        assert len(static_line(task, constants)) <= 3 * objects
+
+
+def old_compact_prompt(task: Task, todo: list[str] | None = None) -> str:
+    """The compact/step prompt as it was before static lines (a literal copy of the old template)."""
+    facts = " ".join(format_atom(a) for a in fluent_facts(task, task.init))
+    goal = " ".join(format_formula(g) for g in conjuncts(task.goal))
+    todo_line = "" if todo is None else f"todo: {' '.join(todo)}\n"
+    return f"domain: {task.domain_name}\ninit: {facts}\ngoal: {goal}\n{todo_line}{RESPONSE_MARKER}"
+
+
+def test_a_model_without_constant_facts_gets_the_old_prompts_byte_for_byte() -> None:
+    old_model = knowing(("joint_bar", "joint_bar_25"), None)
+    for name in ("joint_bar", "joint_bar_25"):
+        for problem in sorted((domains_dir() / name / "examples").glob("*.pddl")):
+            task = load_task(domain_path(name), problem)
+            view = model_view(task, old_model)
+            assert view.constant_facts is None
+            todo = Simulator(task).unmet_goals(task.init)
+            step = prompt_for(view.task, "step", constant_facts=view.constant_facts)
+            assert step == old_compact_prompt(task, todo)
+            assert prompt_for(view.task, "compact", constant_facts=view.constant_facts) == old_compact_prompt(task)
+            assert "static:" not in step
+
+
+@pytest.mark.slow  # loads torch and the bundled model
+def test_the_bundled_model_records_no_constant_facts() -> None:
+    if not (default_model_dir() / "config.json").is_file():
+        pytest.skip("no bundled model")
+    config = json.loads((default_model_dir() / "config.json").read_text())
+    assert "gideon_constant_facts" not in config
+    loaded = load_model(None, device="cpu")
+    assert loaded.extra["constant_facts"] is None
+    task = load_task(domain_path("joint_bar"), domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl")
+    view = model_view(task, loaded)
+    assert prompt_for(view.task, loaded.prompt_format, constant_facts=view.constant_facts) == old_compact_prompt(
+        task, Simulator(task).unmet_goals(task.init)
+    )
