@@ -9,25 +9,30 @@ import pytest
 
 from gideon_cd.cli import main
 from gideon_cd.errors import GideonError
+from gideon_cd.lm.loading import load_model
 from gideon_cd.lm.planning import plan, prompt_for
-from gideon_cd.lm.prompts import build_prompt, step_samples
+from gideon_cd.lm.prompts import build_prompt, fact_order, shared_static_facts, step_samples
 from gideon_cd.lm.tokenizer import train_tokenizer
 from gideon_cd.lm.training import (
     IGNORE_INDEX,
     LOG_NAME,
     JsonlLog,
     TrainConfig,
+    canonical_record,
     encode_sample,
     encode_split,
     load_split,
     pddl_names,
     record_prompt,
     record_samples,
+    record_task,
     train,
 )
+from gideon_cd.pddl.logic import format_atom
+from gideon_cd.pddl.matching import match_domain
 from gideon_cd.pddl.plan_text import format_plan, parse_plan, read_plan
 from gideon_cd.pddl.simulator import Simulator
-from gideon_cd.pddl.task import parse_task
+from gideon_cd.pddl.task import load_task, parse_task
 from gideon_cd.resources import domain_path, domains_dir
 
 DOMAINS = ("joint_bar", "joint_bar_25")
@@ -330,3 +335,90 @@ def test_train_config_comes_from_the_command_line_in_one_place():
     )
     assert train_config(given) == expected
     assert train_config(parser.parse_args([*required, "--validity-modes", ""])).validity_modes == ()
+
+
+# --- canonical names and constant facts (from-scratch models for many domains) -------------------
+
+NEW_DOMAINS = ("logistics", "miconic")
+
+
+def classic_records() -> list[dict]:
+    """Records of the logistics and miconic examples, under the generator's names (``loc3``, ``f2``, ``p1``)."""
+    records = []
+    for name in NEW_DOMAINS:
+        domain_text = domain_path(name).read_text()
+        for problem in sorted((domains_dir() / name / "examples").glob("*.pddl")):
+            plan_text = format_plan(read_plan(problem.with_suffix(".plan")).actions)
+            records.append({"instruction": domain_text, "input": problem.read_text(), "output": plan_text})
+    return records
+
+
+def test_a_canonical_record_is_the_problem_plan_and_domain_in_canonical_names():
+    from gideon_cd.pddl.validate import validate_text
+
+    for record in classic_records():
+        canonical = canonical_record(record)
+        task = record_task(canonical)
+        assert (
+            canonical["domain"] in NEW_DOMAINS
+            and canonical["instruction"] == domain_path(canonical["domain"]).read_text()
+        )
+        assert validate_text(task, plan=canonical["output"]).valid
+        assert not {"f1", "p1", "loc1", "pkg1", "plane1"} & set(task.objects)
+    record = classic_records()[0]
+    text = record["instruction"].replace("(domain logistics)", "(domain mine)")
+    problem = record["input"].replace("(:domain logistics)", "(:domain mine)")
+    mine = {**record, "instruction": text.replace("(:predicates", "(:predicates (unused ?x)"), "input": problem}
+    assert match_domain(record_task(mine)) is None
+    assert canonical_record(mine) == {**mine, "domain": "mine"}, "a domain that is not bundled keeps its names"
+
+
+@pytest.fixture(scope="module")
+def canonical_model(tmp_path_factory) -> Path:
+    """A tiny step-format model trained from scratch on logistics and miconic under the generator's names."""
+    records = classic_records()
+    folder = tmp_path_factory.mktemp("classic") / "dataset"
+    folder.mkdir()
+    (folder / "train.json").write_text(json.dumps(records * 2))
+    (folder / "val.json").write_text(json.dumps([records[0], records[-1]]))
+    out = folder.parent / "model"
+    options = {"max_steps": 2, "batch_size": 8, "validity_sample": 1, "validity_max_steps": 2}
+    train(TrainConfig(data=folder, base="tiny", out=out, prompt_format="step", **options))
+    return out
+
+
+@pytest.mark.slow
+def test_a_from_scratch_model_records_canonical_names_domains_and_constant_facts(canonical_model):
+    from transformers import AutoConfig, AutoTokenizer
+
+    config = AutoConfig.from_pretrained(canonical_model)
+    assert config.gideon_canonical_names is True
+    assert list(config.gideon_domains) == list(NEW_DOMAINS)
+    constants = config.gideon_constant_facts
+    assert set(constants) == set(NEW_DOMAINS)
+    tasks = [record_task(canonical_record(r)) for r in classic_records()]
+    miconic = [t for t in tasks if t.domain_name == "miconic"]
+    assert constants["miconic"] == [format_atom(a) for a in sorted(shared_static_facts(miconic), key=fact_order)]
+    assert "(above floor1 floor2)" in constants["miconic"]
+    tokenizer = AutoTokenizer.from_pretrained(canonical_model)
+    assert tokenizer.tokenize(" floor2 passenger1 airport1") == [" floor2", " passenger1", " airport1"]
+    assert "f1" not in tokenizer.get_vocab() and " loc3" not in tokenizer.get_vocab(), "the data's own names"
+    loaded = load_model(str(canonical_model), device="cpu")
+    assert loaded.extra["canonical_names"] and set(loaded.extra["constant_facts"]) == set(NEW_DOMAINS)
+
+
+@pytest.mark.slow
+def test_plan_with_a_canonical_model_on_a_renamed_copy(canonical_model, tmp_path):
+    import random
+
+    from tests.pddl.test_matching import _Renamer
+
+    original = load_task(domain_path("miconic"), domains_dir() / "miconic" / "examples" / "problem_00001.pddl")
+    copy = _Renamer(original, random.Random(5)).copy()
+    (tmp_path / "d.pddl").write_text(copy.domain)
+    (tmp_path / "p.pddl").write_text(copy.problem)
+    renamed = load_task(tmp_path / "d.pddl", tmp_path / "p.pddl")
+    result = plan(renamed, None, model=str(canonical_model), mode="state", max_steps=3)
+    assert len(result.actions) == 3 and result.report.failure is None, "executable in the user's own files"
+    assert {a.name for a in result.actions} <= {a.name for a in renamed.actions}
+    assert all(arg in renamed.objects for a in result.actions for arg in a.args)
