@@ -29,7 +29,7 @@ from gideon_cd.pddl.task import Task, load_task, parse_task
 from gideon_cd.resources import default_model_dir, domain_path, domains_dir, dpgc_dir
 from tests.pddl.test_matching import _Renamer
 
-CLASSIC = ("blocksworld", "ferry", "gripper", "logistics", "miconic", "spanner")
+CLASSIC = ("blocksworld", "ferry", "gripper", "joint_bar", "logistics", "miconic", "spanner")
 
 
 def canonical(task: Task) -> Task:
@@ -175,3 +175,27 @@ def test_the_bundled_model_records_no_constant_facts() -> None:
     assert prompt_for(view.task, loaded.prompt_format, constant_facts=view.constant_facts) == old_compact_prompt(
         task, Simulator(task).unmet_goals(task.init)
     )
+
+
+@pytest.mark.slow  # loads torch
+@pytest.mark.parametrize("fmt", ["step", "compact"])
+def test_plan_prompts_a_model_with_constant_facts_with_the_static_line(fmt: str, monkeypatch) -> None:
+    import gideon_cd.lm.planning as planning
+    from tests.helpers.tiny_models import tiny
+
+    model, tokenizer = tiny("byte_bpe")
+    extra = {"canonical_names": True, "constant_facts": {"logistics": shared("logistics")}}
+    loaded = LoadedModel(model, tokenizer, fmt, "tiny", ("logistics",), extra=extra)
+    prompts: list[str] = []
+    real = planning.prompt_for
+
+    def recording(*args, **options):
+        prompts.append(real(*args, **options))
+        return prompts[-1]
+
+    monkeypatch.setattr(planning, "prompt_for", recording)
+    task = load_task(domain_path("logistics"), domains_dir() / "logistics" / "examples" / "problem_00001.pddl")
+    result = planning.plan(task, None, loaded, "state", max_steps=2, max_new_tokens=40)
+    assert result.report.failure is None
+    assert prompts and all("\nstatic: (in-city " in p for p in prompts)
+    assert prompts[0] == build_prompt(canonical(task), fmt, constant_facts=shared("logistics"))
