@@ -300,7 +300,7 @@ class ModelMetadata:
     :func:`gideon_cd.lm.loading.load_model`."""
 
     prompt_format: str
-    domains: list[str]
+    domains: tuple[str, ...]
     canonical_names: bool = False
     constant_facts: ConstantFacts | None = None  # None: prompts without a static line
 
@@ -320,7 +320,7 @@ class ModelMetadata:
             tokenizer,
             self.prompt_format,
             name="training",
-            domains=tuple(self.domains),
+            domains=self.domains,
             device=device,
             extra=extra,
         )
@@ -619,7 +619,7 @@ def train(config: TrainConfig) -> TrainSummary:
 
     domains = sorted({record_domain(r) for r in train_records})
     constants = None if cfg.prompt_format == "gideon" else domain_constant_facts(train_records)
-    metadata = ModelMetadata(cfg.prompt_format, domains, cfg.canonical_names, constants)
+    metadata = ModelMetadata(cfg.prompt_format, tuple(domains), cfg.canonical_names, constants)
     train_prompts, train_answers, _ = record_samples(train_records, cfg.prompt_format, constants)
     val_prompts, val_answers, val_owners = record_samples(val_records, cfg.prompt_format, constants)
 
