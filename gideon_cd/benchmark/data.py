@@ -30,6 +30,11 @@ class BenchProblem:
     reference_steps: int | None
     task: Task
 
+    @property
+    def size(self) -> int:
+        """The problem's size as the benchmark buckets it: its objects, the domain's constants not counted."""
+        return len(self.task.objects) - len(self.task.domain_constants)
+
 
 def problem_id(record: dict) -> str:
     """The record's ``id``, or a stable hash of its domain and problem text when it has none."""

@@ -99,6 +99,27 @@ def plot_checkpoints(curve: list[dict[str, Any]], path: Path) -> bool:
     return True
 
 
+def plot_validity_by_size(sizes: dict[str, dict[str, list[dict[str, Any]]]], path: Path) -> bool:
+    """Validity (%) against problem size, one line per solver and domain; False when there is one bucket only."""
+    if not sizes or all(len(buckets) < 2 for buckets in sizes.values()):
+        return False
+    fig, ax = _figure(7, 4)
+    for domain, buckets in sizes.items():
+        labels = list(buckets)
+        for i, first in enumerate(next(iter(buckets.values()))):
+            values = [buckets[b][i]["validity_pct"] for b in labels]
+            name = first["solver"] if len(sizes) == 1 else f"{domain}: {first['solver']}"
+            colour = MODE_COLOURS.get(first["mode"]) if first["mode"] else None  # planners: the colour cycle
+            ax.plot(labels, values, marker="o", label=name, color=colour)
+    ax.set_xlabel("objects per problem")
+    ax.set_ylabel("valid plans (%)")
+    ax.set_ylim(0, 105)
+    ax.set_title("Validity against problem size")
+    ax.legend(fontsize="small")
+    _save(fig, path)
+    return True
+
+
 def draw_all(summary: dict[str, Any], rows: list[ResultRow], solvers: list[str], out: Path) -> list[str]:
     """Draw every figure that has data; returns the file names written."""
     written = []
@@ -112,4 +133,6 @@ def draw_all(summary: dict[str, Any], rows: list[ResultRow], solvers: list[str],
         written.append("first_action.png")
     if plot_checkpoints(summary["checkpoints"], out / "validity_vs_steps.png"):
         written.append("validity_vs_steps.png")
+    if plot_validity_by_size(summary.get("sizes", {}), out / "validity_by_size.png"):
+        written.append("validity_by_size.png")
     return written

@@ -62,6 +62,7 @@ def finish_row(
     report = score_plan(problem, actions)
     row.steps = len(actions)
     row.reference_steps = problem.reference_steps
+    row.size = problem.size
     row.executable_steps = report.executable_steps
     row.goal_reached = report.goal_reached
     row.failure = _why(report) if not report.valid else syntax_error

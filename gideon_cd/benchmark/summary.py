@@ -60,6 +60,36 @@ def solver_summary(solver: str, rows: list[ResultRow]) -> dict[str, Any]:
     }
 
 
+SIZE_BUCKETS = (1, 6, 11, 21, 41, 81, 161)
+"""Lower bounds of the size buckets (objects per problem): 1-5, 6-10, 11-20, 21-40, 41-80, 81-160, 161+.
+
+Fixed rather than per split, so runs on different splits (training sizes, 3x larger) line up."""
+
+
+def size_bucket(size: int | None) -> str:
+    """The bucket label of a problem size, e.g. ``"11-20"``; ``"?"`` for rows written before sizes were kept."""
+    if size is None:
+        return "?"
+    lows = [b for b in SIZE_BUCKETS if b <= size] or [SIZE_BUCKETS[0]]
+    low = lows[-1]
+    later = [b for b in SIZE_BUCKETS if b > low]
+    return f"{low}-{later[0] - 1}" if later else f"{low}+"
+
+
+def by_size(rows: list[ResultRow], solvers: list[str]) -> dict[str, dict[str, list[dict[str, Any]]]]:
+    """Per domain, per size bucket (in size order), every solver's summary on the problems of that bucket."""
+    result: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    for domain in sorted({r.domain for r in rows}):
+        mine = [r for r in rows if r.domain == domain]
+        sizes = sorted({r.size for r in mine}, key=lambda s: -1 if s is None else s)
+        buckets = list(dict.fromkeys(size_bucket(s) for s in sizes))
+        result[domain] = {
+            b: [solver_summary(s, [r for r in mine if r.solver == s and size_bucket(r.size) == b]) for s in solvers]
+            for b in buckets
+        }
+    return result
+
+
 def summarize(rows: list[ResultRow], solvers: list[str], config: dict[str, Any]) -> dict[str, Any]:
     """The content of ``summary.json`` for ``rows`` (already restricted to this run's problems)."""
     by_solver = {s: [r for r in rows if r.solver == s] for s in solvers}
@@ -81,6 +111,7 @@ def summarize(rows: list[ResultRow], solvers: list[str], config: dict[str, Any])
         "config": config,
         "solvers": [solver_summary(s, by_solver[s]) for s in solvers],
         "domains": per_domain,
+        "sizes": by_size(rows, solvers),
         "val": {
             "used": bool(config.get("val")),
             "compared": compared,

@@ -9,6 +9,7 @@ PLOTS = {
     "times.png": "Planning time per solver",
     "first_action.png": "Time to first action per solver",
     "validity_vs_steps.png": "Validity against training steps",
+    "validity_by_size.png": "Validity against problem size",
 }
 
 
@@ -82,6 +83,34 @@ def _section(solvers: list[dict[str, Any]], level: str) -> list[str]:
     return lines
 
 
+def size_table(buckets: dict[str, list[dict[str, Any]]]) -> list[str]:
+    """Valid/problems of each solver (rows) in each size bucket (columns), with the median valid plan length."""
+    names = [s["solver"] for s in next(iter(buckets.values()))]
+    rows = []
+    for i, name in enumerate(names):
+        cells = []
+        for solvers in buckets.values():
+            s = solvers[i]
+            median = s["steps"]["median"]
+            cells.append(f"{s['valid']}/{s['problems']}" + (f" ({_num(median, 1)})" if median is not None else ""))
+        rows.append([name, *cells])
+    return _table(["solver", *(f"{b} objects" for b in buckets)], rows)
+
+
+def _size_section(sizes: dict[str, dict[str, list[dict[str, Any]]]]) -> list[str]:
+    lines = ["## Validity by problem size", ""]
+    lines += [
+        "Valid plans over the problems of each size (objects, constants not counted); median valid plan "
+        "length in brackets.",
+        "",
+    ]
+    for domain, buckets in sizes.items():
+        if len(sizes) > 1:
+            lines += [f"### `{domain}`", ""]
+        lines += size_table(buckets)
+    return lines
+
+
 def render_markdown(summary: dict[str, Any], plots: list[str]) -> str:
     """The whole ``summary.md``."""
     config = summary["config"]
@@ -99,6 +128,8 @@ def render_markdown(summary: dict[str, Any], plots: list[str]) -> str:
         lines.append(f"- command: `{config['command']}`")
     lines.append("")
     lines += _section(summary["solvers"], "##")
+    if summary.get("sizes"):
+        lines += _size_section(summary["sizes"])
     if len(summary["domains"]) > 1:
         for domain, solvers in summary["domains"].items():
             lines += [f"## Domain `{domain}`", ""]

@@ -397,3 +397,35 @@ def test_results_log_keeps_exactly_the_complete_lines(tmp_path, count, cut, text
     assert path.read_bytes() == b"".join(line + b"\n" for line in data.split(b"\n")[:complete])
     again.append(rows[-1])
     assert ResultsLog(path).rows[rows[-1].key] == rows[-1]
+
+
+def test_size_buckets_are_fixed_and_ordered() -> None:
+    from gideon_cd.benchmark.summary import size_bucket
+
+    assert [size_bucket(n) for n in (1, 5, 6, 10, 11, 20, 21, 160, 161, 999)] == [
+        "1-5", "1-5", "6-10", "6-10", "11-20", "11-20", "21-40", "81-160", "161+", "161+",
+    ]  # fmt: skip
+    assert size_bucket(None) == "?"
+
+
+def test_validity_by_size_table_and_plot(tmp_path):
+    """Blocksworld examples of two sizes: the summary splits them by size, for every solver."""
+    from gideon_cd.benchmark.summary import size_bucket
+
+    data = write_split(tmp_path / "test.json", per_domain=3, domains=("blocksworld",))
+    out = tmp_path / "out"
+    argv = ["bench", "--data", str(data), "--modes", "none", "--baselines", "builtin,random"]
+    assert main([*argv, "--time-limit", "20", "--out", str(out), "--quiet"]) == 0
+    rows = read_rows(out)
+    expected = {}
+    for row in rows:
+        if row["solver"] == "builtin":
+            expected[size_bucket(row["size"])] = expected.get(size_bucket(row["size"]), 0) + 1
+    buckets = json.loads((out / "summary.json").read_text())["sizes"]["blocksworld"]
+    assert len(buckets) >= 2, "the examples have 4 to 10 blocks"
+    assert {b: [s["problems"] for s in solvers] for b, solvers in buckets.items()} == {
+        b: [n, n] for b, n in expected.items()
+    }
+    md = (out / "summary.md").read_text()
+    assert "## Validity by problem size" in md and "| random |" in md
+    assert (out / "validity_by_size.png").stat().st_size > 0
