@@ -3,6 +3,8 @@
 - ``free``: nothing masked; the output is parsed and validated afterwards.
 - ``grammar``: syntax and argument types only (:mod:`gideon_cd.decoding.grammar`).
 - ``state``: every step executable, EOS only at the goal (:mod:`gideon_cd.decoding.state`).
+- ``search``: no decoding at all: a best-first search scores the applicable actions with
+  the model (:mod:`gideon_cd.lm.search`); it has no logits processors.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ class Mode(StrEnum):
     FREE = "free"
     GRAMMAR = "grammar"
     STATE = "state"
+    SEARCH = "search"
 
 
 MODES: tuple[Mode, ...] = tuple(Mode)  # argparse ``choices`` and every "which modes" check
@@ -46,8 +49,12 @@ def make_processors(  # noqa: PLR0913 -- the state constraint's keyword options,
     avoid_loops: bool = True,
     visited_states: tuple[State, ...] = (),
 ) -> list:
-    """The logits processors for ``mode`` (an empty list for ``free``)."""
+    """The logits processors for ``mode`` (an empty list for ``free``; search mode does not decode)."""
+    from gideon_cd.errors import GideonError
+
     check_mode(mode)
+    if mode == "search":
+        raise GideonError("search mode does not decode: it has no logits processors (plan() runs it as a search)")
     if mode == "free":
         return []
     if mode == "grammar":

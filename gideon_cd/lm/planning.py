@@ -22,7 +22,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode, make_processors
 from gideon_cd.errors import GideonError, InternalError, PlanSyntaxError
@@ -36,6 +36,9 @@ from gideon_cd.pddl.state import State, state_from_atoms
 from gideon_cd.pddl.task import Task, load_task
 from gideon_cd.pddl.validate import ValidationReport, replay
 
+if TYPE_CHECKING:
+    from gideon_cd.lm.search import SearchStats
+
 
 class Status(StrEnum):
     """Why a plan ended; members are their own names as strings (``Status.SOLVED == "solved"``)."""
@@ -46,9 +49,12 @@ class Status(StrEnum):
     INVALID = "invalid"  # free or grammar mode: a line that is not an applicable action, or no goal
     CANCELLED = "cancelled"  # stop_event, or the consumer closed the stream
     TIMEOUT = "timeout"  # time_limit ran out
+    UNSOLVABLE = "unsolvable"  # search mode: no plan within max_steps (gideon_cd.lm.search.search_plan)
+    NODE_LIMIT = "node-limit"  # search mode: max_nodes nodes expanded without reaching the goal
 
 
 STATUSES: tuple[Status, ...] = tuple(Status)
+DEFAULT_MAX_NODES = 10_000  # search mode's node limit
 _LINE = re.compile(r"\(([^\s()]+)((?: [^\s()]+)*)\)")
 
 
@@ -78,6 +84,7 @@ class PlanResult:
     mode: Mode = DEFAULT_MODE
     text: str = ""
     from_state: str = "problem"  # "problem": its :init; "given": the caller's initial_state (replanning)
+    search: SearchStats | None = None  # search mode: nodes, model calls, time in the model and the simulator
 
     @property
     def solved(self) -> bool:
@@ -102,6 +109,7 @@ class PlanResult:
             "time_to_first_action_s": self.time_to_first_action_s,
             "total_time_s": self.total_time_s,
             "action_times_s": list(self.action_times_s),
+            "search": None if self.search is None else self.search.to_dict(),
         }
 
 
@@ -119,6 +127,7 @@ def plan(  # noqa: PLR0913 -- the public API: keyword options, as generate() has
     stop_at_goal: bool = True,
     avoid_loops: bool = True,
     any_domain: bool = False,
+    max_nodes: int = DEFAULT_MAX_NODES,
     **generation_kwargs: Any,
 ) -> PlanResult:
     """Plan ``problem`` with ``model`` in ``mode``; see :func:`stream_plan` for the arguments."""
@@ -136,6 +145,7 @@ def plan(  # noqa: PLR0913 -- the public API: keyword options, as generate() has
             stop_at_goal=stop_at_goal,
             avoid_loops=avoid_loops,
             any_domain=any_domain,
+            max_nodes=max_nodes,
             **generation_kwargs,
         )
     )
@@ -155,6 +165,7 @@ def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generat
     stop_at_goal: bool = True,
     avoid_loops: bool = True,
     any_domain: bool = False,
+    max_nodes: int = DEFAULT_MAX_NODES,
     **generation_kwargs: Any,
 ) -> Iterator[PlannedStep | PlanResult]:
     """Yield a :class:`PlannedStep` per generated action, then exactly one :class:`PlanResult`.
@@ -169,6 +180,8 @@ def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generat
     trained on raises :class:`~gideon_cd.lm.recognition.UnknownDomainError` unless ``any_domain``
     (one it knows under other names is planned in its names and mapped back); other keyword arguments go to
     ``model.generate`` (``num_beams``, ``top_p``, ``max_new_tokens``, ``repetition_penalty``...).
+    ``mode="search"`` searches instead of generating (:func:`gideon_cd.lm.search.search_plan`: its steps
+    come only once the whole plan is found; ``max_nodes`` bounds the nodes it expands).
     """
     mode = check_mode(mode)
     if max_steps < 0:
@@ -183,7 +196,11 @@ def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generat
     options = _Options(
         mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs
     )
-    if loaded.prompt_format in STEPWISE_FORMATS:
+    if mode == Mode.SEARCH:
+        from gideon_cd.lm.search import search_plan
+
+        items = search_plan(loaded, sim, state, options, start, max_nodes)
+    elif loaded.prompt_format in STEPWISE_FORMATS:
         items = _StepwiseRun(loaded, sim, state, options, start).run()
     else:
         items = _Run(loaded, sim, state, prompt_for(view.task, loaded.prompt_format, state), options, start).run()

@@ -1,0 +1,340 @@
+"""Search mode: best-first search over states, the model's log-probabilities of the applicable actions as its guide.
+
+Each expanded node costs one batched forward pass that scores every applicable
+action leading to a state not expanded yet, by teacher forcing: the context is
+what the model sees there (a ``step`` model: the step prompt of the node's state;
+a whole-plan model, ``compact`` or ``gideon``: the prompt of the initial state
+followed by the plan so far) and each candidate is the action's canonical line
+``(name a b)\\n``, tokenized apart from the prompt exactly as training did
+(:func:`gideon_cd.lm.training.encode_sample`). A node's cost is the negative
+log-probability of its path: the sum of its lines' for a ``step`` model, the whole
+plan text's for a whole-plan model.
+
+The search dives first: from the node just expanded it goes on to the child that
+token-by-token greedy decoding would have written (the argmax token at each
+position among the lines still possible, what ``state`` mode at temperature 0
+picks), while that child's state is new, pushing its siblings onto the open list;
+when a dive ends (a dead end, or every child's state already expanded) it pops the
+cheapest open node and dives from there. So when greedy ``state`` mode reaches the
+goal with a ``step`` model, search follows exactly its path (states expanded are
+the plan's states so far, the loop avoidance of state mode), at no extra cost.
+
+A state is expanded again only when it is reached by a strictly shorter path, so
+with ``max_steps`` the search is complete within that bound: it ends ``solved``,
+``unsolvable`` (see :func:`search_plan`), ``timeout``, ``node-limit`` or
+``cancelled``, never at a silent step limit.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from gideon_cd.errors import GideonError
+from gideon_cd.lm.planning import DEFAULT_MAX_NODES, PlannedStep, PlanResult, Status, _Options, prompt_for
+from gideon_cd.lm.prompts import STEPWISE_FORMATS
+from gideon_cd.pddl.logic import GroundAction
+from gideon_cd.pddl.plan_text import format_plan
+from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.state import State
+from gideon_cd.pddl.validate import replay
+
+
+@dataclass(frozen=True)
+class SearchStats:
+    """What a search cost: nodes, forward passes, and where the time went."""
+
+    nodes_expanded: int  # states whose successors were generated (again when reached by a shorter path)
+    nodes_generated: int  # children built (each applicable action to a state not expanded at a smaller depth)
+    model_calls: int  # batched forward passes, one per expanded node with at least one new child
+    model_s: float  # building the prompts and tokens, and the forward passes
+    simulator_s: float  # applicable actions, successor states, goal tests
+    max_nodes: int  # the node limit the search ran under
+    depth_limited: bool  # max_steps stopped the search at a state with applicable actions
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "nodes_expanded": self.nodes_expanded,
+            "nodes_generated": self.nodes_generated,
+            "model_calls": self.model_calls,
+            "model_s": round(self.model_s, 6),
+            "simulator_s": round(self.simulator_s, 6),
+            "max_nodes": self.max_nodes,
+            "depth_limited": self.depth_limited,
+        }
+
+
+def search_plan(
+    loaded, sim: Simulator, state: State | None, options: _Options, start: float, max_nodes: int = DEFAULT_MAX_NODES
+) -> Iterator[PlannedStep | PlanResult]:
+    """Search a plan from ``state`` (``None``: the problem's init); yield its steps once it is found, then the result.
+
+    Nothing is streamed while the search runs: until the goal is reached any prefix
+    may still be abandoned, so a step is only safe to execute once the whole plan is
+    found. Then every :class:`PlannedStep` comes at once (all with the same
+    ``elapsed_s``), followed by the :class:`PlanResult`; a search that ends without a
+    plan yields only the result, with no actions.
+
+    Statuses: ``solved``; ``unsolvable``: every state reachable from the initial one
+    within ``max_steps`` actions was expanded and none is a goal, so no plan of at
+    most ``max_steps`` actions exists (when ``result.search.depth_limited`` is false,
+    the bound cut nothing off and no plan exists at all; when it is true, a longer
+    plan may exist); ``timeout`` (``options.time_limit``), ``node-limit``
+    (``max_nodes`` expansions), ``cancelled`` (``options.stop_event``).
+    ``options.temperature`` > 0 divides the logits before the log-softmax (a flatter
+    guide); the search itself is deterministic.
+    """
+    if options.generate:
+        raise GideonError(f"search mode takes no generate options, got {', '.join(sorted(options.generate))}")
+    if not options.stop_at_goal:
+        raise GideonError("search mode ends at the goal: stop_at_goal=False is not supported")
+    if max_nodes < 0:
+        raise GideonError(f"max_nodes must be >= 0, got {max_nodes}")
+    yield from _Search(loaded, sim, state, options, start, max_nodes).run()
+
+
+@dataclass(eq=False, slots=True)
+class _Node:
+    """A state reached by a path: ``cost`` is the path's negative log-probability under the model."""
+
+    state: State
+    depth: int
+    cost: float
+    parent: _Node | None = None
+    action: GroundAction | None = None
+
+    def plan(self) -> list[GroundAction]:
+        actions = []
+        node: _Node | None = self
+        while node is not None and node.action is not None:
+            actions.append(node.action)
+            node = node.parent
+        return actions[::-1]
+
+
+class _Scorer:
+    """Log-probabilities of candidate answers after one shared prompt, all in one batched forward pass."""
+
+    def __init__(self, loaded, temperature: float) -> None:
+        self.model, self.tokenizer, self.device = loaded.model, loaded.tokenizer, loaded.device
+        self.temperature = temperature if temperature and temperature > 0 else 1.0
+        self.calls = 0
+
+    def prompt_ids(self, text: str) -> list[int]:
+        """The prompt's tokens, as planning and training tokenize it (special tokens included)."""
+        return list(self.tokenizer(text)["input_ids"])
+
+    def answer_ids(self, text: str) -> list[int]:
+        """An answer's tokens, tokenized apart from the prompt as training does."""
+        return list(self.tokenizer(text, add_special_tokens=False)["input_ids"])
+
+    def token_logprobs(self, prompt: list[int], answers: Sequence[list[int]]) -> list[list[float]]:
+        """For each answer, the log-probability of each of its tokens given the prompt and its earlier tokens.
+
+        One forward pass over one packed row: the prompt and the answers' common first
+        tokens once, then each answer's remaining tokens, each attending to the shared
+        part and its own earlier tokens only, at the positions it would have alone (a
+        tree attention mask). The shared context is computed once, not once per answer.
+        """
+        import torch
+
+        common = _common_prefix(answers)
+        shared = prompt + list(answers[0][:common])
+        tails = [list(a[common:]) for a in answers]
+        starts = list(itertools.accumulate((len(t) for t in tails[:-1]), initial=len(shared)))
+        total = starts[-1] + len(tails[-1])
+        positions = list(range(len(shared))) + [len(shared) + j for t in tails for j in range(len(t))]
+        allowed = torch.ones(total, total, dtype=torch.bool).tril()
+        for start, tail in zip(starts, tails):
+            allowed[start + len(tail) :, start : start + len(tail)] = False  # later answers never see this one
+        dtype = getattr(self.model, "dtype", torch.float32)
+        mask = torch.zeros(total, total, dtype=dtype).masked_fill(~allowed, torch.finfo(dtype).min)
+        ids = shared + [token for tail in tails for token in tail]
+        keep = total - len(prompt) + 1  # positions len(prompt)-1 .. end predict every answer token
+        with torch.inference_mode():
+            out = self.model(
+                input_ids=torch.tensor([ids], device=self.device),
+                attention_mask=mask[None, None].to(self.device),
+                position_ids=torch.tensor([positions], device=self.device),
+                logits_to_keep=keep,
+            )
+            logprobs = torch.log_softmax(out.logits[0].float() / self.temperature, dim=-1).cpu()
+        self.calls += 1
+        offset = len(prompt) - 1  # index in the kept logits = position in the row - offset
+
+        def at(position: int, token: int) -> float:
+            return float(logprobs[position - offset, token])
+
+        head = [at(len(prompt) - 1 + j, token) for j, token in enumerate(shared[len(prompt) :])]
+        result = []
+        for start, tail in zip(starts, tails):
+            before = [len(shared) - 1] + list(range(start, start + len(tail) - 1))  # where each tail token is predicted
+            result.append(head + [at(p, t) for p, t in zip(before, tail)])
+        return result
+
+
+def _common_prefix(answers: Sequence[Sequence[int]]) -> int:
+    """How many first tokens every answer shares, leaving each at least one of its own."""
+    limit = min(len(a) for a in answers) - 1
+    count = 0
+    while count < limit and all(a[count] == answers[0][count] for a in answers):
+        count += 1
+    return count
+
+
+def greedy_choice(answers: Sequence[Sequence[int]], logprobs: Sequence[Sequence[float]]) -> int:
+    """The index of the answer token-by-token greedy decoding writes when only these answers are allowed.
+
+    At each position it keeps the answers whose next token is the most probable one
+    among the answers still possible (what a constrained argmax decoder does).
+    """
+    alive = list(range(len(answers)))
+    pos = 0
+    while len(alive) > 1:
+        best, best_lp = None, -math.inf
+        for i in alive:
+            if pos < len(answers[i]) and logprobs[i][pos] > best_lp:
+                best, best_lp = answers[i][pos], logprobs[i][pos]
+        if best is None:
+            break
+        alive = [i for i in alive if pos < len(answers[i]) and answers[i][pos] == best]
+        pos += 1
+    return alive[0]
+
+
+class _Search:
+    """One best-first search with greedy dives; counters for :class:`SearchStats`."""
+
+    def __init__(self, loaded, sim: Simulator, state: State | None, options: _Options, start: float, max_nodes: int):
+        self.loaded, self.sim, self.options, self.start, self.max_nodes = loaded, sim, options, start, max_nodes
+        self.given = state
+        self.initial = sim.initial_state if state is None else state
+        self.stepwise = loaded.prompt_format in STEPWISE_FORMATS
+        self.scorer = _Scorer(loaded, options.temperature)
+        self.closed: dict[State, int] = {}  # state -> the smallest depth it was expanded at
+        self.open: list[tuple[float, int, _Node]] = []
+        self.order = itertools.count()  # ties in cost: first pushed, first popped
+        self.expanded = self.generated = 0
+        self.model_s = self.simulator_s = 0.0
+        self.depth_limited = False
+        self._plan_prompt: list[int] | None = None  # whole-plan models: the initial state's prompt tokens
+
+    def run(self) -> Iterator[PlannedStep | PlanResult]:
+        status, found = self._search()
+        actions = [] if found is None else found.plan()
+        now = time.monotonic() - self.start
+        for i, action in enumerate(actions):
+            yield PlannedStep(i, action, now)
+        report = replay(self.sim, actions, self.initial)
+        yield PlanResult(
+            actions=actions,
+            status=status,
+            report=report,
+            tokens_generated=0,
+            time_to_first_action_s=now if actions else None,
+            total_time_s=time.monotonic() - self.start,
+            action_times_s=[now] * len(actions),
+            mode=self.options.mode,
+            text=format_plan(actions),
+            from_state="problem" if self.given is None else "given",
+            search=self.stats(),
+        )
+
+    def stats(self) -> SearchStats:
+        return SearchStats(
+            nodes_expanded=self.expanded,
+            nodes_generated=self.generated,
+            model_calls=self.scorer.calls,
+            model_s=self.model_s,
+            simulator_s=self.simulator_s,
+            max_nodes=self.max_nodes,
+            depth_limited=self.depth_limited,
+        )
+
+    def _search(self) -> tuple[Status, _Node | None]:
+        node: _Node | None = _Node(self.initial, 0, 0.0)
+        while True:
+            if node is None:
+                node = self._pop()
+                if node is None:
+                    return Status.UNSOLVABLE, None
+            if self._goal(node.state):
+                return Status.SOLVED, node
+            stop = self._stop_reason()
+            if stop is not None:
+                return stop, None
+            node = self._expand(node)
+
+    def _stop_reason(self) -> Status | None:
+        opts = self.options
+        if opts.stop_event is not None and opts.stop_event.is_set():
+            return Status.CANCELLED
+        if opts.time_limit is not None and time.monotonic() - self.start > opts.time_limit:
+            return Status.TIMEOUT
+        if self.expanded >= self.max_nodes:
+            return Status.NODE_LIMIT
+        return None
+
+    def _pop(self) -> _Node | None:
+        """The cheapest open node whose state was not expanded at its depth or less."""
+        while self.open:
+            node = heapq.heappop(self.open)[2]
+            if self.closed.get(node.state, math.inf) > node.depth:
+                return node
+        return None
+
+    def _goal(self, state: State) -> bool:
+        began = time.monotonic()
+        reached = self.sim.goal_reached(state)
+        self.simulator_s += time.monotonic() - began
+        return reached
+
+    def _expand(self, node: _Node) -> _Node | None:
+        """Expand ``node``: push its new children, and return the one to dive into (``None``: the dive ends)."""
+        began = time.monotonic()
+        if node.depth >= self.options.max_steps:
+            self.depth_limited = self.depth_limited or bool(self.sim.applicable(node.state))
+            self.simulator_s += time.monotonic() - began
+            return None
+        self.closed[node.state] = node.depth
+        self.expanded += 1
+        children = [
+            (action, child)
+            for action, child in self.sim.successors(node.state)
+            if self.closed.get(child, math.inf) > node.depth + 1
+        ]
+        self.simulator_s += time.monotonic() - began
+        if not children:
+            return None
+        self.generated += len(children)
+        began = time.monotonic()
+        costs, dive = self._score(node, [a for a, _ in children])
+        self.model_s += time.monotonic() - began
+        chosen = None
+        for i, ((action, state), cost) in enumerate(zip(children, costs)):
+            child = _Node(state, node.depth + 1, cost, node, action)
+            if i == dive:
+                chosen = child
+            else:
+                heapq.heappush(self.open, (cost, next(self.order), child))
+        return chosen
+
+    def _score(self, node: _Node, actions: list[GroundAction]) -> tuple[list[float], int]:
+        """Each child's path cost, and which child greedy decoding picks (one forward pass)."""
+        task, fmt = self.sim.task, self.loaded.prompt_format
+        if self.stepwise:
+            prompt = self.scorer.prompt_ids(prompt_for(task, fmt, node.state, self.sim))
+            prefix, base = "", node.cost  # a step's lines add up along the path
+        else:
+            if self._plan_prompt is None:
+                self._plan_prompt = self.scorer.prompt_ids(prompt_for(task, fmt, self.given))
+            prompt = self._plan_prompt
+            prefix, base = format_plan(node.plan()), 0.0  # the whole plan text is scored at once
+        answers = [self.scorer.answer_ids(prefix + format_plan([a])) for a in actions]
+        logprobs = self.scorer.token_logprobs(prompt, answers)
+        return [base - sum(lps) for lps in logprobs], greedy_choice(answers, logprobs)
