@@ -9,6 +9,7 @@ from pathlib import Path
 
 from gideon_cd.decoding.modes import DEFAULT_MODE, MODES
 from gideon_cd.errors import GideonError
+from gideon_cd.lm.planning import DEFAULT_MAX_NODES
 from gideon_cd.resources import domain_file
 
 
@@ -24,6 +25,12 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=int, default=200, help="most actions to write (default 200)")
     p.add_argument("--temperature", type=float, default=0.0, help="0 for greedy (default), >0 to sample")
     p.add_argument("--time-limit", type=float, default=None, help="seconds before generation stops")
+    p.add_argument(
+        "--max-nodes",
+        type=int,
+        default=DEFAULT_MAX_NODES,
+        help=f"search mode: most nodes to expand ({DEFAULT_MAX_NODES})",
+    )
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1... (default: cuda when available)")
     p.add_argument("--json", action="store_true", help="one JSON object per action, then one for the result")
     p.add_argument(
@@ -40,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.max_steps < 0:
         raise GideonError(f"--max-steps must be >= 0, got {args.max_steps}")
+    if args.max_nodes < 0:
+        raise GideonError(f"--max-nodes must be >= 0, got {args.max_nodes}")
     if args.temperature < 0:
         raise GideonError(f"--temperature must be >= 0, got {args.temperature}")
     for path in (args.domain, args.problem):
@@ -57,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         temperature=args.temperature,
         time_limit=args.time_limit,
         any_domain=args.any_domain,
+        max_nodes=args.max_nodes,
     ):
         if isinstance(item, PlannedStep):
             print(json.dumps({"type": "action", **item.to_dict()}) if args.json else str(item.action), flush=True)

@@ -1,0 +1,259 @@
+"""Search mode: greedy first, complete, exhaustive on small problems, its limits, counters and streaming."""
+
+from __future__ import annotations
+
+import json
+import random
+import threading
+from collections import deque
+
+import pytest
+import torch
+
+from gideon_cd.cli import main
+from gideon_cd.decoding.modes import Mode, make_processors
+from gideon_cd.errors import GideonError
+from gideon_cd.lm.loading import load_model
+from gideon_cd.lm.planning import PlannedStep, PlanResult, Status, plan, stream_plan
+from gideon_cd.lm.search import _Scorer, greedy_choice
+from gideon_cd.pddl.plan_text import format_plan
+from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.task import Task, load_task, parse_task
+from gideon_cd.pddl.validate import replay
+from gideon_cd.resources import domain_path, domains_dir
+from tests.helpers.tiny_models import build_model, tiny
+
+JOINT_BAR = domain_path("joint_bar")
+JOINT_BAR_1 = domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl"
+
+# A road map: ``go`` follows one-way roads, ``finish`` needs a loop road at the current spot.
+ROADS_DOMAIN = """(define (domain oneway) (:requirements :strips :typing) (:types spot)
+  (:predicates (at ?s - spot) (road ?a ?b - spot) (done))
+  (:action go :parameters (?a ?b - spot) :precondition (and (at ?a) (road ?a ?b))
+    :effect (and (not (at ?a)) (at ?b)))
+  (:action finish :parameters (?s - spot) :precondition (and (at ?s) (road ?s ?s)) :effect (done)))"""
+
+
+def roads(spots: int, pairs: list[tuple[int, int]]) -> str:
+    """A problem of :data:`ROADS_DOMAIN`: spots s0..s{n-1}, start at s0, the given roads, goal (done)."""
+    objects = " ".join(f"s{i}" for i in range(spots))
+    init = " ".join(f"(road s{a} s{b})" for a, b in pairs)
+    return f"(define (problem p) (:domain oneway) (:objects {objects} - spot) (:init (at s0) {init}) (:goal (done)))"
+
+
+# Every spot but the last has dead-end side roads; only the chain s0 -> s1 -> ... -> s5 reaches the loop.
+MAZE = roads(22, [(i, i + 1) for i in range(5)] + [(i, 6 + 3 * i + k) for i in range(5) for k in range(3)] + [(5, 5)])
+UNSOLVABLE = roads(4, [(0, 1), (1, 0), (0, 2), (2, 3), (3, 2)])  # no loop road: (done) never holds
+SMALL = [
+    roads(3, [(0, 1), (1, 0), (0, 2), (2, 2)]),
+    roads(5, [(0, 1), (1, 2), (2, 3), (3, 4), (4, 4), (0, 3), (2, 0)]),
+    roads(6, [(0, 1), (1, 0), (1, 2), (2, 1), (2, 3), (3, 4), (4, 5), (5, 5), (3, 0)]),
+    UNSOLVABLE,
+    roads(2, [(0, 0)]),  # one step: finish at once
+]
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+@pytest.fixture(scope="module")
+def whole_plan():
+    """A random tiny model of the ``compact`` format (whole plan in one answer)."""
+    return tiny("byte_bpe")
+
+
+@pytest.fixture(scope="module")
+def stepwise():
+    """A random tiny model of the ``step`` format (one action per prompt)."""
+    tokenizer = tiny("byte_bpe")[1]
+    return build_model(tokenizer, seed=1, prompt_format="step"), tokenizer
+
+
+@pytest.fixture(scope="module")
+def bundled():
+    return load_model(None)
+
+
+def shortest_plan_length(task: Task) -> int | None:
+    """Breadth-first search over the simulator: the length of a shortest plan, or None when there is none."""
+    sim = Simulator(task)
+    depth = {sim.initial_state: 0}
+    frontier = deque([sim.initial_state])
+    while frontier:
+        state = frontier.popleft()
+        if sim.goal_reached(state):
+            return depth[state]
+        for _, child in sim.successors(state):
+            if child not in depth:
+                depth[child] = depth[state] + 1
+                frontier.append(child)
+    return None
+
+
+def check_result(task: Task, result: PlanResult) -> None:
+    """What every search result satisfies: a solved plan validates on its own, counters add up."""
+    report = replay(Simulator(task), result.actions)
+    assert report.valid == (result.status == Status.SOLVED) == result.report.valid
+    assert result.actions == [] or result.status == Status.SOLVED  # nothing unsafe is handed out
+    stats = result.search
+    assert stats is not None and result.mode == Mode.SEARCH
+    assert stats.model_calls <= stats.nodes_expanded <= stats.max_nodes
+    assert stats.nodes_generated >= stats.model_calls
+    assert len(result.actions) <= stats.nodes_expanded
+    assert 0 <= stats.model_s + stats.simulator_s <= result.total_time_s
+    assert result.to_dict()["search"] == stats.to_dict()
+
+
+def test_search_follows_the_greedy_path_when_greedy_succeeds(bundled):
+    greedy = plan(JOINT_BAR, JOINT_BAR_1, bundled, "state")
+    searched = plan(JOINT_BAR, JOINT_BAR_1, bundled, "search")
+    assert greedy.status == searched.status == Status.SOLVED
+    assert searched.actions == greedy.actions
+    stats = searched.search
+    assert stats.nodes_expanded == stats.model_calls == len(searched.actions)  # no backtracking, one pass a node
+    check_result(load_task(JOINT_BAR, JOINT_BAR_1), searched)
+
+
+@pytest.mark.parametrize("family", ["whole_plan", "stepwise"])
+def test_search_solves_a_maze_greedy_state_mode_fails(family, request):
+    model = request.getfixturevalue(family)
+    task = parse_task(ROADS_DOMAIN, MAZE)
+    greedy = plan(task, None, model, "state", max_steps=30)
+    assert greedy.status != Status.SOLVED  # the random model walks into a dead end
+    searched = plan(task, None, model, "search", max_steps=30)
+    assert searched.status == Status.SOLVED and len(searched.actions) == 6
+    assert searched.search.nodes_expanded > 6  # it backtracked
+    check_result(task, searched)
+
+
+@pytest.mark.parametrize("family", ["whole_plan", "stepwise"])
+@pytest.mark.parametrize("problem", SMALL, ids=[f"roads{i}" for i in range(len(SMALL))])
+def test_search_solves_exactly_what_breadth_first_search_solves(family, problem, request):
+    model = request.getfixturevalue(family)
+    task = parse_task(ROADS_DOMAIN, problem)
+    shortest = shortest_plan_length(task)
+    result = plan(task, None, model, "search", max_steps=20)
+    check_result(task, result)
+    if shortest is None:
+        assert result.status == Status.UNSOLVABLE and not result.search.depth_limited
+        return
+    assert result.status == Status.SOLVED and len(result.actions) >= shortest
+    # within a bound of exactly the shortest length a plan is still found (states are re-expanded
+    # when reached by a shorter path), and one below it the bounded space is exhausted
+    bounded = plan(task, None, model, "search", max_steps=shortest)
+    assert bounded.status == Status.SOLVED and len(bounded.actions) == shortest
+    check_result(task, bounded)
+    if shortest > 0:
+        below = plan(task, None, model, "search", max_steps=shortest - 1)
+        assert below.status == Status.UNSOLVABLE and below.search.depth_limited
+        check_result(task, below)
+
+
+def test_search_agrees_with_breadth_first_search_on_random_road_maps(whole_plan):
+    rng = random.Random(5)
+    outcomes = set()
+    for _ in range(25):
+        spots = rng.randint(2, 7)
+        pairs = {(rng.randrange(spots), rng.randrange(spots)) for _ in range(rng.randint(1, 2 * spots))}
+        pairs = {(a, b) for a, b in pairs if a != b} | ({(spots - 1,) * 2} if rng.random() < 0.7 else set())
+        task = parse_task(ROADS_DOMAIN, roads(spots, sorted(pairs)))
+        shortest = shortest_plan_length(task)
+        for bound in (2, 10):
+            result = plan(task, None, whole_plan, "search", max_steps=bound)
+            check_result(task, result)
+            expected = Status.SOLVED if shortest is not None and shortest <= bound else Status.UNSOLVABLE
+            assert result.status == expected, (pairs, bound)
+            outcomes.add((expected, result.search.depth_limited))
+    assert len(outcomes) >= 3  # solved, unsolvable outright and unsolvable within the bound all occurred
+
+
+@pytest.mark.parametrize("family", ["whole_plan", "stepwise"])
+def test_a_state_reached_again_by_a_shorter_path_is_expanded_again(family, request):
+    """With a tight max_steps, a state first expanded deep on a dive must be expanded again when reached shallower.
+
+    s0 reaches s2 directly or through s1; the loop road is at s3 after s2. The two problems
+    swap the names s1 and s2, and neither road appears in the prompt, so the model prefers the
+    same first line in both: in one of them its dive takes the long way, closing s2 at depth 2.
+    """
+    model = request.getfixturevalue(family)
+    expanded = []
+    for a, b in ((1, 2), (2, 1)):
+        task = parse_task(ROADS_DOMAIN, roads(4, [(0, a), (a, b), (0, b), (b, 3), (3, 3)]))
+        result = plan(task, None, model, "search", max_steps=3)
+        assert result.status == Status.SOLVED and len(result.actions) == 3
+        check_result(task, result)
+        expanded.append(result.search.nodes_expanded)
+    assert sorted(expanded) == [3, 5]  # the long dive: s0 s1 s2 (s3 at the bound), then s2 again and s3
+
+
+def test_node_limit_timeout_and_cancel(whole_plan):
+    task = parse_task(ROADS_DOMAIN, MAZE)
+    limited = plan(task, None, whole_plan, "search", max_nodes=2)
+    assert limited.status == Status.NODE_LIMIT and limited.search.nodes_expanded == 2 and limited.actions == []
+    check_result(task, limited)
+    timed = plan(task, None, whole_plan, "search", time_limit=0.0)
+    assert timed.status == Status.TIMEOUT and timed.search.nodes_expanded == 0
+    event = threading.Event()
+    event.set()
+    assert plan(task, None, whole_plan, "search", stop_event=event).status == Status.CANCELLED
+    at_goal = parse_task(ROADS_DOMAIN, roads(1, [(0, 0)]).replace("(at s0)", "(at s0) (done)"))
+    solved = plan(at_goal, None, whole_plan, "search", max_nodes=0)
+    assert solved.status == Status.SOLVED and solved.actions == [] and solved.search.model_calls == 0
+
+
+def test_steps_are_streamed_only_once_the_plan_is_found(stepwise):
+    task = parse_task(ROADS_DOMAIN, MAZE)
+    items = list(stream_plan(task, None, stepwise, "search", max_steps=30))
+    *steps, result = items
+    assert all(isinstance(s, PlannedStep) for s in steps) and isinstance(result, PlanResult)
+    assert [s.action for s in steps] == result.actions and [s.index for s in steps] == list(range(len(steps)))
+    assert {s.elapsed_s for s in steps} == {result.time_to_first_action_s}  # all at once, when found
+    assert result.action_times_s == [s.elapsed_s for s in steps] and result.text == format_plan(result.actions)
+    failed = list(stream_plan(parse_task(ROADS_DOMAIN, UNSOLVABLE), None, stepwise, "search"))
+    assert len(failed) == 1 and failed[0].status == Status.UNSOLVABLE
+
+
+def test_packed_scores_equal_one_forward_pass_per_answer(whole_plan):
+    model, tokenizer = whole_plan
+    scorer = _Scorer(load_model(whole_plan), 0.0)
+    prompt = scorer.prompt_ids("domain: oneway\ninit: (at s0)\n### Response:\n")
+    answers = [scorer.answer_ids(text) for text in ("(go s0 s1)\n", "(go s0 s1)\n(go s1 s2)\n", "(finish s0)\n")]
+    packed = scorer.token_logprobs(prompt, answers)
+    assert scorer.calls == 1
+    for answer, got in zip(answers, packed):
+        with torch.inference_mode():
+            logits = model(input_ids=torch.tensor([prompt + answer])).logits[0].float().log_softmax(-1)
+        alone = [float(logits[len(prompt) - 1 + j, t]) for j, t in enumerate(answer)]
+        assert got == pytest.approx(alone, abs=1e-4)
+
+
+def test_greedy_choice_is_the_argmax_token_walk():
+    answers = [[1, 2, 3], [1, 4], [5, 6]]
+    # the second answer's own continuation is unlikely, but its first token beats the third's
+    assert greedy_choice(answers, [[-0.1, -3.0, -0.1], [-0.1, -0.2], [-2.0, -0.0]]) == 1
+    assert greedy_choice(answers, [[-0.1, -3.0, -0.1], [-0.1, -4.0], [-2.0, -0.0]]) == 0
+    assert greedy_choice(answers, [[-3.0, -0.1, -0.1], [-3.0, -0.1], [-2.0, -9.0]]) == 2
+
+
+def test_search_refuses_what_it_cannot_honour(whole_plan):
+    task = parse_task(ROADS_DOMAIN, SMALL[0])
+    with pytest.raises(GideonError, match="generate options"):
+        plan(task, None, whole_plan, "search", num_beams=2)
+    with pytest.raises(GideonError, match="stop_at_goal"):
+        plan(task, None, whole_plan, "search", stop_at_goal=False)
+    with pytest.raises(GideonError, match="max_nodes"):
+        plan(task, None, whole_plan, "search", max_nodes=-1)
+    with pytest.raises(GideonError, match="no logits processors"):
+        make_processors("search", load_model(whole_plan), Simulator(task))
+    assert plan(task, None, whole_plan, "state").search is None
+    assert plan(task, None, whole_plan, "state").to_dict()["search"] is None
+
+
+def test_cli_plan_mode_search(tmp_path, capsys):
+    domain, problem = tmp_path / "d.pddl", tmp_path / "p.pddl"
+    domain.write_text(ROADS_DOMAIN)
+    problem.write_text(MAZE)
+    code = main(["plan", str(domain), str(problem), "--mode", "search", "--json", "--any-domain", "--max-nodes", "500"])
+    records = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert code == 0 and [r["type"] for r in records] == ["action"] * 6 + ["result"]
+    result = records[-1]
+    assert result["status"] == "solved" and result["mode"] == "search" and result["search"]["max_nodes"] == 500
