@@ -21,7 +21,7 @@ from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import Task, load_task, parse_task
 from gideon_cd.pddl.validate import replay
 from gideon_cd.resources import domain_path, domains_dir
-from tests.helpers.tiny_models import build_model, tiny
+from tests.helpers.tiny_models import build_model, near_goal_states, tiny
 
 JOINT_BAR = domain_path("joint_bar")
 JOINT_BAR_1 = domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl"
@@ -111,6 +111,24 @@ def test_search_follows_the_greedy_path_when_greedy_succeeds(bundled):
     stats = searched.search
     assert stats.nodes_expanded == stats.model_calls == len(searched.actions)  # no backtracking, one pass a node
     check_result(load_task(JOINT_BAR, JOINT_BAR_1), searched)
+
+
+def test_replanning_searches_from_the_given_state(bundled):
+    plan_text = JOINT_BAR_1.with_suffix(".plan").read_text()
+    task, state, rest = near_goal_states(JOINT_BAR, JOINT_BAR_1, plan_text, steps_left=3)
+    result = plan(JOINT_BAR, JOINT_BAR_1, bundled, "search", initial_state=sorted(state))
+    assert result.status == Status.SOLVED and result.from_state == "given"
+    assert replay(Simulator(task), result.actions, state).valid
+
+
+@pytest.mark.parametrize("name", ["problem_00002", "problem_00003"])
+def test_search_solves_spanner_where_greedy_walks_past_the_spanners(bundled, name):
+    """Spanner's links are one way: greedy state mode with a model that never saw spanner ends in a dead end."""
+    domain, problem = domain_path("spanner"), domains_dir() / "spanner" / "examples" / f"{name}.pddl"
+    assert plan(domain, problem, bundled, "state", any_domain=True).status == Status.DEAD_END
+    result = plan(domain, problem, bundled, "search", any_domain=True)
+    assert result.status == Status.SOLVED
+    check_result(load_task(domain, problem), result)
 
 
 @pytest.mark.parametrize("family", ["whole_plan", "stepwise"])
