@@ -35,7 +35,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from gideon_cd.errors import GideonError
+from gideon_cd.errors import GideonError, InternalError, ModelError
 from gideon_cd.lm.planning import DEFAULT_MAX_NODES, PlannedStep, PlanResult, Status, _Options, prompt_for
 from gideon_cd.lm.prompts import STEPWISE_FORMATS
 from gideon_cd.pddl.logic import GroundAction
@@ -122,6 +122,9 @@ class _Scorer:
 
     def __init__(self, loaded, temperature: float) -> None:
         self.model, self.tokenizer, self.device = loaded.model, loaded.tokenizer, loaded.device
+        attention = str(getattr(getattr(self.model, "config", None), "_attn_implementation", None) or "")
+        if "flash" in attention:  # flash kernels take no custom mask: packed answers would see each other
+            raise ModelError(f"search mode needs sdpa or eager attention, the model uses {attention}")
         self.temperature = temperature if temperature and temperature > 0 else 1.0
         self.calls = 0
 
@@ -156,14 +159,17 @@ class _Scorer:
         mask = torch.zeros(total, total, dtype=dtype).masked_fill(~allowed, torch.finfo(dtype).min)
         ids = shared + [token for tail in tails for token in tail]
         keep = total - len(prompt) + 1  # positions len(prompt)-1 .. end predict every answer token
-        with torch.inference_mode():
-            out = self.model(
-                input_ids=torch.tensor([ids], device=self.device),
-                attention_mask=mask[None, None].to(self.device),
-                position_ids=torch.tensor([positions], device=self.device),
-                logits_to_keep=keep,
-            )
-            logprobs = torch.log_softmax(out.logits[0].float() / self.temperature, dim=-1).cpu()
+        try:
+            with torch.inference_mode():
+                out = self.model(
+                    input_ids=torch.tensor([ids], device=self.device),
+                    attention_mask=mask[None, None].to(self.device),
+                    position_ids=torch.tensor([positions], device=self.device),
+                    logits_to_keep=keep,
+                )
+                logprobs = torch.log_softmax(out.logits[0].float() / self.temperature, dim=-1).cpu()
+        except Exception as exc:  # the model's own failure (a context too long, say), never bad input
+            raise InternalError(f"scoring failed: {type(exc).__name__}: {exc}") from exc
         self.calls += 1
         offset = len(prompt) - 1  # index in the kept logits = position in the row - offset
 
