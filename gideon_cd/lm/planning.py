@@ -9,6 +9,7 @@ modes) after ``max_steps`` lines; in state mode the constraint itself ends the
 plan at the goal, at a dead end or at the step limit. Whatever the mode, the
 result is replayed in the simulator (:func:`gideon_cd.pddl.validate.replay`); text a
 model writes can never crash anything, it only makes the result ``invalid``.
+Search mode generates nothing: :mod:`gideon_cd.lm.search` scores actions with the model.
 """
 
 from __future__ import annotations

@@ -87,7 +87,8 @@ def search_plan(
     plan may exist); ``timeout`` (``options.time_limit``), ``node-limit``
     (``max_nodes`` expansions), ``cancelled`` (``options.stop_event``).
     ``options.temperature`` > 0 divides the logits before the log-softmax (a flatter
-    guide); the search itself is deterministic.
+    guide); the search itself is deterministic. ``avoid_loops`` does not apply: the
+    closed set already keeps every path free of repeated states.
     """
     if options.generate:
         raise GideonError(f"search mode takes no generate options, got {', '.join(sorted(options.generate))}")
