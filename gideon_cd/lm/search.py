@@ -16,8 +16,11 @@ position among the lines still possible, what ``state`` mode at temperature 0
 picks), while that child's state is new, pushing its siblings onto the open list;
 when a dive ends (a dead end, or every child's state already expanded) it pops the
 cheapest open node and dives from there. So when greedy ``state`` mode reaches the
-goal with a ``step`` model, search follows exactly its path (states expanded are
-the plan's states so far, the loop avoidance of state mode), at no extra cost.
+goal with a ``step`` model without returning to a state it visited (its loop
+avoidance allows that when it is the only way on; search never does), search
+follows exactly its path, one expansion a step, at no extra cost. (Greedy is
+compared over the lines' canonical tokenizations; a model that prefers another
+split of the same text may make state mode choose differently.)
 
 A state is expanded again only when it is reached by a strictly shorter path, so
 with ``max_steps`` the search is complete within that bound: it ends ``solved``,
