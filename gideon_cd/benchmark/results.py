@@ -35,6 +35,7 @@ class ResultRow:
     first_action_s: float | None = None
     tokens: int | None = None
     reference_steps: int | None = None  # length of the split's own plan for this problem
+    nodes: int | None = None  # states expanded: search mode's count, or a planner's own where it reports one
     size: int | None = None  # objects of the problem, the domain's constants not counted (BenchProblem.size)
     executable_steps: int = 0
     goal_reached: bool = False

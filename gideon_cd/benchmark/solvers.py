@@ -126,6 +126,7 @@ def run_model(
     row.solver_time_s = result.total_time_s
     row.first_action_s = result.time_to_first_action_s
     row.tokens = result.tokens_generated
+    row.nodes = result.search.nodes_expanded if result.search is not None else None
     actions, syntax_error = model_plan(result)
     row = finish_row(row, problem, actions, settings, syntax_error)
     if result.text != row.plan:
@@ -167,6 +168,7 @@ def run_planner(problem: BenchProblem, planner, settings: RunSettings) -> Result
     row.status = result.status
     row.solver_time_s = result.time_s
     row.message = result.message
+    row.nodes = result.stats.get("expanded")
     actions = list(result.plan or [])
     # A classical planner hands over the whole plan at once: its first action comes when it ends.
     row.first_action_s = row.time_s if actions else None

@@ -53,6 +53,7 @@ def solver_summary(solver: str, rows: list[ResultRow]) -> dict[str, Any]:
         "time_s_valid": describe(r.time_s for r in valid),
         "first_action_s": describe(r.first_action_s for r in rows),
         "tokens": describe(r.tokens for r in rows),
+        "nodes": describe(r.nodes for r in valid),
         "val": {
             "compared": len(compared),
             "agree": sum(1 for r in compared if r.val_valid == r.valid),

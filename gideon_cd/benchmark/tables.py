@@ -78,6 +78,11 @@ def _section(solvers: list[dict[str, Any]], level: str) -> list[str]:
     lines += time_table(solvers, "time_s")
     lines += [f"{level} Time to first action (s)", "", "For a classical planner, its whole run.", ""]
     lines += time_table(solvers, "first_action_s")
+    counted = [s for s in solvers if s.get("nodes", {}).get("n")]
+    if counted:
+        lines += [f"{level} States expanded (valid plans)", ""]
+        lines += ["Search mode's nodes, and the classical planners' own counts where they report one.", ""]
+        lines += time_table(counted, "nodes")
     lines += [f"{level} Outcomes", ""]
     lines += outcome_table(solvers)
     return lines

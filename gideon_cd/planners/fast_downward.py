@@ -8,6 +8,7 @@ plan parser (the base class then validates it).
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -35,6 +36,9 @@ def driver_path() -> Path | None:
     return path if path.is_file() else None
 
 
+_EXPANDED = re.compile(r"Expanded (\d+) state")
+
+
 class FastDownwardPlanner(Planner):
     """Fast Downward with an alias (default ``lama-first``) or explicit search arguments."""
 
@@ -58,6 +62,9 @@ class FastDownwardPlanner(Planner):
             command = [sys.executable, str(driver), *limits, *alias, "domain.pddl", "problem.pddl", *config]
             outcome = run_limited(command, folder, time_limit, memory_limit_mb + 256)
             stats["wall_s"] = round(outcome.wall_s, 3)
+            expanded = _EXPANDED.findall(outcome.stdout or "")
+            if expanded:
+                stats["expanded"] = int(expanded[-1])  # the search's own count, as its log says it
             code = outcome.returncode
             plan_file = folder / "sas_plan"
             if plan_file.is_file() and code in _PLAN_FOUND:

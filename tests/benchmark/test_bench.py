@@ -429,3 +429,22 @@ def test_validity_by_size_table_and_plot(tmp_path):
     md = (out / "summary.md").read_text()
     assert "## Validity by problem size" in md and "| random |" in md
     assert (out / "validity_by_size.png").stat().st_size > 0
+
+
+def test_rows_record_states_expanded_where_the_solver_counts_them(bench_run):
+    _, out, _ = bench_run
+    rows = read_rows(out)
+    assert all(r["nodes"] and r["nodes"] > 0 for r in rows if r["solver"] == "builtin")
+    assert all(r["nodes"] is None for r in rows if r["mode"] in ("free", "state"))  # generation counts no states
+    md = (out / "summary.md").read_text()
+    assert "States expanded (valid plans)" in md and "| builtin |" in md
+
+
+def test_fast_downward_reports_its_expansions():
+    from gideon_cd.planners import get_planner
+
+    domain = domain_path("blocksworld")
+    result = get_planner("fast-downward").solve(
+        domain, domain.parent / "examples" / "problem_00002.pddl", time_limit=60
+    )
+    assert result.solved and result.stats["expanded"] >= 1
