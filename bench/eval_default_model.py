@@ -54,7 +54,7 @@ def _plan_one(job: dict) -> dict:
         "problem": job["name"],
         "mode": job["mode"],
         "valid": bool(result.report.valid),
-        "status": result.status,
+        "status": str(result.status),  # the plain value (a Status is a StrEnum), as JSON writes it
         "length": len(result.actions),
         "reference_length": job["reference_length"],
         "seconds": round(time.perf_counter() - started, 3),
