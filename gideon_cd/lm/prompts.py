@@ -244,6 +244,20 @@ def constant_facts_from_config(value: object) -> dict[str, frozenset[GroundAtom]
     return {str(name): frozenset(parse_atom(f) for f in facts) for name, facts in value.items()}
 
 
+def prompt_ids(tokenizer, prompt: str) -> list[int]:
+    """The prompt's token ids, special tokens included: how training, planning and search all tokenize it."""
+    return list(tokenizer(prompt)["input_ids"])
+
+
+def answer_ids(tokenizer, answer: str) -> list[int]:
+    """An answer's token ids, tokenized apart from its prompt and without special tokens.
+
+    Training learns the answer's tokens from this boundary, so whatever scores an answer
+    (search mode) must split prompt and answer the same way.
+    """
+    return list(tokenizer(answer, add_special_tokens=False)["input_ids"])
+
+
 def training_text(prompt: str, plan_text: str, eos_token: str) -> str:
     """Prompt plus answer as one training sample (the loss covers the answer and EOS only)."""
     return prompt + plan_text + eos_token

@@ -40,7 +40,7 @@ from typing import Any
 
 from gideon_cd.errors import GideonError, InternalError, ModelError
 from gideon_cd.lm.planning import DEFAULT_MAX_NODES, PlannedStep, PlanResult, Status, _Options, prompt_for
-from gideon_cd.lm.prompts import STEPWISE_FORMATS
+from gideon_cd.lm.prompts import STEPWISE_FORMATS, answer_ids, prompt_ids
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.plan_text import format_plan
 from gideon_cd.pddl.simulator import Simulator
@@ -139,12 +139,10 @@ class _Scorer:
         self.calls = 0
 
     def prompt_ids(self, text: str) -> list[int]:
-        """The prompt's tokens, as planning and training tokenize it (special tokens included)."""
-        return list(self.tokenizer(text)["input_ids"])
+        return prompt_ids(self.tokenizer, text)
 
     def answer_ids(self, text: str) -> list[int]:
-        """An answer's tokens, tokenized apart from the prompt as training does."""
-        return list(self.tokenizer(text, add_special_tokens=False)["input_ids"])
+        return answer_ids(self.tokenizer, text)
 
     def token_logprobs(self, prompt: list[int], answers: Sequence[list[int]]) -> list[list[float]]:
         """For each answer, the log-probability of each of its tokens given the prompt and its earlier tokens.

@@ -44,9 +44,11 @@ from gideon_cd.lm.loading import LoadedModel, pad_token_id
 from gideon_cd.lm.prompts import (
     PROMPT_FORMATS,
     STEPWISE_FORMATS,
+    answer_ids,
     build_prompt,
     constant_facts_to_config,
     gideon_prompt,
+    prompt_ids,
     shared_static_facts,
     step_samples,
 )
@@ -332,11 +334,14 @@ def encode_sample(tokenizer, prompt: str, answer: str, cutoff: int) -> dict[str,
     Prompt and answer are tokenized separately (the prompt exactly as at planning
     time) so that the labels are -100 on exactly the prompt tokens.
     """
-    prompt_ids = list(tokenizer(prompt)["input_ids"])
-    answer_ids = list(tokenizer(answer, add_special_tokens=False)["input_ids"]) + [tokenizer.eos_token_id]
-    if len(prompt_ids) + len(answer_ids) > cutoff:
+    prompt_tokens = prompt_ids(tokenizer, prompt)
+    answer_tokens = answer_ids(tokenizer, answer) + [tokenizer.eos_token_id]
+    if len(prompt_tokens) + len(answer_tokens) > cutoff:
         return None
-    return {"input_ids": prompt_ids + answer_ids, "labels": [IGNORE_INDEX] * len(prompt_ids) + answer_ids}
+    return {
+        "input_ids": prompt_tokens + answer_tokens,
+        "labels": [IGNORE_INDEX] * len(prompt_tokens) + answer_tokens,
+    }
 
 
 def encode_split(tokenizer, prompts: Sequence[str], answers: Sequence[str], cutoff: int) -> EncodedSplit:
