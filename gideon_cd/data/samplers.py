@@ -54,6 +54,8 @@ class SamplerResult:
     facts: tuple[GroundAtom, ...] = ()
     pools: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
     groups: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    placements: Mapping[str, str] = field(default_factory=dict)
+    """Where each object was put (``place``), for a later ``unlike``."""
 
 
 @dataclass(frozen=True)
@@ -80,8 +82,8 @@ class StructureDraw:
         self.objects.update(result.pools)
         if result.groups:
             self.groups[structure.name] = result.groups
-        if structure.sampler == "place":
-            self.placements[structure.name] = {fact[1]: fact[2] for fact in result.facts}
+        if result.placements:
+            self.placements[structure.name] = dict(result.placements)
         return result.facts
 
     def members(self, pools: str | Sequence[str]) -> list[str]:
@@ -196,7 +198,7 @@ def _place(draw: StructureDraw, params: Mapping[str, object], rng: random.Random
         if params.get("distinct", False):
             taken.add(target)
         facts.append((pred, obj, target))
-    return SamplerResult(tuple(facts))
+    return SamplerResult(tuple(facts), placements={f[1]: f[2] for f in facts})
 
 
 def _each(draw: StructureDraw, params: Mapping[str, object], rng: random.Random) -> SamplerResult:
