@@ -568,7 +568,7 @@ class _StructureCompiler:
     def __init__(self, owner: _Compiler, objects: dict[str, ObjectPool]) -> None:
         self.owner = owner
         self.domain = owner.domain
-        self.pool_types = {name: pool.object_type for name, pool in objects.items()}
+        self.pool_types = {name: (pool.object_type,) for name, pool in objects.items()}  # derived pools: several
         self.partitions: dict[str, tuple[str, ...]] = {}  # partition structure -> its items' types
 
     def compile(self, entries: dict) -> tuple[Structure, ...]:
@@ -600,8 +600,7 @@ class _StructureCompiler:
         pool = params[kind.defines_pool]
         if pool in self.pool_types:
             raise self.owner.error(f"pool '{pool}' is already declared", path)
-        types = self.partitions[params["partition"]]
-        self.pool_types[pool] = types[0]  # checked as the first items pool's type
+        self.pool_types[pool] = self.partitions[params["partition"]]  # picked from the items: any of their types
 
     def _types(self, pools: str | list[str], path: str) -> tuple[str, ...]:
         """The object types of the pools a parameter names (every pool must be declared by now)."""
@@ -611,7 +610,7 @@ class _StructureCompiler:
                 where = path if isinstance(pools, str) else f"{path}[{i}]"
                 known = ", ".join(self.pool_types)
                 raise self.owner.error(f"unknown object pool '{pool}' (declared before here: {known})", where)
-        return tuple(self.pool_types[pool] for pool in names)
+        return tuple(typ for pool in names for typ in self.pool_types[pool])
 
     def _check_predicate(self, pred: str, sources: tuple[str, ...], params: dict, path: str) -> None:
         if pred not in self.domain.predicates:

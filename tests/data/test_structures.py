@@ -154,3 +154,18 @@ def test_configs_without_structures_draw_as_before() -> None:
     data["structures"] = {}
     again = [p.key for p in generate_problems(domain, data, n=5, seed=0)]
     assert first == again
+
+
+def test_a_derived_pool_is_checked_with_every_type_it_may_hold() -> None:
+    """A pool picked from a partition of locations *and* men may hand a man to an argument that wants a location."""
+    data = config("spanner")
+    data["structures"] = {
+        "mixed": {"sampler": "partition", "items": ["corridor", "men"], "groups": ["nuts"]},
+        "picked": {"sampler": "pick_per_group", "partition": "mixed", "pool": "picked"},
+        "spanners_start": {"sampler": "place", "objects": "spanners", "at": "picked", "predicate": "at"},
+    }
+    data["init_state"]["structures"] = ["spanners_start"]
+    with pytest.raises(ConfigError) as info:
+        load_dpgc(data, domain_path("spanner"))
+    assert info.value.json_path == "structures.spanners_start.predicate"
+    assert "must be of type location" in str(info.value) and "type man" in str(info.value)
