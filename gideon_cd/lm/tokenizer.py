@@ -32,9 +32,11 @@ def train_tokenizer(texts: Iterable[str], vocab_size: int = 2000, min_frequency:
     """Train a byte-level BPE on ``texts`` and wrap it as a ``PreTrainedTokenizerFast``.
 
     ``names`` (PDDL object, action and predicate names) become whole added tokens,
-    bare, after a space and after ``(``: Qwen2's regex splits ``angle315`` into
-    ``angle 3 1 5``, and a small model learns "stop at the goal angle" far more
-    easily when an angle is one token it can match against the goal.
+    bare, after a space and after ``(``; a name that ends in digits gives only its
+    stem (``floor24`` gives ``floor``), and its digits stay single tokens, as Qwen2's
+    regex splits them: ``floor24`` is `` floor`` ``2`` ``4`` whether or not any
+    training problem had 24 floors. (Whole-name tokens made the names of problems
+    larger than training's come out wrong: ``floor24`` as ``floor2`` and ``4``.)
     """
     from tokenizers import AddedToken, Regex, Tokenizer, decoders, models, normalizers, pre_tokenizers, trainers
     from transformers import PreTrainedTokenizerFast
@@ -56,7 +58,7 @@ def train_tokenizer(texts: Iterable[str], vocab_size: int = 2000, min_frequency:
         show_progress=False,
     )
     tok.train_from_iterator(texts, trainer=trainer)
-    whole = sorted({n for n in names if n})
+    whole = sorted({stem for n in names if (stem := n.rstrip("0123456789"))})
     tok.add_tokens(
         [AddedToken(prefix + n, normalized=False, single_word=not prefix) for n in whole for prefix in ("", " ", "(")]
     )

@@ -32,7 +32,7 @@ import os
 import threading
 import zlib
 from collections import Counter, OrderedDict
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -784,7 +784,11 @@ def canonical_object_names(task: Task, match: DomainMatch, init: Iterable[Ground
     The indices of one prefix follow the static binary relations among its objects (a
     topological order: along a chain such as a corridor's ``link``, an order such as ``above``,
     round a ring such as joint_bar's ``angle-before``, from the start the problem's structure
-    picks), and elsewhere and on ties an order computed from the structure alone: colour
+    picks). A prefix with no such relation among its objects is named after those that have
+    one, in the order of the objects its objects are statically related to (joint_bar's joints
+    along the links they connect, miconic's passengers by origin and destination floor), so
+    those facts come out the same in every problem where they can. Elsewhere and on ties the
+    order is computed from the structure alone: colour
     refinement of the graph of objects and init and goal facts, individualising one object at a
     time where objects are left tied. Tied objects are usually interchangeable (a symmetry of the
     problem), and then it does not matter which one is taken first; where they are not (rare,
@@ -798,16 +802,39 @@ def canonical_object_names(task: Task, match: DomainMatch, init: Iterable[Ground
     known = match.canonical
     reserved = set(known.type_parents) | set(known.predicates) | set(known.objects)
     names: dict[str, str] = {}
-    for prefix in sorted(set(prefixes.values())):
-        members = [o for o in objects if prefixes[o] == prefix]
+    groups = {prefix: [o for o in objects if prefixes[o] == prefix] for prefix in sorted(set(prefixes.values()))}
+    ordered_first = sorted(groups, key=lambda prefix: not _related_within(groups[prefix], relations))
+    for prefix in ordered_first:
+        members = groups[prefix]
+        if _related_within(members, relations):
+            order = _along_relations(members, rank, relations)
+        else:
+            order = sorted(members, key=lambda o: (_relation_key(o, names, init, static), rank[o]))
         index = 0
-        for obj in _along_relations(members, rank, relations):
+        for obj in order:
             index += 1
             while f"{prefix}{index}" in reserved:  # a predicate or type of that name, or prefixes ball/ball1
                 index += 1
             names[obj] = f"{prefix}{index}"
             reserved.add(names[obj])
     return names
+
+
+def _related_within(members: list[str], relations: Iterable[tuple[str, ...]]) -> bool:
+    inside = set(members)
+    return any(x in inside and y in inside and x != y for x, y in relations)
+
+
+def _relation_key(obj: str, names: Mapping[str, str], init: Iterable[GroundAtom], static: Collection[str]) -> tuple:
+    """How ``obj`` relates by static binary facts to objects already named: (predicate, position, their index)."""
+    key = []
+    for atom in init:
+        if len(atom) == 3 and atom[0] in static and obj in atom[1:]:
+            position = atom.index(obj, 1)
+            other = atom[3 - position]
+            if other in names:
+                key.append((atom[0], position, _name_key(names[other])))
+    return tuple(sorted(key))
 
 
 def _usable_objects(task: Task) -> list[str]:

@@ -85,16 +85,20 @@ def test_the_static_line_carries_what_differs_and_not_what_all_share() -> None:
     tasks = generated("logistics", 40, 1)
     constants = shared("logistics")
     lines = [static_line(task, constants) for task in tasks]
-    assert len({tuple(line) for line in lines}) > 30, "maps differ between problems, and so do their lines"
+    assert len({tuple(line) for line in lines}) > 20, "maps differ between problems, and so do their lines"
     for task, line in zip(tasks, lines):
         assert not {format_atom(a) for a in constants} & set(line)
-        cities = {format_atom(a) for a in task.init if a[0] == "in-city"}
+        cities = {format_atom(a) for a in task.init if a[0] == "in-city"} - {format_atom(a) for a in constants}
         assert cities <= set(line), "which city each location is in is problem-specific"
         assert not any(a.startswith(("(airport airport", "(city city", "(truck truck")) for a in line)
+    # Cities are named after their airports (one each), so that much of the map is the same in every problem.
+    assert ("in-city", "airport1", "city1") in constants
     joint_bar = generated("joint_bar", 10, 1)
     ring = shared_static_facts(joint_bar)
     assert {a for t in joint_bar for a in t.init if a[0] == "angle-before"} <= ring
     assert not any("angle-before" in fact for t in joint_bar for fact in static_line(t, ring))
+    # Joints are named along the links they connect, so the chain's facts are the same in every problem.
+    assert all(static_line(t, ring) == [] for t in joint_bar)
 
 
 def test_a_shared_fact_a_problem_lacks_is_said_to_be_false() -> None:

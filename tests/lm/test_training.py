@@ -90,16 +90,15 @@ def tiny_model(dataset, tmp_path_factory) -> Path:
     return out
 
 
-def test_tokenizer_keeps_pddl_names_whole(tokenizer):
+def test_tokenizer_keeps_pddl_names_whole_and_their_indices_as_digits(tokenizer):
     text = "(increase_angle_first_child link4 link3 joint3 angle240 angle255 gright gleft)\n"
     tokens = tokenizer.tokenize(text)
-    assert tokens[:8] == ["(increase_angle_first_child", " link4", " link3", " joint3", " angle240", " angle255"] + [
-        " gright",
-        " gleft",
-    ]
+    assert tokens[:4] == ["(increase_angle_first_child", " link", "4", " link"]
+    assert tokens[7:13] == [" angle", "2", "4", "0", " angle", "2"]
+    assert tokens[-3:-1] == [" gright", " gleft"]
     assert tokenizer.decode(tokenizer(text)["input_ids"]) == text
-    # a name inside a longer word is not split out of it
-    assert " angle15" not in tokenizer.tokenize("(angle_joint angle150x joint1)")
+    # an index no training problem had is still the stem and its digits
+    assert tokenizer.tokenize(" joint31") == [" joint", "3", "1"]
 
 
 def test_saved_tokenizer_reloads_identically_with_autotokenizer(tiny_model, dataset):
@@ -401,7 +400,9 @@ def test_a_from_scratch_model_records_canonical_names_domains_and_constant_facts
     assert constants["miconic"] == [format_atom(a) for a in sorted(shared_static_facts(miconic), key=fact_order)]
     assert "(above floor1 floor2)" in constants["miconic"]
     tokenizer = AutoTokenizer.from_pretrained(canonical_model)
-    assert tokenizer.tokenize(" floor2 passenger1 airport1") == [" floor2", " passenger1", " airport1"]
+    assert tokenizer.tokenize(" floor2 passenger1 airport1") == [" floor", "2", " passenger", "1", " airport", "1"]
+    # A name larger than any in training is its stem and its digits, not a shorter name and a digit.
+    assert tokenizer.tokenize(" floor24") == [" floor", "2", "4"]
     assert "f1" not in tokenizer.get_vocab() and " loc3" not in tokenizer.get_vocab(), "the data's own names"
     loaded = load_model(str(canonical_model), device="cpu")
     assert loaded.extra["canonical_names"] and set(loaded.extra["constant_facts"]) == set(NEW_DOMAINS)
