@@ -24,10 +24,10 @@ from gideon_cd.lm.prompts import (
 from gideon_cd.lm.recognition import model_view
 from gideon_cd.pddl.logic import conjuncts, format_atom, format_formula
 from gideon_cd.pddl.matching import canonical_task, match_domain
+from gideon_cd.pddl.obfuscation import random_copy
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import Task, load_task, parse_task
 from gideon_cd.resources import default_model_dir, domain_path, domains_dir, dpgc_dir
-from tests.pddl.test_matching import _Renamer
 
 CLASSIC = ("blocksworld", "ferry", "gripper", "joint_bar", "logistics", "miconic", "spanner")
 
@@ -68,7 +68,7 @@ def knowing(domains: tuple[str, ...], constants: dict | None) -> LoadedModel:
 @pytest.mark.parametrize("name", CLASSIC)
 def test_a_renamed_copy_gets_the_prompt_of_the_original(name: str, tmp_path: Path) -> None:
     original = load_task(domain_path(name), domains_dir() / name / "examples" / "problem_00001.pddl")
-    copy = _Renamer(original, random.Random(f"prompts/{name}")).copy()
+    copy = random_copy(original, random.Random(f"prompts/{name}"))
     (tmp_path / "d.pddl").write_text(copy.domain)
     (tmp_path / "p.pddl").write_text(copy.problem)
     renamed = load_task(tmp_path / "d.pddl", tmp_path / "p.pddl")

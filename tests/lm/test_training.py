@@ -412,10 +412,10 @@ def test_a_from_scratch_model_records_canonical_names_domains_and_constant_facts
 def test_plan_with_a_canonical_model_on_a_renamed_copy(canonical_model, tmp_path):
     import random
 
-    from tests.pddl.test_matching import _Renamer
+    from gideon_cd.pddl.obfuscation import random_copy
 
     original = load_task(domain_path("miconic"), domains_dir() / "miconic" / "examples" / "problem_00001.pddl")
-    copy = _Renamer(original, random.Random(5)).copy()
+    copy = random_copy(original, random.Random(5))
     (tmp_path / "d.pddl").write_text(copy.domain)
     (tmp_path / "p.pddl").write_text(copy.problem)
     renamed = load_task(tmp_path / "d.pddl", tmp_path / "p.pddl")

@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# README "Your own domain", end to end: a domain gideon-cd does not bundle (courier), from its
+# generator config to a trained model, a plan and a benchmark. Prints each step's wall time and
+# writes them to bench/results/own_domain/times.md. Data and model go under runs/own_domain.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+RUN=${RUN:-runs/own_domain}
+OUT=bench/results/own_domain
+mkdir -p "$RUN" "$OUT"
+TIMES=$OUT/times.md
+printf '| step | command | wall time |\n| --- | --- | ---: |\n' > "$TIMES"
+
+step() {  # step NAME COMMAND...: run it, print and record its wall time
+  local name=$1; shift
+  local start=$SECONDS
+  "$@"
+  printf '| %s | `%s` | %d s |\n' "$name" "$*" $((SECONDS - start)) | tee -a "$TIMES"
+}
+
+DOMAIN=bench/own_domain/domain.pddl
+CONFIG=bench/own_domain/courier.json
+step "check the config" gideon-cd generate "$DOMAIN" --dpgc "$CONFIG" -n 5 --seed 1 --out "$RUN/try"
+step "data: 800 problems, solved and validated" \
+  gideon-cd pipeline "$DOMAIN:$CONFIG=800" --planner builtin --workers 2 --seed 0 --out "$RUN/data" --quiet
+step "train a small stepwise model" \
+  gideon-cd train --data "$RUN/data/dataset" --base small --out "$RUN/model" --prompt-format step \
+  --max-steps 600 --batch-size 32 --lr 2e-3 --seed 0 --threads 1 --validity-sample 4 --validity-modes state \
+  --eval-steps 300 --group-by-length
+step "plan one new problem" gideon-cd plan "$DOMAIN" "$RUN/try/courier_1.pddl" --model "$RUN/model"
+step "benchmark on its 80 test problems" \
+  gideon-cd bench --data "$RUN/data/dataset/test.json" --model "$RUN/model" --modes free,state,search \
+  --baselines builtin --out "$OUT/bench" --quiet
+cat "$OUT/bench/summary.md"
