@@ -19,6 +19,7 @@ import re
 import statistics
 from pathlib import Path
 
+from gideon_cd.data.dpgc import scaled_sizes
 from gideon_cd.data.generator import generate_problems
 from gideon_cd.data.storage import atomic_write_json
 from gideon_cd.lm.prompts import build_prompt, shared_static_facts, static_facts
@@ -32,10 +33,7 @@ DOMAINS = ("logistics", "miconic", "spanner", "blocksworld", "gripper", "ferry",
 def sized_config(name: str, factor: int | None) -> dict:
     """The bundled config of ``name``; with ``factor``, every ranged pool fixed at ``factor`` x its largest count."""
     config = json.loads((dpgc_dir() / f"{name}.json").read_text())
-    for pool in config["objects_pools"].values():
-        if factor is not None and isinstance(pool.get("count"), list):
-            pool["count"] = pool["count"][1] * factor
-    return config
+    return config if factor is None else scaled_sizes(config, factor)
 
 
 def canonical_problems(name: str, config: dict, n: int, seed: int) -> list[Task]:

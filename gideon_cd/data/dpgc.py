@@ -706,3 +706,17 @@ def _draws(pool: PredicatePool, objects: dict[str, ObjectPool]) -> dict[str, tup
 def bundled_config(domain_name: str) -> Path:
     """``dpgc/<name>.json`` for a bundled domain."""
     return dpgc_dir() / f"{domain_name}.json"
+
+
+def scaled_sizes(config: dict, factor: float) -> dict:
+    """A copy of the config ``config`` (its JSON) with every ranged pool fixed at ``factor`` x its largest count.
+
+    How problems larger than a model's training problems are drawn from the same config
+    (``bench/eval_domains.py``): the structure stays, only the counts grow.
+    """
+    scaled = json.loads(json.dumps(config))
+    for pool in scaled["objects_pools"].values():
+        count = pool.get("count")
+        if isinstance(count, list):
+            pool["count"] = max(1, round(count[1] * factor))
+    return scaled

@@ -9,8 +9,9 @@ problems with ``model="DIR"`` loads it once, while a benchmark over a folder of
 checkpoints holds one model at a time: a new one is loaded only after the old
 one is dropped from the cache (and its memory collected). :func:`release_model`
 forgets one early. A trained gideon-cd model records ``gideon_prompt_format``
-and ``gideon_domains`` in its ``config.json`` (newer ones also ``gideon_canonical_names``
-and ``gideon_constant_facts``, kept in :attr:`LoadedModel.extra`); other models get the ``gideon`` format.
+and ``gideon_domains`` in its ``config.json`` (newer ones also ``gideon_canonical_names``,
+``gideon_constant_facts`` and ``gideon_domain_texts``, kept in :attr:`LoadedModel.extra`);
+other models get the ``gideon`` format.
 """
 
 from __future__ import annotations
@@ -84,6 +85,7 @@ def _describe(model, tokenizer, name: str, device: str | None) -> LoadedModel:
     extra = {
         "canonical_names": bool(getattr(config, "gideon_canonical_names", False)),
         "constant_facts": constant_facts_from_config(getattr(config, "gideon_constant_facts", None)),
+        "domain_texts": dict(getattr(config, "gideon_domain_texts", None) or {}),
     }
     return LoadedModel(model, tokenizer, fmt, name, domains, current, extra=extra)
 

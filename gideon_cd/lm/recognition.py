@@ -9,6 +9,9 @@ how to train one that knows this domain, unless the caller asks to try anyway:
 a model prompted with a domain it never saw writes executable but aimless plans
 (the state constraint keeps every step legal, not purposeful).
 
+A model trained on a domain that is not bundled records its text
+(``gideon_domain_texts``), and other copies of it are recognised the same way.
+
 Models trained on canonical object names (``gideon_canonical_names`` in the
 config) always get the canonical task; older ones get the user's task unchanged
 when its domain is a bundled domain under its own names. The view also carries
@@ -25,7 +28,7 @@ from dataclasses import dataclass, replace
 from gideon_cd.errors import GideonError
 from gideon_cd.lm.loading import LoadedModel
 from gideon_cd.pddl.logic import GroundAction, GroundAtom
-from gideon_cd.pddl.matching import Renaming, canonical_task, match_domain
+from gideon_cd.pddl.matching import Renaming, canonical_task, domain_from_text, known_domains, match_domain
 from gideon_cd.pddl.state import State
 from gideon_cd.pddl.task import Task
 
@@ -68,7 +71,7 @@ def model_view(task: Task, loaded: LoadedModel, *, any_domain: bool = False) -> 
     known = loaded.domains
     if not known:
         return ModelView(task)
-    match = match_domain(task)
+    match = match_domain(task, model_candidates(loaded))
     if match is not None and match.domain in known:
         view = ModelView(task) if match.is_identity and not loaded.extra.get("canonical_names") else None
         if view is None:
@@ -78,6 +81,12 @@ def model_view(task: Task, loaded: LoadedModel, *, any_domain: bool = False) -> 
     if (task.domain_name in known and match is None) or any_domain:  # the user's own domain, or try anyway
         return ModelView(task, constant_facts=model_constant_facts(loaded, task.domain_name))
     raise UnknownDomainError(unknown_domain_message(task, loaded, match.domain if match else None))
+
+
+def model_candidates(loaded: LoadedModel) -> dict[str, Task]:
+    """The domains a task is matched against: the bundled ones, then the model's own (not bundled) domains."""
+    own = loaded.extra.get("domain_texts") or {}
+    return {**known_domains(), **{name: domain_from_text(text) for name, text in own.items()}}
 
 
 def model_constant_facts(loaded: LoadedModel, domain: str) -> frozenset[GroundAtom] | None:

@@ -31,7 +31,7 @@ import math
 import os
 import random
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -262,19 +262,41 @@ def record_domain(record: dict[str, Any]) -> str:
     return name if isinstance(name, str) and name else record_task(record).domain_name
 
 
-def canonical_record(record: dict[str, Any]) -> dict[str, Any]:
+def own_domains(records: Iterable[dict[str, Any]]) -> dict[str, str]:
+    """The domains of ``records`` that are no bundled domain under any names: declared name -> domain text.
+
+    A model trained on canonical names records them (``gideon_domain_texts``), so that ``plan()``
+    recognises other copies of them by structure too, as it does the bundled domains'.
+    """
+    from gideon_cd.pddl.matching import match_domain
+
+    own: dict[str, str] = {}
+    seen: set[str] = set()
+    for record in records:
+        if record["instruction"] in seen:
+            continue
+        seen.add(record["instruction"])
+        task = record_task(record)
+        if task.domain_name not in own and match_domain(task) is None:
+            own[task.domain_name] = record["instruction"]
+    return own
+
+
+def canonical_record(record: dict[str, Any], own: Mapping[str, str] | None = None) -> dict[str, Any]:
     """``record`` as a model trained on canonical names sees it, the way ``plan()`` shows such a model a problem.
 
-    A copy of a bundled domain becomes the bundled domain's text, the problem its canonical
-    problem (:func:`gideon_cd.pddl.matching.canonical_task`) and the plan the same plan in
-    those names; ``domain`` is the bundled name. A record of another domain keeps its names,
-    and its ``domain`` is the name its domain file declares (what ``plan()`` looks it up by).
+    A copy of a bundled domain, or of one of ``own`` (see :func:`own_domains`), becomes that
+    domain's text, the problem its canonical problem (:func:`gideon_cd.pddl.matching.canonical_task`)
+    and the plan the same plan in those names; ``domain`` is the known domain's name. A record
+    of another domain keeps its names, and its ``domain`` is the name its domain file declares
+    (what ``plan()`` looks it up by).
     """
-    from gideon_cd.pddl.matching import canonical_task, match_domain
+    from gideon_cd.pddl.matching import canonical_task, domain_from_text, known_domains, match_domain
     from gideon_cd.pddl.plan_text import format_plan, parse_plan
 
     task = record_task(record)
-    match = match_domain(task)
+    candidates = {**known_domains(), **{name: domain_from_text(text) for name, text in (own or {}).items()}}
+    match = match_domain(task, candidates)
     if match is None:
         return {**record, "domain": task.domain_name}
     canonical, renaming = canonical_task(task, match)
@@ -305,6 +327,7 @@ class ModelMetadata:
     domains: tuple[str, ...]
     canonical_names: bool = False
     constant_facts: ConstantFacts | None = None  # None: prompts without a static line
+    domain_texts: Mapping[str, str] = field(default_factory=dict)  # its domains that are not bundled
 
     def write(self, config) -> None:
         config.gideon_prompt_format = self.prompt_format
@@ -312,11 +335,17 @@ class ModelMetadata:
         config.gideon_canonical_names = self.canonical_names
         if self.constant_facts is not None:
             config.gideon_constant_facts = constant_facts_to_config(self.constant_facts)
+        if self.domain_texts:
+            config.gideon_domain_texts = dict(self.domain_texts)
 
     def loaded(self, model, tokenizer) -> LoadedModel:
         """The in-training ``model`` as ``plan()`` takes it, planning exactly as it will once saved."""
         device = str(next(model.parameters()).device)
-        extra = {"canonical_names": self.canonical_names, "constant_facts": self.constant_facts}
+        extra = {
+            "canonical_names": self.canonical_names,
+            "constant_facts": self.constant_facts,
+            "domain_texts": dict(self.domain_texts),
+        }
         return LoadedModel(
             model,
             tokenizer,
@@ -609,9 +638,10 @@ def train(config: TrainConfig) -> TrainSummary:
     if cfg.max_train_samples is not None:
         train_records = train_records[: cfg.max_train_samples]
     val_records = splits.get("val", [])
+    own = own_domains(train_records) if cfg.canonical_names else {}
     if cfg.canonical_names:
-        train_records = [canonical_record(r) for r in train_records]
-        val_records = [canonical_record(r) for r in val_records]
+        train_records = [canonical_record(r, own) for r in train_records]
+        val_records = [canonical_record(r, own) for r in val_records]
 
     cfg.out.mkdir(parents=True, exist_ok=True)
     ckpt_dir = cfg.out / CHECKPOINT_DIR
@@ -624,7 +654,7 @@ def train(config: TrainConfig) -> TrainSummary:
 
     domains = sorted({record_domain(r) for r in train_records})
     constants = None if cfg.prompt_format == "gideon" else domain_constant_facts(train_records)
-    metadata = ModelMetadata(cfg.prompt_format, tuple(domains), cfg.canonical_names, constants)
+    metadata = ModelMetadata(cfg.prompt_format, tuple(domains), cfg.canonical_names, constants, own)
     train_prompts, train_answers, _ = record_samples(train_records, cfg.prompt_format, constants)
     val_prompts, val_answers, val_owners = record_samples(val_records, cfg.prompt_format, constants)
 

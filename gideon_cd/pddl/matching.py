@@ -196,6 +196,18 @@ def _domain_task(candidate: Task | str | os.PathLike) -> Task:
     return _CANDIDATES.get((source.name, source.text), load)
 
 
+def domain_from_text(text: str, where: str = "<domain>") -> Task:
+    """A domain given as PDDL text, as a candidate for :func:`match_domain` (loaded once per text)."""
+    source = Source.from_text(text, "domain", name=where)
+
+    def load() -> Task:
+        name, _ = declared_name(source, "domain")
+        empty = Source.from_text(_EMPTY_PROBLEM.format(name=name or "unnamed"), "problem")
+        return task_from_sources(source, empty)
+
+    return _CANDIDATES.get((where, text), load)
+
+
 def _identity_match(name: str, task: Task, known: Task) -> DomainMatch:
     def same(symbols: Mapping[str, Sequence]) -> dict[str, SymbolMap]:
         return {s: SymbolMap(s, tuple(range(len(args)))) for s, args in symbols.items()}

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from gideon_cd.data.dpgc import scaled_sizes
 from gideon_cd.data.generator import generate_problems
 from gideon_cd.lm.loading import LoadedModel, load_model
 from gideon_cd.lm.planning import prompt_for
@@ -38,11 +39,7 @@ def canonical(task: Task) -> Task:
 
 def config(name: str, factor: int = 1) -> dict:
     """The bundled generator config of ``name`` with every ranged pool fixed at ``factor`` times its largest count."""
-    data = json.loads((dpgc_dir() / f"{name}.json").read_text())
-    for pool in data["objects_pools"].values():
-        if isinstance(pool.get("count"), list):
-            pool["count"] = pool["count"][1] * factor
-    return data
+    return scaled_sizes(json.loads((dpgc_dir() / f"{name}.json").read_text()), factor)
 
 
 @cache

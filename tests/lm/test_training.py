@@ -22,6 +22,7 @@ from gideon_cd.lm.training import (
     encode_sample,
     encode_split,
     load_split,
+    own_domains,
     pddl_names,
     record_prompt,
     record_samples,
@@ -364,18 +365,39 @@ def test_a_canonical_record_is_the_problem_plan_and_domain_in_canonical_names():
         )
         assert validate_text(task, plan=canonical["output"]).valid
         assert not {"f1", "p1", "loc1", "pkg1", "plane1"} & set(task.objects)
-    record = classic_records()[0]
-    text = record["instruction"].replace("(domain logistics)", "(domain mine)")
-    problem = record["input"].replace("(:domain logistics)", "(:domain mine)")
-    mine = {**record, "instruction": text.replace("(:predicates", "(:predicates (unused ?x)"), "input": problem}
+    mine = mine_records()[0]
     assert match_domain(record_task(mine)) is None
     assert canonical_record(mine) == {**mine, "domain": "mine"}, "a domain that is not bundled keeps its names"
+
+
+def mine_records() -> list[dict]:
+    """Logistics records under a domain that is not bundled: ``mine``, logistics with one predicate more."""
+    records = []
+    for record in classic_records()[:3]:
+        text = record["instruction"].replace("(domain logistics)", "(domain mine)")
+        problem = record["input"].replace("(:domain logistics)", "(:domain mine)")
+        records.append(
+            {**record, "instruction": text.replace("(:predicates", "(:predicates (unused ?x)"), "input": problem}
+        )
+    return records
+
+
+def test_a_domain_that_is_not_bundled_gets_canonical_names_from_its_own_text():
+    from gideon_cd.pddl.validate import validate_text
+
+    own = own_domains(classic_records() + mine_records())
+    assert list(own) == ["mine"] and own["mine"] == mine_records()[0]["instruction"]
+    canonical = canonical_record(mine_records()[0], own)
+    task = record_task(canonical)
+    assert canonical["domain"] == "mine" and canonical["instruction"] == own["mine"]
+    assert validate_text(task, plan=canonical["output"]).valid
+    assert not {"loc1", "pkg1", "plane1"} & set(task.objects), "canonical object names, as for a bundled domain"
 
 
 @pytest.fixture(scope="module")
 def canonical_model(tmp_path_factory) -> Path:
     """A tiny step-format model trained from scratch on logistics and miconic under the generator's names."""
-    records = classic_records()
+    records = classic_records() + mine_records()
     folder = tmp_path_factory.mktemp("classic") / "dataset"
     folder.mkdir()
     (folder / "train.json").write_text(json.dumps(records * 2))
@@ -392,9 +414,10 @@ def test_a_from_scratch_model_records_canonical_names_domains_and_constant_facts
 
     config = AutoConfig.from_pretrained(canonical_model)
     assert config.gideon_canonical_names is True
-    assert list(config.gideon_domains) == list(NEW_DOMAINS)
+    assert list(config.gideon_domains) == sorted([*NEW_DOMAINS, "mine"])
+    assert config.gideon_domain_texts == own_domains(mine_records()), "the domain that is not bundled, as text"
     constants = config.gideon_constant_facts
-    assert set(constants) == set(NEW_DOMAINS)
+    assert set(constants) == {*NEW_DOMAINS, "mine"}
     tasks = [record_task(canonical_record(r)) for r in classic_records()]
     miconic = [t for t in tasks if t.domain_name == "miconic"]
     assert constants["miconic"] == [format_atom(a) for a in sorted(shared_static_facts(miconic), key=fact_order)]
@@ -405,7 +428,7 @@ def test_a_from_scratch_model_records_canonical_names_domains_and_constant_facts
     assert tokenizer.tokenize(" floor24") == [" floor", "2", "4"]
     assert "f1" not in tokenizer.get_vocab() and " loc3" not in tokenizer.get_vocab(), "the data's own names"
     loaded = load_model(str(canonical_model), device="cpu")
-    assert loaded.extra["canonical_names"] and set(loaded.extra["constant_facts"]) == set(NEW_DOMAINS)
+    assert loaded.extra["canonical_names"] and set(loaded.extra["constant_facts"]) == {*NEW_DOMAINS, "mine"}
 
 
 @pytest.mark.slow
@@ -423,3 +446,27 @@ def test_plan_with_a_canonical_model_on_a_renamed_copy(canonical_model, tmp_path
     assert len(result.actions) == 3 and result.report.failure is None, "executable in the user's own files"
     assert {a.name for a in result.actions} <= {a.name for a in renamed.actions}
     assert all(arg in renamed.objects for a in result.actions for arg in a.args)
+
+
+@pytest.mark.slow
+def test_a_renamed_copy_of_a_domain_the_model_was_trained_on_but_we_do_not_bundle_is_recognised(
+    canonical_model, tmp_path
+):
+    import random
+
+    from gideon_cd.lm.loading import load_model as load
+    from gideon_cd.lm.recognition import model_view
+    from gideon_cd.pddl.obfuscation import random_copy
+
+    mine = record_task(mine_records()[0])
+    copy = random_copy(mine, random.Random(3))
+    (tmp_path / "d.pddl").write_text(copy.domain)
+    (tmp_path / "p.pddl").write_text(copy.problem)
+    renamed = load_task(tmp_path / "d.pddl", tmp_path / "p.pddl")
+    view = model_view(renamed, load(str(canonical_model), device="cpu"))
+    assert view.task.domain_name == "mine" and view.renaming is not None
+    trained_on = record_task(canonical_record(mine_records()[0], own_domains(mine_records())))
+    assert (view.task.objects, view.task.init) == (trained_on.objects, trained_on.init), "the problem it was trained on"
+    result = plan(renamed, None, model=str(canonical_model), mode="state", max_steps=3)
+    assert len(result.actions) == 3 and result.report.failure is None, "executable in the user's own files"
+    assert {a.name for a in result.actions} <= {a.name for a in renamed.actions}
