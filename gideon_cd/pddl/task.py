@@ -16,7 +16,7 @@ import re
 import threading
 import warnings
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import tarski
@@ -413,7 +413,12 @@ def _compound(f: CompoundFormula) -> Formula:
 
 
 def _effect_groups(effects, variables=(), condition: Formula = TRUE) -> list[EffectGroup]:
-    """Flatten tarski effects into groups sharing their quantified variables and condition."""
+    """Flatten tarski effects into groups sharing their quantified variables and condition.
+
+    Sibling ``forall``/``when`` effects with the same variables and condition make one group,
+    so a domain is compiled alike however its writer split them (UP's PDDLWriter writes one
+    ``forall`` per literal).
+    """
     groups: dict[tuple, tuple[list[Atom], list[Atom]]] = {}
     order: list[tuple] = []
     nested: list[EffectGroup] = []
@@ -432,7 +437,14 @@ def _effect_groups(effects, variables=(), condition: Formula = TRUE) -> list[Eff
             order.append(key)
         groups[key][0 if isinstance(effect, AddEffect) else 1].append(_formula(effect.atom))
     result = [EffectGroup(k[0], k[1], tuple(groups[k][0]), tuple(groups[k][1])) for k in order]
-    return result + nested
+    merged: dict[tuple, EffectGroup] = {}
+    for group in result + nested:
+        key = (group.variables, group.condition)
+        seen = merged.get(key)
+        merged[key] = (
+            group if seen is None else replace(seen, adds=seen.adds + group.adds, deletes=seen.deletes + group.deletes)
+        )
+    return list(merged.values())
 
 
 def _parse_with_tarski(domain_src: Source, problem_src: Source) -> tuple[Domain, ProblemParts]:

@@ -239,6 +239,24 @@ def test_formulas_compile(adl: Task) -> None:
     assert Not(Equals("?b", "?i")) in inner.condition.parts
 
 
+def test_sibling_foralls_over_one_condition_compile_as_one_group() -> None:
+    """UP's PDDLWriter writes one ``forall``/``when`` per literal: the split effect must compile alike."""
+    cond = "(and (on ?x ?y) (clear ?x))"
+    whole = f"(forall (?x ?y - block) (when {cond} (and (ontable ?x) (not (on ?x ?y)))))"
+    split = (
+        f"(forall (?x ?y - block) (when {cond} (ontable ?x)))(forall (?x ?y - block) (when {cond} (not (on ?x ?y))))"
+    )
+    domain = (
+        "(define (domain sweep) (:requirements :typing :conditional-effects)"
+        " (:types block) (:predicates (on ?x ?y - block) (clear ?x - block) (ontable ?x - block) (done))"
+        " (:action sweep :parameters () :precondition (and) :effect (and (done) EFFECT)))"
+    )
+    problem = "(define (problem p) (:domain sweep) (:objects a b - block) (:init (on a b) (clear a)) (:goal (done)))"
+    original = parse_task(domain.replace("EFFECT", whole), problem).action_by_name["sweep"]
+    copy = parse_task(domain.replace("EFFECT", split), problem).action_by_name["sweep"]
+    assert copy == original and len(original.effects) == 2
+
+
 def test_goal_is_an_arbitrary_formula(adl: Task) -> None:
     exists, forall, either, negated = adl.goal.parts
     assert isinstance(exists, Quantified) and exists.kind == "exists"
