@@ -34,6 +34,7 @@ from gideon_cd.pddl.validate import replay
 from gideon_cd.service.completions import complete
 from gideon_cd.service.concurrency import Admission, Job, Overloaded, Worker
 from gideon_cd.service.limits import BodySizeLimit, InternalErrorGuard
+from gideon_cd.service.page import add_page_routes
 from gideon_cd.service.schemas import (
     CompletionRequest,
     PlanRequest,
@@ -192,6 +193,7 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
     _add_error_handlers(app)
     _add_info_routes(app, service)
     _add_completion_route(app, service)
+    add_page_routes(app)  # the planning page at / (gideon_cd/service/page.py)
 
     @app.post("/v1/validate")
     async def validate_plan(body: ValidateRequest) -> dict[str, Any]:

@@ -42,8 +42,8 @@ pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # unified
 
 EXAMPLES = [(n, p.stem) for n in bundled_domains() for p in sorted(domain_path(n).parent.glob("examples/*.pddl"))]
 SOLVED = PlanGenerationResultStatus.SOLVED_SATISFICING
-# UP's sequential_plan_validator grounds every forall effect: about 20 s a joint_bar plan, and more than
-# ten minutes a joint_bar_25 one (measured on this machine), so those get it sparingly or not at all.
+# UP's sequential_plan_validator grounds every forall effect: 19 s for a joint_bar plan, and more than
+# ten minutes for a joint_bar_25 one (measured here), so joint_bar gets it once and joint_bar_25 never.
 UP_TOO_SLOW = {"joint_bar_25"}
 UP_SLOW = {"joint_bar"}
 
@@ -214,10 +214,7 @@ def test_a_numeric_problem_is_refused_with_ups_status():
 # ---------------------------------------------------------------- validation
 
 
-@pytest.mark.parametrize(
-    "name",
-    [pytest.param(n, marks=pytest.mark.slow) if n in UP_SLOW else n for n in bundled_domains() if n not in UP_TOO_SLOW],
-)
+@pytest.mark.parametrize("name", [n for n in bundled_domains() if n not in UP_TOO_SLOW | UP_SLOW])
 def test_the_validator_agrees_with_ups_on_the_examples_and_their_breakages(name):
     problem, plan = read_example(name, "problem_00001", with_plan=True)
     actions = plan.actions
