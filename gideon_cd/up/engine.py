@@ -8,7 +8,8 @@ mixins. Engine parameters (``params={...}``): ``mode`` (free, grammar, state, se
 (search mode), ``temperature`` and ``any_domain`` (plan a domain the model was not
 trained on anyway). A problem outside :meth:`GideonEngine.supported_kind`, one whose
 written PDDL gideon-cd cannot read, or a domain the model does not know gets UP's
-``UNSUPPORTED_PROBLEM`` with the reason in its log messages.
+``UNSUPPORTED_PROBLEM`` with the reason in its log messages; a bad parameter (an unknown
+mode, a model that cannot be loaded) raises :class:`~gideon_cd.errors.GideonError`.
 """
 
 from __future__ import annotations
