@@ -317,6 +317,8 @@ function markLine(area, line, column) {
   area.classList.add("bad");
   area.focus();
   area.setSelectionRange(start + Math.max(0, column - 1), start + here.length);
+  const lineHeight = parseFloat(getComputedStyle(area).lineHeight) || 16;
+  area.scrollTop = Math.max(0, (line - 3) * lineHeight); // approximate where lines wrap, but in view
 }
 
 init();
