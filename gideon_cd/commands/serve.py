@@ -3,9 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from collections.abc import Mapping
 
 from gideon_cd.errors import GideonError
+
+API_KEY_ENV = "GIDEON_CD_API_KEY"  # the key without putting it on the command line (where `ps` shows it)
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 
 
 def _positive(kind):
@@ -23,7 +28,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "serve",
         help="serve plans over HTTP (SSE streaming, replanning, validation, OpenAI-style completions)",
         description="Load the model once and serve POST /v1/plan, /v1/validate, /v1/completions, "
-        "GET /health and /v1/models. There is no authentication: keep it on loopback or a trusted network.",
+        "GET /health and /v1/models. With an API key (--api-key or $" + API_KEY_ENV + ") every endpoint "
+        "but /health needs 'Authorization: Bearer <key>', as OpenAI-compatible servers do; without one, keep it "
+        "on loopback or a trusted network.",
     )
     p.add_argument("--model", help="model directory or hub id (default: the bundled model)")
     p.add_argument("--device", help="torch device, e.g. cpu or cuda (default: automatic)")
@@ -42,6 +49,12 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument(
         "--max-body-bytes", type=_positive(int), default=1 << 20, help="larger bodies get 413 (default 1048576)"
     )
+    p.add_argument(
+        "--api-key",
+        default=None,
+        help=f"require 'Authorization: Bearer KEY' on every endpoint but /health (default: ${API_KEY_ENV}; "
+        "prefer the variable, the command line is visible to other users)",
+    )
     p.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
     return p
 
@@ -54,23 +67,35 @@ def run(args: argparse.Namespace) -> int:
         raise GideonError("--queue-size must be >= 0")
     if not 0 <= args.port <= 65535:
         raise GideonError(f"--port must be 0..65535, got {args.port}")
+    api_key = api_key_from(args.api_key, os.environ)
     config = ServiceConfig(
         max_concurrency=args.max_concurrency,
         queue_size=args.queue_size,
         request_timeout=args.request_timeout,
         max_body_bytes=args.max_body_bytes,
+        api_key=api_key,
     )
     hide_loading_bars()
     loaded = load_model(args.model, device=args.device)
-    if args.host not in ("127.0.0.1", "localhost", "::1"):
-        print(f"warning: listening on {args.host} without authentication", file=sys.stderr)
+    if args.host not in LOOPBACK_HOSTS and not api_key:
+        print(f"warning: listening on {args.host} without authentication (see --api-key)", file=sys.stderr)
     server = uvicorn_server(create_app(loaded, config), args.host, args.port, args.log_level)
     print(
         f"gideon-cd serve: model {getattr(loaded, 'name', '?')} on http://{args.host}:{args.port} "
         f"(max-concurrency {config.max_concurrency}, queue {config.queue_size}, "
-        f"timeout {config.request_timeout:g} s, body limit {config.max_body_bytes} bytes)",
+        f"timeout {config.request_timeout:g} s, body limit {config.max_body_bytes} bytes, "
+        f"{'API key required' if api_key else 'no authentication'})",
         file=sys.stderr,
         flush=True,
     )
     server.run()
     return 0
+
+
+def api_key_from(flag: str | None, environ: Mapping[str, str]) -> str | None:
+    """The key from ``--api-key``, else from ``$GIDEON_CD_API_KEY`` (an empty variable counts as unset)."""
+    if flag is not None:
+        if not flag.strip():
+            raise GideonError("--api-key must not be empty")
+        return flag.strip()
+    return environ.get(API_KEY_ENV, "").strip() or None

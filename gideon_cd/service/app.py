@@ -17,7 +17,7 @@ import time
 import uuid
 from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -33,7 +33,7 @@ from gideon_cd.pddl.state import state_from_atoms
 from gideon_cd.pddl.validate import replay
 from gideon_cd.service.completions import complete
 from gideon_cd.service.concurrency import Admission, Job, Overloaded, Worker
-from gideon_cd.service.limits import BodySizeLimit, InternalErrorGuard
+from gideon_cd.service.limits import ApiKeyAuth, BodySizeLimit, InternalErrorGuard
 from gideon_cd.service.schemas import (
     CompletionRequest,
     PlanRequest,
@@ -62,6 +62,7 @@ class ServiceConfig:
     stop_grace_s: float = 5.0  # after the deadline, how long a generation may take to notice its stop signal
     poll_interval_s: float = 0.1  # how often a waiting request checks for a client disconnect
     keepalive_s: float = 15.0  # an SSE comment line this often while nothing else is sent
+    api_key: str | None = field(default=None, repr=False)  # when set, every endpoint but /health needs it (401)
 
 
 class ClientGone(Exception):
@@ -162,6 +163,7 @@ class Service:
             "queue_size": c.queue_size,
             "request_timeout_s": c.request_timeout,
             "max_body_bytes": c.max_body_bytes,
+            "auth": "bearer" if c.api_key else "none",
             "uptime_s": round(time.time() - self.started, 3),
             "requests": dict(self.counts),
         }
@@ -188,6 +190,8 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
     app = FastAPI(title="gideon-cd planning service", version="1", lifespan=lifespan)
     app.state.service = service
     app.add_middleware(BodySizeLimit, max_bytes=service.config.max_body_bytes)
+    if service.config.api_key:  # outside the size limit: no body is read for a request without the key
+        app.add_middleware(ApiKeyAuth, api_key=service.config.api_key)
     app.add_middleware(InternalErrorGuard)  # added last: outermost of ours
     _add_error_handlers(app)
     _add_info_routes(app, service)

@@ -1,4 +1,8 @@
-"""Two ASGI guards around the app: a request body size limit (413) and a last-resort 500.
+"""ASGI guards around the app: API-key authentication (401), a request body size limit (413), a last-resort 500.
+
+The key guard checks ``Authorization: Bearer <key>`` as OpenAI-compatible
+servers do, comparing in constant time (``hmac.compare_digest``), before any
+body is read; ``/health`` stays open so load balancers and probes need no key.
 
 The size guard reads the whole body itself (it is small by construction), so a
 body sent in chunks without a ``Content-Length`` is bounded as well as one that
@@ -11,6 +15,7 @@ keep-alive connection, so a client's next request on it fails too).
 
 from __future__ import annotations
 
+import hmac
 import json
 import logging
 
@@ -19,13 +24,55 @@ from gideon_cd.service.schemas import error_body
 log = logging.getLogger("gideon_cd.service")
 
 
-async def send_json(send, status: int, body: dict, close: bool = False) -> None:
+OPEN_PATHS = frozenset({"/health"})  # answered without a key
+
+
+async def send_json(
+    send, status: int, body: dict, close: bool = False, extra_headers: list[tuple[bytes, bytes]] = ()
+) -> None:
     payload = json.dumps(body).encode()
     headers = [(b"content-type", b"application/json"), (b"content-length", str(len(payload)).encode())]
+    headers.extend(extra_headers)
     if close:
         headers.append((b"connection", b"close"))
     await send({"type": "http.response.start", "status": status, "headers": headers})
     await send({"type": "http.response.body", "body": payload, "more_body": False})
+
+
+def bearer_token(headers: list[tuple[bytes, bytes]]) -> bytes | None:
+    """The token of the first ``Authorization: Bearer <token>`` header, or None."""
+    for name, value in headers:
+        if name.lower() == b"authorization":
+            scheme, _, token = value.strip().partition(b" ")
+            return token.strip() if scheme.lower() == b"bearer" and token.strip() else None
+    return None
+
+
+class ApiKeyAuth:
+    """401 for every request without ``Authorization: Bearer <api_key>``, except on :data:`OPEN_PATHS`."""
+
+    def __init__(self, app, api_key: str) -> None:
+        if not api_key:
+            raise ValueError("api_key must not be empty")
+        self.app = app
+        self._key = api_key.encode()
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] != "http" or scope.get("path") in OPEN_PATHS:
+            await self.app(scope, receive, send)
+            return
+        token = bearer_token(scope.get("headers") or [])
+        if token is not None and hmac.compare_digest(token, self._key):
+            await self.app(scope, receive, send)
+            return
+        if token is None:
+            message = "missing API key: send the header 'Authorization: Bearer <key>'"
+            challenge = b'Bearer realm="gideon-cd"'
+        else:
+            message = "incorrect API key"
+            challenge = b'Bearer realm="gideon-cd", error="invalid_token"'
+        body = error_body("Unauthorized", message, code="invalid_api_key")
+        await send_json(send, 401, body, extra_headers=[(b"www-authenticate", challenge)])
 
 
 class BodySizeLimit:

@@ -26,25 +26,12 @@ from gideon_cd.pddl.validate import replay
 from gideon_cd.resources import domain_path, domains_dir
 from gideon_cd.service import BackgroundServer, ServiceConfig, create_app
 from gideon_cd.service.concurrency import Admission, Overloaded
-from tests.helpers.tiny_models import save_tiny
 
 EXAMPLES = domains_dir() / "joint_bar" / "examples"
 PROBLEM = (EXAMPLES / "problem_00001.pddl").read_text()
 REFERENCE_PLAN = (EXAMPLES / "problem_00001.plan").read_text()
 SSE = {"Accept": "text/event-stream"}
 LIMITS = ServiceConfig(max_concurrency=1, queue_size=2, request_timeout=30.0, max_body_bytes=64 * 1024)
-
-
-@pytest.fixture(scope="module")
-def model_dir(tmp_path_factory):
-    return save_tiny(tmp_path_factory.mktemp("tiny-model"))
-
-
-@pytest.fixture(scope="module")
-def loaded(model_dir):
-    from gideon_cd.lm.loading import load_model
-
-    return load_model(model_dir, device="cpu")
 
 
 @pytest.fixture(scope="module")
@@ -474,13 +461,13 @@ def test_admission_queues_in_order_and_refuses_beyond_the_queue():
 
 
 @pytest.mark.slow
-def test_cli_serve_starts_and_answers(model_dir):
+def test_cli_serve_starts_and_answers_with_the_key_from_the_environment(model_dir):
     model = model_dir
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     command = [sys.executable, "-m", "gideon_cd.cli", "serve", "--model", str(model), "--port", str(port)]
-    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "GIDEON_CD_API_KEY": "sk-from-env"}
     proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     try:
         deadline = time.monotonic() + 60
@@ -492,8 +479,11 @@ def test_cli_serve_starts_and_answers(model_dir):
             except httpx.TransportError:
                 assert time.monotonic() < deadline, "server did not come up"
                 time.sleep(0.2)
-        assert health["model"] == str(model) and health["max_concurrency"] == 1
-        r = httpx.post(f"http://127.0.0.1:{port}/v1/plan", json=_plan_request(max_steps=1), timeout=60)
+        assert health["model"] == str(model) and health["max_concurrency"] == 1 and health["auth"] == "bearer"
+        url = f"http://127.0.0.1:{port}/v1/plan"
+        assert httpx.post(url, json=_plan_request(max_steps=1), timeout=60).status_code == 401
+        key = {"Authorization": "Bearer sk-from-env"}
+        r = httpx.post(url, json=_plan_request(max_steps=1), headers=key, timeout=60)
         assert r.status_code == 200 and r.json()["steps"] >= 1
     finally:
         proc.terminate()
