@@ -62,6 +62,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from gideon_cd.lm.loading import hide_loading_bars, load_model
     from gideon_cd.service import ServiceConfig, create_app, uvicorn_server
+    from gideon_cd.service.model_ids import model_id
 
     if args.queue_size < 0:
         raise GideonError("--queue-size must be >= 0")
@@ -81,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"warning: listening on {args.host} without authentication (see --api-key)", file=sys.stderr)
     server = uvicorn_server(create_app(loaded, config), args.host, args.port, args.log_level)
     print(
-        f"gideon-cd serve: model {getattr(loaded, 'name', '?')} on http://{args.host}:{args.port} "
+        f"gideon-cd serve: model {model_id(loaded.name)} ({loaded.name}) on http://{args.host}:{args.port} "
         f"(max-concurrency {config.max_concurrency}, queue {config.queue_size}, "
         f"timeout {config.request_timeout:g} s, body limit {config.max_body_bytes} bytes, "
         f"{'API key required' if api_key else 'no authentication'})",

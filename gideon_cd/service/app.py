@@ -34,6 +34,7 @@ from gideon_cd.pddl.validate import replay
 from gideon_cd.service.completions import complete
 from gideon_cd.service.concurrency import Admission, Job, Overloaded, Worker
 from gideon_cd.service.limits import ApiKeyAuth, BodySizeLimit, InternalErrorGuard
+from gideon_cd.service.model_ids import UnknownModel, check_requested_model, model_id
 from gideon_cd.service.schemas import (
     CompletionRequest,
     PlanRequest,
@@ -85,10 +86,7 @@ class Service:
         self.started = time.time()
         self.counts = {"accepted": 0, "rejected": 0, "cancelled": 0, "failed": 0}
         self.jobs: set[Job] = set()
-
-    @property
-    def model_name(self) -> str:
-        return str(getattr(self.model, "name", None) or "gideon-cd")
+        self.model_id = model_id(getattr(model, "name", None))  # what clients see: a name, never a path
 
     def stream_plan(self, *args: Any, **kwargs: Any) -> Iterator[Any]:
         if self._stream_plan is None:
@@ -156,7 +154,7 @@ class Service:
         c = self.config
         return {
             "status": "ok",
-            "model": self.model_name,
+            "model": self.model_id,
             "in_flight": self.admission.running,
             "queued": self.admission.queued,
             "max_concurrency": c.max_concurrency,
@@ -204,6 +202,7 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
     @app.post("/v1/plan")
     async def plan(request: Request, body: PlanRequest) -> Response:
         cfg = service.config
+        check_requested_model(body.model, service.model_id)
         if body.max_steps > cfg.max_steps_limit:
             raise GideonError(f"max_steps is limited to {cfg.max_steps_limit}", json_path="$.max_steps")
         task = await run_in_threadpool(load_request_task, body.domain, body.domain_name, body.problem)
@@ -243,21 +242,24 @@ def _add_info_routes(app: FastAPI, service: Service) -> None:
     async def health() -> dict[str, Any]:
         return service.health()
 
+    def describe() -> dict[str, Any]:
+        return {
+            "id": service.model_id,
+            "object": "model",
+            "created": int(service.started),
+            "owned_by": "gideon-cd",
+            "prompt_format": getattr(service.model, "prompt_format", None),
+            "domains": list(getattr(service.model, "domains", None) or []),
+        }
+
     @app.get("/v1/models")
     async def models() -> dict[str, Any]:
-        return {
-            "object": "list",
-            "data": [
-                {
-                    "id": service.model_name,
-                    "object": "model",
-                    "created": int(service.started),
-                    "owned_by": "gideon-cd",
-                    "prompt_format": getattr(service.model, "prompt_format", None),
-                    "domains": list(getattr(service.model, "domains", None) or []),
-                }
-            ],
-        }
+        return {"object": "list", "data": [describe()]}
+
+    @app.get("/v1/models/{requested:path}")
+    async def one_model(requested: str) -> dict[str, Any]:
+        check_requested_model(requested, service.model_id)
+        return describe()
 
 
 async def _plan_response(service: Service, request: Request, job: Job, deadline: float) -> Response:
@@ -278,6 +280,7 @@ def _add_completion_route(app: FastAPI, service: Service) -> None:
     @app.post("/v1/completions")
     async def completions(request: Request, body: CompletionRequest) -> Response:
         cfg = service.config
+        check_requested_model(body.model, service.model_id)
         if body.max_tokens > cfg.max_tokens_limit:
             raise GideonError(f"max_tokens is limited to {cfg.max_tokens_limit}", json_path="$.max_tokens")
         deadline = time.monotonic() + cfg.request_timeout
@@ -292,7 +295,7 @@ def _add_completion_route(app: FastAPI, service: Service) -> None:
             "id": f"cmpl-{uuid.uuid4().hex}",
             "object": "text_completion",
             "created": int(time.time()),
-            "model": service.model_name,
+            "model": service.model_id,
         }
         if body.stream:
             first = await _first(outcomes)
@@ -450,6 +453,11 @@ def _add_error_handlers(app: FastAPI) -> None:
     async def overloaded(_request: Request, exc: Overloaded) -> JSONResponse:
         headers = {"Retry-After": str(exc.retry_after_s)}
         return JSONResponse(error_body("Overloaded", exc.message), status_code=exc.status, headers=headers)
+
+    @app.exception_handler(UnknownModel)
+    async def unknown_model(_request: Request, exc: UnknownModel) -> JSONResponse:
+        body = error_body("NotFound", exc.message, code="model_not_found", json_path="$.model")
+        return JSONResponse(body, status_code=404)
 
     @app.exception_handler(ClientGone)
     async def gone(_request: Request, _exc: ClientGone) -> Response:

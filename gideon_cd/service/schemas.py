@@ -29,6 +29,7 @@ class _TaskSource(_Strict):
 
 
 class PlanRequest(_TaskSource):
+    model: str | None = Field(None, description="the served model's id (see /v1/models); any other gets 404")
     mode: Mode = DEFAULT_MODE
     max_steps: int = Field(200, ge=1)
     temperature: float = Field(0.0, ge=0.0, le=5.0)

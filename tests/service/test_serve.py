@@ -79,14 +79,14 @@ def _executable_from(state: State | None, actions: list[str]) -> tuple[bool, boo
 # ---------------------------------------------------------------- info endpoints
 
 
-def test_health_and_models_describe_the_server(client, loaded):
+def test_health_and_models_describe_the_server(client, loaded, model_dir):
     health = client.get("/health").json()
     assert health["status"] == "ok"
     assert health["max_concurrency"] == 1 and health["queue_size"] == 2
     assert health["in_flight"] == 0
     models = client.get("/v1/models").json()
     assert models["object"] == "list"
-    assert models["data"][0]["id"] == loaded.name
+    assert models["data"][0]["id"] == health["model"] == model_dir.name  # a name, not the server's path
     assert models["data"][0]["prompt_format"] == loaded.prompt_format
 
 
@@ -281,12 +281,12 @@ def test_validate_reports_valid_and_invalid_plans(client):
 # ---------------------------------------------------------------- OpenAI-compatible completions
 
 
-def test_completions_streamed_and_not_agree(client, loaded):
-    request = {"model": "anything", "prompt": "(define (problem", "max_tokens": 12, "temperature": 0}
+def test_completions_streamed_and_not_agree(client, model_dir):
+    request = {"model": model_dir.name, "prompt": "(define (problem", "max_tokens": 12, "temperature": 0}
     whole = client.post("/v1/completions", json=request)
     assert whole.status_code == 200, whole.text
     body = whole.json()
-    assert body["object"] == "text_completion" and body["model"] == loaded.name
+    assert body["object"] == "text_completion" and body["model"] == model_dir.name
     choice = body["choices"][0]
     assert choice["finish_reason"] in {"stop", "length"}
     assert body["usage"]["completion_tokens"] <= 12
@@ -479,7 +479,7 @@ def test_cli_serve_starts_and_answers_with_the_key_from_the_environment(model_di
             except httpx.TransportError:
                 assert time.monotonic() < deadline, "server did not come up"
                 time.sleep(0.2)
-        assert health["model"] == str(model) and health["max_concurrency"] == 1 and health["auth"] == "bearer"
+        assert health["model"] == model.name and health["max_concurrency"] == 1 and health["auth"] == "bearer"
         url = f"http://127.0.0.1:{port}/v1/plan"
         assert httpx.post(url, json=_plan_request(max_steps=1), timeout=60).status_code == 401
         key = {"Authorization": "Bearer sk-from-env"}
