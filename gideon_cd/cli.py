@@ -2,7 +2,8 @@
 
 Each command module defines ``add_parser(subparsers)`` and ``run(args) -> int``
 and imports its heavy dependencies (torch, transformers) inside ``run``, so
-``gideon-cd --help`` stays fast. Exit codes: 0 success, 1 a negative answer
+``gideon-cd --help`` stays fast; a command named first on the line builds only its own
+parser, so ``gideon-cd plan`` imports no other command's modules. Exit codes: 0 success, 1 a negative answer
 (plan not solved, plan invalid), 2 bad input (every :class:`GideonError`, printed
 on one line: nothing a user types produces a traceback), 3 an internal error (an
 :class:`InternalError` on one line; any other exception with its traceback, since
@@ -24,13 +25,14 @@ EXIT_INTERNAL_ERROR = 3
 COMMANDS = ["validate", "generate", "solve", "pipeline", "plan", "train", "bench", "serve"]
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every command, or of command ``only`` (so ``gideon-cd plan`` imports no other command)."""
     parser = argparse.ArgumentParser(
         prog="gideon-cd",
         description="Neurosymbolic PDDL planning: data generation, planners, fine-tuning and constrained decoding.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMANDS:
+    for name in COMMANDS if only is None else [only]:
         try:
             module = importlib.import_module(f"gideon_cd.commands.{name}")
         except ModuleNotFoundError as exc:
@@ -47,7 +49,8 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(argv[0] if argv and argv[0] in COMMANDS else None)
     args = parser.parse_args(argv)
     if not getattr(args, "handler", None):
         parser.print_help()

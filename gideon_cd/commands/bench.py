@@ -7,6 +7,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from gideon_cd.commands.threads import add_threads_option, use_torch_threads
 from gideon_cd.decoding.modes import MODES, check_mode
 from gideon_cd.errors import GideonError
 
@@ -43,6 +44,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--no-val", action="store_true", help="do not consult VAL's Validate even when it is on PATH")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"results folder (default: {DEFAULT_OUT})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_threads_option(p)
     return p
 
 
@@ -100,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
         from gideon_cd.lm.loading import hide_loading_bars
 
         hide_loading_bars()  # the benchmark's own progress bar, not one per checkpoint loaded
+        use_torch_threads(args.threads)  # one thread: timings that other jobs on the machine disturb least
     outcome = run_benchmark(config, progress=not args.quiet)
     print(f"{outcome.ran} runs done, {outcome.skipped} already in {args.out / 'results.jsonl'}")
     for s in outcome.summary["solvers"]:

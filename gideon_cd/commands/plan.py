@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from gideon_cd.commands.threads import add_threads_option, use_torch_threads
 from gideon_cd.decoding.modes import DEFAULT_MODE, MODES
 from gideon_cd.errors import GideonError
 from gideon_cd.lm.planning import DEFAULT_MAX_NODES
@@ -38,6 +39,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         action="store_true",
         help="plan even when the model was not trained on this domain (its steps stay executable, not purposeful)",
     )
+    add_threads_option(p)
     return p
 
 
@@ -55,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
         if not path.is_file():
             raise GideonError("file not found", file=str(path))
     hide_loading_bars()  # one line per action on the terminal, no loading bars
+    use_torch_threads(args.threads)
     loaded = load_model(args.model, device=args.device)
     result = None
     for item in stream_plan(

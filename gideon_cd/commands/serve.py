@@ -7,6 +7,7 @@ import os
 import sys
 from collections.abc import Mapping
 
+from gideon_cd.commands.threads import add_threads_option, use_torch_threads
 from gideon_cd.errors import GideonError
 
 API_KEY_ENV = "GIDEON_CD_API_KEY"  # the key without putting it on the command line (where `ps` shows it)
@@ -55,6 +56,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         help=f"require 'Authorization: Bearer KEY' on every endpoint but /health (default: ${API_KEY_ENV}; "
         "prefer the variable, the command line is visible to other users)",
     )
+    add_threads_option(p)
     p.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
     return p
 
@@ -77,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
         api_key=api_key,
     )
     hide_loading_bars()
+    threads = use_torch_threads(args.threads)
     loaded = load_model(args.model, device=args.device)
     if args.host not in LOOPBACK_HOSTS and not api_key:
         print(f"warning: listening on {args.host} without authentication (see --api-key)", file=sys.stderr)
@@ -85,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         f"gideon-cd serve: model {model_id(loaded.name)} ({loaded.name}) on http://{args.host}:{args.port} "
         f"(max-concurrency {config.max_concurrency}, queue {config.queue_size}, "
         f"timeout {config.request_timeout:g} s, body limit {config.max_body_bytes} bytes, "
-        f"{'API key required' if api_key else 'no authentication'})",
+        f"{threads} torch thread(s), {'API key required' if api_key else 'no authentication'})",
         file=sys.stderr,
         flush=True,
     )

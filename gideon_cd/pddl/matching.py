@@ -164,12 +164,13 @@ def match_domain(
     They are tried in their mapping's order, a candidate with the very same domain text first.
     Only ``task``'s domain is read, never its problem.
     """
-    known = {name: _domain_task(c) for name, c in (known_domains() if candidates is None else candidates).items()}
-    ordered = sorted(known.items(), key=lambda item: item[1].domain_text != task.domain_text)
+    chosen = known_domains() if candidates is None else candidates
+    for name, c in chosen.items():  # the very same text: parse that candidate only (tarski takes ~0.1 s a domain)
+        if _candidate_text(c) == task.domain_text:
+            return _identity_match(name, task, _domain_task(c))
+    known = {name: _domain_task(c) for name, c in chosen.items()}
     user = _domain_graph(task)
-    for name, candidate in ordered:
-        if candidate.domain_text == task.domain_text:
-            return _identity_match(name, task, candidate)
+    for name, candidate in known.items():
         target = _domain_graph(candidate)
         if user.summary != target.summary:
             continue
@@ -180,6 +181,10 @@ def match_domain(
 
 
 _EMPTY_PROBLEM = "(define (problem empty) (:domain {name}) (:objects) (:init) (:goal (and)))"
+
+
+def _candidate_text(candidate: Task | str | os.PathLike) -> str:
+    return candidate.domain_text if isinstance(candidate, Task) else Source.from_file(candidate, "domain").text
 
 
 def _domain_task(candidate: Task | str | os.PathLike) -> Task:

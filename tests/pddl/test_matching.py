@@ -27,7 +27,7 @@ from gideon_cd.pddl.task import ActionSchema, Domain, Task, load_task, parse_tas
 from gideon_cd.pddl.validate import validate_text
 from gideon_cd.pddl.writer import write_domain, write_problem
 from gideon_cd.planners import get_planner
-from gideon_cd.resources import domains_dir
+from gideon_cd.resources import domain_path, domains_dir
 from tests.helpers.paths import FIXTURES
 
 RENAMED = FIXTURES / "renamed"
@@ -477,3 +477,12 @@ def test_a_random_renaming_gives_the_same_canonical_task_and_plan(name, seed):
 @given(seed=st.integers(0, 2**32 - 1))
 def test_many_random_renamings_give_the_same_canonical_task_and_plan(name, seed):
     check_random_copy(name, random.Random(seed))
+
+
+def test_a_domain_with_the_very_text_of_a_candidate_parses_no_other_candidate(tmp_path):
+    """First-use cost: the bundled domain's own text matches without parsing the others (here one would fail)."""
+    broken = tmp_path / "broken.pddl"
+    broken.write_text("(define (domain broken) (:action")
+    task = load_task(domain_path("joint_bar"), domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl")
+    found = match_domain(task, {"broken": broken, "joint_bar": domain_path("joint_bar")})
+    assert found is not None and found.domain == "joint_bar" and found.is_identity
