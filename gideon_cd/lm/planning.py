@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode, make_processors
 from gideon_cd.errors import GideonError, InternalError, PlanSyntaxError
-from gideon_cd.lm.loading import load_model, pad_token_id
+from gideon_cd.lm.loading import LoadedModel, load_model, pad_token_id
 from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt
 from gideon_cd.lm.recognition import ModelView, model_view
 from gideon_cd.pddl.logic import GroundAction, GroundAtom
@@ -185,44 +185,97 @@ def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generat
     come only once the whole plan is found; ``max_nodes`` bounds the nodes it expands).
     """
     mode = check_mode(mode)
-    if max_steps < 0:
-        raise GideonError(f"max_steps must be >= 0, got {max_steps}")
+    options = _Options(
+        mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs
+    )
+    prepared = prepare_plan(domain, problem, load_model(model), options, initial_state, any_domain=any_domain)
+    yield from prepared.in_user_names(prepared.items(max_nodes))
+
+
+@dataclass(frozen=True)
+class _Context:
+    """What every run of one plan shares: the model, the simulator of the model's view of the task, the state
+    the plan starts from (``None``: the problem's init), the caller's options, when the plan began (a
+    ``time.monotonic()`` value) and the prompts' left-out static facts (``None``: no static line)."""
+
+    loaded: Any
+    sim: Simulator
+    state: State | None
+    options: _Options
+    start: float
+    constant_facts: frozenset | None = None
+
+
+@dataclass(frozen=True)
+class PreparedPlan:
+    """One problem made ready to plan: its run context on the model's view, and the way back to the user's names.
+
+    :func:`stream_plan` runs it alone; :mod:`gideon_cd.lm.batch` runs many together.
+    """
+
+    context: _Context
+    view: ModelView
+    task: Task  # the user's task
+    user_state: State | None  # the user's initial state, in the user's names
+
+    @property
+    def stepwise(self) -> bool:
+        return self.context.loaded.prompt_format in STEPWISE_FORMATS
+
+    def items(self, max_nodes: int = DEFAULT_MAX_NODES) -> Iterator[PlannedStep | PlanResult]:
+        """The plan's steps and result on the model's view, planned alone."""
+        ctx = self.context
+        if ctx.options.mode == Mode.SEARCH:
+            from gideon_cd.lm.search import search_plan
+
+            return search_plan(ctx, max_nodes)
+        if self.stepwise:
+            return _StepwiseRun(ctx).run()
+        return self.whole_plan_run().run()
+
+    def whole_plan_run(self) -> _Run:
+        """The one generation of a whole-plan (not stepwise) model."""
+        ctx = self.context
+        prompt = prompt_for(ctx.sim.task, ctx.loaded.prompt_format, ctx.state, constant_facts=ctx.constant_facts)
+        return _Run(ctx, prompt)
+
+    def to_user(self, item: PlannedStep | PlanResult) -> PlannedStep | PlanResult:
+        """A step or result made on the model's view, in the user's action and object names.
+
+        A result's report replays the mapped plan on the user's own task, so what is
+        reported valid is valid for the files the user gave.
+        """
+        view = self.view
+        if view.renaming is None:
+            return item
+        if isinstance(item, PlannedStep):
+            return replace(item, action=view.action_to_user(item.action))
+        actions = [view.action_to_user(a) for a in item.actions]
+        return replace(item, actions=actions, report=replay(Simulator(self.task), actions, self.user_state))
+
+    def in_user_names(self, items: Iterator[PlannedStep | PlanResult]) -> Iterator[PlannedStep | PlanResult]:
+        return items if self.view.renaming is None else map(self.to_user, items)
+
+
+def prepare_plan(  # noqa: PLR0913 -- stream_plan's problem arguments
+    domain: str | Path | Task,
+    problem: str | Path | None,
+    loaded: LoadedModel,
+    options: _Options,
+    initial_state: Iterable[GroundAtom | str] | None = None,
+    *,
+    any_domain: bool = False,
+) -> PreparedPlan:
+    """Load the task, find the model's view of it and the state to start from; the plan's clock starts here."""
+    if options.max_steps < 0:
+        raise GideonError(f"max_steps must be >= 0, got {options.max_steps}")
     task = domain if isinstance(domain, Task) else load_task(domain, problem)
-    loaded = load_model(model)
     start = time.monotonic()
     view = model_view(task, loaded, any_domain=any_domain)
     user_state = None if initial_state is None else state_from_atoms(task, initial_state, where="initial_state")
     state = None if user_state is None else view.state_to_model(user_state)
-    sim = Simulator(view.task)
-    options = _Options(
-        mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs
-    )
-    if mode == Mode.SEARCH:
-        from gideon_cd.lm.search import search_plan
-
-        items = search_plan(loaded, sim, state, options, start, max_nodes, view.constant_facts)
-    elif loaded.prompt_format in STEPWISE_FORMATS:
-        items = _StepwiseRun(loaded, sim, state, options, start, view.constant_facts).run()
-    else:
-        prompt = prompt_for(view.task, loaded.prompt_format, state, constant_facts=view.constant_facts)
-        items = _Run(loaded, sim, state, prompt, options, start).run()
-    yield from items if view.renaming is None else _in_user_names(items, view, task, user_state)
-
-
-def _in_user_names(
-    items: Iterator[PlannedStep | PlanResult], view: ModelView, task: Task, state: State | None
-) -> Iterator[PlannedStep | PlanResult]:
-    """Steps and result of a plan made on the model's view, in the user's action and object names.
-
-    The result's report replays the mapped plan on the user's own task, so what is
-    reported valid is valid for the files the user gave.
-    """
-    for item in items:
-        if isinstance(item, PlannedStep):
-            yield replace(item, action=view.action_to_user(item.action))
-            continue
-        actions = [view.action_to_user(a) for a in item.actions]
-        yield replace(item, actions=actions, report=replay(Simulator(task), actions, state))
+    context = _Context(loaded, Simulator(view.task), state, options, start, view.constant_facts)
+    return PreparedPlan(context, view, task, user_state)
 
 
 prompt_for = build_prompt  # the prompt of a task in a format, from a given state (one definition: prompts.py)
@@ -371,12 +424,13 @@ class _Streamed:
 class _Run:
     """One generation: a worker thread runs ``generate``; this one streams its actions, then builds the result."""
 
-    def __init__(self, loaded, sim: Simulator, state: State | None, prompt: str, options: _Options, start: float):
+    def __init__(self, context: _Context, prompt: str, visited: tuple[State, ...] = ()):
         from gideon_cd.decoding.vocab import vocab_index
 
-        self.loaded, self.sim, self.state, self.prompt = loaded, sim, state, prompt
-        self.options, self.start = options, start
-        self.visited: tuple[State, ...] = ()  # earlier states of a stepwise plan, for loop avoidance
+        loaded = context.loaded
+        self.loaded, self.sim, self.state, self.prompt = loaded, context.sim, context.state, prompt
+        self.options, self.start = context.options, context.start
+        self.visited = visited  # earlier states of a stepwise plan, for loop avoidance
         self.texts = vocab_index(loaded.tokenizer).texts
         tokenizer = loaded.tokenizer
         self.end_ids = {i for i in (tokenizer.eos_token_id, tokenizer.pad_token_id) if i is not None}
@@ -385,11 +439,14 @@ class _Run:
         self.lines = 0  # lines finished so far (free and grammar modes; counted in the generating thread)
 
     def run(self) -> Iterator[PlannedStep | PlanResult]:
-        self._check_options()
+        self.check_options()
         inputs = self.loaded.tokenizer(self.prompt, return_tensors="pt")
         inputs = {k: v.to(self.loaded.device) for k, v in inputs.items()}
         prompt_len = inputs["input_ids"].shape[1]
-        kwargs = self._generate_kwargs(prompt_len)
+        kwargs = self.generate_kwargs(prompt_len)
+        stop_when, _, criteria = _generate_hooks()
+        kwargs["logits_processor"] = [*self.processors(prompt_len), *kwargs.get("logits_processor", [])]
+        kwargs["stopping_criteria"] = criteria([stop_when(self), *kwargs.get("stopping_criteria", [])])
         generation = _Generation()
         if self.options.beams == 1:
             kwargs["streamer"] = _generate_hooks()[1](generation.queue)
@@ -402,17 +459,16 @@ class _Run:
             generation.join()
         yield from self._finish(generation, seen, prompt_len)
 
-    def _check_options(self) -> None:
+    def check_options(self) -> None:
         if self.options.generate.get("num_return_sequences", 1) != 1:
             raise GideonError("plan() returns one plan: num_return_sequences must be 1 (call generate directly)")
         if self.options.mode == Mode.GRAMMAR and self.options.beams > 1:
             raise GideonError("grammar mode cannot follow beam search (its matchers do not reorder); use state mode")
 
-    def _generate_kwargs(self, prompt_len: int) -> dict[str, Any]:
-        """The caller's ``generate`` options over ours: length bound, pad/EOS, sampling, constraint, stopping."""
-        opts, tokenizer = self.options, self.loaded.tokenizer
-        stop_when, _, criteria = _generate_hooks()
-        processors = make_processors(
+    def processors(self, prompt_len: int) -> list:
+        """This mode's logits processors for one row whose generated text starts at ``prompt_len``."""
+        opts = self.options
+        return make_processors(
             opts.mode,
             self.loaded,
             self.sim,
@@ -423,16 +479,23 @@ class _Run:
             avoid_loops=opts.avoid_loops,
             visited_states=self.visited,
         )
-        kwargs: dict[str, Any] = {
-            "max_new_tokens": opts.max_steps * (max_line_chars(self.sim.task) + 1) + 2,
+
+    @property
+    def max_new_tokens(self) -> int:
+        """Our bound on the generation's length: ``max_steps`` lines of this task's longest action, and EOS."""
+        return self.options.max_steps * (max_line_chars(self.sim.task) + 1) + 2
+
+    def generate_kwargs(self, prompt_len: int) -> dict[str, Any]:
+        """The caller's ``generate`` options over ours (length bound, pad/EOS, sampling); the caller adds the
+        constraint (:meth:`processors`) and the stopping criterion (:meth:`should_stop`)."""
+        tokenizer = self.loaded.tokenizer
+        return {
+            "max_new_tokens": self.max_new_tokens,
             "pad_token_id": pad_token_id(tokenizer),
             "eos_token_id": tokenizer.eos_token_id,
-            **_sampling(opts.temperature),
-            **opts.generate,
+            **_sampling(self.options.temperature),
+            **self.options.generate,
         }
-        kwargs["logits_processor"] = [*processors, *opts.generate.get("logits_processor", [])]
-        kwargs["stopping_criteria"] = criteria([stop_when(self), *opts.generate.get("stopping_criteria", [])])
-        return kwargs
 
     def _text(self, token: int) -> str | None:
         return self.texts[token] if token < len(self.texts) else None
@@ -464,11 +527,15 @@ class _Run:
         generated = seen.tokens
         if self.options.beams > 1 or not generated:
             generated = generation.ids[0, prompt_len:].tolist()
+        yield from self.finish(generated, seen.times)
+
+    def finish(self, generated: list[int], times: list[float]) -> Iterator[PlannedStep | PlanResult]:
+        """The plan in the ``generated`` token ids (those of its actions streamed at ``times``), replayed."""
         cut = next((i for i, t in enumerate(generated) if t in self.end_ids), None)
         text = self._decode(generated if cut is None else generated[:cut])
         lines = text.split("\n")[: text.count("\n")]  # complete lines only
         actions = [a for a in map(parse_line, lines) if a][: self.options.max_steps]
-        times = seen.times[: len(actions)]
+        times = times[: len(actions)]
         now = time.monotonic() - self.start
         if self.options.beams > 1:  # nothing was streamed: yield the steps now
             times = [now] * len(actions)
@@ -538,82 +605,83 @@ class _StepwiseRun:
     modes) at the first line that is not an applicable action, which makes it ``invalid``.
     """
 
-    def __init__(
-        self,
-        loaded,
-        sim: Simulator,
-        state: State | None,
-        options: _Options,
-        start: float,
-        constant_facts: frozenset | None = None,
-    ):
-        self.loaded, self.sim, self.options, self.start = loaded, sim, options, start
-        self.constant_facts = constant_facts  # the prompts' left-out static facts (None: no static line)
-        self.given = state
-        self.initial = sim.initial_state if state is None else state
+    def __init__(self, context: _Context):
+        self.context, self.sim, self.options = context, context.sim, context.options
+        self.initial = self.sim.initial_state if context.state is None else context.state
+        self.state, self.visited = self.initial, [self.initial]
+        self.actions: list[GroundAction] = []
+        self.times: list[float] = []
+        self.texts: list[str] = []
+        self.tokens = 0
+        self.ended: Status | None = None  # the status a generation ended the plan with, if any
+        self.over = False
 
     def run(self) -> Iterator[PlannedStep | PlanResult]:
+        """Plan alone: one ``generate`` call per action."""
+        while (step := self.next_step()) is not None:
+            planned = self.take(_last(step.run()))
+            if planned is not None:
+                yield planned
+        yield self.result()
+
+    def next_step(self) -> _Run | None:
+        """The generation of the next action, from the current state; ``None`` once the plan is over.
+
+        :mod:`gideon_cd.lm.batch` runs the steps of many plans together; whoever runs the
+        step hands its result to :meth:`take`.
+        """
         opts = self.options
-        state, visited = self.initial, [self.initial]
-        actions: list[GroundAction] = []
-        times: list[float] = []
-        texts: list[str] = []
-        tokens = 0
-        ended: Status | None = None  # the status a generation ended the plan with, if any
-        while len(actions) < opts.max_steps and not (opts.stop_at_goal and self.sim.goal_reached(state)):
-            remaining = self._remaining()
-            if remaining is not None and remaining <= 0:
-                ended = Status.TIMEOUT
-                break
-            result = self._next_action(state, visited, remaining)
-            tokens += result.tokens_generated
-            texts.append(result.text)
-            if not result.actions:  # EOS at once: fine at the goal, else a dead end (or garbage text)
-                ended = None if self.sim.goal_reached(state) else _without_action(result.status)
-                break
-            actions.append(result.actions[0])
-            if result.report.failure is not None:  # free or grammar mode wrote an inapplicable action
-                ended = Status.INVALID  # the action stays in the plan, so the report says where it fails
-                break
-            state = result.report.final_state  # the generation's replay already applied the action
-            visited.append(state)
-            times.append(time.monotonic() - self.start)
-            yield PlannedStep(len(actions) - 1, actions[-1], times[-1])
-            if result.status in (Status.CANCELLED, Status.TIMEOUT):
-                ended = result.status
-                break
-        yield self._result(actions, times, "".join(texts), tokens, ended)
-
-    def _remaining(self) -> float | None:
-        """Seconds left of the plan's time limit (``None`` without one)."""
-        limit = self.options.time_limit
-        return None if limit is None else limit - (time.monotonic() - self.start)
-
-    def _next_action(self, state: State, visited: list[State], remaining: float | None) -> PlanResult:
-        """One generation of one action from ``state``, within the plan's remaining time."""
+        at_goal = opts.stop_at_goal and self.sim.goal_reached(self.state)
+        if self.over or len(self.actions) >= opts.max_steps or at_goal:
+            self.over = True
+            return None
+        limit = opts.time_limit
+        remaining = None if limit is None else limit - (time.monotonic() - self.context.start)
+        if remaining is not None and remaining <= 0:
+            self.ended, self.over = Status.TIMEOUT, True
+            return None
+        ctx = self.context
         prompt = prompt_for(
-            self.sim.task, self.loaded.prompt_format, state, self.sim, constant_facts=self.constant_facts
+            ctx.sim.task, ctx.loaded.prompt_format, self.state, self.sim, constant_facts=ctx.constant_facts
         )
-        options = replace(self.options, max_steps=1, time_limit=remaining)
-        step = _Run(self.loaded, self.sim, state, prompt, options, time.monotonic())
-        step.visited = tuple(visited)
-        return _last(step.run())
+        step = replace(
+            ctx, state=self.state, options=replace(opts, max_steps=1, time_limit=remaining), start=time.monotonic()
+        )
+        return _Run(step, prompt, tuple(self.visited))
 
-    def _result(
-        self, actions: list[GroundAction], times: list[float], text: str, tokens: int, ended: Status | None
-    ) -> PlanResult:
-        report = replay(self.sim, actions, self.initial)
+    def take(self, result: PlanResult) -> PlannedStep | None:
+        """Add the action one step's generation gave (its :class:`PlannedStep`), or end the plan (``None``)."""
+        self.tokens += result.tokens_generated
+        self.texts.append(result.text)
+        if not result.actions:  # EOS at once: fine at the goal, else a dead end (or garbage text)
+            self.ended = None if self.sim.goal_reached(self.state) else _without_action(result.status)
+            self.over = True
+            return None
+        self.actions.append(result.actions[0])
+        if result.report.failure is not None:  # free or grammar mode wrote an inapplicable action
+            self.ended, self.over = Status.INVALID, True  # the action stays in the plan: the report says where it fails
+            return None
+        self.state = result.report.final_state  # the generation's replay already applied the action
+        self.visited.append(self.state)
+        self.times.append(time.monotonic() - self.context.start)
+        if result.status in (Status.CANCELLED, Status.TIMEOUT):
+            self.ended, self.over = result.status, True
+        return PlannedStep(len(self.actions) - 1, self.actions[-1], self.times[-1])
+
+    def result(self) -> PlanResult:
+        """The plan so far, replayed from its initial state."""
+        report = replay(self.sim, self.actions, self.initial)
         return PlanResult(
-            actions=actions,
-            status=self._status(report, ended),
+            actions=list(self.actions),
+            status=self._status(report, self.ended),
             report=report,
-            tokens_generated=tokens,
-            time_to_first_action_s=times[0] if times else None,
-            total_time_s=time.monotonic() - self.start,
-            action_times_s=times,
+            tokens_generated=self.tokens,
+            time_to_first_action_s=self.times[0] if self.times else None,
+            total_time_s=time.monotonic() - self.context.start,
+            action_times_s=list(self.times),
             mode=self.options.mode,
-            text=text,
-            from_state="problem" if self.given is None else "given",
+            text="".join(self.texts),
+            from_state="problem" if self.context.state is None else "given",
         )
 
     def _status(self, report: ValidationReport, ended: Status | None) -> Status:

@@ -39,11 +39,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from gideon_cd.errors import GideonError, InternalError, ModelError
-from gideon_cd.lm.planning import DEFAULT_MAX_NODES, PlannedStep, PlanResult, Status, _Options, prompt_for
+from gideon_cd.lm.planning import DEFAULT_MAX_NODES, PlannedStep, PlanResult, Status, _Context, prompt_for
 from gideon_cd.lm.prompts import STEPWISE_FORMATS, answer_ids, prompt_ids
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.plan_text import format_plan
-from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import State
 from gideon_cd.pddl.validate import replay
 
@@ -72,16 +71,8 @@ class SearchStats:
         }
 
 
-def search_plan(  # noqa: PLR0913 -- one plan's run, as _StepwiseRun takes it
-    loaded,
-    sim: Simulator,
-    state: State | None,
-    options: _Options,
-    start: float,
-    max_nodes: int = DEFAULT_MAX_NODES,
-    constant_facts: frozenset | None = None,
-) -> Iterator[PlannedStep | PlanResult]:
-    """Search a plan from ``state`` (``None``: the problem's init); yield its steps once it is found, then the result.
+def search_plan(context: _Context, max_nodes: int = DEFAULT_MAX_NODES) -> Iterator[PlannedStep | PlanResult]:
+    """Search a plan from ``context.state`` (``None``: the problem's init); yield its steps once found, then the result.
 
     Nothing is streamed while the search runs: until the goal is reached any prefix
     may still be abandoned, so a step is only safe to execute once the whole plan is
@@ -99,13 +90,14 @@ def search_plan(  # noqa: PLR0913 -- one plan's run, as _StepwiseRun takes it
     guide); the search itself is deterministic. ``avoid_loops`` does not apply: the
     closed set already keeps every path free of repeated states.
     """
+    options = context.options
     if options.generate:
         raise GideonError(f"search mode takes no generate options, got {', '.join(sorted(options.generate))}")
     if not options.stop_at_goal:
         raise GideonError("search mode ends at the goal: stop_at_goal=False is not supported")
     if max_nodes < 0:
         raise GideonError(f"max_nodes must be >= 0, got {max_nodes}")
-    yield from _Search(loaded, sim, state, options, start, max_nodes, constant_facts).run()
+    yield from _Search(context, max_nodes).run()
 
 
 @dataclass(eq=False, slots=True)
@@ -224,20 +216,12 @@ def greedy_choice(answers: Sequence[Sequence[int]], logprobs: Sequence[Sequence[
 class _Search:
     """One best-first search with greedy dives; counters for :class:`SearchStats`."""
 
-    def __init__(  # noqa: PLR0913 -- search_plan's arguments
-        self,
-        loaded,
-        sim: Simulator,
-        state: State | None,
-        options: _Options,
-        start: float,
-        max_nodes: int,
-        constant_facts: frozenset | None = None,
-    ):
-        self.loaded, self.sim, self.options, self.start, self.max_nodes = loaded, sim, options, start, max_nodes
-        self.constant_facts = constant_facts  # the prompts' left-out static facts (None: no static line)
-        self.given = state
-        self.initial = sim.initial_state if state is None else state
+    def __init__(self, context: _Context, max_nodes: int):
+        loaded, sim, options = context.loaded, context.sim, context.options
+        self.loaded, self.sim, self.options, self.start, self.max_nodes = loaded, sim, options, context.start, max_nodes
+        self.constant_facts = context.constant_facts  # the prompts' left-out static facts (None: no static line)
+        self.given = context.state
+        self.initial = sim.initial_state if context.state is None else context.state
         self.stepwise = loaded.prompt_format in STEPWISE_FORMATS
         self.scorer = _Scorer(loaded, options.temperature)
         self.closed: dict[State, int] = {}  # state -> the smallest depth it was expanded at
