@@ -37,7 +37,25 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--device", help="torch device, e.g. cpu or cuda (default: automatic)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8000, help="port (default 8000; 0 picks a free one)")
-    p.add_argument("--max-concurrency", type=_positive(int), default=1, help="generations running at once (default 1)")
+    p.add_argument(
+        "--max-concurrency",
+        type=_positive(int),
+        default=16,
+        help="requests in progress at once (default 16); plan requests to a step-format model share batched "
+        "generations, other model work (search mode, whole-plan models, completions) takes turns",
+    )
+    p.add_argument(
+        "--batch-size",
+        type=_positive(int),
+        default=16,
+        help="plan rows decoded together in one round (default 16; 1 turns batching off)",
+    )
+    p.add_argument(
+        "--batch-wait-ms",
+        type=float,
+        default=10.0,
+        help="an idle server waits this long for more requests to start them as one batch (default 10)",
+    )
     p.add_argument(
         "--queue-size", type=int, default=16, help="requests waiting for a slot; beyond that 429 (default 16)"
     )
@@ -68,6 +86,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.queue_size < 0:
         raise GideonError("--queue-size must be >= 0")
+    if args.batch_wait_ms < 0:
+        raise GideonError("--batch-wait-ms must be >= 0")
     if not 0 <= args.port <= 65535:
         raise GideonError(f"--port must be 0..65535, got {args.port}")
     api_key = api_key_from(args.api_key, os.environ)
@@ -76,6 +96,8 @@ def run(args: argparse.Namespace) -> int:
         queue_size=args.queue_size,
         request_timeout=args.request_timeout,
         max_body_bytes=args.max_body_bytes,
+        batch_size=args.batch_size,
+        batch_wait_s=args.batch_wait_ms / 1000,
         api_key=api_key,
     )
     hide_loading_bars()
@@ -86,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     server = uvicorn_server(create_app(loaded, config), args.host, args.port, args.log_level)
     print(
         f"gideon-cd serve: model {model_id(loaded.name)} ({loaded.name}) on http://{args.host}:{args.port} "
-        f"(max-concurrency {config.max_concurrency}, queue {config.queue_size}, "
+        f"(max-concurrency {config.max_concurrency}, batch {config.batch_size}, queue {config.queue_size}, "
         f"timeout {config.request_timeout:g} s, body limit {config.max_body_bytes} bytes, "
         f"{threads} torch thread(s), {'API key required' if api_key else 'no authentication'})",
         file=sys.stderr,

@@ -2,10 +2,13 @@
 
 Endpoints: ``POST /v1/plan`` (JSON, or Server-Sent Events with one event per
 action), ``POST /v1/validate``, ``GET /health``, ``GET /v1/models`` and an
-OpenAI-compatible ``POST /v1/completions``. Model work runs in worker threads
+OpenAI-compatible ``POST /v1/completions``. Requests run in worker threads
 behind :class:`~gideon_cd.service.concurrency.Admission`; the event loop only
 moves events, watches for disconnects and enforces time limits, so a slow or
-stuck generation never blocks ``/health`` or the 429s.
+stuck generation never blocks ``/health`` or the 429s. Plan requests to a
+``step``-format model (the bundled one) share generations through the
+:class:`~gideon_cd.service.batching.Batcher`; other model work (search mode,
+whole-plan models, completions) runs one request at a time.
 """
 
 from __future__ import annotations
@@ -13,10 +16,11 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import threading
 import time
 import uuid
 from collections.abc import AsyncIterator, Callable, Iterator
-from contextlib import asynccontextmanager
+from contextlib import asynccontextmanager, contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -25,12 +29,15 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
+from gideon_cd.decoding.modes import Mode
 from gideon_cd.errors import GideonError, InternalError
 from gideon_cd.lm.planning import PlanResult
+from gideon_cd.lm.prompts import STEPWISE_FORMATS
 from gideon_cd.pddl.plan_text import parse_plan
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import state_from_atoms
 from gideon_cd.pddl.validate import replay
+from gideon_cd.service.batching import Batcher
 from gideon_cd.service.completions import complete
 from gideon_cd.service.concurrency import Admission, Job, Overloaded, Worker
 from gideon_cd.service.limits import ApiKeyAuth, BodySizeLimit, InternalErrorGuard
@@ -54,7 +61,7 @@ StreamPlan = Callable[..., Iterator[Any]]
 class ServiceConfig:
     """Limits of one server; every one is a ``gideon-cd serve`` flag."""
 
-    max_concurrency: int = 1  # generations at once (CPU inference is serialised by default)
+    max_concurrency: int = 16  # requests in progress at once (batched plans share generations; other work takes turns)
     queue_size: int = 16  # requests waiting for a slot; more get 429
     request_timeout: float = 120.0  # seconds per request, waiting included; the cap on a request's time_limit
     max_body_bytes: int = 1 << 20  # larger request bodies get 413
@@ -63,6 +70,8 @@ class ServiceConfig:
     stop_grace_s: float = 5.0  # after the deadline, how long a generation may take to notice its stop signal
     poll_interval_s: float = 0.1  # how often a waiting request checks for a client disconnect
     keepalive_s: float = 15.0  # an SSE comment line this often while nothing else is sent
+    batch_size: int = 16  # plan rows decoded together in one round; 1 turns batching off
+    batch_wait_s: float = 0.01  # an idle batcher waits this long for more requests before its first round
     api_key: str | None = field(default=None, repr=False)  # when set, every endpoint but /health needs it (401)
 
 
@@ -82,11 +91,39 @@ class Service:
         self.config = config
         self.admission = Admission(config.max_concurrency, config.queue_size)
         self.worker = Worker(self.admission)
+        self.batcher = Batcher(config.batch_size, config.batch_wait_s)
+        self._solo = threading.Lock()  # model work outside the batcher: one request at a time
         self._stream_plan = stream_plan
         self.started = time.time()
         self.counts = {"accepted": 0, "rejected": 0, "cancelled": 0, "failed": 0}
         self.jobs: set[Job] = set()
         self.model_id = model_id(getattr(model, "name", None))  # what clients see: a name, never a path
+
+    def batches(self, mode: Mode) -> bool:
+        """Whether a plan request in ``mode`` joins the batcher (the real planner, a stepwise model, not search)."""
+        stepwise = getattr(self.model, "prompt_format", None) in STEPWISE_FORMATS
+        return self._stream_plan is None and self.config.batch_size > 1 and stepwise and mode != Mode.SEARCH
+
+    def plan_in_batch(self, request: PlanRequest, task: Any, initial: Any, deadline: float, emit, stop_event) -> Any:
+        """Prepare the request's plan here (its own thread), then plan it as a row of the batch."""
+        from gideon_cd.lm.loading import load_model
+        from gideon_cd.lm.planning import _Options, prepare_plan
+
+        time_limit = max(0.001, deadline - time.monotonic())
+        options = _Options(request.mode, request.max_steps, request.temperature, stop_event, time_limit, True, True, {})
+        prepared = prepare_plan(task, None, load_model(self.model), options, initial)
+        return self.batcher.plan(prepared, emit, stop_event)
+
+    @contextmanager
+    def solo(self, stop_event: threading.Event) -> Iterator[None]:
+        """Hold the turn for model work outside the batcher; give up waiting once ``stop_event`` is set."""
+        while not self._solo.acquire(timeout=self.config.poll_interval_s):
+            if stop_event.is_set():
+                raise ClientGone()
+        try:
+            yield
+        finally:
+            self._solo.release()
 
     def stream_plan(self, *args: Any, **kwargs: Any) -> Iterator[Any]:
         if self._stream_plan is None:
@@ -162,6 +199,7 @@ class Service:
             "request_timeout_s": c.request_timeout,
             "max_body_bytes": c.max_body_bytes,
             "auth": "bearer" if c.api_key else "none",
+            "batching": self.batcher.stats(),
             "uptime_s": round(time.time() - self.started, 3),
             "requests": dict(self.counts),
         }
@@ -169,6 +207,7 @@ class Service:
     def shutdown(self) -> None:
         for job in list(self.jobs):
             job.stop_event.set()
+        self.batcher.close()
         self.worker.shutdown()
 
 
@@ -210,31 +249,43 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
         time_limit = min(body.time_limit or cfg.request_timeout, cfg.request_timeout)
         deadline = time.monotonic() + time_limit
 
+        batched = service.batches(body.mode)
+
         def work(emit: Callable[[Any], None], stop_event: Any) -> Any:
-            result = None
-            for item in service.stream_plan(
-                task,
-                None,
-                model=model,
-                mode=body.mode,
-                initial_state=initial,
-                max_steps=body.max_steps,
-                temperature=body.temperature,
-                stop_event=stop_event,
-                time_limit=max(0.001, deadline - time.monotonic()),
-            ):
-                if isinstance(item, PlanResult):
-                    result = item
-                else:
-                    emit(item)
-            if result is None:
-                raise RuntimeError("the planner ended without a result")
-            return result
+            if batched:
+                return service.plan_in_batch(body, task, initial, deadline, emit, stop_event)
+            with service.solo(stop_event):
+                return _plan_alone(service, body, task, initial, deadline, emit, stop_event)
 
         job = await service.start(request, work, wait_s=time_limit)
         return await _plan_response(service, request, job, deadline)
 
     return app
+
+
+def _plan_alone(  # noqa: PLR0913 -- the request's parts, as the endpoint holds them
+    service: Service, body: PlanRequest, task: Any, initial: Any, deadline: float, emit, stop_event
+) -> Any:
+    """The request's plan by the planner alone (``stream_plan``), its steps handed to ``emit``; the result."""
+    result = None
+    for item in service.stream_plan(
+        task,
+        None,
+        model=service.model,
+        mode=body.mode,
+        initial_state=initial,
+        max_steps=body.max_steps,
+        temperature=body.temperature,
+        stop_event=stop_event,
+        time_limit=max(0.001, deadline - time.monotonic()),
+    ):
+        if isinstance(item, PlanResult):
+            result = item
+        else:
+            emit(item)
+    if result is None:
+        raise RuntimeError("the planner ended without a result")
+    return result
 
 
 def _add_info_routes(app: FastAPI, service: Service) -> None:
@@ -287,7 +338,8 @@ def _add_completion_route(app: FastAPI, service: Service) -> None:
         prompt = str(body.prompt)
 
         def work(emit: Callable[[Any], None], stop_event: Any) -> Any:
-            return complete(service.model, body, stop_event=stop_event, deadline=deadline, emit=emit)
+            with service.solo(stop_event):
+                return complete(service.model, body, stop_event=stop_event, deadline=deadline, emit=emit)
 
         job = await service.start(request, work, wait_s=cfg.request_timeout)
         outcomes = service.outcomes(request, job, deadline)

@@ -479,7 +479,7 @@ def test_cli_serve_starts_and_answers_with_the_key_from_the_environment(model_di
             except httpx.TransportError:
                 assert time.monotonic() < deadline, "server did not come up"
                 time.sleep(0.2)
-        assert health["model"] == model.name and health["max_concurrency"] == 1 and health["auth"] == "bearer"
+        assert health["model"] == model.name and health["max_concurrency"] == 16 and health["auth"] == "bearer"
         url = f"http://127.0.0.1:{port}/v1/plan"
         assert httpx.post(url, json=_plan_request(max_steps=1), timeout=60).status_code == 401
         key = {"Authorization": "Bearer sk-from-env"}
