@@ -5,15 +5,19 @@ over one model and sends streamed ``POST /v1/plan`` requests from N clients at
 once, each client sending its requests one after another. For every request it
 records the time to the first action event and to the final result event, as
 the client sees them. Two baselines are measured in the same run: one client
-(the ratios of every row are against it), and ``stream_plan`` called directly
-in-process without HTTP (the service's own overhead).
+(the ratios of every row, throughput and time to first action, are against it),
+and ``stream_plan`` called directly in-process without HTTP (the service's own
+overhead). Each row also records the server's batching counters (rounds, rows
+decoded, the largest round).
 
-Without ``--model`` it builds a random-weight ``tiny`` Qwen2 (``gideon_cd.lm.sizes``)
-with a BPE trained on the bundled domains: the plans are arbitrary but every
-step is executable, and the costs are those of a real model of that size.
-Prints a table; writes ``bench/results/serve_load/serve_load.json`` and ``.md``.
+The model is the bundled one by default (a ``step``-format model: concurrent
+requests share batched generations); ``--random-tiny`` builds a random-weight
+``tiny`` Qwen2 (``gideon_cd.lm.sizes``, whole-plan ``compact`` prompts, so it is not
+batched) with a BPE trained on the bundled domains. Torch runs one thread, as
+``gideon-cd serve`` does. Prints a table; writes
+``bench/results/serve_load/serve_load.json`` and ``.md``.
 
-    python3 bench/serve_load.py [--model DIR] [--clients 1 4 16] [--requests 1] [--max-steps 2]
+    python3 bench/serve_load.py [--model DIR | --random-tiny] [--clients 1 4 16] [--requests 1] [--max-steps 10]
 """
 
 from __future__ import annotations
@@ -155,33 +159,43 @@ def direct_baseline(model, requests: int, body: dict) -> dict:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", help="model directory (default: a random-weight tiny Qwen2 built now)")
+    parser.add_argument("--model", help="model directory (default: the bundled model)")
+    parser.add_argument("--random-tiny", action="store_true", help="a random-weight tiny Qwen2 built now instead")
     parser.add_argument("--clients", type=int, nargs="+", default=[1, 4, 16], help="concurrent clients per row")
     parser.add_argument("--requests", type=int, default=1, help="requests per client (default 1)")
     parser.add_argument("--baseline-requests", type=int, default=3, help="requests of the 1-client baselines")
-    parser.add_argument("--max-steps", type=int, default=2, help="max_steps of every plan request (default 2)")
-    parser.add_argument("--max-concurrency", type=int, default=1, help="the server's --max-concurrency")
+    parser.add_argument("--max-steps", type=int, default=10, help="max_steps of every plan request (default 10)")
+    parser.add_argument("--max-concurrency", type=int, default=16, help="the server's --max-concurrency (16)")
+    parser.add_argument("--batch-size", type=int, default=16, help="the server's --batch-size (16; 1: no batching)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
 
-    from gideon_cd.lm.loading import load_model
+    from gideon_cd.commands.threads import use_torch_threads
+    from gideon_cd.lm.loading import hide_loading_bars, load_model
 
+    hide_loading_bars()
+    threads = use_torch_threads(None)
     with tempfile.TemporaryDirectory() as tmp:
-        model_dir = args.model or random_tiny_model(Path(tmp) / "tiny")
+        model_dir = random_tiny_model(Path(tmp) / "tiny") if args.random_tiny else args.model
         model = load_model(model_dir, device="cpu")
         body = {"domain_name": "joint_bar", "problem": PROBLEM.read_text(), "max_steps": args.max_steps}
         direct_baseline(model, 1, body)  # warm-up: imports, vocabulary index, caches
         rows = [direct_baseline(model, args.baseline_requests, body)]
         config = ServiceConfig(
-            max_concurrency=args.max_concurrency, queue_size=max(args.clients) * args.requests, request_timeout=600
+            max_concurrency=args.max_concurrency,
+            batch_size=args.batch_size,
+            queue_size=max(args.clients) * args.requests,
+            request_timeout=600,
         )
         with BackgroundServer(create_app(model, config)) as server:
             asyncio.run(load(server.url, 1, 1, body))  # warm-up through HTTP
-            results, wall = asyncio.run(load(server.url, 1, args.baseline_requests, body))
-            rows.append(summarise("service, 1 client (baseline)", 1, results, wall))
-            for n in args.clients:
-                results, wall = asyncio.run(load(server.url, n, args.requests, body))
-                rows.append(summarise(f"service, {n} clients", n, results, wall))
+            runs = [("service, 1 client (baseline)", 1, args.baseline_requests)]
+            runs += [(f"service, {n} clients", n, args.requests) for n in args.clients]
+            for label, clients, requests in runs:
+                before = httpx.get(server.url + "/health").json()["batching"]
+                results, wall = asyncio.run(load(server.url, clients, requests, body))
+                rows.append(summarise(label, clients, results, wall))
+                rows[-1]["batching"] = _batching_delta(before, httpx.get(server.url + "/health").json()["batching"])
     base = rows[1]
     for row in rows:
         for key in ("plans_per_s", "ttfa_p50_s", "total_p50_s"):
@@ -191,10 +205,15 @@ def main() -> int:
     print(table)
     record = {
         "command": "python3 " + " ".join([sys.argv[0], *sys.argv[1:]]),
-        "model": str(args.model or "random-weight tiny Qwen2 (model_sizes 'tiny', BPE 1024)"),
+        "model": "random-weight tiny Qwen2 (model_sizes 'tiny', BPE 1024)" if args.random_tiny else model.name,
+        "torch_threads": threads,
         "problem": "joint_bar/examples/problem_00001.pddl, mode state, streamed /v1/plan",
         "max_steps": args.max_steps,
-        "server": {"max_concurrency": config.max_concurrency, "queue_size": config.queue_size},
+        "server": {
+            "max_concurrency": config.max_concurrency,
+            "batch_size": config.batch_size,
+            "queue_size": config.queue_size,
+        },
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "load_avg": os.getloadavg()},
         "baseline": base["run"],
         "rows": rows,
@@ -209,12 +228,22 @@ def main() -> int:
     return 0
 
 
+def _batching_delta(before: dict, after: dict) -> dict:
+    """The batcher's rounds and rows during one row of the benchmark, and the largest round so far."""
+    return {
+        "rounds": after["rounds"] - before["rounds"],
+        "rows_decoded": after["rows_decoded"] - before["rows_decoded"],
+        "largest_round_so_far": after["largest_round"],
+    }
+
+
 COLUMNS = (
     ("ok", "ok", 4, "d"),
     ("refused", "refused", 8, "d"),
     ("plans_per_s", "plans/s", 9, ".3f"),
     ("plans_per_s_ratio", "x base", 8, ".2f"),
     ("ttfa_p50_s", "ttfa p50", 10, ".2f"),
+    ("ttfa_p50_s_ratio", "x base", 8, ".2f"),
     ("ttfa_p90_s", "p90", 8, ".2f"),
     ("ttfa_p99_s", "p99", 8, ".2f"),
     ("total_p50_s", "total p50", 11, ".2f"),
@@ -235,7 +264,9 @@ def _markdown(record: dict, table: str) -> str:
     return (
         f"# Planning service under load\n\n`{record['command']}`\n\n"
         f"Model: {record['model']}. {record['problem']}, max_steps {record['max_steps']}. "
-        f"Server: max_concurrency {record['server']['max_concurrency']}, queue {record['server']['queue_size']}. "
+        f"Server: max_concurrency {record['server']['max_concurrency']}, batch size "
+        f"{record['server']['batch_size']}, queue {record['server']['queue_size']}, "
+        f"{record['torch_threads']} torch thread(s). "
         f"Machine: {record['machine']['cpus']} CPUs, load average {record['machine']['load_avg']} at the end "
         "(other work was running).\nTimes in seconds, seen by the client; ratios against the 1-client service row.\n\n"
         f"```\n{table}\n```\n"

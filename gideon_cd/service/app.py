@@ -94,6 +94,7 @@ class Service:
         self.batcher = Batcher(config.batch_size, config.batch_wait_s)
         self._solo = threading.Lock()  # model work outside the batcher: one request at a time
         self._stream_plan = stream_plan
+        self._own_planner = stream_plan is not None  # a replaced planner (tests) plans every request itself
         self.started = time.time()
         self.counts = {"accepted": 0, "rejected": 0, "cancelled": 0, "failed": 0}
         self.jobs: set[Job] = set()
@@ -102,7 +103,7 @@ class Service:
     def batches(self, mode: Mode) -> bool:
         """Whether a plan request in ``mode`` joins the batcher (the real planner, a stepwise model, not search)."""
         stepwise = getattr(self.model, "prompt_format", None) in STEPWISE_FORMATS
-        return self._stream_plan is None and self.config.batch_size > 1 and stepwise and mode != Mode.SEARCH
+        return not self._own_planner and self.config.batch_size > 1 and stepwise and mode != Mode.SEARCH
 
     def plan_in_batch(self, request: PlanRequest, task: Any, initial: Any, deadline: float, emit, stop_event) -> Any:
         """Prepare the request's plan here (its own thread), then plan it as a row of the batch."""

@@ -107,3 +107,17 @@ def test_beyond_the_queue_requests_are_still_refused(step_model):
     statuses = Counter(status for status, _ in answers)
     assert set(statuses) <= {200, 429} and statuses[429] >= 1 and statuses[200] >= 3, statuses
     assert all(events[-1]["type"] == "result" for status, events in answers if status == 200)
+
+
+def test_batching_stays_on_after_a_request_planned_alone(step_model):
+    """A search-mode request is planned by its own thread; the plan requests after it are still batched."""
+    problem = EXAMPLES[0].read_text()
+    config = ServiceConfig(max_concurrency=3, queue_size=3, batch_size=3, batch_wait_s=0.2, request_timeout=60)
+    with BackgroundServer(create_app(step_model, config)) as srv:
+        alone = httpx.post(srv.url + "/v1/plan", json=_request(problem, mode="search", max_steps=1, time_limit=2))
+        assert alone.status_code == 200, alone.text
+        assert httpx.get(srv.url + "/health").json()["batching"]["rounds"] == 0
+        answers = asyncio.run(_burst(srv.url, [_request(problem, max_steps=1) for _ in range(3)]))
+        batching = httpx.get(srv.url + "/health").json()["batching"]
+    assert [status for status, _ in answers] == [200] * 3
+    assert batching["largest_round"] > 1
