@@ -7,7 +7,7 @@ time is what a user waits, and on a shared machine it includes waiting for a cor
 so the ``python3 -c pass`` row, measured in the same run, shows how busy the
 machine was. The import rows show the floor below which no command that runs the
 model through torch and transformers can start; the ``--threads`` rows compare a
-whole 15-step plan with one and two torch threads (the choice of
+whole 5-step plan with one and two torch threads (the choice of
 :mod:`gideon_cd.commands.threads`).
 
 Runs this checkout (``python3 -m gideon_cd.cli`` with the repository first on
@@ -67,8 +67,8 @@ def rows_to_run(model: str | None) -> list[tuple[str, list[str]]]:
             [py, "-c", "import torch; from transformers import Qwen2ForCausalLM; print()"],
         ),
         ("gideon-cd plan (first action)", [*plan, "--max-steps", "1"]),
-        ("gideon-cd plan, 15 steps, --threads 1", [*plan, "--max-steps", "15", "--threads", "1"]),
-        ("gideon-cd plan, 15 steps, --threads 2", [*plan, "--max-steps", "15", "--threads", "2"]),
+        ("gideon-cd plan, 5 steps, --threads 1", [*plan, "--max-steps", "5", "--threads", "1"]),
+        ("gideon-cd plan, 5 steps, --threads 2", [*plan, "--max-steps", "5", "--threads", "2"]),
     ]
 
 
