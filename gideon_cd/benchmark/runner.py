@@ -22,7 +22,7 @@ from gideon_cd.benchmark.checkpoints import ModelSpec
 from gideon_cd.benchmark.data import BenchProblem, load_split
 from gideon_cd.benchmark.plots import draw_all
 from gideon_cd.benchmark.results import ResultsLog
-from gideon_cd.benchmark.solvers import RunSettings, run_model, run_planner
+from gideon_cd.benchmark.solvers import RunSettings, run_model_many, run_planner
 from gideon_cd.benchmark.summary import summarize
 from gideon_cd.benchmark.tables import render_markdown
 from gideon_cd.data.progress import progress_bar
@@ -32,7 +32,8 @@ from gideon_cd.errors import GideonError
 from gideon_cd.lm.loading import release_model
 
 BASELINES = ("fast-downward", "builtin", "probe")
-COMPARABLE = ("data_sha256", "time_limit", "memory_limit_mb", "max_steps", "temperature")
+# batch_size too: a batched plan's time includes the time its rows shared with the others'
+COMPARABLE = ("data_sha256", "time_limit", "memory_limit_mb", "max_steps", "temperature", "batch_size")
 
 
 @dataclass
@@ -46,6 +47,7 @@ class BenchConfig:
     limit: int | None = None
     device: str | None = None
     command: str | None = None
+    batch_size: int = field(default_factory=lambda: _default_batch_size())  # model rows decoded together
 
 
 @dataclass
@@ -87,13 +89,15 @@ def run_benchmark(
             if all((p.id, model_solver_name(spec, mode)) in log for mode in config.modes for p in problems):
                 continue  # every run of this model is done: do not load it
             loaded = (load or _load_model)(spec, config.device)
-            for problem in problems:
-                for mode in config.modes:
-                    solver = model_solver_name(spec, mode)
-                    if (problem.id, solver) in log:
-                        continue
-                    bar.update(bench, description=f"{solver} {problem.id[:12]}")
-                    log.append(run_model(problem, loaded, mode, solver, spec.label, spec.train_step, config.settings))
+            for mode in config.modes:
+                solver = model_solver_name(spec, mode)
+                missing = [p for p in problems if (p.id, solver) not in log]
+                bar.update(bench, description=f"{solver} ({config.batch_size} at a time)")
+                rows = run_model_many(
+                    missing, loaded, mode, solver, spec.label, spec.train_step, config.settings, config.batch_size
+                )
+                for row in rows:
+                    log.append(row)
                     bar.advance(bench)
             release_model(loaded)  # one checkpoint in memory at a time, however many the folder holds
             del loaded
@@ -113,6 +117,12 @@ def run_benchmark(
     atomic_write_text(out / "summary.md", render_markdown(summary, plots))
     files = [out / "results.jsonl", out / "summary.json", out / "summary.md", *(out / p for p in plots)]
     return BenchOutcome(summary, len(todo), skipped, files)
+
+
+def _default_batch_size() -> int:
+    from gideon_cd.lm.batch import DEFAULT_BATCH_SIZE
+
+    return DEFAULT_BATCH_SIZE
 
 
 def _load_model(spec: ModelSpec, device: str | None):
@@ -144,6 +154,7 @@ def _run_info(config: BenchConfig, problems: list[BenchProblem], planners: list)
         "memory_limit_mb": s.memory_limit_mb,
         "max_steps": s.max_steps,
         "temperature": s.temperature,
+        "batch_size": config.batch_size if config.models else None,
         "models": [{"label": m.label, "source": m.source, "train_step": m.train_step} for m in config.models],
         "modes": list(config.modes) if config.models else [],
         "baselines": [p.name for p in planners],

@@ -11,6 +11,7 @@ in every denominator.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 from gideon_cd.benchmark.data import BenchProblem
@@ -103,25 +104,61 @@ def run_model(
     train_step: int | None,
     settings: RunSettings,
 ) -> ResultRow:
-    """Plan ``problem`` with an already loaded model in ``mode``."""
-    from gideon_cd.lm.planning import plan
+    """Plan ``problem`` with an already loaded model in ``mode``, alone (:func:`run_model_many` batches them)."""
+    return next(run_model_many([problem], loaded, mode, solver, model_label, train_step, settings, batch_size=1))
 
+
+def run_model_many(  # noqa: PLR0913 -- run_model's arguments and the batch size
+    problems: Sequence[BenchProblem],
+    loaded,
+    mode: str,
+    solver: str,
+    model_label: str,
+    train_step: int | None,
+    settings: RunSettings,
+    batch_size: int,
+) -> Iterator[ResultRow]:
+    """Plan ``problems`` with :func:`gideon_cd.lm.batch.stream_plan_many`, ``batch_size`` rows decoded together;
+    each row as soon as its plan ends (not in input order).
+
+    A row's ``time_s`` is its plan's own time from when it entered the batch (time it shared
+    with the other rows included), so the time limit applies to each plan as it would alone.
+    A problem that cannot be planned (a :class:`GideonError`) gets an ``error`` row with the message.
+    """
+    from gideon_cd.lm.batch import stream_plan_many
+    from gideon_cd.lm.planning import PlannedStep
+
+    events = stream_plan_many(
+        [p.task for p in problems],
+        loaded,
+        mode,
+        batch_size=batch_size,
+        max_steps=settings.max_steps,
+        temperature=settings.temperature,
+        time_limit=settings.time_limit,
+        return_exceptions=True,
+    )
+    for index, item in events:
+        if not isinstance(item, PlannedStep):
+            yield _model_row(problems[index], item, mode, solver, model_label, train_step, settings)
+
+
+def _model_row(  # noqa: PLR0913 -- run_model's arguments, and what the model returned
+    problem: BenchProblem,
+    result,
+    mode: str,
+    solver: str,
+    model_label: str,
+    train_step: int | None,
+    settings: RunSettings,
+) -> ResultRow:
+    """The result row of one model plan (``result`` a PlanResult, or the GideonError it raised)."""
     row = ResultRow(problem.id, problem.domain, solver, "model", "error", False, 0, 0.0)
     row.model, row.mode, row.train_step = model_label, mode, train_step
-    result = _timed(
-        row,
-        lambda: plan(
-            problem.task,
-            None,
-            model=loaded,
-            mode=mode,
-            max_steps=settings.max_steps,
-            temperature=settings.temperature,
-            time_limit=settings.time_limit,
-        ),
-    )
-    if result is None:
+    if isinstance(result, GideonError):
+        row.message = str(result)
         return finish_row(row, problem, None, settings)
+    row.time_s = result.total_time_s
     row.status = result.status
     row.solver_time_s = result.total_time_s
     row.first_action_s = result.time_to_first_action_s

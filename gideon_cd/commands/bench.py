@@ -40,6 +40,14 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=int, default=200, help="most actions a model may write")
     p.add_argument("--temperature", type=float, default=0.0, help="sampling temperature (0: greedy)")
     p.add_argument("--device", help="torch device for the models (default: cuda when present, else cpu)")
+    p.add_argument(
+        "--batch-size",
+        type=int,
+        default=None,
+        metavar="N",
+        help="problems a model plans together, their rows decoded in one batch (default: gideon_cd.lm.batch's "
+        "DEFAULT_BATCH_SIZE, measured in bench/results/plan_many; 1: one at a time)",
+    )
     p.add_argument("--no-val", action="store_true", help="do not consult VAL's Validate even when it is on PATH")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"results folder (default: {DEFAULT_OUT})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -71,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
     from gideon_cd.benchmark import BenchConfig, RunSettings, expand_models, run_benchmark
     from gideon_cd.benchmark.val import find_validate
 
-    for name, value, low in (("--limit", args.limit, 1), ("--max-steps", args.max_steps, 1)):
+    checked = (("--limit", args.limit, 1), ("--max-steps", args.max_steps, 1), ("--batch-size", args.batch_size, 1))
+    for name, value, low in checked:
         if value is not None and value < low:
             raise GideonError(f"{name} must be at least {low}")
     if args.time_limit <= 0:
@@ -92,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
         ),
         limit=args.limit,
         device=args.device,
+        **({} if args.batch_size is None else {"batch_size": args.batch_size}),
         command="gideon-cd " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["bench"] else None,
     )
     if not config.models and not config.baselines:

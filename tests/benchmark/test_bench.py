@@ -448,3 +448,21 @@ def test_fast_downward_reports_its_expansions():
         domain, domain.parent / "examples" / "problem_00002.pddl", time_limit=60
     )
     assert result.solved and result.stats["expanded"] >= 1
+
+
+def test_batched_model_runs_give_the_rows_of_one_at_a_time(tmp_path, tiny_model):
+    data = write_split(tmp_path / "test.json", per_domain=3)
+    argv = ["bench", "--data", str(data), "--model", str(tiny_model), "--modes", "free,state", "--baselines", "none"]
+    argv += ["--max-steps", "3", "--quiet"]
+    rows = {}
+    for size in (1, 4):
+        out = tmp_path / f"batch-{size}"
+        assert main([*argv, "--batch-size", str(size), "--out", str(out)]) == 0
+        assert json.loads((out / "run.json").read_text())["batch_size"] == size
+        rows[size] = {(r["problem_id"], r["solver"]): r for r in read_rows(out)}
+    assert len(rows[1]) == 12 and rows[1].keys() == rows[4].keys()
+    for key, alone in rows[1].items():
+        together = rows[4][key]
+        for field in ("plan", "status", "valid", "tokens", "steps"):
+            assert together[field] == alone[field], (key, field)
+    assert main([*argv, "--batch-size", "0", "--out", str(tmp_path / "zero")]) == 2

@@ -1,0 +1,193 @@
+"""Throughput of plan_many() against today's serial plan() loop, same problems, same run, one torch thread.
+
+Usage (what produced bench/results/plan_many/)::
+
+    python3 bench/plan_many.py --problems 200 --batch-sizes 4,8,16,32 --out bench/results/plan_many
+
+The problems are joint-bar problems from our generator (``dpgc/joint_bar.json``,
+``--seed``, the held-out style of the evaluation split); the model is the bundled
+default one (``--model``), state mode, greedy, 200 steps. First every problem is
+planned with ``plan()`` one at a time, then with ``plan_many`` at each batch size.
+Reported per run: plans/s and its ratio to the serial loop (wall clock, and per CPU
+second of this process, which other load on the machine does not change), valid
+plans, how many plans are identical to the serial ones, generated tokens per CPU
+second (one thread: per core), and the share of the time spent in the model's
+forward pass. Also measured: the token prefix that consecutive step prompts of a plan
+share (what caching the prompt prefix across steps could save). Writes
+``results.json`` and ``table.md`` to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import torch  # noqa: E402
+
+from gideon_cd.data.generator import generate_problems  # noqa: E402
+from gideon_cd.lm.batch import plan_many  # noqa: E402
+from gideon_cd.lm.loading import load_model  # noqa: E402
+from gideon_cd.lm.planning import plan  # noqa: E402
+from gideon_cd.lm.prompts import build_prompt  # noqa: E402
+from gideon_cd.lm.recognition import model_view  # noqa: E402
+from gideon_cd.pddl.simulator import Simulator  # noqa: E402
+from gideon_cd.pddl.task import parse_task  # noqa: E402
+from gideon_cd.resources import domain_path, dpgc_dir  # noqa: E402
+
+
+class ForwardTimer:
+    """Wraps a model's ``forward``: seconds (wall and CPU) and calls spent inside it."""
+
+    def __init__(self, model) -> None:
+        self.model, self.inner = model, model.forward
+        self.wall = self.cpu = 0.0
+        self.calls = 0
+        model.forward = self
+
+    def __call__(self, *args, **kwargs):
+        wall, cpu = time.perf_counter(), time.process_time()
+        try:
+            return self.inner(*args, **kwargs)
+        finally:
+            self.wall += time.perf_counter() - wall
+            self.cpu += time.process_time() - cpu
+            self.calls += 1
+
+    def reset(self) -> None:
+        self.wall = self.cpu = 0.0
+        self.calls = 0
+
+
+def joint_bar_tasks(count: int, seed: int) -> list:
+    domain = domain_path("joint_bar")
+    text = domain.read_text()
+    generated = generate_problems(domain, Path(dpgc_dir()) / "joint_bar.json", count, seed=seed)
+    return [parse_task(text, g.text) for g in generated]
+
+
+def measure(label: str, batch_size: int | None, tasks, loaded, timer: ForwardTimer, max_steps: int) -> tuple:
+    timer.reset()
+    wall, cpu = time.perf_counter(), time.process_time()
+    if batch_size is None:
+        results = [plan(task, None, loaded, "state", max_steps=max_steps) for task in tasks]
+    else:
+        results = plan_many(tasks, loaded, "state", batch_size=batch_size, max_steps=max_steps)
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    tokens = sum(r.tokens_generated for r in results)
+    row = {
+        "run": label,
+        "batch_size": batch_size,
+        "plans": len(results),
+        "wall_s": round(wall, 3),
+        "cpu_s": round(cpu, 3),
+        "plans_per_s": round(len(results) / wall, 4),
+        "plans_per_cpu_s": round(len(results) / cpu, 4),
+        "valid": sum(r.report.valid for r in results),
+        "tokens_generated": tokens,
+        "tokens_per_cpu_s": round(tokens / cpu, 1),
+        "forward_calls": timer.calls,
+        "forward_share_wall": round(timer.wall / wall, 3),
+        "forward_share_cpu": round(timer.cpu / cpu, 3),
+    }
+    return row, results
+
+
+def shared_prefix(tasks, results, loaded, plans: int = 20) -> dict:
+    """Tokens that consecutive step prompts of a plan share from their start, against their length."""
+    shared, lengths = [], []
+    for task, result in list(zip(tasks, results))[:plans]:
+        view = model_view(task, loaded)
+        sim = Simulator(view.task)
+        state, before = sim.initial_state, None
+        for action in result.actions:  # the model's names: the bundled domain's own
+            prompt = build_prompt(view.task, loaded.prompt_format, state, sim, view.constant_facts)
+            ids = loaded.tokenizer(prompt)["input_ids"]
+            if before is not None:
+                same = [a == b for a, b in zip(ids, before)]
+                shared.append(same.index(False) if False in same else len(same))
+            lengths.append(len(ids))
+            before, state = ids, sim.apply(state, action)
+    return {
+        "step_prompts": len(lengths),
+        "mean_prompt_tokens": round(statistics.mean(lengths), 1) if lengths else None,
+        "mean_shared_prefix_tokens": round(statistics.mean(shared), 1) if shared else None,
+    }
+
+
+def table(rows: list[dict], serial: dict) -> str:
+    head = (
+        "| run | plans | wall s | plans/s | x serial (wall) | x serial (CPU) | valid | identical to serial "
+        "| tokens/CPU s | forward share (CPU) |\n"
+        "|---|---|---|---|---|---|---|---|---|---|\n"
+    )
+    lines = []
+    for r in rows:
+        lines.append(
+            f"| {r['run']} | {r['plans']} | {r['wall_s']:.1f} | {r['plans_per_s']:.3f} "
+            f"| {r['plans_per_s'] / serial['plans_per_s']:.2f} "
+            f"| {r['plans_per_cpu_s'] / serial['plans_per_cpu_s']:.2f} "
+            f"| {r['valid']}/{r['plans']} | {r['identical']}/{r['plans']} | {r['tokens_per_cpu_s']:.0f} "
+            f"| {r['forward_share_cpu']:.0%} |"
+        )
+    return head + "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--problems", type=int, default=200)
+    parser.add_argument("--seed", type=int, default=2026, help="the generator's seed")
+    parser.add_argument("--batch-sizes", default="4,8,16,32")
+    parser.add_argument("--max-steps", type=int, default=200)
+    parser.add_argument("--model", default=None, help="default: the bundled model")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "plan_many")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    loaded = load_model(args.model, device=args.device)
+    tasks = joint_bar_tasks(args.problems, args.seed)
+    timer = ForwardTimer(loaded.model)
+    plan(tasks[0], None, loaded, "state", max_steps=args.max_steps)  # warm-up, not timed
+    serial, serial_results = measure("serial plan()", None, tasks, loaded, timer, args.max_steps)
+    serial["identical"] = len(tasks)
+    rows = [serial]
+    print(json.dumps(serial), flush=True)
+    for size in (int(s) for s in args.batch_sizes.split(",")):
+        row, results = measure(f"plan_many batch {size}", size, tasks, loaded, timer, args.max_steps)
+        row["identical"] = sum(a.actions == b.actions for a, b in zip(serial_results, results))
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    summary = {
+        "command": " ".join(["python3", "bench/plan_many.py", *sys.argv[1:]]),
+        "model": loaded.name,
+        "device": args.device,
+        "torch_threads": args.threads,
+        "machine": f"{platform.machine()}, {platform.processor() or platform.system()}",
+        "problems": {"domain": "joint_bar", "generator": "dpgc/joint_bar.json", "seed": args.seed, "count": len(tasks)},
+        "max_steps": args.max_steps,
+        "rows": rows,
+        "prompt_prefix": shared_prefix(tasks, serial_results, loaded),
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.json").write_text(json.dumps(summary, indent=2) + "\n")
+    text = table(rows, serial)
+    prefix = summary["prompt_prefix"]
+    text += (
+        f"\n{len(tasks)} joint-bar problems (generator seed {args.seed}), state mode, greedy, "
+        f"{args.threads} torch thread(s), device {args.device}. Consecutive step prompts share "
+        f"{prefix['mean_shared_prefix_tokens']} of their {prefix['mean_prompt_tokens']} tokens from the start.\n"
+    )
+    (args.out / "table.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
