@@ -49,7 +49,7 @@ from gideon_cd.lm.planning import (
 )
 from gideon_cd.pddl.task import Task
 
-DEFAULT_BATCH_SIZE = 16  # rows decoded together; chosen by bench/plan_many.py (bench/results/plan_many/)
+DEFAULT_BATCH_SIZE = 32  # rows decoded together: the best plans per CPU second in bench/results/plan_many/
 
 ProblemSpec = Task | tuple[str | Path, str | Path]  # a loaded task, or (domain file, problem file)
 Event = tuple[int, PlannedStep | PlanResult | GideonError]  # (the problem's index in the input, what happened)

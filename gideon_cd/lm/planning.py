@@ -10,6 +10,8 @@ plan at the goal, at a dead end or at the step limit. Whatever the mode, the
 result is replayed in the simulator (:func:`gideon_cd.pddl.validate.replay`); text a
 model writes can never crash anything, it only makes the result ``invalid``.
 Search mode generates nothing: :mod:`gideon_cd.lm.search` scores actions with the model.
+Many problems at once, their rows decoded together: :mod:`gideon_cd.lm.batch` (``plan_many``),
+which runs the same :class:`_Run` and :class:`_StepwiseRun` objects a row each.
 """
 
 from __future__ import annotations

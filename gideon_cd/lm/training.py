@@ -399,7 +399,7 @@ def _json_default(value: Any) -> Any:
     return str(value)
 
 
-def measure_validity(
+def measure_validity(  # noqa: PLR0913 -- the evaluation's options
     model,
     tokenizer,
     records: Sequence[dict[str, Any]],
@@ -407,26 +407,33 @@ def measure_validity(
     modes: Iterable[Mode] = (Mode.FREE, Mode.STATE),
     max_steps: int = 200,
     free_max_new_tokens: int | None = None,
+    batch_size: int | None = None,
 ) -> dict[str, Any]:
-    """Plan each record's problem with ``plan()`` in each mode; the fraction of valid plans per mode.
+    """Plan each record's problem in each mode with :func:`gideon_cd.lm.batch.plan_many`; the fraction of valid
+    plans per mode.
 
     ``free_max_new_tokens`` bounds free-mode generation (an early model may never
     emit EOS; the constrained modes are bounded by ``max_steps`` already).
+    ``batch_size`` problems are decoded together (default: the batch module's);
+    greedy plans are those ``plan()`` gives one by one.
     """
-    from gideon_cd.lm.planning import plan
+    from gideon_cd.lm.batch import DEFAULT_BATCH_SIZE, plan_many
 
     loaded = metadata.loaded(model, tokenizer)
     result: dict[str, Any] = {"n": len(records)}
     was_training = model.training
     model.eval()
     try:
+        tasks = [record_task(record) for record in records]
         for mode in modes:
-            valid, statuses = 0, {}
-            for record in records:
-                extra = {"max_new_tokens": free_max_new_tokens} if mode == Mode.FREE and free_max_new_tokens else {}
-                outcome = plan(record_task(record), None, model=loaded, mode=mode, max_steps=max_steps, **extra)
-                valid += bool(outcome.report.valid)
+            extra = {"max_new_tokens": free_max_new_tokens} if mode == Mode.FREE and free_max_new_tokens else {}
+            outcomes = plan_many(
+                tasks, loaded, mode, batch_size=batch_size or DEFAULT_BATCH_SIZE, max_steps=max_steps, **extra
+            )
+            statuses: dict[str, int] = {}
+            for outcome in outcomes:
                 statuses[outcome.status] = statuses.get(outcome.status, 0) + 1
+            valid = sum(bool(outcome.report.valid) for outcome in outcomes)
             result[f"{mode}_valid"] = valid / len(records) if records else 0.0
             result[f"{mode}_statuses"] = statuses
     finally:

@@ -423,3 +423,28 @@ def test_plan_with_a_canonical_model_on_a_renamed_copy(canonical_model, tmp_path
     assert len(result.actions) == 3 and result.report.failure is None, "executable in the user's own files"
     assert {a.name for a in result.actions} <= {a.name for a in renamed.actions}
     assert all(arg in renamed.objects for a in result.actions for arg in a.args)
+
+
+@pytest.mark.parametrize("prompt_format", ["step", "compact"])
+def test_validity_during_training_is_batched_with_the_plans_of_one_at_a_time(prompt_format):
+    from gideon_cd.lm.planning import plan
+    from gideon_cd.lm.training import ModelMetadata, measure_validity
+    from tests.helpers.tiny_models import build_model, tiny
+
+    tokenizer = tiny("byte_bpe")[1]
+    model = build_model(tokenizer, seed=3, prompt_format=prompt_format)
+    records = example_records()
+    metadata = ModelMetadata(prompt_format, DOMAINS)
+    loaded = metadata.loaded(model, tokenizer)
+    modes = ("free", "state")
+    alone = {mode: [plan(record_task(r), None, loaded, mode, max_steps=3) for r in records] for mode in modes}
+    model.train()  # as the trainer leaves it: measure_validity plans in eval mode and gives the mode back
+    for batch_size in (1, 4):
+        measured = measure_validity(model, tokenizer, records, metadata, max_steps=3, batch_size=batch_size)
+        assert model.training
+        for mode, results in alone.items():
+            assert measured[f"{mode}_valid"] == sum(r.report.valid for r in results) / len(records)
+            statuses = {}
+            for r in results:
+                statuses[r.status] = statuses.get(r.status, 0) + 1
+            assert measured[f"{mode}_statuses"] == statuses
