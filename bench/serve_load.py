@@ -37,6 +37,7 @@ import httpx
 from gideon_cd.data.storage import atomic_write_text
 from gideon_cd.resources import domain_path, domains_dir
 from gideon_cd.service import BackgroundServer, ServiceConfig, create_app
+from gideon_cd.service.model_ids import model_id
 
 RESULTS = Path(__file__).parent / "results" / "serve_load"
 PROBLEM = domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl"
@@ -205,7 +206,7 @@ def main() -> int:
     print(table)
     record = {
         "command": "python3 " + " ".join([sys.argv[0], *sys.argv[1:]]),
-        "model": "random-weight tiny Qwen2 (model_sizes 'tiny', BPE 1024)" if args.random_tiny else model.name,
+        "model": "random-weight tiny Qwen2 ('tiny', BPE 1024)" if args.random_tiny else model_id(model.name),
         "torch_threads": threads,
         "problem": "joint_bar/examples/problem_00001.pddl, mode state, streamed /v1/plan",
         "max_steps": args.max_steps,
