@@ -19,14 +19,17 @@ step() {  # step NAME COMMAND...: run it, print and record its wall time
 
 DOMAIN=bench/own_domain/domain.pddl
 CONFIG=bench/own_domain/courier.json
-step "check the config" gideon-cd generate "$DOMAIN" --dpgc "$CONFIG" -n 5 --seed 1 --out "$RUN/try"
+step "check the config: draw 3 problems" gideon-cd generate "$DOMAIN" --dpgc "$CONFIG" -n 3 --seed 1 --out "$RUN/try"
 step "data: 800 problems, solved and validated" \
   gideon-cd pipeline "$DOMAIN:$CONFIG=800" --planner builtin --workers 2 --seed 0 --out "$RUN/data" --quiet
+# A problem none of the 800 is, to plan with the trained model.
+step "a new problem" gideon-cd generate "$DOMAIN" --dpgc "$CONFIG" -n 1 --seed 2 --out "$RUN/new" \
+  --exclude "$RUN/data/courier/problems"
 step "train a small stepwise model" \
   gideon-cd train --data "$RUN/data/dataset" --base small --out "$RUN/model" --prompt-format step \
   --max-steps 600 --batch-size 32 --lr 2e-3 --seed 0 --threads 1 --validity-sample 4 --validity-modes state \
   --eval-steps 300 --group-by-length
-step "plan one new problem" gideon-cd plan "$DOMAIN" "$RUN/try/courier_1.pddl" --model "$RUN/model"
+step "plan the new problem" gideon-cd plan "$DOMAIN" "$RUN/new/courier_1.pddl" --model "$RUN/model"
 step "benchmark on its 80 test problems" \
   gideon-cd bench --data "$RUN/data/dataset/test.json" --model "$RUN/model" --modes free,state,search \
   --baselines builtin --out "$OUT/bench" --quiet

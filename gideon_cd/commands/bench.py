@@ -7,6 +7,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from gideon_cd.commands.threads import add_threads_option, use_torch_threads
 from gideon_cd.decoding.modes import MODES, check_mode
 from gideon_cd.errors import GideonError
 
@@ -40,9 +41,18 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=int, default=200, help="most actions a model may write")
     p.add_argument("--temperature", type=float, default=0.0, help="sampling temperature (0: greedy)")
     p.add_argument("--device", help="torch device for the models (default: cuda when present, else cpu)")
+    p.add_argument(
+        "--batch-size",
+        type=int,
+        default=None,
+        metavar="N",
+        help="problems a model plans together, their rows decoded in one batch (default: gideon_cd.lm.batch's "
+        "DEFAULT_BATCH_SIZE, measured in bench/results/plan_many; 1: one at a time)",
+    )
     p.add_argument("--no-val", action="store_true", help="do not consult VAL's Validate even when it is on PATH")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"results folder (default: {DEFAULT_OUT})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_threads_option(p)
     return p
 
 
@@ -71,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
     from gideon_cd.benchmark import BenchConfig, RunSettings, expand_models, run_benchmark
     from gideon_cd.benchmark.val import find_validate
 
-    for name, value, low in (("--limit", args.limit, 1), ("--max-steps", args.max_steps, 1)):
+    checked = (("--limit", args.limit, 1), ("--max-steps", args.max_steps, 1), ("--batch-size", args.batch_size, 1))
+    for name, value, low in checked:
         if value is not None and value < low:
             raise GideonError(f"{name} must be at least {low}")
     if args.time_limit <= 0:
@@ -92,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
         ),
         limit=args.limit,
         device=args.device,
+        **({} if args.batch_size is None else {"batch_size": args.batch_size}),
         command="gideon-cd " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["bench"] else None,
     )
     if not config.models and not config.baselines:
@@ -100,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
         from gideon_cd.lm.loading import hide_loading_bars
 
         hide_loading_bars()  # the benchmark's own progress bar, not one per checkpoint loaded
+        use_torch_threads(args.threads)  # one thread: timings that other jobs on the machine disturb least
     outcome = run_benchmark(config, progress=not args.quiet)
     print(f"{outcome.ran} runs done, {outcome.skipped} already in {args.out / 'results.jsonl'}")
     for s in outcome.summary["solvers"]:
