@@ -425,6 +425,7 @@ def test_plan_with_a_canonical_model_on_a_renamed_copy(canonical_model, tmp_path
     assert all(arg in renamed.objects for a in result.actions for arg in a.args)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("prompt_format", ["step", "compact"])
 def test_validity_during_training_is_batched_with_the_plans_of_one_at_a_time(prompt_format):
     from gideon_cd.lm.planning import plan
