@@ -472,6 +472,7 @@ def test_a_renamed_copy_of_a_domain_the_model_was_trained_on_but_we_do_not_bundl
     assert {a.name for a in result.actions} <= {a.name for a in renamed.actions}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("prompt_format", ["step", "compact"])
 def test_validity_during_training_is_batched_with_the_plans_of_one_at_a_time(prompt_format):
     from gideon_cd.lm.planning import plan
