@@ -28,15 +28,35 @@ PRETOKENIZE_PATTERN = (
 )
 
 
+INDEX_HEADROOM = 3  # indexed names get whole tokens up to this multiple of the largest index seen
+
+
+def with_index_headroom(names: Iterable[str]) -> set[str]:
+    """``names``, and for each stem with indices (``ball3``) every index up to INDEX_HEADROOM x its largest."""
+    whole = {n for n in names if n}
+    largest: dict[str, int] = {}
+    for name in whole:
+        stem = name.rstrip("0123456789")
+        if stem and stem != name:
+            largest[stem] = max(largest.get(stem, 0), int(name[len(stem) :]))
+    whole.update(f"{stem}{i}" for stem, top in largest.items() for i in range(1, INDEX_HEADROOM * top + 1))
+    return whole
+
+
 def train_tokenizer(texts: Iterable[str], vocab_size: int = 2000, min_frequency: int = 2, names: Iterable[str] = ()):
     """Train a byte-level BPE on ``texts`` and wrap it as a ``PreTrainedTokenizerFast``.
 
     ``names`` (PDDL object, action and predicate names) become whole added tokens,
-    bare, after a space and after ``(``; a name that ends in digits gives only its
-    stem (``floor24`` gives ``floor``), and its digits stay single tokens, as Qwen2's
-    regex splits them: ``floor24`` is `` floor`` ``2`` ``4`` whether or not any
-    training problem had 24 floors. (Whole-name tokens made the names of problems
-    larger than training's come out wrong: ``floor24`` as ``floor2`` and ``4``.)
+    bare, after a space and after ``(``: Qwen2's regex splits ``floor12`` into
+    ``floor 1 2``, and a small model learns to match a goal's object against the
+    state's far faster when the object is one token (on courier, a 0.8M model's
+    loss after 300 steps: 0.40 with whole names, 0.60 with stems and digits, where
+    the digits version stayed for 600 steps). A name that ends in an index also
+    gives the names of its stem up to :data:`INDEX_HEADROOM` times the largest
+    index seen (``floor1`` .. ``floor36`` from a largest ``floor12``), so that the
+    objects of problems up to that much larger than training's are whole tokens
+    too, never a shorter name and a digit (``floor2`` ``4`` for ``floor24``);
+    those tokens' embeddings are untrained. Beyond that, the prefix problem returns.
     """
     from tokenizers import AddedToken, Regex, Tokenizer, decoders, models, normalizers, pre_tokenizers, trainers
     from transformers import PreTrainedTokenizerFast
@@ -58,7 +78,7 @@ def train_tokenizer(texts: Iterable[str], vocab_size: int = 2000, min_frequency:
         show_progress=False,
     )
     tok.train_from_iterator(texts, trainer=trainer)
-    whole = sorted({stem for n in names if (stem := n.rstrip("0123456789"))})
+    whole = sorted(with_index_headroom(names))
     tok.add_tokens(
         [AddedToken(prefix + n, normalized=False, single_word=not prefix) for n in whole for prefix in ("", " ", "(")]
     )

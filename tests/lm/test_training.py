@@ -91,15 +91,18 @@ def tiny_model(dataset, tmp_path_factory) -> Path:
     return out
 
 
-def test_tokenizer_keeps_pddl_names_whole_and_their_indices_as_digits(tokenizer):
+def test_tokenizer_keeps_pddl_names_whole_up_to_three_times_the_largest_index(tokenizer):
     text = "(increase_angle_first_child link4 link3 joint3 angle240 angle255 gright gleft)\n"
     tokens = tokenizer.tokenize(text)
-    assert tokens[:4] == ["(increase_angle_first_child", " link", "4", " link"]
-    assert tokens[7:13] == [" angle", "2", "4", "0", " angle", "2"]
-    assert tokens[-3:-1] == [" gright", " gleft"]
+    assert tokens[:8] == ["(increase_angle_first_child", " link4", " link3", " joint3", " angle240", " angle255"] + [
+        " gright",
+        " gleft",
+    ]
     assert tokenizer.decode(tokenizer(text)["input_ids"]) == text
-    # an index no training problem had is still the stem and its digits
-    assert tokenizer.tokenize(" joint31") == [" joint", "3", "1"]
+    # a name inside a longer word is not split out of it
+    assert " angle15" not in tokenizer.tokenize("(angle_joint angle150x joint1)")
+    # the examples have link1..link4: a problem's link12, three times larger, is one token too
+    assert tokenizer.tokenize(" link12") == [" link12"] and tokenizer.tokenize("(link7") == ["(link7"]
 
 
 def test_saved_tokenizer_reloads_identically_with_autotokenizer(tiny_model, dataset):
@@ -423,9 +426,7 @@ def test_a_from_scratch_model_records_canonical_names_domains_and_constant_facts
     assert constants["miconic"] == [format_atom(a) for a in sorted(shared_static_facts(miconic), key=fact_order)]
     assert "(above floor1 floor2)" in constants["miconic"]
     tokenizer = AutoTokenizer.from_pretrained(canonical_model)
-    assert tokenizer.tokenize(" floor2 passenger1 airport1") == [" floor", "2", " passenger", "1", " airport", "1"]
-    # A name larger than any in training is its stem and its digits, not a shorter name and a digit.
-    assert tokenizer.tokenize(" floor24") == [" floor", "2", "4"]
+    assert tokenizer.tokenize(" floor2 passenger1 airport1") == [" floor2", " passenger1", " airport1"]
     assert "f1" not in tokenizer.get_vocab() and " loc3" not in tokenizer.get_vocab(), "the data's own names"
     loaded = load_model(str(canonical_model), device="cpu")
     assert loaded.extra["canonical_names"] and set(loaded.extra["constant_facts"]) == {*NEW_DOMAINS, "mine"}
