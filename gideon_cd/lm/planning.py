@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode, make_processors
 from gideon_cd.errors import GideonError, InternalError, PlanSyntaxError
 from gideon_cd.lm.loading import load_model, pad_token_id
-from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt
+from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt, prompt_ids
 from gideon_cd.lm.recognition import ModelView, model_view
 from gideon_cd.pddl.logic import GroundAction, GroundAtom
 from gideon_cd.pddl.plan_text import format_plan, parse_plan
@@ -386,8 +386,10 @@ class _Run:
 
     def run(self) -> Iterator[PlannedStep | PlanResult]:
         self._check_options()
-        inputs = self.loaded.tokenizer(self.prompt, return_tensors="pt")
-        inputs = {k: v.to(self.loaded.device) for k, v in inputs.items()}
+        import torch
+
+        ids = torch.tensor([prompt_ids(self.loaded.tokenizer, self.prompt)], device=self.loaded.device)
+        inputs = {"input_ids": ids, "attention_mask": torch.ones_like(ids)}
         prompt_len = inputs["input_ids"].shape[1]
         kwargs = self._generate_kwargs(prompt_len)
         generation = _Generation()

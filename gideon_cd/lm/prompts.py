@@ -45,8 +45,11 @@ its config (``gideon_prompt_format``).
 
 from __future__ import annotations
 
+import contextlib
+import json
+import weakref
 from collections.abc import Collection, Iterable, Mapping, Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from gideon_cd.pddl.logic import GroundAtom, conjuncts, format_atom, format_formula
 from gideon_cd.pddl.state import parse_atom
@@ -245,17 +248,85 @@ def constant_facts_from_config(value: object) -> dict[str, frozenset[GroundAtom]
 
 
 def prompt_ids(tokenizer, prompt: str) -> list[int]:
-    """The prompt's token ids, special tokens included: how training, planning and search all tokenize it."""
-    return list(tokenizer(prompt)["input_ids"])
+    """The prompt's token ids: how training, planning and search all tokenize it.
+
+    Special tokens that open a text (a BOS) are kept; an end-of-sequence token the
+    tokenizer appends (T5's ``</s>``) is not: the answer continues the prompt, and a
+    model must not learn to write a plan after the end of its text.
+    """
+    ids = list(tokenizer(prompt)["input_ids"])
+    eos = tokenizer.eos_token_id
+    if ids and eos is not None and ids[-1] == eos and not prompt.endswith(str(tokenizer.eos_token)):
+        ids.pop()
+    return ids
 
 
 def answer_ids(tokenizer, answer: str) -> list[int]:
-    """An answer's token ids, tokenized apart from its prompt and without special tokens.
+    """An answer's token ids as the continuation of its prompt: without special tokens or a word-start mark.
 
     Training learns the answer's tokens from this boundary, so whatever scores an answer
-    (search mode) must split prompt and answer the same way.
+    (search mode) must split prompt and answer the same way. The answer is tokenized
+    apart from its prompt, but not as a text of its own: SentencePiece-style tokenizers
+    mark a text's start as a word start (``(move`` becomes ``▁(move``, whose text is
+    `` (move``), and a model that learned that token could not write it under the state
+    constraint, which follows the answer's characters after the prompt's newline. Such a
+    tokenizer's answers are tokenized with the mark left out (:func:`continuation_tokenizer`).
     """
-    return list(tokenizer(answer, add_special_tokens=False)["input_ids"])
+    backend = continuation_tokenizer(tokenizer)
+    if backend is None:
+        return list(tokenizer(answer, add_special_tokens=False)["input_ids"])
+    return list(backend.encode(answer, add_special_tokens=False).ids)
+
+
+_CONTINUATION: weakref.WeakKeyDictionary[Any, Any] = weakref.WeakKeyDictionary()
+
+
+def continuation_tokenizer(tokenizer):
+    """``tokenizer``'s ``tokenizers`` backend with the text-start word mark turned off, or ``None`` where it has none.
+
+    The mark comes from a ``Metaspace`` pre-tokenizer that prepends (``prepend_scheme``
+    ``first`` or ``always``: newer Llama, Mistral, T5 conversions) or a ``Prepend``
+    normalizer (legacy Llama conversions); byte-level BPE (GPT-2, Qwen2) has neither.
+    Built once per tokenizer.
+    """
+    try:
+        return _CONTINUATION[tokenizer]
+    except (KeyError, TypeError):
+        pass
+    backend = getattr(tokenizer, "backend_tokenizer", None)
+    result = None
+    if backend is not None:
+        spec = json.loads(backend.to_str())
+        changed = _drop_word_start_mark(spec)
+        if changed:
+            from tokenizers import Tokenizer
+
+            result = Tokenizer.from_str(json.dumps(spec))
+    with contextlib.suppress(TypeError):  # an object that takes no weak reference is rebuilt each call
+        _CONTINUATION[tokenizer] = result
+    return result
+
+
+def _drop_word_start_mark(spec: dict) -> bool:
+    """Turn off, in a serialized ``tokenizers`` pipeline, what prepends ``▁`` to a text; whether anything did."""
+    changed = False
+    normalizer = spec.get("normalizer")
+    if isinstance(normalizer, dict):
+        if normalizer.get("type") == "Prepend":
+            spec["normalizer"], changed = None, True
+        elif normalizer.get("type") == "Sequence":
+            kept = [n for n in normalizer["normalizers"] if n.get("type") != "Prepend"]
+            changed = len(kept) != len(normalizer["normalizers"])
+            normalizer["normalizers"] = kept
+    pre = spec.get("pre_tokenizer")
+    steps = pre.get("pretokenizers", [pre]) if isinstance(pre, dict) else []
+    for step in steps:
+        if step.get("type") == "Metaspace":
+            if step.get("prepend_scheme", "never") != "never":
+                step["prepend_scheme"], changed = "never", True
+            if step.get("add_prefix_space"):  # the older spelling of the same switch
+                step["add_prefix_space"], changed = False, True
+    return changed
 
 
 def training_text(prompt: str, plan_text: str, eos_token: str) -> str:

@@ -88,6 +88,55 @@ def build_tokenizer(family: str, vocab_size: int = 600, extra_tokens=()):
     return _wrap(tok, extra_tokens)
 
 
+SENTENCEPIECE_STYLES = ("llama", "llama_legacy", "t5")
+
+
+def build_sentencepiece_tokenizer(style: str, vocab_size: int = 600):
+    """A SentencePiece-style tokenizer laid out as ``transformers`` converts real ones, trained on :func:`corpus`.
+
+    - ``llama``: BPE, ``Metaspace`` pre-tokenizer prepending ``▁`` to the text (newer Llama,
+      Mistral), a BOS ``<s>`` before every text, EOS ``</s>``.
+    - ``llama_legacy``: the same BPE through legacy Llama's normalizers (``Prepend("▁")``,
+      spaces replaced by ``▁``), no pre-tokenizer.
+    - ``t5``: Unigram, ``Metaspace`` prepending always, ``</s>`` appended to every text.
+    """
+    from tokenizers import Tokenizer, decoders, models, normalizers, pre_tokenizers, processors, trainers
+    from transformers import PreTrainedTokenizerFast
+
+    specials = ["<unk>", "<s>", "</s>", PAD]
+    if style == "t5":
+        tok = Tokenizer(models.Unigram())
+        trainer = trainers.UnigramTrainer(
+            vocab_size=vocab_size, special_tokens=specials, unk_token="<unk>", show_progress=False
+        )
+    elif style in ("llama", "llama_legacy"):
+        tok = Tokenizer(models.BPE(unk_token="<unk>"))
+        trainer = trainers.BpeTrainer(vocab_size=vocab_size, special_tokens=specials, show_progress=False)
+    else:
+        raise ValueError(f"unknown SentencePiece style {style!r}")
+    if style == "llama_legacy":
+        tok.normalizer = normalizers.Sequence([normalizers.Prepend("▁"), normalizers.Replace(" ", "▁")])
+        tok.decoder = decoders.Sequence([decoders.Replace("▁", " "), decoders.Fuse(), decoders.Strip(" ", 1, 0)])
+    else:
+        scheme = "always" if style == "t5" else "first"
+        tok.pre_tokenizer = pre_tokenizers.Metaspace(replacement="▁", prepend_scheme=scheme)
+        tok.decoder = decoders.Metaspace(replacement="▁", prepend_scheme=scheme)
+    tok.train_from_iterator(corpus(), trainer=trainer)
+    bos, eos = tok.token_to_id("<s>"), tok.token_to_id("</s>")
+    if style == "t5":
+        tok.post_processor = processors.TemplateProcessing(single="$A </s>", special_tokens=[("</s>", eos)])
+    else:
+        tok.post_processor = processors.TemplateProcessing(single="<s> $A", special_tokens=[("<s>", bos)])
+    return PreTrainedTokenizerFast(
+        tokenizer_object=tok,
+        bos_token=None if style == "t5" else "<s>",
+        eos_token="</s>",
+        pad_token=PAD,
+        unk_token="<unk>",
+        clean_up_tokenization_spaces=False,
+    )
+
+
 def build_model(tokenizer, seed: int = 0, prompt_format: str = "compact", hidden: int = 32, layers: int = 2):
     """A random-weight ``Qwen2ForCausalLM`` sized for ``tokenizer``."""
     import torch
