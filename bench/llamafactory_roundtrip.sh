@@ -116,8 +116,16 @@ grep -E "'loss'|train_runtime|Num examples|Total optimization steps" "$RUN/lf_tr
 step lf_export "$VENV/bin/llamafactory-cli" export "$RUN/export.yaml"
 echo "   merged: $(ls "$RUN/merged" | tr '\n' ' ')"
 
-# 5. Our side: the merged model plans in state mode (the model has had a few steps only; the
-#    point is that it loads and plans, every step executable).
+# 5. Our side: the merged model plans in state mode. It has had a few steps only, so the plan
+#    is executable but stops at the step limit; `gideon-cd plan` then exits with 1 (0: goal
+#    reached; bad input and internal errors have their own codes), and anything but 0 or 1
+#    fails the round trip.
 EXAMPLE=domains/joint_bar/examples/problem_00001.pddl
-step plan gideon plan joint_bar "$EXAMPLE" --model "$RUN/merged" --mode state --max-steps 5 --json
-sed 's/^/   /' "$RUN/plan.log" | cut -c1-220
+echo "== plan: gideon-cd plan joint_bar $EXAMPLE --model $RUN/merged --mode state --max-steps 5 --json"
+began=$SECONDS
+rc=0
+gideon plan joint_bar "$EXAMPLE" --model "$RUN/merged" --mode state --max-steps 5 --json >"$RUN/plan.log" 2>&1 || rc=$?
+echo "   exit $rc after $((SECONDS - began)) s (log: $RUN/plan.log)"
+cut -c1-200 "$RUN/plan.log" | sed 's/^/   /'
+[ "$rc" -le 1 ] && grep -q '"type": "result"' "$RUN/plan.log"
+echo "== round trip done: LLaMA-Factory trained and merged the model, gideon-cd planned with it"
