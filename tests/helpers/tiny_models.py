@@ -91,6 +91,7 @@ def build_tokenizer(family: str, vocab_size: int = 600, extra_tokens=()):
 SENTENCEPIECE_STYLES = ("llama", "llama_legacy", "t5")
 
 
+@lru_cache(maxsize=4)
 def build_sentencepiece_tokenizer(style: str, vocab_size: int = 600):
     """A SentencePiece-style tokenizer laid out as ``transformers`` converts real ones, trained on :func:`corpus`.
 
