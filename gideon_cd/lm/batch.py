@@ -36,6 +36,7 @@ from typing import Any
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode
 from gideon_cd.errors import GideonError, InternalError
 from gideon_cd.lm.loading import LoadedModel, load_model, pad_token_id
+from gideon_cd.lm.prompts import prompt_ids
 from gideon_cd.lm.planning import (
     DEFAULT_MAX_NODES,
     PlannedStep,
@@ -240,7 +241,7 @@ def generate_rows(runs: list[_Run]) -> list[PlanResult]:
     for run in runs:
         run.check_options()
     loaded = runs[0].loaded
-    encoded = [loaded.tokenizer(run.prompt)["input_ids"] for run in runs]
+    encoded = [prompt_ids(loaded.tokenizer, run.prompt) for run in runs]  # as plan() and training tokenize it
     width = max(len(ids) for ids in encoded)
     pad = pad_token_id(loaded.tokenizer)
     input_ids = torch.tensor([[pad] * (width - len(ids)) + ids for ids in encoded], device=loaded.device)
