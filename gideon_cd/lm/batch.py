@@ -36,7 +36,6 @@ from typing import Any
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode
 from gideon_cd.errors import GideonError, InternalError
 from gideon_cd.lm.loading import LoadedModel, load_model, pad_token_id
-from gideon_cd.lm.prompts import prompt_ids
 from gideon_cd.lm.planning import (
     DEFAULT_MAX_NODES,
     PlannedStep,
@@ -48,6 +47,7 @@ from gideon_cd.lm.planning import (
     _StepwiseRun,
     prepare_plan,
 )
+from gideon_cd.lm.prompts import prompt_ids
 from gideon_cd.pddl.task import Task
 
 DEFAULT_BATCH_SIZE = 32  # rows decoded together: the best plans per CPU second in bench/results/plan_many/
