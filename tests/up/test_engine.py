@@ -43,9 +43,9 @@ pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")  # unified
 EXAMPLES = [(n, p.stem) for n in bundled_domains() for p in sorted(domain_path(n).parent.glob("examples/*.pddl"))]
 SOLVED = PlanGenerationResultStatus.SOLVED_SATISFICING
 # UP's sequential_plan_validator grounds every forall effect: 19 s for a joint_bar plan, and more than
-# ten minutes for a joint_bar_25 one (measured here), so joint_bar gets it once and joint_bar_25 never.
-UP_TOO_SLOW = {"joint_bar_25"}
-UP_SLOW = {"joint_bar"}
+# ten minutes for a joint_bar_25 one (measured here), so both get ours; UP's verdict on a joint_bar plan
+# is compared with ours in tests/pddl/test_differential_up.py.
+UP_TOO_SLOW = {"joint_bar", "joint_bar_25"}
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -153,7 +153,7 @@ def test_every_bundled_example_is_solved_or_refused_as_a_domain_the_model_does_n
         assert "not trained on" in result.log_messages[0].message
         return
     assert result.status == SOLVED, result.log_messages
-    if name in UP_TOO_SLOW or (name in UP_SLOW and stem != "problem_00001"):
+    if name in UP_TOO_SLOW:
         with PlanValidator(name="gideon-cd") as validator:
             assert validator.validate(problem, result.plan).status == ValidationResultStatus.VALID
     else:
@@ -214,7 +214,7 @@ def test_a_numeric_problem_is_refused_with_ups_status():
 # ---------------------------------------------------------------- validation
 
 
-@pytest.mark.parametrize("name", [n for n in bundled_domains() if n not in UP_TOO_SLOW | UP_SLOW])
+@pytest.mark.parametrize("name", [n for n in bundled_domains() if n not in UP_TOO_SLOW])
 def test_the_validator_agrees_with_ups_on_the_examples_and_their_breakages(name):
     problem, plan = read_example(name, "problem_00001", with_plan=True)
     actions = plan.actions
