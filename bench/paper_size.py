@@ -152,7 +152,7 @@ def build_tokenizer(out: Path, dataset: Path, target: int, corpus_mb: float = 10
     from tokenizers import AddedToken
     from transformers import AutoTokenizer
 
-    from gideon_cd.lm.tokenizer import train_tokenizer
+    from gideon_cd.lm.tokenizer import train_tokenizer, with_index_headroom
     from gideon_cd.lm.training import load_dataset_dir, pddl_names
 
     folder, info_path = out / "tokenizer", out / "tokenizer_info.json"
@@ -160,8 +160,7 @@ def build_tokenizer(out: Path, dataset: Path, target: int, corpus_mb: float = 10
         return AutoTokenizer.from_pretrained(folder), json.loads(info_path.read_text())
     began = time.perf_counter()
     names = pddl_names([r for records in load_dataset_dir(dataset).values() for r in records])
-    stems = {n.rstrip("0123456789") for n in names} - {""}
-    added = 3 * len(stems)  # bare, after a space, after "(" (train_tokenizer adds each stem so)
+    added = 3 * len(with_index_headroom(names))  # bare, after a space, after "(": train_tokenizer's added names
     texts = corpus_texts(dataset, corpus_mb)
     tokenizer = train_tokenizer(texts, vocab_size=target - added, names=names)
     trained = len(tokenizer)

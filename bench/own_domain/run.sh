@@ -29,8 +29,8 @@ step "train a small stepwise model" \
   gideon-cd train --data "$RUN/data/dataset" --base small --out "$RUN/model" --prompt-format step \
   --max-steps 600 --batch-size 32 --lr 2e-3 --seed 0 --threads 1 --validity-sample 4 --validity-modes state \
   --eval-steps 300 --group-by-length
-step "plan the new problem (search mode)" gideon-cd plan "$DOMAIN" "$RUN/new/courier_1.pddl" --model "$RUN/model" --mode search || true
-step "benchmark on the first 40 of its 80 test problems" \
-  gideon-cd bench --data "$RUN/data/dataset/test.json" --model "$RUN/model" --modes state,search --limit 40 --time-limit 30 \
+step "plan the new problem (search mode)" gideon-cd plan "$DOMAIN" "$RUN/new/courier_1.pddl" --model "$RUN/model" --mode search --time-limit 60 || true
+step "benchmark on the first 20 of its 80 test problems" \
+  gideon-cd bench --data "$RUN/data/dataset/test.json" --model "$RUN/model" --modes state,search --limit 20 --time-limit 20 \
   --baselines builtin --out "$OUT/bench" --quiet
 cat "$OUT/bench/summary.md"
