@@ -253,7 +253,20 @@ class PreparedPlan:
         if isinstance(item, PlannedStep):
             return replace(item, action=view.action_to_user(item.action))
         actions = [view.action_to_user(a) for a in item.actions]
-        return replace(item, actions=actions, report=replay(Simulator(self.task), actions, self.user_state))
+        report = replay(Simulator(self.task), actions, self.user_state)
+        return replace(item, actions=actions, report=report, text=self._text_to_user(item.text))
+
+    def _text_to_user(self, text: str) -> str:
+        """The model's text with every line that is an action in the user's names (other lines as written),
+        so that a reader of ``PlanResult.text`` (the benchmark's strict parse) sees the plan it was given."""
+        lines = []
+        for line in text.split("\n"):
+            try:
+                parsed = parse_plan(line + "\n").actions if line.strip() else []
+            except GideonError:
+                parsed = []
+            lines.append(str(self.view.action_to_user(parsed[0])) if len(parsed) == 1 else line)
+        return "\n".join(lines)
 
     def in_user_names(self, items: Iterator[PlannedStep | PlanResult]) -> Iterator[PlannedStep | PlanResult]:
         return items if self.view.renaming is None else map(self.to_user, items)

@@ -447,6 +447,9 @@ def test_plan_with_a_canonical_model_on_a_renamed_copy(canonical_model, tmp_path
     assert len(result.actions) == 3 and result.report.failure is None, "executable in the user's own files"
     assert {a.name for a in result.actions} <= {a.name for a in renamed.actions}
     assert all(arg in renamed.objects for a in result.actions for arg in a.args)
+    from gideon_cd.pddl.plan_text import parse_plan
+
+    assert parse_plan(result.text).actions == result.actions, "the text too is in the user's names (bench reads it)"
 
 
 @pytest.mark.slow
