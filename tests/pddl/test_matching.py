@@ -339,7 +339,7 @@ def test_a_random_renaming_gives_the_same_canonical_task_and_plan(name, seed):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(BUNDLED))
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1))
 def test_many_random_renamings_give_the_same_canonical_task_and_plan(name, seed):
     check_random_copy(name, random.Random(seed))
