@@ -28,7 +28,7 @@ from dataclasses import dataclass, replace
 from gideon_cd.errors import GideonError
 from gideon_cd.lm.loading import LoadedModel
 from gideon_cd.pddl.logic import GroundAction, GroundAtom
-from gideon_cd.pddl.matching import Renaming, canonical_task, domain_from_text, known_domains, match_domain
+from gideon_cd.pddl.matching import Renaming, canonical_task, known_domains, match_domain
 from gideon_cd.pddl.state import State
 from gideon_cd.pddl.task import Task
 
@@ -71,7 +71,7 @@ def model_view(task: Task, loaded: LoadedModel, *, any_domain: bool = False) -> 
     known = loaded.domains
     if not known:
         return ModelView(task)
-    match = match_domain(task, model_candidates(loaded))
+    match = match_domain(task, known_domains(loaded.extra.get("domain_texts")))  # bundled, then the model's own
     if match is not None and match.domain in known:
         view = ModelView(task) if match.is_identity and not loaded.extra.get("canonical_names") else None
         if view is None:
@@ -81,12 +81,6 @@ def model_view(task: Task, loaded: LoadedModel, *, any_domain: bool = False) -> 
     if (task.domain_name in known and match is None) or any_domain:  # the user's own domain, or try anyway
         return ModelView(task, constant_facts=model_constant_facts(loaded, task.domain_name))
     raise UnknownDomainError(unknown_domain_message(task, loaded, match.domain if match else None))
-
-
-def model_candidates(loaded: LoadedModel) -> dict[str, Task]:
-    """The domains a task is matched against: the bundled ones, then the model's own (not bundled) domains."""
-    own = loaded.extra.get("domain_texts") or {}
-    return {**known_domains(), **{name: domain_from_text(text) for name, text in own.items()}}
 
 
 def model_constant_facts(loaded: LoadedModel, domain: str) -> frozenset[GroundAtom] | None:

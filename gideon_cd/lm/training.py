@@ -291,12 +291,11 @@ def canonical_record(record: dict[str, Any], own: Mapping[str, str] | None = Non
     of another domain keeps its names, and its ``domain`` is the name its domain file declares
     (what ``plan()`` looks it up by).
     """
-    from gideon_cd.pddl.matching import canonical_task, domain_from_text, known_domains, match_domain
+    from gideon_cd.pddl.matching import canonical_task, known_domains, match_domain
     from gideon_cd.pddl.plan_text import format_plan, parse_plan
 
     task = record_task(record)
-    candidates = {**known_domains(), **{name: domain_from_text(text) for name, text in (own or {}).items()}}
-    match = match_domain(task, candidates)
+    match = match_domain(task, known_domains(own))
     if match is None:
         return {**record, "domain": task.domain_name}
     canonical, renaming = canonical_task(task, match)

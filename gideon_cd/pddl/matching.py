@@ -149,9 +149,11 @@ SEARCH_BUDGET = 400
 bundled domains need at most a few dozen."""
 
 
-def known_domains() -> dict[str, Path]:
-    """The bundled domains by name (``domains/<name>/domain.pddl``), the default candidates."""
-    return {name: domain_path(name) for name in bundled_domains()}
+def known_domains(own: Mapping[str, str] | None = None) -> dict[str, Path | Task]:
+    """The bundled domains by name (``domains/<name>/domain.pddl``), the default candidates, then
+    ``own`` (name -> domain text: a model's domains that are not bundled), loaded as domains."""
+    bundled: dict[str, Path | Task] = {name: domain_path(name) for name in bundled_domains()}
+    return {**bundled, **{name: domain_from_text(text) for name, text in (own or {}).items()}}
 
 
 def match_domain(
@@ -191,7 +193,16 @@ def _domain_task(candidate: Task | str | os.PathLike) -> Task:
     """A candidate domain as a :class:`Task` (a domain file is loaded with an empty problem)."""
     if isinstance(candidate, Task):
         return candidate
-    source = Source.from_file(candidate, "domain")
+    return _domain_only(Source.from_file(candidate, "domain"))
+
+
+def domain_from_text(text: str, where: str = "<domain>") -> Task:
+    """A domain given as PDDL text, as a candidate for :func:`match_domain` (loaded once per text)."""
+    return _domain_only(Source.from_text(text, "domain", name=where))
+
+
+def _domain_only(source: Source) -> Task:
+    """The domain of ``source`` loaded with an empty problem, once per (name, text)."""
 
     def load() -> Task:
         name, _ = declared_name(source, "domain")
@@ -199,18 +210,6 @@ def _domain_task(candidate: Task | str | os.PathLike) -> Task:
         return task_from_sources(source, empty)
 
     return _CANDIDATES.get((source.name, source.text), load)
-
-
-def domain_from_text(text: str, where: str = "<domain>") -> Task:
-    """A domain given as PDDL text, as a candidate for :func:`match_domain` (loaded once per text)."""
-    source = Source.from_text(text, "domain", name=where)
-
-    def load() -> Task:
-        name, _ = declared_name(source, "domain")
-        empty = Source.from_text(_EMPTY_PROBLEM.format(name=name or "unnamed"), "problem")
-        return task_from_sources(source, empty)
-
-    return _CANDIDATES.get((where, text), load)
 
 
 def _identity_match(name: str, task: Task, known: Task) -> DomainMatch:
@@ -820,10 +819,10 @@ def canonical_object_names(task: Task, match: DomainMatch, init: Iterable[Ground
     reserved = set(known.type_parents) | set(known.predicates) | set(known.objects)
     names: dict[str, str] = {}
     groups = {prefix: [o for o in objects if prefixes[o] == prefix] for prefix in sorted(set(prefixes.values()))}
-    ordered_first = sorted(groups, key=lambda prefix: not _related_within(groups[prefix], relations))
-    for prefix in ordered_first:
+    related = {prefix: _related_within(members, relations) for prefix, members in groups.items()}
+    for prefix in sorted(groups, key=lambda prefix: not related[prefix]):  # ordered groups first, then the rest
         members = groups[prefix]
-        if _related_within(members, relations):
+        if related[prefix]:
             order = _along_relations(members, rank, relations)
         else:
             order = sorted(members, key=lambda o: (_relation_key(o, names, init, static), rank[o]))
