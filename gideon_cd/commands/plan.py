@@ -7,11 +7,13 @@ import json
 import sys
 from pathlib import Path
 
-from gideon_cd.commands.threads import add_threads_option, use_torch_threads
+from gideon_cd.commands.threads import add_threads_option, use_blas_threads, use_torch_threads
 from gideon_cd.decoding.modes import DEFAULT_MODE, MODES
 from gideon_cd.errors import GideonError
 from gideon_cd.lm.planning import DEFAULT_MAX_NODES
-from gideon_cd.resources import domain_file
+from gideon_cd.resources import default_model_dir, domain_file
+
+RUNTIMES = ("auto", "lite", "torch")
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -33,6 +35,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
         help=f"search mode: most nodes to expand ({DEFAULT_MAX_NODES})",
     )
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1... (default: cuda when available)")
+    p.add_argument(
+        "--runtime",
+        choices=RUNTIMES,
+        default="auto",
+        help="lite: the model through numpy, no torch import (greedy state mode, small Qwen2 models); torch: "
+        "transformers; auto (default): lite where it can run the model, mode and device, else torch",
+    )
     p.add_argument("--json", action="store_true", help="one JSON object per action, then one for the result")
     p.add_argument(
         "--any-domain",
@@ -44,9 +53,6 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gideon_cd.lm.loading import hide_loading_bars, load_model
-    from gideon_cd.lm.planning import PlannedStep, stream_plan
-
     if args.max_steps < 0:
         raise GideonError(f"--max-steps must be >= 0, got {args.max_steps}")
     if args.max_nodes < 0:
@@ -56,9 +62,9 @@ def run(args: argparse.Namespace) -> int:
     for path in (args.domain, args.problem):
         if not path.is_file():
             raise GideonError("file not found", file=str(path))
-    hide_loading_bars()  # one line per action on the terminal, no loading bars
-    use_torch_threads(args.threads)
-    loaded = load_model(args.model, device=args.device)
+    loaded = _load(args)
+    from gideon_cd.lm.planning import PlannedStep, stream_plan
+
     result = None
     for item in stream_plan(
         args.domain,
@@ -86,3 +92,33 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     return 0 if result.status == "solved" else 1
+
+
+def _load(args: argparse.Namespace):
+    """The model on the runtime ``--runtime`` asks for (``auto``: lite where it can plan this request)."""
+    use_blas_threads(args.threads)  # before numpy loads its BLAS
+    from gideon_cd.lm.lite import lite_supported
+
+    folder = Path(args.model) if args.model else default_model_dir()
+    lite = args.runtime == "lite"
+    if args.runtime == "auto":
+        lite = (
+            args.mode == "state"
+            and args.temperature == 0
+            and args.device in (None, "cpu")
+            and folder.is_dir()
+            and lite_supported(folder) is None
+        )
+    if lite:
+        if args.mode != "state" or args.temperature != 0:
+            raise GideonError("--runtime lite plans greedily in state mode: use --runtime torch for other modes")
+        if args.device not in (None, "cpu"):
+            raise GideonError("--runtime lite runs on the CPU: use --runtime torch for --device " + args.device)
+        from gideon_cd.lm.lite import load_lite_model
+
+        return load_lite_model(folder)
+    from gideon_cd.lm.loading import hide_loading_bars, load_model
+
+    hide_loading_bars()  # one line per action on the terminal, no loading bars
+    use_torch_threads(args.threads)
+    return load_model(args.model, device=args.device)

@@ -41,6 +41,22 @@ def use_torch_threads(requested: int | None) -> int:
     return threads
 
 
+def use_blas_threads(requested: int | None) -> int:
+    """Before numpy is first imported: its BLAS's thread count, chosen as :func:`use_torch_threads` chooses.
+
+    The lite runtime (:mod:`gideon_cd.lm.lite`) runs the model through numpy, whose
+    OpenBLAS reads ``$OPENBLAS_NUM_THREADS`` once, when it loads; a value already set
+    in the environment is kept.
+    """
+    from gideon_cd.errors import GideonError
+
+    if requested is not None and requested < 1:
+        raise GideonError(f"--threads must be >= 1, got {requested}")
+    threads = requested or _env_threads() or DEFAULT_THREADS
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", str(threads))
+    return threads
+
+
 def _env_threads() -> int | None:
     value = os.environ.get("OMP_NUM_THREADS", "").strip()
     return int(value) if value.isdigit() and int(value) > 0 else None

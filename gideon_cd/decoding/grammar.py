@@ -92,7 +92,7 @@ class _TextTokenizer:
     """
 
     def __init__(self, tokenizer) -> None:
-        from gideon_cd.decoding.state import eos_id_of
+        from gideon_cd.decoding.constraint import eos_id_of
         from gideon_cd.decoding.vocab import vocab_index
 
         self._index = vocab_index(tokenizer)

@@ -35,7 +35,7 @@ from typing import Any
 
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode
 from gideon_cd.errors import GideonError, InternalError
-from gideon_cd.lm.loading import LoadedModel, load_model, pad_token_id
+from gideon_cd.lm.loading import LoadedModel, is_lite, load_model, pad_token_id
 from gideon_cd.lm.planning import (
     DEFAULT_MAX_NODES,
     PlannedStep,
@@ -132,7 +132,7 @@ def stream_plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batc
         mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs
     )
     prepared = _Preparing(problems, loaded, options, any_domain, return_exceptions)
-    if mode == Mode.SEARCH or options.beams > 1:
+    if mode == Mode.SEARCH or options.beams > 1 or is_lite(loaded):  # the lite runtime decodes one row
         yield from _one_by_one(prepared, max_nodes)
     elif loaded.prompt_format in _stepwise_formats():
         yield from _stepwise_rounds(prepared, batch_size)

@@ -62,6 +62,13 @@ def hide_loading_bars() -> None:
     hf_logging.disable_progress_bar()
 
 
+def is_lite(loaded: LoadedModel) -> bool:
+    """Whether ``loaded`` runs on the numpy lite runtime (:mod:`gideon_cd.lm.lite`) rather than torch."""
+    from gideon_cd.lm.lite import LiteQwen2
+
+    return isinstance(loaded.model, LiteQwen2)
+
+
 def default_device() -> str:
     import torch
 
@@ -69,11 +76,6 @@ def default_device() -> str:
 
 
 def _describe(model, tokenizer, name: str, device: str | None) -> LoadedModel:
-    config = getattr(model, "config", None)
-    fmt = getattr(config, "gideon_prompt_format", None) or DEFAULT_FORMAT
-    if fmt not in PROMPT_FORMATS:
-        raise ModelError(f"model config names prompt format {fmt!r}; known: {', '.join(PROMPT_FORMATS)}", file=name)
-    domains = tuple(getattr(config, "gideon_domains", None) or ())
     try:
         current = str(next(model.parameters()).device)
     except (StopIteration, AttributeError):
@@ -82,12 +84,22 @@ def _describe(model, tokenizer, name: str, device: str | None) -> LoadedModel:
         model = model.to(device)
         current = device
     model.eval()
+    return describe_gideon_config(model, tokenizer, name, current)
+
+
+def describe_gideon_config(model, tokenizer, name: str, device: str) -> LoadedModel:
+    """A :class:`LoadedModel` of ``model`` on ``device``, with what its ``config`` records of its gideon-cd training."""
+    config = getattr(model, "config", None)
+    fmt = getattr(config, "gideon_prompt_format", None) or DEFAULT_FORMAT
+    if fmt not in PROMPT_FORMATS:
+        raise ModelError(f"model config names prompt format {fmt!r}; known: {', '.join(PROMPT_FORMATS)}", file=name)
+    domains = tuple(getattr(config, "gideon_domains", None) or ())
     extra = {
         "canonical_names": bool(getattr(config, "gideon_canonical_names", False)),
         "constant_facts": constant_facts_from_config(getattr(config, "gideon_constant_facts", None)),
         "domain_texts": dict(getattr(config, "gideon_domain_texts", None) or {}),
     }
-    return LoadedModel(model, tokenizer, fmt, name, domains, current, extra=extra)
+    return LoadedModel(model, tokenizer, fmt, name, domains, device, extra=extra)
 
 
 def load_model(model: Any = None, device: str | None = None) -> LoadedModel:

@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode, make_processors
 from gideon_cd.errors import GideonError, InternalError, PlanSyntaxError
-from gideon_cd.lm.loading import LoadedModel, load_model, pad_token_id
+from gideon_cd.lm.loading import LoadedModel, is_lite, load_model, pad_token_id
 from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt, prompt_ids
 from gideon_cd.lm.recognition import ModelView, model_view
 from gideon_cd.pddl.logic import GroundAction, GroundAtom
@@ -455,19 +455,9 @@ class _Run:
 
     def run(self) -> Iterator[PlannedStep | PlanResult]:
         self.check_options()
-        import torch
-
-        ids = torch.tensor([prompt_ids(self.loaded.tokenizer, self.prompt)], device=self.loaded.device)
-        inputs = {"input_ids": ids, "attention_mask": torch.ones_like(ids)}
-        prompt_len = inputs["input_ids"].shape[1]
-        kwargs = self.generate_kwargs(prompt_len)
-        stop_when, _, criteria = _generate_hooks()
-        kwargs["logits_processor"] = [*self.processors(prompt_len), *kwargs.get("logits_processor", [])]
-        kwargs["stopping_criteria"] = criteria([stop_when(self), *kwargs.get("stopping_criteria", [])])
-        generation = _Generation()
-        if self.options.beams == 1:
-            kwargs["streamer"] = _generate_hooks()[1](generation.queue)
-        generation.start(self.loaded.model, inputs, kwargs)
+        ids = prompt_ids(self.loaded.tokenizer, self.prompt)
+        prompt_len = len(ids)
+        generation = self._lite(ids) if is_lite(self.loaded) else self._generate(ids)
         seen = _Streamed()
         try:
             yield from self._stream(generation, seen)
@@ -475,6 +465,45 @@ class _Run:
             self.closed.set()
             generation.join()
         yield from self._finish(generation, seen, prompt_len)
+
+    def _generate(self, ids: list[int]) -> _Generation:
+        """``model.generate`` started in its worker thread, streaming into the returned generation."""
+        import torch
+
+        tensor = torch.tensor([ids], device=self.loaded.device)
+        inputs = {"input_ids": tensor, "attention_mask": torch.ones_like(tensor)}
+        kwargs = self.generate_kwargs(len(ids))
+        stop_when, streamer, criteria = _generate_hooks()
+        kwargs["logits_processor"] = [*self.processors(len(ids)), *kwargs.get("logits_processor", [])]
+        kwargs["stopping_criteria"] = criteria([stop_when(self), *kwargs.get("stopping_criteria", [])])
+        generation = _Generation()
+        if self.options.beams == 1:
+            kwargs["streamer"] = streamer(generation.queue)
+        generation.start(self.loaded.model, inputs, kwargs)
+        return generation
+
+    def _lite(self, ids: list[int]):
+        """Greedy state-mode decoding by the lite runtime (:mod:`gideon_cd.lm.lite`), in this thread."""
+        from gideon_cd.decoding.constraint import TokenConstraint
+        from gideon_cd.decoding.plan_tree import PlanTree
+        from gideon_cd.lm.lite import LiteGeneration
+
+        opts = self.options
+        if opts.mode != Mode.STATE or (opts.temperature and opts.temperature > 0) or opts.generate:
+            raise GideonError(
+                "the lite runtime decodes greedily in state mode only, with no generate options: "
+                "load the model with transformers for other modes, sampling or beams"
+            )
+        tree = PlanTree(
+            self.sim,
+            self.state,
+            max_steps=opts.max_steps,
+            stop_at_goal=opts.stop_at_goal,
+            avoid_loops=opts.avoid_loops,
+            visited=self.visited,
+        )
+        constraint = TokenConstraint(self.loaded.tokenizer)
+        return LiteGeneration(self.loaded.model, ids, constraint, tree, self.should_stop, self.max_new_tokens)
 
     def check_options(self) -> None:
         if self.options.generate.get("num_return_sequences", 1) != 1:

@@ -38,7 +38,10 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from gideon_cd.errors import GideonError, InternalError, ModelError
+from gideon_cd.lm.loading import is_lite
 from gideon_cd.lm.planning import DEFAULT_MAX_NODES, PlannedStep, PlanResult, Status, _Context, prompt_for
 from gideon_cd.lm.prompts import STEPWISE_FORMATS, answer_ids, prompt_ids
 from gideon_cd.pddl.logic import GroundAction
@@ -129,6 +132,22 @@ class _Scorer:
             raise ModelError(f"search mode needs sdpa or eager attention, the model uses {attention}")
         self.temperature = temperature if temperature and temperature > 0 else 1.0
         self.calls = 0
+        self.lite = is_lite(loaded)  # the numpy runtime (gideon_cd.lm.lite) scores the same packed row
+
+    def _torch_logprobs(self, ids: list[int], positions: list[int], visible: np.ndarray, keep: int) -> np.ndarray:
+        """Log-softmax of the last ``keep`` positions' logits, from one forward pass with the tree mask ``visible``."""
+        import torch
+
+        dtype = getattr(self.model, "dtype", torch.float32)
+        mask = torch.zeros(visible.shape, dtype=dtype).masked_fill(~torch.from_numpy(visible), torch.finfo(dtype).min)
+        with torch.inference_mode():
+            out = self.model(
+                input_ids=torch.tensor([ids], device=self.device),
+                attention_mask=mask[None, None].to(self.device),
+                position_ids=torch.tensor([positions], device=self.device),
+                logits_to_keep=keep,
+            )
+            return torch.log_softmax(out.logits[0].float() / self.temperature, dim=-1).cpu().numpy()
 
     def prompt_ids(self, text: str) -> list[int]:
         return prompt_ids(self.tokenizer, text)
@@ -144,30 +163,23 @@ class _Scorer:
         part and its own earlier tokens only, at the positions it would have alone (a
         tree attention mask). The shared context is computed once, not once per answer.
         """
-        import torch
-
         common = _common_prefix(answers)
         shared = prompt + list(answers[0][:common])
         tails = [list(a[common:]) for a in answers]
         starts = list(itertools.accumulate((len(t) for t in tails[:-1]), initial=len(shared)))
         total = starts[-1] + len(tails[-1])
         positions = list(range(len(shared))) + [len(shared) + j for t in tails for j in range(len(t))]
-        allowed = torch.ones(total, total, dtype=torch.bool).tril()
+        visible = np.tri(total, dtype=bool)
         for start, tail in zip(starts, tails):
-            allowed[start + len(tail) :, start : start + len(tail)] = False  # later answers never see this one
-        dtype = getattr(self.model, "dtype", torch.float32)
-        mask = torch.zeros(total, total, dtype=dtype).masked_fill(~allowed, torch.finfo(dtype).min)
+            visible[start + len(tail) :, start : start + len(tail)] = False  # later answers never see this one
         ids = shared + [token for tail in tails for token in tail]
         keep = total - len(prompt) + 1  # positions len(prompt)-1 .. end predict every answer token
         try:
-            with torch.inference_mode():
-                out = self.model(
-                    input_ids=torch.tensor([ids], device=self.device),
-                    attention_mask=mask[None, None].to(self.device),
-                    position_ids=torch.tensor([positions], device=self.device),
-                    logits_to_keep=keep,
-                )
-                logprobs = torch.log_softmax(out.logits[0].float() / self.temperature, dim=-1).cpu()
+            if self.lite:
+                logits = self.model.packed_logits(ids, positions, visible, keep) / np.float32(self.temperature)
+                logprobs = logits - _logsumexp(logits)
+            else:
+                logprobs = self._torch_logprobs(ids, positions, visible, keep)
         except Exception as exc:  # the model's own failure (a context too long, say), never bad input
             raise InternalError(f"scoring failed: {type(exc).__name__}: {exc}") from exc
         self.calls += 1
@@ -182,6 +194,11 @@ class _Scorer:
             before = [len(shared) - 1] + list(range(start, start + len(tail) - 1))  # where each tail token is predicted
             result.append(head + [at(p, t) for p, t in zip(before, tail)])
         return result
+
+
+def _logsumexp(logits: np.ndarray) -> np.ndarray:
+    top = logits.max(axis=-1, keepdims=True)
+    return top + np.log(np.exp(logits - top).sum(axis=-1, keepdims=True))
 
 
 def _common_prefix(answers: Sequence[Sequence[int]]) -> int:

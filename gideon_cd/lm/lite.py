@@ -1,0 +1,333 @@
+"""The lite runtime: a small Qwen2 checkpoint run with numpy alone, for greedy state-mode planning on a CPU.
+
+Why: importing torch and transformers' Qwen2 takes most of ``gideon-cd plan``'s
+start-up (about 8 of its 9 CPU seconds on a 2-core machine), and for a model of a few
+million parameters ``generate``'s per-call set-up costs more than the forward pass
+itself. The forward pass of a Qwen2 decoder (RMSNorm, rotary positions,
+grouped-query attention with q/k/v biases, a SwiGLU MLP, tied or separate output
+embeddings) is a few matrix products, so this module runs it with numpy from the
+checkpoint's ``model.safetensors``, and its ``tokenizer.json`` through ``tokenizers``.
+
+It serves exactly one job: greedy decoding under the state constraint
+(:class:`gideon_cd.decoding.constraint.TokenConstraint`), one token at a time with a
+key/value cache, as :class:`gideon_cd.lm.planning._Run` asks of it. Every other mode
+(sampling, beams, free, grammar, search) and every other architecture stays with
+transformers: :func:`load_lite_model` refuses what it cannot run. Its logits agree
+with transformers' to float32 rounding, and its greedy plans are the same
+(``tests/lm/test_lite.py``); where two tokens' logits tie to the last bit the
+lower id wins, as ``torch.argmax`` picks.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from gideon_cd.errors import ModelError
+
+LITE_MAX_PARAMETERS = 50_000_000  # above this the numpy forward pass loses to torch's kernels
+_DTYPES = {"F32": np.float32, "F16": np.float16, "BF16": None, "F64": np.float64}
+
+
+def read_safetensors(path: Path) -> dict[str, np.ndarray]:
+    """The tensors of a ``.safetensors`` file as float32 numpy arrays (the format: a JSON header, then raw data)."""
+    data = path.read_bytes()
+    try:
+        (size,) = struct.unpack("<Q", data[:8])
+        header = json.loads(data[8 : 8 + size])
+    except (struct.error, ValueError) as exc:
+        raise ModelError(f"not a safetensors file: {exc}", file=str(path)) from None
+    body = memoryview(data)[8 + size :]
+    tensors = {}
+    for name, spec in header.items():
+        if name == "__metadata__":
+            continue
+        begin, end = spec["data_offsets"]
+        raw = body[begin:end]
+        if spec["dtype"] == "BF16":  # the upper half of a float32
+            bits = np.frombuffer(raw, dtype="<u2").astype(np.uint32) << 16
+            array = bits.view(np.float32)
+        elif spec["dtype"] in _DTYPES:
+            array = np.frombuffer(raw, dtype=_DTYPES[spec["dtype"]]).astype(np.float32)
+        else:
+            raise ModelError(f"tensor {name}: dtype {spec['dtype']} is not a float type", file=str(path))
+        tensors[name] = array.reshape(spec["shape"])
+    return tensors
+
+
+@dataclass(frozen=True)
+class _Layer:
+    """One decoder layer's weights, transposed for ``x @ w`` and with q/k/v and gate/up fused."""
+
+    norm_in: np.ndarray
+    qkv: np.ndarray
+    qkv_bias: np.ndarray
+    out: np.ndarray
+    norm_post: np.ndarray
+    gate_up: np.ndarray
+    down: np.ndarray
+
+
+class LiteQwen2:
+    """A Qwen2 causal language model's forward pass in numpy, float32, one sequence at a time."""
+
+    def __init__(self, config: dict[str, Any], tensors: dict[str, np.ndarray]) -> None:
+        self.config = SimpleNamespace(**config)
+        self.hidden = int(config["hidden_size"])
+        self.heads = int(config["num_attention_heads"])
+        self.kv_heads = int(config.get("num_key_value_heads") or self.heads)
+        self.head_dim = int(config.get("head_dim") or self.hidden // self.heads)
+        self.eps = float(config.get("rms_norm_eps", 1e-6))
+        rope = config.get("rope_parameters") or {}
+        theta = float(rope.get("rope_theta", config.get("rope_theta", 10000.0)))
+        if rope.get("rope_type", "default") != "default" or config.get("rope_scaling"):
+            raise ModelError("the lite runtime runs default rotary positions only")
+        self.inv_freq = 1.0 / theta ** (np.arange(0, self.head_dim, 2, dtype=np.float32) / self.head_dim)
+        try:
+            self.embed = tensors["model.embed_tokens.weight"]
+            head = tensors.get("lm_head.weight")
+            self.unembed = np.ascontiguousarray((self.embed if head is None else head).T)
+            self.norm = tensors["model.norm.weight"]
+            self.layers = [self._layer(tensors, i) for i in range(int(config["num_hidden_layers"]))]
+        except KeyError as exc:
+            raise ModelError(f"checkpoint lacks tensor {exc.args[0]}") from None
+        self.parameters = sum(t.size for t in tensors.values())
+
+    @staticmethod
+    def _layer(t: dict[str, np.ndarray], i: int) -> _Layer:
+        p = f"model.layers.{i}."
+        attn, mlp = p + "self_attn.", p + "mlp."
+        qkv = np.concatenate([t[attn + f"{n}_proj.weight"] for n in "qkv"]).T
+        bias = np.concatenate([t[attn + f"{n}_proj.bias"] for n in "qkv"])
+        gate_up = np.concatenate([t[mlp + "gate_proj.weight"], t[mlp + "up_proj.weight"]]).T
+        return _Layer(
+            norm_in=t[p + "input_layernorm.weight"],
+            qkv=np.ascontiguousarray(qkv),
+            qkv_bias=bias,
+            out=np.ascontiguousarray(t[attn + "o_proj.weight"].T),
+            norm_post=t[p + "post_attention_layernorm.weight"],
+            gate_up=np.ascontiguousarray(gate_up),
+            down=np.ascontiguousarray(t[mlp + "down_proj.weight"].T),
+        )
+
+    def new_cache(self) -> KVCache:
+        return KVCache(len(self.layers), self.kv_heads, self.head_dim)
+
+    def forward(self, ids: list[int], cache: KVCache) -> np.ndarray:
+        """Logits (float32) of the token after ``ids``, which continue the sequence in ``cache`` (extended in place)."""
+        positions = np.arange(cache.length, cache.length + len(ids))
+        x = self._decode(ids, positions, cache, None)
+        cache.length += len(ids)
+        return self._logits(x[-1:])[0]
+
+    def packed_logits(self, ids: list[int], positions: list[int], visible: np.ndarray, keep: int) -> np.ndarray:
+        """Logits of the last ``keep`` tokens of one packed row: token ``i`` at ``positions[i]`` sees the tokens
+        ``j`` with ``visible[i, j]`` (search mode's tree of candidate answers after a shared prompt)."""
+        x = self._decode(
+            ids, np.asarray(positions), KVCache(len(self.layers), self.kv_heads, self.head_dim, len(ids)), visible
+        )
+        return self._logits(x[-keep:])
+
+    def _logits(self, x: np.ndarray) -> np.ndarray:
+        return _rms_norm(x, self.norm, self.eps) @ self.unembed
+
+    def _decode(self, ids: list[int], positions: np.ndarray, cache: KVCache, visible: np.ndarray | None) -> np.ndarray:
+        """The last layer's hidden states of ``ids``; ``visible`` (new x all) replaces the causal mask."""
+        x = self.embed[ids]
+        angles = positions.astype(np.float32)[:, None] * self.inv_freq[None, :]
+        cos, sin = np.cos(angles), np.sin(angles)
+        q_size, kv_size, n = self.heads * self.head_dim, self.kv_heads * self.head_dim, len(ids)
+        if visible is None and n > 1:
+            visible = np.arange(cache.length + n)[None, :] <= (cache.length + np.arange(n))[:, None]
+        for index, layer in enumerate(self.layers):
+            qkv = _rms_norm(x, layer.norm_in, self.eps) @ layer.qkv + layer.qkv_bias
+            q = _rotate(qkv[:, :q_size].reshape(n, self.heads, self.head_dim), cos, sin)
+            k = _rotate(qkv[:, q_size : q_size + kv_size].reshape(n, self.kv_heads, self.head_dim), cos, sin)
+            v = qkv[:, q_size + kv_size :].reshape(n, self.kv_heads, self.head_dim)
+            keys, values = cache.extend(index, k, v)
+            x = x + self._attention(q, keys, values, visible) @ layer.out
+            hidden = _rms_norm(x, layer.norm_post, self.eps) @ layer.gate_up
+            gate, up = hidden[:, : hidden.shape[1] // 2], hidden[:, hidden.shape[1] // 2 :]
+            x = x + (gate / (1.0 + np.exp(-gate)) * up) @ layer.down
+        return x
+
+    def _attention(self, q: np.ndarray, keys: np.ndarray, values: np.ndarray, visible: np.ndarray | None) -> np.ndarray:
+        """Grouped-query attention of the new positions ``q`` over the cached keys they may see (``None``: all)."""
+        new = q.shape[0]
+        group = self.heads // self.kv_heads
+        # per key/value head, its group of query heads' new positions as rows: (kv_heads, group * new, dim)
+        q = q.reshape(new, self.kv_heads, group, self.head_dim).transpose(1, 2, 0, 3)
+        q = q.reshape(self.kv_heads, group * new, self.head_dim)
+        scores = (q @ keys.transpose(0, 2, 1)) * np.float32(1.0 / np.sqrt(self.head_dim))
+        if visible is not None:
+            scores = scores.reshape(self.kv_heads, group, new, -1)
+            scores = np.where(visible, scores, np.float32(-np.inf)).reshape(self.kv_heads, group * new, -1)
+        scores = np.exp(scores - scores.max(axis=-1, keepdims=True))
+        scores /= scores.sum(axis=-1, keepdims=True)
+        out = (scores @ values).reshape(self.kv_heads, group, new, self.head_dim)
+        return out.transpose(2, 0, 1, 3).reshape(new, self.heads * self.head_dim)
+
+
+class KVCache:
+    """Keys and values of one sequence, per layer, grown in place (capacity doubles)."""
+
+    def __init__(self, layers: int, heads: int, dim: int, capacity: int = 128) -> None:
+        self.length = 0
+        self.keys = np.zeros((layers, heads, capacity, dim), dtype=np.float32)
+        self.values = np.zeros_like(self.keys)
+
+    def extend(self, layer: int, k: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Add the new positions' keys and values of ``layer``; return all of that layer's so far."""
+        end = self.length + k.shape[0]
+        if end > self.keys.shape[2]:
+            grow = max(end, 2 * self.keys.shape[2]) - self.keys.shape[2]
+            pad = ((0, 0), (0, 0), (0, grow), (0, 0))
+            self.keys, self.values = np.pad(self.keys, pad), np.pad(self.values, pad)
+        self.keys[layer, :, self.length : end] = k.transpose(1, 0, 2)
+        self.values[layer, :, self.length : end] = v.transpose(1, 0, 2)
+        return self.keys[layer, :, :end], self.values[layer, :, :end]
+
+
+def _rms_norm(x: np.ndarray, weight: np.ndarray, eps: float) -> np.ndarray:
+    return x / np.sqrt(np.mean(x * x, axis=-1, keepdims=True) + np.float32(eps)) * weight
+
+
+def _rotate(x: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
+    """Rotary positions on (positions, heads, dim): the halves of each head rotated by the position's angles."""
+    half = x.shape[-1] // 2
+    first, second = x[..., :half], x[..., half:]
+    c, s = cos[:, None, :], sin[:, None, :]
+    return np.concatenate([first * c - second * s, second * c + first * s], axis=-1)
+
+
+class LiteTokenizer:
+    """The parts of a transformers fast tokenizer that planning reads, over a ``tokenizers`` backend.
+
+    ``__call__``, ``decode``, ``convert_tokens_to_ids``, the EOS/PAD/UNK tokens and ids,
+    ``len``, ``vocab_size``, ``added_tokens_decoder``, ``all_special_ids`` and
+    ``backend_tokenizer``: what :func:`gideon_cd.lm.prompts.prompt_ids`,
+    :func:`gideon_cd.decoding.vocab.token_texts` and the constraint use.
+    """
+
+    def __init__(self, folder: Path) -> None:
+        from tokenizers import Tokenizer
+
+        try:
+            self.backend_tokenizer = Tokenizer.from_file(str(folder / "tokenizer.json"))
+            config = json.loads((folder / "tokenizer_config.json").read_text())
+        except (OSError, ValueError, Exception) as exc:  # tokenizers raises its own Exception type
+            raise ModelError(f"cannot read the tokenizer: {exc}", file=str(folder)) from None
+        self.added_tokens_decoder = self.backend_tokenizer.get_added_tokens_decoder()
+        self.eos_token = _token_text(config.get("eos_token"))
+        self.pad_token = _token_text(config.get("pad_token"))
+        self.unk_token = _token_text(config.get("unk_token"))
+        self.eos_token_id = self._id(self.eos_token)
+        self.pad_token_id = self._id(self.pad_token)
+        self.unk_token_id = self._id(self.unk_token)
+        named = {self.eos_token_id, self.pad_token_id, self.unk_token_id} - {None}
+        self.all_special_ids = sorted(named | {i for i, t in self.added_tokens_decoder.items() if t.special})
+        self.vocab_size = self.backend_tokenizer.get_vocab_size(with_added_tokens=False)
+
+    def _id(self, token: str | None) -> int | None:
+        return None if token is None else self.backend_tokenizer.token_to_id(token)
+
+    def __len__(self) -> int:
+        return self.backend_tokenizer.get_vocab_size(with_added_tokens=True)
+
+    def __call__(self, text: str, add_special_tokens: bool = True) -> dict[str, list[int]]:
+        return {"input_ids": self.backend_tokenizer.encode(text, add_special_tokens=add_special_tokens).ids}
+
+    def decode(self, ids: list[int], skip_special_tokens: bool = False, **_: Any) -> str:
+        return self.backend_tokenizer.decode(list(ids), skip_special_tokens=skip_special_tokens)
+
+    def convert_tokens_to_ids(self, tokens: list[str]) -> list[int | None]:
+        return [self.backend_tokenizer.token_to_id(t) for t in tokens]
+
+
+def _token_text(value: Any) -> str | None:
+    """A special token as ``tokenizer_config.json`` writes it: a string, or an AddedToken record."""
+    if isinstance(value, dict):
+        return value.get("content")
+    return value
+
+
+def lite_supported(folder: Path) -> str | None:
+    """Why the lite runtime cannot run the checkpoint in ``folder`` (``None``: it can)."""
+    try:
+        config = json.loads((folder / "config.json").read_text())
+    except (OSError, ValueError):
+        return "no readable config.json"
+    if config.get("model_type") != "qwen2":
+        return f"model type {config.get('model_type')!r}, not qwen2"
+    for name in ("model.safetensors", "tokenizer.json", "tokenizer_config.json"):
+        if not (folder / name).is_file():
+            return f"no {name}"
+    size = (folder / "model.safetensors").stat().st_size
+    if size > 4 * LITE_MAX_PARAMETERS:
+        return f"{size / 1e6:.0f} MB of weights: more than the lite runtime's {LITE_MAX_PARAMETERS:,} parameters"
+    return None
+
+
+def load_lite_model(folder: str | Path | None = None):
+    """The checkpoint in ``folder`` (``None``: the bundled model) as a :class:`~gideon_cd.lm.loading.LoadedModel`
+    whose model is a :class:`LiteQwen2` and whose tokenizer a :class:`LiteTokenizer`; a ModelError if it cannot be."""
+    from gideon_cd.lm.loading import describe_gideon_config
+    from gideon_cd.resources import default_model_dir
+
+    path = default_model_dir() if folder is None else Path(folder)
+    reason = lite_supported(path)
+    if reason is not None:
+        raise ModelError(f"the lite runtime cannot run this model: {reason}", file=str(path))
+    config = json.loads((path / "config.json").read_text())
+    model = LiteQwen2(config, read_safetensors(path / "model.safetensors"))
+    return describe_gideon_config(model, LiteTokenizer(path), name=str(folder or path), device="cpu")
+
+
+class LiteGeneration:
+    """Greedy decoding under the state constraint, token by token, in the caller's thread.
+
+    The same interface as :class:`gideon_cd.lm.planning._Generation` (``tokens``,
+    ``error``, ``ids``, ``join``), so a :class:`~gideon_cd.lm.planning._Run` streams its
+    actions the same way: ``should_stop`` is asked after each token, as ``generate``'s
+    stopping criterion is, and generation also ends at EOS/PAD or after ``max_new_tokens``.
+    """
+
+    def __init__(self, model: LiteQwen2, prompt: list[int], constraint, tree, should_stop, max_new_tokens: int):
+        self.model, self.prompt, self.constraint, self.tree = model, prompt, constraint, tree
+        self.should_stop, self.max_new_tokens = should_stop, max_new_tokens
+        self.error: BaseException | None = None
+        self.ids = None  # generate's output tensor; every token is streamed here, so none is needed
+
+    def tokens(self):
+        """Each chosen token id: the allowed id with the highest logit (the lowest id among equal ones).
+
+        A failure of the model itself ends the tokens and is kept in :attr:`error`, as a
+        failure inside ``generate``'s thread is (the run reports it as an internal error).
+        """
+        constraint, model = self.constraint, self.model
+        cache = model.new_cache()
+        cursor = constraint.start(self.tree)
+        ids = self.prompt
+        for _ in range(self.max_new_tokens):
+            try:
+                logits = model.forward(ids, cache)
+            except Exception as exc:  # noqa: BLE001 -- handed to the run, which reports it
+                self.error = exc
+                return
+            allowed = constraint.allowed(cursor)
+            scores = logits[allowed]
+            token = int(allowed[scores == scores.max()].min())
+            yield token
+            cursor = constraint.advance(cursor, token)
+            if token in constraint.end_ids or self.should_stop(token):
+                return
+            ids = [token]
+
+    def join(self) -> None:
+        pass
