@@ -70,6 +70,7 @@ def plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batch's
     avoid_loops: bool = True,
     any_domain: bool = False,
     max_nodes: int = DEFAULT_MAX_NODES,
+    anytime: bool = False,
     return_exceptions: bool = False,
     **generation_kwargs: Any,
 ) -> list[PlanResult | GideonError]:
@@ -94,6 +95,7 @@ def plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batch's
         avoid_loops=avoid_loops,
         any_domain=any_domain,
         max_nodes=max_nodes,
+        anytime=anytime,
         return_exceptions=return_exceptions,
         **generation_kwargs,
     ):
@@ -116,6 +118,7 @@ def stream_plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batc
     avoid_loops: bool = True,
     any_domain: bool = False,
     max_nodes: int = DEFAULT_MAX_NODES,
+    anytime: bool = False,
     return_exceptions: bool = False,
     **generation_kwargs: Any,
 ) -> Iterator[Event]:
@@ -129,7 +132,7 @@ def stream_plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batc
         raise GideonError(f"batch_size must be >= 1, got {batch_size}")
     loaded = load_model(model)
     options = _Options(
-        mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs
+        mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs, anytime
     )
     prepared = _Preparing(problems, loaded, options, any_domain, return_exceptions)
     if mode == Mode.SEARCH or options.beams > 1:

@@ -131,6 +131,7 @@ def plan(  # noqa: PLR0913 -- the public API: keyword options, as generate() has
     avoid_loops: bool = True,
     any_domain: bool = False,
     max_nodes: int = DEFAULT_MAX_NODES,
+    anytime: bool = False,
     **generation_kwargs: Any,
 ) -> PlanResult:
     """Plan ``problem`` with ``model`` in ``mode``; see :func:`stream_plan` for the arguments."""
@@ -149,6 +150,7 @@ def plan(  # noqa: PLR0913 -- the public API: keyword options, as generate() has
             avoid_loops=avoid_loops,
             any_domain=any_domain,
             max_nodes=max_nodes,
+            anytime=anytime,
             **generation_kwargs,
         )
     )
@@ -169,6 +171,7 @@ def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generat
     avoid_loops: bool = True,
     any_domain: bool = False,
     max_nodes: int = DEFAULT_MAX_NODES,
+    anytime: bool = False,
     **generation_kwargs: Any,
 ) -> Iterator[PlannedStep | PlanResult]:
     """Yield a :class:`PlannedStep` per generated action, then exactly one :class:`PlanResult`.
@@ -184,11 +187,15 @@ def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generat
     (one it knows under other names is planned in its names and mapped back); other keyword arguments go to
     ``model.generate`` (``num_beams``, ``top_p``, ``max_new_tokens``, ``repetition_penalty``...).
     ``mode="search"`` searches instead of generating (:func:`gideon_cd.lm.search.search_plan`: its steps
-    come only once the whole plan is found; ``max_nodes`` bounds the nodes it expands).
+    come only once the whole plan is found; ``max_nodes`` bounds the nodes it expands). ``anytime``
+    (search mode only, else a GideonError) keeps searching after the first plan for shorter ones until
+    ``time_limit``, ``max_nodes``, ``stop_event`` or the end of the search space; still nothing is
+    streamed until then, when the best plan's steps come at once, and ``result.search.improvements``
+    lists every plan found.
     """
     mode = check_mode(mode)
     options = _Options(
-        mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs
+        mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs, anytime
     )
     prepared = prepare_plan(domain, problem, load_model(model), options, initial_state, any_domain=any_domain)
     yield from prepared.in_user_names(prepared.items(max_nodes))
@@ -334,6 +341,11 @@ class _Options:
     stop_at_goal: bool
     avoid_loops: bool
     generate: dict[str, Any]  # passed on to ``model.generate``
+    anytime: bool = False  # search mode: go on after the first plan for shorter ones (gideon_cd.lm.search)
+
+    def __post_init__(self) -> None:
+        if self.anytime and self.mode != Mode.SEARCH:
+            raise GideonError(f"anytime applies to search mode only, not {self.mode} mode")
 
     @property
     def beams(self) -> int:

@@ -26,6 +26,26 @@ A state is expanded again only when it is reached by a strictly shorter path, so
 with ``max_steps`` the search is complete within that bound: it ends ``solved``,
 ``unsolvable`` (see :func:`search_plan`), ``timeout``, ``node-limit`` or
 ``cancelled``, never at a silent step limit.
+
+Anytime (``anytime=True``): the first plan found does not end the search. The same
+open list and closed set go on, restricted to what could give a shorter plan: with
+a best plan of ``B`` actions, a node of depth ``B`` or more is dropped when popped,
+and a node is expanded only when ``depth + 1 < B`` (a child of depth ``B - 1`` may
+still be a goal). Each goal reached is then strictly shorter than the best and
+becomes the best. The search ends at ``time_limit``, ``max_nodes``, ``stop_event``
+or when the open list runs out; with a plan it is ``solved`` whatever ended it, and
+every plan found is in ``SearchStats.improvements``. When the open list runs out,
+no shorter plan exists at all (``SearchStats.shortest``): by induction on ``d``,
+every non-goal state whose shortest distance from the start is ``d``, with
+``d + 1 < B``, was expanded at depth ``d``. Its predecessor on a shortest path was
+expanded at ``d - 1``, which generated it at depth ``d`` unless it was already
+expanded at ``d`` (the closed set only refuses a child expanded at a depth no
+greater, and a state is expanded again when reached strictly shallower); that node
+was popped before the list ran out, and neither bound drops it (``d < B``,
+``d + 1 < B``, and ``d < B <= max_steps``). So a plan of ``k < B`` actions would
+have had its last state generated at depth ``k`` and tested as a goal. Nothing is
+streamed before the end either: the best plan's steps come at once when the search
+stops, as without anytime.
 """
 
 from __future__ import annotations
@@ -48,8 +68,20 @@ from gideon_cd.pddl.validate import replay
 
 
 @dataclass(frozen=True)
+class Improvement:
+    """One plan a search found: its length, and when (seconds since the plan began, nodes expanded by then)."""
+
+    steps: int
+    elapsed_s: float
+    nodes_expanded: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"steps": self.steps, "elapsed_s": round(self.elapsed_s, 6), "nodes_expanded": self.nodes_expanded}
+
+
+@dataclass(frozen=True)
 class SearchStats:
-    """What a search cost: nodes, forward passes, and where the time went."""
+    """What a search cost: nodes, forward passes, and where the time went; the plans it found, in order."""
 
     nodes_expanded: int  # states whose successors were generated (again when reached by a shorter path)
     nodes_generated: int  # children built (each applicable action to a state not expanded at a smaller depth)
@@ -58,6 +90,9 @@ class SearchStats:
     simulator_s: float  # applicable actions, successor states, goal tests
     max_nodes: int  # the node limit the search ran under
     depth_limited: bool  # max_steps stopped the search at a state with applicable actions
+    anytime: bool = False  # the search went on after its first plan, for shorter ones
+    improvements: tuple[Improvement, ...] = ()  # every plan found, the first included, each shorter than the last
+    shortest: bool = False  # anytime only: the open list ran out, so no shorter plan than the result's exists
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -68,6 +103,9 @@ class SearchStats:
             "simulator_s": round(self.simulator_s, 6),
             "max_nodes": self.max_nodes,
             "depth_limited": self.depth_limited,
+            "anytime": self.anytime,
+            "improvements": [i.to_dict() for i in self.improvements],
+            "shortest": self.shortest,
         }
 
 
@@ -86,6 +124,10 @@ def search_plan(context: _Context, max_nodes: int = DEFAULT_MAX_NODES) -> Iterat
     the bound cut nothing off and no plan exists at all; when it is true, a longer
     plan may exist); ``timeout`` (``options.time_limit``), ``node-limit``
     (``max_nodes`` expansions), ``cancelled`` (``options.stop_event``).
+    ``options.anytime``: after the first plan, search on for shorter ones until one
+    of those limits or the end of the open list (see the module docstring); the result
+    is the shortest plan found, ``solved`` however the search ended, and it is still
+    streamed only at the end.
     ``options.temperature`` > 0 divides the logits before the log-softmax (a flatter
     guide); the search itself is deterministic. ``avoid_loops`` does not apply: the
     closed set already keeps every path free of repeated states.
@@ -230,6 +272,9 @@ class _Search:
         self.expanded = self.generated = 0
         self.model_s = self.simulator_s = 0.0
         self.depth_limited = False
+        self.best: _Node | None = None  # anytime: the shortest goal node found so far
+        self.improvements: list[Improvement] = []
+        self.shortest = False  # anytime: the open list ran out with a plan
         self._plan_prompt: list[int] | None = None  # whole-plan models: the initial state's prompt tokens
 
     def run(self) -> Iterator[PlannedStep | PlanResult]:
@@ -262,6 +307,9 @@ class _Search:
             simulator_s=self.simulator_s,
             max_nodes=self.max_nodes,
             depth_limited=self.depth_limited,
+            anytime=self.options.anytime,
+            improvements=tuple(self.improvements),
+            shortest=self.shortest,
         )
 
     def _search(self) -> tuple[Status, _Node | None]:
@@ -270,13 +318,28 @@ class _Search:
             if node is None:
                 node = self._pop()
                 if node is None:
-                    return Status.UNSOLVABLE, None
+                    self.shortest = self.best is not None
+                    return (Status.UNSOLVABLE, None) if self.best is None else (Status.SOLVED, self.best)
             if self._goal(node.state):
-                return Status.SOLVED, node
+                self._found(node)
+                if not self.options.anytime:
+                    return Status.SOLVED, node
+                node = None  # a plan through a goal is longer than the plan ending there: never expanded
+                continue
+            if self.best is not None and node.depth + 1 >= self.best.depth:
+                node = None  # its children could not be shorter than the best plan
+                continue
             stop = self._stop_reason()
             if stop is not None:
-                return stop, None
+                return (stop, None) if self.best is None else (Status.SOLVED, self.best)
             node = self._expand(node)
+
+    def _found(self, node: _Node) -> None:
+        """Record a goal node (anytime: each one reached is shorter than the best, by the bounds on depth)."""
+        if self.best is not None and node.depth >= self.best.depth:
+            raise InternalError(f"anytime search reached a goal at depth {node.depth}, best {self.best.depth}")
+        self.best = node
+        self.improvements.append(Improvement(node.depth, time.monotonic() - self.start, self.expanded))
 
     def _stop_reason(self) -> Status | None:
         opts = self.options
@@ -289,10 +352,12 @@ class _Search:
         return None
 
     def _pop(self) -> _Node | None:
-        """The cheapest open node whose state was not expanded at its depth or less."""
+        """The cheapest open node whose state was not expanded at its depth or less (anytime: and that is
+        shallower than the best plan, so that it could end a shorter one)."""
+        bound = math.inf if self.best is None else self.best.depth
         while self.open:
             node = heapq.heappop(self.open)[2]
-            if self.closed.get(node.state, math.inf) > node.depth:
+            if node.depth < bound and self.closed.get(node.state, math.inf) > node.depth:
                 return node
         return None
 

@@ -275,3 +275,139 @@ def test_cli_plan_mode_search(tmp_path, capsys):
     assert code == 0 and [r["type"] for r in records] == ["action"] * 6 + ["result"]
     result = records[-1]
     assert result["status"] == "solved" and result["mode"] == "search" and result["search"]["max_nodes"] == 500
+
+
+# ---------------------------------------------------------------- anytime
+
+MICONIC = domain_path("miconic")
+MICONIC_2 = domains_dir() / "miconic" / "examples" / "problem_00002.pddl"  # 24 states: exhaustive in ~25 nodes
+JOINT_BAR_25 = domain_path("joint_bar_25")
+
+
+def long_way_round(swap: bool) -> str:
+    """A road map with a 4-step plan s0 s1 s2 s3 and a 2-step one s0 s3 (``swap``: s1 and s3 trade names).
+
+    The roads are static facts, left out of the prompt, so at s0 the model prefers the same
+    line in both problems: in one of them its greedy dive takes the long way first.
+    """
+    a, b = (3, 1) if swap else (1, 3)
+    return roads(4, [(0, a), (a, 2), (2, b), (b, b), (0, b)])
+
+
+def check_anytime(task: Task, plain: PlanResult, anytime: PlanResult) -> None:
+    """An anytime result against the plain search's on the same problem and bounds.
+
+    The two searches are the same up to the first plan; after it, every plan is strictly
+    shorter than the one before, and the result is the last.
+    """
+    check_result(task, anytime)
+    stats = anytime.search
+    assert stats.anytime and not plain.search.anytime and not plain.search.shortest
+    found = stats.improvements
+    assert [i.steps for i in found] == sorted({i.steps for i in found}, reverse=True)  # strictly decreasing
+    assert all(a.nodes_expanded < b.nodes_expanded and a.elapsed_s <= b.elapsed_s for a, b in zip(found, found[1:]))
+    assert anytime.to_dict()["search"]["improvements"] == [i.to_dict() for i in found]
+    if not plain.solved:
+        assert not found and anytime.status == plain.status
+        return
+    (alone,) = plain.search.improvements  # without anytime: the one plan, recorded the same way
+    first = (len(plain.actions), plain.search.nodes_expanded)
+    assert (alone.steps, alone.nodes_expanded) == (found[0].steps, found[0].nodes_expanded) == first
+    assert anytime.solved and len(anytime.actions) == found[-1].steps <= len(plain.actions)
+    if len(found) == 1:
+        assert anytime.actions == plain.actions  # nothing shorter was found: the first plan stands
+
+
+@pytest.mark.parametrize("family", ["whole_plan", "stepwise", "bundled"])
+def test_anytime_goes_on_to_the_shorter_plan_the_greedy_dive_missed(family, request):
+    model = request.getfixturevalue(family)
+    found = []
+    for swap in (False, True):
+        task = parse_task(ROADS_DOMAIN, long_way_round(swap))
+        plain = plan(task, None, model, "search", any_domain=True)
+        anytime = plan(task, None, model, "search", any_domain=True, anytime=True)
+        check_anytime(task, plain, anytime)
+        assert anytime.search.shortest and len(anytime.actions) == shortest_plan_length(task) == 2
+        found.append([i.steps for i in anytime.search.improvements])
+    assert sorted(found) == [[2], [4, 2]]  # one of the dives took the long way, and search went on
+
+
+@pytest.mark.parametrize("family", ["whole_plan", "stepwise"])
+@pytest.mark.parametrize("problem", SMALL, ids=[f"roads{i}" for i in range(len(SMALL))])
+def test_anytime_to_the_end_of_the_space_proves_the_shortest_plan(family, problem, request):
+    model = request.getfixturevalue(family)
+    task = parse_task(ROADS_DOMAIN, problem)
+    plain = plan(task, None, model, "search", max_steps=20)
+    anytime = plan(task, None, model, "search", max_steps=20, anytime=True)
+    check_anytime(task, plain, anytime)
+    shortest = shortest_plan_length(task)
+    if shortest is None:
+        assert anytime.status == Status.UNSOLVABLE and not anytime.search.shortest
+    else:
+        assert anytime.search.shortest and len(anytime.actions) == shortest
+
+
+def test_anytime_proves_the_shortest_plan_of_a_bundled_example(bundled):
+    task = load_task(MICONIC, MICONIC_2)
+    plain = plan(MICONIC, MICONIC_2, bundled, "search", any_domain=True)
+    anytime = plan(MICONIC, MICONIC_2, bundled, "search", any_domain=True, anytime=True)
+    check_anytime(task, plain, anytime)
+    assert anytime.search.shortest and len(anytime.actions) == shortest_plan_length(task)
+
+
+@pytest.mark.parametrize(
+    ("domain", "problem"),
+    [(JOINT_BAR, JOINT_BAR_1), (JOINT_BAR_25, domains_dir() / "joint_bar_25" / "examples" / "problem_00002.pddl")],
+    ids=["joint_bar", "joint_bar_25"],
+)
+def test_anytime_on_joint_bar_is_never_longer_and_a_limit_after_a_plan_is_solved(bundled, domain, problem):
+    task = load_task(domain, problem)
+    plain = plan(domain, problem, bundled, "search")
+    anytime = plan(domain, problem, bundled, "search", anytime=True, max_nodes=40)
+    check_anytime(task, plain, anytime)
+    assert anytime.status == Status.SOLVED and anytime.search.nodes_expanded == 40 and not anytime.search.shortest
+
+
+def test_an_anytime_search_stopped_at_its_first_plan_returns_that_plan(whole_plan):
+    task = parse_task(ROADS_DOMAIN, MAZE)
+    plain = plan(task, None, whole_plan, "search", max_steps=30)
+    first = plain.search.nodes_expanded
+    anytime = plan(task, None, whole_plan, "search", max_steps=30, anytime=True, max_nodes=first)
+    check_anytime(task, plain, anytime)
+    assert anytime.status == Status.SOLVED and anytime.actions == plain.actions and not anytime.search.shortest
+
+
+def test_anytime_streams_the_best_plan_once_the_search_ends(stepwise):
+    for swap in (False, True):  # whichever problem makes the dive take the long way
+        task = parse_task(ROADS_DOMAIN, long_way_round(swap))
+        *steps, result = stream_plan(task, None, stepwise, "search", anytime=True)
+        if len(result.search.improvements) > 1:
+            break
+    assert len(result.search.improvements) == 2
+    assert [s.action for s in steps] == result.actions and len(steps) == 2
+    assert {s.elapsed_s for s in steps} == {result.time_to_first_action_s}  # all at once, at the end
+    assert result.time_to_first_action_s >= result.search.improvements[-1].elapsed_s
+
+
+def test_plan_many_runs_anytime_search_as_plan_does(whole_plan):
+    from gideon_cd.lm.batch import plan_many
+
+    tasks = [parse_task(ROADS_DOMAIN, p) for p in (*SMALL, long_way_round(False), long_way_round(True))]
+    many = plan_many(tasks, whole_plan, "search", max_steps=20, anytime=True)
+    for task, got in zip(tasks, many):
+        alone = plan(task, None, whole_plan, "search", max_steps=20, anytime=True)
+        assert got.actions == alone.actions and got.status == alone.status and got.search.anytime
+        assert [i.steps for i in got.search.improvements] == [i.steps for i in alone.search.improvements]
+
+
+def test_anytime_is_refused_outside_search_mode(whole_plan):
+    from gideon_cd.lm.batch import plan_many, stream_plan_many
+
+    task = parse_task(ROADS_DOMAIN, SMALL[0])
+    for mode in ("free", "grammar", "state"):
+        with pytest.raises(GideonError, match="anytime applies to search mode only"):
+            plan(task, None, whole_plan, mode, anytime=True)
+    with pytest.raises(GideonError, match="anytime applies to search mode only"):
+        plan_many([task], whole_plan, "state", anytime=True)
+    with pytest.raises(GideonError, match="anytime applies to search mode only"):
+        next(stream_plan_many([task], whole_plan, "state", anytime=True, return_exceptions=True))
