@@ -32,6 +32,12 @@ def add_parser(sub) -> argparse.ArgumentParser:
         default=DEFAULT_MAX_NODES,
         help=f"search mode: most nodes to expand ({DEFAULT_MAX_NODES})",
     )
+    p.add_argument(
+        "--anytime",
+        action="store_true",
+        help="search mode: after the first plan, search on for shorter ones until --time-limit, --max-nodes "
+        "or the end of the search space; prints the shortest",
+    )
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1... (default: cuda when available)")
     p.add_argument("--json", action="store_true", help="one JSON object per action, then one for the result")
     p.add_argument(
@@ -70,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         time_limit=args.time_limit,
         any_domain=args.any_domain,
         max_nodes=args.max_nodes,
+        anytime=args.anytime,
     ):
         if isinstance(item, PlannedStep):
             print(json.dumps({"type": "action", **item.to_dict()}) if args.json else str(item.action), flush=True)
@@ -82,7 +89,17 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"{result.status}: {len(result.actions)} steps, {result.tokens_generated} tokens, "
         f"first action {first}, total {result.total_time_s:.3f}s ({result.mode} mode, {loaded.name})"
-        + ("" if result.report.valid else f"; {result.report.summary()}"),
+        + ("" if result.report.valid else f"; {result.report.summary()}")
+        + _anytime_note(result),
         file=sys.stderr,
     )
     return 0 if result.status == "solved" else 1
+
+
+def _anytime_note(result) -> str:
+    """The summary line's account of an anytime search: the plans it found, and whether the last is proven shortest."""
+    stats = result.search
+    if stats is None or not stats.anytime:
+        return ""
+    lengths = " > ".join(str(i.steps) for i in stats.improvements) or "none"
+    return f"; plans found {lengths}" + (", shortest proven" if stats.shortest else "")

@@ -63,6 +63,28 @@ def test_bad_input_exits_2_with_one_line(args, message, capsys):
     assert err.startswith("error: ") and message in err and err.count("\n") == 1
 
 
+def test_anytime_search_exits_0_and_says_what_it_found(capsys):
+    """The bundled model on a bundled example: the best plan on stdout, every plan found on the summary line."""
+    argv = ["plan", DOMAIN, PROBLEM, "--mode", "search", "--anytime", "--max-nodes", "30", "--json"]
+    assert main(argv) == 0
+    out, err = capsys.readouterr()
+    records = [json.loads(line) for line in out.splitlines()]
+    result = records[-1]
+    assert result["type"] == "result" and result["status"] == "solved" and result["valid"]
+    assert [r["action"] for r in records[:-1]] == result["actions"]
+    search = result["search"]
+    assert search["anytime"] and search["nodes_expanded"] == 30 and not search["shortest"]
+    lengths = [i["steps"] for i in search["improvements"]]
+    assert lengths[-1] == result["steps"] and "; plans found " + " > ".join(map(str, lengths)) in err
+    assert "shortest proven" not in err
+
+
+def test_anytime_outside_search_mode_exits_2(model_dir, capsys):
+    assert main(["plan", DOMAIN, PROBLEM, "--model", model_dir, "--mode", "state", "--anytime"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err == "error: anytime applies to search mode only, not state mode\n"
+
+
 @pytest.fixture(scope="module")
 def broken_model_dir(tmp_path_factory):
     """A model whose embedding table is smaller than its tokenizer: its first forward pass fails inside generate."""
