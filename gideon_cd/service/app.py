@@ -112,7 +112,17 @@ class Service:
         from gideon_cd.lm.planning import _Options, prepare_plan
 
         time_limit = max(0.001, deadline - time.monotonic())
-        options = _Options(request.mode, request.max_steps, request.temperature, stop_event, time_limit, True, True, {})
+        options = _Options(
+            request.mode,
+            request.max_steps,
+            request.temperature,
+            stop_event,
+            time_limit,
+            True,
+            True,
+            {},
+            anytime=request.anytime,
+        )
         prepared = prepare_plan(task, None, load_model(self.model), options, initial)
         return self.batcher.plan(prepared, emit, stop_event)
 
@@ -281,6 +291,7 @@ def _plan_alone(  # noqa: PLR0913 -- the request's parts, as the endpoint holds 
         temperature=body.temperature,
         stop_event=stop_event,
         time_limit=max(0.001, deadline - time.monotonic()),
+        anytime=body.anytime,
     ):
         if isinstance(item, PlanResult):
             result = item

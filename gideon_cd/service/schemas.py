@@ -37,6 +37,11 @@ class PlanRequest(_TaskSource):
         None, description="ground atoms such as '(in-centre joint1)' to plan from instead of the initial state"
     )
     time_limit: float | None = Field(None, gt=0, description="seconds; capped by the server's --request-timeout")
+    anytime: bool = Field(
+        False,
+        description="search mode only: after the first plan, search on for shorter ones until the time limit "
+        "(or the end of the search space); the shortest is returned, the plans found in the result's search",
+    )
 
 
 class ValidateRequest(_TaskSource):

@@ -121,3 +121,13 @@ def test_batching_stays_on_after_a_request_planned_alone(step_model):
         batching = httpx.get(srv.url + "/health").json()["batching"]
     assert [status for status, _ in answers] == [200] * 3
     assert batching["largest_round"] > 1
+
+
+def test_anytime_outside_search_mode_gets_400_from_the_batched_path_too(step_model):
+    config = ServiceConfig(max_concurrency=2, queue_size=2, batch_size=2, request_timeout=30)
+    with BackgroundServer(create_app(step_model, config)) as srv:
+        refused = httpx.post(srv.url + "/v1/plan", json=_request(EXAMPLES[0].read_text(), anytime=True))
+        health = httpx.get(srv.url + "/health").json()
+    assert refused.status_code == 400
+    assert refused.json()["error"]["message"] == "anytime applies to search mode only, not state mode"
+    assert health["in_flight"] == 0

@@ -220,12 +220,30 @@ def test_bad_pddl_gets_400_with_its_location(client):
         (_plan_request(state=["(in-centre joint1)", "(flying pig)"]), "$.state[1]"),
         (_plan_request(state=["(in-centre nowhere)"]), "$.state[0]"),
         ({"problem": PROBLEM}, "$"),
+        (_plan_request(mode="search", anytime="maybe"), "$.anytime"),
     ],
 )
 def test_bad_request_fields_get_400_with_a_json_path(client, body, path):
     r = client.post("/v1/plan", json=body)
     assert r.status_code == 400, r.text
     assert r.json()["error"]["json_path"] == path
+
+
+def test_anytime_search_request_reports_every_plan_it_found(client):
+    r = client.post("/v1/plan", json=_plan_request(mode="search", anytime=True, time_limit=1, max_steps=20))
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["status"] in {"solved", "timeout"} and body["search"]["anytime"]
+    lengths = [i["steps"] for i in body["search"]["improvements"]]
+    assert lengths == sorted(set(lengths), reverse=True)
+    assert body["valid"] == (body["status"] == "solved") == bool(lengths)
+    assert body["steps"] == (lengths[-1] if lengths else 0)
+
+
+def test_anytime_outside_search_mode_gets_400(client):
+    r = client.post("/v1/plan", json=_plan_request(anytime=True))
+    assert r.status_code == 400
+    assert r.json()["error"]["message"] == "anytime applies to search mode only, not state mode"
 
 
 def test_request_text_is_never_read_as_a_server_path(client):
