@@ -4,12 +4,14 @@ UP's factory keys engines by name, so one name (``gideon-cd``) serving both
 ``OneshotPlanner(name=...)`` and ``PlanValidator(name=...)`` is one class with both
 mixins. Engine parameters (``params={...}``): ``mode`` (free, grammar, state, search),
 ``model`` (a model directory or hub id; default the bundled model), ``time_limit``
-(seconds; ``solve(timeout=...)`` may shorten it), ``max_steps``, ``max_nodes``
-(search mode), ``temperature`` and ``any_domain`` (plan a domain the model was not
-trained on anyway). A problem outside :meth:`GideonEngine.supported_kind`, one whose
-written PDDL gideon-cd cannot read, or a domain the model does not know gets UP's
-``UNSUPPORTED_PROBLEM`` with the reason in its log messages; a bad parameter (an unknown
-mode, a model that cannot be loaded) raises :class:`~gideon_cd.errors.GideonError`.
+(seconds; ``solve(timeout=...)`` may shorten it), ``max_steps``, ``max_nodes`` and
+``anytime`` (search mode: search on for shorter plans until the time limit; a plan
+proven shortest is ``SOLVED_OPTIMALLY``), ``temperature`` and ``any_domain`` (plan a
+domain the model was not trained on anyway). A problem outside
+:meth:`GideonEngine.supported_kind`, one whose written PDDL gideon-cd cannot read, or
+a domain the model does not know gets UP's ``UNSUPPORTED_PROBLEM`` with the reason in
+its log messages; a bad parameter (an unknown mode, a model that cannot be loaded)
+raises :class:`~gideon_cd.errors.GideonError`.
 """
 
 from __future__ import annotations
@@ -72,6 +74,7 @@ class GideonEngine(Engine, OneshotPlannerMixin, PlanValidatorMixin):
         max_nodes: int = DEFAULT_MAX_NODES,
         temperature: float = 0.0,
         any_domain: bool = False,
+        anytime: bool = False,
     ) -> None:
         Engine.__init__(self)
         OneshotPlannerMixin.__init__(self)
@@ -82,7 +85,8 @@ class GideonEngine(Engine, OneshotPlannerMixin, PlanValidatorMixin):
         self.max_steps = int(max_steps)
         self.max_nodes = int(max_nodes)
         self.temperature = float(temperature)
-        self.any_domain = any_domain if isinstance(any_domain, bool) else str(any_domain).lower() == "true"
+        self.any_domain = _flag(any_domain)
+        self.anytime = _flag(anytime)
 
     @property
     def name(self) -> str:
@@ -126,6 +130,8 @@ class GideonEngine(Engine, OneshotPlannerMixin, PlanValidatorMixin):
         except InternalError as exc:
             return self._plan_result(PlanGenerationResultStatus.INTERNAL_ERROR, None, str(exc))
         status = _STATUS.get(result.status, PlanGenerationResultStatus.UNSOLVABLE_INCOMPLETELY)
+        if result.solved and result.search is not None and result.search.shortest:
+            status = PlanGenerationResultStatus.SOLVED_OPTIMALLY  # no action costs here: shortest is optimal
         plan = up_task.sequential_plan(result.actions) if result.solved else None
         message = None if result.solved else f"{result.status}: {result.report.summary()}"
         return self._plan_result(status, plan, message, _metrics(result))
@@ -143,6 +149,7 @@ class GideonEngine(Engine, OneshotPlannerMixin, PlanValidatorMixin):
             time_limit=time_limit,
             any_domain=self.any_domain,
             max_nodes=self.max_nodes,
+            anytime=self.anytime,
         ):
             if isinstance(item, PlanResult):
                 result = item
@@ -210,3 +217,8 @@ def _metrics(result: PlanResult) -> dict[str, str]:
         "steps": str(len(result.actions)),
         "tokens_generated": str(result.tokens_generated),
     }
+
+
+def _flag(value: Any) -> bool:
+    """A boolean engine parameter: UP may hand it over as a string ("true", "False")."""
+    return value if isinstance(value, bool) else str(value).lower() == "true"

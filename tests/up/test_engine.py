@@ -172,6 +172,17 @@ def test_names_the_pddl_writer_mangled_come_back_as_the_problems_own_objects():
 
 
 @pytest.mark.slow  # loads the bundled model
+def test_anytime_search_to_the_end_of_a_small_space_is_solved_optimally():
+    problem, rooms, _ = toy_problem()
+    params = {"mode": "search", "any_domain": "true", "anytime": "true"}  # UP may hand parameters over as text
+    with OneshotPlanner(name="gideon-cd", params=params) as planner:
+        result = planner.solve(problem)
+    assert result.status == PlanGenerationResultStatus.SOLVED_OPTIMALLY, result.log_messages
+    assert len(result.plan.actions) == len(rooms) - 1
+    assert up_verdict(problem, result.plan) == ValidationResultStatus.VALID
+
+
+@pytest.mark.slow  # loads the bundled model
 def test_a_domain_the_model_does_not_know_is_refused_with_ups_status():
     problem, _, _ = toy_problem()
     with OneshotPlanner(name="gideon-cd") as planner:
