@@ -22,12 +22,12 @@ from gideon_cd.benchmark.checkpoints import ModelSpec
 from gideon_cd.benchmark.data import BenchProblem, load_split
 from gideon_cd.benchmark.plots import draw_all
 from gideon_cd.benchmark.results import ResultsLog
-from gideon_cd.benchmark.solvers import RunSettings, run_model_many, run_planner
+from gideon_cd.benchmark.solvers import RunSettings, check_bench_mode, run_model_many, run_planner
 from gideon_cd.benchmark.summary import summarize
 from gideon_cd.benchmark.tables import render_markdown
 from gideon_cd.data.progress import progress_bar
 from gideon_cd.data.storage import atomic_write_json, atomic_write_text
-from gideon_cd.decoding.modes import MODES, Mode, check_mode
+from gideon_cd.decoding.modes import MODES
 from gideon_cd.errors import GideonError
 from gideon_cd.lm.loading import release_model
 
@@ -41,7 +41,7 @@ class BenchConfig:
     data: Path
     out: Path
     models: list[ModelSpec] = field(default_factory=list)
-    modes: tuple[Mode, ...] = MODES
+    modes: tuple[str, ...] = MODES  # decoding modes, and ANYTIME (gideon_cd.benchmark.solvers)
     baselines: tuple = ()  # planner names, or Planner instances
     settings: RunSettings = field(default_factory=RunSettings)
     limit: int | None = None
@@ -69,7 +69,7 @@ def run_benchmark(
 ) -> BenchOutcome:
     """Run what is missing from ``config.out/results.jsonl``, then write summary, tables and plots."""
     for mode in config.modes:
-        check_mode(mode)
+        check_bench_mode(mode)
     problems = load_split(config.data, config.limit)
     planners = [_planner(b) for b in config.baselines]
     out = config.out

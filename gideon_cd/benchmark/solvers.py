@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from gideon_cd.benchmark.data import BenchProblem
 from gideon_cd.benchmark.results import ResultRow
 from gideon_cd.benchmark.val import run_val
+from gideon_cd.decoding.modes import MODES, check_mode
 from gideon_cd.errors import GideonError
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.plan_text import format_plan, parse_plan
@@ -24,6 +25,22 @@ from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.validate import ValidationReport, replay
 
 SOLVED = "solved"
+ANYTIME = "search+anytime"  # a benchmark mode: search that goes on for shorter plans until the time limit
+
+
+def check_bench_mode(label: str) -> str:
+    """``label`` as a benchmark mode: a decoding mode, or :data:`ANYTIME`; anything else is a GideonError."""
+    if label == ANYTIME:
+        return label
+    try:
+        return str(check_mode(label))
+    except GideonError:
+        raise GideonError(f"unknown benchmark mode {label!r}; choose from {', '.join((*MODES, ANYTIME))}") from None
+
+
+def plan_options(label: str) -> tuple[str, bool]:
+    """The planner's mode and its ``anytime`` flag for a benchmark mode."""
+    return ("search", True) if label == ANYTIME else (check_bench_mode(label), False)
 
 
 @dataclass(frozen=True)
@@ -119,7 +136,7 @@ def run_model_many(  # noqa: PLR0913 -- run_model's arguments and the batch size
     batch_size: int,
 ) -> Iterator[ResultRow]:
     """Plan ``problems`` with :func:`gideon_cd.lm.batch.stream_plan_many`, ``batch_size`` rows decoded together;
-    each row as soon as its plan ends (not in input order).
+    each row as soon as its plan ends (not in input order). ``mode`` is a benchmark mode (:func:`check_bench_mode`).
 
     A row's ``time_s`` is its plan's own time from when it entered the batch (time it shared
     with the other rows included), so the time limit applies to each plan as it would alone.
@@ -128,11 +145,13 @@ def run_model_many(  # noqa: PLR0913 -- run_model's arguments and the batch size
     from gideon_cd.lm.batch import stream_plan_many
     from gideon_cd.lm.planning import PlannedStep
 
+    planner_mode, anytime = plan_options(mode)
     events = stream_plan_many(
         [p.task for p in problems],
         loaded,
-        mode,
+        planner_mode,
         batch_size=batch_size,
+        anytime=anytime,
         max_steps=settings.max_steps,
         temperature=settings.temperature,
         time_limit=settings.time_limit,

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from gideon_cd.commands.threads import add_threads_option, use_torch_threads
-from gideon_cd.decoding.modes import MODES, check_mode
+from gideon_cd.decoding.modes import MODES
 from gideon_cd.errors import GideonError
 
 DEFAULT_OUT = Path("runs/bench/latest")
@@ -29,7 +29,12 @@ def add_parser(sub) -> argparse.ArgumentParser:
         metavar="M",
         help="model folder, hub id, or folder of checkpoint-N (repeatable; default: the bundled model)",
     )
-    p.add_argument("--modes", default=",".join(MODES), help="comma-separated decoding modes, or 'none'")
+    p.add_argument(
+        "--modes",
+        default=",".join(MODES),
+        help="comma-separated decoding modes, or 'none'; search+anytime: search that goes on after its first plan "
+        "for shorter ones until --time-limit",
+    )
     p.add_argument(
         "--baselines",
         default=None,
@@ -79,6 +84,7 @@ def _baselines(value: str | None) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from gideon_cd.benchmark import BenchConfig, RunSettings, expand_models, run_benchmark
+    from gideon_cd.benchmark.solvers import check_bench_mode
     from gideon_cd.benchmark.val import find_validate
 
     checked = (("--limit", args.limit, 1), ("--max-steps", args.max_steps, 1), ("--batch-size", args.batch_size, 1))
@@ -87,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
             raise GideonError(f"{name} must be at least {low}")
     if args.time_limit <= 0:
         raise GideonError("--time-limit must be positive")
-    modes = [check_mode(m) for m in _names(args.modes)]
+    modes = [check_bench_mode(m) for m in _names(args.modes)]
     config = BenchConfig(
         data=args.data,
         out=args.out,

@@ -466,3 +466,24 @@ def test_batched_model_runs_give_the_rows_of_one_at_a_time(tmp_path, tiny_model)
         for field in ("plan", "status", "valid", "tokens", "steps"):
             assert together[field] == alone[field], (key, field)
     assert main([*argv, "--batch-size", "0", "--out", str(tmp_path / "zero")]) == 2
+
+
+def test_search_and_search_anytime_are_two_solvers_of_one_run(tmp_path, tiny_model, capsys):
+    """``--modes search,search+anytime``: plain search and anytime search side by side, each row telling which."""
+    data = write_split(tmp_path / "test.json", per_domain=1)
+    out = tmp_path / "out"
+    argv = ["bench", "--data", str(data), "--model", str(tiny_model), "--modes", "search,search+anytime"]
+    argv += ["--baselines", "none", "--time-limit", "2", "--max-steps", "3", "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    rows = {(r["problem_id"], r["solver"]): r for r in read_rows(out)}
+    assert {s for _, s in rows} == {"tiny/search", "tiny/search+anytime"}
+    for (problem, solver), row in rows.items():
+        assert row["mode"] == solver.split("/")[1] and row["nodes"] is not None
+        plain = rows[(problem, "tiny/search")]
+        if plain["valid"]:  # anytime's first plan is plain search's, and it only goes shorter
+            assert row["valid"] and row["steps"] <= plain["steps"]
+    assert json.loads((out / "run.json").read_text())["modes"] == ["search", "search+anytime"]
+    assert "tiny/search+anytime" in (out / "summary.md").read_text()
+    capsys.readouterr()
+    assert main([*argv[:6], "search+forever", *argv[7:]]) == 2
+    assert "unknown benchmark mode 'search+forever'" in capsys.readouterr().err
