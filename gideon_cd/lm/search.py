@@ -34,7 +34,9 @@ and a node is expanded only when ``depth + 1 < B`` (a child of depth ``B - 1`` m
 still be a goal). Each goal reached is then strictly shorter than the best and
 becomes the best. The search ends at ``time_limit``, ``max_nodes``, ``stop_event``
 or when the open list runs out; with a plan it is ``solved`` whatever ended it, and
-every plan found is in ``SearchStats.improvements``. When the open list runs out,
+every plan found is in ``SearchStats.improvements``. With a plan in hand it does not
+start an expansion when less time is left than its slowest one took, so that the
+plan comes back within ``time_limit`` (a benchmark counts a later one as a timeout). When the open list runs out,
 no shorter plan exists at all (``SearchStats.shortest``): by induction on ``d``,
 every non-goal state whose shortest distance from the start is ``d``, with
 ``d + 1 < B``, was expanded at depth ``d``. Its predecessor on a shortest path was
@@ -275,6 +277,7 @@ class _Search:
         self.best: _Node | None = None  # anytime: the shortest goal node found so far
         self.improvements: list[Improvement] = []
         self.shortest = False  # anytime: the open list ran out with a plan
+        self.slowest = 0.0  # seconds of the slowest expansion so far (anytime keeps that much time in hand)
         self._plan_prompt: list[int] | None = None  # whole-plan models: the initial state's prompt tokens
 
     def run(self) -> Iterator[PlannedStep | PlanResult]:
@@ -332,7 +335,9 @@ class _Search:
             stop = self._stop_reason()
             if stop is not None:
                 return (stop, None) if self.best is None else (Status.SOLVED, self.best)
+            began = time.monotonic()
             node = self._expand(node)
+            self.slowest = max(self.slowest, time.monotonic() - began)
 
     def _found(self, node: _Node) -> None:
         """Record a goal node (anytime: each one reached is shorter than the best, by the bounds on depth)."""
@@ -345,8 +350,10 @@ class _Search:
         opts = self.options
         if opts.stop_event is not None and opts.stop_event.is_set():
             return Status.CANCELLED
-        if opts.time_limit is not None and time.monotonic() - self.start > opts.time_limit:
-            return Status.TIMEOUT
+        if opts.time_limit is not None:
+            left = opts.time_limit - (time.monotonic() - self.start)
+            if left < 0 or (self.best is not None and left < self.slowest):
+                return Status.TIMEOUT  # anytime with a plan in hand: stop while there is time to hand it back
         if self.expanded >= self.max_nodes:
             return Status.NODE_LIMIT
         return None

@@ -368,6 +368,13 @@ def test_anytime_on_joint_bar_is_never_longer_and_a_limit_after_a_plan_is_solved
     assert anytime.status == Status.SOLVED and anytime.search.nodes_expanded == 40 and not anytime.search.shortest
 
 
+def test_anytime_hands_its_plan_back_within_the_time_limit(bundled):
+    """A benchmark counts a plan returned after the limit as a timeout: anytime keeps its slowest expansion in hand."""
+    result = plan(JOINT_BAR, JOINT_BAR_1, bundled, "search", anytime=True, time_limit=2.0)
+    assert result.status == Status.SOLVED and not result.search.shortest  # joint_bar's space is far larger
+    assert result.total_time_s <= 2.0 and result.search.improvements[-1].elapsed_s <= result.total_time_s
+
+
 def test_an_anytime_search_stopped_at_its_first_plan_returns_that_plan(whole_plan):
     task = parse_task(ROADS_DOMAIN, MAZE)
     plain = plan(task, None, whole_plan, "search", max_steps=30)
