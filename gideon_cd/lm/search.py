@@ -34,20 +34,21 @@ and a node is expanded only when ``depth + 1 < B`` (a child of depth ``B - 1`` m
 still be a goal). Each goal reached is then strictly shorter than the best and
 becomes the best. The search ends at ``time_limit``, ``max_nodes``, ``stop_event``
 or when the open list runs out; with a plan it is ``solved`` whatever ended it, and
-every plan found is in ``SearchStats.improvements``. With a plan in hand it does not
-start an expansion when less time is left than its slowest one took, so that the
-plan comes back within ``time_limit`` (a benchmark counts a later one as a timeout). When the open list runs out,
-no shorter plan exists at all (``SearchStats.shortest``): by induction on ``d``,
-every non-goal state whose shortest distance from the start is ``d``, with
-``d + 1 < B``, was expanded at depth ``d``. Its predecessor on a shortest path was
-expanded at ``d - 1``, which generated it at depth ``d`` unless it was already
-expanded at ``d`` (the closed set only refuses a child expanded at a depth no
-greater, and a state is expanded again when reached strictly shallower); that node
-was popped before the list ran out, and neither bound drops it (``d < B``,
-``d + 1 < B``, and ``d < B <= max_steps``). So a plan of ``k < B`` actions would
-have had its last state generated at depth ``k`` and tested as a goal. Nothing is
-streamed before the end either: the best plan's steps come at once when the search
-stops, as without anytime.
+every plan found is in ``SearchStats.improvements``. With a plan in hand it starts
+no expansion when less time is left than its slowest one took, so that the plan
+comes back within ``time_limit`` (a benchmark counts a later one as a timeout).
+
+When the open list runs out, no shorter plan exists at all (``SearchStats.shortest``).
+By induction on ``d``: every non-goal state whose shortest distance from the start
+is ``d``, with ``d + 1 < B``, was expanded at depth ``d``. Its predecessor on a
+shortest path was expanded at ``d - 1``, which generated it at depth ``d`` unless it
+was already expanded at ``d`` (the closed set only refuses a child expanded at a
+depth no greater, and a state is expanded again when reached strictly shallower);
+that node was popped before the list ran out, and no bound dropped it (``d < B``,
+``d + 1 < B`` and ``d < B <= max_steps``, ``B`` only ever decreasing). So a plan of
+``k < B`` actions would have had its last state generated at depth ``k`` and tested
+as a goal. Nothing is streamed before the end either: the best plan's steps come at
+once when the search stops, as without anytime.
 """
 
 from __future__ import annotations
