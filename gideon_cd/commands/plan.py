@@ -14,6 +14,7 @@ from gideon_cd.lm.planning import DEFAULT_MAX_NODES
 from gideon_cd.resources import default_model_dir, domain_file
 
 RUNTIMES = ("auto", "lite", "torch")
+LITE_MODES = ("state", "search")  # what the lite runtime decodes (greedily) or scores
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -34,12 +35,19 @@ def add_parser(sub) -> argparse.ArgumentParser:
         default=DEFAULT_MAX_NODES,
         help=f"search mode: most nodes to expand ({DEFAULT_MAX_NODES})",
     )
+    p.add_argument(
+        "--anytime",
+        action="store_true",
+        help="search mode: after the first plan, search on for shorter ones until --time-limit, --max-nodes "
+        "or the end of the search space; prints the shortest",
+    )
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1... (default: cuda when available)")
     p.add_argument(
         "--runtime",
         choices=RUNTIMES,
         default="auto",
-        help="lite: the model through numpy, no torch import (greedy state mode, small Qwen2 models); torch: "
+        help="lite: the model through numpy, no torch import (greedy state and search modes, small Qwen2 "
+        "models); torch: "
         "transformers; auto (default): lite where it can run the model, mode and device, else torch",
     )
     p.add_argument("--json", action="store_true", help="one JSON object per action, then one for the result")
@@ -59,6 +67,8 @@ def run(args: argparse.Namespace) -> int:
         raise GideonError(f"--max-nodes must be >= 0, got {args.max_nodes}")
     if args.temperature < 0:
         raise GideonError(f"--temperature must be >= 0, got {args.temperature}")
+    if args.anytime and args.mode != "search":
+        raise GideonError(f"anytime applies to search mode only, not {args.mode} mode")  # before loading the model
     for path in (args.domain, args.problem):
         if not path.is_file():
             raise GideonError("file not found", file=str(path))
@@ -76,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
         time_limit=args.time_limit,
         any_domain=args.any_domain,
         max_nodes=args.max_nodes,
+        anytime=args.anytime,
     ):
         if isinstance(item, PlannedStep):
             print(json.dumps({"type": "action", **item.to_dict()}) if args.json else str(item.action), flush=True)
@@ -88,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"{result.status}: {len(result.actions)} steps, {result.tokens_generated} tokens, "
         f"first action {first}, total {result.total_time_s:.3f}s ({result.mode} mode, {loaded.name})"
-        + ("" if result.report.valid else f"; {result.report.summary()}"),
+        + ("" if result.report.valid else f"; {result.report.summary()}")
+        + _anytime_note(result),
         file=sys.stderr,
     )
     return 0 if result.status == "solved" else 1
@@ -103,15 +115,15 @@ def _load(args: argparse.Namespace):
     lite = args.runtime == "lite"
     if args.runtime == "auto":
         lite = (
-            args.mode == "state"
+            args.mode in LITE_MODES
             and args.temperature == 0
             and args.device in (None, "cpu")
             and folder.is_dir()
             and lite_supported(folder) is None
         )
     if lite:
-        if args.mode != "state" or args.temperature != 0:
-            raise GideonError("--runtime lite plans greedily in state mode: use --runtime torch for other modes")
+        if args.mode not in LITE_MODES or args.temperature != 0:
+            raise GideonError("--runtime lite plans greedily in state or search mode: use --runtime torch otherwise")
         if args.device not in (None, "cpu"):
             raise GideonError("--runtime lite runs on the CPU: use --runtime torch for --device " + args.device)
         from gideon_cd.lm.lite import load_lite_model
@@ -122,3 +134,12 @@ def _load(args: argparse.Namespace):
     hide_loading_bars()  # one line per action on the terminal, no loading bars
     use_torch_threads(args.threads)
     return load_model(args.model, device=args.device)
+
+
+def _anytime_note(result) -> str:
+    """The summary line's account of an anytime search: the plans it found, and whether the last is proven shortest."""
+    stats = result.search
+    if stats is None or not stats.anytime:
+        return ""
+    lengths = " > ".join(str(i.steps) for i in stats.improvements) or "none"
+    return f"; plans found {lengths}" + (", shortest proven" if stats.shortest else "")
