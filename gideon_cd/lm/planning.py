@@ -503,8 +503,8 @@ class _Run:
         opts = self.options
         if opts.mode != Mode.STATE or (opts.temperature and opts.temperature > 0) or opts.generate:
             raise GideonError(
-                "the lite runtime decodes greedily in state mode (and scores in search mode), with no generate options: "
-                "load the model with transformers for other modes, sampling or beams"
+                "the lite runtime decodes greedily in state mode (and scores in search mode), with no generate "
+                "options: load the model with transformers for other modes, sampling or beams"
             )
         tree = PlanTree(
             self.sim,
