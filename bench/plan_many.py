@@ -1,4 +1,4 @@
-"""Throughput of plan_many() against today's serial plan() loop, same problems, same run, one torch thread.
+"""Throughput of plan_many() and of the lite runtime against the serial plan() loop, same problems, same run.
 
 Usage (what produced bench/results/plan_many/)::
 
@@ -7,7 +7,9 @@ Usage (what produced bench/results/plan_many/)::
 The problems are joint-bar problems from our generator (``dpgc/joint_bar.json``,
 ``--seed``, the held-out style of the evaluation split); the model is the bundled
 default one (``--model``), state mode, greedy, 200 steps. First every problem is
-planned with ``plan()`` one at a time, then with ``plan_many`` at each batch size.
+planned with ``plan()`` one at a time, then with ``plan_many`` at each batch size, then
+with ``plan()`` one at a time on the lite runtime (:mod:`gideon_cd.lm.lite`, numpy, one
+BLAS thread; ``--no-lite`` leaves it out).
 Reported per run: plans/s and its ratio to the serial loop (wall clock, and per CPU
 second of this process, which other load on the machine does not change), valid
 plans, how many plans are identical to the serial ones, generated tokens per CPU
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import sys
@@ -29,11 +32,13 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # the lite runtime's BLAS, read when numpy loads: one thread
 
 import torch  # noqa: E402
 
 from gideon_cd.data.generator import generate_problems  # noqa: E402
 from gideon_cd.lm.batch import plan_many  # noqa: E402
+from gideon_cd.lm.lite import load_lite_model  # noqa: E402
 from gideon_cd.lm.loading import load_model  # noqa: E402
 from gideon_cd.lm.planning import plan  # noqa: E402
 from gideon_cd.lm.prompts import build_prompt  # noqa: E402
@@ -150,6 +155,7 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "plan_many")
+    parser.add_argument("--no-lite", action="store_true", help="leave out the lite runtime's serial loop")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     loaded = load_model(args.model, device=args.device)
@@ -162,6 +168,14 @@ def main() -> None:
     print(json.dumps(serial), flush=True)
     for size in (int(s) for s in args.batch_sizes.split(",")):
         row, results = measure(f"plan_many batch {size}", size, tasks, loaded, timer, args.max_steps)
+        row["identical"] = sum(a.actions == b.actions for a, b in zip(serial_results, results))
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    if not args.no_lite:  # the same serial loop on the numpy runtime (gideon_cd.lm.lite), no torch in the way
+        lite = load_lite_model(args.model)
+        lite_timer = ForwardTimer(lite.model)
+        plan(tasks[0], None, lite, "state", max_steps=args.max_steps)
+        row, results = measure("serial plan(), lite runtime", None, tasks, lite, lite_timer, args.max_steps)
         row["identical"] = sum(a.actions == b.actions for a, b in zip(serial_results, results))
         rows.append(row)
         print(json.dumps(row), flush=True)

@@ -5,10 +5,11 @@ before the start) the first line on stdout and the exit, and takes the process's
 CPU time (user + system) from the kernel. CPU time is what this code costs; wall
 time is what a user waits, and on a shared machine it includes waiting for a core,
 so the ``python3 -c pass`` row, measured in the same run, shows how busy the
-machine was. The import rows show the floor below which no command that runs the
-model through torch and transformers can start; the ``--threads`` rows compare a
-whole 5-step plan with one and two torch threads (the choice of
-:mod:`gideon_cd.commands.threads`).
+machine was. ``gideon-cd plan`` runs the bundled model on the lite runtime
+(:mod:`gideon_cd.lm.lite`: numpy, no torch import) by default; the ``--runtime torch``
+rows run it through transformers, in the same run. The import rows show each
+runtime's floor; the ``--threads`` rows compare a 5-step plan with one and two torch
+threads (the choice of :mod:`gideon_cd.commands.threads`).
 
 Runs this checkout (``python3 -m gideon_cd.cli`` with the repository first on
 ``PYTHONPATH``) with the bundled model, or ``--model DIR``. Prints a table; writes
@@ -58,6 +59,7 @@ def rows_to_run(model: str | None) -> list[tuple[str, list[str]]]:
     """(label, command) of every row; each command prints a line when it is ready."""
     py = sys.executable
     plan = [py, "-m", "gideon_cd.cli", "plan", "joint_bar", str(PROBLEM), *(["--model", model] if model else [])]
+    torch5 = [*plan, "--max-steps", "5", "--runtime", "torch", "--threads"]
     return [
         ("python3 -c pass (baseline)", [py, "-c", "print()"]),
         ("gideon-cd --help", [py, "-m", "gideon_cd.cli", "--help"]),
@@ -66,9 +68,13 @@ def rows_to_run(model: str | None) -> list[tuple[str, list[str]]]:
             "import torch + transformers Qwen2",
             [py, "-c", "import torch; from transformers import Qwen2ForCausalLM; print()"],
         ),
+        ("import numpy + tokenizers", [py, "-c", "import numpy, tokenizers; print()"]),
         ("gideon-cd plan (first action)", [*plan, "--max-steps", "1"]),
-        ("gideon-cd plan, 5 steps, --threads 1", [*plan, "--max-steps", "5", "--threads", "1"]),
-        ("gideon-cd plan, 5 steps, --threads 2", [*plan, "--max-steps", "5", "--threads", "2"]),
+        ("gideon-cd plan, whole plan", plan),
+        ("gideon-cd plan --runtime torch (first)", [*plan, "--max-steps", "1", "--runtime", "torch"]),
+        ("gideon-cd plan --runtime torch, whole", [*plan, "--runtime", "torch"]),
+        ("plan --runtime torch, 5 steps, 1 thread", [*torch5, "1"]),
+        ("plan --runtime torch, 5 steps, 2 threads", [*torch5, "2"]),
     ]
 
 
@@ -98,10 +104,10 @@ COLUMNS = (
 
 
 def format_table(rows: list[dict]) -> str:
-    lines = [f"{'run (medians; seconds)':<40}" + "".join(f"{title:>{w}}" for _, title, w in COLUMNS)]
+    lines = [f"{'run (medians; seconds)':<44}" + "".join(f"{title:>{w}}" for _, title, w in COLUMNS)]
     for r in rows:
         cells = (f"{'-':>{w}}" if r[k] is None else f"{r[k]:>{w}.2f}" for k, _, w in COLUMNS)
-        lines.append(f"{r['run']:<40}" + "".join(cells))
+        lines.append(f"{r['run']:<44}" + "".join(cells))
     return "\n".join(lines)
 
 
