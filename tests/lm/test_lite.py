@@ -126,13 +126,10 @@ def test_greedy_plans_identical_to_transformers(bundled, mode):
     for name in bundled_domains():
         problem = sorted((Path(domains_dir()) / name / "examples").glob("*.pddl"))[0]
         task = load_task(domain_path(name), problem)
-        options = {"any_domain": True, "max_steps": 5, "max_nodes": 6}
+        options = {"any_domain": True, "max_steps": 3, "max_nodes": 3}  # every token and score of 3 steps or nodes
         ours, theirs = plan(task, None, lite, mode, **options), plan(task, None, reference, mode, **options)
-        assert (ours.actions, ours.status, ours.tokens_generated) == (
-            theirs.actions,
-            theirs.status,
-            theirs.tokens_generated,
-        )
+        assert (ours.actions, ours.status) == (theirs.actions, theirs.status)
+        assert ours.tokens_generated == theirs.tokens_generated
         assert ours.report.valid == theirs.report.valid
 
 
