@@ -138,24 +138,30 @@ def build_sentencepiece_tokenizer(style: str, vocab_size: int = 600):
     )
 
 
-def build_model(tokenizer, seed: int = 0, prompt_format: str = "compact", hidden: int = 32, layers: int = 2):
-    """A random-weight ``Qwen2ForCausalLM`` sized for ``tokenizer``."""
+def build_model(
+    tokenizer, seed: int = 0, prompt_format: str = "compact", hidden: int = 32, layers: int = 2, **config_options
+):
+    """A random-weight ``Qwen2ForCausalLM`` sized for ``tokenizer``; ``config_options`` override its ``Qwen2Config``."""
     import torch
     from transformers import Qwen2Config, Qwen2ForCausalLM
 
     torch.manual_seed(seed)
+    options = {
+        "intermediate_size": 2 * hidden,
+        "num_attention_heads": 4,
+        "num_key_value_heads": 2,
+        "max_position_embeddings": 16384,
+        "tie_word_embeddings": True,
+        **config_options,
+    }
     config = Qwen2Config(
         vocab_size=len(tokenizer),
         hidden_size=hidden,
-        intermediate_size=2 * hidden,
         num_hidden_layers=layers,
-        num_attention_heads=4,
-        num_key_value_heads=2,
-        max_position_embeddings=16384,
-        tie_word_embeddings=True,
         eos_token_id=tokenizer.eos_token_id,
         pad_token_id=tokenizer.pad_token_id,
         bos_token_id=None,
+        **options,
     )
     config.gideon_prompt_format = prompt_format
     model = Qwen2ForCausalLM(config).eval()

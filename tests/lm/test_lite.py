@@ -35,23 +35,10 @@ def bundled():
 def untied_bf16(tmp_path_factory):
     """A tiny Qwen2 unlike the bundled one: its own output matrix, 3 query heads a key head, bfloat16 weights."""
     import torch
-    from transformers import Qwen2Config, Qwen2ForCausalLM
 
     tokenizer = build_tokenizer("byte_bpe", extra_tokens=(")\n(",))
-    torch.manual_seed(3)
-    config = Qwen2Config(
-        vocab_size=len(tokenizer),
-        hidden_size=48,
-        intermediate_size=80,
-        num_hidden_layers=2,
-        num_attention_heads=6,
-        num_key_value_heads=2,
-        tie_word_embeddings=False,
-        rope_theta=500.0,
-        eos_token_id=tokenizer.eos_token_id,
-        pad_token_id=tokenizer.pad_token_id,
-    )
-    model = Qwen2ForCausalLM(config).to(torch.bfloat16).eval()
+    options = {"intermediate_size": 80, "num_attention_heads": 6, "tie_word_embeddings": False, "rope_theta": 500.0}
+    model = build_model(tokenizer, seed=3, hidden=48, **options).to(torch.bfloat16)
     folder = tmp_path_factory.mktemp("untied") / "model"
     model.save_pretrained(folder)
     tokenizer.save_pretrained(folder)
