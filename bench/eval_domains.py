@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import random
 import statistics
 import sys
@@ -36,20 +37,27 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # the lite runtime: one BLAS thread a worker
 DOMAINS = ("blocksworld", "gripper", "logistics", "ferry", "miconic", "spanner", "joint_bar", "joint_bar_25")
 FIXED_SIZES = {"joint_bar", "joint_bar_25"}  # one chain of 4 links: nothing to scale
 
 _MODEL = None
 
 
-def _init(model: str, threads: int) -> None:
+def _init(model: str, threads: int, runtime: str) -> None:
+    """A worker's model: on the lite runtime (numpy; the modes here are greedy state and search) or torch."""
+    global _MODEL
+    if runtime == "lite":
+        from gideon_cd.lm.lite import load_lite_model
+
+        _MODEL = load_lite_model(model)
+        return
     import torch
 
     from gideon_cd.lm.loading import hide_loading_bars, load_model
 
     torch.set_num_threads(threads)
     hide_loading_bars()
-    global _MODEL
     _MODEL = load_model(model)
 
 
@@ -186,6 +194,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--threads", type=int, default=1, help="torch threads per worker")
+    p.add_argument("--runtime", choices=("lite", "torch"), default="lite", help="how the model runs (default lite)")
     p.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "domains")
     args = p.parse_args(argv)
     args.domains = args.domains.split(",")
@@ -207,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(jobs)} plans to make ({len(rows)} already in {log_path})", file=sys.stderr, flush=True)
     with (
         log_path.open("a") as log,
-        ProcessPoolExecutor(args.workers, initializer=_init, initargs=(args.model, args.threads)) as pool,
+        ProcessPoolExecutor(args.workers, initializer=_init, initargs=(args.model, args.threads, args.runtime)) as pool,
     ):
         for i, row in enumerate(pool.map(run_job, jobs, chunksize=1), 1):
             rows.append(row)
