@@ -4,6 +4,10 @@
 # its own BPE in canonical names, then its evaluation (bench/results/domains/). Generated data and
 # checkpoints go under runs/ (gitignored). NOT yet the bundled model: 1,700 steps (49 min here) left
 # it far from the joint-bar model it would replace (README, "One model for every bundled domain").
+# Tried since, and no better (README): 1,200 more steps (val loss 0.553, a plateau); the classic problems
+# labelled by the builtin planner (step 2 with --planner builtin --time-limit 5; 800 steps: val loss 0.543).
+# Run long jobs from a snapshot of the tree (git worktree add --detach), not the tree you edit: a job
+# that imports an edited module mid-run dies (one did, at its first in-training validity check).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUN=${RUN:-runs/all_model}
