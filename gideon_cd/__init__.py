@@ -4,7 +4,9 @@ Public API: :func:`load_task` (files) and :func:`parse_task` (text) give a
 :class:`Task` (its :class:`Domain` plus a problem); :func:`validate` (files) and
 :func:`validate_text` (text) check a plan; and (once a model is given or
 bundled) :func:`plan` and :func:`stream_plan` write one; :func:`plan_many` and
-:func:`stream_plan_many` plan many problems, their rows decoded together.
+:func:`stream_plan_many` plan many problems, their rows decoded together;
+:func:`load_lite_model` runs a small model with numpy instead of torch (greedy state and
+search modes, fast to start).
 
 Names are imported on first use, so ``import gideon_cd`` (and any submodule,
 such as the tarski-free plan-text parser) stays cheap.
@@ -20,6 +22,7 @@ _EXPORTS = {
     "GroundAction": "gideon_cd.pddl.logic",
     "LoadedModel": "gideon_cd.lm.loading",
     "load_model": "gideon_cd.lm.loading",
+    "load_lite_model": "gideon_cd.lm.lite",
     "plan_many": "gideon_cd.lm.batch",
     "stream_plan_many": "gideon_cd.lm.batch",
     "PlannedStep": "gideon_cd.lm.planning",
@@ -41,6 +44,7 @@ _EXPORTS = {
 if TYPE_CHECKING:
     from gideon_cd.errors import GideonError
     from gideon_cd.lm.batch import plan_many, stream_plan_many
+    from gideon_cd.lm.lite import load_lite_model
     from gideon_cd.lm.loading import LoadedModel, load_model
     from gideon_cd.lm.planning import PlannedStep, PlanResult, plan, stream_plan
     from gideon_cd.pddl.logic import GroundAction
@@ -60,6 +64,7 @@ __all__ = [
     "State",
     "Task",
     "ValidationReport",
+    "load_lite_model",
     "load_model",
     "load_task",
     "parse_task",
