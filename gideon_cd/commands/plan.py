@@ -47,8 +47,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         choices=RUNTIMES,
         default="auto",
         help="lite: the model through numpy, no torch import (greedy state and search modes, small Qwen2 "
-        "models); torch: "
-        "transformers; auto (default): lite where it can run the model, mode and device, else torch",
+        "models); torch: transformers; auto (default): lite where it can run the model, mode and device, else torch",
     )
     p.add_argument("--json", action="store_true", help="one JSON object per action, then one for the result")
     p.add_argument(
@@ -111,21 +110,12 @@ def _load(args: argparse.Namespace):
     use_blas_threads(args.threads)  # before numpy loads its BLAS
     from gideon_cd.lm.lite import lite_supported
 
+    refusal = _lite_refusal(args)
+    if args.runtime == "lite" and refusal is not None:
+        raise GideonError(refusal)
     folder = Path(args.model) if args.model else default_model_dir()
-    lite = args.runtime == "lite"
-    if args.runtime == "auto":
-        lite = (
-            args.mode in LITE_MODES
-            and args.temperature == 0
-            and args.device in (None, "cpu")
-            and folder.is_dir()
-            and lite_supported(folder) is None
-        )
-    if lite:
-        if args.mode not in LITE_MODES or args.temperature != 0:
-            raise GideonError("--runtime lite plans greedily in state or search mode: use --runtime torch otherwise")
-        if args.device not in (None, "cpu"):
-            raise GideonError("--runtime lite runs on the CPU: use --runtime torch for --device " + args.device)
+    auto = args.runtime == "auto" and refusal is None and folder.is_dir() and lite_supported(folder) is None
+    if args.runtime == "lite" or auto:
         from gideon_cd.lm.lite import load_lite_model
 
         return load_lite_model(folder)
@@ -134,6 +124,15 @@ def _load(args: argparse.Namespace):
     hide_loading_bars()  # one line per action on the terminal, no loading bars
     use_torch_threads(args.threads)
     return load_model(args.model, device=args.device)
+
+
+def _lite_refusal(args: argparse.Namespace) -> str | None:
+    """Why the lite runtime cannot plan this request, whatever the model (``None``: it can)."""
+    if args.mode not in LITE_MODES or args.temperature != 0:
+        return "--runtime lite plans greedily in state or search mode: use --runtime torch otherwise"
+    if args.device not in (None, "cpu"):
+        return f"--runtime lite runs on the CPU: use --runtime torch for --device {args.device}"
+    return None
 
 
 def _anytime_note(result) -> str:

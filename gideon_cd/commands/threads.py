@@ -28,13 +28,18 @@ def add_threads_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def use_torch_threads(requested: int | None) -> int:
-    """Set torch's intra-op threads to ``requested``, else ``$OMP_NUM_THREADS``, else :data:`DEFAULT_THREADS`."""
+def chosen_threads(requested: int | None) -> int:
+    """``requested`` (``--threads``), else ``$OMP_NUM_THREADS``, else :data:`DEFAULT_THREADS`."""
     from gideon_cd.errors import GideonError
 
     if requested is not None and requested < 1:
         raise GideonError(f"--threads must be >= 1, got {requested}")
-    threads = requested or _env_threads() or DEFAULT_THREADS
+    return requested or _env_threads() or DEFAULT_THREADS
+
+
+def use_torch_threads(requested: int | None) -> int:
+    """Set torch's intra-op threads to :func:`chosen_threads`."""
+    threads = chosen_threads(requested)
     import torch
 
     torch.set_num_threads(threads)
@@ -48,11 +53,7 @@ def use_blas_threads(requested: int | None) -> int:
     OpenBLAS reads ``$OPENBLAS_NUM_THREADS`` once, when it loads; a value already set
     in the environment is kept.
     """
-    from gideon_cd.errors import GideonError
-
-    if requested is not None and requested < 1:
-        raise GideonError(f"--threads must be >= 1, got {requested}")
-    threads = requested or _env_threads() or DEFAULT_THREADS
+    threads = chosen_threads(requested)
     os.environ.setdefault("OPENBLAS_NUM_THREADS", str(threads))
     return threads
 

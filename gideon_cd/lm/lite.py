@@ -32,7 +32,7 @@ import numpy as np
 from gideon_cd.errors import ModelError
 
 LITE_MAX_PARAMETERS = 50_000_000  # above this the numpy forward pass loses to torch's kernels
-_DTYPES = {"F32": np.float32, "F16": np.float16, "BF16": None, "F64": np.float64}
+_DTYPES = {"F32": np.float32, "F16": np.float16, "F64": np.float64}  # BF16 is read apart: numpy has no bfloat16
 
 
 def read_safetensors(path: Path) -> dict[str, np.ndarray]:
@@ -116,8 +116,8 @@ class LiteQwen2:
             down=np.ascontiguousarray(t[mlp + "down_proj.weight"].T),
         )
 
-    def new_cache(self) -> KVCache:
-        return KVCache(len(self.layers), self.kv_heads, self.head_dim)
+    def new_cache(self, capacity: int = 128) -> KVCache:
+        return KVCache(len(self.layers), self.kv_heads, self.head_dim, capacity)
 
     def forward(self, ids: list[int], cache: KVCache) -> np.ndarray:
         """Logits (float32) of the token after ``ids``, which continue the sequence in ``cache`` (extended in place)."""
@@ -129,9 +129,7 @@ class LiteQwen2:
     def packed_logits(self, ids: list[int], positions: list[int], visible: np.ndarray, keep: int) -> np.ndarray:
         """Logits of the last ``keep`` tokens of one packed row: token ``i`` at ``positions[i]`` sees the tokens
         ``j`` with ``visible[i, j]`` (search mode's tree of candidate answers after a shared prompt)."""
-        x = self._decode(
-            ids, np.asarray(positions), KVCache(len(self.layers), self.kv_heads, self.head_dim, len(ids)), visible
-        )
+        x = self._decode(ids, np.asarray(positions), self.new_cache(capacity=len(ids)), visible)
         return self._logits(x[-keep:])
 
     def _logits(self, x: np.ndarray) -> np.ndarray:
@@ -221,7 +219,7 @@ class LiteTokenizer:
         try:
             self.backend_tokenizer = Tokenizer.from_file(str(folder / "tokenizer.json"))
             config = json.loads((folder / "tokenizer_config.json").read_text())
-        except (OSError, ValueError, Exception) as exc:  # tokenizers raises its own Exception type
+        except Exception as exc:  # OSError, ValueError, or the tokenizers library's own exception type
             raise ModelError(f"cannot read the tokenizer: {exc}", file=str(folder)) from None
         self.added_tokens_decoder = self.backend_tokenizer.get_added_tokens_decoder()
         self.eos_token = _token_text(config.get("eos_token"))
@@ -260,18 +258,28 @@ def _token_text(value: Any) -> str | None:
 def lite_supported(folder: Path) -> str | None:
     """Why the lite runtime cannot run the checkpoint in ``folder`` (``None``: it can)."""
     try:
+        _lite_config(folder)
+    except ModelError as exc:
+        return exc.message
+    return None
+
+
+def _lite_config(folder: Path) -> dict[str, Any]:
+    """The checkpoint's ``config.json``, once it is known the lite runtime can run it (else a ModelError why not)."""
+    try:
         config = json.loads((folder / "config.json").read_text())
     except (OSError, ValueError):
-        return "no readable config.json"
+        raise ModelError("no readable config.json", file=str(folder)) from None
     if config.get("model_type") != "qwen2":
-        return f"model type {config.get('model_type')!r}, not qwen2"
+        raise ModelError(f"model type {config.get('model_type')!r}, not qwen2", file=str(folder))
     for name in ("model.safetensors", "tokenizer.json", "tokenizer_config.json"):
         if not (folder / name).is_file():
-            return f"no {name}"
+            raise ModelError(f"no {name}", file=str(folder))
     size = (folder / "model.safetensors").stat().st_size
     if size > 4 * LITE_MAX_PARAMETERS:
-        return f"{size / 1e6:.0f} MB of weights: more than the lite runtime's {LITE_MAX_PARAMETERS:,} parameters"
-    return None
+        too_big = f"{size / 1e6:.0f} MB of weights: more than the lite runtime's {LITE_MAX_PARAMETERS:,} parameters"
+        raise ModelError(too_big, file=str(folder))
+    return config
 
 
 def load_lite_model(folder: str | Path | None = None):
@@ -281,10 +289,10 @@ def load_lite_model(folder: str | Path | None = None):
     from gideon_cd.resources import default_model_dir
 
     path = default_model_dir() if folder is None else Path(folder)
-    reason = lite_supported(path)
-    if reason is not None:
-        raise ModelError(f"the lite runtime cannot run this model: {reason}", file=str(path))
-    config = json.loads((path / "config.json").read_text())
+    try:
+        config = _lite_config(path)
+    except ModelError as exc:
+        raise ModelError(f"the lite runtime cannot run this model: {exc.message}", file=str(path)) from None
     model = LiteQwen2(config, read_safetensors(path / "model.safetensors"))
     return describe_gideon_config(model, LiteTokenizer(path), name=str(folder or path), device="cpu")
 
