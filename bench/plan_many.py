@@ -9,7 +9,8 @@ The problems are joint-bar problems from our generator (``dpgc/joint_bar.json``,
 default one (``--model``), state mode, greedy, 200 steps. First every problem is
 planned with ``plan()`` one at a time, then with ``plan_many`` at each batch size, then
 with ``plan()`` one at a time on the lite runtime (:mod:`gideon_cd.lm.lite`, numpy, one
-BLAS thread; ``--no-lite`` leaves it out).
+BLAS thread), then with ``plan_many`` on the lite runtime at each of ``--lite-batch-sizes``
+(``--no-lite`` leaves both out).
 Reported per run: plans/s and its ratio to the serial loop (wall clock, and per CPU
 second of this process, which other load on the machine does not change), valid
 plans, how many plans are identical to the serial ones, generated tokens per CPU
@@ -22,6 +23,7 @@ share (what caching the prompt prefix across steps could save). Writes
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -49,18 +51,20 @@ from gideon_cd.resources import domain_path, dpgc_dir  # noqa: E402
 
 
 class ForwardTimer:
-    """Wraps a model's ``forward``: seconds (wall and CPU) and calls spent inside it."""
+    """Wraps a model's forward passes (``forward``, and the lite runtime's ``forward_rows``): seconds (wall and
+    CPU) and calls spent inside them."""
 
     def __init__(self, model) -> None:
-        self.model, self.inner = model, model.forward
         self.wall = self.cpu = 0.0
         self.calls = 0
-        model.forward = self
+        for name in ("forward", "forward_rows"):
+            if hasattr(model, name):
+                setattr(model, name, functools.partial(self.timed, getattr(model, name)))
 
-    def __call__(self, *args, **kwargs):
+    def timed(self, inner, *args, **kwargs):
         wall, cpu = time.perf_counter(), time.process_time()
         try:
-            return self.inner(*args, **kwargs)
+            return inner(*args, **kwargs)
         finally:
             self.wall += time.perf_counter() - wall
             self.cpu += time.process_time() - cpu
@@ -155,7 +159,8 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "plan_many")
-    parser.add_argument("--no-lite", action="store_true", help="leave out the lite runtime's serial loop")
+    parser.add_argument("--lite-batch-sizes", default="16,32,64")
+    parser.add_argument("--no-lite", action="store_true", help="leave out the lite runtime's rows")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     loaded = load_model(args.model, device=args.device)
@@ -175,10 +180,13 @@ def main() -> None:
         lite = load_lite_model(args.model)
         lite_timer = ForwardTimer(lite.model)
         plan(tasks[0], None, lite, "state", max_steps=args.max_steps)
-        row, results = measure("serial plan(), lite runtime", None, tasks, lite, lite_timer, args.max_steps)
-        row["identical"] = sum(a.actions == b.actions for a, b in zip(serial_results, results))
-        rows.append(row)
-        print(json.dumps(row), flush=True)
+        lite_runs = [("serial plan(), lite runtime", None)]
+        lite_runs += [(f"plan_many batch {n}, lite runtime", int(n)) for n in args.lite_batch_sizes.split(",")]
+        for label, size in lite_runs:
+            row, results = measure(label, size, tasks, lite, lite_timer, args.max_steps)
+            row["identical"] = sum(a.actions == b.actions for a, b in zip(serial_results, results))
+            rows.append(row)
+            print(json.dumps(row), flush=True)
     summary = {
         "command": " ".join(["python3", "bench/plan_many.py", *sys.argv[1:]]),
         "model": loaded.name,

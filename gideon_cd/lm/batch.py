@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import functools
 import threading
-from collections.abc import Iterable, Iterator
+from collections.abc import Hashable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +45,7 @@ from gideon_cd.lm.planning import (
     _Options,
     _Run,
     _StepwiseRun,
+    lite_refusal,
     prepare_plan,
 )
 from gideon_cd.lm.prompts import prompt_ids
@@ -135,9 +136,12 @@ def stream_plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batc
         mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs, anytime
     )
     prepared = _Preparing(problems, loaded, options, any_domain, return_exceptions)
-    if mode == Mode.SEARCH or options.beams > 1 or is_lite(loaded):  # the lite runtime decodes one row
+    if mode == Mode.SEARCH or options.beams > 1:
         yield from _one_by_one(prepared, max_nodes)
-    elif loaded.prompt_format in _stepwise_formats():
+        return
+    if is_lite(loaded) and (refusal := lite_refusal(options)) is not None:
+        raise GideonError(refusal)
+    if loaded.prompt_format in _stepwise_formats():
         yield from _stepwise_rounds(prepared, batch_size)
     else:
         yield from _whole_plan_groups(prepared, batch_size)
@@ -192,6 +196,7 @@ def _stepwise_rounds(prepared: _Preparing, batch_size: int) -> Iterator[Event]:
     """Rounds of one ``generate`` call over the next step of every active plan, refilled as plans end."""
     active: list[tuple[int, PreparedPlan, _StepwiseRun]] = []
     exhausted = False
+    lite = _lite_rows(prepared.loaded)  # the lite runtime keeps each plan's cache from one step to the next
     while True:
         steps: list[tuple[int, PreparedPlan, _StepwiseRun, _Run]] = []
         while len(steps) < batch_size and (active or not exhausted):
@@ -205,17 +210,27 @@ def _stepwise_rounds(prepared: _Preparing, batch_size: int) -> Iterator[Event]:
             index, plan, run = active.pop(0)
             step = run.next_step()
             if step is None:
+                if lite is not None:
+                    lite.release(index)
                 yield index, plan.to_user(run.result())
             else:
                 steps.append((index, plan, run, step))
         if not steps:
             return
-        results = generate_rows([s[3] for s in steps])
+        results = generate_rows([s[3] for s in steps], lite, [s[0] for s in steps])
         for (index, plan, run, _), result in zip(steps, results):
             planned = run.take(result)
             if planned is not None:
                 yield index, plan.to_user(planned)
             active.append((index, plan, run))
+
+
+def _lite_rows(loaded: LoadedModel):
+    if not is_lite(loaded):
+        return None
+    from gideon_cd.lm.lite import LiteRows
+
+    return LiteRows(loaded.model)
 
 
 def _whole_plan_groups(prepared: _Preparing, batch_size: int) -> Iterator[Event]:
@@ -233,18 +248,30 @@ def _whole_plan_groups(prepared: _Preparing, batch_size: int) -> Iterator[Event]
             yield index, plan.to_user(result)
 
 
-def generate_rows(runs: list[_Run]) -> list[PlanResult]:
+def generate_rows(runs: list[_Run], lite: Any = None, keys: list[Hashable] | None = None) -> list[PlanResult]:
     """One ``generate`` call for ``runs`` (one row each, left-padded): each row's result as its run alone gives it.
 
     All runs share one model and the caller's ``generate`` options; each row has its own
-    logits processors and stopping rule (:class:`_Rows`), and its own length bound.
+    logits processors and stopping rule (:class:`_Rows`), and its own length bound. On
+    the lite runtime the rows are decoded together by ``lite`` (a
+    :class:`~gideon_cd.lm.lite.LiteRows`, which keeps the caches of the rows named by
+    ``keys`` for their next call; none: new rows).
     """
-    import torch
-
     for run in runs:
         run.check_options()
     loaded = runs[0].loaded
     encoded = [prompt_ids(loaded.tokenizer, run.prompt) for run in runs]  # as plan() and training tokenize it
+    if is_lite(loaded):
+        from gideon_cd.lm.lite import LiteRows
+
+        rows = [run.greedy_row() for run in runs]
+        try:
+            tokens = (lite or LiteRows(loaded.model)).decode(encoded, rows, keys)
+        except Exception as exc:
+            raise InternalError(f"generation failed: {type(exc).__name__}: {exc}") from exc
+        return [_last(run.finish(row_tokens, [])) for run, row_tokens in zip(runs, tokens)]
+    import torch
+
     width = max(len(ids) for ids in encoded)
     pad = pad_token_id(loaded.tokenizer)
     input_ids = torch.tensor([[pad] * (width - len(ids)) + ids for ids in encoded], device=loaded.device)

@@ -10,7 +10,9 @@ checkpoint's ``model.safetensors``, and its ``tokenizer.json`` through ``tokeniz
 
 It serves exactly one job: greedy decoding under the state constraint
 (:class:`gideon_cd.decoding.constraint.TokenConstraint`), one token at a time with a
-key/value cache, as :class:`gideon_cd.lm.planning._Run` asks of it. Every other mode
+key/value cache, as :class:`gideon_cd.lm.planning._Run` asks of it, for one sequence
+(:class:`LiteGeneration`) or for many decoded together (:func:`greedy_rows`, what
+``plan_many`` runs: their tokens packed into the same matrix products). Every other mode
 (sampling, beams, free, grammar, search) and every other architecture stays with
 transformers: :func:`load_lite_model` refuses what it cannot run. Its logits agree
 with transformers' to float32 rounding, and its greedy plans are the same
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import json
 import struct
+from collections.abc import Hashable
 from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
@@ -75,7 +78,7 @@ class _Layer:
 
 
 class LiteQwen2:
-    """A Qwen2 causal language model's forward pass in numpy, float32, one sequence at a time."""
+    """A Qwen2 causal language model's forward pass in numpy, float32: one sequence, or several packed together."""
 
     def __init__(self, config: dict[str, Any], tensors: dict[str, np.ndarray]) -> None:
         self.config = SimpleNamespace(**config)
@@ -126,6 +129,28 @@ class LiteQwen2:
         cache.length += len(ids)
         return self._logits(x[-1:])[0]
 
+    def forward_rows(self, new: list[list[int]], rows: np.ndarray, cache: RowsCache) -> np.ndarray:
+        """Logits (rows x vocabulary) of the token after each ``new[i]``, which continues row ``rows[i]`` of ``cache``.
+
+        The rows' tokens are packed into one matrix for every position-wise product (no
+        padding); only attention pads them, to the longest row's new tokens, masked.
+        """
+        counts = np.array([len(ids) for ids in new])
+        ends = np.cumsum(counts)
+        row_of = np.repeat(np.arange(len(new)), counts)  # each packed token's index in ``rows``
+        offset = np.arange(int(ends[-1])) - np.repeat(ends - counts, counts)  # its index among its row's new tokens
+        starts = cache.lengths[rows]
+        positions = starts[row_of] + offset
+        if int((starts + counts).max()) > cache.keys.shape[3]:
+            raise ModelError(f"the rows outgrew their cache of {cache.keys.shape[3]} positions")
+        width, span = int(counts.max()), int((starts + counts).max())
+        sees = np.arange(span)[None, None, :] <= (starts[:, None] + np.arange(width)[None, :])[:, :, None]
+        hidden = np.where(sees, np.float32(0.0), np.float32(-np.inf))[:, None, None]
+        where = _RowsLayout(rows, row_of, offset, positions, starts, width, span, hidden)
+        x = self._decode(np.concatenate(new), positions, cache, where)
+        cache.lengths[rows] += counts
+        return self._logits(x[ends - 1])
+
     def packed_logits(self, ids: list[int], positions: list[int], visible: np.ndarray, keep: int) -> np.ndarray:
         """Logits of the last ``keep`` tokens of one packed row: token ``i`` at ``positions[i]`` sees the tokens
         ``j`` with ``visible[i, j]`` (search mode's tree of candidate answers after a shared prompt)."""
@@ -135,8 +160,9 @@ class LiteQwen2:
     def _logits(self, x: np.ndarray) -> np.ndarray:
         return _rms_norm(x, self.norm, self.eps) @ self.unembed
 
-    def _decode(self, ids: list[int], positions: np.ndarray, cache: KVCache, visible: np.ndarray | None) -> np.ndarray:
-        """The last layer's hidden states of ``ids``; ``visible`` (new x all) replaces the causal mask."""
+    def _decode(self, ids, positions: np.ndarray, cache, visible) -> np.ndarray:
+        """The last layer's hidden states of ``ids``: one sequence's (``cache`` a :class:`KVCache`, ``visible`` (new x
+        all) replacing the causal mask), or packed rows' (``cache`` a :class:`RowsCache`, ``visible`` their layout)."""
         x = self.embed[ids]
         angles = positions.astype(np.float32)[:, None] * self.inv_freq[None, :]
         cos, sin = np.cos(angles), np.sin(angles)
@@ -148,11 +174,15 @@ class LiteQwen2:
             q = _rotate(qkv[:, :q_size].reshape(n, self.heads, self.head_dim), cos, sin)
             k = _rotate(qkv[:, q_size : q_size + kv_size].reshape(n, self.kv_heads, self.head_dim), cos, sin)
             v = qkv[:, q_size + kv_size :].reshape(n, self.kv_heads, self.head_dim)
-            keys, values = cache.extend(index, k, v)
-            x = x + self._attention(q, keys, values, visible) @ layer.out
+            if isinstance(visible, _RowsLayout):
+                attended = self._rows_attention(q, k, v, cache, index, visible)
+            else:
+                keys, values = cache.extend(index, k, v)
+                attended = self._attention(q, keys, values, visible)
+            x = x + attended @ layer.out
             hidden = _rms_norm(x, layer.norm_post, self.eps) @ layer.gate_up
             gate, up = hidden[:, : hidden.shape[1] // 2], hidden[:, hidden.shape[1] // 2 :]
-            x = x + (gate / (1.0 + np.exp(-gate)) * up) @ layer.down
+            x = x + _silu_times(gate, up) @ layer.down
         return x
 
     def _attention(self, q: np.ndarray, keys: np.ndarray, values: np.ndarray, visible: np.ndarray | None) -> np.ndarray:
@@ -166,10 +196,63 @@ class LiteQwen2:
         if visible is not None:
             scores = scores.reshape(self.kv_heads, group, new, -1)
             scores = np.where(visible, scores, np.float32(-np.inf)).reshape(self.kv_heads, group * new, -1)
-        scores = np.exp(scores - scores.max(axis=-1, keepdims=True))
-        scores /= scores.sum(axis=-1, keepdims=True)
+        _softmax_in_place(scores)
         out = (scores @ values).reshape(self.kv_heads, group, new, self.head_dim)
         return out.transpose(2, 0, 1, 3).reshape(new, self.heads * self.head_dim)
+
+    def _rows_attention(self, q, k, v, cache: RowsCache, layer: int, at: _RowsLayout) -> np.ndarray:
+        """Causal grouped-query attention of packed rows' new positions, each over its own row's cache."""
+        rows_of = at.rows[at.row_of]
+        cache.keys[layer][rows_of, :, at.positions] = k
+        cache.values[layer][rows_of, :, at.positions] = v
+        keys = cache.keys[layer][at.rows, :, : at.span]  # (rows, kv_heads, span, dim)
+        values = cache.values[layer][at.rows, :, : at.span]
+        count, group, width, dim = len(at.rows), self.heads // self.kv_heads, at.width, self.head_dim
+        padded = np.zeros((count, width, self.heads, dim), dtype=np.float32)
+        padded[at.row_of, at.offset] = q * np.float32(1.0 / np.sqrt(dim))
+        padded = padded.reshape(count, width, self.kv_heads, group, dim).transpose(0, 2, 3, 1, 4)
+        padded = padded.reshape(count, self.kv_heads, group * width, dim)
+        scores = (padded @ keys.transpose(0, 1, 3, 2)).reshape(count, self.kv_heads, group, width, at.span)
+        scores += at.hidden
+        _softmax_in_place(scores)
+        out = scores.reshape(count, self.kv_heads, group * width, at.span) @ values
+        out = out.reshape(count, self.kv_heads, group, width, dim).transpose(0, 3, 1, 2, 4)
+        return out.reshape(count, width, self.heads * dim)[at.row_of, at.offset]
+
+
+@dataclass(frozen=True)
+class _RowsLayout:
+    """Where packed tokens sit: ``rows`` (cache rows), each token's index in them, its offset among its row's new
+    tokens and its position; each row's cached length before them; the most new tokens and positions of a row."""
+
+    rows: np.ndarray
+    row_of: np.ndarray
+    offset: np.ndarray
+    positions: np.ndarray
+    starts: np.ndarray
+    width: int
+    span: int
+    hidden: np.ndarray  # (rows, 1, 1, width, span): 0 where a new position sees a key, minus infinity where not
+
+
+class RowsCache:
+    """Keys and values of several sequences, per layer: (layers, rows, heads, capacity, dim), each row's length."""
+
+    def __init__(self, layers: int, rows: int, heads: int, dim: int, capacity: int) -> None:
+        self.lengths = np.zeros(rows, dtype=np.int64)
+        self.keys = np.zeros((layers, rows, heads, capacity, dim), dtype=np.float32)
+        self.values = np.zeros_like(self.keys)
+
+    def fit(self, rows: int, capacity: int) -> None:
+        """Grow to at least ``rows`` rows of ``capacity`` positions (doubling), keeping what is held."""
+        have_rows, have = self.keys.shape[1], self.keys.shape[3]
+        if rows <= have_rows and capacity <= have:
+            return
+        more_rows = 0 if rows <= have_rows else max(rows, 2 * have_rows) - have_rows
+        more = 0 if capacity <= have else max(capacity, 2 * have) - have
+        pad = ((0, 0), (0, more_rows), (0, 0), (0, more), (0, 0))
+        self.keys, self.values = np.pad(self.keys, pad), np.pad(self.values, pad)
+        self.lengths = np.pad(self.lengths, (0, more_rows))
 
 
 class KVCache:
@@ -190,6 +273,23 @@ class KVCache:
         self.keys[layer, :, self.length : end] = k.transpose(1, 0, 2)
         self.values[layer, :, self.length : end] = v.transpose(1, 0, 2)
         return self.keys[layer, :, :end], self.values[layer, :, :end]
+
+
+def _softmax_in_place(scores: np.ndarray) -> None:
+    """Softmax over the last axis, in place (minus infinity: weight 0; every row has a finite entry)."""
+    scores -= scores.max(axis=-1, keepdims=True)
+    np.exp(scores, out=scores)
+    scores /= scores.sum(axis=-1, keepdims=True)
+
+
+def _silu_times(gate: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """SwiGLU's ``silu(gate) * up`` in one buffer (these temporaries cost as much as the MLP's products)."""
+    out = np.negative(gate)
+    np.exp(out, out=out)
+    out += 1.0
+    np.divide(gate, out, out=out)
+    out *= up
+    return out
 
 
 def _rms_norm(x: np.ndarray, weight: np.ndarray, eps: float) -> np.ndarray:
@@ -306,36 +406,125 @@ class LiteGeneration:
     stopping criterion is, and generation also ends at EOS/PAD or after ``max_new_tokens``.
     """
 
-    def __init__(self, model: LiteQwen2, prompt: list[int], constraint, tree, should_stop, max_new_tokens: int):
-        self.model, self.prompt, self.constraint, self.tree = model, prompt, constraint, tree
-        self.should_stop, self.max_new_tokens = should_stop, max_new_tokens
+    def __init__(self, model: LiteQwen2, prompt: list[int], row: GreedyRow):
+        self.model, self.prompt, self.row = model, prompt, row
         self.error: BaseException | None = None
         self.ids = None  # generate's output tensor; every token is streamed here, so none is needed
 
     def tokens(self):
-        """Each chosen token id: the allowed id with the highest logit (the lowest id among equal ones).
+        """Each chosen token id (:class:`GreedyRow`'s choice), from a key/value cache of this sequence.
 
         A failure of the model itself ends the tokens and is kept in :attr:`error`, as a
         failure inside ``generate``'s thread is (the run reports it as an internal error).
         """
-        constraint, model = self.constraint, self.model
-        cache = model.new_cache()
-        cursor = constraint.start(self.tree)
+        row = self.row
+        cache = self.model.new_cache()
         ids = self.prompt
-        for _ in range(self.max_new_tokens):
+        while not row.done:
             try:
-                logits = model.forward(ids, cache)
+                logits = self.model.forward(ids, cache)
             except Exception as exc:  # noqa: BLE001 -- handed to the run, which reports it
                 self.error = exc
                 return
-            allowed = constraint.allowed(cursor)
-            scores = logits[allowed]
-            token = int(allowed[scores == scores.max()].min())
+            token = row.choose(logits)
             yield token
-            cursor = constraint.advance(cursor, token)
-            if token in constraint.end_ids or self.should_stop(token):
-                return
             ids = [token]
 
     def join(self) -> None:
         pass
+
+
+class GreedyRow:
+    """One sequence's greedy choices under the state constraint: the allowed id with the highest logit (the
+    lowest id among equal ones, as ``torch.argmax`` picks), until EOS/PAD, ``should_stop``, or ``max_new_tokens``."""
+
+    def __init__(self, constraint, tree, should_stop, max_new_tokens: int) -> None:
+        self.constraint, self.should_stop, self.max_new_tokens = constraint, should_stop, max_new_tokens
+        self.cursor = constraint.start(tree)
+        self.tokens: list[int] = []
+        self.done = max_new_tokens < 1
+
+    def choose(self, logits: np.ndarray) -> int:
+        """The next token after these logits (recorded in :attr:`tokens`; :attr:`done` says whether it was the last)."""
+        allowed = self.constraint.allowed(self.cursor)
+        scores = logits[allowed]
+        token = int(allowed[scores == scores.max()].min())
+        self.tokens.append(token)
+        self.cursor = self.constraint.advance(self.cursor, token)
+        stop = token in self.constraint.end_ids or self.should_stop(token)
+        self.done = stop or len(self.tokens) >= self.max_new_tokens
+        return token
+
+
+class LiteRows:
+    """Rows decoded together on the lite runtime, each keeping its key/value cache from one call to the next.
+
+    A row is named by a key (a plan in a batch, say): its next prompt re-reads only the
+    tokens after those it shares with what its cache holds, so consecutive step prompts
+    of one plan (the same header, a state line that changes from its first changed fact
+    on) cost only their new part. Positions and keys are those of reading the whole
+    prompt again, so the choices are the same (up to float rounding).
+    """
+
+    def __init__(self, model: LiteQwen2) -> None:
+        self.model = model
+        self.cache = RowsCache(len(model.layers), 0, model.kv_heads, model.head_dim, 0)
+        self.slots: dict[Hashable, int] = {}  # key -> its row of the cache
+        self.held: list[list[int]] = []  # each row's token ids in the cache
+        self.free: list[int] = []
+
+    def decode(
+        self, prompts: list[list[int]], rows: list[GreedyRow], keys: list[Hashable] | None = None
+    ) -> list[list[int]]:
+        """Each row's greedy tokens after its prompt, one forward pass a token for all the rows not done yet; with
+        no ``keys`` the rows are new ones, released after."""
+        temporary = keys is None
+        keys = [object() for _ in prompts] if temporary else keys
+        slots = [self._slot(key) for key in keys]
+        self.cache.fit(len(self.held), max(len(p) for p in prompts) + max(r.max_new_tokens for r in rows))
+        pending: dict[int, list[int]] = {}
+        for i, (slot, prompt) in enumerate(zip(slots, prompts)):
+            keep = min(_shared_prefix(self.held[slot], prompt), len(prompt) - 1)
+            self.held[slot] = self.held[slot][:keep]
+            self.cache.lengths[slot] = keep
+            if not rows[i].done:
+                pending[i] = prompt[keep:]
+        while pending:
+            active = list(pending)
+            logits = self.model.forward_rows(list(pending.values()), np.array([slots[i] for i in active]), self.cache)
+            for i in active:
+                self.held[slots[i]].extend(pending.pop(i))
+            for i, row_logits in zip(active, logits):
+                token = rows[i].choose(row_logits)
+                if not rows[i].done:
+                    pending[i] = [token]
+        if temporary:
+            for key in keys:
+                self.release(key)
+        return [r.tokens for r in rows]
+
+    def release(self, key: Hashable) -> None:
+        """Free ``key``'s row for another (a plan that ended)."""
+        slot = self.slots.pop(key, None)
+        if slot is not None:
+            self.held[slot] = []
+            self.free.append(slot)
+
+    def _slot(self, key: Hashable) -> int:
+        if key not in self.slots:
+            if self.free:
+                self.slots[key] = self.free.pop()
+            else:
+                self.slots[key] = len(self.held)
+                self.held.append([])
+        return self.slots[key]
+
+
+def _shared_prefix(a: list[int], b: list[int]) -> int:
+    """How many ids ``a`` and ``b`` share from their start."""
+    n = 0
+    for x, y in zip(a, b):
+        if x != y:
+            break
+        n += 1
+    return n

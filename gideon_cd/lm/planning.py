@@ -352,6 +352,16 @@ class _Options:
         return int(self.generate.get("num_beams", 1) or 1)
 
 
+def lite_refusal(options: _Options) -> str | None:
+    """Why the lite runtime cannot decode with these options (``None``: it can)."""
+    if options.mode != Mode.STATE or (options.temperature and options.temperature > 0) or options.generate:
+        return (
+            "the lite runtime decodes greedily in state mode (and scores in search mode), with no generate "
+            "options: load the model with transformers for other modes, sampling or beams"
+        )
+    return None
+
+
 def _last(items: Iterator[PlannedStep | PlanResult]) -> PlanResult:
     """Run a plan stream to its end and return its one result."""
     result = None
@@ -496,16 +506,20 @@ class _Run:
 
     def _lite(self, ids: list[int]):
         """Greedy state-mode decoding by the lite runtime (:mod:`gideon_cd.lm.lite`), in this thread."""
-        from gideon_cd.decoding.constraint import TokenConstraint
-        from gideon_cd.decoding.plan_tree import PlanTree
         from gideon_cd.lm.lite import LiteGeneration
 
+        return LiteGeneration(self.loaded.model, ids, self.greedy_row())
+
+    def greedy_row(self):
+        """This generation's greedy choices under the state constraint, for the lite runtime to feed logits to."""
+        from gideon_cd.decoding.constraint import TokenConstraint
+        from gideon_cd.decoding.plan_tree import PlanTree
+        from gideon_cd.lm.lite import GreedyRow
+
         opts = self.options
-        if opts.mode != Mode.STATE or (opts.temperature and opts.temperature > 0) or opts.generate:
-            raise GideonError(
-                "the lite runtime decodes greedily in state mode (and scores in search mode), with no generate "
-                "options: load the model with transformers for other modes, sampling or beams"
-            )
+        refusal = lite_refusal(opts)
+        if refusal is not None:
+            raise GideonError(refusal)
         tree = PlanTree(
             self.sim,
             self.state,
@@ -515,7 +529,7 @@ class _Run:
             visited=self.visited,
         )
         constraint = TokenConstraint(self.loaded.tokenizer)
-        return LiteGeneration(self.loaded.model, ids, constraint, tree, self.should_stop, self.max_new_tokens)
+        return GreedyRow(constraint, tree, self.should_stop, self.max_new_tokens)
 
     def check_options(self) -> None:
         if self.options.generate.get("num_return_sequences", 1) != 1:

@@ -167,8 +167,9 @@ def match_domain(
     Only ``task``'s domain is read, never its problem.
     """
     chosen = known_domains() if candidates is None else candidates
+    text = _lines(task.domain_text)
     for name, c in chosen.items():  # the very same text: parse that candidate only (tarski takes ~0.1 s a domain)
-        if _candidate_text(c) == task.domain_text:
+        if _lines(_candidate_text(c)) == text:
             return _identity_match(name, task, _domain_task(c))
     known = {name: _domain_task(c) for name, c in chosen.items()}
     user = _domain_graph(task)
@@ -183,6 +184,11 @@ def match_domain(
 
 
 _EMPTY_PROBLEM = "(define (problem empty) (:domain {name}) (:objects) (:init) (:goal (and)))"
+
+
+def _lines(text: str) -> str:
+    """``text`` with Windows or old Mac line ends as ``\n``: a copy saved by another editor is the very same text."""
+    return text.replace("\r\n", "\n").replace("\r", "\n")
 
 
 def _candidate_text(candidate: Task | str | os.PathLike) -> str:
