@@ -10,7 +10,9 @@ default one (``--model``), state mode, greedy, 200 steps. First every problem is
 planned with ``plan()`` one at a time, then with ``plan_many`` at each batch size, then
 with ``plan()`` one at a time on the lite runtime (:mod:`gideon_cd.lm.lite`, numpy, one
 BLAS thread), then with ``plan_many`` on the lite runtime at each of ``--lite-batch-sizes``
-(``--no-lite`` leaves both out).
+(``--no-lite`` leaves both out), and once more at the first of those sizes with no
+cache kept from one step to the next (every step prompt read whole), which is what
+keeping each plan's cache saves.
 Reported per run: plans/s and its ratio to the serial loop (wall clock, and per CPU
 second of this process, which other load on the machine does not change), valid
 plans, how many plans are identical to the serial ones, generated tokens per CPU
@@ -39,6 +41,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # the lite runtime's BLAS, r
 import torch  # noqa: E402
 
 from gideon_cd.data.generator import generate_problems  # noqa: E402
+from gideon_cd.lm import lite as lite_module  # noqa: E402
 from gideon_cd.lm.batch import plan_many  # noqa: E402
 from gideon_cd.lm.lite import load_lite_model  # noqa: E402
 from gideon_cd.lm.loading import load_model  # noqa: E402
@@ -182,7 +185,10 @@ def main() -> None:
         plan(tasks[0], None, lite, "state", max_steps=args.max_steps)
         lite_runs = [("serial plan(), lite runtime", None)]
         lite_runs += [(f"plan_many batch {n}, lite runtime", int(n)) for n in args.lite_batch_sizes.split(",")]
+        lite_runs.append((f"{lite_runs[1][0]}, no cache kept between steps", lite_runs[1][1]))
         for label, size in lite_runs:
+            if "no cache kept" in label:  # every row's next prompt shares nothing with its cache
+                lite_module._shared_prefix = lambda held, prompt: 0
             row, results = measure(label, size, tasks, lite, lite_timer, args.max_steps)
             row["identical"] = sum(a.actions == b.actions for a, b in zip(serial_results, results))
             rows.append(row)

@@ -13,7 +13,8 @@ import pytest
 
 from gideon_cd.decoding.vocab import token_texts
 from gideon_cd.errors import GideonError, ModelError
-from gideon_cd.lm.lite import LiteQwen2, load_lite_model, read_safetensors
+from gideon_cd.lm.batch import plan_many
+from gideon_cd.lm.lite import LiteQwen2, RowsCache, load_lite_model, read_safetensors
 from gideon_cd.lm.loading import load_model
 from gideon_cd.lm.planning import plan
 from gideon_cd.lm.prompts import answer_ids, prompt_ids
@@ -179,3 +180,62 @@ def test_cli_lite_refuses_other_modes(capsys):
     problem = str(domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl")
     assert main(["plan", "joint_bar", problem, "--runtime", "lite", "--mode", "free"]) == 2
     assert "--runtime lite" in capsys.readouterr().err
+
+
+def test_rows_decoded_together_match_each_sequence_alone(bundled):
+    """Rows of different lengths in one call, then a token on some of them: each row's logits as its sequence's."""
+    model = bundled[0].model
+    prompts = [prompt_ids(bundled[0].tokenizer, text) for text in TEXTS]
+    cache = RowsCache(len(model.layers), len(prompts), model.kv_heads, model.head_dim, 64)
+    together = model.forward_rows(prompts, np.arange(len(prompts)), cache)
+    for ids, logits in zip(prompts, together):
+        assert np.abs(logits - model.forward(ids, model.new_cache())).max() < 1e-4
+    more = model.forward_rows([[5], [7, 8]], np.array([2, 0]), cache)  # rows 2 and 0 go on; row 1 waits
+    for ids, logits in zip((prompts[2] + [5], prompts[0] + [7, 8]), more):
+        assert np.abs(logits - model.forward(ids, model.new_cache())).max() < 1e-4
+    assert cache.lengths.tolist() == [len(prompts[0]) + 2, len(prompts[1]), len(prompts[2]) + 1]
+
+
+def fed_tokens(model) -> list[int]:
+    """Counts the tokens ``model``'s forward passes read (one entry a call), from now on."""
+    counts: list[int] = []
+    forward, forward_rows = model.forward, model.forward_rows
+
+    def one(ids, cache):
+        counts.append(len(ids))
+        return forward(ids, cache)
+
+    def rows(new, which, cache):
+        counts.append(sum(len(ids) for ids in new))
+        return forward_rows(new, which, cache)
+
+    model.forward, model.forward_rows = one, rows
+    return counts
+
+
+@pytest.mark.parametrize("names", [("joint_bar",), pytest.param(None, marks=pytest.mark.slow)])
+def test_plan_many_rows_plan_as_one_by_one_and_read_only_what_changed(names):
+    """plan_many on the lite runtime: every example's actions, status, text and tokens as plan() alone gives them,
+    while each plan's step prompts re-read only what they do not share with the step before."""
+    lite = load_lite_model(None)  # its own copy: its forward passes are counted
+    tasks = [load_task(domain_path(n), p) for n in names or bundled_domains() for p in _examples(n)]
+    options = {"any_domain": True, "max_steps": 40 if names else 4}
+    alone_fed = fed_tokens(lite.model)
+    alone = [plan(task, None, lite, "state", **options) for task in tasks]
+    together_fed = fed_tokens(lite.model)
+    together = plan_many(tasks, lite, "state", batch_size=3, **options)
+    for one, many in zip(alone, together, strict=True):
+        assert (many.actions, many.status, many.text) == (one.actions, one.status, one.text)
+        assert many.tokens_generated == one.tokens_generated and many.report == one.report
+    assert names is None or all(r.solved for r in together)
+    assert sum(together_fed) < 0.9 * sum(alone_fed)
+
+
+def test_plan_many_on_the_lite_runtime_refuses_what_it_cannot_decode():
+    tasks = [load_task(domain_path("joint_bar"), p) for p in _examples("joint_bar")]
+    with pytest.raises(GideonError, match="lite runtime"):
+        plan_many(tasks, load_lite_model(None), "free")
+
+
+def _examples(name: str) -> list[Path]:
+    return sorted((Path(domains_dir()) / name / "examples").glob("*.pddl"))
