@@ -6,7 +6,10 @@
   simulator, state and visited states, exactly those :func:`~gideon_cd.lm.planning.plan`
   would build) and its own stopping rule (its newline, EOS, its length bound, its
   time limit), so a row ends where it would alone. When a plan ends, the next
-  problem takes its row in the next round (continuous refill).
+  problem takes its row in the next round (continuous refill). On the lite runtime
+  (:mod:`gideon_cd.lm.lite`) a round is one :class:`~gideon_cd.lm.lite.LiteRows`
+  call instead, which also keeps each plan's key/value cache between its steps, so a
+  step prompt re-reads only what it does not share with the step before.
 - Whole-plan models (``compact``, ``gideon``): problems are generated in groups of
   ``batch_size``, one ``generate`` call a group (a group lasts as long as its longest
   plan; ``generate`` cannot take new rows midway).

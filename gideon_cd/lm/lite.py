@@ -11,8 +11,9 @@ checkpoint's ``model.safetensors``, and its ``tokenizer.json`` through ``tokeniz
 It serves exactly one job: greedy decoding under the state constraint
 (:class:`gideon_cd.decoding.constraint.TokenConstraint`), one token at a time with a
 key/value cache, as :class:`gideon_cd.lm.planning._Run` asks of it, for one sequence
-(:class:`LiteGeneration`) or for many decoded together (:func:`greedy_rows`, what
-``plan_many`` runs: their tokens packed into the same matrix products). Every other mode
+(:class:`LiteGeneration`) or for many decoded together (:class:`LiteRows`, what
+``plan_many`` runs: their tokens packed into the same matrix products, and each
+plan's cache kept from one step to the next). Every other mode
 (sampling, beams, free, grammar, search) and every other architecture stays with
 transformers: :func:`load_lite_model` refuses what it cannot run. Its logits agree
 with transformers' to float32 rounding, and its greedy plans are the same
