@@ -6,6 +6,7 @@
 # it far from the joint-bar model it would replace (README, "One model for every bundled domain").
 # Tried since, and no better (README): 1,200 more steps (val loss 0.553, a plateau); the classic problems
 # labelled by the builtin planner (step 2 with --planner builtin --time-limit 5; 800 steps: val loss 0.543).
+# Blocksworld alone from scratch on 4.3x its data (3,000 builtin-labelled problems, 1 epoch): val loss 0.88, 1/16.
 # Run long jobs from a snapshot of the tree (git worktree add --detach), not the tree you edit: a job
 # that imports an edited module mid-run dies (one did, at its first in-training validity check).
 set -euo pipefail

@@ -1,0 +1,110 @@
+"""What the delete-relaxation heuristic does alone, followed greedily: a no-model policy per bundled domain.
+
+Usage (what produced bench/results/greedy_ff/)::
+
+    python3 bench/greedy_ff.py --problems 10 --factors 1,3
+
+Why: before giving a small model heuristic hints in its prompt (say, h_FF's helpful
+actions), see how far the hints go without any model. Each policy walks from the
+initial state as state mode does: one applicable action a step, never back into a
+state the plan already visited (state mode's loop avoidance), until the goal, a dead
+end (every successor visited) or ``--max-steps``. ``helpful``: the first of h_FF's
+helpful actions that is still allowed (else the first allowed action); ``successor``:
+the allowed action whose successor has the lowest h_FF (ties: the first by name).
+Problems come from each domain's ``dpgc/`` config at ``--seed`` (never a training
+seed here), its counts scaled by each of ``--factors``
+(:func:`gideon_cd.data.dpgc.scaled_sizes`). Prints a table; writes ``results.json``
+and ``table.md`` to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from gideon_cd.data.dpgc import scaled_sizes  # noqa: E402
+from gideon_cd.data.generator import generate_problems  # noqa: E402
+from gideon_cd.pddl.simulator import Simulator  # noqa: E402
+from gideon_cd.pddl.task import Task, parse_task  # noqa: E402
+from gideon_cd.planners.relaxed import RelaxedTask  # noqa: E402
+from gideon_cd.resources import bundled_domains, domain_path, dpgc_dir  # noqa: E402
+
+POLICIES = ("helpful", "successor")
+
+
+def walk(task: Task, policy: str, max_steps: int) -> tuple[str, int]:
+    """How the policy's walk ends (``solved``, ``dead-end``, ``step-limit``) and its steps."""
+    sim = Simulator(task)
+    relaxed = RelaxedTask(sim)
+    state, seen = sim.initial_state, {sim.initial_state}
+    for steps in range(max_steps + 1):
+        if sim.goal_reached(state):
+            return "solved", steps
+        if steps == max_steps:
+            break
+        allowed = [a for a in sorted(sim.applicable(state), key=str) if sim.apply(state, a) not in seen]
+        if not allowed:
+            return "dead-end", steps
+        if policy == "helpful":
+            helpful = relaxed.evaluate(state)[1]
+            action = next((a for a in helpful if a in allowed), allowed[0])
+        else:
+            action = min(allowed, key=lambda a: relaxed.evaluate(sim.apply(state, a))[0])
+        state = sim.apply(state, action)
+        seen.add(state)
+    return "step-limit", max_steps
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--problems", type=int, default=10, help="problems per domain and size")
+    parser.add_argument("--factors", default="1,3", help="size factors (1: the config's own sizes)")
+    parser.add_argument("--seed", type=int, default=97531)
+    parser.add_argument("--max-steps", type=int, default=200)
+    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "greedy_ff")
+    args = parser.parse_args()
+    rows = []
+    for name in bundled_domains():
+        text = domain_path(name).read_text()
+        config = json.loads((Path(dpgc_dir()) / f"{name}.json").read_text())
+        for factor in (float(f) for f in args.factors.split(",")):
+            drawn = generate_problems(domain_path(name), scaled_sizes(config, factor), args.problems, seed=args.seed)
+            tasks = [parse_task(text, g.text) for g in drawn]
+            for policy in POLICIES:
+                start = time.perf_counter()
+                ends = [walk(task, policy, args.max_steps)[0] for task in tasks]
+                row = {
+                    "domain": name,
+                    "size": f"{factor:g}x",
+                    "policy": policy,
+                    "solved": ends.count("solved"),
+                    "dead_ends": ends.count("dead-end"),
+                    "step_limits": ends.count("step-limit"),
+                    "problems": len(tasks),
+                    "seconds": round(time.perf_counter() - start, 2),
+                }
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+    head = "| domain | size | policy | solved | dead ends | step limit | s |\n|---|---|---|---|---|---|---|\n"
+    lines = [
+        f"| {r['domain']} | {r['size']} | {r['policy']} | {r['solved']}/{r['problems']} | {r['dead_ends']} "
+        f"| {r['step_limits']} | {r['seconds']} |"
+        for r in rows
+    ]
+    table = head + "\n".join(lines) + "\n"
+    args.out.mkdir(parents=True, exist_ok=True)
+    command = " ".join(["python3", "bench/greedy_ff.py", *sys.argv[1:]])
+    summary = {"command": command, "seed": args.seed, "max_steps": args.max_steps, "rows": rows}
+    (args.out / "results.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (args.out / "table.md").write_text(table)
+    print(table)
+
+
+if __name__ == "__main__":
+    main()
