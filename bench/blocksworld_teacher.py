@@ -1,0 +1,138 @@
+"""Does a greedy model learn blocksworld better from a teacher whose choice depends on the state alone?
+
+Usage (the experiment in the README's "One model for every bundled domain")::
+
+    gideon-cd pipeline blocksworld=3000 --planner builtin --workers 2 --seed 11 --time-limit 10 \\
+        --out runs/all_model/bw3000
+    python3 bench/blocksworld_teacher.py relabel --source runs/all_model/bw3000/dataset --out runs/teacher
+    for v in builtin policy; do gideon-cd train --data runs/teacher/$v/dataset --base medium \\
+        --out runs/teacher/${v}_model --prompt-format step --epochs 3 --batch-size 32 --lr 1.5e-3 --seed 0 \\
+        --threads 1 --validity-sample 16 --validity-modes state --validity-max-steps 40 --group-by-length; done
+    python3 bench/blocksworld_teacher.py evaluate --out runs/teacher
+
+``relabel`` keeps the source dataset's problems of at most ``--max-objects`` blocks,
+split as they were, twice: ``builtin/`` with the plans as the pipeline's planner
+wrote them, and ``policy/`` with the plan that, from every state on its path, takes
+the first action by name among those that start a shortest plan (distances from a
+breadth-first search of the whole reachable state space, so only small problems).
+``evaluate`` plans the test split in state mode (greedy, lite runtime, 60 steps) with
+both models and the no-model baseline (``random``), and prints solved counts and
+plan lengths against the shortest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import deque
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from gideon_cd.data.dataset import SPLITS, read_split, write_dataset_info, write_json_list  # noqa: E402
+from gideon_cd.pddl.logic import GroundAction  # noqa: E402
+from gideon_cd.pddl.plan_text import format_plan  # noqa: E402
+from gideon_cd.pddl.simulator import Simulator  # noqa: E402
+from gideon_cd.pddl.task import Task, parse_task  # noqa: E402
+
+MAX_STEPS = 60
+
+
+def policy_plan(task: Task) -> list[GroundAction]:
+    """From each state, the first action by name whose successor is one step nearer the goal."""
+    sim = Simulator(task)
+    moves: dict = {}
+    queue, seen = deque([sim.initial_state]), {sim.initial_state}
+    while queue:
+        state = queue.popleft()
+        moves[state] = sorted(sim.successors(state), key=lambda move: str(move[0]))
+        for _, after in moves[state]:
+            if after not in seen:
+                seen.add(after)
+                queue.append(after)
+    before: dict = {state: [] for state in moves}
+    for state, edges in moves.items():
+        for _, after in edges:
+            before[after].append(state)
+    distance = {state: 0 for state in moves if sim.goal_reached(state)}
+    queue = deque(distance)
+    while queue:
+        state = queue.popleft()
+        for earlier in before[state]:
+            if earlier not in distance:
+                distance[earlier] = distance[state] + 1
+                queue.append(earlier)
+    plan, state = [], sim.initial_state
+    while distance[state] > 0:
+        action, state = next((a, s) for a, s in moves[state] if distance.get(s) == distance[state] - 1)
+        plan.append(action)
+    return plan
+
+
+def relabel(source: Path, out: Path, max_objects: int) -> None:
+    for split in SPLITS:
+        kept, relabelled = [], []
+        for record in read_split(source / f"{split}.json"):
+            task = parse_task(record["instruction"], record["input"])
+            if len(task.objects) <= max_objects:
+                kept.append(record)
+                relabelled.append({**record, "output": format_plan(policy_plan(task))})
+        for name, records in (("builtin", kept), ("policy", relabelled)):
+            folder = out / name / "dataset"
+            folder.mkdir(parents=True, exist_ok=True)
+            write_json_list(folder / f"{split}.json", records)
+            write_dataset_info(folder)
+        steps = [sum(r["output"].count("\n") for r in rows) for rows in (kept, relabelled)]
+        print(f"{split}: {len(kept)} problems, {steps[0]} steps as labelled, {steps[1]} following the policy")
+
+
+def evaluate(out: Path) -> None:
+    from gideon_cd.lm.batch import plan_many
+    from gideon_cd.lm.lite import load_lite_model
+    from gideon_cd.planners.base import PlanFailure
+    from gideon_cd.planners.random_policy import RandomPolicy
+
+    records = read_split(out / "policy" / "dataset" / "test.json")
+    tasks = [parse_task(r["instruction"], r["input"]) for r in records]
+    shortest = [r["output"].count("\n") for r in records]
+    rows = {}
+    for name in ("builtin", "policy"):
+        results = plan_many(tasks, load_lite_model(out / f"{name}_model"), "state", batch_size=64, max_steps=MAX_STEPS)
+        rows[f"{name} model"] = [len(r.actions) if r.solved else None for r in results]
+    baseline = RandomPolicy(max_steps=MAX_STEPS)
+    lengths = []
+    for task in tasks:
+        try:
+            lengths.append(len(baseline._plan(task, 60.0, 2048, {})))
+        except PlanFailure:
+            lengths.append(None)
+    rows["random (no model)"] = lengths
+    summary = {}
+    for name, found in rows.items():
+        solved = [(n, best) for n, best in zip(found, shortest) if n is not None]
+        ratio = sum(n for n, _ in solved) / max(1, sum(best for _, best in solved))
+        summary[name] = {"solved": len(solved), "problems": len(tasks), "length_vs_shortest": round(ratio, 3)}
+        print(f"{name}: solved {len(solved)}/{len(tasks)} within {MAX_STEPS} steps, length {ratio:.2f}x the shortest")
+    (out / "evaluation.json").write_text(json.dumps(summary, indent=2) + "\n")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    make = sub.add_parser("relabel")
+    make.add_argument("--source", type=Path, required=True)
+    make.add_argument("--out", type=Path, required=True)
+    make.add_argument("--max-objects", type=int, default=6)
+    check = sub.add_parser("evaluate")
+    check.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    if args.command == "relabel":
+        relabel(args.source, args.out, args.max_objects)
+    else:
+        evaluate(args.out)
+
+
+if __name__ == "__main__":
+    main()
