@@ -10,14 +10,30 @@ Usage (the experiment in the README's "One model for every bundled domain")::
         --threads 1 --validity-sample 16 --validity-modes state --validity-max-steps 40 --group-by-length; done
     python3 bench/blocksworld_teacher.py evaluate --out runs/teacher
 
+and the same with each object's facts together in the prompt (``--prompt objects``, below),
+and longer, to tell the prompt from the training budget::
+
+    python3 bench/blocksworld_teacher.py train --prompt objects -- --data runs/teacher/policy/dataset \
+        --base medium --out runs/teacher/objects8_model --prompt-format step --epochs 8 --batch-size 32 \
+        --lr 1.5e-3 --seed 0 --threads 1 --validity-sample 16 --validity-modes state --validity-max-steps 40 \
+        --group-by-length --eval-steps 100000
+    python3 bench/blocksworld_teacher.py train --prompt facts -- ... --out runs/teacher/policy8_model ...
+    python3 bench/blocksworld_teacher.py evaluate --out runs/teacher \
+        --models builtin_model,policy_model,objects_model:objects,policy8_model,objects8_model:objects
+
 ``relabel`` keeps the source dataset's problems of at most ``--max-objects`` blocks,
 split as they were, twice: ``builtin/`` with the plans as the pipeline's planner
 wrote them, and ``policy/`` with the plan that, from every state on its path, takes
 the first action by name among those that start a shortest plan (distances from a
 breadth-first search of the whole reachable state space, so only small problems).
 ``evaluate`` plans the test split in state mode (greedy, lite runtime, 60 steps) with
-both models and the no-model baseline (``random``), and prints solved counts and
-plan lengths against the shortest.
+each model (``NAME:objects`` for one trained on the objects prompt) and the no-model
+baseline (``random``), and prints solved counts and plan lengths against the shortest.
+
+``--prompt objects`` is an experiment, not a product format: it replaces the step
+prompt's sorted fact and goal lines, in this process only, by one line per object with
+the fluent facts whose first argument it is and its unmet goal atoms (``b1: (clear b1)
+(ontable b1) todo: (on b1 b3)``), so that what decides a block's move sits together.
 """
 
 from __future__ import annotations
@@ -32,12 +48,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gideon_cd.data.dataset import SPLITS, read_split, write_dataset_info, write_json_list  # noqa: E402
-from gideon_cd.pddl.logic import GroundAction  # noqa: E402
+from gideon_cd.lm import prompts  # noqa: E402
+from gideon_cd.pddl.logic import GroundAction, format_atom  # noqa: E402
 from gideon_cd.pddl.plan_text import format_plan  # noqa: E402
 from gideon_cd.pddl.simulator import Simulator  # noqa: E402
+from gideon_cd.pddl.state import State  # noqa: E402
 from gideon_cd.pddl.task import Task, parse_task  # noqa: E402
 
 MAX_STEPS = 60
+PRODUCT_STEP_PROMPT = prompts.step_prompt
 
 
 def policy_plan(task: Task) -> list[GroundAction]:
@@ -88,7 +107,25 @@ def relabel(source: Path, out: Path, max_objects: int) -> None:
         print(f"{split}: {len(kept)} problems, {steps[0]} steps as labelled, {steps[1]} following the policy")
 
 
-def evaluate(out: Path) -> None:
+def objects_prompt(task: Task, state, sim: Simulator | None = None, constant_facts=None) -> str:
+    """The ``--prompt objects`` step prompt: nullary facts, then per object its fluent facts and unmet goals."""
+    sim = sim or Simulator(task)
+    facts = prompts.fluent_facts(task, state if isinstance(state, frozenset) else State(state))
+    todo = sim.unmet_goals(State(state))
+    lines = [f"domain: {task.domain_name}", " ".join(format_atom(a) for a in facts if len(a) == 1)]
+    for name in sorted(task.objects):
+        mine = " ".join(format_atom(a) for a in facts if a[1:2] == (name,))
+        wanted = " ".join(t for t in sorted(todo) if t[1:].split(" ")[1].rstrip(")") == name)
+        lines.append(f"{name}: {mine}" + (f" todo: {wanted}" if wanted else ""))
+    return "\n".join(line for line in lines if line) + "\n" + prompts.RESPONSE_MARKER
+
+
+def use_prompt(kind: str) -> None:
+    """Make this process's step prompt the ``facts`` (the product's) or the ``objects`` one."""
+    prompts.step_prompt = objects_prompt if kind == "objects" else PRODUCT_STEP_PROMPT
+
+
+def evaluate(out: Path, models: list[str]) -> None:
     from gideon_cd.lm.batch import plan_many
     from gideon_cd.lm.lite import load_lite_model
     from gideon_cd.planners.base import PlanFailure
@@ -98,9 +135,12 @@ def evaluate(out: Path) -> None:
     tasks = [parse_task(r["instruction"], r["input"]) for r in records]
     shortest = [r["output"].count("\n") for r in records]
     rows = {}
-    for name in ("builtin", "policy"):
-        results = plan_many(tasks, load_lite_model(out / f"{name}_model"), "state", batch_size=64, max_steps=MAX_STEPS)
-        rows[f"{name} model"] = [len(r.actions) if r.solved else None for r in results]
+    for spec in models:
+        name, _, kind = spec.partition(":")
+        use_prompt(kind or "facts")
+        results = plan_many(tasks, load_lite_model(out / name), "state", batch_size=64, max_steps=MAX_STEPS)
+        rows[spec] = [len(r.actions) if r.solved else None for r in results]
+    use_prompt("facts")
     baseline = RandomPolicy(max_steps=MAX_STEPS)
     lengths = []
     for task in tasks:
@@ -125,13 +165,22 @@ def main() -> None:
     make.add_argument("--source", type=Path, required=True)
     make.add_argument("--out", type=Path, required=True)
     make.add_argument("--max-objects", type=int, default=6)
+    train = sub.add_parser("train", help="gideon-cd train with this process's step prompt (args after --)")
+    train.add_argument("--prompt", choices=("facts", "objects"), default="facts")
+    train.add_argument("train_args", nargs=argparse.REMAINDER)
     check = sub.add_parser("evaluate")
     check.add_argument("--out", type=Path, required=True)
+    check.add_argument("--models", default="builtin_model,policy_model", help="model folders under --out")
     args = parser.parse_args()
     if args.command == "relabel":
         relabel(args.source, args.out, args.max_objects)
+    elif args.command == "train":
+        from gideon_cd.cli import main as cli
+
+        use_prompt(args.prompt)
+        sys.exit(cli(["train", *[a for a in args.train_args if a != "--"]]))
     else:
-        evaluate(args.out)
+        evaluate(args.out, args.models.split(","))
 
 
 if __name__ == "__main__":
