@@ -110,8 +110,8 @@ def relabel(source: Path, out: Path, max_objects: int) -> None:
 def objects_prompt(task: Task, state, sim: Simulator | None = None, constant_facts=None) -> str:
     """The ``--prompt objects`` step prompt: nullary facts, then per object its fluent facts and unmet goals."""
     sim = sim or Simulator(task)
-    facts = prompts.fluent_facts(task, state if isinstance(state, frozenset) else State(state))
-    todo = sim.unmet_goals(State(state))
+    state = state if isinstance(state, frozenset) else State(state)
+    facts, todo = prompts.fluent_facts(task, state), sim.unmet_goals(state)
     lines = [f"domain: {task.domain_name}", " ".join(format_atom(a) for a in facts if len(a) == 1)]
     for name in sorted(task.objects):
         mine = " ".join(format_atom(a) for a in facts if a[1:2] == (name,))
@@ -128,7 +128,6 @@ def use_prompt(kind: str) -> None:
 def evaluate(out: Path, models: list[str]) -> None:
     from gideon_cd.lm.batch import plan_many
     from gideon_cd.lm.lite import load_lite_model
-    from gideon_cd.planners.base import PlanFailure
     from gideon_cd.planners.random_policy import RandomPolicy
 
     records = read_split(out / "policy" / "dataset" / "test.json")
@@ -142,13 +141,8 @@ def evaluate(out: Path, models: list[str]) -> None:
         rows[spec] = [len(r.actions) if r.solved else None for r in results]
     use_prompt("facts")
     baseline = RandomPolicy(max_steps=MAX_STEPS)
-    lengths = []
-    for task in tasks:
-        try:
-            lengths.append(len(baseline._plan(task, 60.0, 2048, {})))
-        except PlanFailure:
-            lengths.append(None)
-    rows["random (no model)"] = lengths
+    walks = [baseline.solve(task) for task in tasks]
+    rows["random (no model)"] = [len(w.plan) if w.solved else None for w in walks]
     summary = {}
     for name, found in rows.items():
         solved = [(n, best) for n, best in zip(found, shortest) if n is not None]

@@ -142,12 +142,12 @@ class LiteQwen2:
         offset = np.arange(int(ends[-1])) - np.repeat(ends - counts, counts)  # its index among its row's new tokens
         starts = cache.lengths[rows]
         positions = starts[row_of] + offset
-        if int((starts + counts).max()) > cache.keys.shape[3]:
-            raise ModelError(f"the rows outgrew their cache of {cache.keys.shape[3]} positions")
         width, span = int(counts.max()), int((starts + counts).max())
+        if span > cache.keys.shape[3]:
+            raise ModelError(f"the rows outgrew their cache of {cache.keys.shape[3]} positions")
         sees = np.arange(span)[None, None, :] <= (starts[:, None] + np.arange(width)[None, :])[:, :, None]
-        hidden = np.where(sees, np.float32(0.0), np.float32(-np.inf))[:, None, None]
-        where = _RowsLayout(rows, row_of, offset, positions, starts, width, span, hidden)
+        mask = np.where(sees, np.float32(0.0), np.float32(-np.inf))[:, None, None]
+        where = _RowsLayout(rows, row_of, offset, positions, starts, width, span, mask)
         x = self._decode(np.concatenate(new), positions, cache, where)
         cache.lengths[rows] += counts
         return self._logits(x[ends - 1])
@@ -214,7 +214,7 @@ class LiteQwen2:
         padded = padded.reshape(count, width, self.kv_heads, group, dim).transpose(0, 2, 3, 1, 4)
         padded = padded.reshape(count, self.kv_heads, group * width, dim)
         scores = (padded @ keys.transpose(0, 1, 3, 2)).reshape(count, self.kv_heads, group, width, at.span)
-        scores += at.hidden
+        scores += at.mask
         _softmax_in_place(scores)
         out = scores.reshape(count, self.kv_heads, group * width, at.span) @ values
         out = out.reshape(count, self.kv_heads, group, width, dim).transpose(0, 3, 1, 2, 4)
@@ -233,7 +233,7 @@ class _RowsLayout:
     starts: np.ndarray
     width: int
     span: int
-    hidden: np.ndarray  # (rows, 1, 1, width, span): 0 where a new position sees a key, minus infinity where not
+    mask: np.ndarray  # (rows, 1, 1, width, span): 0 where a new position sees a key, minus infinity where not
 
 
 class RowsCache:
