@@ -12,9 +12,12 @@ with ``plan()`` one at a time on the lite runtime (:mod:`gideon_cd.lm.lite`, num
 BLAS thread), then with ``plan_many`` on the lite runtime at each of ``--lite-batch-sizes``
 (``--no-lite`` leaves both out), and once more at the first of those sizes with no
 cache kept from one step to the next (every step prompt read whole), which is what
-keeping each plan's cache saves.
+keeping each plan's cache saves. ``--workers N`` (N > 1) adds the serial loop with N torch
+threads (the whole machine's cores, the fair baseline for the next rows) and ``plan_many``
+with N worker processes (:mod:`gideon_cd.lm.workers`) at the last torch batch size and at the
+last lite batch size.
 Reported per run: plans/s and its ratio to the serial loop (wall clock, and per CPU
-second of this process, which other load on the machine does not change), valid
+second of this process and its workers, which other load on the machine does not change), valid
 plans, how many plans are identical to the serial ones, generated tokens per CPU
 second (one thread: per core), and the share of the time spent in the model's
 forward pass. Also measured: the token prefix that consecutive step prompts of a plan
@@ -25,10 +28,12 @@ share (what caching the prompt prefix across steps could save). Writes
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import json
 import os
 import platform
+import resource
 import statistics
 import sys
 import time
@@ -58,6 +63,7 @@ class ForwardTimer:
     CPU) and calls spent inside them."""
 
     def __init__(self, model) -> None:
+        self.model = model
         self.wall = self.cpu = 0.0
         self.calls = 0
         for name in ("forward", "forward_rows"):
@@ -73,6 +79,15 @@ class ForwardTimer:
             self.cpu += time.process_time() - cpu
             self.calls += 1
 
+    @contextlib.contextmanager
+    def unwrapped(self):
+        """The model without the wrappers while inside (worker processes get it pickled, and could not load them)."""
+        wrapped = {name: vars(self.model).pop(name) for name in ("forward", "forward_rows") if name in vars(self.model)}
+        try:
+            yield
+        finally:
+            vars(self.model).update(wrapped)
+
     def reset(self) -> None:
         self.wall = self.cpu = 0.0
         self.calls = 0
@@ -85,18 +100,28 @@ def joint_bar_tasks(count: int, seed: int) -> list:
     return [parse_task(text, g.text) for g in generated]
 
 
-def measure(label: str, batch_size: int | None, tasks, loaded, timer: ForwardTimer, max_steps: int) -> tuple:
+def cpu_seconds() -> float:
+    """CPU time of this process and of its finished children (plan_many's workers are waited for when it returns)."""
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
+
+
+def measure(  # noqa: PLR0913 -- the run's label and each of its settings
+    label: str, batch_size: int | None, tasks, loaded, timer: ForwardTimer, max_steps: int, workers: int = 1
+) -> tuple:
     timer.reset()
-    wall, cpu = time.perf_counter(), time.process_time()
+    wall, cpu = time.perf_counter(), cpu_seconds()
     if batch_size is None:
         results = [plan(task, None, loaded, "state", max_steps=max_steps) for task in tasks]
     else:
-        results = plan_many(tasks, loaded, "state", batch_size=batch_size, max_steps=max_steps)
-    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        results = plan_many(tasks, loaded, "state", batch_size=batch_size, max_steps=max_steps, workers=workers)
+    wall, cpu = time.perf_counter() - wall, cpu_seconds() - cpu
     tokens = sum(r.tokens_generated for r in results)
     row = {
         "run": label,
         "batch_size": batch_size,
+        "workers": workers,
+        "torch_threads": torch.get_num_threads(),
         "plans": len(results),
         "wall_s": round(wall, 3),
         "cpu_s": round(cpu, 3),
@@ -105,9 +130,9 @@ def measure(label: str, batch_size: int | None, tasks, loaded, timer: ForwardTim
         "valid": sum(r.report.valid for r in results),
         "tokens_generated": tokens,
         "tokens_per_cpu_s": round(tokens / cpu, 1),
-        "forward_calls": timer.calls,
-        "forward_share_wall": round(timer.wall / wall, 3),
-        "forward_share_cpu": round(timer.cpu / cpu, 3),
+        "forward_calls": timer.calls,  # the workers' forward passes are not seen from here
+        "forward_share_wall": round(timer.wall / wall, 3) if workers == 1 else None,
+        "forward_share_cpu": round(timer.cpu / cpu, 3) if workers == 1 else None,
     }
     return row, results
 
@@ -147,7 +172,7 @@ def table(rows: list[dict], serial: dict) -> str:
             f"| {r['plans_per_s'] / serial['plans_per_s']:.2f} "
             f"| {r['plans_per_cpu_s'] / serial['plans_per_cpu_s']:.2f} "
             f"| {r['valid']}/{r['plans']} | {r['identical']}/{r['plans']} | {r['tokens_per_cpu_s']:.0f} "
-            f"| {r['forward_share_cpu']:.0%} |"
+            f"| {'n/a' if r['forward_share_cpu'] is None else format(r['forward_share_cpu'], '.0%')} |"
         )
     return head + "\n".join(lines) + "\n"
 
@@ -164,6 +189,12 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "plan_many")
     parser.add_argument("--lite-batch-sizes", default="16,32,64")
     parser.add_argument("--no-lite", action="store_true", help="leave out the lite runtime's rows")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="> 1: also the serial loop with that many torch threads, and plan_many with that many worker processes",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     loaded = load_model(args.model, device=args.device)
@@ -174,11 +205,23 @@ def main() -> None:
     serial["identical"] = len(tasks)
     rows = [serial]
     print(json.dumps(serial), flush=True)
-    for size in (int(s) for s in args.batch_sizes.split(",")):
-        row, results = measure(f"plan_many batch {size}", size, tasks, loaded, timer, args.max_steps)
+
+    def add(label: str, batch_size: int | None, model, model_timer: ForwardTimer, workers: int = 1) -> None:
+        row, results = measure(label, batch_size, tasks, model, model_timer, args.max_steps, workers)
         row["identical"] = sum(a.actions == b.actions for a, b in zip(serial_results, results))
         rows.append(row)
         print(json.dumps(row), flush=True)
+
+    if args.workers > 1:  # the serial loop given every core, the baseline for the rows with workers
+        torch.set_num_threads(args.workers)
+        add(f"serial plan(), {args.workers} torch threads", None, loaded, timer)
+        torch.set_num_threads(args.threads)
+    sizes = [int(s) for s in args.batch_sizes.split(",")]
+    for size in sizes:
+        add(f"plan_many batch {size}", size, loaded, timer)
+    if args.workers > 1:
+        with timer.unwrapped():
+            add(f"plan_many batch {sizes[-1]}, {args.workers} workers", sizes[-1], loaded, timer, args.workers)
     if not args.no_lite:  # the same serial loop on the numpy runtime (gideon_cd.lm.lite), no torch in the way
         lite = load_lite_model(args.model)
         lite_timer = ForwardTimer(lite.model)
@@ -186,13 +229,17 @@ def main() -> None:
         lite_runs = [("serial plan(), lite runtime", None)]
         lite_runs += [(f"plan_many batch {n}, lite runtime", int(n)) for n in args.lite_batch_sizes.split(",")]
         lite_runs.append((f"{lite_runs[1][0]}, no cache kept between steps", lite_runs[1][1]))
+        if args.workers > 1:
+            largest = lite_runs[-2][1]
+            lite_runs.append((f"plan_many batch {largest}, lite runtime, {args.workers} workers", largest))
         for label, size in lite_runs:
             if "no cache kept" in label:  # every row's next prompt shares nothing with its cache
+                kept = lite_module._shared_prefix
                 lite_module._shared_prefix = lambda held, prompt: 0
-            row, results = measure(label, size, tasks, lite, lite_timer, args.max_steps)
-            row["identical"] = sum(a.actions == b.actions for a, b in zip(serial_results, results))
-            rows.append(row)
-            print(json.dumps(row), flush=True)
+            with lite_timer.unwrapped() if "workers" in label else contextlib.nullcontext():
+                add(label, size, lite, lite_timer, args.workers if "workers" in label else 1)
+            if "no cache kept" in label:
+                lite_module._shared_prefix = kept
     summary = {
         "command": " ".join(["python3", "bench/plan_many.py", *sys.argv[1:]]),
         "model": loaded.name,

@@ -76,6 +76,7 @@ def plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batch's
     max_nodes: int = DEFAULT_MAX_NODES,
     anytime: bool = False,
     return_exceptions: bool = False,
+    workers: int = 1,
     **generation_kwargs: Any,
 ) -> list[PlanResult | GideonError]:
     """Plan every problem, ``batch_size`` rows decoded together; the results in input order.
@@ -84,6 +85,8 @@ def plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batch's
     ``return_exceptions``: a problem that cannot be planned (a file that does not
     parse, a domain the model does not know: a :class:`GideonError`) gets its error in
     its place instead of raising (a failure of the model itself still raises).
+    ``workers`` > 1: the problems are shared among that many processes, one core each
+    (:mod:`gideon_cd.lm.workers`).
     """
     results: dict[int, PlanResult | GideonError] = {}
     for index, item in stream_plan_many(
@@ -101,6 +104,7 @@ def plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batch's
         max_nodes=max_nodes,
         anytime=anytime,
         return_exceptions=return_exceptions,
+        workers=workers,
         **generation_kwargs,
     ):
         if not isinstance(item, PlannedStep):
@@ -124,6 +128,7 @@ def stream_plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batc
     max_nodes: int = DEFAULT_MAX_NODES,
     anytime: bool = False,
     return_exceptions: bool = False,
+    workers: int = 1,
     **generation_kwargs: Any,
 ) -> Iterator[Event]:
     """Yield ``(index, item)`` events: ``index`` is the problem's position in ``problems``, ``item`` a
@@ -132,8 +137,27 @@ def stream_plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batc
     interleave; each problem's come in order. ``problems`` is read lazily, as rows free up.
     """
     mode = check_mode(mode)
-    if batch_size < 1:
-        raise GideonError(f"batch_size must be >= 1, got {batch_size}")
+    if batch_size < 1 or workers < 1:
+        raise GideonError(f"batch_size and workers must be >= 1, got {batch_size} and {workers}")
+    if workers > 1:
+        from gideon_cd.lm.workers import stream_in_workers
+
+        options = {
+            "mode": mode,
+            "batch_size": batch_size,
+            "max_steps": max_steps,
+            "temperature": temperature,
+            "time_limit": time_limit,
+            "stop_at_goal": stop_at_goal,
+            "avoid_loops": avoid_loops,
+            "any_domain": any_domain,
+            "max_nodes": max_nodes,
+            "anytime": anytime,
+            "return_exceptions": return_exceptions,
+            **generation_kwargs,
+        }
+        yield from stream_in_workers(problems, model, workers, stop_event, options)
+        return
     loaded = load_model(model)
     options = _Options(
         mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs, anytime

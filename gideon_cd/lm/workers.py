@@ -1,0 +1,215 @@
+"""``plan_many(..., workers=N)``: the problems shared among N worker processes, each planning its rows in batches.
+
+Why: one process plans on one core. Its batches keep that core busy, but the
+per-token work of a small model is many small array operations and the simulator's
+Python, which a second BLAS thread barely speeds up (1.1x in
+``bench/results/plan_many/lite_rows``). Worker processes use the other cores.
+
+Each worker is ``python -m gideon_cd.lm.workers``, one thread for torch and BLAS, and
+runs :func:`~gideon_cd.lm.batch.stream_plan_many` over the problems it is handed.
+A worker asks for its next problem when a row frees up, so the problems are read
+lazily and the faster worker gets more of them. Parent and workers exchange pickled
+messages over the workers' standard input and output. The worker's events come back
+under the problem's index in the caller's input, each problem's in order. Each worker
+loads the model itself from a path or hub id (``None``: the bundled model); a loaded
+model is sent pickled. Greedy plans are the ones a single process makes. An error
+that is not returned in place (``return_exceptions``) ends the run and is raised
+here. ``stop_event`` is passed on to every worker. A worker that dies is reported
+as an :class:`~gideon_cd.errors.InternalError`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import pickle
+import queue
+import subprocess
+import sys
+import threading
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Any, BinaryIO
+
+from gideon_cd.errors import InternalError
+
+STOP_POLL_S = 0.1  # how often the parent checks its stop_event while it waits for the workers
+_ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def stream_in_workers(
+    problems: Iterable[Any],
+    model: Any,
+    workers: int,
+    stop_event: threading.Event | None,
+    options: dict[str, Any],
+) -> Iterator[tuple[int, Any]]:
+    """``stream_plan_many``'s events for ``problems``, planned by ``workers`` processes with ``options``."""
+    pool = _Pool(problems, {"model": model, "options": options}, workers)
+    try:
+        while pool.running:
+            if stop_event is not None and stop_event.is_set():
+                pool.stop()
+            yield from pool.next_events()
+    finally:
+        pool.close()
+
+
+class _Pool:
+    """The workers, the problems not handed out yet, and the parent's side of the exchange."""
+
+    def __init__(self, problems: Iterable[Any], setup: dict[str, Any], workers: int) -> None:
+        self._messages: queue.Queue[tuple[_Worker, tuple]] = queue.Queue()
+        self._workers = [_Worker(number, setup, self._messages) for number in range(workers)]
+        self._source = enumerate(problems)
+        self._waiting: list[_Worker] = []  # workers that asked for a problem and wait for the answer
+        self._stopped = False
+        self.running = workers
+
+    def stop(self) -> None:
+        if not self._stopped:
+            self._stopped = True
+            for worker in self._workers:
+                worker.send(("stop",))
+
+    def next_events(self) -> Iterator[tuple[int, Any]]:
+        """Handle the next message from a worker (if one comes within :data:`STOP_POLL_S`); yield its event."""
+        try:
+            worker, message = self._messages.get(timeout=STOP_POLL_S)
+        except queue.Empty:
+            return
+        kind = message[0]
+        if kind == "event":
+            yield message[1], message[2]
+        elif kind == "want":
+            worker.started = True
+            self._waiting.append(worker)
+            if all(w.started for w in self._workers):  # none served before all are up: the first would take every row
+                for asking in self._waiting:
+                    taken = next(self._source, None)  # also once stopped: each problem gets its cancelled result
+                    asking.send(("end",) if taken is None else ("problem", *taken))
+                self._waiting.clear()
+        elif kind == "error":
+            raise message[1]
+        elif kind == "done":
+            worker.done = True
+            self.running -= 1
+        elif not worker.done:  # "exit": its output closed before it said it was done
+            raise InternalError(f"plan_many worker {worker.number} exited with code {worker.process.wait()}")
+
+    def close(self) -> None:
+        for worker in self._workers:
+            worker.close()
+
+
+class _Worker:
+    """One worker process, and the thread that reads its messages into the parent's queue."""
+
+    def __init__(self, number: int, setup: dict[str, Any], messages: queue.Queue) -> None:
+        self.number, self.done, self.started = number, False, False
+        package_root = str(Path(__file__).resolve().parents[2])  # the gideon_cd this process runs, not another one
+        path = os.pathsep.join(p for p in (package_root, os.environ.get("PYTHONPATH", "")) if p)
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "gideon_cd.lm.workers"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env={**os.environ, **_ONE_THREAD, "PYTHONPATH": path},
+        )
+        self._lock = threading.Lock()
+        self.send(setup)
+        self._reader = threading.Thread(target=self._read, args=(messages,), daemon=True, name=f"plan-worker-{number}")
+        self._reader.start()
+
+    def send(self, message: Any) -> None:
+        with self._lock, contextlib.suppress(BrokenPipeError, OSError, ValueError):  # a worker gone is seen on read
+            _write(self.process.stdin, message)
+
+    def _read(self, messages: queue.Queue) -> None:
+        try:
+            while True:
+                messages.put((self, pickle.load(self.process.stdout)))
+        except (EOFError, OSError, pickle.UnpicklingError):
+            messages.put((self, ("exit",)))
+
+    def close(self) -> None:
+        self.send(("stop",))
+        with self._lock, contextlib.suppress(OSError):
+            self.process.stdin.close()
+        try:
+            self.process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+
+
+def _write(stream: BinaryIO, message: Any) -> None:
+    pickle.dump(message, stream, protocol=pickle.HIGHEST_PROTOCOL)
+    stream.flush()
+
+
+def _worker_main() -> None:
+    """The worker's side: plan what the parent hands over, send back every event."""
+    channel = os.fdopen(os.dup(1), "wb")  # messages only: anything else printed to stdout goes to stderr
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
+    incoming, stop = queue.Queue(), threading.Event()
+    try:
+        setup = pickle.load(sys.stdin.buffer)
+    except Exception as exc:  # noqa: BLE001 -- e.g. a model whose class this process cannot import
+        _write(channel, ("error", InternalError(f"plan_many worker: cannot load the model sent to it: {exc}")))
+        return
+    reader = threading.Thread(target=_read_parent, args=(incoming, stop), daemon=True)
+    reader.start()
+    try:
+        for index, item in _plan_handed_over(channel, incoming, setup, stop):
+            _write(channel, ("event", index, item))
+        _write(channel, ("done",))
+    except Exception as exc:  # noqa: BLE001 -- every failure goes back to the parent, which raises it
+        _write(channel, ("error", exc if _picklable(exc) else InternalError(f"{type(exc).__name__}: {exc}")))
+    reader.join()  # until the parent closes our input: a reader still blocked on it would abort the exit
+
+
+def _plan_handed_over(channel: BinaryIO, incoming: queue.Queue, setup: dict, stop: threading.Event):
+    """``stream_plan_many`` over the problems the parent hands over one by one, as rows free up; parent's indices."""
+    from gideon_cd.lm.batch import stream_plan_many
+
+    indices: list[int] = []  # the parent's index of each problem taken, in the order taken
+
+    def handed_over() -> Iterator[Any]:
+        while True:
+            _write(channel, ("want",))
+            taken = incoming.get()
+            if taken is None:
+                return
+            indices.append(taken[0])
+            yield taken[1]
+
+    for local, item in stream_plan_many(handed_over(), setup["model"], stop_event=stop, **setup["options"]):
+        yield indices[local], item
+
+
+def _read_parent(incoming: queue.Queue, stop: threading.Event) -> None:
+    """Problems into ``incoming`` (``None`` once there are no more), ``stop`` set when asked or when the parent goes."""
+    try:
+        while True:
+            message = pickle.load(sys.stdin.buffer)
+            if message[0] == "problem":
+                incoming.put(message[1:])
+            elif message[0] == "end":
+                incoming.put(None)
+            else:
+                stop.set()
+    except (EOFError, OSError, pickle.UnpicklingError):
+        stop.set()
+        incoming.put(None)
+
+
+def _picklable(exc: BaseException) -> bool:
+    try:
+        return isinstance(pickle.loads(pickle.dumps(exc)), type(exc))
+    except Exception:  # noqa: BLE001 -- whatever fails to pickle is sent as text
+        return False
+
+
+if __name__ == "__main__":
+    _worker_main()
