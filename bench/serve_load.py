@@ -1,14 +1,16 @@
 """Planning service under load: throughput and latency percentiles for N concurrent clients on loopback.
 
-Starts the real service (uvicorn, in this process, on a free 127.0.0.1 port)
-over one model and sends streamed ``POST /v1/plan`` requests from N clients at
-once, each client sending its requests one after another. For every request it
-records the time to the first action event and to the final result event, as
-the client sees them. Two baselines are measured in the same run: one client
-(the ratios of every row, throughput and time to first action, are against it),
-and ``stream_plan`` called directly in-process without HTTP (the service's own
-overhead). Each row also records the server's batching counters (rounds, rows
-decoded, the largest round).
+Starts the real service (uvicorn, in this process, on a free 127.0.0.1 port;
+with ``--workers N``, ``gideon-cd serve --workers N`` in processes of its own, so
+that the clients here do not share the server's interpreter) over one model and
+sends streamed ``POST /v1/plan`` requests from N clients at once, each client
+sending its requests one after another. For every request it records the time to
+the first action event and to the final result event, as the client sees them.
+Two baselines are measured in the same run: one client (the ratios of every row,
+throughput and time to first action, are against it), and ``stream_plan`` called
+directly in-process without HTTP (the service's own overhead). Each row also
+records the server's batching counters (rounds, rows decoded, the largest round)
+when the server runs in this process.
 
 The model is the bundled one by default (a ``step``-format model: concurrent
 requests share batched generations); ``--random-tiny`` builds a random-weight
@@ -27,6 +29,9 @@ import asyncio
 import json
 import os
 import platform
+import signal
+import socket
+import subprocess
 import sys
 import tempfile
 import time
@@ -168,6 +173,12 @@ def main() -> int:
     parser.add_argument("--max-steps", type=int, default=10, help="max_steps of every plan request (default 10)")
     parser.add_argument("--max-concurrency", type=int, default=16, help="the server's --max-concurrency (16)")
     parser.add_argument("--batch-size", type=int, default=16, help="the server's --batch-size (16; 1: no batching)")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=0,
+        help="0 (default): the server in this process; N >= 1: a `gideon-cd serve --workers N` process",
+    )
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
 
@@ -188,7 +199,11 @@ def main() -> int:
             queue_size=max(args.clients) * args.requests,
             request_timeout=600,
         )
-        with BackgroundServer(create_app(model, config)) as server:
+        if args.workers:
+            server = ServerProcess(model_dir, config, args.workers, threads)
+        else:
+            server = BackgroundServer(create_app(model, config))
+        with server:
             asyncio.run(load(server.url, 1, 1, body))  # warm-up through HTTP
             runs = [("service, 1 client (baseline)", 1, args.baseline_requests)]
             runs += [(f"service, {n} clients", n, args.requests) for n in args.clients]
@@ -196,7 +211,9 @@ def main() -> int:
                 before = httpx.get(server.url + "/health").json()["batching"]
                 results, wall = asyncio.run(load(server.url, clients, requests, body))
                 rows.append(summarise(label, clients, results, wall))
-                rows[-1]["batching"] = _batching_delta(before, httpx.get(server.url + "/health").json()["batching"])
+                if not args.workers:  # a worker process's counters are its own: one /health shows one worker
+                    after = httpx.get(server.url + "/health").json()["batching"]
+                    rows[-1]["batching"] = _batching_delta(before, after)
     base = rows[1]
     for row in rows:
         for key in ("plans_per_s", "ttfa_p50_s", "total_p50_s"):
@@ -211,6 +228,7 @@ def main() -> int:
         "problem": "joint_bar/examples/problem_00001.pddl, mode state, streamed /v1/plan",
         "max_steps": args.max_steps,
         "server": {
+            "process": f"gideon-cd serve --workers {args.workers}" if args.workers else "this one (uvicorn, a thread)",
             "max_concurrency": config.max_concurrency,
             "batch_size": config.batch_size,
             "queue_size": config.queue_size,
@@ -227,6 +245,39 @@ def main() -> int:
         atomic_write_text(args.out / name, text)
     print(f"wrote {args.out}/serve_load.json and serve_load.md")
     return 0
+
+
+class ServerProcess:
+    """``with ServerProcess(...) as srv:`` ``gideon-cd serve`` in its own process(es) on a free loopback port."""
+
+    def __init__(self, model_dir, config: ServiceConfig, workers: int, threads: int) -> None:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        self.url = f"http://127.0.0.1:{port}"
+        self.command = [sys.executable, "-m", "gideon_cd.cli", "serve", "--port", str(port), "--workers", str(workers)]
+        self.command += ["--max-concurrency", str(config.max_concurrency), "--batch-size", str(config.batch_size)]
+        self.command += ["--queue-size", str(config.queue_size), "--request-timeout", str(config.request_timeout)]
+        self.command += ["--threads", str(threads), "--log-level", "warning"]
+        self.command += ["--model", str(model_dir)] if model_dir else []
+        self.workers = workers
+
+    def __enter__(self) -> ServerProcess:
+        self.process = subprocess.Popen(self.command)
+        deadline, seen = time.monotonic() + 120, set()
+        while len(seen) < self.workers:  # every worker answers: new connections reach each in turn
+            if self.process.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"the server did not come up: {' '.join(self.command)}")
+            try:
+                with httpx.Client(timeout=5) as client:
+                    seen.add(client.get(self.url + "/health").json()["pid"])
+            except httpx.TransportError:
+                time.sleep(0.3)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.process.send_signal(signal.SIGTERM)
+        self.process.wait(30)
 
 
 def _batching_delta(before: dict, after: dict) -> dict:

@@ -48,6 +48,7 @@ class BenchConfig:
     device: str | None = None
     command: str | None = None
     batch_size: int = field(default_factory=lambda: _default_batch_size())  # model rows decoded together
+    workers: int = 1  # processes the models' problems are shared among (gideon_cd.lm.workers)
 
 
 @dataclass
@@ -94,7 +95,15 @@ def run_benchmark(
                 missing = [p for p in problems if (p.id, solver) not in log]
                 bar.update(bench, description=f"{solver} ({config.batch_size} at a time)")
                 rows = run_model_many(
-                    missing, loaded, mode, solver, spec.label, spec.train_step, config.settings, config.batch_size
+                    missing,
+                    loaded,
+                    mode,
+                    solver,
+                    spec.label,
+                    spec.train_step,
+                    config.settings,
+                    config.batch_size,
+                    config.workers,
                 )
                 for row in rows:
                     log.append(row)
@@ -155,6 +164,7 @@ def _run_info(config: BenchConfig, problems: list[BenchProblem], planners: list)
         "max_steps": s.max_steps,
         "temperature": s.temperature,
         "batch_size": config.batch_size if config.models else None,
+        "workers": config.workers if config.models else None,  # not compared on resume: a plan's time is its own
         "models": [{"label": m.label, "source": m.source, "train_step": m.train_step} for m in config.models],
         "modes": list(config.modes) if config.models else [],
         "baselines": [p.name for p in planners],

@@ -125,7 +125,7 @@ def run_model(
     return next(run_model_many([problem], loaded, mode, solver, model_label, train_step, settings, batch_size=1))
 
 
-def run_model_many(  # noqa: PLR0913 -- run_model's arguments and the batch size
+def run_model_many(  # noqa: PLR0913 -- run_model's arguments, the batch size and the workers
     problems: Sequence[BenchProblem],
     loaded,
     mode: str,
@@ -134,9 +134,11 @@ def run_model_many(  # noqa: PLR0913 -- run_model's arguments and the batch size
     train_step: int | None,
     settings: RunSettings,
     batch_size: int,
+    workers: int = 1,
 ) -> Iterator[ResultRow]:
-    """Plan ``problems`` with :func:`gideon_cd.lm.batch.stream_plan_many`, ``batch_size`` rows decoded together;
-    each row as soon as its plan ends (not in input order). ``mode`` is a benchmark mode (:func:`check_bench_mode`).
+    """Plan ``problems`` with :func:`gideon_cd.lm.batch.stream_plan_many`, ``batch_size`` rows decoded together
+    in each of ``workers`` processes; each row as soon as its plan ends (not in input order). ``mode`` is a
+    benchmark mode (:func:`check_bench_mode`).
 
     A row's ``time_s`` is its plan's own time from when it entered the batch (time it shared
     with the other rows included), so the time limit applies to each plan as it would alone.
@@ -156,6 +158,7 @@ def run_model_many(  # noqa: PLR0913 -- run_model's arguments and the batch size
         temperature=settings.temperature,
         time_limit=settings.time_limit,
         return_exceptions=True,
+        workers=workers,
     )
     for index, item in events:
         if not isinstance(item, PlannedStep):

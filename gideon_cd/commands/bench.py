@@ -54,6 +54,14 @@ def add_parser(sub) -> argparse.ArgumentParser:
         help="problems a model plans together, their rows decoded in one batch (default: gideon_cd.lm.batch's "
         "DEFAULT_BATCH_SIZE, measured in bench/results/plan_many; 1: one at a time)",
     )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        metavar="N",
+        help="processes the models' problems are shared among, one core each (default 1; "
+        "2 plans 1.9x as many problems per second on a 2-core machine, bench/results/plan_many/workers)",
+    )
     p.add_argument("--no-val", action="store_true", help="do not consult VAL's Validate even when it is on PATH")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"results folder (default: {DEFAULT_OUT})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -87,7 +95,12 @@ def run(args: argparse.Namespace) -> int:
     from gideon_cd.benchmark.solvers import check_bench_mode
     from gideon_cd.benchmark.val import find_validate
 
-    checked = (("--limit", args.limit, 1), ("--max-steps", args.max_steps, 1), ("--batch-size", args.batch_size, 1))
+    checked = (
+        ("--limit", args.limit, 1),
+        ("--max-steps", args.max_steps, 1),
+        ("--batch-size", args.batch_size, 1),
+        ("--workers", args.workers, 1),
+    )
     for name, value, low in checked:
         if value is not None and value < low:
             raise GideonError(f"{name} must be at least {low}")
@@ -110,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
         limit=args.limit,
         device=args.device,
         **({} if args.batch_size is None else {"batch_size": args.batch_size}),
+        workers=args.workers,
         command="gideon-cd " + shlex.join(sys.argv[1:]) if sys.argv[1:2] == ["bench"] else None,
     )
     if not config.models and not config.baselines:

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
+import socket
+import subprocess
 import sys
+import time
 from collections.abc import Mapping
 
 from gideon_cd.commands.threads import add_threads_option, use_torch_threads
@@ -74,6 +78,15 @@ def add_parser(sub) -> argparse.ArgumentParser:
         help=f"require 'Authorization: Bearer KEY' on every endpoint but /health (default: ${API_KEY_ENV}; "
         "prefer the variable, the command line is visible to other users)",
     )
+    p.add_argument(
+        "--workers",
+        type=_positive(int),
+        default=1,
+        help="server processes sharing the port, each with its own model copy, batcher and the limits above "
+        "(the kernel spreads connections among them, SO_REUSEPORT); one core each is what a small model uses "
+        "(default 1; > 1 needs a fixed --port)",
+    )
+    p.add_argument("--reuse-port", action="store_true", help=argparse.SUPPRESS)  # set for the workers
     add_threads_option(p)
     p.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
     return p
@@ -91,6 +104,8 @@ def run(args: argparse.Namespace) -> int:
     if not 0 <= args.port <= 65535:
         raise GideonError(f"--port must be 0..65535, got {args.port}")
     api_key = api_key_from(args.api_key, os.environ)
+    if args.workers > 1:
+        return run_workers(args, api_key)
     config = ServiceConfig(
         max_concurrency=args.max_concurrency,
         queue_size=args.queue_size,
@@ -106,16 +121,87 @@ def run(args: argparse.Namespace) -> int:
     if args.host not in LOOPBACK_HOSTS and not api_key:
         print(f"warning: listening on {args.host} without authentication (see --api-key)", file=sys.stderr)
     server = uvicorn_server(create_app(loaded, config), args.host, args.port, args.log_level)
+    sockets = [reuse_port_socket(args.host, args.port)] if args.reuse_port else None
     print(
-        f"gideon-cd serve: model {model_id(loaded.name)} ({loaded.name}) on http://{args.host}:{args.port} "
+        f"gideon-cd serve{f' (worker {os.getpid()})' if args.reuse_port else ''}: "
+        f"model {model_id(loaded.name)} ({loaded.name}) on http://{args.host}:{args.port} "
         f"(max-concurrency {config.max_concurrency}, batch {config.batch_size}, queue {config.queue_size}, "
         f"timeout {config.request_timeout:g} s, body limit {config.max_body_bytes} bytes, "
         f"{threads} torch thread(s), {'API key required' if api_key else 'no authentication'})",
         file=sys.stderr,
         flush=True,
     )
-    server.run()
+    server.run(sockets=sockets)
     return 0
+
+
+def run_workers(args: argparse.Namespace, api_key: str | None) -> int:
+    """``--workers N``: N ``gideon-cd serve`` processes on one port; ends them all when one ends or on a signal."""
+    if args.port == 0:
+        raise GideonError("--workers > 1 needs a fixed --port: every worker listens on it")
+    if not hasattr(socket, "SO_REUSEPORT"):
+        raise GideonError("--workers > 1 needs SO_REUSEPORT, which this system lacks")
+    command = [sys.executable, "-m", "gideon_cd.cli", "serve", *_worker_arguments(args)]
+    env = {**os.environ, **({API_KEY_ENV: api_key} if api_key else {})}  # the key never on a command line
+    print(f"gideon-cd serve: {args.workers} worker processes on http://{args.host}:{args.port}", file=sys.stderr)
+    workers = [subprocess.Popen(command, env=env) for _ in range(args.workers)]
+    before = signal.signal(signal.SIGTERM, lambda *_: _terminate(workers))
+    try:
+        while all(w.poll() is None for w in workers):
+            time.sleep(0.2)
+    except KeyboardInterrupt:  # Ctrl-C reached the workers too: they stop as a single server does
+        pass
+    finally:
+        _terminate(workers)
+        signal.signal(signal.SIGTERM, before)
+    codes = [w.returncode for w in workers]
+    return next((code for code in codes if code not in (0, -signal.SIGTERM, -signal.SIGINT)), 0)
+
+
+def _worker_arguments(args: argparse.Namespace) -> list[str]:
+    """The options of one worker: this command's, as one process that binds the shared port itself."""
+    values = {
+        "--host": args.host,
+        "--port": args.port,
+        "--max-concurrency": args.max_concurrency,
+        "--batch-size": args.batch_size,
+        "--batch-wait-ms": args.batch_wait_ms,
+        "--queue-size": args.queue_size,
+        "--request-timeout": args.request_timeout,
+        "--max-body-bytes": args.max_body_bytes,
+        "--log-level": args.log_level,
+        "--model": args.model,
+        "--device": args.device,
+        "--threads": args.threads,
+    }
+    options = [item for flag, value in values.items() if value is not None for item in (flag, str(value))]
+    return [*options, "--reuse-port"]
+
+
+def _terminate(workers: list[subprocess.Popen]) -> None:
+    for worker in workers:
+        if worker.poll() is None:
+            worker.terminate()
+    for worker in workers:
+        try:
+            worker.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            worker.kill()
+            worker.wait()
+
+
+def reuse_port_socket(host: str, port: int) -> socket.socket:
+    """A socket bound to ``host:port`` that other processes may bind too (SO_REUSEPORT): the workers' shared port."""
+    family, kind, proto, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
+    sock = socket.socket(family, kind, proto)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+    try:
+        sock.bind(address)
+    except OSError as exc:
+        sock.close()
+        raise GideonError(f"cannot listen on {host}:{port}: {exc.strerror}") from None
+    return sock
 
 
 def api_key_from(flag: str | None, environ: Mapping[str, str]) -> str | None:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import os
 import threading
 import time
 import uuid
@@ -204,6 +205,7 @@ class Service:
         return {
             "status": "ok",
             "model": self.model_id,
+            "pid": os.getpid(),  # which process answered: a server run with --workers has several
             "in_flight": self.admission.running,
             "queued": self.admission.queued,
             "max_concurrency": c.max_concurrency,

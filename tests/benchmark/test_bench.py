@@ -450,22 +450,26 @@ def test_fast_downward_reports_its_expansions():
     assert result.solved and result.stats["expanded"] >= 1
 
 
-def test_batched_model_runs_give_the_rows_of_one_at_a_time(tmp_path, tiny_model):
+def test_batched_model_runs_and_workers_give_the_rows_of_one_at_a_time(tmp_path, tiny_model):
     data = write_split(tmp_path / "test.json", per_domain=3)
     argv = ["bench", "--data", str(data), "--model", str(tiny_model), "--modes", "free,state", "--baselines", "none"]
     argv += ["--max-steps", "3", "--quiet"]
     rows = {}
-    for size in (1, 4):
-        out = tmp_path / f"batch-{size}"
-        assert main([*argv, "--batch-size", str(size), "--out", str(out)]) == 0
-        assert json.loads((out / "run.json").read_text())["batch_size"] == size
-        rows[size] = {(r["problem_id"], r["solver"]): r for r in read_rows(out)}
-    assert len(rows[1]) == 12 and rows[1].keys() == rows[4].keys()
-    for key, alone in rows[1].items():
-        together = rows[4][key]
-        for field in ("plan", "status", "valid", "tokens", "steps"):
-            assert together[field] == alone[field], (key, field)
+    for size, workers in ((1, 1), (4, 1), (4, 2)):  # one at a time, batched, batched in two worker processes
+        out = tmp_path / f"batch-{size}-{workers}"
+        assert main([*argv, "--batch-size", str(size), "--workers", str(workers), "--out", str(out)]) == 0
+        run = json.loads((out / "run.json").read_text())
+        assert (run["batch_size"], run["workers"]) == (size, workers)
+        rows[size, workers] = {(r["problem_id"], r["solver"]): r for r in read_rows(out)}
+    alone = rows[1, 1]
+    assert len(alone) == 12
+    for together in (rows[4, 1], rows[4, 2]):
+        assert together.keys() == alone.keys()
+        for key, row in alone.items():
+            for field in ("plan", "status", "valid", "tokens", "steps"):
+                assert together[key][field] == row[field], (key, field)
     assert main([*argv, "--batch-size", "0", "--out", str(tmp_path / "zero")]) == 2
+    assert main([*argv, "--workers", "0", "--out", str(tmp_path / "zero")]) == 2
 
 
 def test_search_and_search_anytime_are_two_solvers_of_one_run(tmp_path, tiny_model, capsys):
