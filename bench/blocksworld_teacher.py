@@ -90,21 +90,78 @@ def policy_plan(task: Task) -> list[GroundAction]:
     return plan
 
 
+def tower_plan(task: Task) -> list[GroundAction]:
+    """The plan of a simple state-only policy that builds the goal towers from the table up.
+
+    A block is *placed* when it sits where the goal wants it (a block the goal says
+    nothing of: on the table, or on a placed block that no goal wants another block on),
+    on a placed block or the table. With a free hand: take a clear unplaced block whose
+    goal place is ready (the table, or a clear placed block), else unstack a clear
+    unplaced block onto the table; holding a block: stack it on its goal block when that
+    one is ready, else put it down. Ties go to the first block by name. It never
+    dead-ends, and its plans are at most about twice the shortest.
+    """
+    sim = Simulator(task)
+    goals = [tuple(text.strip("()").split()) for text in sim.unmet_goals(State(frozenset()))]  # all, as atoms
+    wanted = {a[1]: a[2] for a in goals if a[0] == "on"} | {a[1]: "table" for a in goals if a[0] == "ontable"}
+    plan, state = [], sim.initial_state
+    for _ in range(4 * len(task.objects) + 4):
+        if sim.goal_reached(state):
+            return plan
+        step = GroundAction(*_tower_move(set(state), wanted))
+        plan.append(step)
+        state = sim.apply(state, step)
+    raise RuntimeError(f"the tower policy did not reach the goal of {task.problem_name}")
+
+
+def _tower_move(facts: set, wanted: dict[str, str]) -> tuple[str, tuple[str, ...]]:
+    """:func:`tower_plan`'s choice in the state ``facts``: an action's name and arguments."""
+    below = {a[1]: a[2] for a in facts if a[0] == "on"} | {a[1]: "table" for a in facts if a[0] == "ontable"}
+    claimed = {goal for goal in wanted.values() if goal != "table"}  # blocks some goal puts another block on
+
+    def placed(block: str) -> bool:
+        if block not in below:
+            return False
+        support = below[block]
+        if block in wanted:
+            fits = wanted[block] == support
+        else:
+            fits = support == "table" or support not in claimed
+        return fits and (support == "table" or placed(support))
+
+    def ready(block: str) -> bool:  # the goal place of ``block`` can take it now
+        goal = wanted.get(block)
+        return goal == "table" or (goal is not None and ("clear", goal) in facts and placed(goal))
+
+    held = next((a[1] for a in facts if a[0] == "holding"), None)
+    if held is not None:
+        if wanted.get(held) not in (None, "table") and ready(held):
+            return "stack", (held, wanted[held])
+        return "put-down", (held,)
+    clear = sorted(a[1] for a in facts if a[0] == "clear" and not placed(a[1]))
+    block = next((b for b in clear if ready(b)), None) or next(b for b in clear if below[b] != "table")
+    return ("pick-up", (block,)) if below[block] == "table" else ("unstack", (block, below[block]))
+
+
 def relabel(source: Path, out: Path, max_objects: int) -> None:
     for split in SPLITS:
-        kept, relabelled = [], []
+        kept, relabelled, towers = [], [], []
         for record in read_split(source / f"{split}.json"):
             task = parse_task(record["instruction"], record["input"])
             if len(task.objects) <= max_objects:
                 kept.append(record)
                 relabelled.append({**record, "output": format_plan(policy_plan(task))})
-        for name, records in (("builtin", kept), ("policy", relabelled)):
+                towers.append({**record, "output": format_plan(tower_plan(task))})
+        for name, records in (("builtin", kept), ("policy", relabelled), ("tower", towers)):
             folder = out / name / "dataset"
             folder.mkdir(parents=True, exist_ok=True)
             write_json_list(folder / f"{split}.json", records)
             write_dataset_info(folder)
-        steps = [sum(r["output"].count("\n") for r in rows) for rows in (kept, relabelled)]
-        print(f"{split}: {len(kept)} problems, {steps[0]} steps as labelled, {steps[1]} following the policy")
+        steps = [sum(r["output"].count("\n") for r in rows) for rows in (kept, relabelled, towers)]
+        print(
+            f"{split}: {len(kept)} problems, {steps[0]} steps as labelled, {steps[1]} following the policy, "
+            f"{steps[2]} following the tower policy"
+        )
 
 
 def objects_prompt(task: Task, state, sim: Simulator | None = None, constant_facts=None) -> str:

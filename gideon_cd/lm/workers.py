@@ -31,7 +31,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from gideon_cd.errors import InternalError
+from gideon_cd.errors import GideonError, InternalError
 
 STOP_POLL_S = 0.1  # how often the parent checks its stop_event while it waits for the workers
 _ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -60,7 +60,20 @@ class _Pool:
 
     def __init__(self, problems: Iterable[Any], setup: dict[str, Any], workers: int) -> None:
         self._messages: queue.Queue[tuple[_Worker, tuple]] = queue.Queue()
-        self._workers = [_Worker(number, setup, self._messages) for number in range(workers)]
+        try:  # before any process starts
+            payload = pickle.dumps(setup, protocol=pickle.HIGHEST_PROTOCOL)
+        except (pickle.PicklingError, TypeError, AttributeError) as exc:
+            raise GideonError(
+                f"workers > 1 sends the model and options to each worker pickled, and these cannot be ({exc}): "
+                "pass the model's folder or hub id instead"
+            ) from None
+        self._workers: list[_Worker] = []
+        try:
+            for number in range(workers):
+                self._workers.append(_Worker(number, payload, self._messages))
+        except BaseException:
+            self.close()
+            raise
         self._source = enumerate(problems)
         self._waiting: list[_Worker] = []  # workers that asked for a problem and wait for the answer
         self._stopped = False
@@ -105,7 +118,7 @@ class _Pool:
 class _Worker:
     """One worker process, and the thread that reads its messages into the parent's queue."""
 
-    def __init__(self, number: int, setup: dict[str, Any], messages: queue.Queue) -> None:
+    def __init__(self, number: int, setup: bytes, messages: queue.Queue) -> None:
         self.number, self.done, self.started = number, False, False
         package_root = str(Path(__file__).resolve().parents[2])  # the gideon_cd this process runs, not another one
         path = os.pathsep.join(p for p in (package_root, os.environ.get("PYTHONPATH", "")) if p)
@@ -116,7 +129,9 @@ class _Worker:
             env={**os.environ, **_ONE_THREAD, "PYTHONPATH": path},
         )
         self._lock = threading.Lock()
-        self.send(setup)
+        with self._lock, contextlib.suppress(BrokenPipeError, OSError):  # the setup, already pickled
+            self.process.stdin.write(setup)
+            self.process.stdin.flush()
         self._reader = threading.Thread(target=self._read, args=(messages,), daemon=True, name=f"plan-worker-{number}")
         self._reader.start()
 
@@ -155,6 +170,8 @@ def _worker_main() -> None:
     incoming, stop = queue.Queue(), threading.Event()
     try:
         setup = pickle.load(sys.stdin.buffer)
+    except EOFError:  # the parent went away before it sent anything
+        return
     except Exception as exc:  # noqa: BLE001 -- e.g. a model whose class this process cannot import
         _write(channel, ("error", InternalError(f"plan_many worker: cannot load the model sent to it: {exc}")))
         return

@@ -67,6 +67,11 @@ def test_the_stop_event_reaches_every_worker(lite):
     assert {r.status for r in results} == {"cancelled"}
 
 
+def test_a_model_that_cannot_be_sent_is_refused_before_any_worker_starts():
+    with pytest.raises(GideonError, match="folder or hub id"):
+        plan_many(example_tasks(("joint_bar",)), threading.Lock(), workers=2)
+
+
 class _ExitsWhenLoaded:
     """A 'model' whose unpickling ends the worker process at once, as a crash would."""
 
