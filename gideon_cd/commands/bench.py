@@ -59,8 +59,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
         type=int,
         default=1,
         metavar="N",
-        help="processes the models' problems are shared among, one core each (default 1; "
-        "2 plans 1.9x as many problems per second on a 2-core machine, bench/results/plan_many/workers)",
+        help="processes the models' problems are shared among, one core each (default 1; on a 2-core machine "
+        "2 workers planned 200 problems 1.4x as fast as one process, bench/results/plan_many/workers)",
     )
     p.add_argument("--no-val", action="store_true", help="do not consult VAL's Validate even when it is on PATH")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"results folder (default: {DEFAULT_OUT})")
