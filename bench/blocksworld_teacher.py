@@ -143,25 +143,34 @@ def _tower_move(facts: set, wanted: dict[str, str]) -> tuple[str, tuple[str, ...
     return ("pick-up", (block,)) if below[block] == "table" else ("unstack", (block, below[block]))
 
 
-def relabel(source: Path, out: Path, max_objects: int) -> None:
+TEACHERS = ("builtin", "policy", "tower")
+
+
+def relabel(source: Path, out: Path, max_objects: int, teachers=TEACHERS, exclude: Path | None = None) -> None:
+    """``out/TEACHER/dataset`` for each of ``teachers``; problems also in the split ``exclude`` are left out."""
+    label = {"builtin": lambda task, record: record["output"], "policy": lambda task, _: format_plan(policy_plan(task))}
+    label["tower"] = lambda task, _: format_plan(tower_plan(task))
+    seen = set() if exclude is None else {_problem_key(r) for r in read_split(exclude)}
     for split in SPLITS:
-        kept, relabelled, towers = [], [], []
+        rows: dict[str, list] = {name: [] for name in teachers}
         for record in read_split(source / f"{split}.json"):
             task = parse_task(record["instruction"], record["input"])
-            if len(task.objects) <= max_objects:
-                kept.append(record)
-                relabelled.append({**record, "output": format_plan(policy_plan(task))})
-                towers.append({**record, "output": format_plan(tower_plan(task))})
-        for name, records in (("builtin", kept), ("policy", relabelled), ("tower", towers)):
+            if len(task.objects) <= max_objects and _problem_key(record) not in seen:
+                for name in teachers:
+                    rows[name].append({**record, "output": label[name](task, record)})
+        for name, records in rows.items():
             folder = out / name / "dataset"
             folder.mkdir(parents=True, exist_ok=True)
             write_json_list(folder / f"{split}.json", records)
             write_dataset_info(folder)
-        steps = [sum(r["output"].count("\n") for r in rows) for rows in (kept, relabelled, towers)]
-        print(
-            f"{split}: {len(kept)} problems, {steps[0]} steps as labelled, {steps[1]} following the policy, "
-            f"{steps[2]} following the tower policy"
-        )
+        steps = ", ".join(f"{sum(r['output'].count(chr(10)) for r in rows[n])} steps by {n}" for n in teachers)
+        print(f"{split}: {len(next(iter(rows.values())))} problems, {steps}")
+
+
+def _problem_key(record: dict) -> tuple:
+    """What makes two problems the same one: the initial state and the goal, whatever the problem's name."""
+    task = parse_task(record["instruction"], record["input"])
+    return frozenset(task.init), tuple(sorted(Simulator(task).unmet_goals(State(frozenset()))))
 
 
 def objects_prompt(task: Task, state, sim: Simulator | None = None, constant_facts=None) -> str:
@@ -216,6 +225,8 @@ def main() -> None:
     make.add_argument("--source", type=Path, required=True)
     make.add_argument("--out", type=Path, required=True)
     make.add_argument("--max-objects", type=int, default=6)
+    make.add_argument("--teachers", default=",".join(TEACHERS), help="which labellings to write")
+    make.add_argument("--exclude", type=Path, help="a split whose problems are left out (no leak into its tests)")
     train = sub.add_parser("train", help="gideon-cd train with this process's step prompt (args after --)")
     train.add_argument("--prompt", choices=("facts", "objects"), default="facts")
     train.add_argument("train_args", nargs=argparse.REMAINDER)
@@ -224,7 +235,7 @@ def main() -> None:
     check.add_argument("--models", default="builtin_model,policy_model", help="model folders under --out")
     args = parser.parse_args()
     if args.command == "relabel":
-        relabel(args.source, args.out, args.max_objects)
+        relabel(args.source, args.out, args.max_objects, args.teachers.split(","), args.exclude)
     elif args.command == "train":
         from gideon_cd.cli import main as cli
 

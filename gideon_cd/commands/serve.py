@@ -141,6 +141,7 @@ def run_workers(args: argparse.Namespace, api_key: str | None) -> int:
         raise GideonError("--workers > 1 needs a fixed --port: every worker listens on it")
     if not hasattr(socket, "SO_REUSEPORT"):
         raise GideonError("--workers > 1 needs SO_REUSEPORT, which this system lacks")
+    reuse_port_socket(args.host, args.port, shared=False).close()  # in use, even by another server's workers: stop
     command = [sys.executable, "-m", "gideon_cd.cli", "serve", *_worker_arguments(args)]
     env = {**os.environ, **({API_KEY_ENV: api_key} if api_key else {})}  # the key never on a command line
     print(f"gideon-cd serve: {args.workers} worker processes on http://{args.host}:{args.port}", file=sys.stderr)
@@ -190,12 +191,17 @@ def _terminate(workers: list[subprocess.Popen]) -> None:
             worker.wait()
 
 
-def reuse_port_socket(host: str, port: int) -> socket.socket:
-    """A socket bound to ``host:port`` that other processes may bind too (SO_REUSEPORT): the workers' shared port."""
+def reuse_port_socket(host: str, port: int, shared: bool = True) -> socket.socket:
+    """A socket bound to ``host:port`` that other processes may bind too (SO_REUSEPORT): the workers' shared port.
+
+    ``shared=False`` binds it alone, which fails while any process, another server's
+    workers included, listens there.
+    """
     family, kind, proto, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
     sock = socket.socket(family, kind, proto)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+    if shared:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
     try:
         sock.bind(address)
     except OSError as exc:

@@ -57,6 +57,8 @@ def test_two_workers_share_the_port_answer_with_the_key_and_stop_together(model_
         with concurrent.futures.ThreadPoolExecutor(8) as pool:
             answers = list(pool.map(one, range(8)))
         assert [r.status_code for r in answers] == [200] * 8 and all(r.json()["steps"] == 2 for r in answers)
+        second = subprocess.run([*command, "--workers", "2"], capture_output=True, text=True, env=env, timeout=60)
+        assert second.returncode == 2 and f"cannot listen on 127.0.0.1:{port}" in second.stderr  # no silent sharing
     finally:
         proc.send_signal(signal.SIGTERM)
         code = proc.wait(30)
