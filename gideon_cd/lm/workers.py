@@ -181,6 +181,8 @@ def _worker_main() -> None:
         for index, item in _plan_handed_over(channel, incoming, setup, stop):
             _write(channel, ("event", index, item))
         _write(channel, ("done",))
+    except BrokenPipeError:  # the parent is gone: nobody to tell
+        return
     except Exception as exc:  # noqa: BLE001 -- every failure goes back to the parent, which raises it
         _write(channel, ("error", exc if _picklable(exc) else InternalError(f"{type(exc).__name__}: {exc}")))
     reader.join()  # until the parent closes our input: a reader still blocked on it would abort the exit
