@@ -49,11 +49,12 @@ sys.path.insert(0, str(ROOT))
 
 from gideon_cd.data.dataset import SPLITS, read_split, write_dataset_info, write_json_list  # noqa: E402
 from gideon_cd.lm import prompts  # noqa: E402
+from gideon_cd.lm.training import record_task  # noqa: E402
 from gideon_cd.pddl.logic import GroundAction, format_atom  # noqa: E402
 from gideon_cd.pddl.plan_text import format_plan  # noqa: E402
 from gideon_cd.pddl.simulator import Simulator  # noqa: E402
 from gideon_cd.pddl.state import State  # noqa: E402
-from gideon_cd.pddl.task import Task, parse_task  # noqa: E402
+from gideon_cd.pddl.task import Task  # noqa: E402
 
 MAX_STEPS = 60
 PRODUCT_STEP_PROMPT = prompts.step_prompt
@@ -150,12 +151,12 @@ def relabel(source: Path, out: Path, max_objects: int, teachers=TEACHERS, exclud
     """``out/TEACHER/dataset`` for each of ``teachers``; problems also in the split ``exclude`` are left out."""
     label = {"builtin": lambda task, record: record["output"], "policy": lambda task, _: format_plan(policy_plan(task))}
     label["tower"] = lambda task, _: format_plan(tower_plan(task))
-    seen = set() if exclude is None else {_problem_key(r) for r in read_split(exclude)}
+    excluded = set() if exclude is None else {_problem_key(record_task(r)) for r in read_split(exclude)}
     for split in SPLITS:
         rows: dict[str, list] = {name: [] for name in teachers}
         for record in read_split(source / f"{split}.json"):
-            task = parse_task(record["instruction"], record["input"])
-            if len(task.objects) <= max_objects and _problem_key(record) not in seen:
+            task = record_task(record)
+            if len(task.objects) <= max_objects and not (excluded and _problem_key(task) in excluded):
                 for name in teachers:
                     rows[name].append({**record, "output": label[name](task, record)})
         for name, records in rows.items():
@@ -167,9 +168,8 @@ def relabel(source: Path, out: Path, max_objects: int, teachers=TEACHERS, exclud
         print(f"{split}: {len(next(iter(rows.values())))} problems, {steps}")
 
 
-def _problem_key(record: dict) -> tuple:
+def _problem_key(task: Task) -> tuple:
     """What makes two problems the same one: the initial state and the goal, whatever the problem's name."""
-    task = parse_task(record["instruction"], record["input"])
     return frozenset(task.init), tuple(sorted(Simulator(task).unmet_goals(State(frozenset()))))
 
 
@@ -197,7 +197,7 @@ def evaluate(out: Path, models: list[str]) -> None:
     from gideon_cd.planners.random_policy import RandomPolicy
 
     records = read_split(out / "policy" / "dataset" / "test.json")
-    tasks = [parse_task(r["instruction"], r["input"]) for r in records]
+    tasks = [record_task(r) for r in records]
     shortest = [r["output"].count("\n") for r in records]
     rows = {}
     for spec in models:
