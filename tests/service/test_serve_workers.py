@@ -72,3 +72,24 @@ def test_workers_need_a_fixed_port(capsys):
     assert main(["serve", "--workers", "2", "--port", "0"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "--workers > 1 needs a fixed --port" in err and err.count("\n") == 1
+
+
+def test_every_serve_option_reaches_the_workers_but_the_key_and_the_worker_count():
+    import argparse
+
+    from gideon_cd.commands import serve
+
+    parser = serve.add_parser(argparse.ArgumentParser().add_subparsers())
+    given = {
+        "--model": "m", "--device": "cpu", "--host": "127.0.0.2", "--port": "8123", "--max-concurrency": "3",
+        "--batch-size": "5", "--batch-wait-ms": "7.0", "--queue-size": "9", "--request-timeout": "11.0",
+        "--max-body-bytes": "13", "--api-key": "k", "--workers": "3", "--threads": "2", "--log-level": "debug",
+    }  # fmt: skip
+    options = {flag for action in parser._actions for flag in action.option_strings if flag.startswith("--")}
+    assert options - set(given) == {"--help", "--reuse-port"}  # a new option must be added here, and to the workers
+    args = parser.parse_args([item for pair in given.items() for item in pair])
+    worker = parser.parse_args(serve._worker_arguments(args))
+    assert (worker.workers, worker.reuse_port, worker.api_key) == (1, True, None)  # the key goes by the environment
+    for name, value in vars(args).items():
+        if name not in ("workers", "reuse_port", "api_key"):
+            assert getattr(worker, name) == value, name
