@@ -57,7 +57,7 @@ from gideon_cd.pddl.task import Task
 
 if TYPE_CHECKING:
     from gideon_cd.pddl.logic import GroundAction
-    from gideon_cd.pddl.simulator import Simulator
+    from gideon_cd.pddl.simulator import Simulator, State
 
 PROMPT_FORMATS = ("gideon", "compact", "step")
 STEPWISE_FORMATS = frozenset({"step"})  # formats answered one action at a time
@@ -112,12 +112,18 @@ def step_samples(
     from gideon_cd.pddl.simulator import Simulator
 
     sim = Simulator(task)
-    state = sim.initial_state
-    pairs = []
+    return [
+        (step_prompt(task, state, sim, constant_facts), f"{action}\n")
+        for state, action in zip(plan_path(sim, actions), actions)
+    ]
+
+
+def plan_path(sim: Simulator, actions: Sequence[GroundAction]) -> list[State]:
+    """The state before each action of an executable plan, from ``sim``'s initial state."""
+    states = [sim.initial_state]
     for action in actions:
-        pairs.append((step_prompt(task, state, sim, constant_facts), f"{action}\n"))
-        state = sim.apply(state, action)
-    return pairs
+        states.append(sim.apply(states[-1], action))  # checked: the last action too must apply
+    return states[:-1]
 
 
 def step_prompt(

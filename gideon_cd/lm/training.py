@@ -48,6 +48,7 @@ from gideon_cd.lm.prompts import (
     build_prompt,
     constant_facts_to_config,
     gideon_prompt,
+    plan_path,
     prompt_ids,
     shared_static_facts,
     step_samples,
@@ -119,6 +120,7 @@ class TrainConfig:
     group_by_length: bool = False
     threads: int | None = None  # CPU threads for torch; 1 is fastest on a busy shared machine
     canonical_names: bool | None = None  # train in bundled domains' names and canonical object names
+    constrained_loss: bool = False  # the loss sees only the tokens the state constraint allows (see below)
 
     def resolved(self) -> TrainConfig:
         """A copy with every ``None`` default filled in for this base."""
@@ -384,12 +386,19 @@ def encode_split(tokenizer, prompts: Sequence[str], answers: Sequence[str], cuto
 
 
 class PadCollator:
-    """Right-pads a batch: pad id for inputs, -100 for labels, and the attention mask."""
+    """Right-pads a batch: pad id for inputs, -100 for labels, and the attention mask.
 
-    def __init__(self, pad_token_id: int):
+    With ``vocab_width`` and samples that carry ``allowed`` (:func:`attach_allowed`), the batch
+    also holds ``answer_positions`` (the flat index ``row * width + t`` of each answer token)
+    and ``answer_allowed`` (one boolean row over the vocabulary per answer token), which
+    :class:`ConstrainedLossTrainer` reads.
+    """
+
+    def __init__(self, pad_token_id: int, vocab_width: int | None = None):
         self.pad_token_id = pad_token_id
+        self.vocab_width = vocab_width
 
-    def __call__(self, batch: list[dict[str, list[int]]]) -> dict[str, Any]:
+    def __call__(self, batch: list[dict[str, Any]]) -> dict[str, Any]:
         import torch
 
         width = max(len(s["input_ids"]) for s in batch)
@@ -399,7 +408,108 @@ class PadCollator:
             ids.append(s["input_ids"] + [self.pad_token_id] * pad)
             labels.append(s["labels"] + [IGNORE_INDEX] * pad)
             mask.append([1] * len(s["input_ids"]) + [0] * pad)
-        return {"input_ids": torch.tensor(ids), "labels": torch.tensor(labels), "attention_mask": torch.tensor(mask)}
+        out = {"input_ids": torch.tensor(ids), "labels": torch.tensor(labels), "attention_mask": torch.tensor(mask)}
+        if self.vocab_width is not None:
+            out.update(self._answer_masks(batch, width))
+        return out
+
+    def _answer_masks(self, batch: list[dict[str, Any]], width: int) -> dict[str, Any]:
+        import torch
+
+        positions: list[int] = []
+        rows: list[Any] = []
+        for r, s in enumerate(batch):
+            first = len(s["input_ids"]) - len(s["allowed"])
+            positions.extend(r * width + first + j for j in range(len(s["allowed"])))
+            rows.extend(s["allowed"])
+        allowed = torch.zeros(len(rows), self.vocab_width, dtype=torch.bool)
+        for i, ids in enumerate(rows):
+            allowed[i, torch.tensor(ids) if ids is not None else slice(None)] = True
+        return {"answer_positions": torch.tensor(positions, dtype=torch.long), "answer_allowed": allowed}
+
+
+def constrained_loss_trainer():
+    """The ``Trainer`` subclass whose loss is the cross-entropy over the allowed tokens only.
+
+    At every answer position, the logits of the tokens the state constraint would mask at
+    planning time are set to ``-inf`` before the softmax, so the loss measures the choice among
+    the executable continuations, which is all that planning in state mode ever asks of the
+    model; no gradient goes to telling inapplicable actions apart from applicable ones.
+    """
+    import torch
+    from transformers import Trainer
+
+    class ConstrainedLossTrainer(Trainer):
+        def compute_loss(self, model, inputs, return_outputs=False, num_items_in_batch=None):
+            positions = inputs.pop("answer_positions")
+            allowed = inputs.pop("answer_allowed")
+            labels = inputs.pop("labels")
+            outputs = model(**inputs)
+            logits = outputs.logits.float()
+            flat = logits.reshape(-1, logits.shape[-1])
+            scores = flat.index_select(0, positions - 1).masked_fill(~allowed.to(flat.device), float("-inf"))
+            targets = labels.reshape(-1).index_select(0, positions)
+            loss = torch.nn.functional.cross_entropy(scores, targets, reduction="sum")
+            count = num_items_in_batch if num_items_in_batch is not None else targets.numel()
+            loss = loss / max(1, int(count))
+            return (loss, outputs) if return_outputs else loss
+
+    return ConstrainedLossTrainer
+
+
+@dataclass(frozen=True)
+class SampleRoot:
+    """Where a sample's answer starts under the state constraint: its problem's simulator, the
+    state, and the most actions the answer may hold (1 in a stepwise format)."""
+
+    sim: Any
+    state: Any
+    max_steps: int
+
+
+def record_roots(records: Sequence[dict[str, Any]], fmt: str) -> list[SampleRoot]:
+    """One root per sample of :func:`record_samples` (same records, same format), in its order."""
+    from gideon_cd.pddl.plan_text import parse_plan
+    from gideon_cd.pddl.simulator import Simulator
+
+    roots: list[SampleRoot] = []
+    for record in records:
+        sim = Simulator(record_task(record))
+        if fmt in STEPWISE_FORMATS:
+            roots.extend(SampleRoot(sim, state, 1) for state in plan_path(sim, parse_plan(record["output"]).actions))
+        else:
+            roots.append(SampleRoot(sim, sim.initial_state, 10**9))
+    return roots
+
+
+def attach_allowed(tokenizer, split: EncodedSplit, roots: Sequence[SampleRoot]) -> int:
+    """Give each sample of ``split`` the ids the state constraint allows before each answer token.
+
+    ``roots`` is indexed like the prompts ``split`` was encoded from. Loop avoidance is off (a
+    superset of what planning allows): the loss ranks every applicable action. A sample whose
+    answer the constraint would not let through (a plan text that is not canonical, say) keeps
+    no mask (``None`` rows: every token counts) and is counted in the return value.
+    """
+    from gideon_cd.decoding.constraint import TokenConstraint
+    from gideon_cd.decoding.plan_tree import PlanTree
+
+    constraint = TokenConstraint(tokenizer)
+    unmasked = 0
+    for sample, index in zip(split.samples, split.kept):
+        root = roots[index]
+        cursor = constraint.start(PlanTree(root.sim, root.state, max_steps=root.max_steps, avoid_loops=False))
+        answer = sample["input_ids"][sample["labels"].count(IGNORE_INDEX) :]
+        allowed = []
+        for token in answer:
+            ids = constraint.allowed(cursor)
+            allowed.append(ids)
+            if token not in ids:
+                allowed = [None] * len(answer)
+                unmasked += 1
+                break
+            cursor = constraint.advance(cursor, token)
+        sample["allowed"] = allowed
+    return unmasked
 
 
 # ----------------------------------------------------------------------------- logging and validity
@@ -675,6 +785,10 @@ def train(config: TrainConfig) -> TrainSummary:
     if not train_split.samples:
         raise GideonError(f"every training sample is longer than the cut-off of {cfg.cutoff} tokens")
     dropped = {"train": train_split.dropped_too_long, "val": val_split.dropped_too_long}
+    unmasked = {}
+    if cfg.constrained_loss:
+        for name, split, records in (("train", train_split, train_records), ("val", val_split, val_records)):
+            unmasked[name] = attach_allowed(tokenizer, split, record_roots(records, cfg.prompt_format))
     log.write(
         "data",
         train_records=len(train_records),
@@ -687,6 +801,8 @@ def train(config: TrainConfig) -> TrainSummary:
         prompt_format=cfg.prompt_format,
         domains=domains,
         canonical_names=cfg.canonical_names,
+        constrained_loss=cfg.constrained_loss,
+        unmasked_samples=unmasked,
         vocab=len(tokenizer),
         parameters=count_parameters(base_model),
         resume=bool(cfg.resume and last),
@@ -732,12 +848,14 @@ def train(config: TrainConfig) -> TrainSummary:
         **_precision_flags(cfg.precision),
     )
     eval_samples = val_split.samples or train_split.samples[:1]
-    trainer = Trainer(
+    trainer_class = constrained_loss_trainer() if cfg.constrained_loss else Trainer
+    vocab_width = base_model.config.vocab_size if cfg.constrained_loss else None
+    trainer = trainer_class(
         model=model,
         args=args,
         train_dataset=train_split.samples,
         eval_dataset=eval_samples,
-        data_collator=PadCollator(pad_token_id(tokenizer)),
+        data_collator=PadCollator(pad_token_id(tokenizer), vocab_width),
         callbacks=_callbacks(log, validity_records, tokenizer, cfg, metadata, 2 * longest_answer + 16),
         processing_class=tokenizer,
     )
