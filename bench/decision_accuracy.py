@@ -1,0 +1,86 @@
+"""How well models choose the teacher's next action where state mode lets them choose.
+
+    python3 bench/decision_accuracy.py --data runs/jb/dataset --records 40 runs/jb/plain600 runs/jb/cl600 \
+        --out bench/results/constrained_loss/joint_bar_600.json
+
+For the first ``--records`` val problems of a dataset (in canonical names, as training saw
+them), every state on the teacher's plan is a decision. Under the state constraint's mask
+(the same allowed sets ``--constrained-loss`` trains on, loop avoidance off) it reports per
+model the cross-entropy per answer token and how often the argmax at every answer position is
+the teacher's token, i.e. greedy state mode would take the teacher's action there. This is the
+finer measure for models too young to finish plans; validity is measured by planning.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def measure(model_dir: str, records: list[dict], batch_size: int = 32) -> dict:
+    import torch
+    from transformers import AutoModelForCausalLM, AutoTokenizer
+
+    from gideon_cd.lm.training import PadCollator, attach_allowed, encode_split, record_roots, record_samples
+
+    tokenizer = AutoTokenizer.from_pretrained(model_dir)
+    model = AutoModelForCausalLM.from_pretrained(model_dir).eval()
+    prompts, answers, _ = record_samples(records, "step")
+    split = encode_split(tokenizer, prompts, answers, 10**6)
+    attach_allowed(tokenizer, split, record_roots(records, "step"))
+    collate = PadCollator(tokenizer.pad_token_id, model.config.vocab_size)
+    loss, tokens, right = 0.0, 0, 0
+    for start in range(0, len(split.samples), batch_size):
+        samples = split.samples[start : start + batch_size]
+        batch = collate(samples)
+        with torch.inference_mode():
+            logits = model(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"]).logits
+        rows = logits.reshape(-1, logits.shape[-1]).index_select(0, batch["answer_positions"] - 1)
+        scores = rows.masked_fill(~batch["answer_allowed"], float("-inf"))
+        targets = batch["input_ids"].reshape(-1).index_select(0, batch["answer_positions"])
+        loss += torch.nn.functional.cross_entropy(scores, targets, reduction="sum").item()
+        tokens += len(targets)
+        hits = (scores.argmax(-1) == targets).tolist()
+        offset = 0
+        for sample in samples:
+            width = len(sample["allowed"])
+            right += all(hits[offset : offset + width])
+            offset += width
+    decisions = len(split.samples)
+    return {"model": model_dir, "decisions": decisions, "teacher_action": right, "allowed_ce": loss / tokens}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("models", nargs="+")
+    parser.add_argument("--data", type=Path, required=True, help="a dataset folder with val.json")
+    parser.add_argument("--records", type=int, default=40)
+    parser.add_argument("--out", type=Path, help="write the rows as JSON here")
+    args = parser.parse_args()
+    import torch
+
+    from gideon_cd.data.dataset import read_split
+    from gideon_cd.lm.training import canonical_record, own_domains
+
+    torch.set_num_threads(1)
+    records = read_split(args.data / "val.json")[: args.records]
+    own = own_domains(records)
+    records = [canonical_record(r, own) for r in records]
+    rows = [measure(m, records) for m in args.models]
+    print("| model | decisions | teacher's action | allowed-only CE / token |\n|---|---|---|---|")
+    for r in rows:
+        share = r["teacher_action"] / r["decisions"]
+        print(f"| {r['model']} | {r['decisions']} | {r['teacher_action']} ({share:.1%}) | {r['allowed_ce']:.4f} |")
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        result = {"data": str(args.data), "records": args.records, "rows": rows}
+        args.out.write_text(json.dumps(result, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
