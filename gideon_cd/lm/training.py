@@ -7,7 +7,9 @@ local checkpoint directory or hub id of any causal LM, or a named size
 tokenizer trained on the dataset (:mod:`gideon_cd.lm.tokenizer`).
 
 Samples are built with :mod:`gideon_cd.lm.prompts` (the one prompt definition that
-``plan()`` uses too); the loss covers the plan tokens and EOS only. Samples
+``plan()`` uses too); the loss covers the plan tokens and EOS only, and with
+``constrained_loss`` only the choice among the tokens the state constraint allows at each
+of them (:func:`attach_allowed`, :func:`constrained_loss_trainer`). Samples
 longer than the cut-off are dropped whole and counted. After each evaluation
 (each epoch by default) a callback plans a fixed sample of validation problems
 with :func:`gideon_cd.lm.planning.plan` in free and state modes and appends the

@@ -98,7 +98,8 @@ def test_the_loss_is_cross_entropy_over_the_allowed_tokens_only(tokenizer):
         def forward(self, **inputs):
             return type("Out", (), {"logits": logits})()
 
-    trainer = constrained_loss_trainer().__new__(constrained_loss_trainer())
+    trainer_class = constrained_loss_trainer()
+    trainer = trainer_class.__new__(trainer_class)  # compute_loss reads no trainer state: no Trainer set-up needed
     loss = trainer.compute_loss(Fixed(), dict(batch))
     expected, count = 0.0, 0
     for row, sample in enumerate(split.samples[:3]):
