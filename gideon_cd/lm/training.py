@@ -36,7 +36,7 @@ import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gideon_cd.data.dataset import SPLITS, read_split
 from gideon_cd.data.storage import JsonLines, atomic_directory, atomic_write_json
@@ -57,6 +57,9 @@ from gideon_cd.lm.prompts import (
 )
 from gideon_cd.lm.sizes import MODEL_SIZES, build_scratch_config, is_scratch_size
 from gideon_cd.pddl.logic import GroundAtom
+
+if TYPE_CHECKING:
+    from gideon_cd.pddl.simulator import Simulator, State
 
 IGNORE_INDEX = -100
 LOG_NAME = "training_log.jsonl"
@@ -122,7 +125,7 @@ class TrainConfig:
     group_by_length: bool = False
     threads: int | None = None  # CPU threads for torch; 1 is fastest on a busy shared machine
     canonical_names: bool | None = None  # train in bundled domains' names and canonical object names
-    constrained_loss: bool = False  # the loss sees only the tokens the state constraint allows (see below)
+    constrained_loss: bool = False  # the loss sees only the tokens the state constraint allows (attach_allowed)
 
     def resolved(self) -> TrainConfig:
         """A copy with every ``None`` default filled in for this base."""
@@ -392,8 +395,8 @@ class PadCollator:
 
     With ``vocab_width`` and samples that carry ``allowed`` (:func:`attach_allowed`), the batch
     also holds ``answer_positions`` (the flat index ``row * width + t`` of each answer token)
-    and ``answer_allowed`` (one boolean row over the vocabulary per answer token), which
-    :class:`ConstrainedLossTrainer` reads.
+    and ``answer_allowed`` (one boolean row over the vocabulary per answer token), which the
+    trainer of :func:`constrained_loss_trainer` reads.
     """
 
     def __init__(self, pad_token_id: int, vocab_width: int | None = None):
@@ -464,8 +467,8 @@ class SampleRoot:
     """Where a sample's answer starts under the state constraint: its problem's simulator, the
     state, and the most actions the answer may hold (1 in a stepwise format)."""
 
-    sim: Any
-    state: Any
+    sim: Simulator
+    state: State
     max_steps: int
 
 
