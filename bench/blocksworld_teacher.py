@@ -48,6 +48,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gideon_cd.data.dataset import SPLITS, read_split, write_dataset_info, write_json_list  # noqa: E402
+from gideon_cd.data.generator import problem_key  # noqa: E402
 from gideon_cd.lm import prompts  # noqa: E402
 from gideon_cd.lm.training import record_task  # noqa: E402
 from gideon_cd.pddl.logic import GroundAction, format_atom  # noqa: E402
@@ -151,12 +152,12 @@ def relabel(source: Path, out: Path, max_objects: int, teachers=TEACHERS, exclud
     """``out/TEACHER/dataset`` for each of ``teachers``; problems also in the split ``exclude`` are left out."""
     label = {"builtin": lambda task, record: record["output"], "policy": lambda task, _: format_plan(policy_plan(task))}
     label["tower"] = lambda task, _: format_plan(tower_plan(task))
-    excluded = set() if exclude is None else {_problem_key(record_task(r)) for r in read_split(exclude)}
+    excluded = set() if exclude is None else {problem_key(record_task(r)) for r in read_split(exclude)}
     for split in SPLITS:
         rows: dict[str, list] = {name: [] for name in teachers}
         for record in read_split(source / f"{split}.json"):
             task = record_task(record)
-            if len(task.objects) <= max_objects and not (excluded and _problem_key(task) in excluded):
+            if len(task.objects) <= max_objects and not (excluded and problem_key(task) in excluded):
                 for name in teachers:
                     rows[name].append({**record, "output": label[name](task, record)})
         for name, records in rows.items():
@@ -166,11 +167,6 @@ def relabel(source: Path, out: Path, max_objects: int, teachers=TEACHERS, exclud
             write_dataset_info(folder)
         steps = ", ".join(f"{sum(r['output'].count(chr(10)) for r in rows[n])} steps by {n}" for n in teachers)
         print(f"{split}: {len(next(iter(rows.values())))} problems, {steps}")
-
-
-def _problem_key(task: Task) -> tuple:
-    """What makes two problems the same one: the initial state and the goal, whatever the problem's name."""
-    return frozenset(task.init), tuple(sorted(Simulator(task).unmet_goals(State(frozenset()))))
 
 
 def objects_prompt(task: Task, state, sim: Simulator | None = None, constant_facts=None) -> str:

@@ -26,7 +26,14 @@ def measure(model_dir: str, records: list[dict], batch_size: int = 32) -> dict:
     import torch
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
-    from gideon_cd.lm.training import PadCollator, attach_allowed, encode_split, record_roots, record_samples
+    from gideon_cd.lm.training import (
+        PadCollator,
+        allowed_answer_scores,
+        attach_allowed,
+        encode_split,
+        record_roots,
+        record_samples,
+    )
 
     tokenizer = AutoTokenizer.from_pretrained(model_dir)
     model = AutoModelForCausalLM.from_pretrained(model_dir).eval()
@@ -40,9 +47,9 @@ def measure(model_dir: str, records: list[dict], batch_size: int = 32) -> dict:
         batch = collate(samples)
         with torch.inference_mode():
             logits = model(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"]).logits
-        rows = logits.reshape(-1, logits.shape[-1]).index_select(0, batch["answer_positions"] - 1)
-        scores = rows.masked_fill(~batch["answer_allowed"], float("-inf"))
-        targets = batch["input_ids"].reshape(-1).index_select(0, batch["answer_positions"])
+        scores, targets = allowed_answer_scores(
+            logits, batch["input_ids"], batch["answer_positions"], batch["answer_allowed"]
+        )
         loss += torch.nn.functional.cross_entropy(scores, targets, reduction="sum").item()
         tokens += len(targets)
         hits = (scores.argmax(-1) == targets).tolist()

@@ -448,18 +448,23 @@ def constrained_loss_trainer():
         def compute_loss(self, model, inputs, return_outputs=False, num_items_in_batch=None):
             positions = inputs.pop("answer_positions")
             allowed = inputs.pop("answer_allowed")
-            labels = inputs.pop("labels")
+            inputs.pop("labels")  # the answer tokens are read from input_ids; the model computes no loss of its own
             outputs = model(**inputs)
-            logits = outputs.logits.float()
-            flat = logits.reshape(-1, logits.shape[-1])
-            scores = flat.index_select(0, positions - 1).masked_fill(~allowed.to(flat.device), float("-inf"))
-            targets = labels.reshape(-1).index_select(0, positions)
+            scores, targets = allowed_answer_scores(outputs.logits, inputs["input_ids"], positions, allowed)
             loss = torch.nn.functional.cross_entropy(scores, targets, reduction="sum")
             count = num_items_in_batch if num_items_in_batch is not None else targets.numel()
             loss = loss / max(1, int(count))
             return (loss, outputs) if return_outputs else loss
 
     return ConstrainedLossTrainer
+
+
+def allowed_answer_scores(logits, input_ids, positions, allowed):
+    """(scores, tokens) of a :class:`PadCollator` batch's answer tokens: per token, the float scores
+    that predict it with every token the state constraint does not allow at ``-inf``, and the token."""
+    rows = logits.reshape(-1, logits.shape[-1]).index_select(0, positions - 1).float()
+    scores = rows.masked_fill(~allowed.to(rows.device), float("-inf"))
+    return scores, input_ids.reshape(-1).index_select(0, positions)
 
 
 @dataclass(frozen=True)
