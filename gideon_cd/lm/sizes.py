@@ -29,6 +29,7 @@ MODEL_SIZES: dict[str, ModelSize] = {
     "small": ModelSize(128, 4, 4, 2, 384, 1024),
     "medium": ModelSize(192, 6, 6, 2, 576, 1024),
     "large": ModelSize(256, 6, 8, 4, 768, 2048),
+    "deep": ModelSize(192, 12, 6, 2, 576, 1024),  # medium's width, twice its layers
 }
 
 
