@@ -187,7 +187,7 @@ def use_prompt(kind: str) -> None:
     prompts.step_prompt = objects_prompt if kind == "objects" else PRODUCT_STEP_PROMPT
 
 
-def evaluate(out: Path, models: list[str]) -> None:
+def evaluate(out: Path, models: list[str], result: str = "evaluation.json") -> None:
     from gideon_cd.lm.batch import plan_many
     from gideon_cd.lm.lite import load_lite_model
     from gideon_cd.planners.random_policy import RandomPolicy
@@ -211,7 +211,7 @@ def evaluate(out: Path, models: list[str]) -> None:
         ratio = sum(n for n, _ in solved) / max(1, sum(best for _, best in solved))
         summary[name] = {"solved": len(solved), "problems": len(tasks), "length_vs_shortest": round(ratio, 3)}
         print(f"{name}: solved {len(solved)}/{len(tasks)} within {MAX_STEPS} steps, length {ratio:.2f}x the shortest")
-    (out / "evaluation.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / result).write_text(json.dumps(summary, indent=2) + "\n")
 
 
 def main() -> None:
@@ -229,6 +229,7 @@ def main() -> None:
     check = sub.add_parser("evaluate")
     check.add_argument("--out", type=Path, required=True)
     check.add_argument("--models", default="builtin_model,policy_model", help="model folders under --out")
+    check.add_argument("--result", default="evaluation.json", help="the summary's file name under --out")
     args = parser.parse_args()
     if args.command == "relabel":
         relabel(args.source, args.out, args.max_objects, args.teachers.split(","), args.exclude)
@@ -238,7 +239,7 @@ def main() -> None:
         use_prompt(args.prompt)
         sys.exit(cli(["train", *[a for a in args.train_args if a != "--"]]))
     else:
-        evaluate(args.out, args.models.split(","))
+        evaluate(args.out, args.models.split(","), args.result)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ them), every state on the teacher's plan is a decision. Under the state constrai
 model the cross-entropy per answer token and how often the argmax at every answer position is
 the teacher's token, i.e. greedy state mode would take the teacher's action there. This is the
 finer measure for models too young to finish plans; validity is measured by planning.
+``DIR:objects`` names a model trained on ``bench/blocksworld_teacher.py``'s objects prompt.
 """
 
 from __future__ import annotations
@@ -20,10 +21,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 
 
-def measure(model_dir: str, records: list[dict], batch_size: int = 32) -> dict:
+def measure(spec: str, records: list[dict], batch_size: int = 32) -> dict:
     import torch
+    from blocksworld_teacher import use_prompt
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
     from gideon_cd.lm.training import (
@@ -35,6 +38,8 @@ def measure(model_dir: str, records: list[dict], batch_size: int = 32) -> dict:
         record_samples,
     )
 
+    model_dir, _, prompt_kind = spec.partition(":")
+    use_prompt(prompt_kind or "facts")
     tokenizer = AutoTokenizer.from_pretrained(model_dir)
     model = AutoModelForCausalLM.from_pretrained(model_dir).eval()
     prompts, answers, _ = record_samples(records, "step")
@@ -59,7 +64,8 @@ def measure(model_dir: str, records: list[dict], batch_size: int = 32) -> dict:
             right += all(hits[offset : offset + width])
             offset += width
     decisions = len(split.samples)
-    return {"model": model_dir, "decisions": decisions, "teacher_action": right, "allowed_ce": loss / tokens}
+    use_prompt("facts")
+    return {"model": spec, "decisions": decisions, "teacher_action": right, "allowed_ce": loss / tokens}
 
 
 def main() -> None:
