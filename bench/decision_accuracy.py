@@ -7,7 +7,8 @@ For the first ``--records`` val problems of a dataset (in canonical names, as tr
 them), every state on the teacher's plan is a decision. Under the state constraint's mask
 (the same allowed sets ``--constrained-loss`` trains on, loop avoidance off) it reports per
 model the cross-entropy per answer token and how often the argmax at every answer position is
-the teacher's token, i.e. greedy state mode would take the teacher's action there. This is the
+the teacher's token, i.e. greedy state mode would take the teacher's action there (in all and
+by the teacher's action name, to tell which choices a model has not learned). This is the
 finer measure for models too young to finish plans; validity is measured by planning.
 ``DIR:objects`` names a model trained on ``bench/blocksworld_teacher.py``'s objects prompt.
 """
@@ -47,6 +48,7 @@ def measure(spec: str, records: list[dict], batch_size: int = 32) -> dict:
     attach_allowed(tokenizer, split, record_roots(records, "step"))
     collate = PadCollator(tokenizer.pad_token_id, model.config.vocab_size)
     loss, tokens, right = 0.0, 0, 0
+    by_action: dict[str, list[int]] = {}  # the teacher's action name -> [taken, decisions]
     for start in range(0, len(split.samples), batch_size):
         samples = split.samples[start : start + batch_size]
         batch = collate(samples)
@@ -59,13 +61,23 @@ def measure(spec: str, records: list[dict], batch_size: int = 32) -> dict:
         tokens += len(targets)
         hits = (scores.argmax(-1) == targets).tolist()
         offset = 0
-        for sample in samples:
+        for index, sample in enumerate(samples, start):
             width = len(sample["allowed"])
-            right += all(hits[offset : offset + width])
+            taken = all(hits[offset : offset + width])
+            right += taken
+            counts = by_action.setdefault(answers[index].strip("()\n ").split()[0], [0, 0])
+            counts[0] += taken
+            counts[1] += 1
             offset += width
     decisions = len(split.samples)
     use_prompt("facts")
-    return {"model": spec, "decisions": decisions, "teacher_action": right, "allowed_ce": loss / tokens}
+    return {
+        "model": spec,
+        "decisions": decisions,
+        "teacher_action": right,
+        "allowed_ce": loss / tokens,
+        "by_action": dict(sorted(by_action.items())),
+    }
 
 
 def main() -> None:
@@ -89,6 +101,12 @@ def main() -> None:
     for r in rows:
         share = r["teacher_action"] / r["decisions"]
         print(f"| {r['model']} | {r['decisions']} | {r['teacher_action']} ({share:.1%}) | {r['allowed_ce']:.4f} |")
+    names = sorted({name for r in rows for name in r["by_action"]})
+    print("\nteacher's action taken, by its name:\n| model | " + " | ".join(names) + " |")
+    print("|---" * (len(names) + 1) + "|")
+    for r in rows:
+        cells = [r["by_action"].get(name, [0, 0]) for name in names]
+        print(f"| {r['model']} | " + " | ".join(f"{taken}/{total}" for taken, total in cells) + " |")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         result = {"data": str(args.data), "records": args.records, "rows": rows}
