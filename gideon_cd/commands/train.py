@@ -59,13 +59,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "--canonical-names",
         action=argparse.BooleanOptionalAction,
         help="train on the bundled domains' names and canonical object names, as plan() then prompts the model "
-        "(default: on for tiny/small/medium/large, off for checkpoints)",
+        "(default: on for the from-scratch sizes, off for checkpoints)",
     )
     option(
         "--constrained-loss",
         action="store_true",
         help="compute the loss over the tokens the state constraint allows at each answer position only, "
-        "as planning in state mode will mask them",
+        "as planning in state mode will mask them (from scratch it learned best here at --lr 5e-4, batch 32)",
     )
     p.add_argument("--json", action="store_true", help="print the run summary as JSON")
     return p
