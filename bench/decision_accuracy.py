@@ -38,6 +38,7 @@ def measure(spec: str, records: list[dict], batch_size: int = 32) -> dict:
         record_roots,
         record_samples,
     )
+    from gideon_cd.pddl.plan_text import parse_plan
 
     model_dir, _, prompt_kind = spec.partition(":")
     use_prompt(prompt_kind or "facts")
@@ -65,7 +66,7 @@ def measure(spec: str, records: list[dict], batch_size: int = 32) -> dict:
             width = len(sample["allowed"])
             taken = all(hits[offset : offset + width])
             right += taken
-            counts = by_action.setdefault(answers[index].strip("()\n ").split()[0], [0, 0])
+            counts = by_action.setdefault(parse_plan(answers[index]).actions[0].name, [0, 0])
             counts[0] += taken
             counts[1] += 1
             offset += width
