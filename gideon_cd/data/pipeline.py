@@ -124,6 +124,11 @@ def domain_quotas(specs: list[DomainSpec], total: int | None) -> dict[str, int]:
     return quotas
 
 
+def _quota_text(quotas: dict[str, int]) -> str:
+    """Quotas as the command line writes them: ``joint_bar=10 gripper=5``."""
+    return " ".join(f"{name}={count}" for name, count in quotas.items())
+
+
 @dataclass
 class PipelineOptions:
     specs: list[DomainSpec]
@@ -386,6 +391,14 @@ class Pipeline:
             if self.o.total is not None and self.o.total != first.n:
                 raise ConfigError(
                     f"{self.out} was built with --total {first.n}, not {self.o.total}; use --add N to grow it",
+                    file=str(self.manifest_path),
+                )
+            counted = all(spec.count is not None for spec in self.o.specs)
+            asked = domain_quotas(self.o.specs, self.o.total if self.o.total is not None or counted else first.n)
+            if asked != first.quotas:  # NAME=COUNT quotas that differ would otherwise be resumed as first built
+                raise ConfigError(
+                    f"{self.out} was built with {_quota_text(first.quotas)}, not {_quota_text(asked)}; "
+                    "rerun it with those counts, or use --add N to grow it",
                     file=str(self.manifest_path),
                 )
             return manifest, batches

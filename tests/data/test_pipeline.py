@@ -127,6 +127,17 @@ def test_add_grows_without_moving_held_out_items(tmp_path):
         run_pipeline(_options(out, "joint_bar", total=12))
 
 
+def test_changed_domain_counts_are_refused_not_resumed(tmp_path):
+    """``NAME=COUNT`` that differs from the dataset's own count names both instead of resuming to the old one."""
+    out = tmp_path / "ds"
+    run_pipeline(_options(out, "joint_bar=3", workers=1))
+    run_pipeline(_options(out, "joint_bar=3", workers=1))  # the same command resumes, a no-op
+    before = _splits(out)
+    with pytest.raises(ConfigError, match=r"built with joint_bar=3, not joint_bar=2.*--add"):
+        run_pipeline(_options(out, "joint_bar=2", workers=1))
+    assert _splits(out) == before
+
+
 def test_changed_settings_are_refused(tmp_path):
     out = tmp_path / "ds"
     run_pipeline(_options(out, "joint_bar", total=3, workers=1))
