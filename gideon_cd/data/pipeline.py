@@ -388,17 +388,14 @@ class Pipeline:
         batches = [Batch.from_dict(b) for b in manifest.get("batches", [])]
         if self.o.add is None:
             first = batches[0]
-            if self.o.total is not None and self.o.total != first.n:
-                raise ConfigError(
-                    f"{self.out} was built with --total {first.n}, not {self.o.total}; use --add N to grow it",
-                    file=str(self.manifest_path),
-                )
+            # the quotas this command asks for (--total, NAME=COUNT or both) must be those it was built with
             counted = all(spec.count is not None for spec in self.o.specs)
             asked = domain_quotas(self.o.specs, self.o.total if self.o.total is not None or counted else first.n)
-            if asked != first.quotas:  # NAME=COUNT quotas that differ would otherwise be resumed as first built
+            if asked != first.quotas:
                 raise ConfigError(
-                    f"{self.out} was built with {_quota_text(first.quotas)}, not {_quota_text(asked)}; "
-                    "rerun it with those counts, or use --add N to grow it",
+                    f"{self.out} was built with {_quota_text(first.quotas)}, not {_quota_text(asked)} "
+                    f"(--total {first.n}, not {sum(asked.values())}); rerun it with those counts, "
+                    "or use --add N to grow it",
                     file=str(self.manifest_path),
                 )
             return manifest, batches
