@@ -103,8 +103,11 @@ def parse_spec(text: str) -> DomainSpec:
     return DomainSpec(name, domain_file.resolve(), config_file.resolve(), count)
 
 
-def domain_quotas(specs: list[DomainSpec], total: int | None) -> dict[str, int]:
-    """Items per domain: fixed ``=count`` quotas, the rest of ``total`` split evenly (leftovers to the first)."""
+def domain_quotas(specs: list[DomainSpec], total: int | None, flag: str = "--total") -> dict[str, int]:
+    """Items per domain: fixed ``=count`` quotas, the rest of ``total`` split evenly (leftovers to the first).
+
+    ``flag`` is the option that gave ``total`` (``--add`` for a batch that grows a dataset), for the error.
+    """
     fixed = sum(s.count for s in specs if s.count is not None)
     free = [s for s in specs if s.count is None]
     if total is None:
@@ -112,7 +115,8 @@ def domain_quotas(specs: list[DomainSpec], total: int | None) -> dict[str, int]:
             raise ConfigError("give --total N, or a quota for every domain (NAME=COUNT)")
         total = fixed
     if fixed > total or (not free and fixed != total):
-        raise ConfigError(f"the domain quotas add up to {fixed}, but --total is {total}")
+        hint = " (with --add, a NAME=COUNT quota counts the items that batch adds)" if flag == "--add" else ""
+        raise ConfigError(f"the domain quotas add up to {fixed}, but {flag} is {total}{hint}")
     rest = total - fixed
     quotas = {}
     for spec in specs:
@@ -374,7 +378,7 @@ class Pipeline:
             )
 
     def _batch(self, kind: str, n: int) -> Batch:
-        quotas = domain_quotas(self.o.specs, n)
+        quotas = domain_quotas(self.o.specs, n, "--add" if kind == "add" else "--total")
         return Batch(kind, n, quotas, allocate(quotas, self.o.split))
 
     def _plan_batches(self) -> tuple[dict, list[Batch]]:

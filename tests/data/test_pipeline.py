@@ -136,6 +136,9 @@ def test_changed_domain_counts_are_refused_not_resumed(tmp_path):
     with pytest.raises(ConfigError, match=r"built with joint_bar=3, not joint_bar=2.*--add"):
         run_pipeline(_options(out, "joint_bar=2", workers=1))
     assert _splits(out) == before
+    with pytest.raises(ConfigError, match=r"quotas add up to 3, but --add is 2 \(with --add"):
+        run_pipeline(_options(out, "joint_bar=3", add=2, workers=1))  # the flag the user gave, not --total
+    assert _splits(out) == before
 
 
 def test_changed_settings_are_refused(tmp_path):
