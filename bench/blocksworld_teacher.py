@@ -34,6 +34,10 @@ baseline (``random``), and prints solved counts and plan lengths against the sho
 prompt's sorted fact and goal lines, in this process only, by one line per object with
 the fluent facts whose first argument it is and its unmet goal atoms (``b1: (clear b1)
 (ontable b1) todo: (on b1 b3)``), so that what decides a block's move sits together.
+``--prompt arity`` keeps the product's lines but orders the state's facts by their number
+of arguments first (then as the product does), so that facts of one object, as gripper's
+``(at-robby room3)``, come before the relations that must be read against them: a causal
+model reading ``(at ball2 room3)`` has then already seen where the robot is.
 """
 
 from __future__ import annotations
@@ -59,6 +63,8 @@ from gideon_cd.pddl.task import Task  # noqa: E402
 
 MAX_STEPS = 60
 PRODUCT_STEP_PROMPT = prompts.step_prompt
+PRODUCT_FLUENT_FACTS = prompts.fluent_facts
+PROMPTS = ("facts", "objects", "arity")
 
 
 def policy_plan(task: Task) -> list[GroundAction]:
@@ -182,9 +188,15 @@ def objects_prompt(task: Task, state, sim: Simulator | None = None, constant_fac
     return "\n".join(line for line in lines if line) + "\n" + prompts.RESPONSE_MARKER
 
 
+def arity_first_facts(task: Task, facts) -> list:
+    """The ``--prompt arity`` order of the fluent facts: by number of arguments, then as the product sorts them."""
+    return sorted(PRODUCT_FLUENT_FACTS(task, facts), key=len)  # a stable sort keeps the product's order within
+
+
 def use_prompt(kind: str) -> None:
-    """Make this process's step prompt the ``facts`` (the product's) or the ``objects`` one."""
+    """Make this process's step prompt the ``facts`` (the product's), the ``objects`` or the ``arity`` one."""
     prompts.step_prompt = objects_prompt if kind == "objects" else PRODUCT_STEP_PROMPT
+    prompts.fluent_facts = arity_first_facts if kind == "arity" else PRODUCT_FLUENT_FACTS
 
 
 def evaluate(out: Path, models: list[str], result: str = "evaluation.json") -> None:
@@ -224,7 +236,7 @@ def main() -> None:
     make.add_argument("--teachers", default=",".join(TEACHERS), help="which labellings to write")
     make.add_argument("--exclude", type=Path, help="a split whose problems are left out (no leak into its tests)")
     train = sub.add_parser("train", help="gideon-cd train with this process's step prompt (args after --)")
-    train.add_argument("--prompt", choices=("facts", "objects"), default="facts")
+    train.add_argument("--prompt", choices=PROMPTS, default="facts")
     train.add_argument("train_args", nargs=argparse.REMAINDER)
     check = sub.add_parser("evaluate")
     check.add_argument("--out", type=Path, required=True)
