@@ -28,7 +28,9 @@ the first action by name among those that start a shortest plan (distances from 
 breadth-first search of the whole reachable state space, so only small problems).
 ``evaluate`` plans the test split in state mode (greedy, lite runtime, 60 steps) with
 each model (``NAME:objects`` for one trained on the objects prompt) and the no-model
-baseline (``random``), and prints solved counts and plan lengths against the shortest.
+baseline (``random``), and prints solved counts and plan lengths against the shortest
+(``--test SPLIT``: another dataset's split, e.g. gripper's, whose own plans then stand for
+"the shortest").
 
 ``--prompt objects`` is an experiment, not a product format: it replaces the step
 prompt's sorted fact and goal lines, in this process only, by one line per object with
@@ -199,12 +201,12 @@ def use_prompt(kind: str) -> None:
     prompts.fluent_facts = arity_first_facts if kind == "arity" else PRODUCT_FLUENT_FACTS
 
 
-def evaluate(out: Path, models: list[str], result: str = "evaluation.json") -> None:
+def evaluate(out: Path, models: list[str], result: str = "evaluation.json", test: Path | None = None) -> None:
     from gideon_cd.lm.batch import plan_many
     from gideon_cd.lm.lite import load_lite_model
     from gideon_cd.planners.random_policy import RandomPolicy
 
-    records = read_split(out / "policy" / "dataset" / "test.json")
+    records = read_split(test or out / "policy" / "dataset" / "test.json")
     tasks = [record_task(r) for r in records]
     shortest = [r["output"].count("\n") for r in records]
     rows = {}
@@ -242,6 +244,7 @@ def main() -> None:
     check.add_argument("--out", type=Path, required=True)
     check.add_argument("--models", default="builtin_model,policy_model", help="model folders under --out")
     check.add_argument("--result", default="evaluation.json", help="the summary's file name under --out")
+    check.add_argument("--test", type=Path, help="the split to plan (default: OUT/policy/dataset/test.json)")
     args = parser.parse_args()
     if args.command == "relabel":
         relabel(args.source, args.out, args.max_objects, args.teachers.split(","), args.exclude)
@@ -251,7 +254,7 @@ def main() -> None:
         use_prompt(args.prompt)
         sys.exit(cli(["train", *[a for a in args.train_args if a != "--"]]))
     else:
-        evaluate(args.out, args.models.split(","), args.result)
+        evaluate(args.out, args.models.split(","), args.result, args.test)
 
 
 if __name__ == "__main__":
