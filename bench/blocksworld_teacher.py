@@ -40,6 +40,10 @@ the fluent facts whose first argument it is and its unmet goal atoms (``b1: (cle
 of arguments first (then as the product does), so that facts of one object, as gripper's
 ``(at-robby room3)``, come before the relations that must be read against them: a causal
 model reading ``(at ball2 room3)`` has then already seen where the robot is.
+``--prompt can`` is the product's step prompt with one more line, ``can:``, listing every
+action applicable in the state (loop avoidance aside), so that whether a needed ball can be
+picked up here is one look-up in the prompt rather than a join of the ball's place, the goal
+and the robot's room.
 """
 
 from __future__ import annotations
@@ -66,7 +70,7 @@ from gideon_cd.pddl.task import Task  # noqa: E402
 MAX_STEPS = 60
 PRODUCT_STEP_PROMPT = prompts.step_prompt
 PRODUCT_FLUENT_FACTS = prompts.fluent_facts
-PROMPTS = ("facts", "objects", "arity")
+PROMPTS = ("facts", "objects", "arity", "can")
 
 
 def policy_plan(task: Task) -> list[GroundAction]:
@@ -190,14 +194,23 @@ def objects_prompt(task: Task, state, sim: Simulator | None = None, constant_fac
     return "\n".join(line for line in lines if line) + "\n" + prompts.RESPONSE_MARKER
 
 
+def can_prompt(task: Task, state, sim: Simulator | None = None, constant_facts=None) -> str:
+    """The ``--prompt can`` step prompt: the product's, then a ``can:`` line of the applicable actions."""
+    sim = sim or Simulator(task)
+    state = state if isinstance(state, frozenset) else State(state)
+    product = PRODUCT_STEP_PROMPT(task, state, sim, constant_facts).removesuffix(prompts.RESPONSE_MARKER)
+    can = " ".join(sorted(str(a) for a in sim.applicable(state)))
+    return f"{product}can: {can}\n{prompts.RESPONSE_MARKER}"
+
+
 def arity_first_facts(task: Task, facts) -> list:
     """The ``--prompt arity`` order of the fluent facts: by number of arguments, then as the product sorts them."""
     return sorted(PRODUCT_FLUENT_FACTS(task, facts), key=len)  # a stable sort keeps the product's order within
 
 
 def use_prompt(kind: str) -> None:
-    """Make this process's step prompt the ``facts`` (the product's), the ``objects`` or the ``arity`` one."""
-    prompts.step_prompt = objects_prompt if kind == "objects" else PRODUCT_STEP_PROMPT
+    """Make this process's step prompt the ``facts`` (the product's), ``objects``, ``arity`` or ``can`` one."""
+    prompts.step_prompt = {"objects": objects_prompt, "can": can_prompt}.get(kind, PRODUCT_STEP_PROMPT)
     prompts.fluent_facts = arity_first_facts if kind == "arity" else PRODUCT_FLUENT_FACTS
 
 
