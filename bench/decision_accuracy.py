@@ -8,9 +8,13 @@ them), every state on the teacher's plan is a decision. Under the state constrai
 (the same allowed sets ``--constrained-loss`` trains on, loop avoidance off) it reports per
 model the cross-entropy per answer token and how often the argmax at every answer position is
 the teacher's token, i.e. greedy state mode would take the teacher's action there (in all and
-by the teacher's action name, to tell which choices a model has not learned). This is the
-finer measure for models too young to finish plans; validity is measured by planning.
-``DIR:objects`` names a model trained on ``bench/blocksworld_teacher.py``'s objects prompt.
+by the teacher's action name, to tell which choices a model has not learned), and the mean
+probability it gives the teacher's first answer token by that name: a model that answers
+with the names' base rates whatever the state gives each name about the same probability
+wherever it is allowed. This is the finer measure for models too young to finish plans;
+validity is measured by planning.
+``DIR:objects`` names a model trained on ``bench/blocksworld_teacher.py``'s objects prompt
+(``DIR:arity``, ``DIR:can``: its other experimental prompts).
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ def measure(spec: str, records: list[dict], batch_size: int = 32) -> dict:
     collate = PadCollator(tokenizer.pad_token_id, model.config.vocab_size)
     loss, tokens, right = 0.0, 0, 0
     by_action: dict[str, list[int]] = {}  # the teacher's action name -> [taken, decisions]
+    first_p: dict[str, float] = {}  # the teacher's action name -> summed probability of its first answer token
     for start in range(0, len(split.samples), batch_size):
         samples = split.samples[start : start + batch_size]
         batch = collate(samples)
@@ -61,14 +66,17 @@ def measure(spec: str, records: list[dict], batch_size: int = 32) -> dict:
         loss += torch.nn.functional.cross_entropy(scores, targets, reduction="sum").item()
         tokens += len(targets)
         hits = (scores.argmax(-1) == targets).tolist()
+        chances = torch.softmax(scores, -1).gather(1, targets[:, None])[:, 0].tolist()
         offset = 0
         for index, sample in enumerate(samples, start):
             width = len(sample["allowed"])
             taken = all(hits[offset : offset + width])
             right += taken
-            counts = by_action.setdefault(parse_plan(answers[index]).actions[0].name, [0, 0])
+            name = parse_plan(answers[index]).actions[0].name
+            counts = by_action.setdefault(name, [0, 0])
             counts[0] += taken
             counts[1] += 1
+            first_p[name] = first_p.get(name, 0.0) + chances[offset]
             offset += width
     decisions = len(split.samples)
     use_prompt("facts")
@@ -78,6 +86,7 @@ def measure(spec: str, records: list[dict], batch_size: int = 32) -> dict:
         "teacher_action": right,
         "allowed_ce": loss / tokens,
         "by_action": dict(sorted(by_action.items())),
+        "first_token_p": {name: first_p[name] / by_action[name][1] for name in sorted(first_p)},
     }
 
 
@@ -108,6 +117,10 @@ def main() -> None:
     for r in rows:
         cells = [r["by_action"].get(name, [0, 0]) for name in names]
         print(f"| {r['model']} | " + " | ".join(f"{taken}/{total}" for taken, total in cells) + " |")
+    print("\nmean probability (allowed tokens only) of the teacher's first answer token, by its action's name:")
+    print("| model | " + " | ".join(names) + " |\n" + "|---" * (len(names) + 1) + "|")
+    for r in rows:
+        print(f"| {r['model']} | " + " | ".join(f"{r['first_token_p'].get(name, 0):.3f}" for name in names) + " |")
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         result = {"data": str(args.data), "records": args.records, "rows": rows}
