@@ -451,19 +451,19 @@ def test_fast_downward_reports_its_expansions():
 
 
 def test_batched_model_runs_and_workers_give_the_rows_of_one_at_a_time(tmp_path, tiny_model):
-    data = write_split(tmp_path / "test.json", per_domain=3)
+    data = write_split(tmp_path / "test.json", per_domain=2)
     argv = ["bench", "--data", str(data), "--model", str(tiny_model), "--modes", "free,state", "--baselines", "none"]
     argv += ["--max-steps", "3", "--quiet"]
     rows = {}
-    for size, workers in ((1, 1), (4, 1), (4, 2)):  # one at a time, batched, batched in two worker processes
+    for size, workers in ((1, 1), (3, 1), (3, 2)):  # one at a time, batched (a full batch and a part), in two workers
         out = tmp_path / f"batch-{size}-{workers}"
         assert main([*argv, "--batch-size", str(size), "--workers", str(workers), "--out", str(out)]) == 0
         run = json.loads((out / "run.json").read_text())
         assert (run["batch_size"], run["workers"]) == (size, workers)
         rows[size, workers] = {(r["problem_id"], r["solver"]): r for r in read_rows(out)}
     alone = rows[1, 1]
-    assert len(alone) == 12
-    for together in (rows[4, 1], rows[4, 2]):
+    assert len(alone) == 8
+    for together in (rows[3, 1], rows[3, 2]):
         assert together.keys() == alone.keys()
         for key, row in alone.items():
             for field in ("plan", "status", "valid", "tokens", "steps"):
