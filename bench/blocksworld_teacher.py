@@ -70,7 +70,6 @@ from gideon_cd.pddl.task import Task  # noqa: E402
 MAX_STEPS = 60
 PRODUCT_STEP_PROMPT = prompts.step_prompt
 PRODUCT_FLUENT_FACTS = prompts.fluent_facts
-PROMPTS = ("facts", "objects", "arity", "can")
 
 
 def policy_plan(task: Task) -> list[GroundAction]:
@@ -208,10 +207,17 @@ def arity_first_facts(task: Task, facts) -> list:
     return sorted(PRODUCT_FLUENT_FACTS(task, facts), key=len)  # a stable sort keeps the product's order within
 
 
+PROMPTS = {  # --prompt KIND -> the step prompt and the fluent facts' order this process then uses
+    "facts": (PRODUCT_STEP_PROMPT, PRODUCT_FLUENT_FACTS),  # the product's
+    "objects": (objects_prompt, PRODUCT_FLUENT_FACTS),
+    "arity": (PRODUCT_STEP_PROMPT, arity_first_facts),
+    "can": (can_prompt, PRODUCT_FLUENT_FACTS),
+}
+
+
 def use_prompt(kind: str) -> None:
-    """Make this process's step prompt the ``facts`` (the product's), ``objects``, ``arity`` or ``can`` one."""
-    prompts.step_prompt = {"objects": objects_prompt, "can": can_prompt}.get(kind, PRODUCT_STEP_PROMPT)
-    prompts.fluent_facts = arity_first_facts if kind == "arity" else PRODUCT_FLUENT_FACTS
+    """Make this process's step prompt the one ``kind`` names in :data:`PROMPTS`."""
+    prompts.step_prompt, prompts.fluent_facts = PROMPTS[kind]
 
 
 def evaluate(out: Path, models: list[str], result: str = "evaluation.json", test: Path | None = None) -> None:
@@ -251,7 +257,7 @@ def main() -> None:
     make.add_argument("--teachers", default=",".join(TEACHERS), help="which labellings to write")
     make.add_argument("--exclude", type=Path, help="a split whose problems are left out (no leak into its tests)")
     train = sub.add_parser("train", help="gideon-cd train with this process's step prompt (args after --)")
-    train.add_argument("--prompt", choices=PROMPTS, default="facts")
+    train.add_argument("--prompt", choices=tuple(PROMPTS), default="facts")
     train.add_argument("train_args", nargs=argparse.REMAINDER)
     check = sub.add_parser("evaluate")
     check.add_argument("--out", type=Path, required=True)

@@ -378,7 +378,7 @@ class Pipeline:
             )
 
     def _batch(self, kind: str, n: int) -> Batch:
-        quotas = domain_quotas(self.o.specs, n, "--add" if kind == "add" else "--total")
+        quotas = domain_quotas(self.o.specs, n, f"--{kind}")  # a batch's kind is the option that asked for it
         return Batch(kind, n, quotas, allocate(quotas, self.o.split))
 
     def _plan_batches(self) -> tuple[dict, list[Batch]]:
