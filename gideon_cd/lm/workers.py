@@ -111,6 +111,8 @@ class _Pool:
             raise InternalError(f"plan_many worker {worker.number} exited with code {worker.process.wait()}")
 
     def close(self) -> None:
+        for worker in self._workers:  # all told first, then waited for: they wind down side by side
+            worker.hang_up()
         for worker in self._workers:
             worker.close()
 
@@ -129,27 +131,38 @@ class _Worker:
             env={**os.environ, **_ONE_THREAD, "PYTHONPATH": path},
         )
         self._lock = threading.Lock()
-        with self._lock, contextlib.suppress(BrokenPipeError, OSError):  # the setup, already pickled
-            self.process.stdin.write(setup)
-            self.process.stdin.flush()
-        self._reader = threading.Thread(target=self._read, args=(messages,), daemon=True, name=f"plan-worker-{number}")
+        self._reader = threading.Thread(
+            target=self._read, args=(setup, messages), daemon=True, name=f"plan-worker-{number}"
+        )
         self._reader.start()
 
     def send(self, message: Any) -> None:
         with self._lock, contextlib.suppress(BrokenPipeError, OSError, ValueError):  # a worker gone is seen on read
             _write(self.process.stdin, message)
 
-    def _read(self, messages: queue.Queue) -> None:
+    def _read(self, setup: bytes, messages: queue.Queue) -> None:
+        """Hand the worker its setup, then put its messages on the parent's queue.
+
+        The setup is written here, not in ``__init__``: the write blocks until the
+        worker has started and read it, and the workers start side by side.
+        """
+        with self._lock, contextlib.suppress(BrokenPipeError, OSError):  # the setup, already pickled
+            self.process.stdin.write(setup)
+            self.process.stdin.flush()
         try:
             while True:
                 messages.put((self, pickle.load(self.process.stdout)))
         except (EOFError, OSError, pickle.UnpicklingError):
             messages.put((self, ("exit",)))
 
-    def close(self) -> None:
+    def hang_up(self) -> None:
+        """Tell the worker to stop and close its input, without waiting for it to exit."""
         self.send(("stop",))
         with self._lock, contextlib.suppress(OSError):
             self.process.stdin.close()
+
+    def close(self) -> None:
+        self.hang_up()
         try:
             self.process.wait(timeout=10)
         except subprocess.TimeoutExpired:
