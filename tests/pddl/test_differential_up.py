@@ -119,11 +119,15 @@ def test_agrees_on_small_domains(tmp_path, name) -> None:
 
 @pytest.mark.slow
 def test_agrees_on_a_joint_bar_plan(tmp_path) -> None:
-    """About 10 s per joint-bar plan in unified-planning: one reference plan and one mutation."""
+    """A joint-bar plan whose turns move the joints after them (conditional effects), and one mutation.
+
+    On four angles: unified-planning takes about 10 s a plan on the 24 angles of the reference
+    problems, and under a second on these.
+    """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        task = load_task(JB / "no-macro" / "domain.pddl", JB / "no-macro" / "00001.pddl")
+        task = load_task(JB / "no-macro" / "domain.pddl", JB / "no-macro" / "four-angles.pddl")
     problem = up_problem(task, tmp_path)
-    plan = read_plan(JB / "no-macro" / "00001.probe.plan").actions
+    plan = read_plan(JB / "no-macro" / "four-angles.plan").actions
     valid, invalid = agree(task, problem, [plan, plan[:3] + plan[4:]])
     assert (valid, invalid) == (1, 1)

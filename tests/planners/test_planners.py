@@ -25,6 +25,7 @@ from gideon_cd.planners import (
 )
 from gideon_cd.planners.relaxed import RelaxedTask
 from gideon_cd.resources import domain_path, domains_dir
+from tests.helpers.paths import CORE_FIXTURES
 
 REFERENCE = Path("/work/shared/reference/joint-bar")
 EXAMPLES = [
@@ -175,11 +176,15 @@ def test_probe_on_path_is_found(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_fast_downward_solves_the_quirky_reference_domain():
-    """The reference domain writes ``?j -joint``; FD gets our canonical re-serialisation instead."""
+    """The reference domain writes ``?j -joint``; FD gets our canonical re-serialisation instead.
+
+    On a problem with four angles, not 24: FD's translator grounds the angle pairs of every
+    turn, and takes several times longer on the 24 (the time limit test relies on that).
+    """
     domain = REFERENCE / "domains" / "domain_m_0.pddl"
     if not domain.is_file():
         domain = domain_path("joint_bar")
-    problem = _example()[1]
+    problem = CORE_FIXTURES / "joint_bar" / "no-macro" / "four-angles.pddl"
     result = get_planner("fast-downward").solve(domain, problem, time_limit=120)
     assert result.status == "solved", result.message
     assert validate_text(load_task(domain, problem), plan=format_plan(result.plan)).valid
@@ -234,7 +239,18 @@ def test_solve_command_writes_validated_plans_and_skips_on_rerun(tmp_path, capsy
 
 
 @pytest.mark.slow
-def test_fast_downward_memory_limit_is_a_status():
-    result = get_planner("fast-downward").solve(*_example(), time_limit=60, memory_limit_mb=40)
+def test_fast_downward_memory_limit_is_a_status(tmp_path):
+    """40 MB: enough for FD's translator to start, not to ground 40**4 actions (which it reaches in 1-3 s)."""
+    domain, problem = tmp_path / "wide.pddl", tmp_path / "wide-p.pddl"
+    domain.write_text(
+        "(define (domain wide) (:requirements :strips) (:predicates (p ?a ?b ?c ?d) (q ?a))\n"
+        "  (:action link :parameters (?a ?b ?c ?d) :precondition (q ?a) :effect (p ?a ?b ?c ?d)))\n"
+    )
+    objects = [f"o{i}" for i in range(40)]
+    problem.write_text(
+        f"(define (problem wide-p) (:domain wide) (:objects {' '.join(objects)})\n"
+        f"  (:init {' '.join(f'(q {o})' for o in objects)}) (:goal (p o1 o2 o3 o4)))\n"
+    )
+    result = get_planner("fast-downward").solve(domain, problem, time_limit=60, memory_limit_mb=40)
     assert result.status == "memory", result.message
     assert result.plan is None and "40 MB" in result.message
