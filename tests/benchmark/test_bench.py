@@ -455,19 +455,23 @@ def test_batched_model_runs_and_workers_give_the_rows_of_one_at_a_time(tmp_path,
     argv = ["bench", "--data", str(data), "--model", str(tiny_model), "--modes", "free,state", "--baselines", "none"]
     argv += ["--max-steps", "3", "--quiet"]
     rows = {}
-    for size, workers in ((1, 1), (3, 1), (3, 2)):  # one at a time, batched (a full batch and a part), in two workers
+    # one at a time, batched (a full batch and a part), in two workers: state mode only there, as
+    # each mode starts its own workers (about 8 s each to import transformers) and tests/lm/test_workers.py
+    # checks the modes in workers
+    for size, workers, modes in ((1, 1, "free,state"), (3, 1, "free,state"), (3, 2, "state")):
         out = tmp_path / f"batch-{size}-{workers}"
-        assert main([*argv, "--batch-size", str(size), "--workers", str(workers), "--out", str(out)]) == 0
+        options = ["--batch-size", str(size), "--workers", str(workers), "--out", str(out)]
+        assert main([*argv[:6], modes, *argv[7:], *options]) == 0
         run = json.loads((out / "run.json").read_text())
-        assert (run["batch_size"], run["workers"]) == (size, workers)
+        assert (run["batch_size"], run["workers"], ",".join(run["modes"])) == (size, workers, modes)
         rows[size, workers] = {(r["problem_id"], r["solver"]): r for r in read_rows(out)}
     alone = rows[1, 1]
     assert len(alone) == 8
+    assert rows[3, 1].keys() == alone.keys() and rows[3, 2].keys() == {k for k in alone if k[1] == "tiny/state"}
     for together in (rows[3, 1], rows[3, 2]):
-        assert together.keys() == alone.keys()
-        for key, row in alone.items():
+        for key, row in together.items():
             for field in ("plan", "status", "valid", "tokens", "steps"):
-                assert together[key][field] == row[field], (key, field)
+                assert row[field] == alone[key][field], (key, field)
     assert main([*argv, "--batch-size", "0", "--out", str(tmp_path / "zero")]) == 2
     assert main([*argv, "--workers", "0", "--out", str(tmp_path / "zero")]) == 2
 
