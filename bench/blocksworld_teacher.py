@@ -44,11 +44,9 @@ model reading ``(at ball2 room3)`` has then already seen where the robot is.
 action applicable in the state (loop avoidance aside), so that whether a needed ball can be
 picked up here is one look-up in the prompt rather than a join of the ball's place, the goal
 and the robot's room.
-``--prompt helpful`` is the product's step prompt with a ``helpful:`` line instead: the
-applicable actions that start FF's relaxed plan from the state (Hoffmann and Nebel's
-helpful actions, :class:`gideon_cd.planners.relaxed.RelaxedTask`), 2.6 of gripper's 6.8
-applicable actions on average. A random walk among them solves 91 of gripper's first 100
-test problems in 60 steps, where one among all applicable actions solves 12.
+The product's ``helpful`` prompt format (``--prompt-format helpful`` after ``--``, see
+:mod:`gideon_cd.lm.prompts`) began here as ``--prompt helpful``; a model's config names
+its format, so ``evaluate`` and ``bench/decision_accuracy.py`` need no kind for it.
 """
 
 from __future__ import annotations
@@ -207,22 +205,6 @@ def can_prompt(task: Task, state, sim: Simulator | None = None, constant_facts=N
     return f"{product}can: {can}\n{prompts.RESPONSE_MARKER}"
 
 
-_RELAXED: dict[int, tuple[Task, object]] = {}  # id(task) -> (task, its RelaxedTask): grounded once a task
-
-
-def helpful_prompt(task: Task, state, sim: Simulator | None = None, constant_facts=None) -> str:
-    """The ``--prompt helpful`` step prompt: the product's, then a ``helpful:`` line of FF's helpful actions."""
-    from gideon_cd.planners.relaxed import RelaxedTask
-
-    sim = sim or Simulator(task)
-    state = state if isinstance(state, frozenset) else State(state)
-    product = PRODUCT_STEP_PROMPT(task, state, sim, constant_facts).removesuffix(prompts.RESPONSE_MARKER)
-    if id(task) not in _RELAXED or _RELAXED[id(task)][0] is not task:
-        _RELAXED[id(task)] = (task, RelaxedTask(sim))
-    helpful = " ".join(sorted(str(a) for a in _RELAXED[id(task)][1].evaluate(state)[1]))
-    return f"{product}helpful: {helpful}\n{prompts.RESPONSE_MARKER}"
-
-
 def arity_first_facts(task: Task, facts) -> list:
     """The ``--prompt arity`` order of the fluent facts: by number of arguments, then as the product sorts them."""
     return sorted(PRODUCT_FLUENT_FACTS(task, facts), key=len)  # a stable sort keeps the product's order within
@@ -233,7 +215,6 @@ PROMPTS = {  # --prompt KIND -> the step prompt and the fluent facts' order this
     "objects": (objects_prompt, PRODUCT_FLUENT_FACTS),
     "arity": (PRODUCT_STEP_PROMPT, arity_first_facts),
     "can": (can_prompt, PRODUCT_FLUENT_FACTS),
-    "helpful": (helpful_prompt, PRODUCT_FLUENT_FACTS),
 }
 
 

@@ -14,7 +14,8 @@ with the names' base rates whatever the state gives each name about the same pro
 wherever it is allowed. This is the finer measure for models too young to finish plans;
 validity is measured by planning.
 ``DIR:objects`` names a model trained on ``bench/blocksworld_teacher.py``'s objects prompt
-(``DIR:arity``, ``DIR:can``: its other experimental prompts).
+(``DIR:arity``, ``DIR:can``: its other experimental prompts). A model's own format (``step``,
+``helpful``) comes from its config.
 """
 
 from __future__ import annotations
@@ -48,9 +49,10 @@ def measure(spec: str, records: list[dict], batch_size: int = 32) -> dict:
     use_prompt(prompt_kind or "facts")
     tokenizer = AutoTokenizer.from_pretrained(model_dir)
     model = AutoModelForCausalLM.from_pretrained(model_dir).eval()
-    prompts, answers, _ = record_samples(records, "step")
+    fmt = getattr(model.config, "gideon_prompt_format", "step")  # a stepwise one: step or helpful
+    prompts, answers, _ = record_samples(records, fmt)
     split = encode_split(tokenizer, prompts, answers, 10**6)
-    attach_allowed(tokenizer, split, record_roots(records, "step"))
+    attach_allowed(tokenizer, split, record_roots(records, fmt))
     collate = PadCollator(tokenizer.pad_token_id, model.config.vocab_size)
     loss, tokens, right = 0.0, 0, 0
     by_action: dict[str, list[int]] = {}  # the teacher's action name -> [taken, decisions]

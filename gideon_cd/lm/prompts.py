@@ -1,6 +1,6 @@
 """The one prompt template, shared by dataset building, training and planning.
 
-Three formats:
+Four formats:
 
 - ``gideon``: the paper's Alpaca layout, domain text as the instruction and
   problem text as the input; works with any model that has the context for it.
@@ -14,6 +14,16 @@ Three formats:
   computed, so the model never has to track the state in its head (coupled joint
   angles change without ever appearing in a plan's text). A training record with
   an n-action plan gives n samples, one per state on its path.
+- ``helpful``: the ``step`` prompt plus a ``helpful:`` line, the applicable actions
+  that start a relaxed plan from the state (FF's helpful actions, from
+  :class:`gideon_cd.planners.relaxed.RelaxedTask`). The choice a step prompt asks
+  for turns on joins a small model does not learn from a fact list (is the robot in
+  the room a carried ball must go to?); the relaxed plan makes them, and the line is
+  short (2.6 of gripper's 6.8 applicable actions a state). A random walk among those
+  actions, under state mode's loop avoidance, solves 9 or 10 of 10 gripper, blocksworld
+  and logistics problems where one among all applicable actions solves none, but 2 of
+  ferry's and none of spanner's (``bench/results/greedy_ff/random``). The model still
+  chooses, and may choose an action the line leaves out.
 
 Static facts (of predicates no action changes) decide which actions apply, which
 the state constraint enforces exactly, but also which ones lead anywhere: a
@@ -59,8 +69,8 @@ if TYPE_CHECKING:
     from gideon_cd.pddl.logic import GroundAction
     from gideon_cd.pddl.simulator import Simulator, State
 
-PROMPT_FORMATS = ("gideon", "compact", "step")
-STEPWISE_FORMATS = frozenset({"step"})  # formats answered one action at a time
+PROMPT_FORMATS = ("gideon", "compact", "step", "helpful")
+STEPWISE_FORMATS = frozenset({"step", "helpful"})  # formats answered one action at a time
 DEFAULT_FORMAT = "gideon"
 RESPONSE_MARKER = "### Response:\n"
 
@@ -87,8 +97,8 @@ def build_prompt(
     facts = task.init if state is None else state
     if fmt == "compact":
         return compact_prompt(task, fluent_facts(task, facts), constant_facts=constant_facts)
-    if fmt == "step":
-        return step_prompt(task, facts, sim, constant_facts)
+    if fmt in STEPWISE_FORMATS:
+        return step_prompt(task, facts, sim, constant_facts, helpful=fmt == "helpful")
     raise ValueError(f"unknown prompt format {fmt!r}; choose one of {', '.join(PROMPT_FORMATS)}")
 
 
@@ -103,9 +113,12 @@ def fluent_facts(task: Task, facts: Iterable[GroundAtom]) -> list[GroundAtom]:
 
 
 def step_samples(
-    task: Task, actions: Sequence[GroundAction], constant_facts: Collection[GroundAtom] | None = None
+    task: Task,
+    actions: Sequence[GroundAction],
+    constant_facts: Collection[GroundAtom] | None = None,
+    fmt: str = "step",
 ) -> list[tuple[str, str]]:
-    """(prompt, answer) pairs of the ``step`` format along a plan: each state on its path, then its next action.
+    """(prompt, answer) pairs of a stepwise format along a plan: each state on its path, then its next action.
 
     The plan is replayed in the simulator; it must be executable (datasets hold validated plans).
     """
@@ -113,7 +126,7 @@ def step_samples(
 
     sim = Simulator(task)
     return [
-        (step_prompt(task, state, sim, constant_facts), f"{action}\n")
+        (build_prompt(task, fmt, state, sim, constant_facts), f"{action}\n")
         for state, action in zip(plan_path(sim, actions), actions)
     ]
 
@@ -131,17 +144,39 @@ def step_prompt(
     state: Iterable[GroundAtom],
     sim: Simulator | None = None,
     constant_facts: Collection[GroundAtom] | None = None,
+    helpful: bool = False,
 ) -> str:
     """The ``step`` prompt: the compact prompt of ``state`` and the goal conjuncts still false in it.
 
     The ``todo`` line is what the simulator knows and a small model finds hard to
     compute: whether each goal already holds (a joint at its goal angle stops turning).
+    ``helpful`` adds the ``helpful`` format's line (:func:`helpful_actions`).
     """
     from gideon_cd.pddl.simulator import Simulator, State
 
     sim = sim or Simulator(task)
     facts = state if isinstance(state, frozenset) else State(state)
-    return compact_prompt(task, fluent_facts(task, facts), todo=sim.unmet_goals(facts), constant_facts=constant_facts)
+    hints = helpful_actions(sim, facts) if helpful else None
+    todo = sim.unmet_goals(facts)
+    return compact_prompt(task, fluent_facts(task, facts), todo, constant_facts, hints)
+
+
+_RELAXED: weakref.WeakKeyDictionary[Any, Any] = weakref.WeakKeyDictionary()  # a simulator's RelaxedTask
+
+
+def helpful_actions(sim: Simulator, state: State) -> list[str]:
+    """The ``helpful:`` line's actions: FF's helpful actions in ``state`` that apply there, sorted.
+
+    A relaxed plan ignores negative preconditions, so a helpful action may not apply;
+    those are left out. Empty where the relaxed goal is unreachable (a dead end).
+    The relaxation is built once per simulator.
+    """
+    from gideon_cd.planners.relaxed import RelaxedTask
+
+    relaxed = _RELAXED.get(sim)
+    if relaxed is None:
+        relaxed = _RELAXED[sim] = RelaxedTask(sim)
+    return sorted(str(a) for a in relaxed.evaluate(state)[1] if sim.is_applicable(state, a))
 
 
 def compact_prompt(
@@ -149,17 +184,21 @@ def compact_prompt(
     fluent_facts: list[tuple[str, ...]],
     todo: list[str] | None = None,
     constant_facts: Collection[GroundAtom] | None = None,
+    helpful: list[str] | None = None,
 ) -> str:
-    """The compact prompt for ``task`` with the given fluent facts (and, for ``step``, the unmet goals).
+    """The compact prompt for ``task`` with the given fluent facts (and, for ``step``, the unmet goals;
+    for ``helpful``, the helpful actions too).
 
     With ``constant_facts`` (see the module docstring) a ``static:`` line follows the domain.
     """
     facts = " ".join(format_atom(a) for a in fluent_facts)
     goal = " ".join(format_formula(g) for g in conjuncts(task.goal))
     todo_line = "" if todo is None else f"todo: {' '.join(todo)}\n"
+    helpful_line = "" if helpful is None else f"helpful: {' '.join(helpful)}\n"
     static = [] if constant_facts is None else static_line(task, constant_facts)
     static_text = f"static: {' '.join(static)}\n" if static else ""
-    return f"domain: {task.domain_name}\n{static_text}init: {facts}\ngoal: {goal}\n{todo_line}{RESPONSE_MARKER}"
+    lines = f"init: {facts}\ngoal: {goal}\n{todo_line}{helpful_line}"
+    return f"domain: {task.domain_name}\n{static_text}{lines}{RESPONSE_MARKER}"
 
 
 # --- static facts -------------------------------------------------------------------------------

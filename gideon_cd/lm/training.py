@@ -253,7 +253,7 @@ def record_samples(
     for i, record in enumerate(records):
         shared = None if constant_facts is None else constant_facts.get(record_domain(record), frozenset())
         if fmt in STEPWISE_FORMATS:
-            pairs = step_samples(record_task(record), parse_plan(record["output"]).actions, shared)
+            pairs = step_samples(record_task(record), parse_plan(record["output"]).actions, shared, fmt)
         else:
             pairs = [(record_prompt(record, fmt, shared), record["output"])]
         for prompt, answer in pairs:

@@ -200,3 +200,27 @@ def test_plan_prompts_a_model_with_constant_facts_with_the_static_line(fmt: str,
     assert result.report.failure is None
     assert prompts and all("\nstatic: (in-city " in p for p in prompts)
     assert prompts[0] == build_prompt(canonical(task), fmt, constant_facts=shared("logistics"))
+
+
+@pytest.mark.parametrize("name", ["joint_bar", "ferry", "miconic"])
+def test_the_helpful_line_lists_applicable_actions_that_lead_to_the_goal(name: str) -> None:
+    """``helpful``: the step prompt and one more line; always taking its first action (state mode's loop
+    avoidance, no model) solves these domains' examples, so the line carries the way, not only what applies."""
+    for problem in sorted((domains_dir() / name / "examples").glob("*.pddl")):
+        task = load_task(domain_path(name), problem)
+        sim = Simulator(task)
+        state, seen = sim.initial_state, {sim.initial_state}
+        for _ in range(100):
+            if sim.goal_reached(state):
+                break
+            prompt = build_prompt(task, "helpful", state, sim)
+            step, line = build_prompt(task, "step", state, sim), prompt.splitlines()[-2]
+            assert prompt == step.removesuffix(RESPONSE_MARKER) + line + "\n" + RESPONSE_MARKER
+            listed = line.removeprefix("helpful: ")
+            assert line.startswith("helpful: ") and listed
+            applicable = {str(a): a for a in sim.applicable(state)}
+            actions = [applicable[text] for text in listed.replace(") (", ")\n(").splitlines()]  # each applies
+            state = next(after for a in actions if (after := sim.apply(state, a)) not in seen)
+            seen.add(state)
+        assert sim.goal_reached(state), problem
+        assert build_prompt(task, "helpful", state, sim).endswith("\nhelpful: \n" + RESPONSE_MARKER)  # nothing left

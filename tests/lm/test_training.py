@@ -164,8 +164,9 @@ def test_step_samples_follow_the_plan_state_by_state():
     )
 
 
-def test_stepwise_training_records_its_format_and_plans(dataset, tmp_path):
-    out = tmp_path / "step"
+@pytest.mark.parametrize("fmt", ["step", "helpful"])
+def test_stepwise_training_records_its_format_and_plans(dataset, tmp_path, fmt):
+    out = tmp_path / fmt
     summary = train(
         TrainConfig(
             data=dataset,
@@ -173,13 +174,13 @@ def test_stepwise_training_records_its_format_and_plans(dataset, tmp_path):
             out=out,
             max_steps=3,
             batch_size=8,
-            prompt_format="step",
+            prompt_format=fmt,
             validity_sample=1,
             validity_max_steps=3,
         )
     )
     records = json.loads((dataset / "train.json").read_text())
-    assert summary.prompt_format == "step"
+    assert summary.prompt_format == fmt == json.loads((out / "config.json").read_text())["gideon_prompt_format"]
     assert summary.train_samples == sum(len(parse_plan(r["output"]).actions) for r in records)
     assert "state_valid" in summary.validity
     problem = domains_dir() / "joint_bar" / "examples" / "problem_00002.pddl"
