@@ -10,7 +10,11 @@ initial state as state mode does: one applicable action a step, never back into 
 state the plan already visited (state mode's loop avoidance), until the goal, a dead
 end (every successor visited) or ``--max-steps``. ``helpful``: the first of h_FF's
 helpful actions that is still allowed (else the first allowed action); ``successor``:
-the allowed action whose successor has the lowest h_FF (ties: the first by name).
+the allowed action whose successor has the lowest h_FF (ties: the first by name);
+``random-helpful``: one of the allowed helpful actions at random (else one allowed
+action), what a model gets that learned only to keep to a ``helpful:`` line of its
+prompt; ``random``: one allowed action at random, state mode without a model.
+``--policies`` picks some (``successor`` takes minutes a problem on 3x logistics).
 Problems come from each domain's ``dpgc/`` config at ``--seed`` (never a training
 seed here), its counts scaled by each of ``--factors``
 (:func:`gideon_cd.data.dpgc.scaled_sizes`). Prints a table; writes ``results.json``
@@ -21,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import random
 import sys
 import time
 from pathlib import Path
@@ -35,11 +40,12 @@ from gideon_cd.pddl.task import Task, parse_task  # noqa: E402
 from gideon_cd.planners.relaxed import RelaxedTask  # noqa: E402
 from gideon_cd.resources import bundled_domains, domain_path, dpgc_dir  # noqa: E402
 
-POLICIES = ("helpful", "successor")
+POLICIES = ("helpful", "successor", "random-helpful", "random")
 
 
-def walk(task: Task, policy: str, max_steps: int) -> tuple[str, int]:
-    """How the policy's walk ends (``solved``, ``dead-end``, ``step-limit``) and its steps."""
+def walk(task: Task, policy: str, max_steps: int, seed: int = 0) -> tuple[str, int]:
+    """How the policy's walk ends (``solved``, ``dead-end``, ``step-limit``) and its steps (``seed``: random's)."""
+    rng = random.Random(seed)
     sim = Simulator(task)
     relaxed = RelaxedTask(sim)
     state, seen = sim.initial_state, {sim.initial_state}
@@ -54,6 +60,11 @@ def walk(task: Task, policy: str, max_steps: int) -> tuple[str, int]:
         if policy == "helpful":
             helpful = relaxed.evaluate(state)[1]
             action = next((a for a in helpful if a in allowed), allowed[0])
+        elif policy == "random-helpful":
+            helpful = [a for a in sorted(relaxed.evaluate(state)[1], key=str) if a in allowed]
+            action = rng.choice(helpful or allowed)
+        elif policy == "random":
+            action = rng.choice(allowed)
         else:
             action = min(allowed, key=lambda a: relaxed.evaluate(sim.apply(state, a))[0])
         state = sim.apply(state, action)
@@ -67,6 +78,7 @@ def main() -> None:
     parser.add_argument("--factors", default="1,3", help="size factors (1: the config's own sizes)")
     parser.add_argument("--seed", type=int, default=97531)
     parser.add_argument("--max-steps", type=int, default=200)
+    parser.add_argument("--policies", default=",".join(POLICIES), help="comma-separated, of " + ", ".join(POLICIES))
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "greedy_ff")
     args = parser.parse_args()
     rows = []
@@ -76,9 +88,9 @@ def main() -> None:
         for factor in (float(f) for f in args.factors.split(",")):
             drawn = generate_problems(domain_path(name), scaled_sizes(config, factor), args.problems, seed=args.seed)
             tasks = [parse_task(text, g.text) for g in drawn]
-            for policy in POLICIES:
+            for policy in args.policies.split(","):
                 start = time.perf_counter()
-                ends = [walk(task, policy, args.max_steps)[0] for task in tasks]
+                ends = [walk(task, policy, args.max_steps, seed)[0] for seed, task in enumerate(tasks)]
                 row = {
                     "domain": name,
                     "size": f"{factor:g}x",
