@@ -131,12 +131,14 @@ class _Worker:
             env={**os.environ, **_ONE_THREAD, "PYTHONPATH": path},
         )
         self._lock = threading.Lock()
+        self._setup_written = threading.Event()  # set once the setup went (or could not go): it goes first
         self._reader = threading.Thread(
             target=self._read, args=(setup, messages), daemon=True, name=f"plan-worker-{number}"
         )
         self._reader.start()
 
     def send(self, message: Any) -> None:
+        self._setup_written.wait()  # a stop sent at once must not reach the worker before its setup
         with self._lock, contextlib.suppress(BrokenPipeError, OSError, ValueError):  # a worker gone is seen on read
             _write(self.process.stdin, message)
 
@@ -146,9 +148,12 @@ class _Worker:
         The setup is written here, not in ``__init__``: the write blocks until the
         worker has started and read it, and the workers start side by side.
         """
-        with self._lock, contextlib.suppress(BrokenPipeError, OSError):  # the setup, already pickled
-            self.process.stdin.write(setup)
-            self.process.stdin.flush()
+        try:
+            with self._lock, contextlib.suppress(BrokenPipeError, OSError):  # the setup, already pickled
+                self.process.stdin.write(setup)
+                self.process.stdin.flush()
+        finally:
+            self._setup_written.set()
         try:
             while True:
                 messages.put((self, pickle.load(self.process.stdout)))
