@@ -8,7 +8,8 @@ For each domain the constant facts are those of ``--train`` problems drawn from 
 config (as ``gideon-cd train`` records them, after canonicalisation); the measured problems
 are ``--problems`` drawn (another seed) with every ranged pool fixed at its largest count,
 then at 3x it. Tokens are counted as a from-scratch tokenizer splits canonical prompts
-(every name one token, each parenthesis one), not with a trained tokenizer.
+(every name one token, each parenthesis one), not with a trained tokenizer. ``helpful``: the
+same prompt in the ``helpful`` format (one more line, the state's helpful actions).
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ def measure(name: str, train: int, problems: int) -> dict:
         tasks = canonical_problems(name, sized_config(name, factor), problems, seed=7)
         with_static = [build_prompt(t, "step", constant_facts=shared) for t in tasks]
         without = [build_prompt(t, "step") for t in tasks]
+        helpful = [build_prompt(t, "helpful", constant_facts=shared) for t in tasks]
         row[f"x{factor}"] = {
             "objects": statistics.mean(len(t.objects) for t in tasks),
             "static_facts": statistics.mean(sum(a[0] in t.static_predicates for a in t.init) for t in tasks),
@@ -62,6 +64,7 @@ def measure(name: str, train: int, problems: int) -> dict:
             "tokens": statistics.mean(map(tokens, with_static)),
             "chars_without_static": statistics.mean(map(len, without)),
             "tokens_without_static": statistics.mean(map(tokens, without)),
+            "tokens_helpful": statistics.mean(map(tokens, helpful)),
         }
     return row
 
@@ -74,14 +77,17 @@ def main() -> None:
     parser.add_argument("--out", type=Path)
     args = parser.parse_args()
     rows = [measure(name, args.train, args.problems) for name in args.domains]
-    print("domain       size  objects  static facts (reduced)  step prompt chars / tokens  (without static line)")
+    print(
+        "domain       size  objects  static facts (reduced)  step prompt chars / tokens  (without static line)"
+        "  helpful tokens"
+    )
     for row in rows:
         for factor in ("x1", "x3"):
             r = row[factor]
             print(
                 f"{row['domain']:<12} {factor:<5} {r['objects']:>7.0f}  {r['static_facts']:>6.0f} "
                 f"({r['static_facts_reduced']:>4.0f})            {r['chars']:>6.0f} / {r['tokens']:>4.0f}            "
-                f"({r['chars_without_static']:.0f} / {r['tokens_without_static']:.0f})"
+                f"({r['chars_without_static']:.0f} / {r['tokens_without_static']:.0f})  {r['tokens_helpful']:>6.0f}"
             )
     if args.out:
         atomic_write_json(args.out, {"command": "python3 bench/prompt_lengths.py", "rows": rows})
