@@ -35,6 +35,7 @@ def measure(spec: str, records: list[dict], batch_size: int = 32) -> dict:
     from blocksworld_teacher import use_prompt
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
+    from gideon_cd.lm.loading import describe_gideon_config
     from gideon_cd.lm.training import (
         PadCollator,
         allowed_answer_scores,
@@ -49,7 +50,7 @@ def measure(spec: str, records: list[dict], batch_size: int = 32) -> dict:
     use_prompt(prompt_kind or "facts")
     tokenizer = AutoTokenizer.from_pretrained(model_dir)
     model = AutoModelForCausalLM.from_pretrained(model_dir).eval()
-    fmt = getattr(model.config, "gideon_prompt_format", "step")  # a stepwise one: step or helpful
+    fmt = describe_gideon_config(model, tokenizer, model_dir, "cpu").prompt_format  # stepwise: step or helpful
     prompts, answers, _ = record_samples(records, fmt)
     split = encode_split(tokenizer, prompts, answers, 10**6)
     attach_allowed(tokenizer, split, record_roots(records, fmt))

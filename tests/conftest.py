@@ -8,14 +8,15 @@ from pathlib import Path
 import pytest
 from hypothesis import settings
 
+from gideon_cd.lm.workers import ONE_THREAD_ENV
 from tests.helpers.paths import CORE_FIXTURES
 
 # The suite runs as two processes (-n 2) on two cores: a BLAS or OpenMP pool of one thread per
 # core in each would oversubscribe them (a lite-runtime test ran 3x slower in the suite than
 # alone). Set here, before numpy or torch is first imported; the servers and workers the tests
 # start inherit it. Tests that need other counts pass them explicitly.
-for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_variable, "1")
+for _variable, _value in ONE_THREAD_ENV.items():  # what plan_many's worker processes get
+    os.environ.setdefault(_variable, _value)
 
 # CI runs the property tests on fixed examples, so a landing never depends on a lucky draw;
 # local runs keep exploring new ones (and hypothesis replays any failure it found).

@@ -34,7 +34,7 @@ from typing import Any, BinaryIO
 from gideon_cd.errors import GideonError, InternalError
 
 STOP_POLL_S = 0.1  # how often the parent checks its stop_event while it waits for the workers
-_ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+ONE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}  # a worker's BLAS/OpenMP
 
 
 def stream_in_workers(
@@ -128,7 +128,7 @@ class _Worker:
             [sys.executable, "-m", "gideon_cd.lm.workers"],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
-            env={**os.environ, **_ONE_THREAD, "PYTHONPATH": path},
+            env={**os.environ, **ONE_THREAD_ENV, "PYTHONPATH": path},
         )
         self._lock = threading.Lock()
         self._setup_written = threading.Event()  # set once the setup went (or could not go): it goes first
