@@ -266,9 +266,10 @@ def fact_order(atom: GroundAtom) -> tuple:
 
 
 def _index_key(name: str) -> tuple[str, int, str]:
-    digits = len(name) - len(name.rstrip("0123456789"))
-    stem = name[: len(name) - digits]
-    return (stem, int(name[len(stem) :] or -1), name)
+    from gideon_cd.pddl.matching import name_index
+
+    stem, index = name_index(name)
+    return (stem, -1 if index is None else index, name)
 
 
 def shared_static_facts(tasks: Iterable[Task]) -> frozenset[GroundAtom]:

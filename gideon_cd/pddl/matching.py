@@ -742,10 +742,19 @@ def _check_fits(task: Task, match: DomainMatch) -> None:
         raise ValueError(f"this match is for another domain than {task.domain_name!r}")
 
 
+def name_index(name: str) -> tuple[str, int | None]:
+    """A name as its stem and trailing index: ``obj12`` is ``("obj", 12)``, ``room`` is ``("room", None)``.
+
+    Canonical object names are a stem and an index (:func:`canonical_object_names`).
+    """
+    stem = name.rstrip("0123456789")
+    return (stem, int(name[len(stem) :])) if stem != name else (name, None)
+
+
 def _name_key(name: str) -> tuple[str, int]:
     """``obj12`` sorts as ``("obj", 12)``: canonical names in index order."""
-    digits = len(name) - len(name.rstrip("0123456789"))
-    return (name[: len(name) - digits], int(name[len(name) - digits :] or 0))
+    stem, index = name_index(name)
+    return (stem, index or 0)
 
 
 def _atom_to_canonical(atom: GroundAtom, match: DomainMatch) -> GroundAtom:
