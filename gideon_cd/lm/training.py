@@ -39,7 +39,7 @@ import random
 import re
 import time
 from collections.abc import Collection, Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -339,7 +339,8 @@ def spread_indices(record: dict[str, Any], rng: random.Random, tops: Mapping[str
     every name in ``keep`` (the objects of the domain's shared static facts, which prompts leave
     out by name) or in the domain text. The problem is the same problem: only names change.
     """
-    from gideon_cd.pddl.matching import name_index
+    from gideon_cd.pddl.matching import name_index, sorted_formula
+    from gideon_cd.pddl.writer import write_problem
 
     task = record_task(record)
     members: dict[str, list[tuple[int, str]]] = {}
@@ -358,7 +359,9 @@ def spread_indices(record: dict[str, Any], rng: random.Random, tops: Mapping[str
     def renamed(text: str) -> str:
         return _PDDL_NAME.sub(lambda m: renaming.get(m.group(0), m.group(0)), text)
 
-    return {**record, "input": renamed(record["input"]), "output": renamed(record["output"])}
+    problem = record_task({**record, "input": renamed(record["input"])})
+    goal = sorted_formula(problem.goal)  # in the order canonical_task writes goals: by text
+    return {**record, "input": write_problem(replace(problem, goal=goal)), "output": renamed(record["output"])}
 
 
 def spread_records(
