@@ -166,8 +166,8 @@ def test_step_samples_follow_the_plan_state_by_state():
     )
 
 
-@pytest.mark.parametrize("fmt", ["step", "helpful"])
-def test_stepwise_training_records_its_format_and_plans(dataset, tmp_path, fmt):
+@pytest.mark.parametrize(("fmt", "spread"), [("step", 0.0), ("helpful", 0.0), ("helpful-h", 0.5)])
+def test_stepwise_training_records_its_format_and_plans(dataset, tmp_path, fmt, spread):
     out = tmp_path / fmt
     summary = train(
         TrainConfig(
@@ -179,6 +179,7 @@ def test_stepwise_training_records_its_format_and_plans(dataset, tmp_path, fmt):
             prompt_format=fmt,
             validity_sample=1,
             validity_max_steps=3,
+            spread_indices=spread,
         )
     )
     records = json.loads((dataset / "train.json").read_text())
