@@ -26,7 +26,8 @@ Five formats:
   chooses, and may choose an action the line leaves out.
 - ``helpful-h``: the ``helpful`` prompt with each of the line's actions followed by how much
   it changes h_FF (``(drop ball1 room2 left) -1``: its successor's relaxed plan is one action
-  shorter; ``dead``: the goal is relaxed-unreachable after it). A model trained on the
+  shorter; ``dead``: the goal is relaxed-unreachable after it), the line sorted by that change
+  (then by name), so the actions that shorten the relaxed plan most come first. A model trained on the
   ``helpful`` line at 1x solves none of gripper's 2x problems: with both grippers full it
   drops a ball that is not at its goal and picks another, over and over, because the drop
   frees a gripper the relaxed plan needs, so it is in the line; whether a ball is at its goal
@@ -183,8 +184,8 @@ def helpful_actions(sim: Simulator, state: State, deltas: bool = False) -> list[
     A relaxed plan ignores negative preconditions, so a helpful action may not apply;
     those are left out. Empty where the relaxed goal is unreachable (a dead end).
     With ``deltas`` each action is followed by its successor's h_FF less this state's
-    (``-1``, ``+0``, ``+2``; ``dead`` where the successor's relaxed goal is unreachable).
-    The relaxation is built once per simulator.
+    (``-1``, ``+0``, ``+2``; ``dead`` where the successor's relaxed goal is unreachable), and
+    the actions are sorted by it, lowest first. The relaxation is built once per simulator.
     """
     from gideon_cd.planners.relaxed import INF, RelaxedTask
 
@@ -195,8 +196,8 @@ def helpful_actions(sim: Simulator, state: State, deltas: bool = False) -> list[
     actions = sorted((a for a in helpful if sim.is_applicable(state, a)), key=str)
     if not deltas:
         return [str(a) for a in actions]
-    after = [relaxed.evaluate(sim.apply(state, a))[0] for a in actions]
-    return [f"{a} {'dead' if h2 == INF else f'{int(h2 - h):+d}'}" for a, h2 in zip(actions, after)]
+    ranked = sorted((relaxed.evaluate(sim.apply(state, a))[0] - h, str(a)) for a in actions)
+    return [f"{a} {'dead' if delta == INF else f'{int(delta):+d}'}" for delta, a in ranked]
 
 
 def compact_prompt(

@@ -229,8 +229,8 @@ def test_the_helpful_line_lists_applicable_actions_that_lead_to_the_goal(name: s
 
 @pytest.mark.parametrize("name", ["gripper", "ferry", "miconic"])
 def test_the_helpful_h_line_gives_each_actions_change_in_h_ff(name: str) -> None:
-    """``helpful-h``: the ``helpful`` line with each action's successor h_FF less the state's; always taking the
-    action with the lowest (state mode's loop avoidance, no model) solves these domains' examples."""
+    """``helpful-h``: the ``helpful`` line with each action's successor h_FF less the state's, lowest first; always
+    taking the first action still allowed (state mode's loop avoidance, no model) solves these domains' examples."""
     from gideon_cd.planners.relaxed import RelaxedTask
 
     for problem in sorted((domains_dir() / name / "examples").glob("*.pddl")):
@@ -244,13 +244,13 @@ def test_the_helpful_h_line_gives_each_actions_change_in_h_ff(name: str) -> None
             prompt, helpful = build_prompt(task, "helpful-h", state, sim), build_prompt(task, "helpful", state, sim)
             line = prompt.splitlines()[-2]
             items = re.findall(r"(\([^()]*\)) (dead|[+-]\d+)", line)
-            assert [action for action, _ in items] == re.findall(r"\([^()]*\)", helpful.splitlines()[-2])
+            assert sorted(action for action, _ in items) == re.findall(r"\([^()]*\)", helpful.splitlines()[-2])
             assert prompt == helpful.replace(helpful.splitlines()[-2], line)
+            assert items == sorted(items, key=lambda item: (int(item[1]), item[0])), "lowest change first"
             applicable = {str(a): a for a in sim.applicable(state)}
             h = relaxed.evaluate(state)[0]
             for text, delta in items:
                 assert relaxed.evaluate(sim.apply(state, applicable[text]))[0] - h == int(delta)
-            ranked = sorted(items, key=lambda item: int(item[1]))
-            state = next(after for text, _ in ranked if (after := sim.apply(state, applicable[text])) not in seen)
+            state = next(after for text, _ in items if (after := sim.apply(state, applicable[text])) not in seen)
             seen.add(state)
         assert sim.goal_reached(state), problem
