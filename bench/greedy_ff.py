@@ -13,7 +13,9 @@ helpful actions that is still allowed (else the first allowed action); ``success
 the allowed action whose successor has the lowest h_FF (ties: the first by name);
 ``random-helpful``: one of the allowed helpful actions at random (else one allowed
 action), what a model gets that learned only to keep to a ``helpful:`` line of its
-prompt; ``random``: one allowed action at random, state mode without a model.
+prompt; ``random``: one allowed action at random, state mode without a model; ``helpful-h``: the
+first allowed action of the ``helpful-h`` prompt line (helpful actions by their change in
+h_FF, lowest first; :func:`gideon_cd.lm.prompts.helpful_actions`), else the first allowed.
 ``--policies`` picks some (``successor`` takes minutes a problem on 3x logistics).
 Problems come from each domain's ``dpgc/`` config at ``--seed`` (never a training
 seed here), its counts scaled by each of ``--factors``
@@ -35,12 +37,13 @@ sys.path.insert(0, str(ROOT))
 
 from gideon_cd.data.dpgc import scaled_sizes  # noqa: E402
 from gideon_cd.data.generator import generate_problems  # noqa: E402
+from gideon_cd.lm.prompts import helpful_actions  # noqa: E402
 from gideon_cd.pddl.simulator import Simulator  # noqa: E402
 from gideon_cd.pddl.task import Task, parse_task  # noqa: E402
 from gideon_cd.planners.relaxed import RelaxedTask  # noqa: E402
 from gideon_cd.resources import bundled_domains, domain_path, dpgc_dir  # noqa: E402
 
-POLICIES = ("helpful", "successor", "random-helpful", "random")
+POLICIES = ("helpful", "successor", "random-helpful", "random", "helpful-h")
 
 
 def walk(task: Task, policy: str, max_steps: int, seed: int = 0) -> tuple[str, int]:
@@ -65,6 +68,10 @@ def walk(task: Task, policy: str, max_steps: int, seed: int = 0) -> tuple[str, i
             action = rng.choice(helpful or allowed)
         elif policy == "random":
             action = rng.choice(allowed)
+        elif policy == "helpful-h":
+            by_text = {str(a): a for a in allowed}
+            line = [entry.rsplit(" ", 1)[0] for entry in helpful_actions(sim, state, deltas=True)]
+            action = next((by_text[text] for text in line if text in by_text), allowed[0])
         else:
             action = min(allowed, key=lambda a: relaxed.evaluate(sim.apply(state, a))[0])
         state = sim.apply(state, action)
