@@ -80,8 +80,8 @@ if TYPE_CHECKING:
     from gideon_cd.pddl.logic import GroundAction
     from gideon_cd.pddl.simulator import Simulator, State
 
-PROMPT_FORMATS = ("gideon", "compact", "step", "helpful", "helpful-h")
-STEPWISE_FORMATS = frozenset({"step", "helpful", "helpful-h"})  # formats answered one action at a time
+PROMPT_FORMATS = ("gideon", "compact", "step", "helpful", "helpful-h", "ranked")
+STEPWISE_FORMATS = frozenset({"step", "helpful", "helpful-h", "ranked"})  # formats answered one action at a time
 DEFAULT_FORMAT = "gideon"
 RESPONSE_MARKER = "### Response:\n"
 
@@ -108,6 +108,12 @@ def build_prompt(
     facts = task.init if state is None else state
     if fmt == "compact":
         return compact_prompt(task, fluent_facts(task, facts), constant_facts=constant_facts)
+    if fmt == "ranked":  # experiment: the helpful-h line alone, nothing that grows with the problem but it
+        from gideon_cd.pddl.simulator import Simulator, State
+
+        sim = sim or Simulator(task)
+        line = helpful_actions(sim, facts if isinstance(facts, frozenset) else State(facts), deltas=True)
+        return f"domain: {task.domain_name}\nhelpful: {' '.join(line)}\n{RESPONSE_MARKER}"
     if fmt in STEPWISE_FORMATS:
         helpful = fmt.startswith("helpful")
         return step_prompt(task, facts, sim, constant_facts, helpful=helpful, deltas=fmt == "helpful-h")
