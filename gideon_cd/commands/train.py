@@ -68,12 +68,6 @@ def add_parser(sub) -> argparse.ArgumentParser:
         help="compute the loss over the tokens the state constraint allows at each answer position only, "
         "as planning in state mode will mask them (from scratch it learned best here at --lr 5e-4, batch 32)",
     )
-    option(
-        "--spread-indices",
-        type=float,
-        help="the fraction of training problems whose objects get indices drawn at random up to 3x the data's "
-        "largest (ball1 ball2 as ball7 ball30), so that problems larger than training's have no unseen names",
-    )
     p.add_argument("--json", action="store_true", help="print the run summary as JSON")
     return p
 

@@ -1,6 +1,6 @@
 """The one prompt template, shared by dataset building, training and planning.
 
-Five formats:
+Four formats:
 
 - ``gideon``: the paper's Alpaca layout, domain text as the instruction and
   problem text as the input; works with any model that has the context for it.
@@ -24,17 +24,6 @@ Five formats:
   and logistics problems where one among all applicable actions solves none, but 2 of
   ferry's and none of spanner's (``bench/results/greedy_ff/random``). The model still
   chooses, and may choose an action the line leaves out.
-- ``helpful-h``: the ``helpful`` prompt with each of the line's actions followed by how much
-  it changes h_FF (``(drop ball1 room2 left) -1``: its successor's relaxed plan is one action
-  shorter; ``dead``: the goal is relaxed-unreachable after it), the line sorted by that change
-  (then by name), so the actions that shorten the relaxed plan most come first. A model trained on the
-  ``helpful`` line at 1x solves none of gripper's 2x problems: with both grippers full it
-  drops a ball that is not at its goal and picks another, over and over, because the drop
-  frees a gripper the relaxed plan needs, so it is in the line; whether a ball is at its goal
-  is a join of the state and a ``todo:`` line that grows with the problem. The change in
-  h_FF states that join as a number that does not grow (the juggling drop is ``+1``), and
-  taking the action with the lowest successor h_FF alone solves 10/10 gripper, ferry and
-  miconic problems at 2x (``bench/results/greedy_ff``, ``successor``).
 
 Static facts (of predicates no action changes) decide which actions apply, which
 the state constraint enforces exactly, but also which ones lead anywhere: a
@@ -80,8 +69,8 @@ if TYPE_CHECKING:
     from gideon_cd.pddl.logic import GroundAction
     from gideon_cd.pddl.simulator import Simulator, State
 
-PROMPT_FORMATS = ("gideon", "compact", "step", "helpful", "helpful-h", "ranked")
-STEPWISE_FORMATS = frozenset({"step", "helpful", "helpful-h", "ranked"})  # formats answered one action at a time
+PROMPT_FORMATS = ("gideon", "compact", "step", "helpful")
+STEPWISE_FORMATS = frozenset({"step", "helpful"})  # formats answered one action at a time
 DEFAULT_FORMAT = "gideon"
 RESPONSE_MARKER = "### Response:\n"
 
@@ -108,15 +97,8 @@ def build_prompt(
     facts = task.init if state is None else state
     if fmt == "compact":
         return compact_prompt(task, fluent_facts(task, facts), constant_facts=constant_facts)
-    if fmt == "ranked":  # experiment: the helpful-h line alone, nothing that grows with the problem but it
-        from gideon_cd.pddl.simulator import Simulator, State
-
-        sim = sim or Simulator(task)
-        line = helpful_actions(sim, facts if isinstance(facts, frozenset) else State(facts), deltas=True)
-        return f"domain: {task.domain_name}\nhelpful: {' '.join(line)}\n{RESPONSE_MARKER}"
     if fmt in STEPWISE_FORMATS:
-        helpful = fmt.startswith("helpful")
-        return step_prompt(task, facts, sim, constant_facts, helpful=helpful, deltas=fmt == "helpful-h")
+        return step_prompt(task, facts, sim, constant_facts, helpful=fmt == "helpful")
     raise ValueError(f"unknown prompt format {fmt!r}; choose one of {', '.join(PROMPT_FORMATS)}")
 
 
@@ -163,20 +145,18 @@ def step_prompt(
     sim: Simulator | None = None,
     constant_facts: Collection[GroundAtom] | None = None,
     helpful: bool = False,
-    deltas: bool = False,
 ) -> str:
     """The ``step`` prompt: the compact prompt of ``state`` and the goal conjuncts still false in it.
 
     The ``todo`` line is what the simulator knows and a small model finds hard to
     compute: whether each goal already holds (a joint at its goal angle stops turning).
-    ``helpful`` adds the ``helpful`` format's line (:func:`helpful_actions`), with ``deltas``
-    the ``helpful-h`` format's.
+    ``helpful`` adds the ``helpful`` format's line (:func:`helpful_actions`).
     """
     from gideon_cd.pddl.simulator import Simulator, State
 
     sim = sim or Simulator(task)
     facts = state if isinstance(state, frozenset) else State(state)
-    hints = helpful_actions(sim, facts, deltas) if helpful else None
+    hints = helpful_actions(sim, facts) if helpful else None
     todo = sim.unmet_goals(facts)
     return compact_prompt(task, fluent_facts(task, facts), todo, constant_facts, hints)
 
@@ -184,26 +164,19 @@ def step_prompt(
 _RELAXED: weakref.WeakKeyDictionary[Any, Any] = weakref.WeakKeyDictionary()  # a simulator's RelaxedTask
 
 
-def helpful_actions(sim: Simulator, state: State, deltas: bool = False) -> list[str]:
+def helpful_actions(sim: Simulator, state: State) -> list[str]:
     """The ``helpful:`` line's actions: FF's helpful actions in ``state`` that apply there, sorted.
 
     A relaxed plan ignores negative preconditions, so a helpful action may not apply;
     those are left out. Empty where the relaxed goal is unreachable (a dead end).
-    With ``deltas`` each action is followed by its successor's h_FF less this state's
-    (``-1``, ``+0``, ``+2``; ``dead`` where the successor's relaxed goal is unreachable), and
-    the actions are sorted by it, lowest first. The relaxation is built once per simulator.
+    The relaxation is built once per simulator.
     """
-    from gideon_cd.planners.relaxed import INF, RelaxedTask
+    from gideon_cd.planners.relaxed import RelaxedTask
 
     relaxed = _RELAXED.get(sim)
     if relaxed is None:
         relaxed = _RELAXED[sim] = RelaxedTask(sim)
-    h, helpful = relaxed.evaluate(state)
-    actions = sorted((a for a in helpful if sim.is_applicable(state, a)), key=str)
-    if not deltas:
-        return [str(a) for a in actions]
-    ranked = sorted((relaxed.evaluate(sim.apply(state, a))[0] - h, str(a)) for a in actions)
-    return [f"{a} {'dead' if delta == INF else f'{int(delta):+d}'}" for delta, a in ranked]
+    return sorted(str(a) for a in relaxed.evaluate(state)[1] if sim.is_applicable(state, a))
 
 
 def compact_prompt(

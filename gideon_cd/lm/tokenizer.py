@@ -31,21 +31,16 @@ PRETOKENIZE_PATTERN = (
 INDEX_HEADROOM = 3  # indexed names get whole tokens up to this multiple of the largest index seen
 
 
-def index_tops(names: Iterable[str]) -> dict[str, int]:
-    """Per stem with indices, the largest index that has a whole token: INDEX_HEADROOM x the largest in ``names``."""
+def with_index_headroom(names: Iterable[str]) -> set[str]:
+    """``names``, and for each stem with indices (``ball3``) every index up to INDEX_HEADROOM x its largest."""
     from gideon_cd.pddl.matching import name_index
 
+    whole = {n for n in names if n}
     largest: dict[str, int] = {}
-    for stem, index in map(name_index, names):
+    for stem, index in map(name_index, whole):
         if stem and index is not None:
             largest[stem] = max(largest.get(stem, 0), index)
-    return {stem: INDEX_HEADROOM * top for stem, top in largest.items()}
-
-
-def with_index_headroom(names: Iterable[str]) -> set[str]:
-    """``names``, and for each stem with indices (``ball3``) every index up to :func:`index_tops`' top."""
-    whole = {n for n in names if n}
-    whole.update(f"{stem}{i}" for stem, top in index_tops(whole).items() for i in range(1, top + 1))
+    whole.update(f"{stem}{i}" for stem, top in largest.items() for i in range(1, INDEX_HEADROOM * top + 1))
     return whole
 
 

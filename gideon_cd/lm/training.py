@@ -25,10 +25,6 @@ for it, see only canonical names, whatever names the data used. A record of a do
 that is not bundled keeps its own names. The compact and step formats also record, per
 domain, the static facts all training problems share (``gideon_constant_facts``), which
 their prompts leave out (:mod:`gideon_cd.lm.prompts`).
-
-With ``spread_indices`` a fraction of the training problems get their objects' indices
-redrawn (:func:`spread_indices`), so that a model trained on up to 12 balls has seen
-``ball13`` .. ``ball36`` too, the names of problems up to 3x larger.
 """
 
 from __future__ import annotations
@@ -36,10 +32,9 @@ from __future__ import annotations
 import math
 import os
 import random
-import re
 import time
-from collections.abc import Collection, Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -131,7 +126,6 @@ class TrainConfig:
     threads: int | None = None  # CPU threads for torch; 1 is fastest on a busy shared machine
     canonical_names: bool | None = None  # train in bundled domains' names and canonical object names
     constrained_loss: bool = False  # the loss sees only the tokens the state constraint allows (attach_allowed)
-    spread_indices: float = 0.0  # the fraction of training problems whose object indices are redrawn (spread_indices)
 
     def resolved(self) -> TrainConfig:
         """A copy with every ``None`` default filled in for this base."""
@@ -161,8 +155,6 @@ class TrainConfig:
         for name in ("batch_size", "grad_accum", "cutoff"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1")
-        if not 0.0 <= self.spread_indices <= 1.0:
-            raise ConfigError("spread_indices is a fraction of the training problems, from 0 to 1")
         if self.max_steps is not None and self.max_steps < 1:
             raise ConfigError("max_steps must be at least 1")
         if self.precision not in ("auto", "fp32", "fp16", "bf16"):
@@ -322,64 +314,6 @@ def canonical_record(record: dict[str, Any], own: Mapping[str, str] | None = Non
         "output": format_plan(actions),
         "domain": match.domain,
     }
-
-
-_PDDL_NAME = re.compile(r"[^\s()]+")
-
-
-def spread_indices(record: dict[str, Any], rng: random.Random, tops: Mapping[str, int], keep: Collection[str] = ()):
-    """``record`` with its objects' indices redrawn: per stem, as many indices from 1 to ``tops[stem]`` at random,
-    given to the objects in their order (``ball1 ball2 ball3`` may become ``ball4 ball17 ball30``).
-
-    Canonical names number a problem's balls from 1, so a model trained on up to 12 of them has
-    never read ``ball13``, and the whole tokens of indices past its training's
-    (:data:`gideon_cd.lm.tokenizer.INDEX_HEADROOM`) keep untrained embeddings: at 2x, a model
-    that solved 99 % of its 1x problems solved none. Spread records train them. The order of
-    the indices is kept (it is a corridor's or a floor order's in canonical names), and so is
-    every name in ``keep`` (the objects of the domain's shared static facts, which prompts leave
-    out by name) or in the domain text. The problem is the same problem: only names change.
-    """
-    from gideon_cd.pddl.matching import name_index, sorted_formula
-    from gideon_cd.pddl.writer import write_problem
-
-    task = record_task(record)
-    members: dict[str, list[tuple[int, str]]] = {}
-    for obj in task.objects:
-        stem, index = name_index(obj)
-        if index is not None and stem in tops and obj not in keep:
-            members.setdefault(stem, []).append((index, obj))
-    taken = set(_PDDL_NAME.findall(record["instruction"])) | set(keep)
-    renaming: dict[str, str] = {}
-    for stem, objs in sorted(members.items()):
-        free = [i for i in range(1, tops[stem] + 1) if f"{stem}{i}" not in taken]
-        if len(free) >= len(objs):
-            drawn = sorted(rng.sample(free, len(objs)))
-            renaming.update((obj, f"{stem}{i}") for (_, obj), i in zip(sorted(objs), drawn))
-
-    def renamed(text: str) -> str:
-        return _PDDL_NAME.sub(lambda m: renaming.get(m.group(0), m.group(0)), text)
-
-    problem = record_task({**record, "input": renamed(record["input"])})
-    goal = sorted_formula(problem.goal)  # in the order canonical_task writes goals: by text
-    return {**record, "input": write_problem(replace(problem, goal=goal)), "output": renamed(record["output"])}
-
-
-def spread_records(
-    records: Sequence[dict[str, Any]], fraction: float, constants: ConstantFacts | None, seed: int
-) -> list[dict[str, Any]]:
-    """``records``, a ``fraction`` of them (drawn with ``seed``) with :func:`spread_indices`, up to the
-    tokenizer's index tops of the records' names; the same list for the same arguments (a resumed run's)."""
-    from gideon_cd.lm.tokenizer import index_tops
-
-    tops = index_tops(pddl_names(records))
-    rng = random.Random(seed)
-    spread = []
-    for record in records:
-        if rng.random() < fraction:
-            shared = (constants or {}).get(record_domain(record), frozenset())
-            record = spread_indices(record, rng, tops, {arg for atom in shared for arg in atom[1:]})
-        spread.append(record)
-    return spread
 
 
 def domain_constant_facts(records: Iterable[dict[str, Any]]) -> ConstantFacts:
@@ -847,13 +781,11 @@ def train(config: TrainConfig) -> TrainSummary:
     domains = sorted({record_domain(r) for r in train_records})
     constants = None if cfg.prompt_format == "gideon" else domain_constant_facts(train_records)
     metadata = ModelMetadata(cfg.prompt_format, tuple(domains), cfg.canonical_names, constants, own)
-    names = pddl_names(train_records) if is_scratch_size(cfg.base) and not cfg.resume else ()
-    if cfg.spread_indices:  # after the names: the tokenizer's indices go to 3x the data's, and no further
-        train_records = spread_records(train_records, cfg.spread_indices, constants, cfg.seed)
     train_prompts, train_answers, _ = record_samples(train_records, cfg.prompt_format, constants)
     val_prompts, val_answers, val_owners = record_samples(val_records, cfg.prompt_format, constants)
 
     texts = [p + a for p, a in zip(train_prompts, train_answers)]
+    names = pddl_names(train_records) if is_scratch_size(cfg.base) and not cfg.resume else ()
     model, tokenizer = _prepare_base(cfg, texts, names)
     base_model = model.get_base_model() if cfg.lora else model
     metadata.write(base_model.config)

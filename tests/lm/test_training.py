@@ -19,7 +19,6 @@ from gideon_cd.lm.training import (
     JsonlLog,
     TrainConfig,
     canonical_record,
-    domain_constant_facts,
     encode_sample,
     encode_split,
     load_split,
@@ -28,7 +27,6 @@ from gideon_cd.lm.training import (
     record_prompt,
     record_samples,
     record_task,
-    spread_records,
     train,
 )
 from gideon_cd.pddl.logic import format_atom
@@ -166,8 +164,8 @@ def test_step_samples_follow_the_plan_state_by_state():
     )
 
 
-@pytest.mark.parametrize(("fmt", "spread"), [("step", 0.0), ("helpful", 0.0), ("helpful-h", 0.5)])
-def test_stepwise_training_records_its_format_and_plans(dataset, tmp_path, fmt, spread):
+@pytest.mark.parametrize("fmt", ["step", "helpful"])
+def test_stepwise_training_records_its_format_and_plans(dataset, tmp_path, fmt):
     out = tmp_path / fmt
     summary = train(
         TrainConfig(
@@ -179,7 +177,6 @@ def test_stepwise_training_records_its_format_and_plans(dataset, tmp_path, fmt, 
             prompt_format=fmt,
             validity_sample=1,
             validity_max_steps=3,
-            spread_indices=spread,
         )
     )
     records = json.loads((dataset / "train.json").read_text())
@@ -399,60 +396,6 @@ def test_a_domain_that_is_not_bundled_gets_canonical_names_from_its_own_text():
     assert canonical["domain"] == "mine" and canonical["instruction"] == own["mine"]
     assert validate_text(task, plan=canonical["output"]).valid
     assert not {"loc1", "pkg1", "plane1"} & set(task.objects), "canonical object names, as for a bundled domain"
-
-
-def test_spread_records_are_the_same_problems_with_indices_up_to_the_tokenizers_headroom():
-    import re
-
-    from gideon_cd.lm.tokenizer import index_tops
-    from gideon_cd.pddl.matching import name_index
-    from gideon_cd.pddl.validate import validate_text
-
-    canonical = [canonical_record(r) for r in classic_records()]
-    constants = domain_constant_facts(canonical)
-    tops = index_tops(pddl_names(canonical))
-    spread = spread_records(canonical, 1.0, constants, seed=5)
-    assert spread == spread_records(canonical, 1.0, constants, seed=5), "the same records for the same seed"
-    assert spread_records(canonical, 0.0, constants, seed=5) == canonical
-    fixed = {arg for facts in constants.values() for atom in facts for arg in atom[1:]}
-    beyond = 0
-    for before, after in zip(canonical, spread):
-        old, new = record_task(before), record_task(after)
-        assert validate_text(new, plan=after["output"]).valid
-        by_stem: dict[str, tuple[list[str], list[str]]] = {}
-        for names, side in ((sorted(old.objects, key=name_index), 0), (sorted(new.objects, key=name_index), 1)):
-            for name in names:
-                by_stem.setdefault(name_index(name)[0], ([], []))[side].append(name)
-        renaming = {}
-        for stem, (olds, news) in by_stem.items():
-            assert len(olds) == len(news)
-            renaming.update(zip(news, olds))  # in index order on both sides: the order is kept
-            assert all(name_index(n)[1] <= tops[stem] for n in news)
-            beyond += sum(name_index(n)[1] > tops[stem] // 3 for n in news)
-        assert all(renaming[n] == n for n in fixed if n in renaming), "the shared static facts' objects keep names"
-        samples_after = record_samples([after], "helpful", constants)
-        samples_before = record_samples([before], "helpful", constants)
-        for text_after, text_before in zip(samples_after[0] + samples_after[1], samples_before[0] + samples_before[1]):
-            back = re.sub(r"[^\s()]+", lambda m, names=renaming: names.get(m.group(0), m.group(0)), text_after)
-            assert _line_items(back) == _line_items(text_before), "the same prompts and answers but for names"
-    assert beyond, "some indices are past the data's largest, which is what spreading is for"
-
-
-def _line_items(text: str) -> list[list[str]]:
-    """Per line, its top-level parenthesised items, sorted (the order of ``init:`` facts is by text)."""
-    lines = []
-    for line in text.splitlines():
-        items, depth, start = [], 0, 0
-        for i, char in enumerate(line):
-            if char == "(":
-                start = i if depth == 0 else start
-                depth += 1
-            elif char == ")":
-                depth -= 1
-                if depth == 0:
-                    items.append(line[start : i + 1])
-        lines.append(sorted(items) if items else [line])
-    return lines
 
 
 @pytest.fixture(scope="module")
