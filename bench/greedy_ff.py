@@ -14,10 +14,8 @@ the allowed action whose successor has the lowest h_FF (ties: the first by name)
 ``random-helpful``: one of the allowed helpful actions at random (else one allowed
 action), what a model gets that learned only to keep to a ``helpful:`` line of its
 prompt; ``random``: one allowed action at random, state mode without a model; ``helpful-h``: the
-allowed helpful action whose successor has the lowest h_FF (ties: by name), else the first
-allowed action: what a prompt line of helpful actions with their change in h_FF, lowest
-first, would hand a model (the eleventh session tried one; see
-``bench/results/constrained_loss/notes.md``).
+first allowed action of the ``ranked`` prompt's line (helpful actions by their change in
+h_FF, lowest first; :func:`gideon_cd.lm.prompts.helpful_actions`), else the first allowed.
 ``--policies`` picks some (``successor`` takes minutes a problem on 3x logistics).
 Problems come from each domain's ``dpgc/`` config at ``--seed`` (never a training
 seed here), its counts scaled by each of ``--factors``
@@ -39,6 +37,7 @@ sys.path.insert(0, str(ROOT))
 
 from gideon_cd.data.dpgc import scaled_sizes  # noqa: E402
 from gideon_cd.data.generator import generate_problems  # noqa: E402
+from gideon_cd.lm.prompts import helpful_actions  # noqa: E402
 from gideon_cd.pddl.simulator import Simulator  # noqa: E402
 from gideon_cd.pddl.task import Task, parse_task  # noqa: E402
 from gideon_cd.planners.relaxed import RelaxedTask  # noqa: E402
@@ -70,9 +69,9 @@ def walk(task: Task, policy: str, max_steps: int, seed: int = 0) -> tuple[str, i
         elif policy == "random":
             action = rng.choice(allowed)
         elif policy == "helpful-h":
-            h, helpful = relaxed.evaluate(state)
-            ranked = sorted((relaxed.evaluate(sim.apply(state, a))[0] - h, str(a), a) for a in helpful if a in allowed)
-            action = ranked[0][2] if ranked else allowed[0]
+            by_text = {str(a): a for a in allowed}
+            line = [entry.rsplit(" ", 1)[0] for entry in helpful_actions(sim, state, deltas=True)]
+            action = next((by_text[text] for text in line if text in by_text), allowed[0])
         else:
             action = min(allowed, key=lambda a: relaxed.evaluate(sim.apply(state, a))[0])
         state = sim.apply(state, action)

@@ -1,6 +1,6 @@
 """The one prompt template, shared by dataset building, training and planning.
 
-Four formats:
+Five formats:
 
 - ``gideon``: the paper's Alpaca layout, domain text as the instruction and
   problem text as the input; works with any model that has the context for it.
@@ -24,6 +24,15 @@ Four formats:
   and logistics problems where one among all applicable actions solves none, but 2 of
   ferry's and none of spanner's (``bench/results/greedy_ff/random``). The model still
   chooses, and may choose an action the line leaves out.
+- ``ranked``: the domain and the helpful line alone, each action followed by the change in
+  h_FF it makes (``(drop ball1 room2 left) -1``: its successor's relaxed plan is one action
+  shorter; ``dead``: the goal is relaxed-unreachable after it), lowest first. Nothing in it
+  grows with the problem but the line. A ``helpful`` gripper model trained at 1x solves no 2x
+  problem: with both grippers full it drops a ball off its goal and picks another, because
+  it decides by its own join of the state and the ``todo:`` line, which fails at 2x; given
+  the state as well as the numbers, it still did. Given the numbers alone, the same recipe
+  solved 98/100 at 1x with shorter plans, and most 2x problems
+  (``bench/results/constrained_loss/notes.md``).
 
 Static facts (of predicates no action changes) decide which actions apply, which
 the state constraint enforces exactly, but also which ones lead anywhere: a
@@ -69,8 +78,8 @@ if TYPE_CHECKING:
     from gideon_cd.pddl.logic import GroundAction
     from gideon_cd.pddl.simulator import Simulator, State
 
-PROMPT_FORMATS = ("gideon", "compact", "step", "helpful")
-STEPWISE_FORMATS = frozenset({"step", "helpful"})  # formats answered one action at a time
+PROMPT_FORMATS = ("gideon", "compact", "step", "helpful", "ranked")
+STEPWISE_FORMATS = frozenset({"step", "helpful", "ranked"})  # formats answered one action at a time
 DEFAULT_FORMAT = "gideon"
 RESPONSE_MARKER = "### Response:\n"
 
@@ -97,6 +106,8 @@ def build_prompt(
     facts = task.init if state is None else state
     if fmt == "compact":
         return compact_prompt(task, fluent_facts(task, facts), constant_facts=constant_facts)
+    if fmt == "ranked":
+        return ranked_prompt(task, facts, sim)
     if fmt in STEPWISE_FORMATS:
         return step_prompt(task, facts, sim, constant_facts, helpful=fmt == "helpful")
     raise ValueError(f"unknown prompt format {fmt!r}; choose one of {', '.join(PROMPT_FORMATS)}")
@@ -161,22 +172,39 @@ def step_prompt(
     return compact_prompt(task, fluent_facts(task, facts), todo, constant_facts, hints)
 
 
+def ranked_prompt(task: Task, state: Iterable[GroundAtom], sim: Simulator | None = None) -> str:
+    """The ``ranked`` prompt: the domain and the helpful actions of ``state`` with their change in h_FF."""
+    from gideon_cd.pddl.simulator import Simulator, State
+
+    sim = sim or Simulator(task)
+    line = helpful_actions(sim, state if isinstance(state, frozenset) else State(state), deltas=True)
+    return f"domain: {task.domain_name}\nhelpful: {' '.join(line)}\n{RESPONSE_MARKER}"
+
+
 _RELAXED: weakref.WeakKeyDictionary[Any, Any] = weakref.WeakKeyDictionary()  # a simulator's RelaxedTask
 
 
-def helpful_actions(sim: Simulator, state: State) -> list[str]:
+def helpful_actions(sim: Simulator, state: State, deltas: bool = False) -> list[str]:
     """The ``helpful:`` line's actions: FF's helpful actions in ``state`` that apply there, sorted.
 
     A relaxed plan ignores negative preconditions, so a helpful action may not apply;
     those are left out. Empty where the relaxed goal is unreachable (a dead end).
+    With ``deltas`` (the ``ranked`` format) each action is followed by its successor's h_FF
+    less this state's (``-1``, ``+0``, ``+2``; ``dead`` where the successor's relaxed goal is
+    unreachable), and the actions are sorted by it, then by name.
     The relaxation is built once per simulator.
     """
-    from gideon_cd.planners.relaxed import RelaxedTask
+    from gideon_cd.planners.relaxed import INF, RelaxedTask
 
     relaxed = _RELAXED.get(sim)
     if relaxed is None:
         relaxed = _RELAXED[sim] = RelaxedTask(sim)
-    return sorted(str(a) for a in relaxed.evaluate(state)[1] if sim.is_applicable(state, a))
+    h, helpful = relaxed.evaluate(state)
+    actions = [a for a in helpful if sim.is_applicable(state, a)]
+    if not deltas:
+        return sorted(str(a) for a in actions)
+    ranked = sorted((relaxed.evaluate(sim.apply(state, a))[0] - h, str(a)) for a in actions)
+    return [f"{a} {'dead' if delta == INF else f'{int(delta):+d}'}" for delta, a in ranked]
 
 
 def compact_prompt(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import random
+import re
 from functools import cache
 from pathlib import Path
 
@@ -224,3 +225,32 @@ def test_the_helpful_line_lists_applicable_actions_that_lead_to_the_goal(name: s
             seen.add(state)
         assert sim.goal_reached(state), problem
         assert build_prompt(task, "helpful", state, sim).endswith("\nhelpful: \n" + RESPONSE_MARKER)  # nothing left
+
+
+@pytest.mark.parametrize("name", ["gripper", "ferry", "miconic"])
+def test_the_ranked_prompt_is_the_helpful_line_by_change_in_h_ff(name: str) -> None:
+    """``ranked``: the domain and the helpful line, each action with its successor's h_FF less the state's, lowest
+    first; always taking the first action still allowed (loop avoidance, no model) solves these domains' examples."""
+    from gideon_cd.planners.relaxed import RelaxedTask
+
+    for problem in sorted((domains_dir() / name / "examples").glob("*.pddl")):
+        task = load_task(domain_path(name), problem)
+        sim = Simulator(task)
+        relaxed = RelaxedTask(sim)
+        state, seen = sim.initial_state, {sim.initial_state}
+        for _ in range(100):
+            if sim.goal_reached(state):
+                break
+            prompt, helpful = build_prompt(task, "ranked", state, sim), build_prompt(task, "helpful", state, sim)
+            head, line, marker = prompt.split("\n", 2)
+            assert head == f"domain: {task.domain_name}" and marker == RESPONSE_MARKER
+            items = re.findall(r"(\([^()]*\)) (dead|[+-]\d+)", line)
+            assert sorted(action for action, _ in items) == re.findall(r"\([^()]*\)", helpful.splitlines()[-2])
+            assert items == sorted(items, key=lambda item: (int(item[1]), item[0])), "lowest change first"
+            applicable = {str(a): a for a in sim.applicable(state)}
+            h = relaxed.evaluate(state)[0]
+            for text, delta in items:
+                assert relaxed.evaluate(sim.apply(state, applicable[text]))[0] - h == int(delta)
+            state = next(after for text, _ in items if (after := sim.apply(state, applicable[text])) not in seen)
+            seen.add(state)
+        assert sim.goal_reached(state), problem
