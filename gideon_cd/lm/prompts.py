@@ -70,7 +70,7 @@ import weakref
 from collections.abc import Collection, Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
-from gideon_cd.pddl.logic import GroundAtom, conjuncts, format_atom, format_formula
+from gideon_cd.pddl.logic import GroundAtom, conjuncts, format_atom, format_formula, name_index
 from gideon_cd.pddl.state import parse_atom
 from gideon_cd.pddl.task import Task
 
@@ -163,10 +163,7 @@ def step_prompt(
     compute: whether each goal already holds (a joint at its goal angle stops turning).
     ``helpful`` adds the ``helpful`` format's line (:func:`helpful_actions`).
     """
-    from gideon_cd.pddl.simulator import Simulator, State
-
-    sim = sim or Simulator(task)
-    facts = state if isinstance(state, frozenset) else State(state)
+    sim, facts = _simulated(task, state, sim)
     hints = helpful_actions(sim, facts) if helpful else None
     todo = sim.unmet_goals(facts)
     return compact_prompt(task, fluent_facts(task, facts), todo, constant_facts, hints)
@@ -174,11 +171,16 @@ def step_prompt(
 
 def ranked_prompt(task: Task, state: Iterable[GroundAtom], sim: Simulator | None = None) -> str:
     """The ``ranked`` prompt: the domain and the helpful actions of ``state`` with their change in h_FF."""
+    sim, facts = _simulated(task, state, sim)
+    line = helpful_actions(sim, facts, deltas=True)
+    return f"domain: {task.domain_name}\nhelpful: {' '.join(line)}\n{RESPONSE_MARKER}"
+
+
+def _simulated(task: Task, state: Iterable[GroundAtom], sim: Simulator | None) -> tuple[Simulator, State]:
+    """``task``'s simulator (``sim`` when given) and ``state`` as its :class:`State` (the stepwise prompts' inputs)."""
     from gideon_cd.pddl.simulator import Simulator, State
 
-    sim = sim or Simulator(task)
-    line = helpful_actions(sim, state if isinstance(state, frozenset) else State(state), deltas=True)
-    return f"domain: {task.domain_name}\nhelpful: {' '.join(line)}\n{RESPONSE_MARKER}"
+    return sim or Simulator(task), state if isinstance(state, frozenset) else State(state)
 
 
 _RELAXED: weakref.WeakKeyDictionary[Any, Any] = weakref.WeakKeyDictionary()  # a simulator's RelaxedTask
@@ -294,8 +296,6 @@ def fact_order(atom: GroundAtom) -> tuple:
 
 
 def _index_key(name: str) -> tuple[str, int, str]:
-    from gideon_cd.pddl.matching import name_index
-
     stem, index = name_index(name)
     return (stem, -1 if index is None else index, name)
 

@@ -33,7 +33,7 @@ INDEX_HEADROOM = 3  # indexed names get whole tokens up to this multiple of the 
 
 def with_index_headroom(names: Iterable[str]) -> set[str]:
     """``names``, and for each stem with indices (``ball3``) every index up to INDEX_HEADROOM x its largest."""
-    from gideon_cd.pddl.matching import name_index
+    from gideon_cd.pddl.logic import name_index
 
     whole = {n for n in names if n}
     largest: dict[str, int] = {}

@@ -17,6 +17,16 @@ GroundAtom = tuple[str, ...]
 Binding = Mapping[str, str]
 
 
+def name_index(name: str) -> tuple[str, int | None]:
+    """A name as its stem and trailing index: ``obj12`` is ``("obj", 12)``, ``room`` is ``("room", None)``.
+
+    Canonical object names are a stem and an index (:func:`gideon_cd.pddl.matching.canonical_object_names`);
+    prompts order facts by it and the from-scratch tokenizer gives indexed names headroom by it.
+    """
+    stem = name.rstrip("0123456789")
+    return (stem, int(name[len(stem) :])) if stem != name else (name, None)
+
+
 def is_variable(term: str) -> bool:
     return term.startswith("?")
 

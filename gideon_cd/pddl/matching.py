@@ -50,6 +50,7 @@ from gideon_cd.pddl.logic import (
     Quantified,
     format_formula,
     is_variable,
+    name_index,
 )
 from gideon_cd.pddl.source import Source, declared_name
 from gideon_cd.pddl.task import ActionSchema, Task, parse_task, task_from_sources
@@ -740,15 +741,6 @@ class _CanonicalProblem:
 def _check_fits(task: Task, match: DomainMatch) -> None:
     if set(task.predicates) != set(match.predicates) or {a.name for a in task.actions} != set(match.actions):
         raise ValueError(f"this match is for another domain than {task.domain_name!r}")
-
-
-def name_index(name: str) -> tuple[str, int | None]:
-    """A name as its stem and trailing index: ``obj12`` is ``("obj", 12)``, ``room`` is ``("room", None)``.
-
-    Canonical object names are a stem and an index (:func:`canonical_object_names`).
-    """
-    stem = name.rstrip("0123456789")
-    return (stem, int(name[len(stem) :])) if stem != name else (name, None)
 
 
 def _name_key(name: str) -> tuple[str, int]:
