@@ -1,8 +1,8 @@
 """Every bundled domain, at training sizes and larger, in our names and renamed: a model against Fast Downward.
 
-Usage (what produced bench/results/domains/)::
+Usage (bench/train_default_model.sh step 5 has the commands that produced bench/results/domains/)::
 
-    python3 bench/eval_domains.py --dataset runs/all_model/dataset --out bench/results/domains
+    python3 bench/eval_domains.py --dataset runs/default_model/dataset --out bench/results/domains/1x
 
 For each bundled domain, three kinds of problem the model never saw:
 

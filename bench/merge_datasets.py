@@ -1,7 +1,8 @@
 """Merge pipeline datasets into one, with a cap per domain and split, for a model of several domains.
 
-    python3 bench/merge_datasets.py --out runs/all_model/dataset \
-        runs/all_model/data_new/dataset runs/default_model/data_big/dataset:joint_bar=1120,joint_bar_25=480
+    python3 bench/merge_datasets.py --out runs/default_model/dataset \
+        runs/default_model/rest/dataset runs/default_model/gripper/dataset:gripper=800 \
+        runs/default_model/blocksworld/dataset
 
 A source is a dataset folder (``train.json``, ``val.json``, ``test.json``), optionally with
 ``:domain=N,...``: at most N training records of that domain (the first N, in file order), and

@@ -20,7 +20,7 @@ MAX_STEPS=${MAX_STEPS:-100}
 OUT=${OUT:-bench/results/default-reference}
 SPLIT=runs/bench/reference-test-${PER_DOMAIN}.json
 # The default model's own dataset: reference problems that occur in its train/val splits are left out.
-DATASET=${DATASET:-runs/default_model/data_big/dataset}
+DATASET=${DATASET:-runs/default_model/dataset}  # bench/train_default_model.sh's merged dataset
 
 EXCLUDE=()
 if [ -d "$DATASET" ]; then

@@ -1,35 +1,53 @@
 #!/usr/bin/env bash
-# Reproduces the bundled default model (gideon_cd/lm/default_model/) end to end on CPU:
-# data from our own pipeline (both joint-bar domains, builtin planner), a `medium`
-# Qwen2 (192 x 6 layers, 2.7M parameters) trained from scratch with its own BPE,
-# then its evaluation (bench/results/default_model/). Generated data and checkpoints
-# go under runs/ (gitignored). About 1 h on 2 busy cores (data ~20 min, training ~28 min).
+# Reproduces the bundled default model (gideon_cd/lm/default_model/) end to end on CPU: one model
+# of all eight bundled domains (issue #13). Data from our own pipeline (builtin planner: h_FF
+# search, deterministic), a `medium` Qwen2 (192 x 6 layers, 3.1M parameters) trained from scratch
+# with its own BPE in canonical names on the `ranked` prompt, then its evaluation. Generated data
+# and checkpoints go under runs/ (gitignored). Times on this machine's 2 cores: data ~30 min,
+# training 29.5 min (1,768 s), evaluation ~1 h (Fast Downward's 60 s timeouts on joint_bar_25 and
+# the 3x problems take most of it).
+# Run long jobs from a snapshot of the tree (git worktree add --detach), not the tree you edit:
+# a job that imports an edited module mid-run dies.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 RUN=${RUN:-runs/default_model}
-DATA=$RUN/data_big
-COMMON=(--planner builtin --workers 2 --seed 0 --time-limit 60 --out "$DATA")
+BUILTIN=(--planner builtin --seed 22 --time-limit 5)
 
-# 1. Data: 1,600 problems (1,100 NO-MACRO, 500 MACRO), then a second batch of 2,400
-#    (1,700 + 700); each batch split 0.8/0.1/0.1, so 3,200 train / 400 val / 400 test.
-python3 -m gideon_cd.cli pipeline joint_bar=1100 joint_bar_25=500 "${COMMON[@]}"
-python3 -m gideon_cd.cli pipeline joint_bar=1700 joint_bar_25=700 --add 2400 "${COMMON[@]}"
+# 1. Data. The pipeline redraws a problem its planner cannot solve in 5 s (its log names each).
+#    gripper: 2,000 problems in two batches (each split 0.8/0.1/0.1; 270 timeouts redrawn);
+#    blocksworld: 1,200 problems of 3-10 blocks (seed 23, one worker);
+#    the other six: 3,300 problems (52 timeouts redrawn, 10 minutes on two workers).
+python3 -m gideon_cd.cli pipeline gripper=400 "${BUILTIN[@]}" --workers 2 --out "$RUN/gripper"
+python3 -m gideon_cd.cli pipeline gripper --add 1600 "${BUILTIN[@]}" --workers 2 --out "$RUN/gripper"
+python3 -m gideon_cd.cli pipeline blocksworld=1200 --planner builtin --workers 1 --seed 23 --time-limit 5 \
+    --out "$RUN/blocksworld"
+python3 -m gideon_cd.cli pipeline logistics=500 ferry=400 miconic=400 spanner=400 joint_bar=1100 joint_bar_25=500 \
+    "${BUILTIN[@]}" --workers 2 --out "$RUN/rest"
 
-# 2. Training: a stepwise model (--prompt-format step): each of the ~44,000 states on the
-#    training plans' paths is one sample, answered by the plan's next action; 3 epochs.
-TRAIN=(train --data "$DATA/dataset" --base medium --out "$RUN/step" --prompt-format step --epochs 3
-       --batch-size 32 --lr 1.5e-3 --seed 0 --threads 1 --validity-sample 8 --validity-max-steps 80
-       --eval-steps 1400)
-python3 -m gideon_cd.cli "${TRAIN[@]}"
+# 2. One dataset, splits kept leak-free, domains interleaved: 4,400 train / 550 val / 550 test problems
+#    (the first 800 of gripper's 1,600 training problems and the same share of its val and test).
+python3 bench/merge_datasets.py --out "$RUN/dataset" "$RUN/rest/dataset" "$RUN/gripper/dataset:gripper=800" \
+    "$RUN/blocksworld/dataset"
 
-# 3. Ship it: weights, tokenizer, config and the training log into the package.
+# 3. Training: one sample per state on a training plan's path (57,555), the `ranked` prompt (the
+#    domain and the state's helpful actions, each with its change in h_FF), the loss over the
+#    actions the state allows; 5,000 steps (2.78 epochs).
+python3 -m gideon_cd.cli train --data "$RUN/dataset" --base medium --out "$RUN/ranked" --prompt-format ranked \
+    --max-steps 5000 --batch-size 32 --lr 5e-4 --seed 0 --threads 2 --constrained-loss --group-by-length \
+    --validity-sample 16 --validity-modes state --validity-max-steps 60 --eval-steps 1000
+
+# 4. Ship it: weights, tokenizer, config and the training log into the package.
 DEST=gideon_cd/lm/default_model
 mkdir -p "$DEST"
-cp "$RUN"/step/{config.json,generation_config.json,model.safetensors,tokenizer.json,tokenizer_config.json} "$DEST"/
-cp "$RUN"/step/{training_log.jsonl,training_summary.json} "$DEST"/
+cp "$RUN"/ranked/{config.json,generation_config.json,model.safetensors,tokenizer.json,tokenizer_config.json} "$DEST"/
+cp "$RUN"/ranked/{training_log.jsonl,training_summary.json} "$DEST"/
 
-# 4. Evaluation, free and state modes: the first 50 NO-MACRO problems of its test split and
-#    the first 50 reference NO-MACRO problems (leak-checked by problem key).
-python3 bench/eval_default_model.py --model "$DEST" --dataset "$DATA/dataset" --out bench/results/default_model \
-    --sets test/joint_bar,reference/no-macro --modes state,free --limit 50 --max-steps 100 \
-    --free-max-new-tokens 768 --workers 2 --threads 1
+# 5. Evaluation: every domain at training sizes (40 test problems a domain) and as renamed copies,
+#    with the no-model row and Fast Downward; 2x and 3x (10 problems a set); the joint-bar reference
+#    problems (the first 100 of each domain, leak-checked by problem key).
+python3 bench/eval_domains.py --model "$DEST" --dataset "$RUN/dataset" --modes state --factors "" --n 40 \
+    --workers 2 --time-limit 60 --max-steps 300 --out bench/results/domains/1x
+python3 bench/eval_domains.py --model "$DEST" --dataset "$RUN/dataset" --modes state --factors 2,3 --n 10 \
+    --no-renamed --no-no-model --workers 2 --time-limit 60 --max-steps 400 --out bench/results/domains/scaled
+python3 bench/eval_default_model.py --model "$DEST" --dataset "$RUN/dataset" --sets reference --modes state \
+    --limit 100 --max-steps 100 --workers 1 --threads 1 --out bench/results/default_model

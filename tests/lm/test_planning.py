@@ -162,13 +162,19 @@ def test_bundled_default_model_plans_executably():
         with pytest.raises(ModelError, match="no bundled model yet"):
             load_model(None)
         return
+    from gideon_cd.resources import bundled_domains, domain_path
+
     loaded = load_model(None)
-    assert loaded.prompt_format == "step"
-    assert {"joint_bar", "joint_bar_25"} <= set(loaded.domains)
+    assert loaded.prompt_format == "ranked"
+    assert sorted(loaded.domains) == sorted(bundled_domains())  # one model of every bundled domain (#13)
     # the README's main command: the bundled model solves the bundled example it streams
     result = plan(DOMAIN, PROBLEM, model=None, max_steps=50)
     report = replay(Simulator(load_task(DOMAIN, PROBLEM)), result.actions)
     assert result.status == "solved" and report.valid and report.executable_steps == len(result.actions)
+    for name in bundled_domains():  # and the first example of every other bundled domain
+        domain, problem = domain_path(name), sorted(domain_path(name).parent.glob("examples/*.pddl"))[0]
+        result = plan(domain, problem, model=loaded, max_steps=100)
+        assert result.status == "solved" and replay(Simulator(load_task(domain, problem)), result.actions).valid, name
 
 
 # --- stepwise (``step`` prompt format) models: one generation per action, prompted with the state

@@ -12,7 +12,7 @@ import pytest
 
 from gideon_cd.data.dpgc import scaled_sizes
 from gideon_cd.data.generator import generate_problems
-from gideon_cd.lm.loading import LoadedModel, load_model
+from gideon_cd.lm.loading import LoadedModel
 from gideon_cd.lm.planning import prompt_for
 from gideon_cd.lm.prompts import (
     RESPONSE_MARKER,
@@ -29,7 +29,7 @@ from gideon_cd.pddl.matching import canonical_task, match_domain
 from gideon_cd.pddl.obfuscation import random_copy
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import Task, load_task, parse_task
-from gideon_cd.resources import default_model_dir, domain_path, domains_dir, dpgc_dir
+from gideon_cd.resources import domain_path, domains_dir, dpgc_dir
 
 CLASSIC = ("blocksworld", "ferry", "gripper", "joint_bar", "logistics", "miconic", "spanner")
 
@@ -162,21 +162,6 @@ def test_a_model_without_constant_facts_gets_the_old_prompts_byte_for_byte() -> 
             assert step == old_compact_prompt(task, todo)
             assert prompt_for(view.task, "compact", constant_facts=view.constant_facts) == old_compact_prompt(task)
             assert "static:" not in step
-
-
-@pytest.mark.slow  # loads torch and the bundled model
-def test_the_bundled_model_records_no_constant_facts() -> None:
-    if not (default_model_dir() / "config.json").is_file():
-        pytest.skip("no bundled model")
-    config = json.loads((default_model_dir() / "config.json").read_text())
-    assert "gideon_constant_facts" not in config
-    loaded = load_model(None, device="cpu")
-    assert loaded.extra["constant_facts"] is None
-    task = load_task(domain_path("joint_bar"), domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl")
-    view = model_view(task, loaded)
-    assert prompt_for(view.task, loaded.prompt_format, constant_facts=view.constant_facts) == old_compact_prompt(
-        task, Simulator(task).unmet_goals(task.init)
-    )
 
 
 @pytest.mark.slow  # loads torch

@@ -79,8 +79,14 @@ def test_an_unknown_domain_is_refused_with_what_the_model_knows() -> None:
     assert model_view(task, knowing_joint_bar(), any_domain=True).task is task
 
 
-def test_cli_exits_2_for_a_domain_the_bundled_model_does_not_know(capsys) -> None:
-    problem = domain_path("spanner").parent / "examples" / "problem_00001.pddl"
-    assert main(["plan", "spanner", str(problem)]) == 2
+def test_cli_exits_2_for_a_domain_the_bundled_model_does_not_know(capsys, tmp_path) -> None:
+    toy = Path(__file__).parents[1] / "fixtures" / "dpgc" / "toy_domain.pddl"  # no bundled domain
+    problem = tmp_path / "toy.pddl"
+    problem.write_text(
+        "(define (problem p) (:domain toy) (:objects b1 - ball r1 - room)\n"
+        "  (:init (adj hall r1) (at b1 hall)) (:goal (at b1 r1)))\n"
+    )
+    assert main(["plan", str(toy), str(problem)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: ") and "knows the domains joint_bar, joint_bar_25" in err
+    known = "blocksworld, ferry, gripper, joint_bar, joint_bar_25, logistics, miconic, spanner"
+    assert err.startswith("error: ") and f"knows the domains {known};" in err and "--any-domain" in err

@@ -122,11 +122,11 @@ def test_replanning_searches_from_the_given_state(bundled):
 
 
 @pytest.mark.parametrize("name", ["problem_00002", "problem_00003"])
-def test_search_solves_spanner_where_greedy_walks_past_the_spanners(bundled, name):
+def test_search_solves_spanner_where_greedy_walks_past_the_spanners(whole_plan, name):
     """Spanner's links are one way: greedy state mode with a model that never saw spanner ends in a dead end."""
     domain, problem = domain_path("spanner"), domains_dir() / "spanner" / "examples" / f"{name}.pddl"
-    assert plan(domain, problem, bundled, "state", any_domain=True).status == Status.DEAD_END
-    result = plan(domain, problem, bundled, "search", any_domain=True)
+    assert plan(domain, problem, whole_plan, "state", any_domain=True).status == Status.DEAD_END
+    result = plan(domain, problem, whole_plan, "search", any_domain=True)
     assert result.status == Status.SOLVED
     check_result(load_task(domain, problem), result)
 

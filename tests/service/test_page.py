@@ -151,8 +151,8 @@ def test_trace_gives_each_steps_fluent_state_and_goal_truths(bare_server):
 @pytest.mark.slow
 def test_the_page_loads_the_bundled_domains_and_the_model(page):
     assert texts(page, "#domain-select option")[1:] == bundled_domains()
-    assert page.find_element("id", "domain-text").get_attribute("value").startswith("(define")
-    assert page.find_element("id", "problem-text").get_attribute("value").startswith("(define")
+    assert "(define (domain" in page.find_element("id", "domain-text").get_attribute("value")  # the first known one
+    assert "(define (problem" in page.find_element("id", "problem-text").get_attribute("value")
     assert texts(page, "#mode option") == ["free", "grammar", "state", "search"]
     assert page.find_element("id", "model").get_attribute("value")
     assert "model:" in page.find_element("id", "server-info").text
