@@ -51,3 +51,7 @@ python3 bench/eval_domains.py --model "$DEST" --dataset "$RUN/dataset" --modes s
     --no-renamed --no-no-model --workers 2 --time-limit 60 --max-steps 400 --out bench/results/domains/scaled
 python3 bench/eval_default_model.py --model "$DEST" --dataset "$RUN/dataset" --sets reference --modes state \
     --limit 100 --max-steps 100 --workers 1 --threads 1 --out bench/results/default_model
+# Time per plan and to the first action against Fast Downward (the first 10 test problems a domain, one at a time).
+python3 -m gideon_cd.cli bench --data "$RUN/dataset/test.json" --model "$DEST" --modes state \
+    --baselines fast-downward,random --limit 80 --time-limit 20 --max-steps 300 --batch-size 1 --workers 1 \
+    --out bench/results/domains/time
