@@ -17,7 +17,7 @@ from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import load_task, parse_task
 from gideon_cd.pddl.validate import replay
-from gideon_cd.resources import domain_path, domains_dir
+from gideon_cd.resources import bundled_domains, domain_path, domains_dir
 from tests.helpers.tiny_models import near_goal_states, tiny
 
 DOMAIN = domain_path("joint_bar")
@@ -162,8 +162,6 @@ def test_bundled_default_model_plans_executably():
         with pytest.raises(ModelError, match="no bundled model yet"):
             load_model(None)
         return
-    from gideon_cd.resources import bundled_domains, domain_path
-
     loaded = load_model(None)
     assert loaded.prompt_format == "ranked"
     assert sorted(loaded.domains) == sorted(bundled_domains())  # one model of every bundled domain (#13)
