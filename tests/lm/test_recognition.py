@@ -13,6 +13,7 @@ from gideon_cd.lm.planning import plan
 from gideon_cd.lm.recognition import UnknownDomainError, model_view
 from gideon_cd.pddl.task import load_task
 from gideon_cd.resources import domain_path
+from tests.helpers.paths import DPGC_FIXTURES
 from tests.helpers.tiny_models import tiny
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -80,7 +81,7 @@ def test_an_unknown_domain_is_refused_with_what_the_model_knows() -> None:
 
 
 def test_cli_exits_2_for_a_domain_the_bundled_model_does_not_know(capsys, tmp_path) -> None:
-    toy = Path(__file__).parents[1] / "fixtures" / "dpgc" / "toy_domain.pddl"  # no bundled domain
+    toy = DPGC_FIXTURES / "toy_domain.pddl"  # no bundled domain
     problem = tmp_path / "toy.pddl"
     problem.write_text(
         "(define (problem p) (:domain toy) (:objects b1 - ball r1 - room)\n"
