@@ -33,6 +33,9 @@ Five formats:
   the state as well as the numbers, it still did. Given the numbers alone, the same recipe
   solved 98/100 at 1x with shorter plans, and most 2x problems
   (``bench/results/constrained_loss/notes.md``).
+- ``ranked-todo``: the ``ranked`` prompt with a ``todo:`` line of the unmet goals between the
+  domain and the helpful line. Among actions of equal change in h_FF (blocksworld's ``+0``
+  pick-ups) the line does not say which one the goals need first; the goals do.
 
 Static facts (of predicates no action changes) decide which actions apply, which
 the state constraint enforces exactly, but also which ones lead anywhere: a
@@ -78,8 +81,9 @@ if TYPE_CHECKING:
     from gideon_cd.pddl.logic import GroundAction
     from gideon_cd.pddl.simulator import Simulator, State
 
-PROMPT_FORMATS = ("gideon", "compact", "step", "helpful", "ranked")
-STEPWISE_FORMATS = frozenset({"step", "helpful", "ranked"})  # formats answered one action at a time
+PROMPT_FORMATS = ("gideon", "compact", "step", "helpful", "ranked", "ranked-todo")
+# formats answered one action at a time
+STEPWISE_FORMATS = frozenset({"step", "helpful", "ranked", "ranked-todo"})
 DEFAULT_FORMAT = "gideon"
 RESPONSE_MARKER = "### Response:\n"
 
@@ -106,8 +110,8 @@ def build_prompt(
     facts = task.init if state is None else state
     if fmt == "compact":
         return compact_prompt(task, fluent_facts(task, facts), constant_facts=constant_facts)
-    if fmt == "ranked":
-        return ranked_prompt(task, facts, sim)
+    if fmt in ("ranked", "ranked-todo"):
+        return ranked_prompt(task, facts, sim, todo=fmt == "ranked-todo")
     if fmt in STEPWISE_FORMATS:
         return step_prompt(task, facts, sim, constant_facts, helpful=fmt == "helpful")
     raise ValueError(f"unknown prompt format {fmt!r}; choose one of {', '.join(PROMPT_FORMATS)}")
@@ -169,11 +173,15 @@ def step_prompt(
     return compact_prompt(task, fluent_facts(task, facts), todo, constant_facts, hints)
 
 
-def ranked_prompt(task: Task, state: Iterable[GroundAtom], sim: Simulator | None = None) -> str:
-    """The ``ranked`` prompt: the domain and the helpful actions of ``state`` with their change in h_FF."""
+def ranked_prompt(task: Task, state: Iterable[GroundAtom], sim: Simulator | None = None, todo: bool = False) -> str:
+    """The ``ranked`` prompt: the domain and the helpful actions of ``state`` with their change in h_FF.
+
+    With ``todo`` (the ``ranked-todo`` format) a ``todo:`` line of the unmet goals comes before them.
+    """
     sim, facts = _simulated(task, state, sim)
     line = helpful_actions(sim, facts, deltas=True)
-    return f"domain: {task.domain_name}\nhelpful: {' '.join(line)}\n{RESPONSE_MARKER}"
+    todo_line = f"todo: {' '.join(sim.unmet_goals(facts))}\n" if todo else ""
+    return f"domain: {task.domain_name}\n{todo_line}helpful: {' '.join(line)}\n{RESPONSE_MARKER}"
 
 
 def _simulated(task: Task, state: Iterable[GroundAtom], sim: Simulator | None) -> tuple[Simulator, State]:

@@ -27,6 +27,7 @@ from gideon_cd.lm.recognition import model_view
 from gideon_cd.pddl.logic import conjuncts, format_atom, format_formula
 from gideon_cd.pddl.matching import canonical_task, match_domain
 from gideon_cd.pddl.obfuscation import random_copy
+from gideon_cd.pddl.plan_text import parse_plan
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import Task, load_task, parse_task
 from gideon_cd.resources import domain_path, domains_dir, dpgc_dir
@@ -239,3 +240,21 @@ def test_the_ranked_prompt_is_the_helpful_line_by_change_in_h_ff(name: str) -> N
             state = next(after for text, _ in items if (after := sim.apply(state, applicable[text])) not in seen)
             seen.add(state)
         assert sim.goal_reached(state), problem
+
+
+@pytest.mark.parametrize("name", ["blocksworld", "spanner"])
+def test_the_ranked_todo_prompt_is_the_ranked_prompt_with_the_unmet_goals_before_the_line(name: str) -> None:
+    """``ranked-todo``: the ``ranked`` prompt with a ``todo:`` line, the goal conjuncts false in the state, after the
+    domain; along a plan the line shrinks to nothing at the goal."""
+    for problem in sorted((domains_dir() / name / "examples").glob("*.pddl")):
+        task = load_task(domain_path(name), problem)
+        sim = Simulator(task)
+        goals = conjuncts(task.goal)
+        state = sim.initial_state
+        for action in [*parse_plan(problem.with_suffix(".plan").read_text()).actions, None]:
+            head, rest = build_prompt(task, "ranked", state, sim).split("\n", 1)
+            unmet = [format_formula(g) for g in goals if not sim.holds(g, state, {})]
+            assert build_prompt(task, "ranked-todo", state, sim) == f"{head}\ntodo: {' '.join(unmet)}\n{rest}"
+            if action is not None:
+                state = sim.apply(state, action)
+        assert unmet == [], problem

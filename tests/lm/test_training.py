@@ -164,7 +164,7 @@ def test_step_samples_follow_the_plan_state_by_state():
     )
 
 
-@pytest.mark.parametrize("fmt", ["step", "helpful", "ranked"])
+@pytest.mark.parametrize("fmt", ["step", "helpful", "ranked", "ranked-todo"])
 def test_stepwise_training_records_its_format_and_plans(dataset, tmp_path, fmt):
     out = tmp_path / fmt
     summary = train(
