@@ -142,16 +142,17 @@ def shared_prefix(tasks, results, loaded, plans: int = 20) -> dict:
     shared, lengths = [], []
     for task, result in list(zip(tasks, results))[:plans]:
         view = model_view(task, loaded)
-        sim = Simulator(view.task)
-        state, before = sim.initial_state, None
-        for action in result.actions:  # the model's names: the bundled domain's own
-            prompt = build_prompt(view.task, loaded.prompt_format, state, sim, view.constant_facts)
+        user_sim, model_sim = Simulator(task), Simulator(view.task)
+        state, before = user_sim.initial_state, None
+        for action in result.actions:  # the user's names; the prompt is in the model's (canonical) ones
+            model_state = view.state_to_model(state)
+            prompt = build_prompt(view.task, loaded.prompt_format, model_state, model_sim, view.constant_facts)
             ids = loaded.tokenizer(prompt)["input_ids"]
             if before is not None:
                 same = [a == b for a, b in zip(ids, before)]
                 shared.append(same.index(False) if False in same else len(same))
             lengths.append(len(ids))
-            before, state = ids, sim.apply(state, action)
+            before, state = ids, user_sim.apply(state, action)
     return {
         "step_prompts": len(lengths),
         "mean_prompt_tokens": round(statistics.mean(lengths), 1) if lengths else None,
