@@ -25,10 +25,12 @@ step "data: 800 problems, solved and validated" \
 # A problem none of the 800 is, to plan with the trained model.
 step "a new problem" gideon-cd generate "$DOMAIN" --dpgc "$CONFIG" -n 1 --seed 2 --out "$RUN/new" \
   --exclude "$RUN/data/courier/problems"
+# The bundled model's recipe (ranked-todo prompt, loss over the allowed actions, lr 5e-4, batch 32),
+# on a `small` model for as many steps as fit in about ten minutes here.
 step "train a small stepwise model" \
-  gideon-cd train --data "$RUN/data/dataset" --base small --out "$RUN/model" --prompt-format step \
-  --max-steps 600 --batch-size 32 --lr 2e-3 --seed 0 --threads 1 --validity-sample 4 --validity-modes state \
-  --eval-steps 300 --group-by-length
+  gideon-cd train --data "$RUN/data/dataset" --base small --out "$RUN/model" --prompt-format ranked-todo \
+  --constrained-loss --max-steps 1500 --batch-size 32 --lr 5e-4 --seed 0 --threads 1 --validity-sample 4 \
+  --validity-modes state --eval-steps 500 --group-by-length
 step "plan the new problem (search mode)" gideon-cd plan "$DOMAIN" "$RUN/new/courier_1.pddl" --model "$RUN/model" --mode search --time-limit 60 || true
 step "benchmark on the first 20 of its 80 test problems" \
   gideon-cd bench --data "$RUN/data/dataset/test.json" --model "$RUN/model" --modes state,search --limit 20 --time-limit 20 \

@@ -100,6 +100,7 @@ def unknown_domain_message(task: Task, loaded: LoadedModel, recognised: str | No
     return (
         f"{where}: the model {loaded.name} knows the domains {', '.join(loaded.domains)}; this domain {what}. "
         f"Train a model for it: gideon-cd pipeline {spec} --total 2000 --out data/mine && gideon-cd train "
-        f"--data data/mine/dataset --base medium --prompt-format step --out runs/mine (README, 'Your own domain'), "
+        f"--data data/mine/dataset --base small --prompt-format ranked-todo --constrained-loss --lr 5e-4 "
+        f"--batch-size 32 --max-steps 1500 --out runs/mine (README, 'Your own domain'), "
         f"or pass --any-domain (any_domain=True) to plan with this model anyway"
     )

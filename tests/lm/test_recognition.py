@@ -77,6 +77,7 @@ def test_an_unknown_domain_is_refused_with_what_the_model_knows() -> None:
     message = str(info.value)
     assert "joint_bar, joint_bar_25" in message and "blocksworld" in message and "--any-domain" in message
     assert "gideon-cd pipeline blocksworld" in message
+    assert "--prompt-format ranked-todo --constrained-loss" in message  # the recipe README "Your own domain" measured
     assert model_view(task, knowing_joint_bar(), any_domain=True).task is task
 
 
