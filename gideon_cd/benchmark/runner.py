@@ -30,6 +30,7 @@ from gideon_cd.data.storage import atomic_write_json, atomic_write_text
 from gideon_cd.decoding.modes import MODES
 from gideon_cd.errors import GideonError
 from gideon_cd.lm.loading import release_model
+from gideon_cd.resources import default_model_dir
 
 BASELINES = ("fast-downward", "builtin", "probe")
 # batch_size too: a batched plan's time includes the time its rows shared with the others'
@@ -166,11 +167,31 @@ def _run_info(config: BenchConfig, problems: list[BenchProblem], planners: list)
         "batch_size": config.batch_size if config.models else None,
         "workers": config.workers if config.models else None,  # not compared on resume: a plan's time is its own
         "models": [{"label": m.label, "source": m.source, "train_step": m.train_step} for m in config.models],
+        "model_sha256": {m.label: model_digest(m) for m in config.models},
         "modes": list(config.modes) if config.models else [],
         "baselines": [p.name for p in planners],
         "val": s.validate_exe,
         "command": config.command,
     }
+
+
+def model_digest(spec: ModelSpec) -> str | None:
+    """sha256 of a local model folder's config and weights; None for a hub id (nothing here to read).
+
+    Results are resumed by model label, so a model retrained into the same folder must not inherit
+    the rows of the one it replaced.
+    """
+    folder = default_model_dir() if spec.source is None else Path(spec.source)
+    if not folder.is_dir():
+        return None
+    digest = hashlib.sha256()
+    files = sorted(f for f in folder.iterdir() if f.name == "config.json" or f.suffix in (".safetensors", ".bin"))
+    for file in files:
+        digest.update(file.name.encode() + b"\0")
+        with file.open("rb") as stream:
+            for block in iter(lambda: stream.read(1 << 20), b""):
+                digest.update(block)
+    return digest.hexdigest()
 
 
 def _check_resumable(path: Path, info: dict[str, Any]) -> None:
@@ -185,5 +206,13 @@ def _check_resumable(path: Path, info: dict[str, Any]) -> None:
             raise GideonError(
                 f"{path.parent} holds results made with {key}={before[key]!r}, this run has {info[key]!r}; "
                 "use another --out, or the same settings to resume",
+                file=str(path),
+            )
+    for label, digest in (before.get("model_sha256") or {}).items():
+        now = info["model_sha256"].get(label)
+        if digest and now and digest != now:
+            raise GideonError(
+                f"{path.parent} holds results of another model labelled {label!r} (its weights have changed "
+                "since); use another --out, or the same model to resume",
                 file=str(path),
             )

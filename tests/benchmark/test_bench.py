@@ -192,6 +192,26 @@ def test_resume_refuses_other_settings(bench_run, capsys):
     assert err.startswith("error: ") and "time_limit=30.0" in err and err.count("\n") == 1
 
 
+def test_resume_refuses_a_model_retrained_into_the_same_folder(tiny_model, tmp_path, capsys):
+    """Rows are kept by model label; new weights under the same folder must not inherit the old model's rows."""
+    import shutil
+
+    model = tmp_path / "models" / "tiny"
+    shutil.copytree(tiny_model, model)
+    data, out = write_split(tmp_path / "test.json", per_domain=1), tmp_path / "out"
+    argv = ["bench", "--data", str(data), "--model", str(model), "--modes", "state", "--max-steps", "3"]
+    argv += ["--baselines", "builtin", "--out", str(out), "--quiet"]
+    assert main(argv) == 0
+    rows = (out / "results.jsonl").read_text()
+    weights = model / "model.safetensors"
+    weights.write_bytes(weights.read_bytes() + b" ")  # any change to the weights is another model
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "'tiny'" in err and "weights have changed" in err and err.count("\n") == 1
+    assert (out / "results.jsonl").read_text() == rows
+
+
 def swapped_plan(problem):
     """The example plan with two steps swapped: applying all effects blindly still reaches the goal."""
     sim = Simulator(problem.task)
