@@ -180,8 +180,8 @@ def ranked_prompt(task: Task, state: Iterable[GroundAtom], sim: Simulator | None
     """
     sim, facts = _simulated(task, state, sim)
     line = helpful_actions(sim, facts, deltas=True)
-    todo_line = f"todo: {' '.join(sim.unmet_goals(facts))}\n" if todo else ""
-    return f"domain: {task.domain_name}\n{todo_line}helpful: {' '.join(line)}\n{RESPONSE_MARKER}"
+    todo_line = _line("todo", sim.unmet_goals(facts) if todo else None)
+    return f"domain: {task.domain_name}\n{todo_line}{_line('helpful', line)}{RESPONSE_MARKER}"
 
 
 def _simulated(task: Task, state: Iterable[GroundAtom], sim: Simulator | None) -> tuple[Simulator, State]:
@@ -217,6 +217,11 @@ def helpful_actions(sim: Simulator, state: State, deltas: bool = False) -> list[
     return [f"{a} {'dead' if delta == INF else f'{int(delta):+d}'}" for delta, a in ranked]
 
 
+def _line(name: str, items: list[str] | None) -> str:
+    """A prompt line ``name: item item ...`` (empty when there is none), as every format writes its lists."""
+    return "" if items is None else f"{name}: {' '.join(items)}\n"
+
+
 def compact_prompt(
     task: Task,
     fluent_facts: list[tuple[str, ...]],
@@ -231,8 +236,7 @@ def compact_prompt(
     """
     facts = " ".join(format_atom(a) for a in fluent_facts)
     goal = " ".join(format_formula(g) for g in conjuncts(task.goal))
-    todo_line = "" if todo is None else f"todo: {' '.join(todo)}\n"
-    helpful_line = "" if helpful is None else f"helpful: {' '.join(helpful)}\n"
+    todo_line, helpful_line = _line("todo", todo), _line("helpful", helpful)
     static = [] if constant_facts is None else static_line(task, constant_facts)
     static_text = f"static: {' '.join(static)}\n" if static else ""
     lines = f"init: {facts}\ngoal: {goal}\n{todo_line}{helpful_line}"
