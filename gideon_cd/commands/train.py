@@ -69,6 +69,12 @@ def add_parser(sub) -> argparse.ArgumentParser:
         help="compute the loss over the tokens the state constraint allows at each answer position only, "
         "as planning in state mode will mask them (from scratch it learned best here at --lr 5e-4, batch 32)",
     )
+    option(
+        "--spread-indices",
+        action="store_true",
+        help="add a copy of each training record with its object indices redrawn in order up to 3x the largest, "
+        "so the names of larger problems than training are trained too",
+    )
     p.add_argument("--json", action="store_true", help="print the run summary as JSON")
     return p
 

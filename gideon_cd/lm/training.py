@@ -126,6 +126,7 @@ class TrainConfig:
     threads: int | None = None  # CPU threads for torch; 1 is fastest on a busy shared machine
     canonical_names: bool | None = None  # train in bundled domains' names and canonical object names
     constrained_loss: bool = False  # the loss sees only the tokens the state constraint allows (attach_allowed)
+    spread_indices: bool = False  # add a copy of each record with its object indices redrawn (spread_indices)
 
     def resolved(self) -> TrainConfig:
         """A copy with every ``None`` default filled in for this base."""
@@ -314,6 +315,53 @@ def canonical_record(record: dict[str, Any], own: Mapping[str, str] | None = Non
         "output": format_plan(actions),
         "domain": match.domain,
     }
+
+
+def spread_indices(records: Sequence[dict[str, Any]], rng: random.Random) -> list[dict[str, Any]]:
+    """A copy of each record whose indexed objects (``ball3``) have new indices, drawn in order.
+
+    Each stem's indices in a copy are a random increasing sample of 1 to
+    :data:`~gideon_cd.lm.tokenizer.INDEX_HEADROOM` times that stem's largest index in
+    ``records``, so the objects keep their order and the plan is the same plan. Problems
+    larger than training have indices no training problem had: the scratch tokenizer gives
+    them whole tokens (the same headroom), and without these copies their embeddings stay
+    untrained. Shifting every index of 1x test problems by 20 took the ``ranked-todo`` model
+    from 10/10 to 5/10 gripper and from 9/10 to 2/10 blocksworld problems.
+    """
+    from gideon_cd.lm.tokenizer import INDEX_HEADROOM
+    from gideon_cd.pddl.logic import name_index
+
+    tasks = [record_task(r) for r in records]
+    largest: dict[str, int] = {}
+    for task in tasks:
+        for stem, index in map(name_index, task.objects):
+            if index is not None:
+                largest[stem] = max(largest.get(stem, 0), index)
+    copies = []
+    for record, task in zip(records, tasks):
+        reserved = {*task.predicates, *task.domain_constants, *(a.name for a in task.actions)}
+        groups: dict[str, list[tuple[int, str]]] = {}
+        for name in task.objects:
+            stem, index = name_index(name)
+            if index is not None and name not in task.domain_constants:
+                groups.setdefault(stem, []).append((index, name))
+        renaming: dict[str, str] = {}
+        for stem, members in groups.items():
+            free = [i for i in range(1, INDEX_HEADROOM * largest[stem] + 1) if f"{stem}{i}" not in reserved]
+            drawn = sorted(rng.sample(free, len(members)))
+            renaming.update((name, f"{stem}{i}") for (_, name), i in zip(sorted(members), drawn))
+        copies.append({**record, **_renamed_texts(record, renaming), "id": f"{record.get('id')}~spread"})
+    return copies
+
+
+def _renamed_texts(record: dict[str, Any], renaming: Mapping[str, str]) -> dict[str, str]:
+    """The record's problem and plan with each whole name of ``renaming`` replaced, all at once."""
+    import re
+
+    if not renaming:
+        return {}
+    pattern = re.compile(r"(?<![\w-])(" + "|".join(map(re.escape, renaming)) + r")(?![\w-])")
+    return {key: pattern.sub(lambda match: renaming[match.group(1)], record[key]) for key in ("input", "output")}
 
 
 def domain_constant_facts(records: Iterable[dict[str, Any]]) -> ConstantFacts:
@@ -780,6 +828,8 @@ def train(config: TrainConfig) -> TrainSummary:
 
     domains = sorted({record_domain(r) for r in train_records})
     constants = None if cfg.prompt_format == "gideon" else domain_constant_facts(train_records)
+    if cfg.spread_indices:
+        train_records = train_records + spread_indices(train_records, random.Random(cfg.seed))
     metadata = ModelMetadata(cfg.prompt_format, tuple(domains), cfg.canonical_names, constants, own)
     train_prompts, train_answers, _ = record_samples(train_records, cfg.prompt_format, constants)
     val_prompts, val_answers, val_owners = record_samples(val_records, cfg.prompt_format, constants)
