@@ -27,6 +27,7 @@ from gideon_cd.lm.training import (
     record_prompt,
     record_samples,
     record_task,
+    spread_indices,
     train,
 )
 from gideon_cd.pddl.logic import format_atom
@@ -372,6 +373,45 @@ def test_a_canonical_record_is_the_problem_plan_and_domain_in_canonical_names():
     mine = mine_records()[0]
     assert match_domain(record_task(mine)) is None
     assert canonical_record(mine) == {**mine, "domain": "mine"}, "a domain that is not bundled keeps its names"
+
+
+def test_spread_copies_are_the_same_plans_with_indices_redrawn_in_order_up_to_the_headroom():
+    import random
+
+    from gideon_cd.lm.tokenizer import INDEX_HEADROOM
+    from gideon_cd.pddl.logic import name_index
+    from gideon_cd.pddl.validate import validate_text
+
+    records = [canonical_record(r) for r in classic_records()]
+    largest: dict[str, int] = {}
+    for record in records:
+        for stem, index in map(name_index, record_task(record).objects):
+            largest[stem] = max(largest.get(stem, 0), index or 0)
+    copies = spread_indices(records, random.Random(0))
+    assert len(copies) == len(records)
+    moved = 0
+    for record, copy in zip(records, copies):
+        task, copied = record_task(record), record_task(copy)
+        assert validate_text(copied, plan=copy["output"]).valid, "the same plan, in the copy's names"
+        assert len(parse_plan(copy["output"]).actions) == len(parse_plan(record["output"]).actions)
+        stems = {}
+        for name in copied.objects:
+            stem, index = name_index(name)
+            if index is not None:
+                assert index <= INDEX_HEADROOM * largest[stem]
+                stems.setdefault(stem, []).append(index)
+        assert sorted(map(len, stems.values())) == sorted(
+            len([o for o in task.objects if name_index(o)[0] == stem]) for stem in stems
+        )
+        moved += set(copied.objects) != set(task.objects)
+        renaming = {}
+        for old, new in zip(*(parse_plan(r["output"]).actions for r in (record, copy))):
+            assert old.name == new.name
+            for a, b in zip(old.args, new.args):
+                assert renaming.setdefault(a, b) == b and name_index(a)[0] == name_index(b)[0]
+        pairs = sorted((name_index(a), name_index(b)) for a, b in renaming.items())
+        assert all(b1 < b2 for (a1, b1), (a2, b2) in zip(pairs, pairs[1:]) if a1[0] == a2[0]), "order kept"
+    assert moved == len(records), "every copy has other names"
 
 
 def mine_records() -> list[dict]:
