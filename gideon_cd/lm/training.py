@@ -355,13 +355,25 @@ def spread_indices(records: Sequence[dict[str, Any]], rng: random.Random) -> lis
 
 
 def _renamed_texts(record: dict[str, Any], renaming: Mapping[str, str]) -> dict[str, str]:
-    """The record's problem and plan with each whole name of ``renaming`` replaced, all at once."""
+    """The record's problem and plan with each whole name of ``renaming`` replaced, all at once.
+
+    The problem is written again as :func:`~gideon_cd.pddl.matching.canonical_task` writes one
+    (facts and goal conjuncts sorted by their text in the new names), so its prompts are the
+    ones ``plan()`` builds for a problem of these names.
+    """
+    import dataclasses
     import re
+
+    from gideon_cd.pddl.matching import sorted_formula
+    from gideon_cd.pddl.writer import write_problem
 
     if not renaming:
         return {}
     pattern = re.compile(r"(?<![\w-])(" + "|".join(map(re.escape, renaming)) + r")(?![\w-])")
-    return {key: pattern.sub(lambda match: renaming[match.group(1)], record[key]) for key in ("input", "output")}
+    renamed = {key: pattern.sub(lambda match: renaming[match.group(1)], record[key]) for key in ("input", "output")}
+    task = record_task({**record, **renamed})
+    renamed["input"] = write_problem(dataclasses.replace(task, goal=sorted_formula(task.goal)))
+    return renamed
 
 
 def domain_constant_facts(records: Iterable[dict[str, Any]]) -> ConstantFacts:

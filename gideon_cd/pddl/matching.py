@@ -729,7 +729,7 @@ class _CanonicalProblem:
             objects,
             declared,
             frozenset((atom[0], *map(rename, atom[1:])) for atom in init),
-            _sorted_formula(_formula_to_canonical(goal, None, rename)),
+            sorted_formula(_formula_to_canonical(goal, None, rename)),
         )
 
     @cached_property
@@ -781,15 +781,15 @@ def _formula_to_canonical(
     return Quantified(formula.kind, variables, _formula_to_canonical(formula.body, match, inner, depth + 1))
 
 
-def _sorted_formula(formula: Formula) -> Formula:
+def sorted_formula(formula: Formula) -> Formula:
     """``formula`` with nested conjunctions and disjunctions flattened, their parts deduplicated and sorted."""
     if isinstance(formula, (And, Or)):
-        parts = {format_formula(p): p for p in map(_sorted_formula, _flattened(formula))}
+        parts = {format_formula(p): p for p in map(sorted_formula, _flattened(formula))}
         return type(formula)(tuple(parts[k] for k in sorted(parts)))
     if isinstance(formula, Not):
-        return Not(_sorted_formula(formula.arg))
+        return Not(sorted_formula(formula.arg))
     if isinstance(formula, Quantified):
-        return Quantified(formula.kind, formula.variables, _sorted_formula(formula.body))
+        return Quantified(formula.kind, formula.variables, sorted_formula(formula.body))
     return formula
 
 

@@ -379,7 +379,7 @@ def test_spread_copies_are_the_same_plans_with_indices_redrawn_in_order_up_to_th
     import random
 
     from gideon_cd.lm.tokenizer import INDEX_HEADROOM
-    from gideon_cd.pddl.logic import name_index
+    from gideon_cd.pddl.logic import conjuncts, format_formula, name_index
     from gideon_cd.pddl.validate import validate_text
 
     records = [canonical_record(r) for r in classic_records()]
@@ -404,6 +404,8 @@ def test_spread_copies_are_the_same_plans_with_indices_redrawn_in_order_up_to_th
             len([o for o in task.objects if name_index(o)[0] == stem]) for stem in stems
         )
         moved += set(copied.objects) != set(task.objects)
+        goals = [format_formula(g) for g in conjuncts(copied.goal)]
+        assert goals == sorted(goals), "the goal in canonical_task's order, as plan() writes such a problem"
         renaming = {}
         for old, new in zip(*(parse_plan(r["output"]).actions for r in (record, copy))):
             assert old.name == new.name
