@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Reproduces the bundled default model (gideon_cd/lm/default_model/) end to end on CPU: one model
 # of all eight bundled domains (issue #13). Data from our own pipeline (builtin planner: h_FF
-# search, deterministic), a `medium` Qwen2 (192 x 6 layers, 3.1M parameters) trained from scratch
-# with its own BPE in canonical names on the `ranked-todo` prompt, then its evaluation. Generated data
+# search, deterministic), a `medium` Qwen2 (192 x 6 layers, 3.5M parameters with its vocabulary) trained from scratch
+# with its own BPE in canonical names on the `ranked-todo` prompt, each training problem also as a copy with
+# its object indices redrawn (--spread-indices), then its evaluation. Generated data
 # and checkpoints go under runs/ (gitignored). Times on this machine's 2 cores: data ~30 min,
-# training 29 min (1,753 s), evaluation ~1.2 h (Fast Downward's 60 s timeouts on joint_bar_25 and
+# training 42 min (2,513 s), evaluation ~1.2 h (Fast Downward's 60 s timeouts on joint_bar_25 and
 # the 3x problems take most of it).
 # Run long jobs from a snapshot of the tree (git worktree add --detach), not the tree you edit:
 # a job that imports an edited module mid-run dies.
@@ -29,19 +30,21 @@ python3 -m gideon_cd.cli pipeline logistics=500 ferry=400 miconic=400 spanner=40
 python3 bench/merge_datasets.py --out "$RUN/dataset" "$RUN/rest/dataset" "$RUN/gripper/dataset:gripper=800" \
     "$RUN/blocksworld/dataset"
 
-# 3. Training: one sample per state on a training plan's path (57,555), the `ranked-todo` prompt
-#    (the domain, the unmet goals, and the state's helpful actions, each with its change in h_FF),
-#    the loss over the actions the state allows; 5,000 steps (2.78 epochs). Interrupted, the same
-#    command with --resume goes on from the last checkpoint (the shipped run was resumed at 3,000).
-python3 -m gideon_cd.cli train --data "$RUN/dataset" --base medium --out "$RUN/ranked_todo" --prompt-format ranked-todo \
+# 3. Training: one sample per state on a training plan's path, the `ranked-todo` prompt (the domain,
+#    the unmet goals, and the state's helpful actions, each with its change in h_FF), the loss over
+#    the actions the state allows. Every training problem also comes as a copy whose object indices
+#    are redrawn in order up to 3x the largest (--spread-indices), so the names of problems up to 3x
+#    the training sizes are trained too: 8,800 problems, 115,110 samples; 5,000 steps (1.39 epochs).
+#    Interrupted, the same command with --resume goes on from the last checkpoint.
+python3 -m gideon_cd.cli train --data "$RUN/dataset" --base medium --out "$RUN/spread" --prompt-format ranked-todo \
     --max-steps 5000 --batch-size 32 --lr 5e-4 --seed 0 --threads 2 --constrained-loss --group-by-length \
-    --validity-sample 16 --validity-modes state --validity-max-steps 60 --eval-steps 1000
+    --validity-sample 16 --validity-modes state --validity-max-steps 60 --eval-steps 1000 --spread-indices
 
 # 4. Ship it: weights, tokenizer, config and the training log into the package.
 DEST=gideon_cd/lm/default_model
 mkdir -p "$DEST"
-cp "$RUN"/ranked_todo/{config.json,generation_config.json,model.safetensors,tokenizer.json,tokenizer_config.json} "$DEST"/
-cp "$RUN"/ranked_todo/{training_log.jsonl,training_summary.json} "$DEST"/
+cp "$RUN"/spread/{config.json,generation_config.json,model.safetensors,tokenizer.json,tokenizer_config.json} "$DEST"/
+cp "$RUN"/spread/{training_log.jsonl,training_summary.json} "$DEST"/
 
 # 5. Evaluation: every domain at training sizes (40 test problems a domain) and as renamed copies,
 #    with the no-model row and Fast Downward; 2x and 3x (10 problems a set); the joint-bar reference
