@@ -31,15 +31,21 @@ PRETOKENIZE_PATTERN = (
 INDEX_HEADROOM = 3  # indexed names get whole tokens up to this multiple of the largest index seen
 
 
-def with_index_headroom(names: Iterable[str]) -> set[str]:
-    """``names``, and for each stem with indices (``ball3``) every index up to INDEX_HEADROOM x its largest."""
+def largest_indices(names: Iterable[str]) -> dict[str, int]:
+    """For each stem of the indexed names (``ball3``) among ``names``, its largest index."""
     from gideon_cd.pddl.logic import name_index
 
-    whole = {n for n in names if n}
     largest: dict[str, int] = {}
-    for stem, index in map(name_index, whole):
+    for stem, index in map(name_index, names):
         if stem and index is not None:
             largest[stem] = max(largest.get(stem, 0), index)
+    return largest
+
+
+def with_index_headroom(names: Iterable[str]) -> set[str]:
+    """``names``, and for each stem with indices (``ball3``) every index up to INDEX_HEADROOM x its largest."""
+    whole = {n for n in names if n}
+    largest = largest_indices(whole)
     whole.update(f"{stem}{i}" for stem, top in largest.items() for i in range(1, INDEX_HEADROOM * top + 1))
     return whole
 

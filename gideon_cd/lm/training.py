@@ -326,54 +326,35 @@ def spread_indices(records: Sequence[dict[str, Any]], rng: random.Random) -> lis
     larger than training have indices no training problem had: the scratch tokenizer gives
     them whole tokens (the same headroom), and without these copies their embeddings stay
     untrained. Shifting every index of 1x test problems by 20 took the ``ranked-todo`` model
-    from 10/10 to 5/10 gripper and from 9/10 to 2/10 blocksworld problems.
+    from 10/10 to 5/10 gripper and from 9/10 to 2/10 blocksworld problems. The copy's problem
+    is written as ``canonical_task`` writes one, so its prompts are the ones ``plan()`` builds
+    for a problem of those names.
     """
-    from gideon_cd.lm.tokenizer import INDEX_HEADROOM
-    from gideon_cd.pddl.logic import name_index
+    from gideon_cd.lm.tokenizer import INDEX_HEADROOM, largest_indices
+    from gideon_cd.pddl.logic import GroundAction, name_index
+    from gideon_cd.pddl.matching import renamed_problem
+    from gideon_cd.pddl.plan_text import format_plan, parse_plan
 
     tasks = [record_task(r) for r in records]
-    largest: dict[str, int] = {}
-    for task in tasks:
-        for stem, index in map(name_index, task.objects):
-            if index is not None:
-                largest[stem] = max(largest.get(stem, 0), index)
+    largest = largest_indices(name for task in tasks for name in task.objects)
     copies = []
     for record, task in zip(records, tasks):
         reserved = {*task.predicates, *task.domain_constants, *(a.name for a in task.actions)}
         groups: dict[str, list[tuple[int, str]]] = {}
         for name in task.objects:
             stem, index = name_index(name)
-            if index is not None and name not in task.domain_constants:
+            if stem in largest and index is not None and name not in task.domain_constants:
                 groups.setdefault(stem, []).append((index, name))
         renaming: dict[str, str] = {}
         for stem, members in groups.items():
             free = [i for i in range(1, INDEX_HEADROOM * largest[stem] + 1) if f"{stem}{i}" not in reserved]
             drawn = sorted(rng.sample(free, len(members)))
             renaming.update((name, f"{stem}{i}") for (_, name), i in zip(sorted(members), drawn))
-        copies.append({**record, **_renamed_texts(record, renaming), "id": f"{record.get('id')}~spread"})
+        steps = parse_plan(record["output"]).actions
+        plan = [GroundAction(a.name, tuple(renaming.get(x, x) for x in a.args)) for a in steps]
+        copy = {"input": renamed_problem(task, renaming), "output": format_plan(plan)}
+        copies.append({**record, **copy, "id": f"{record.get('id')}~spread"})
     return copies
-
-
-def _renamed_texts(record: dict[str, Any], renaming: Mapping[str, str]) -> dict[str, str]:
-    """The record's problem and plan with each whole name of ``renaming`` replaced, all at once.
-
-    The problem is written again as :func:`~gideon_cd.pddl.matching.canonical_task` writes one
-    (facts and goal conjuncts sorted by their text in the new names), so its prompts are the
-    ones ``plan()`` builds for a problem of these names.
-    """
-    import dataclasses
-    import re
-
-    from gideon_cd.pddl.matching import sorted_formula
-    from gideon_cd.pddl.writer import write_problem
-
-    if not renaming:
-        return {}
-    pattern = re.compile(r"(?<![\w-])(" + "|".join(map(re.escape, renaming)) + r")(?![\w-])")
-    renamed = {key: pattern.sub(lambda match: renaming[match.group(1)], record[key]) for key in ("input", "output")}
-    task = record_task({**record, **renamed})
-    renamed["input"] = write_problem(dataclasses.replace(task, goal=sorted_formula(task.goal)))
-    return renamed
 
 
 def domain_constant_facts(records: Iterable[dict[str, Any]]) -> ConstantFacts:

@@ -683,6 +683,22 @@ def canonical_task(task: Task, match: DomainMatch) -> tuple[Task, Renaming]:
     return task, Renaming(best.match, best.objects)
 
 
+def renamed_problem(task: Task, objects: Mapping[str, str]) -> str:
+    """``task``'s problem with its objects renamed by ``objects`` (the others kept), as PDDL text written as
+    :func:`canonical_task` writes one (facts sorted, the goal's conjuncts sorted by their text in the new names)."""
+
+    def rename(term: str) -> str:
+        return objects.get(term, term)
+
+    renamed = dataclasses.replace(
+        task,
+        objects={rename(o): t for o, t in task.objects.items()},
+        init=frozenset((atom[0], *map(rename, atom[1:])) for atom in task.init),
+        goal=_sorted_formula(_formula_to_canonical(task.goal, None, rename)),
+    )
+    return write_problem(renamed)
+
+
 def _composed(match: DomainMatch, symmetry: DomainMatch) -> DomainMatch:
     """``match`` followed by a symmetry of its known domain."""
 
@@ -729,7 +745,7 @@ class _CanonicalProblem:
             objects,
             declared,
             frozenset((atom[0], *map(rename, atom[1:])) for atom in init),
-            sorted_formula(_formula_to_canonical(goal, None, rename)),
+            _sorted_formula(_formula_to_canonical(goal, None, rename)),
         )
 
     @cached_property
@@ -781,15 +797,15 @@ def _formula_to_canonical(
     return Quantified(formula.kind, variables, _formula_to_canonical(formula.body, match, inner, depth + 1))
 
 
-def sorted_formula(formula: Formula) -> Formula:
+def _sorted_formula(formula: Formula) -> Formula:
     """``formula`` with nested conjunctions and disjunctions flattened, their parts deduplicated and sorted."""
     if isinstance(formula, (And, Or)):
-        parts = {format_formula(p): p for p in map(sorted_formula, _flattened(formula))}
+        parts = {format_formula(p): p for p in map(_sorted_formula, _flattened(formula))}
         return type(formula)(tuple(parts[k] for k in sorted(parts)))
     if isinstance(formula, Not):
-        return Not(sorted_formula(formula.arg))
+        return Not(_sorted_formula(formula.arg))
     if isinstance(formula, Quantified):
-        return Quantified(formula.kind, formula.variables, sorted_formula(formula.body))
+        return Quantified(formula.kind, formula.variables, _sorted_formula(formula.body))
     return formula
 
 
