@@ -22,7 +22,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
             "tokenizer (CPU defaults: lr 2e-3, batch 16, cut-off 1024, compact prompt; --prompt-format step trains "
             "a model that is asked for one action at a time from the current state, helpful: the same with the "
             "state's helpful actions of a relaxed plan in the prompt, ranked: those actions alone, each with its "
-            "change in h_FF, lowest first, ranked-todo: ranked with the unmet goals before them). Multi-GPU: "
+            "change in h_FF, lowest first, ranked-todo: ranked with the unmet goals before them, ranked-best: "
+            "ranked-todo with only the actions of the lowest change). Multi-GPU: "
             "accelerate launch -m gideon_cd.cli train ... or torchrun --nproc-per-node N -m gideon_cd.cli train ..."
         ),
     )

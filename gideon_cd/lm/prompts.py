@@ -1,6 +1,6 @@
 """The one prompt template, shared by dataset building, training and planning.
 
-Five formats:
+Seven formats:
 
 - ``gideon``: the paper's Alpaca layout, domain text as the instruction and
   problem text as the input; works with any model that has the context for it.
@@ -36,6 +36,13 @@ Five formats:
 - ``ranked-todo``: the ``ranked`` prompt with a ``todo:`` line of the unmet goals between the
   domain and the helpful line. Among actions of equal change in h_FF (blocksworld's ``+0``
   pick-ups) the line does not say which one the goals need first; the goals do.
+- ``ranked-best``: the ``ranked-todo`` prompt whose helpful line keeps only the actions of
+  the lowest change (all ``-1``, say). A ``ranked-todo`` model trained at 1x reads the
+  line's numbers less the longer the line gets: at 2x gripper (8 rooms where training had
+  at most 4) it takes a ``+0`` move over the line's ``-1`` one in most states and wanders
+  to the step limit. The same model given only the lowest-change actions solved those
+  problems in about 100 steps. The line then no longer grows with the number of rooms,
+  locations or cars, only with the ties.
 
 Static facts (of predicates no action changes) decide which actions apply, which
 the state constraint enforces exactly, but also which ones lead anywhere: a
@@ -81,9 +88,9 @@ if TYPE_CHECKING:
     from gideon_cd.pddl.logic import GroundAction
     from gideon_cd.pddl.simulator import Simulator, State
 
-PROMPT_FORMATS = ("gideon", "compact", "step", "helpful", "ranked", "ranked-todo")
+PROMPT_FORMATS = ("gideon", "compact", "step", "helpful", "ranked", "ranked-todo", "ranked-best")
 # formats answered one action at a time
-STEPWISE_FORMATS = frozenset({"step", "helpful", "ranked", "ranked-todo"})
+STEPWISE_FORMATS = frozenset({"step", "helpful", "ranked", "ranked-todo", "ranked-best"})
 DEFAULT_FORMAT = "gideon"
 RESPONSE_MARKER = "### Response:\n"
 
@@ -110,8 +117,8 @@ def build_prompt(
     facts = task.init if state is None else state
     if fmt == "compact":
         return compact_prompt(task, fluent_facts(task, facts), constant_facts=constant_facts)
-    if fmt in ("ranked", "ranked-todo"):
-        return ranked_prompt(task, facts, sim, todo=fmt == "ranked-todo")
+    if fmt in ("ranked", "ranked-todo", "ranked-best"):
+        return ranked_prompt(task, facts, sim, todo=fmt != "ranked", lowest=fmt == "ranked-best")
     if fmt in STEPWISE_FORMATS:
         return step_prompt(task, facts, sim, constant_facts, helpful=fmt == "helpful")
     raise ValueError(f"unknown prompt format {fmt!r}; choose one of {', '.join(PROMPT_FORMATS)}")
@@ -173,13 +180,16 @@ def step_prompt(
     return compact_prompt(task, fluent_facts(task, facts), todo, constant_facts, hints)
 
 
-def ranked_prompt(task: Task, state: Iterable[GroundAtom], sim: Simulator | None = None, todo: bool = False) -> str:
+def ranked_prompt(
+    task: Task, state: Iterable[GroundAtom], sim: Simulator | None = None, todo: bool = False, lowest: bool = False
+) -> str:
     """The ``ranked`` prompt: the domain and the helpful actions of ``state`` with their change in h_FF.
 
-    With ``todo`` (the ``ranked-todo`` format) a ``todo:`` line of the unmet goals comes before them.
+    With ``todo`` (the ``ranked-todo`` format) a ``todo:`` line of the unmet goals comes before them;
+    with ``lowest`` too (``ranked-best``) the line keeps only the actions of the lowest change.
     """
     sim, facts = _simulated(task, state, sim)
-    line = helpful_actions(sim, facts, deltas=True)
+    line = helpful_actions(sim, facts, deltas=True, lowest=lowest)
     todo_line = _line("todo", sim.unmet_goals(facts) if todo else None)
     return f"domain: {task.domain_name}\n{todo_line}{_line('helpful', line)}{RESPONSE_MARKER}"
 
@@ -194,15 +204,15 @@ def _simulated(task: Task, state: Iterable[GroundAtom], sim: Simulator | None) -
 _RELAXED: weakref.WeakKeyDictionary[Any, Any] = weakref.WeakKeyDictionary()  # a simulator's RelaxedTask
 
 
-def helpful_actions(sim: Simulator, state: State, deltas: bool = False) -> list[str]:
+def helpful_actions(sim: Simulator, state: State, deltas: bool = False, lowest: bool = False) -> list[str]:
     """The ``helpful:`` line's actions: FF's helpful actions in ``state`` that apply there, sorted.
 
     A relaxed plan ignores negative preconditions, so a helpful action may not apply;
     those are left out. Empty where the relaxed goal is unreachable (a dead end).
     With ``deltas`` (the ``ranked`` format) each action is followed by its successor's h_FF
     less this state's (``-1``, ``+0``, ``+2``; ``dead`` where the successor's relaxed goal is
-    unreachable), and the actions are sorted by it, then by name.
-    The relaxation is built once per simulator.
+    unreachable), and the actions are sorted by it, then by name; with ``lowest`` too, only
+    those of the lowest change are kept. The relaxation is built once per simulator.
     """
     from gideon_cd.planners.relaxed import INF, RelaxedTask
 
@@ -214,6 +224,8 @@ def helpful_actions(sim: Simulator, state: State, deltas: bool = False) -> list[
     if not deltas:
         return sorted(str(a) for a in actions)
     ranked = sorted((relaxed.evaluate(sim.apply(state, a))[0] - h, str(a)) for a in actions)
+    if lowest and ranked:
+        ranked = [(delta, a) for delta, a in ranked if delta == ranked[0][0]]
     return [f"{a} {'dead' if delta == INF else f'{int(delta):+d}'}" for delta, a in ranked]
 
 

@@ -821,6 +821,8 @@ def train(config: TrainConfig) -> TrainSummary:
 
     domains = sorted({record_domain(r) for r in train_records})
     constants = None if cfg.prompt_format == "gideon" else domain_constant_facts(train_records)
+    # the names before spreading: their headroom already holds every spread index
+    names = pddl_names(train_records) if is_scratch_size(cfg.base) and not cfg.resume else ()
     if cfg.spread_indices:
         train_records = train_records + spread_indices(train_records, random.Random(cfg.seed))
     metadata = ModelMetadata(cfg.prompt_format, tuple(domains), cfg.canonical_names, constants, own)
@@ -828,7 +830,6 @@ def train(config: TrainConfig) -> TrainSummary:
     val_prompts, val_answers, val_owners = record_samples(val_records, cfg.prompt_format, constants)
 
     texts = [p + a for p, a in zip(train_prompts, train_answers)]
-    names = pddl_names(train_records) if is_scratch_size(cfg.base) and not cfg.resume else ()
     model, tokenizer = _prepare_base(cfg, texts, names)
     base_model = model.get_base_model() if cfg.lora else model
     metadata.write(base_model.config)

@@ -258,3 +258,24 @@ def test_the_ranked_todo_prompt_is_the_ranked_prompt_with_the_unmet_goals_before
             if action is not None:
                 state = sim.apply(state, action)
         assert unmet == [], problem
+
+
+@pytest.mark.parametrize("name", ["gripper", "ferry", "spanner"])
+def test_the_ranked_best_prompt_keeps_the_ranked_todo_lines_actions_of_the_lowest_change(name: str) -> None:
+    """``ranked-best``: the ``ranked-todo`` prompt whose helpful line holds only its actions of the lowest change,
+    in the same order, so the line is never empty where ``ranked-todo``'s is not."""
+    cut = 0
+    for problem in sorted((domains_dir() / name / "examples").glob("*.pddl")):
+        task = load_task(domain_path(name), problem)
+        sim = Simulator(task)
+        state = sim.initial_state
+        for action in parse_plan(problem.with_suffix(".plan").read_text()).actions:
+            full = build_prompt(task, "ranked-todo", state, sim)
+            head, line = full.removesuffix(RESPONSE_MARKER).rsplit("helpful: ", 1)
+            items = re.findall(r"(\([^)]*\)) (\S+)", line)
+            lowest = items[0][1]
+            kept = " ".join(f"{a} {d}" for a, d in items if d == lowest)
+            assert build_prompt(task, "ranked-best", state, sim) == f"{head}helpful: {kept}\n{RESPONSE_MARKER}"
+            cut += kept != line.strip()
+            state = sim.apply(state, action)
+    assert cut, "some line has actions of more than one change"
