@@ -26,7 +26,7 @@ from gideon_cd.benchmark.solvers import RunSettings, check_bench_mode, run_model
 from gideon_cd.benchmark.summary import summarize
 from gideon_cd.benchmark.tables import render_markdown
 from gideon_cd.data.progress import progress_bar
-from gideon_cd.data.storage import atomic_write_json, atomic_write_text
+from gideon_cd.data.storage import atomic_write_json, atomic_write_text, file_sha256, update_digest
 from gideon_cd.decoding.modes import MODES
 from gideon_cd.errors import GideonError
 from gideon_cd.lm.loading import release_model
@@ -158,7 +158,7 @@ def _run_info(config: BenchConfig, problems: list[BenchProblem], planners: list)
     return {
         "data": str(config.data),
         "data_name": config.data.name,
-        "data_sha256": hashlib.sha256(config.data.read_bytes()).hexdigest(),
+        "data_sha256": file_sha256(config.data),
         "limit": config.limit,
         "time_limit": s.time_limit,
         "memory_limit_mb": s.memory_limit_mb,
@@ -188,9 +188,7 @@ def model_digest(spec: ModelSpec) -> str | None:
     files = sorted(f for f in folder.iterdir() if f.name == "config.json" or f.suffix in (".safetensors", ".bin"))
     for file in files:
         digest.update(file.name.encode() + b"\0")
-        with file.open("rb") as stream:
-            for block in iter(lambda: stream.read(1 << 20), b""):
-                digest.update(block)
+        update_digest(digest, file)
     return digest.hexdigest()
 
 

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import hashlib
 import json
 import os
 import random
@@ -45,7 +44,7 @@ from typing import TYPE_CHECKING, Any
 
 from gideon_cd.data.dataset import DEFAULT_SPLIT, SPLITS, allocate, record, write_dataset_info, write_json_list
 from gideon_cd.data.executors import SolveJob, SolveResult, make_executor
-from gideon_cd.data.storage import JsonLines, atomic_write_json, atomic_write_text, remove_temporaries
+from gideon_cd.data.storage import JsonLines, atomic_write_json, atomic_write_text, file_sha256, remove_temporaries
 from gideon_cd.errors import ConfigError, GideonError
 from gideon_cd.planners.base import DEFAULT_MEMORY_LIMIT_MB
 from gideon_cd.planners.registry import DEFAULT_PLANNER, get_planner, resolve_name
@@ -149,10 +148,6 @@ class PipelineOptions:
     executor: str = "process"
     ray_address: str | None = None
     progress: bool = True
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _now() -> str:
@@ -337,8 +332,8 @@ class Pipeline:
                     "name": spec.name,
                     "domain_file": str(spec.domain_file),
                     "config_file": str(spec.config_file),
-                    "domain_sha256": _sha256(spec.domain_file),
-                    "config_sha256": _sha256(spec.config_file),
+                    "domain_sha256": file_sha256(spec.domain_file),
+                    "config_sha256": file_sha256(spec.config_file),
                     "seed": self.o.seed + i,
                 }
             )

@@ -15,6 +15,7 @@ on reading and cut off before the next append.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import shutil
@@ -27,6 +28,20 @@ from gideon_cd.errors import GideonError
 
 TEMPORARY_SUFFIX = ".tmp"
 """Every temporary file or folder here is ``.<target name>.<random>.tmp`` beside its target."""
+
+
+def update_digest(digest: Any, path: str | os.PathLike) -> None:
+    """Feed a file's bytes to ``digest`` (a ``hashlib`` object) in blocks: large weights never sit in memory."""
+    with open(path, "rb") as stream:
+        for block in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(block)
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """The sha256 of a file's bytes, hex: how manifests and benchmark results identify their inputs."""
+    digest = hashlib.sha256()
+    update_digest(digest, path)
+    return digest.hexdigest()
 
 
 def _temporary_name(path: Path) -> str:

@@ -18,6 +18,7 @@ from gideon_cd.data.pipeline import PipelineOptions, domain_quotas, parse_spec, 
 from gideon_cd.errors import ConfigError, GideonError
 from gideon_cd.pddl.validate import validate_text
 from gideon_cd.planners import BuiltinPlanner, PlanFailure, register_planner
+from gideon_cd.resources import domain_path, dpgc_dir
 
 
 class FlakyPlanner(BuiltinPlanner):
@@ -73,7 +74,10 @@ def test_single_domain_layout_records_and_manifest(tmp_path):
     info = json.loads((out / "dataset" / "dataset_info.json").read_text())
     assert info["gideon_train"]["file_name"] == "train.json"
     assert manifest["splits"] == {"train": 8, "val": 1, "test": 1}
-    assert manifest["planner"] == "builtin" and manifest["domains"][0]["config_sha256"]
+    assert manifest["planner"] == "builtin"
+    entry = manifest["domains"][0]
+    for key, path in (("domain_sha256", domain_path("joint_bar")), ("config_sha256", dpgc_dir() / "joint_bar.json")):
+        assert entry[key] == hashlib.sha256(path.read_bytes()).hexdigest(), key
     assert manifest["counts"]["joint_bar"]["used"] == 10
     assert (out / "logs" / "journal.jsonl").is_file()
     # rerunning the finished command does nothing and changes nothing
