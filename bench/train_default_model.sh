@@ -1,12 +1,15 @@
 #!/usr/bin/env bash
 # Reproduces the bundled default model (gideon_cd/lm/default_model/) end to end on CPU: one model
 # of all eight bundled domains (issue #13). Data from our own pipeline (builtin planner: h_FF
-# search, deterministic), a `medium` Qwen2 (192 x 6 layers, 3.5M parameters with its vocabulary) trained from scratch
-# with its own BPE in canonical names on the `ranked-todo` prompt, each training problem also as a copy with
+# search, deterministic), a `medium` Qwen2 (192 x 6 layers, 3.1M parameters with its vocabulary) trained from scratch
+# with its own BPE in canonical names on the `ranked-best` prompt, each training problem also as a copy with
 # its object indices redrawn (--spread-indices), then its evaluation. Generated data
-# and checkpoints go under runs/ (gitignored). Times on this machine's 2 cores: data ~30 min,
-# training 42 min (2,513 s), evaluation ~1.2 h (Fast Downward's 60 s timeouts on joint_bar_25 and
-# the 3x problems take most of it).
+# and checkpoints go under runs/ (gitignored). Times on this machine's 2 cores: data ~35 min,
+# training 37 min (2,195 s), evaluation ~50 min (Fast Downward's timeouts on joint_bar_25 and
+# 2x/3x spanner, and the model's on 3x logistics, take most of it).
+# The pipeline's 5 s timeouts depend on the machine, and each redraw shifts the split slots after it,
+# so a rerun's gripper, ferry, logistics, miconic and joint_bar splits can differ from the shipped
+# model's (blocksworld and spanner had no redraws and come out the same).
 # Run long jobs from a snapshot of the tree (git worktree add --detach), not the tree you edit:
 # a job that imports an edited module mid-run dies.
 set -euo pipefail
@@ -15,9 +18,9 @@ RUN=${RUN:-runs/default_model}
 BUILTIN=(--planner builtin --seed 22 --time-limit 5)
 
 # 1. Data. The pipeline redraws a problem its planner cannot solve in 5 s (its log names each).
-#    gripper: 2,000 problems in two batches (each split 0.8/0.1/0.1; 270 timeouts redrawn);
-#    blocksworld: 1,200 problems of 3-10 blocks (seed 23, one worker);
-#    the other six: 3,300 problems (52 timeouts redrawn, 10 minutes on two workers).
+#    gripper: 2,000 problems in two batches (each split 0.8/0.1/0.1; 328 timeouts redrawn);
+#    blocksworld: 1,200 problems of 3-10 blocks (seed 23, one worker, none redrawn);
+#    the other six: 3,300 problems (58 timeouts redrawn).
 python3 -m gideon_cd.cli pipeline gripper=400 "${BUILTIN[@]}" --workers 2 --out "$RUN/gripper"
 python3 -m gideon_cd.cli pipeline gripper --add 1600 "${BUILTIN[@]}" --workers 2 --out "$RUN/gripper"
 python3 -m gideon_cd.cli pipeline blocksworld=1200 --planner builtin --workers 1 --seed 23 --time-limit 5 \
@@ -30,27 +33,31 @@ python3 -m gideon_cd.cli pipeline logistics=500 ferry=400 miconic=400 spanner=40
 python3 bench/merge_datasets.py --out "$RUN/dataset" "$RUN/rest/dataset" "$RUN/gripper/dataset:gripper=800" \
     "$RUN/blocksworld/dataset"
 
-# 3. Training: one sample per state on a training plan's path, the `ranked-todo` prompt (the domain,
-#    the unmet goals, and the state's helpful actions, each with its change in h_FF), the loss over
-#    the actions the state allows. Every training problem also comes as a copy whose object indices
-#    are redrawn in order up to 3x the largest (--spread-indices), so the names of problems up to 3x
-#    the training sizes are trained too: 8,800 problems, 115,110 samples; 5,000 steps (1.39 epochs).
+# 3. Training: one sample per state on a training plan's path, the `ranked-best` prompt (the domain,
+#    the unmet goals, and the state's helpful actions of the lowest change in h_FF, with that change),
+#    the loss over the actions the state allows. Every training problem also comes as a copy whose object
+#    indices are redrawn in order up to 3x the largest (--spread-indices), so the names of problems up to
+#    3x the training sizes are trained too: 8,800 problems, 114,042 samples; 5,000 steps (1.40 epochs).
 #    Interrupted, the same command with --resume goes on from the last checkpoint.
-python3 -m gideon_cd.cli train --data "$RUN/dataset" --base medium --out "$RUN/spread" --prompt-format ranked-todo \
+python3 -m gideon_cd.cli train --data "$RUN/dataset" --base medium --out "$RUN/best" --prompt-format ranked-best \
     --max-steps 5000 --batch-size 32 --lr 5e-4 --seed 0 --threads 2 --constrained-loss --group-by-length \
     --validity-sample 16 --validity-modes state --validity-max-steps 60 --eval-steps 1000 --spread-indices
 
 # 4. Ship it: weights, tokenizer, config and the training log into the package.
 DEST=gideon_cd/lm/default_model
 mkdir -p "$DEST"
-cp "$RUN"/spread/{config.json,generation_config.json,model.safetensors,tokenizer.json,tokenizer_config.json} "$DEST"/
-cp "$RUN"/spread/{training_log.jsonl,training_summary.json} "$DEST"/
+cp "$RUN"/best/{config.json,generation_config.json,model.safetensors,tokenizer.json,tokenizer_config.json} "$DEST"/
+cp "$RUN"/best/{training_log.jsonl,training_summary.json} "$DEST"/
 
 # 5. Evaluation: every domain at training sizes (40 test problems a domain) and as renamed copies,
 #    with the no-model row and Fast Downward; 2x and 3x (10 problems a set); the joint-bar reference
 #    problems (the first 100 of each domain, leak-checked by problem key).
+#    joint_bar_25 on its own, with 10 s for Fast Downward, which times out on every one at 60 s too.
 python3 bench/eval_domains.py --model "$DEST" --dataset "$RUN/dataset" --modes state --factors "" --n 40 \
+    --domains blocksworld,ferry,gripper,logistics,miconic,spanner,joint_bar \
     --workers 2 --time-limit 60 --max-steps 300 --out bench/results/domains/1x
+python3 bench/eval_domains.py --model "$DEST" --dataset "$RUN/dataset" --modes state --factors "" --n 40 \
+    --domains joint_bar_25 --workers 2 --time-limit 10 --max-steps 300 --out bench/results/domains/1x_joint_bar_25
 python3 bench/eval_domains.py --model "$DEST" --dataset "$RUN/dataset" --modes state --factors 2,3 --n 10 \
     --no-renamed --no-no-model --workers 2 --time-limit 60 --max-steps 400 --out bench/results/domains/scaled
 python3 bench/eval_default_model.py --model "$DEST" --dataset "$RUN/dataset" --sets reference --modes state \

@@ -163,7 +163,7 @@ def test_bundled_default_model_plans_executably():
             load_model(None)
         return
     loaded = load_model(None)
-    assert loaded.prompt_format == "ranked-todo"
+    assert loaded.prompt_format == "ranked-best"
     assert sorted(loaded.domains) == sorted(bundled_domains())  # one model of every bundled domain (#13)
     # the README's main command: the bundled model solves the bundled example it streams
     result = plan(DOMAIN, PROBLEM, model=None, max_steps=50)
