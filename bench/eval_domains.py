@@ -14,9 +14,11 @@ For each bundled domain, three kinds of problem the model never saw:
   action, type and object a random word, random case, every order shuffled:
   :func:`gideon_cd.pddl.obfuscation.random_copy`), planned in state mode.
 
-Solvers: the model in each of ``--modes`` (``plan()``, temperature 0), the no-model baseline
-(``random``: state mode's masking and loop avoidance with a random choice instead of the model)
-and Fast Downward lama-first, all under one ``--time-limit``; every plan is checked by the
+Solvers: the model in each of ``--modes`` (``plan()``, temperature 0), the no-model baselines
+(``random``: state mode's masking and loop avoidance with a random choice instead of the model;
+``random-helpful``: the same under state mode's helpful-action pruning, so what the model adds
+beyond its prompt's line; both with the model's ``--max-steps``) and Fast Downward lama-first,
+all under one ``--time-limit``; every plan is checked by the
 validator. Plan lengths are reported against Fast Downward's on the same problem, and search
 mode's expanded nodes against Fast Downward's. Writes ``rows.jsonl`` (one line per plan, as it
 finishes: an interrupted run keeps what it did, and a rerun skips rows already there),
@@ -40,6 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # the lite runtime: one BLAS thread a worker
 DOMAINS = ("blocksworld", "gripper", "logistics", "ferry", "miconic", "spanner", "joint_bar", "joint_bar_25")
 FIXED_SIZES = {"joint_bar", "joint_bar_25"}  # one chain of 4 links: nothing to scale
+NO_MODEL = ("random", "random-helpful")  # the no-model rows: 1x both, larger sets the pruned walk only
 
 _MODEL = None
 
@@ -71,8 +74,9 @@ def run_job(job: dict) -> dict:
     task = parse_task(job["domain_text"], job["problem_text"])
     started = time.perf_counter()
     row = {k: job[k] for k in ("domain", "set", "problem", "solver")}
-    if job["solver"] in ("fast-downward", "random"):
-        result = get_planner(job["solver"]).solve(task, time_limit=job["time_limit"])
+    if job["solver"] in NO_MODEL or job["solver"] == "fast-downward":
+        options = {"max_steps": job["max_steps"]} if job["solver"] in NO_MODEL else {}
+        result = get_planner(job["solver"], **options).solve(task, time_limit=job["time_limit"])
         row.update(valid=result.solved, status=result.status, length=len(result.plan or []))
         row["nodes"] = result.stats.get("expanded")
     else:
@@ -120,8 +124,8 @@ def collect_jobs(args: argparse.Namespace) -> list[dict]:
     for domain in args.domains:
         for set_name, name, domain_text, problem_text in problems_of(domain, args, seen):
             solvers = ["state"] if set_name == "renamed" else [*args.modes, "fast-downward"]
-            if set_name == "1x" and args.no_model:
-                solvers.append("random")
+            if args.no_model and set_name != "renamed":
+                solvers += NO_MODEL if set_name == "1x" else NO_MODEL[1:]
             for solver in solvers:
                 job = {"domain": domain, "set": set_name, "problem": name, "solver": solver}
                 job.update(domain_text=domain_text, problem_text=problem_text)

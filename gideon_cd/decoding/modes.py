@@ -9,8 +9,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from enum import StrEnum
 
+from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator, State
 
 
@@ -48,6 +50,7 @@ def make_processors(  # noqa: PLR0913 -- the state constraint's keyword options,
     stop_at_goal: bool = True,
     avoid_loops: bool = True,
     visited_states: tuple[State, ...] = (),
+    preferred_actions: Collection[GroundAction] | None = None,
 ) -> list:
     """The logits processors for ``mode`` (an empty list for ``free``; search mode does not decode)."""
     from gideon_cd.errors import GideonError
@@ -73,5 +76,6 @@ def make_processors(  # noqa: PLR0913 -- the state constraint's keyword options,
             stop_at_goal=stop_at_goal,
             avoid_loops=avoid_loops,
             visited_states=visited_states,
+            preferred_actions=preferred_actions,
         )
     ]

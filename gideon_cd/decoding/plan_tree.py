@@ -12,7 +12,7 @@ beam that shares a prefix shares its nodes.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable
+from collections.abc import Collection, Iterable
 from dataclasses import dataclass
 
 from gideon_cd.pddl.logic import GroundAction
@@ -110,6 +110,8 @@ class PlanNode:
         if tree.avoid_loops:
             fresh = [a for a in applicable if self._successors[a] not in self.visited]
             allowed = fresh or applicable  # a loop is allowed when it is the only way on
+        if self.parent is None and tree.preferred:
+            allowed = [a for a in allowed if a in tree.preferred] or allowed
         return build_trie(allowed)
 
     def child(self, action: GroundAction) -> PlanNode:
@@ -136,7 +138,13 @@ class PlanNode:
 
 
 class PlanTree:
-    """Root of the prefix cache for one problem and one initial state."""
+    """Root of the prefix cache for one problem and one initial state.
+
+    ``preferred`` (helpful-action pruning, as FF's): the root's allowed actions are cut to
+    those of them in ``preferred`` where at least one is left after loop avoidance, else
+    they stay as they are; so pruning never makes a plan impossible that was possible
+    without it. A stepwise plan passes its prompt's helpful line here for each step.
+    """
 
     def __init__(
         self,
@@ -147,9 +155,11 @@ class PlanTree:
         stop_at_goal: bool = True,
         avoid_loops: bool = True,
         visited: Iterable[State] = (),
+        preferred: Collection[GroundAction] | None = None,
     ) -> None:
         self.sim = sim
         self.visited = frozenset(visited)  # states reached before the root (loop avoidance counts them)
+        self.preferred = frozenset(preferred or ())
         self.max_steps = max_steps
         self.stop_at_goal = stop_at_goal
         self.avoid_loops = avoid_loops

@@ -20,7 +20,7 @@ known parent is replayed from its text.
 from __future__ import annotations
 
 import sys
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 
 import numpy as np
 import torch
@@ -29,6 +29,7 @@ from transformers import LogitsProcessor
 from gideon_cd.decoding.constraint import Cursor, TokenConstraint
 from gideon_cd.decoding.plan_tree import PlanTree
 from gideon_cd.errors import ModelError
+from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator, State
 
 _NUMPY_DTYPES = frozenset({torch.float16, torch.float32, torch.float64})
@@ -71,7 +72,9 @@ class StateConstraintProcessor(LogitsProcessor):
     ``PrefixConstrainedLogitsProcessor``). ``initial_states`` (one, or one per
     simulator) replace the problems' initial states; ``visited_states`` count as
     visited for loop avoidance (``avoid_loops``: an action returning to a visited state
-    is masked unless it is the only way on); ``max_steps`` bounds the plan length;
+    is masked unless it is the only way on); ``preferred_actions`` prune the first action
+    to those of them still allowed, where one is (:class:`~gideon_cd.decoding.plan_tree.PlanTree`);
+    ``max_steps`` bounds the plan length;
     ``stop_at_goal`` makes EOS the only choice once the goal holds.
 
     Works with greedy search, sampling, beam search and left-padded batches (all rows'
@@ -120,6 +123,7 @@ class StateConstraintProcessor(LogitsProcessor):
         stop_at_goal: bool = True,
         avoid_loops: bool = True,
         visited_states: Sequence[State] = (),
+        preferred_actions: Collection[GroundAction] | None = None,
     ) -> None:
         self.per_prompt = isinstance(simulators, Sequence)
         sims = list(simulators) if self.per_prompt else [simulators]
@@ -131,7 +135,13 @@ class StateConstraintProcessor(LogitsProcessor):
             raise ModelError(f"{len(sims)} simulators and {len(states)} initial states: give one state per simulator")
         self.trees = [
             PlanTree(
-                s, st, max_steps=max_steps, stop_at_goal=stop_at_goal, avoid_loops=avoid_loops, visited=visited_states
+                s,
+                st,
+                max_steps=max_steps,
+                stop_at_goal=stop_at_goal,
+                avoid_loops=avoid_loops,
+                visited=visited_states,
+                preferred=preferred_actions,
             )
             for s, st in zip(sims, states)
         ]

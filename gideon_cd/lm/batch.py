@@ -75,6 +75,7 @@ def plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batch's
     any_domain: bool = False,
     max_nodes: int = DEFAULT_MAX_NODES,
     anytime: bool = False,
+    helpful_pruning: bool = True,
     return_exceptions: bool = False,
     workers: int = 1,
     **generation_kwargs: Any,
@@ -103,6 +104,7 @@ def plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batch's
         any_domain=any_domain,
         max_nodes=max_nodes,
         anytime=anytime,
+        helpful_pruning=helpful_pruning,
         return_exceptions=return_exceptions,
         workers=workers,
         **generation_kwargs,
@@ -127,6 +129,7 @@ def stream_plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batc
     any_domain: bool = False,
     max_nodes: int = DEFAULT_MAX_NODES,
     anytime: bool = False,
+    helpful_pruning: bool = True,
     return_exceptions: bool = False,
     workers: int = 1,
     **generation_kwargs: Any,
@@ -153,6 +156,7 @@ def stream_plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batc
             "any_domain": any_domain,
             "max_nodes": max_nodes,
             "anytime": anytime,
+            "helpful_pruning": helpful_pruning,
             "return_exceptions": return_exceptions,
             **generation_kwargs,
         }
@@ -160,7 +164,16 @@ def stream_plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batc
         return
     loaded = load_model(model)
     options = _Options(
-        mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs, anytime
+        mode,
+        max_steps,
+        temperature,
+        stop_event,
+        time_limit,
+        stop_at_goal,
+        avoid_loops,
+        generation_kwargs,
+        anytime,
+        helpful_pruning,
     )
     prepared = _Preparing(problems, loaded, options, any_domain, return_exceptions)
     if mode == Mode.SEARCH or options.beams > 1:

@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode, make_processors
 from gideon_cd.errors import GideonError, InternalError, PlanSyntaxError
 from gideon_cd.lm.loading import LoadedModel, is_lite, load_model, pad_token_id
-from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt, prompt_ids
+from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt, line_actions, prompt_ids
 from gideon_cd.lm.recognition import ModelView, model_view
 from gideon_cd.pddl.logic import GroundAction, GroundAtom
 from gideon_cd.pddl.plan_text import format_plan, parse_plan
@@ -132,6 +132,7 @@ def plan(  # noqa: PLR0913 -- the public API: keyword options, as generate() has
     any_domain: bool = False,
     max_nodes: int = DEFAULT_MAX_NODES,
     anytime: bool = False,
+    helpful_pruning: bool = True,
     **generation_kwargs: Any,
 ) -> PlanResult:
     """Plan ``problem`` with ``model`` in ``mode``; see :func:`stream_plan` for the arguments."""
@@ -151,6 +152,7 @@ def plan(  # noqa: PLR0913 -- the public API: keyword options, as generate() has
             any_domain=any_domain,
             max_nodes=max_nodes,
             anytime=anytime,
+            helpful_pruning=helpful_pruning,
             **generation_kwargs,
         )
     )
@@ -172,6 +174,7 @@ def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generat
     any_domain: bool = False,
     max_nodes: int = DEFAULT_MAX_NODES,
     anytime: bool = False,
+    helpful_pruning: bool = True,
     **generation_kwargs: Any,
 ) -> Iterator[PlannedStep | PlanResult]:
     """Yield a :class:`PlannedStep` per generated action, then exactly one :class:`PlanResult`.
@@ -191,11 +194,23 @@ def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generat
     (search mode only, else a GideonError) keeps searching after the first plan for shorter ones until
     ``time_limit``, ``max_nodes``, ``stop_event`` or the end of the search space; still nothing is
     streamed until then, when the best plan's steps come at once, and ``result.search.improvements``
-    lists every plan found.
+    lists every plan found. ``helpful_pruning`` (state mode, a model whose prompt has a helpful line:
+    ``helpful`` and the ``ranked`` formats) lets the model choose only among the line's actions
+    wherever one of them is allowed, as FF prunes to its helpful actions; the other allowed actions
+    remain where none is (see :class:`gideon_cd.decoding.plan_tree.PlanTree`).
     """
     mode = check_mode(mode)
     options = _Options(
-        mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs, anytime
+        mode,
+        max_steps,
+        temperature,
+        stop_event,
+        time_limit,
+        stop_at_goal,
+        avoid_loops,
+        generation_kwargs,
+        anytime,
+        helpful_pruning,
     )
     prepared = prepare_plan(domain, problem, load_model(model), options, initial_state, any_domain=any_domain)
     yield from prepared.in_user_names(prepared.items(max_nodes))
@@ -342,6 +357,7 @@ class _Options:
     avoid_loops: bool
     generate: dict[str, Any]  # passed on to ``model.generate``
     anytime: bool = False  # search mode: go on after the first plan for shorter ones (gideon_cd.lm.search)
+    helpful_pruning: bool = True  # state mode, a stepwise model with a helpful line: choose among the line
 
     def __post_init__(self) -> None:
         if self.anytime and self.mode != Mode.SEARCH:
@@ -461,13 +477,20 @@ class _Streamed:
 class _Run:
     """One generation: a worker thread runs ``generate``; this one streams its actions, then builds the result."""
 
-    def __init__(self, context: _Context, prompt: str, visited: tuple[State, ...] = ()):
+    def __init__(
+        self,
+        context: _Context,
+        prompt: str,
+        visited: tuple[State, ...] = (),
+        preferred: frozenset[GroundAction] | None = None,
+    ):
         from gideon_cd.decoding.vocab import vocab_index
 
         loaded = context.loaded
         self.loaded, self.sim, self.state, self.prompt = loaded, context.sim, context.state, prompt
         self.options, self.start = context.options, context.start
         self.visited = visited  # earlier states of a stepwise plan, for loop avoidance
+        self.preferred = preferred  # the prompt's helpful line, the first action's pruning (state mode)
         self.texts = vocab_index(loaded.tokenizer).texts
         tokenizer = loaded.tokenizer
         self.end_ids = {i for i in (tokenizer.eos_token_id, tokenizer.pad_token_id) if i is not None}
@@ -527,6 +550,7 @@ class _Run:
             stop_at_goal=opts.stop_at_goal,
             avoid_loops=opts.avoid_loops,
             visited=self.visited,
+            preferred=self.preferred,
         )
         constraint = TokenConstraint(self.loaded.tokenizer)
         return GreedyRow(constraint, tree, self.should_stop, self.max_new_tokens)
@@ -550,6 +574,7 @@ class _Run:
             stop_at_goal=opts.stop_at_goal,
             avoid_loops=opts.avoid_loops,
             visited_states=self.visited,
+            preferred_actions=self.preferred,
         )
 
     @property
@@ -713,13 +738,14 @@ class _StepwiseRun:
             self.ended, self.over = Status.TIMEOUT, True
             return None
         ctx = self.context
-        prompt = prompt_for(
-            ctx.sim.task, ctx.loaded.prompt_format, self.state, self.sim, constant_facts=ctx.constant_facts
-        )
+        fmt = ctx.loaded.prompt_format
+        prompt = prompt_for(ctx.sim.task, fmt, self.state, self.sim, constant_facts=ctx.constant_facts)
+        pruned = opts.helpful_pruning and opts.mode == Mode.STATE
+        preferred = line_actions(self.sim, fmt, self.state) if pruned else None
         step = replace(
             ctx, state=self.state, options=replace(opts, max_steps=1, time_limit=remaining), start=time.monotonic()
         )
-        return _Run(step, prompt, tuple(self.visited))
+        return _Run(step, prompt, tuple(self.visited), preferred)
 
     def take(self, result: PlanResult) -> PlannedStep | None:
         """Add the action one step's generation gave (its :class:`PlannedStep`), or end the plan (``None``)."""

@@ -91,6 +91,7 @@ if TYPE_CHECKING:
 PROMPT_FORMATS = ("gideon", "compact", "step", "helpful", "ranked", "ranked-todo", "ranked-best")
 # formats answered one action at a time
 STEPWISE_FORMATS = frozenset({"step", "helpful", "ranked", "ranked-todo", "ranked-best"})
+RANKED_FORMATS = ("ranked", "ranked-todo", "ranked-best")  # the helpful line with each action's change in h_FF
 DEFAULT_FORMAT = "gideon"
 RESPONSE_MARKER = "### Response:\n"
 
@@ -117,7 +118,7 @@ def build_prompt(
     facts = task.init if state is None else state
     if fmt == "compact":
         return compact_prompt(task, fluent_facts(task, facts), constant_facts=constant_facts)
-    if fmt in ("ranked", "ranked-todo", "ranked-best"):
+    if fmt in RANKED_FORMATS:
         return ranked_prompt(task, facts, sim, todo=fmt != "ranked", lowest=fmt == "ranked-best")
     if fmt in STEPWISE_FORMATS:
         return step_prompt(task, facts, sim, constant_facts, helpful=fmt == "helpful")
@@ -202,6 +203,7 @@ def _simulated(task: Task, state: Iterable[GroundAtom], sim: Simulator | None) -
 
 
 _RELAXED: weakref.WeakKeyDictionary[Any, Any] = weakref.WeakKeyDictionary()  # a simulator's RelaxedTask
+_LAST_RANKED: weakref.WeakKeyDictionary[Any, Any] = weakref.WeakKeyDictionary()  # a simulator's last ranked line
 
 
 def helpful_actions(sim: Simulator, state: State, deltas: bool = False, lowest: bool = False) -> list[str]:
@@ -211,22 +213,63 @@ def helpful_actions(sim: Simulator, state: State, deltas: bool = False, lowest: 
     those are left out. Empty where the relaxed goal is unreachable (a dead end).
     With ``deltas`` (the ``ranked`` format) each action is followed by its successor's h_FF
     less this state's (``-1``, ``+0``, ``+2``; ``dead`` where the successor's relaxed goal is
-    unreachable), and the actions are sorted by it, then by name; with ``lowest`` too, only
-    those of the lowest change are kept. The relaxation is built once per simulator.
+    unreachable), and the actions are sorted by it, then by name (:func:`ranked_helpful`).
     """
-    from gideon_cd.planners.relaxed import INF, RelaxedTask
+    from gideon_cd.planners.relaxed import INF
+
+    if not deltas:
+        return sorted(str(a) for a in _applicable_helpful(sim, state))
+    return [f"{a} {'dead' if delta == INF else f'{int(delta):+d}'}" for delta, a in ranked_helpful(sim, state, lowest)]
+
+
+def ranked_helpful(sim: Simulator, state: State, lowest: bool = False) -> list[tuple[float, GroundAction]]:
+    """The ranked line's (change in h_FF, action) pairs in ``state``, lowest change first, then by name.
+
+    With ``lowest`` only those of the lowest change are kept (``ranked-best``). The last
+    state's line is kept per simulator, so the plan loop that prompts with it and then
+    prunes to it (:func:`line_actions`) computes it once.
+    """
+    last = _LAST_RANKED.get(sim)
+    if last is not None and last[0] == (state, lowest):
+        return last[1]
+    relaxed = _relaxed(sim)
+    h = relaxed.evaluate(state)[0]
+    ranked = sorted(
+        ((relaxed.evaluate(sim.apply(state, a))[0] - h, a) for a in _applicable_helpful(sim, state)),
+        key=lambda pair: (pair[0], str(pair[1])),
+    )
+    if lowest and ranked:
+        ranked = [(delta, a) for delta, a in ranked if delta == ranked[0][0]]
+    _LAST_RANKED[sim] = ((state, lowest), ranked)
+    return ranked
+
+
+def line_actions(sim: Simulator, fmt: str, state: State) -> frozenset[GroundAction] | None:
+    """The actions the ``fmt`` prompt's helpful line shows in ``state``; ``None`` for a format without one.
+
+    State mode prunes the model's choice to them (FF's helpful-action pruning, see
+    :class:`gideon_cd.decoding.plan_tree.PlanTree`'s ``preferred``).
+    """
+    if fmt == "helpful":
+        return frozenset(_applicable_helpful(sim, state))
+    if fmt in RANKED_FORMATS:
+        return frozenset(a for _, a in ranked_helpful(sim, state, lowest=fmt == "ranked-best"))
+    return None
+
+
+def _relaxed(sim: Simulator):
+    """``sim``'s :class:`~gideon_cd.planners.relaxed.RelaxedTask`, built once per simulator."""
+    from gideon_cd.planners.relaxed import RelaxedTask
 
     relaxed = _RELAXED.get(sim)
     if relaxed is None:
         relaxed = _RELAXED[sim] = RelaxedTask(sim)
-    h, helpful = relaxed.evaluate(state)
-    actions = [a for a in helpful if sim.is_applicable(state, a)]
-    if not deltas:
-        return sorted(str(a) for a in actions)
-    ranked = sorted((relaxed.evaluate(sim.apply(state, a))[0] - h, str(a)) for a in actions)
-    if lowest and ranked:
-        ranked = [(delta, a) for delta, a in ranked if delta == ranked[0][0]]
-    return [f"{a} {'dead' if delta == INF else f'{int(delta):+d}'}" for delta, a in ranked]
+    return relaxed
+
+
+def _applicable_helpful(sim: Simulator, state: State) -> list[GroundAction]:
+    """FF's helpful actions in ``state`` that apply there (a relaxed plan ignores negative preconditions)."""
+    return [a for a in _relaxed(sim).evaluate(state)[1] if sim.is_applicable(state, a)]
 
 
 def _line(name: str, items: list[str] | None) -> str:

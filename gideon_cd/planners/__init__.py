@@ -2,8 +2,9 @@
 
 Registered: ``fast-downward`` (default, alias ``lama-first``), ``builtin``
 (search on our simulator), ``probe`` (external binary), ``lapkt`` (BFWS, optional extra),
-and ``random`` (alias ``no-model``: the benchmark's no-model baseline, a random walk with loop
-avoidance). Every plan a planner returns is replayed by our validator before it is reported as solved.
+``random`` (alias ``no-model``: the benchmark's no-model baseline, a random walk with loop
+avoidance) and ``random-helpful`` (the same walk under the bundled model's helpful-action
+pruning). Every plan a planner returns is replayed by our validator before it is reported as solved.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from gideon_cd.planners.builtin import BuiltinPlanner
 from gideon_cd.planners.fast_downward import FastDownwardPlanner
 from gideon_cd.planners.lapkt import LapktPlanner
 from gideon_cd.planners.probe import ProbePlanner
-from gideon_cd.planners.random_policy import RandomPolicy
+from gideon_cd.planners.random_policy import RandomHelpfulPolicy, RandomPolicy
 from gideon_cd.planners.registry import (
     DEFAULT_PLANNER,
     available_planners,
@@ -34,6 +35,7 @@ register_planner("builtin", BuiltinPlanner)
 register_planner("probe", ProbePlanner)
 register_planner("lapkt", LapktPlanner, aliases=("bfws",))
 register_planner("random", RandomPolicy, aliases=("no-model",))
+register_planner("random-helpful", RandomHelpfulPolicy)
 
 __all__ = [
     "DEFAULT_MEMORY_LIMIT_MB",
@@ -47,6 +49,7 @@ __all__ = [
     "Planner",
     "PlannerResult",
     "ProbePlanner",
+    "RandomHelpfulPolicy",
     "RandomPolicy",
     "available_planners",
     "get_planner",

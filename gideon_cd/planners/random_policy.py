@@ -8,6 +8,11 @@ this row is what it learned; a domain where this row scores close to the model
 tests nothing. It never backtracks, so it is a policy, not a complete planner.
 The walk of a problem is seeded by the problem's own text, so a rerun draws the
 same plan.
+
+``random-helpful`` is the same walk under state mode's helpful-action pruning as the
+bundled model (``ranked-best`` format) gets it: where one of the line's actions (the
+helpful actions of the lowest change in h_FF) is allowed, it takes one of those at
+random. Against it the model row shows what the model adds beyond its prompt's line.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import hashlib
 import random
 import time
 
+from gideon_cd.lm.prompts import line_actions
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import Task
@@ -28,6 +34,7 @@ class RandomPolicy(Planner):
     """Uniform random applicable actions with loop avoidance; ``seed`` mixes into each problem's own seed."""
 
     name = "random"
+    line_format: str | None = None  # the prompt format whose helpful line prunes the choice (None: no pruning)
 
     def __init__(self, max_steps: int = DEFAULT_MAX_STEPS, seed: int = 0) -> None:
         self.max_steps = max_steps
@@ -50,8 +57,18 @@ class RandomPolicy(Planner):
             if not moves:
                 raise PlanFailure("dead-end", f"no applicable action after {len(plan)} steps")
             fresh = [(a, s) for a, s in moves if s not in visited] or moves
+            if self.line_format is not None:
+                line = line_actions(sim, self.line_format, state) or ()
+                fresh = [(a, s) for a, s in fresh if a in line] or fresh
             action, state = fresh[rng.randrange(len(fresh))]
             visited.add(state)
             plan.append(action)
         stats["steps"] = len(plan)
         return plan
+
+
+class RandomHelpfulPolicy(RandomPolicy):
+    """The random walk pruned to the ``ranked-best`` line's actions wherever one is allowed."""
+
+    name = "random-helpful"
+    line_format = "ranked-best"

@@ -444,3 +444,17 @@ def test_one_processor_serves_consecutive_generations():
         text = "".join(proc.vocab.texts[t] for t in out[0, enc["input_ids"].shape[1] :].tolist() if t != proc.eos_id)
         complete = text[: text.rfind("\n") + 1]
         assert replay(sim, parse_plan(complete).actions).failure is None, text
+
+
+def test_preferred_actions_prune_the_first_action_where_one_of_them_is_still_allowed():
+    task = parse_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM)
+    sim = Simulator(task)
+    tokenizer = tiny("char")[1]
+    by_target = {a.args[1]: a for a in sim.applicable(sim.initial_state)}
+    at_s2 = sim.apply(sim.initial_state, by_target["s2"])
+    prefix = tokenizer("(go s1 s", add_special_tokens=False)["input_ids"]
+    pruned = StateConstraintProcessor(tokenizer, sim, preferred_actions=[by_target["s2"]])
+    assert {pruned.vocab.texts[i] for i in allowed_ids(pruned, prefix)} == {"2"}
+    # the preferred action leads back to a visited state: loop avoidance wins, the other action stays
+    both = StateConstraintProcessor(tokenizer, sim, visited_states=[at_s2], preferred_actions=[by_target["s2"]])
+    assert {both.vocab.texts[i] for i in allowed_ids(both, prefix)} == {"3"}

@@ -257,3 +257,30 @@ def test_stepwise_cancel_and_timeout(stepwise):
     event.set()
     assert plan(DOMAIN, PROBLEM, stepwise, max_steps=50, stop_event=event).status == "cancelled"
     assert plan(DOMAIN, PROBLEM, stepwise, max_steps=50, time_limit=0.0).status == "timeout"
+
+
+def test_state_mode_prunes_a_ranked_model_to_its_prompts_line_and_the_switch_turns_it_off():
+    """Helpful-action pruning: each step of a ``ranked-best`` model is one of its prompt's line where one is new."""
+    from gideon_cd.lm.prompts import line_actions
+    from tests.helpers.tiny_models import build_model
+
+    tokenizer = tiny("byte_bpe")[1]
+    model = build_model(tokenizer, seed=2, prompt_format="ranked-best")
+    domain = domain_path("gripper")
+    problem = sorted(domain.parent.glob("examples/*.pddl"))[0]
+    sim = Simulator(load_task(domain, problem))
+    off_line = {True: 0, False: 0}
+    for pruning in (True, False):
+        for seed in range(3):
+            torch.manual_seed(seed)
+            result = plan(domain, problem, (model, tokenizer), "state", max_steps=8, temperature=1.0,
+                          helpful_pruning=pruning)  # fmt: skip
+            state, seen = sim.initial_state, {sim.initial_state}
+            for action in result.actions:
+                line = line_actions(sim, "ranked-best", state)
+                if any(sim.apply(state, a) not in seen for a in line):  # one of the line's actions was allowed
+                    off_line[pruning] += action not in line
+                state = sim.apply(state, action)
+                seen.add(state)
+    assert off_line[True] == 0
+    assert off_line[False] > 0, "an untrained model left alone strays from the line"

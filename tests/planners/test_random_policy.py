@@ -52,3 +52,20 @@ def test_a_dead_end_is_a_status_not_a_crash() -> None:
 
 def test_the_no_model_alias() -> None:
     assert get_planner("no-model").name == "random"
+
+
+def test_the_helpful_walk_takes_the_ranked_best_lines_actions_wherever_one_is_new() -> None:
+    from gideon_cd.lm.prompts import line_actions
+
+    for domain in ("gripper", "blocksworld", "ferry"):
+        task = example(domain)
+        sim = Simulator(task)
+        result = get_planner("random-helpful", max_steps=200).solve(task, time_limit=10)
+        assert result.status == "solved", (domain, result.message)
+        state, seen = sim.initial_state, {sim.initial_state}
+        for action in result.plan:
+            line = line_actions(sim, "ranked-best", state)
+            if any(sim.apply(state, a) not in seen for a in line):
+                assert action in line, (domain, str(action))
+            state = sim.apply(state, action)
+            seen.add(state)
