@@ -98,6 +98,7 @@ def describe_gideon_config(model, tokenizer, name: str, device: str) -> LoadedMo
         "canonical_names": bool(getattr(config, "gideon_canonical_names", False)),
         "constant_facts": constant_facts_from_config(getattr(config, "gideon_constant_facts", None)),
         "domain_texts": dict(getattr(config, "gideon_domain_texts", None) or {}),
+        "pruning_check": getattr(config, "gideon_pruning_check", None),
     }
     return LoadedModel(model, tokenizer, fmt, name, domains, device, extra=extra)
 

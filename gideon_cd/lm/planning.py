@@ -197,7 +197,9 @@ def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generat
     lists every plan found. ``helpful_pruning`` (state mode, a model whose prompt has a helpful line:
     ``helpful`` and the ``ranked`` formats) lets the model choose only among the line's actions
     wherever one of them is allowed, as FF prunes to its helpful actions; the other allowed actions
-    remain where none is (see :class:`gideon_cd.decoding.plan_tree.PlanTree`).
+    remain where none is (see :class:`gideon_cd.decoding.plan_tree.PlanTree`). It applies in the
+    domains where the model's recorded pruning check allows it
+    (:func:`gideon_cd.lm.recognition.model_prunes_line`: the bundled model's, all but spanner).
     """
     mode = check_mode(mode)
     options = _Options(
@@ -228,6 +230,7 @@ class _Context:
     options: _Options
     start: float
     constant_facts: frozenset | None = None
+    prune_line: bool = False  # the model's domain allows helpful-action pruning (recognition.model_prunes_line)
 
 
 @dataclass(frozen=True)
@@ -311,7 +314,7 @@ def prepare_plan(  # noqa: PLR0913 -- stream_plan's problem arguments
     view = model_view(task, loaded, any_domain=any_domain)
     user_state = None if initial_state is None else state_from_atoms(task, initial_state, where="initial_state")
     state = None if user_state is None else view.state_to_model(user_state)
-    context = _Context(loaded, Simulator(view.task), state, options, start, view.constant_facts)
+    context = _Context(loaded, Simulator(view.task), state, options, start, view.constant_facts, view.prune_line)
     return PreparedPlan(context, view, task, user_state)
 
 
@@ -740,7 +743,7 @@ class _StepwiseRun:
         ctx = self.context
         fmt = ctx.loaded.prompt_format
         prompt = prompt_for(ctx.sim.task, fmt, self.state, self.sim, constant_facts=ctx.constant_facts)
-        pruned = opts.helpful_pruning and opts.mode == Mode.STATE
+        pruned = opts.helpful_pruning and opts.mode == Mode.STATE and ctx.prune_line
         preferred = line_actions(self.sim, fmt, self.state) if pruned else None
         step = replace(
             ctx, state=self.state, options=replace(opts, max_steps=1, time_limit=remaining), start=time.monotonic()

@@ -92,6 +92,7 @@ PROMPT_FORMATS = ("gideon", "compact", "step", "helpful", "ranked", "ranked-todo
 # formats answered one action at a time
 STEPWISE_FORMATS = frozenset({"step", "helpful", "ranked", "ranked-todo", "ranked-best"})
 RANKED_FORMATS = ("ranked", "ranked-todo", "ranked-best")  # the helpful line with each action's change in h_FF
+LINE_FORMATS = ("helpful", *RANKED_FORMATS)  # the formats whose prompt has a helpful line
 DEFAULT_FORMAT = "gideon"
 RESPONSE_MARKER = "### Response:\n"
 
@@ -250,11 +251,11 @@ def line_actions(sim: Simulator, fmt: str, state: State) -> frozenset[GroundActi
     State mode prunes the model's choice to them (FF's helpful-action pruning, see
     :class:`gideon_cd.decoding.plan_tree.PlanTree`'s ``preferred``).
     """
+    if fmt not in LINE_FORMATS:
+        return None
     if fmt == "helpful":
         return frozenset(_applicable_helpful(sim, state))
-    if fmt in RANKED_FORMATS:
-        return frozenset(a for _, a in ranked_helpful(sim, state, lowest=fmt == "ranked-best"))
-    return None
+    return frozenset(a for _, a in ranked_helpful(sim, state, lowest=fmt == "ranked-best"))
 
 
 def _relaxed(sim: Simulator):

@@ -45,6 +45,7 @@ class ModelView:
     task: Task
     renaming: Renaming | None = None
     constant_facts: frozenset[GroundAtom] | None = None
+    prune_line: bool = False  # state mode may prune to the prompt's helpful line (model_prunes_line)
 
     def action_to_user(self, action: GroundAction) -> GroundAction:
         return action if self.renaming is None else self.renaming.action_to_user(action)
@@ -77,9 +78,14 @@ def model_view(task: Task, loaded: LoadedModel, *, any_domain: bool = False) -> 
         if view is None:
             canonical, renaming = canonical_task(task, match)
             view = ModelView(canonical, renaming)
-        return replace(view, constant_facts=model_constant_facts(loaded, match.domain))
+        domain = match.domain
+        return replace(
+            view, constant_facts=model_constant_facts(loaded, domain), prune_line=model_prunes_line(loaded, domain)
+        )
     if (task.domain_name in known and match is None) or any_domain:  # the user's own domain, or try anyway
-        return ModelView(task, constant_facts=model_constant_facts(loaded, task.domain_name))
+        domain = task.domain_name
+        facts = model_constant_facts(loaded, domain)
+        return ModelView(task, constant_facts=facts, prune_line=model_prunes_line(loaded, domain))
     raise UnknownDomainError(unknown_domain_message(task, loaded, match.domain if match else None))
 
 
@@ -88,6 +94,18 @@ def model_constant_facts(loaded: LoadedModel, domain: str) -> frozenset[GroundAt
     of), or ``None`` for a model that records no constant facts (its prompts have no ``static:`` line)."""
     table = loaded.extra.get("constant_facts")
     return None if table is None else table.get(domain, frozenset())
+
+
+def model_prunes_line(loaded: LoadedModel, domain: str) -> bool:
+    """Whether state mode prunes ``loaded``'s choices in ``domain`` to its prompt's helpful line.
+
+    Only where the model records that a random walk pruned to the line solved at least as many
+    of the domain's validation problems as one without pruning (``gideon_pruning_check``, see
+    :func:`gideon_cd.lm.training.pruning_check`). A model that records no check is never pruned.
+    """
+    check = loaded.extra.get("pruning_check")
+    counts = check.get(domain) if isinstance(check, dict) else None
+    return isinstance(counts, dict) and int(counts.get("pruned", 0)) >= int(counts.get("unpruned", 0))
 
 
 def unknown_domain_message(task: Task, loaded: LoadedModel, recognised: str | None) -> str:

@@ -44,6 +44,7 @@ from gideon_cd.decoding.modes import Mode, check_mode
 from gideon_cd.errors import ConfigError, GideonError, ModelError
 from gideon_cd.lm.loading import LoadedModel, pad_token_id
 from gideon_cd.lm.prompts import (
+    LINE_FORMATS,
     PROMPT_FORMATS,
     STEPWISE_FORMATS,
     answer_ids,
@@ -365,6 +366,40 @@ def domain_constant_facts(records: Iterable[dict[str, Any]]) -> ConstantFacts:
     return {name: shared_static_facts(group) for name, group in tasks.items()}
 
 
+PRUNING_CHECK_PROBLEMS = 40  # problems a domain that pruning_check walks
+PRUNING_CHECK_STEPS = 300  # the walks' step limit
+
+
+def pruning_check(
+    records: Iterable[dict[str, Any]], fmt: str, per_domain: int = PRUNING_CHECK_PROBLEMS
+) -> dict[str, dict[str, int]] | None:
+    """Per domain, of its first ``per_domain`` problems: how many a random walk solves with and without pruning.
+
+    The walk is the no-model baseline (:class:`gideon_cd.planners.random_policy.RandomPolicy`,
+    loop avoidance, ``PRUNING_CHECK_STEPS`` steps), once free among the applicable actions
+    (``unpruned``) and once pruned to the ``fmt`` prompt's helpful line as state mode prunes a
+    model (``pruned``). State mode prunes a domain only where the pruned walk solved at least as
+    many (:func:`gideon_cd.lm.recognition.model_prunes_line`): pruning that loses what a blind walk
+    finds leads into dead ends, as in spanner, whose relaxed plan needs one spanner for every
+    nut, so that the line never holds the pick-ups of the others. ``None`` for a format without a line.
+    """
+    from gideon_cd.planners.random_policy import RandomPolicy
+
+    if fmt not in LINE_FORMATS:
+        return None
+    table: dict[str, dict[str, int]] = {}
+    for record in records:
+        counts = table.setdefault(record_domain(record), {"problems": 0, "pruned": 0, "unpruned": 0})
+        if counts["problems"] >= per_domain:
+            continue
+        counts["problems"] += 1
+        task = record_task(record)
+        for key, line in (("pruned", fmt), ("unpruned", None)):
+            walk = RandomPolicy(max_steps=PRUNING_CHECK_STEPS, line_format=line)
+            counts[key] += walk.solve(task, time_limit=60.0).solved
+    return dict(sorted(table.items()))
+
+
 @dataclass(frozen=True)
 class ModelMetadata:
     """What a trained model records in its config for planning (the ``gideon_*`` keys), read back by
@@ -375,6 +410,7 @@ class ModelMetadata:
     canonical_names: bool = False
     constant_facts: ConstantFacts | None = None  # None: prompts without a static line
     domain_texts: Mapping[str, str] = field(default_factory=dict)  # its domains that are not bundled
+    pruning_check: Mapping[str, Mapping[str, int]] | None = None  # per domain, random walks with and without pruning
 
     def write(self, config) -> None:
         config.gideon_prompt_format = self.prompt_format
@@ -384,6 +420,8 @@ class ModelMetadata:
             config.gideon_constant_facts = constant_facts_to_config(self.constant_facts)
         if self.domain_texts:
             config.gideon_domain_texts = dict(self.domain_texts)
+        if self.pruning_check is not None:
+            config.gideon_pruning_check = {name: dict(counts) for name, counts in self.pruning_check.items()}
 
     def loaded(self, model, tokenizer) -> LoadedModel:
         """The in-training ``model`` as ``plan()`` takes it, planning exactly as it will once saved."""
@@ -392,6 +430,7 @@ class ModelMetadata:
             "canonical_names": self.canonical_names,
             "constant_facts": self.constant_facts,
             "domain_texts": dict(self.domain_texts),
+            "pruning_check": None if self.pruning_check is None else dict(self.pruning_check),
         }
         return LoadedModel(
             model,
@@ -825,7 +864,8 @@ def train(config: TrainConfig) -> TrainSummary:
     names = pddl_names(train_records) if is_scratch_size(cfg.base) and not cfg.resume else ()
     if cfg.spread_indices:
         train_records = train_records + spread_indices(train_records, random.Random(cfg.seed))
-    metadata = ModelMetadata(cfg.prompt_format, tuple(domains), cfg.canonical_names, constants, own)
+    checked = pruning_check([*val_records, *train_records], cfg.prompt_format)  # val first, train fills in
+    metadata = ModelMetadata(cfg.prompt_format, tuple(domains), cfg.canonical_names, constants, own, checked)
     train_prompts, train_answers, _ = record_samples(train_records, cfg.prompt_format, constants)
     val_prompts, val_answers, val_owners = record_samples(val_records, cfg.prompt_format, constants)
 

@@ -31,14 +31,19 @@ DEFAULT_MAX_STEPS = 200
 
 
 class RandomPolicy(Planner):
-    """Uniform random applicable actions with loop avoidance; ``seed`` mixes into each problem's own seed."""
+    """Uniform random applicable actions with loop avoidance; ``seed`` mixes into each problem's own seed.
+
+    ``line_format``: prune each choice to that prompt format's helpful line where one of its
+    actions is new, as state mode prunes a model.
+    """
 
     name = "random"
     line_format: str | None = None  # the prompt format whose helpful line prunes the choice (None: no pruning)
 
-    def __init__(self, max_steps: int = DEFAULT_MAX_STEPS, seed: int = 0) -> None:
+    def __init__(self, max_steps: int = DEFAULT_MAX_STEPS, seed: int = 0, line_format: str | None = None) -> None:
         self.max_steps = max_steps
         self.seed = seed
+        self.line_format = line_format or type(self).line_format
 
     def _plan(self, task: Task, time_limit: float, memory_limit_mb: int, stats: dict) -> list[GroundAction]:
         deadline = time.perf_counter() + time_limit
@@ -68,7 +73,8 @@ class RandomPolicy(Planner):
 
 
 class RandomHelpfulPolicy(RandomPolicy):
-    """The random walk pruned to the ``ranked-best`` line's actions wherever one is allowed."""
+    """The random walk pruned to the ``ranked-best`` line's actions wherever one is allowed (``line_format``:
+    another format's line)."""
 
     name = "random-helpful"
     line_format = "ranked-best"

@@ -259,18 +259,22 @@ def test_stepwise_cancel_and_timeout(stepwise):
     assert plan(DOMAIN, PROBLEM, stepwise, max_steps=50, time_limit=0.0).status == "timeout"
 
 
-def test_state_mode_prunes_a_ranked_model_to_its_prompts_line_and_the_switch_turns_it_off():
-    """Helpful-action pruning: each step of a ``ranked-best`` model is one of its prompt's line where one is new."""
+def test_state_mode_prunes_a_ranked_model_to_its_prompts_line_where_its_check_allows():
+    """Helpful-action pruning: each step of a ``ranked-best`` model is one of its prompt's line where one is new,
+    in a domain whose recorded pruning check allows it; not with ``helpful_pruning=False``, nor where it does not."""
     from gideon_cd.lm.prompts import line_actions
     from tests.helpers.tiny_models import build_model
 
     tokenizer = tiny("byte_bpe")[1]
-    model = build_model(tokenizer, seed=2, prompt_format="ranked-best")
     domain = domain_path("gripper")
     problem = sorted(domain.parent.glob("examples/*.pddl"))[0]
     sim = Simulator(load_task(domain, problem))
-    off_line = {True: 0, False: 0}
-    for pruning in (True, False):
+
+    def off_line_steps(check: dict, pruning: bool) -> int:
+        model = build_model(
+            tokenizer, seed=2, prompt_format="ranked-best", gideon_domains=["gripper"], gideon_pruning_check=check
+        )
+        strays = 0
         for seed in range(3):
             torch.manual_seed(seed)
             result = plan(domain, problem, (model, tokenizer), "state", max_steps=8, temperature=1.0,
@@ -279,8 +283,21 @@ def test_state_mode_prunes_a_ranked_model_to_its_prompts_line_and_the_switch_tur
             for action in result.actions:
                 line = line_actions(sim, "ranked-best", state)
                 if any(sim.apply(state, a) not in seen for a in line):  # one of the line's actions was allowed
-                    off_line[pruning] += action not in line
+                    strays += action not in line
                 state = sim.apply(state, action)
                 seen.add(state)
-    assert off_line[True] == 0
-    assert off_line[False] > 0, "an untrained model left alone strays from the line"
+        return strays
+
+    allows = {"gripper": {"problems": 2, "pruned": 2, "unpruned": 1}}
+    refuses = {"gripper": {"problems": 2, "pruned": 0, "unpruned": 1}}
+    assert off_line_steps(allows, pruning=True) == 0
+    assert off_line_steps(allows, pruning=False) > 0, "an untrained model left alone strays from the line"
+    assert off_line_steps(refuses, pruning=True) > 0, "the pruned walk lost problems: no pruning in this domain"
+
+
+def test_the_bundled_model_prunes_every_domain_but_spanner():
+    """Its pruning check (bench/pruning_check.py): a walk pruned to the line loses spanner problems, no others."""
+    from gideon_cd.lm.recognition import model_prunes_line
+
+    loaded = load_model(None)
+    assert {d for d in loaded.domains if not model_prunes_line(loaded, d)} == {"spanner"}

@@ -543,3 +543,20 @@ def test_validity_during_training_is_batched_with_the_plans_of_one_at_a_time(pro
             for r in results:
                 statuses[r.status] = statuses.get(r.status, 0) + 1
             assert measured[f"{mode}_statuses"] == statuses
+
+
+def test_the_pruning_check_walks_each_domains_first_problems_with_and_without_the_line():
+    from gideon_cd.lm.training import pruning_check
+    from gideon_cd.resources import domain_path
+
+    records = []
+    for name in ("gripper", "ferry"):
+        domain = domain_path(name)
+        for problem in sorted(domain.parent.glob("examples/*.pddl")):
+            plan_text = problem.with_suffix(".plan").read_text()
+            records.append({"instruction": domain.read_text(), "input": problem.read_text(), "output": plan_text})
+    check = pruning_check(records, "ranked-best", per_domain=2)
+    assert set(check) == {"gripper", "ferry"}
+    for counts in check.values():
+        assert counts["problems"] == 2 and 0 <= counts["unpruned"] <= counts["pruned"] <= 2
+    assert pruning_check(records, "compact") is None  # no helpful line, nothing to prune to
