@@ -17,7 +17,7 @@ For each bundled domain, three kinds of problem the model never saw:
 Solvers: the model in each of ``--modes`` (``plan()``, temperature 0), the no-model baselines
 (``random``: state mode's masking and loop avoidance with a random choice instead of the model;
 ``random-helpful``: the same under state mode's helpful-action pruning, so what the model adds
-beyond its prompt's line; both with the model's ``--max-steps``) and Fast Downward lama-first,
+beyond the pruning; both with the model's ``--max-steps``) and Fast Downward lama-first,
 all under one ``--time-limit``; every plan is checked by the
 validator. Plan lengths are reported against Fast Downward's on the same problem, and search
 mode's expanded nodes against Fast Downward's. Writes ``rows.jsonl`` (one line per plan, as it

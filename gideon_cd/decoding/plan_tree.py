@@ -142,8 +142,10 @@ class PlanTree:
 
     ``preferred`` (helpful-action pruning, as FF's): the root's allowed actions are cut to
     those of them in ``preferred`` where at least one is left after loop avoidance, else
-    they stay as they are; so pruning never makes a plan impossible that was possible
-    without it. A stepwise plan passes its prompt's helpful line here for each step.
+    they stay as they are; so pruning never leaves a step without an action where one was
+    allowed (it may still lead a plan into a dead end: see
+    :func:`gideon_cd.lm.recognition.model_prunes_line`). A stepwise plan passes its prompt's
+    helpful line here for each step.
     """
 
     def __init__(

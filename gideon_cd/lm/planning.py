@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode, make_processors
 from gideon_cd.errors import GideonError, InternalError, PlanSyntaxError
 from gideon_cd.lm.loading import LoadedModel, is_lite, load_model, pad_token_id
-from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt, line_actions, prompt_ids
+from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt, helpful_set, prompt_ids
 from gideon_cd.lm.recognition import ModelView, model_view
 from gideon_cd.pddl.logic import GroundAction, GroundAtom
 from gideon_cd.pddl.plan_text import format_plan, parse_plan
@@ -744,7 +744,7 @@ class _StepwiseRun:
         fmt = ctx.loaded.prompt_format
         prompt = prompt_for(ctx.sim.task, fmt, self.state, self.sim, constant_facts=ctx.constant_facts)
         pruned = opts.helpful_pruning and opts.mode == Mode.STATE and ctx.prune_line
-        preferred = line_actions(self.sim, fmt, self.state) if pruned else None
+        preferred = helpful_set(self.sim, fmt, self.state) if pruned else None
         step = replace(
             ctx, state=self.state, options=replace(opts, max_steps=1, time_limit=remaining), start=time.monotonic()
         )

@@ -227,35 +227,38 @@ def ranked_helpful(sim: Simulator, state: State, lowest: bool = False) -> list[t
     """The ranked line's (change in h_FF, action) pairs in ``state``, lowest change first, then by name.
 
     With ``lowest`` only those of the lowest change are kept (``ranked-best``). The last
-    state's line is kept per simulator, so the plan loop that prompts with it and then
-    prunes to it (:func:`line_actions`) computes it once.
+    state's whole line is kept per simulator, so the plan loop that prompts with it and then
+    prunes to it (:func:`helpful_set`) computes it once.
     """
     last = _LAST_RANKED.get(sim)
-    if last is not None and last[0] == (state, lowest):
-        return last[1]
-    relaxed = _relaxed(sim)
-    h = relaxed.evaluate(state)[0]
-    ranked = sorted(
-        ((relaxed.evaluate(sim.apply(state, a))[0] - h, a) for a in _applicable_helpful(sim, state)),
-        key=lambda pair: (pair[0], str(pair[1])),
-    )
+    if last is not None and last[0] == state:
+        ranked = last[1]
+    else:
+        relaxed = _relaxed(sim)
+        h = relaxed.evaluate(state)[0]
+        ranked = sorted(
+            ((relaxed.evaluate(sim.apply(state, a))[0] - h, a) for a in _applicable_helpful(sim, state)),
+            key=lambda pair: (pair[0], str(pair[1])),
+        )
+        _LAST_RANKED[sim] = (state, ranked)
     if lowest and ranked:
-        ranked = [(delta, a) for delta, a in ranked if delta == ranked[0][0]]
-    _LAST_RANKED[sim] = ((state, lowest), ranked)
+        return [(delta, a) for delta, a in ranked if delta == ranked[0][0]]
     return ranked
 
 
-def line_actions(sim: Simulator, fmt: str, state: State) -> frozenset[GroundAction] | None:
-    """The actions the ``fmt`` prompt's helpful line shows in ``state``; ``None`` for a format without one.
+def helpful_set(sim: Simulator, fmt: str, state: State) -> frozenset[GroundAction] | None:
+    """The actions state mode's helpful-action pruning keeps in ``state``; ``None`` for a format without a line.
 
-    State mode prunes the model's choice to them (FF's helpful-action pruning, see
-    :class:`gideon_cd.decoding.plan_tree.PlanTree`'s ``preferred``).
+    FF's helpful actions that apply there: the whole helpful line, whatever their change in
+    h_FF, also where a ``ranked-best`` prompt shows only the lowest-change ones. (Pruned to the
+    lowest-change ones, the bundled model solved 1 of 20 blocksworld problems at 2x and 3x;
+    to the whole line, 14; see :class:`gideon_cd.decoding.plan_tree.PlanTree`'s ``preferred``.)
     """
     if fmt not in LINE_FORMATS:
         return None
     if fmt == "helpful":
         return frozenset(_applicable_helpful(sim, state))
-    return frozenset(a for _, a in ranked_helpful(sim, state, lowest=fmt == "ranked-best"))
+    return frozenset(a for _, a in ranked_helpful(sim, state))
 
 
 def _relaxed(sim: Simulator):

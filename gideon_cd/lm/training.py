@@ -377,11 +377,12 @@ def pruning_check(
 
     The walk is the no-model baseline (:class:`gideon_cd.planners.random_policy.RandomPolicy`,
     loop avoidance, ``PRUNING_CHECK_STEPS`` steps), once free among the applicable actions
-    (``unpruned``) and once pruned to the ``fmt`` prompt's helpful line as state mode prunes a
-    model (``pruned``). State mode prunes a domain only where the pruned walk solved at least as
-    many (:func:`gideon_cd.lm.recognition.model_prunes_line`): pruning that loses what a blind walk
-    finds leads into dead ends, as in spanner, whose relaxed plan needs one spanner for every
-    nut, so that the line never holds the pick-ups of the others. ``None`` for a format without a line.
+    (``unpruned``) and once pruned to the helpful actions as state mode prunes a ``fmt`` model
+    (``pruned``, :func:`gideon_cd.lm.prompts.helpful_set`). State mode prunes a domain only
+    where the pruned walk solved at least as many (:func:`gideon_cd.lm.recognition.model_prunes_line`):
+    pruning that loses what a blind walk finds leads into dead ends, as in spanner, whose
+    relaxed plan needs one spanner for all the nuts, so that the helpful actions never hold
+    the pick-ups of the others. ``None`` for a format without a line.
     """
     from gideon_cd.planners.random_policy import RandomPolicy
 

@@ -9,10 +9,9 @@ tests nothing. It never backtracks, so it is a policy, not a complete planner.
 The walk of a problem is seeded by the problem's own text, so a rerun draws the
 same plan.
 
-``random-helpful`` is the same walk under state mode's helpful-action pruning as the
-bundled model (``ranked-best`` format) gets it: where one of the line's actions (the
-helpful actions of the lowest change in h_FF) is allowed, it takes one of those at
-random. Against it the model row shows what the model adds beyond its prompt's line.
+``random-helpful`` is the same walk under state mode's helpful-action pruning: where one
+of FF's helpful actions (:func:`gideon_cd.lm.prompts.helpful_set`) is allowed, it takes one
+of those at random. Against it the model row shows what the model adds beyond the pruning.
 """
 
 from __future__ import annotations
@@ -21,7 +20,7 @@ import hashlib
 import random
 import time
 
-from gideon_cd.lm.prompts import line_actions
+from gideon_cd.lm.prompts import helpful_set
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import Task
@@ -33,8 +32,8 @@ DEFAULT_MAX_STEPS = 200
 class RandomPolicy(Planner):
     """Uniform random applicable actions with loop avoidance; ``seed`` mixes into each problem's own seed.
 
-    ``line_format``: prune each choice to that prompt format's helpful line where one of its
-    actions is new, as state mode prunes a model.
+    ``line_format``: prune each choice to the helpful actions (:func:`gideon_cd.lm.prompts.helpful_set`
+    of that prompt format) where one of them is new, as state mode prunes a model.
     """
 
     name = "random"
@@ -63,7 +62,7 @@ class RandomPolicy(Planner):
                 raise PlanFailure("dead-end", f"no applicable action after {len(plan)} steps")
             fresh = [(a, s) for a, s in moves if s not in visited] or moves
             if self.line_format is not None:
-                line = line_actions(sim, self.line_format, state) or ()
+                line = helpful_set(sim, self.line_format, state) or ()
                 fresh = [(a, s) for a, s in fresh if a in line] or fresh
             action, state = fresh[rng.randrange(len(fresh))]
             visited.add(state)
@@ -73,8 +72,8 @@ class RandomPolicy(Planner):
 
 
 class RandomHelpfulPolicy(RandomPolicy):
-    """The random walk pruned to the ``ranked-best`` line's actions wherever one is allowed (``line_format``:
-    another format's line)."""
+    """The random walk pruned to the helpful actions wherever one is allowed, as state mode prunes the bundled
+    (``ranked-best``) model (``line_format``: as it prunes a model of another format)."""
 
     name = "random-helpful"
     line_format = "ranked-best"

@@ -260,9 +260,10 @@ def test_stepwise_cancel_and_timeout(stepwise):
 
 
 def test_state_mode_prunes_a_ranked_model_to_its_prompts_line_where_its_check_allows():
-    """Helpful-action pruning: each step of a ``ranked-best`` model is one of its prompt's line where one is new,
-    in a domain whose recorded pruning check allows it; not with ``helpful_pruning=False``, nor where it does not."""
-    from gideon_cd.lm.prompts import line_actions
+    """Helpful-action pruning: each step of a ``ranked-best`` model is one of the state's helpful actions where one
+    is new, in a domain whose recorded pruning check allows it; not with ``helpful_pruning=False``, nor where it
+    does not."""
+    from gideon_cd.lm.prompts import helpful_set
     from tests.helpers.tiny_models import build_model
 
     tokenizer = tiny("byte_bpe")[1]
@@ -281,7 +282,7 @@ def test_state_mode_prunes_a_ranked_model_to_its_prompts_line_where_its_check_al
                           helpful_pruning=pruning)  # fmt: skip
             state, seen = sim.initial_state, {sim.initial_state}
             for action in result.actions:
-                line = line_actions(sim, "ranked-best", state)
+                line = helpful_set(sim, "ranked-best", state)
                 if any(sim.apply(state, a) not in seen for a in line):  # one of the line's actions was allowed
                     strays += action not in line
                 state = sim.apply(state, action)
@@ -296,7 +297,7 @@ def test_state_mode_prunes_a_ranked_model_to_its_prompts_line_where_its_check_al
 
 
 def test_the_bundled_model_prunes_every_domain_but_spanner():
-    """Its pruning check (bench/pruning_check.py): a walk pruned to the line loses spanner problems, no others."""
+    """Its pruning check (bench/pruning_check.py): a pruned walk loses spanner problems, no others."""
     from gideon_cd.lm.recognition import model_prunes_line
 
     loaded = load_model(None)

@@ -54,8 +54,8 @@ def test_the_no_model_alias() -> None:
     assert get_planner("no-model").name == "random"
 
 
-def test_the_helpful_walk_takes_the_ranked_best_lines_actions_wherever_one_is_new() -> None:
-    from gideon_cd.lm.prompts import line_actions
+def test_the_helpful_walk_takes_a_helpful_action_wherever_one_is_new() -> None:
+    from gideon_cd.lm.prompts import helpful_set
 
     for domain in ("gripper", "blocksworld", "ferry"):
         task = example(domain)
@@ -64,7 +64,7 @@ def test_the_helpful_walk_takes_the_ranked_best_lines_actions_wherever_one_is_ne
         assert result.status == "solved", (domain, result.message)
         state, seen = sim.initial_state, {sim.initial_state}
         for action in result.plan:
-            line = line_actions(sim, "ranked-best", state)
+            line = helpful_set(sim, "ranked-best", state)
             if any(sim.apply(state, a) not in seen for a in line):
                 assert action in line, (domain, str(action))
             state = sim.apply(state, action)
