@@ -164,17 +164,9 @@ def stream_plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batc
         return
     loaded = load_model(model)
     options = _Options(
-        mode,
-        max_steps,
-        temperature,
-        stop_event,
-        time_limit,
-        stop_at_goal,
-        avoid_loops,
-        generation_kwargs,
-        anytime,
+        mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs, anytime,
         helpful_pruning,
-    )
+    )  # fmt: skip
     prepared = _Preparing(problems, loaded, options, any_domain, return_exceptions)
     if mode == Mode.SEARCH or options.beams > 1:
         yield from _one_by_one(prepared, max_nodes)

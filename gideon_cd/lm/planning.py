@@ -203,17 +203,9 @@ def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generat
     """
     mode = check_mode(mode)
     options = _Options(
-        mode,
-        max_steps,
-        temperature,
-        stop_event,
-        time_limit,
-        stop_at_goal,
-        avoid_loops,
-        generation_kwargs,
-        anytime,
+        mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs, anytime,
         helpful_pruning,
-    )
+    )  # fmt: skip
     prepared = prepare_plan(domain, problem, load_model(model), options, initial_state, any_domain=any_domain)
     yield from prepared.in_user_names(prepared.items(max_nodes))
 

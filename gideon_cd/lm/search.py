@@ -13,7 +13,9 @@ plan text's for a whole-plan model.
 The search dives first: from the node just expanded it goes on to the child that
 token-by-token greedy decoding would have written (the argmax token at each
 position among the lines still possible, what ``state`` mode at temperature 0
-picks), while that child's state is new, pushing its siblings onto the open list;
+picks, among the helpful actions where state mode prunes to them), while that child's
+state is new, pushing its siblings onto the open list (pruned ones too, so pruning
+changes the order of the search, never what it can reach);
 when a dive ends (a dead end, or every child's state already expanded) it pops the
 cheapest open node and dives from there. So when greedy ``state`` mode reaches the
 goal with a ``step`` model without returning to a state it visited (its loop
@@ -66,7 +68,7 @@ import numpy as np
 from gideon_cd.errors import GideonError, InternalError, ModelError
 from gideon_cd.lm.loading import is_lite
 from gideon_cd.lm.planning import DEFAULT_MAX_NODES, PlannedStep, PlanResult, Status, _Context, prompt_for
-from gideon_cd.lm.prompts import STEPWISE_FORMATS, answer_ids, prompt_ids
+from gideon_cd.lm.prompts import STEPWISE_FORMATS, answer_ids, helpful_set, prompt_ids
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.plan_text import format_plan
 from gideon_cd.pddl.state import State
@@ -285,6 +287,8 @@ class _Search:
         self.given = context.state
         self.initial = sim.initial_state if context.state is None else context.state
         self.stepwise = loaded.prompt_format in STEPWISE_FORMATS
+        # dives choose as state mode does, pruned to the helpful actions; every other child is still pushed
+        self.pruned = self.stepwise and options.helpful_pruning and context.prune_line
         self.scorer = _Scorer(loaded, options.temperature)
         self.closed: dict[State, int] = {}  # state -> the smallest depth it was expanded at
         self.open: list[tuple[float, int, _Node]] = []
@@ -439,4 +443,9 @@ class _Search:
             prefix, base = format_plan(node.plan()), 0.0  # the whole plan text is scored at once
         answers = [self.scorer.answer_ids(prefix + format_plan([a])) for a in actions]
         logprobs = self.scorer.token_logprobs(prompt, answers)
-        return [base - sum(lps) for lps in logprobs], greedy_choice(answers, logprobs)
+        among = list(range(len(actions)))
+        if self.pruned:
+            preferred = helpful_set(self.sim, fmt, node.state) or ()
+            among = [i for i in among if actions[i] in preferred] or among
+        dive = among[greedy_choice([answers[i] for i in among], [logprobs[i] for i in among])]
+        return [base - sum(lps) for lps in logprobs], dive
