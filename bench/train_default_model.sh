@@ -38,7 +38,10 @@ python3 bench/merge_datasets.py --out "$RUN/dataset" "$RUN/rest/dataset" "$RUN/g
 #    the loss over the actions the state allows. Every training problem also comes as a copy whose object
 #    indices are redrawn in order up to 3x the largest (--spread-indices), so the names of problems up to
 #    3x the training sizes are trained too: 8,800 problems, 114,042 samples; 5,000 steps (1.40 epochs).
-#    Interrupted, the same command with --resume goes on from the last checkpoint.
+#    Interrupted, the same command with --resume goes on from the last checkpoint. It also records the
+#    pruning check (gideon_pruning_check: random walks on 40 val problems a domain, pruned to the line
+#    and not). The shipped weights were trained before train did that; their check was added with
+#    `python3 bench/pruning_check.py --data "$RUN/dataset" --model gideon_cd/lm/default_model --write`.
 python3 -m gideon_cd.cli train --data "$RUN/dataset" --base medium --out "$RUN/best" --prompt-format ranked-best \
     --max-steps 5000 --batch-size 32 --lr 5e-4 --seed 0 --threads 2 --constrained-loss --group-by-length \
     --validity-sample 16 --validity-modes state --validity-max-steps 60 --eval-steps 1000 --spread-indices
@@ -50,7 +53,7 @@ cp "$RUN"/best/{config.json,generation_config.json,model.safetensors,tokenizer.j
 cp "$RUN"/best/{training_log.jsonl,training_summary.json} "$DEST"/
 
 # 5. Evaluation: every domain at training sizes (40 test problems a domain) and as renamed copies,
-#    with the no-model row and Fast Downward; 2x and 3x (10 problems a set); the joint-bar reference
+#    with the no-model rows (random, and random-helpful: the walk pruned to the line) and Fast Downward; 2x and 3x (10 problems a set); the joint-bar reference
 #    problems (the first 100 of each domain, leak-checked by problem key).
 #    joint_bar_25 on its own, with 10 s for Fast Downward, which times out on every one at 60 s too.
 python3 bench/eval_domains.py --model "$DEST" --dataset "$RUN/dataset" --modes state --factors "" --n 40 \
@@ -59,10 +62,10 @@ python3 bench/eval_domains.py --model "$DEST" --dataset "$RUN/dataset" --modes s
 python3 bench/eval_domains.py --model "$DEST" --dataset "$RUN/dataset" --modes state --factors "" --n 40 \
     --domains joint_bar_25 --workers 2 --time-limit 10 --max-steps 300 --out bench/results/domains/1x_joint_bar_25
 python3 bench/eval_domains.py --model "$DEST" --dataset "$RUN/dataset" --modes state --factors 2,3 --n 10 \
-    --no-renamed --no-no-model --workers 2 --time-limit 60 --max-steps 400 --out bench/results/domains/scaled
+    --no-renamed --workers 2 --time-limit 60 --max-steps 400 --out bench/results/domains/scaled
 python3 bench/eval_default_model.py --model "$DEST" --dataset "$RUN/dataset" --sets reference --modes state \
     --limit 100 --max-steps 100 --workers 1 --threads 1 --out bench/results/default_model
 # Time per plan and to the first action against Fast Downward (the first 10 test problems a domain, one at a time).
 python3 -m gideon_cd.cli bench --data "$RUN/dataset/test.json" --model "$DEST" --modes state \
-    --baselines fast-downward,random --limit 80 --time-limit 20 --max-steps 300 --batch-size 1 --workers 1 \
+    --baselines fast-downward,random,random-helpful --limit 80 --time-limit 20 --max-steps 300 --batch-size 1 --workers 1 \
     --out bench/results/domains/time
