@@ -144,8 +144,8 @@ class PlanTree:
     those of them in ``preferred`` where at least one is left after loop avoidance, else
     they stay as they are; so pruning never leaves a step without an action where one was
     allowed (it may still lead a plan into a dead end: see
-    :func:`gideon_cd.lm.recognition.model_prunes_line`). A stepwise plan passes its prompt's
-    helpful line here for each step.
+    :func:`gideon_cd.lm.recognition.model_prunes_line`). A stepwise plan passes each step's
+    helpful actions here (:func:`gideon_cd.lm.prompts.helpful_set`).
     """
 
     def __init__(

@@ -195,11 +195,12 @@ def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generat
     ``time_limit``, ``max_nodes``, ``stop_event`` or the end of the search space; still nothing is
     streamed until then, when the best plan's steps come at once, and ``result.search.improvements``
     lists every plan found. ``helpful_pruning`` (state mode, a model whose prompt has a helpful line:
-    ``helpful`` and the ``ranked`` formats) lets the model choose only among the line's actions
-    wherever one of them is allowed, as FF prunes to its helpful actions; the other allowed actions
-    remain where none is (see :class:`gideon_cd.decoding.plan_tree.PlanTree`). It applies in the
-    domains where the model's recorded pruning check allows it
-    (:func:`gideon_cd.lm.recognition.model_prunes_line`: the bundled model's, all but spanner).
+    ``helpful`` and the ``ranked`` formats) lets the model choose only among the state's helpful
+    actions (:func:`gideon_cd.lm.prompts.helpful_set`) wherever one of them is allowed, as FF prunes
+    its search; the other allowed actions remain where none is (see
+    :class:`gideon_cd.decoding.plan_tree.PlanTree`). It applies in the domains where the model's
+    recorded pruning check allows it (:func:`gideon_cd.lm.recognition.model_prunes_line`: the
+    bundled model's, all but spanner).
     """
     mode = check_mode(mode)
     options = _Options(
@@ -352,7 +353,7 @@ class _Options:
     avoid_loops: bool
     generate: dict[str, Any]  # passed on to ``model.generate``
     anytime: bool = False  # search mode: go on after the first plan for shorter ones (gideon_cd.lm.search)
-    helpful_pruning: bool = True  # state mode, a stepwise model with a helpful line: choose among the line
+    helpful_pruning: bool = True  # state mode, a model with a helpful line: choose among the helpful actions
 
     def __post_init__(self) -> None:
         if self.anytime and self.mode != Mode.SEARCH:
@@ -485,7 +486,7 @@ class _Run:
         self.loaded, self.sim, self.state, self.prompt = loaded, context.sim, context.state, prompt
         self.options, self.start = context.options, context.start
         self.visited = visited  # earlier states of a stepwise plan, for loop avoidance
-        self.preferred = preferred  # the prompt's helpful line, the first action's pruning (state mode)
+        self.preferred = preferred  # the state's helpful actions, the first action's pruning (state mode)
         self.texts = vocab_index(loaded.tokenizer).texts
         tokenizer = loaded.tokenizer
         self.end_ids = {i for i in (tokenizer.eos_token_id, tokenizer.pad_token_id) if i is not None}

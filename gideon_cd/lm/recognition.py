@@ -45,7 +45,7 @@ class ModelView:
     task: Task
     renaming: Renaming | None = None
     constant_facts: frozenset[GroundAtom] | None = None
-    prune_line: bool = False  # state mode may prune to the prompt's helpful line (model_prunes_line)
+    prune_line: bool = False  # state mode may prune to the helpful actions (model_prunes_line)
 
     def action_to_user(self, action: GroundAction) -> GroundAction:
         return action if self.renaming is None else self.renaming.action_to_user(action)
@@ -97,9 +97,9 @@ def model_constant_facts(loaded: LoadedModel, domain: str) -> frozenset[GroundAt
 
 
 def model_prunes_line(loaded: LoadedModel, domain: str) -> bool:
-    """Whether state mode prunes ``loaded``'s choices in ``domain`` to its prompt's helpful line.
+    """Whether state mode prunes ``loaded``'s choices in ``domain`` to the helpful actions.
 
-    Only where the model records that a random walk pruned to the line solved at least as many
+    Only where the model records that a random walk pruned to them solved at least as many
     of the domain's validation problems as one without pruning (``gideon_pruning_check``, see
     :func:`gideon_cd.lm.training.pruning_check`). A model that records no check is never pruned.
     """
