@@ -223,7 +223,7 @@ class _Context:
     options: _Options
     start: float
     constant_facts: frozenset | None = None
-    prune_line: bool = False  # the model's domain allows helpful-action pruning (recognition.model_prunes_line)
+    prune_line: bool = False  # helpful_pruning asked for, and the model's domain allows it (model_prunes_line)
 
 
 @dataclass(frozen=True)
@@ -307,7 +307,8 @@ def prepare_plan(  # noqa: PLR0913 -- stream_plan's problem arguments
     view = model_view(task, loaded, any_domain=any_domain)
     user_state = None if initial_state is None else state_from_atoms(task, initial_state, where="initial_state")
     state = None if user_state is None else view.state_to_model(user_state)
-    context = _Context(loaded, Simulator(view.task), state, options, start, view.constant_facts, view.prune_line)
+    prune = options.helpful_pruning and view.prune_line
+    context = _Context(loaded, Simulator(view.task), state, options, start, view.constant_facts, prune)
     return PreparedPlan(context, view, task, user_state)
 
 
@@ -736,7 +737,7 @@ class _StepwiseRun:
         ctx = self.context
         fmt = ctx.loaded.prompt_format
         prompt = prompt_for(ctx.sim.task, fmt, self.state, self.sim, constant_facts=ctx.constant_facts)
-        pruned = opts.helpful_pruning and opts.mode == Mode.STATE and ctx.prune_line
+        pruned = opts.mode == Mode.STATE and ctx.prune_line
         preferred = helpful_set(self.sim, fmt, self.state) if pruned else None
         step = replace(
             ctx, state=self.state, options=replace(opts, max_steps=1, time_limit=remaining), start=time.monotonic()

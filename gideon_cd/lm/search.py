@@ -288,7 +288,7 @@ class _Search:
         self.initial = sim.initial_state if context.state is None else context.state
         self.stepwise = loaded.prompt_format in STEPWISE_FORMATS
         # dives choose as state mode does, pruned to the helpful actions; every other child is still pushed
-        self.pruned = self.stepwise and options.helpful_pruning and context.prune_line
+        self.pruned = self.stepwise and context.prune_line
         self.scorer = _Scorer(loaded, options.temperature)
         self.closed: dict[State, int] = {}  # state -> the smallest depth it was expanded at
         self.open: list[tuple[float, int, _Node]] = []
