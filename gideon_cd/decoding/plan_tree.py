@@ -12,7 +12,7 @@ beam that shares a prefix shares its nodes.
 from __future__ import annotations
 
 import time
-from collections.abc import Collection, Iterable
+from collections.abc import Collection, Container, Iterable, Mapping
 from dataclasses import dataclass
 
 from gideon_cd.pddl.logic import GroundAction
@@ -45,6 +45,26 @@ def build_trie(actions: list[GroundAction]) -> Trie:
             node = node.setdefault(ch, {})
         node[text[-1]] = ActionEnd(action, text)
     return root
+
+
+def allowed_actions(
+    successors: Mapping[GroundAction, State],
+    visited: Container[State],
+    avoid_loops: bool = True,
+    preferred: Container[GroundAction] = (),
+) -> list[GroundAction]:
+    """The actions the state constraint allows next, of ``successors`` (applicable action -> its state), in order.
+
+    Loop avoidance drops those leading back to a ``visited`` state unless nothing else is left;
+    then helpful-action pruning keeps those in ``preferred`` unless none of them is left. The one
+    rule for the constraint's tries and the no-model walk (:mod:`gideon_cd.planners.random_policy`).
+    """
+    allowed = list(successors)
+    if avoid_loops:
+        allowed = [a for a in allowed if successors[a] not in visited] or allowed  # a loop when it is the only way on
+    if preferred:
+        allowed = [a for a in allowed if a in preferred] or allowed
+    return allowed
 
 
 class PlanNode:
@@ -104,15 +124,9 @@ class PlanNode:
     def _expand_now(self) -> Trie:
         tree = self.tree
         sim = tree.sim
-        applicable = sim.applicable(self.state)
-        self._successors = {a: sim.apply(self.state, a) for a in applicable}
-        allowed = applicable
-        if tree.avoid_loops:
-            fresh = [a for a in applicable if self._successors[a] not in self.visited]
-            allowed = fresh or applicable  # a loop is allowed when it is the only way on
-        if self.parent is None and tree.preferred:
-            allowed = [a for a in allowed if a in tree.preferred] or allowed
-        return build_trie(allowed)
+        self._successors = {a: sim.apply(self.state, a) for a in sim.applicable(self.state)}
+        preferred = tree.preferred if self.parent is None else ()
+        return build_trie(allowed_actions(self._successors, self.visited, tree.avoid_loops, preferred))
 
     def child(self, action: GroundAction) -> PlanNode:
         """The node after ``action`` (which must be in this node's trie)."""

@@ -20,6 +20,7 @@ import hashlib
 import random
 import time
 
+from gideon_cd.decoding.plan_tree import allowed_actions
 from gideon_cd.lm.prompts import helpful_set
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator
@@ -57,14 +58,13 @@ class RandomPolicy(Planner):
                 raise PlanFailure("step-limit", f"goal not reached in {self.max_steps} random steps")
             if time.perf_counter() > deadline:
                 raise PlanFailure("timeout", f"goal not reached within {time_limit:g} s")
-            moves = list(sim.successors(state))
-            if not moves:
+            successors = dict(sim.successors(state))
+            if not successors:
                 raise PlanFailure("dead-end", f"no applicable action after {len(plan)} steps")
-            fresh = [(a, s) for a, s in moves if s not in visited] or moves
-            if self.line_format is not None:
-                line = helpful_set(sim, self.line_format, state) or ()
-                fresh = [(a, s) for a, s in fresh if a in line] or fresh
-            action, state = fresh[rng.randrange(len(fresh))]
+            line = () if self.line_format is None else helpful_set(sim, self.line_format, state) or ()
+            allowed = allowed_actions(successors, visited, preferred=line)
+            action = allowed[rng.randrange(len(allowed))]
+            state = successors[action]
             visited.add(state)
             plan.append(action)
         stats["steps"] = len(plan)
