@@ -5,9 +5,10 @@ The model is one shared object and CPU inference is slow, so at most
 a slot. A request beyond that is refused at once (429); one that waits longer
 than its time limit is refused too (503). Nothing ever hangs.
 
-A slot is held until the worker *thread* ends, not until the HTTP response
-ends: a cancelled generation keeps its slot until it has actually stopped, so
-the count of running jobs is the real load on the model. All bookkeeping runs
+A slot is held until the job in its worker *thread* returns, not until the
+HTTP response ends: a cancelled generation keeps its slot until it has actually
+stopped, so the count of running jobs is the real load on the model. It is
+released before the request sees the outcome. All bookkeeping runs
 on the event loop; worker threads hand results back with
 ``call_soon_threadsafe``.
 """
@@ -91,12 +92,14 @@ class Worker:
 
         def run() -> None:
             try:
-                value = job(handle.emit, handle.stop_event)
-                handle.finish(("done", value))
+                outcome = ("done", job(handle.emit, handle.stop_event))
             except BaseException as exc:  # handed to the request, which turns it into a status
-                handle.finish(("error", exc))
-            finally:
-                handle.call(self.admission.release)
+                outcome = ("error", exc)
+            # The loop runs callbacks in order, so the slot is free before the
+            # request sees the outcome: a client that reads its answer and then
+            # asks /health finds the slot released, never still held.
+            handle.call(self.admission.release)
+            handle.finish(outcome)
 
         try:
             self._pool.submit(run)

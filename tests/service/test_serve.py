@@ -25,7 +25,7 @@ from gideon_cd.pddl.task import load_task
 from gideon_cd.pddl.validate import replay
 from gideon_cd.resources import domain_path, domains_dir
 from gideon_cd.service import BackgroundServer, ServiceConfig, create_app
-from gideon_cd.service.concurrency import Admission, Overloaded
+from gideon_cd.service.concurrency import Admission, Overloaded, Worker
 
 EXAMPLES = domains_dir() / "joint_bar" / "examples"
 PROBLEM = (EXAMPLES / "problem_00001.pddl").read_text()
@@ -476,6 +476,32 @@ def test_admission_queues_in_order_and_refuses_beyond_the_queue():
         return log
 
     assert asyncio.run(scenario()) == ["late:503", "c:429", "a", "b"]
+
+
+def test_a_slot_is_free_by_the_time_its_outcome_arrives():
+    async def scenario() -> list[int]:
+        gate = Admission(max_concurrency=1, queue_size=0)
+        worker = Worker(gate)
+
+        def fails(emit, stop_event):
+            raise RuntimeError("boom")
+
+        held = []
+        for job in [lambda emit, stop_event: "ok", fails] * 300:
+            await gate.acquire(1)
+            handle = worker.start(job)
+            while await handle.next(1) is None:
+                pass
+            held.append(gate.running)  # a client reading its answer and then /health sees this
+        worker.shutdown()
+        return held
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads often, so a release left for after the outcome shows
+    try:
+        assert set(asyncio.run(scenario())) == {0}
+    finally:
+        sys.setswitchinterval(interval)
 
 
 @pytest.mark.slow
