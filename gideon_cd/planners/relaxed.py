@@ -269,9 +269,18 @@ def grounding_for(sim: Simulator, conditional: str = "needed") -> Grounding:
 
 
 class RelaxedTask:
-    """The delete relaxation of one task (a shared :class:`Grounding` plus its goal) and h_FF."""
+    """The delete relaxation of one task (a shared :class:`Grounding` plus its goal) and h_FF.
 
-    def __init__(self, sim: Simulator, conditional: str = "needed") -> None:
+    The shared grounding starts from every type-correct atom, so it holds operators that no
+    state of this problem can fire (in logistics, loading into an airplane at a place it can
+    never fly to: 14,000 of 20,000 operators at three times the training size). h_add skips
+    them for states within what the initial state reaches in the relaxation: no state reached
+    from there can fire them, so the costs, achievers and ties are the same, for about half
+    the work there. ``trim=False`` keeps every operator (the reference the trimmed lists are
+    tested against).
+    """
+
+    def __init__(self, sim: Simulator, conditional: str = "needed", trim: bool = True) -> None:
         g = grounding_for(sim, conditional)
         self.grounding = g
         self.atoms, self.atom_id, self.actions, self.ops = g.atoms, g.atom_id, g.actions, g.ops
@@ -281,6 +290,37 @@ class RelaxedTask:
         goal = positive_atoms(relax(sim.task.goal), {})
         self.goal_unreachable = any(a not in g.reachable for a in goal)
         self.goal_ids = sorted({aid[a] for a in goal if a in aid})
+        self._reach_of_init: list[bool] | None = None
+        self._live_pre_of = self.pre_of
+        if trim:
+            self._reach_of_init, live = self._reachable(sim.initial_state)
+            if not all(live):
+                self._live_pre_of = [[o for o in ops if live[o]] for ops in self.pre_of]
+
+    def _reachable(self, state: Iterable[GroundAtom]) -> tuple[list[bool], list[bool]]:
+        """Which atoms the relaxation reaches from ``state``, and which operators it fires there."""
+        reached = [False] * len(self.atoms)
+        remaining = self.op_pre_count.copy()
+        fired = [False] * len(self.ops)
+        stack: list[int] = []
+
+        def reach(ids: Iterable[int]) -> None:
+            for i in ids:
+                if not reached[i]:
+                    reached[i] = True
+                    stack.append(i)
+
+        reach(i for i in (self.atom_id.get(a) for a in state) if i is not None)
+        for o in self.no_pre_ops:
+            fired[o] = True
+            reach(self.op_adds[o])
+        while stack:
+            for o in self.pre_of[stack.pop()]:
+                remaining[o] -= 1
+                if remaining[o] == 0:
+                    fired[o] = True
+                    reach(self.op_adds[o])
+        return reached, fired
 
     def evaluate(self, state: Iterable[GroundAtom]) -> tuple[float, list[GroundAction]]:
         """h_FF of ``state`` (size of a relaxed plan; inf on a dead end) and its helpful actions.
@@ -305,12 +345,12 @@ class RelaxedTask:
         computed until every goal has its cost."""
         adds = self.op_adds
         cost, achiever, heap = self._initial_costs(state)
+        pre_of = self._pre_of_for(heap)
         remaining = self.op_pre_count.copy()
         total = [0.0] * len(remaining)
         goals = self.goal_ids
         open_goals = sum(1 for g in goals if cost[g] == INF)  # a goal reached at zero cost is counted here
         done = [False] * len(cost)
-        pre_of = self.pre_of
         while heap and open_goals:
             c, p = heapq.heappop(heap)
             if done[p] or c > cost[p]:
@@ -328,6 +368,14 @@ class RelaxedTask:
                             cost[q], achiever[q] = new, o
                             heapq.heappush(heap, (new, q))
         return cost, achiever
+
+    def _pre_of_for(self, heap: list[tuple[float, int]]) -> list[list[int]]:
+        """The trimmed operator lists when every atom of the state (cost 0 in ``heap``) is one the
+        initial state reaches, else all of them (a state given from elsewhere may reach more)."""
+        reach = self._reach_of_init
+        if reach is None or not all(reach[i] for c, i in heap if c == 0.0):
+            return self.pre_of
+        return self._live_pre_of
 
     def _initial_costs(self, state: Iterable[GroundAtom]) -> tuple[list[float], list[int], list[tuple[float, int]]]:
         """Costs 0 for the atoms of ``state`` and 1 for what operators without preconditions add; the heap."""

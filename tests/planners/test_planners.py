@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import random
 import stat
 from pathlib import Path
 
@@ -12,6 +13,7 @@ from gideon_cd.errors import PlannerError
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.plan_text import format_plan, read_plan
 from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.state import State
 from gideon_cd.pddl.task import load_task, parse_task
 from gideon_cd.pddl.validate import validate, validate_text
 from gideon_cd.planners import (
@@ -84,6 +86,28 @@ def test_relaxed_heuristic_is_zero_at_goal_and_positive_before():
     for action in read_plan(problem.with_suffix(".plan")).actions:
         state = sim.apply(state, action)
     assert relaxed.evaluate(state)[0] == 0
+
+
+@pytest.mark.parametrize("name", ["logistics", "gripper", "blocksworld"])
+def test_trimmed_relaxation_gives_the_untrimmed_values_and_helpful_actions(name):
+    # logistics' shared grounding holds operators no state of this problem fires; the
+    # trimmed lists must change nothing, along random walks and from a state beyond them
+    task = load_task(domain_path(name), domains_dir() / name / "examples" / "problem_00001.pddl")
+    sim = Simulator(task)
+    trimmed, full = RelaxedTask(sim), RelaxedTask(sim, trim=False)
+    assert (trimmed._live_pre_of is not trimmed.pre_of) == (name == "logistics")
+    rng = random.Random(0)
+    for _ in range(3):
+        state = sim.initial_state
+        for _ in range(40):
+            assert trimmed.evaluate(state) == full.evaluate(state)
+            state = sim.apply(state, rng.choice(sim.applicable(state)))
+    if name == "logistics":  # an airplane where it can never fly: outside what the trimmed lists cover
+        moved = {("at", "plane1", "loc1"), ("at", "pkg3", "loc4")}
+        beyond = State(set(sim.initial_state) - moved | {("at", "plane1", "loc2"), ("in", "pkg3", "plane1")})
+        h, helpful = trimmed.evaluate(beyond)
+        assert (h, helpful) == full.evaluate(beyond)
+        assert GroundAction("unload-airplane", ("pkg3", "plane1", "loc2")) in helpful  # a trimmed operator
 
 
 class _Wrong(Planner):
