@@ -7,12 +7,12 @@ Usage (what produced bench/results/relaxed_trim/)::
 Each problem is planned twice in a row by the bundled model (lite runtime, greedy state
 mode, helpful-action pruning as shipped), once with :class:`~gideon_cd.planners.relaxed.RelaxedTask`
 trimmed (the default) and once with ``trim=False``, alternating which goes first, so
-slow spells of a shared machine hit both. ``domain:factor:n`` draws ``n`` problems at
-``factor`` times the training sizes (1: the training sizes) with the generator's
-``--seed``, as ``bench/eval_domains.py`` does. Prints per set the median seconds per plan
-(wall and this process's CPU), their ratio and how many plans came out identical (all
-must: trimming changes no value); writes ``rows.jsonl``, ``summary.json`` and ``summary.md``.
-gripper is a control: nothing is trimmed there.
+slow spells of a shared machine hit both; the grounding both share is built first, untimed.
+``domain:factor:n`` draws ``n`` problems at ``factor`` times the training sizes (1: the
+training sizes) with the generator's ``--seed``, as ``bench/eval_domains.py`` does. Prints
+per set the median seconds per plan (wall and this process's CPU), their ratio and how many
+plans came out identical (all must: trimming changes no value); writes ``rows.jsonl``,
+``summary.json`` and ``summary.md``. gripper is a control: nothing is trimmed there.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from gideon_cd.data.generator import generate_problems  # noqa: E402
 from gideon_cd.data.storage import atomic_write_text  # noqa: E402
 from gideon_cd.lm.lite import load_lite_model  # noqa: E402
 from gideon_cd.lm.planning import plan  # noqa: E402
+from gideon_cd.pddl.simulator import Simulator  # noqa: E402
 from gideon_cd.pddl.task import parse_task  # noqa: E402
 from gideon_cd.planners import relaxed  # noqa: E402
 from gideon_cd.resources import domain_path, dpgc_dir  # noqa: E402
@@ -79,6 +80,7 @@ def main() -> None:
         domain, factor, n = spec.split(":")
         domain_text = domain_path(domain).read_text()
         for k, problem in enumerate(_problems(domain, int(factor), int(n), args.seed)):
+            relaxed.grounding_for(Simulator(parse_task(domain_text, problem)))  # shared by both arms: not timed
             order = ("trimmed", "untrimmed") if k % 2 == 0 else ("untrimmed", "trimmed")
             for arm in order:
                 relaxed.RelaxedTask = TRIMMED if arm == "trimmed" else _Untrimmed

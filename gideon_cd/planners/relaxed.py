@@ -293,8 +293,9 @@ class RelaxedTask:
         self._reach_of_init: list[bool] | None = None
         self._live_pre_of = self.pre_of
         if trim:
-            self._reach_of_init, live = self._reachable(sim.initial_state)
-            if not all(live):
+            reach, live = self._reachable(sim.initial_state)
+            if not all(live):  # else every state uses the full lists, unchecked
+                self._reach_of_init = reach
                 self._live_pre_of = [[o for o in ops if live[o]] for ops in self.pre_of]
 
     def _reachable(self, state: Iterable[GroundAtom]) -> tuple[list[bool], list[bool]]:
