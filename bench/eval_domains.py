@@ -17,7 +17,8 @@ For each bundled domain, three kinds of problem the model never saw:
 Solvers: the model in each of ``--modes`` (``plan()``, temperature 0), the no-model baselines
 (``random``: state mode's masking and loop avoidance with a random choice instead of the model;
 ``random-helpful``: the same under state mode's helpful-action pruning, so what the model adds
-beyond the pruning; both with the model's ``--max-steps``) and Fast Downward lama-first,
+beyond the pruning; both with the model's ``--max-steps``, which ``--scale-steps`` multiplies
+by the set's size factor, 3x for ``3x``) and Fast Downward lama-first,
 all under one ``--time-limit``; every plan is checked by the
 validator. Plan lengths are reported against Fast Downward's on the same problem, and search
 mode's expanded nodes against Fast Downward's. Writes ``rows.jsonl`` (one line per plan, as it
@@ -129,9 +130,15 @@ def collect_jobs(args: argparse.Namespace) -> list[dict]:
             for solver in solvers:
                 job = {"domain": domain, "set": set_name, "problem": name, "solver": solver}
                 job.update(domain_text=domain_text, problem_text=problem_text)
-                job.update(time_limit=args.time_limit, max_steps=args.max_steps)
+                job.update(time_limit=args.time_limit, max_steps=step_limit(args, set_name))
                 jobs.append(job)
     return jobs
+
+
+def step_limit(args: argparse.Namespace, set_name: str) -> int:
+    """``--max-steps``, times the set's size factor with ``--scale-steps`` (``3x``: three times)."""
+    factor = int(set_name[:-1]) if set_name[:-1].isdigit() and set_name.endswith("x") else 1
+    return args.max_steps * (factor if args.scale_steps else 1)
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -195,6 +202,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--no-no-model", dest="no_model", action="store_false", help="leave out the random baseline")
     p.add_argument("--time-limit", type=float, default=60.0)
     p.add_argument("--max-steps", type=int, default=300)
+    p.add_argument("--scale-steps", action="store_true", help="give the 2x and 3x sets two and three times --max-steps")
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--threads", type=int, default=1, help="torch threads per worker")
