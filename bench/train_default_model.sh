@@ -63,6 +63,9 @@ python3 bench/eval_domains.py --model "$DEST" --dataset "$RUN/dataset" --modes s
     --domains joint_bar_25 --workers 2 --time-limit 10 --max-steps 300 --out bench/results/domains/1x_joint_bar_25
 python3 bench/eval_domains.py --model "$DEST" --dataset "$RUN/dataset" --modes state --factors 2,3 --n 10 \
     --no-renamed --workers 2 --time-limit 60 --max-steps 400 --out bench/results/domains/scaled
+#    The same sets with a step limit that grows with the problems: 300 steps at 1x, 600 at 2x, 900 at 3x.
+python3 bench/eval_domains.py --model "$DEST" --dataset "$RUN/dataset" --modes state --factors 2,3 --n 10 \
+    --no-renamed --workers 2 --time-limit 60 --max-steps 300 --scale-steps --out bench/results/domains/scaled_steps
 python3 bench/eval_default_model.py --model "$DEST" --dataset "$RUN/dataset" --sets reference --modes state \
     --limit 100 --max-steps 100 --workers 1 --threads 1 --out bench/results/default_model
 # Time per plan and to the first action against Fast Downward (the first 10 test problems a domain, one at a time).
