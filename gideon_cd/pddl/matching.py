@@ -127,8 +127,17 @@ class Renaming:
         return {m.name: (user, m) for user, m in self.match.actions.items()}
 
     def action_to_user(self, action: GroundAction) -> GroundAction:
-        """A step of a plan for the canonical task as the user's action, parameter order and objects."""
-        user_name, symbol = self._user_actions[action.name]
+        """A step of a plan for the canonical task as the user's action, parameter order and objects.
+
+        A step the canonical task has no such action for, or not with those objects (what free
+        and grammar mode may write), is left as it was written: the validator reports it.
+        """
+        found = self._user_actions.get(action.name)
+        if found is None or len(action.args) != len(found[1].order):
+            return action
+        user_name, symbol = found
+        if any(a not in self._user_objects for a in action.args):
+            return action
         return GroundAction(user_name, tuple(self._user_objects[a] for a in symbol.to_user(action.args)))
 
     def action_to_canonical(self, action: GroundAction) -> GroundAction:

@@ -281,6 +281,13 @@ def test_a_renaming_maps_actions_both_ways():
     assert canonical.name == "pick" and canonical.args[0].startswith("ball") and canonical.args[2].startswith("gripper")
     assert renaming.action_to_user(canonical) == user
     assert renaming.object_to_user(canonical.args[1]) == "west"
+    # what an unconstrained model may write: no such action, the wrong arity, no such object
+    for written in (
+        GroundAction("link-to-central-grasp", canonical.args),
+        GroundAction("pick", canonical.args[:2]),
+        GroundAction("pick", (canonical.args[0], "room99", canonical.args[2])),
+    ):
+        assert renaming.action_to_user(written) == written  # left as written; the validator reports it
 
 
 # --- the property: a random renaming changes nothing but the names ---------------------------------
