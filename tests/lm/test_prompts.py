@@ -213,6 +213,22 @@ def test_the_helpful_line_lists_applicable_actions_that_lead_to_the_goal(name: s
         assert build_prompt(task, "helpful", state, sim).endswith("\nhelpful: \n" + RESPONSE_MARKER)  # nothing left
 
 
+def test_a_simulators_recent_evaluations_are_kept_bounded_and_the_same(monkeypatch) -> None:
+    from gideon_cd.lm import prompts
+    from gideon_cd.planners.relaxed import RelaxedTask
+
+    monkeypatch.setattr(prompts, "EVALUATIONS_KEPT", 8)
+    task = load_task(domain_path("gripper"), domains_dir() / "gripper" / "examples" / "problem_00001.pddl")
+    sim = Simulator(task)
+    fresh, rng, state = RelaxedTask(sim), random.Random(0), sim.initial_state
+    for _ in range(30):
+        got = prompts._evaluation(sim, state)
+        assert got == fresh.evaluate(state)
+        assert prompts._evaluation(sim, state) is got  # kept, not computed again
+        assert len(prompts._EVALUATIONS[sim]) <= 8
+        state = sim.apply(state, rng.choice(sim.applicable(state)))
+
+
 @pytest.mark.parametrize("name", ["gripper", "ferry", "miconic"])
 def test_the_ranked_prompt_is_the_helpful_line_by_change_in_h_ff(name: str) -> None:
     """``ranked``: the domain and the helpful line, each action with its successor's h_FF less the state's, lowest
