@@ -29,6 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--write", action="store_true", help="record the check in the model's config.json")
     args = p.parse_args(argv)
     from gideon_cd.data.storage import atomic_write_text
+    from gideon_cd.lm.recognition import check_allows_pruning
     from gideon_cd.lm.training import canonical_record, load_dataset_dir, own_domains, pruning_check
 
     config_path = args.model / "config.json"
@@ -46,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| domain | problems | random walk solves, pruned | not pruned | state mode prunes |")
     print("| --- | ---: | ---: | ---: | --- |")
     for domain, c in check.items():
-        prunes = "yes" if c["pruned"] >= c["unpruned"] else "no"
+        prunes = "yes" if check_allows_pruning(c) else "no"
         print(f"| {domain} | {c['problems']} | {c['pruned']} | {c['unpruned']} | {prunes} |")
     print(f"\n{time.perf_counter() - started:.0f} s", file=sys.stderr)
     if args.write:

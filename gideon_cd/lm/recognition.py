@@ -104,7 +104,11 @@ def model_prunes_line(loaded: LoadedModel, domain: str) -> bool:
     :func:`gideon_cd.lm.training.pruning_check`). A model that records no check is never pruned.
     """
     check = loaded.extra.get("pruning_check")
-    counts = check.get(domain) if isinstance(check, dict) else None
+    return isinstance(check, dict) and check_allows_pruning(check.get(domain))
+
+
+def check_allows_pruning(counts: object) -> bool:
+    """Whether one domain's recorded walks (``{"pruned": n, "unpruned": m, ...}``) allow pruning: ``n >= m``."""
     return isinstance(counts, dict) and int(counts.get("pruned", 0)) >= int(counts.get("unpruned", 0))
 
 
