@@ -12,6 +12,7 @@ beam that shares a prefix shares its nodes.
 from __future__ import annotations
 
 import time
+from collections import Counter
 from collections.abc import Collection, Container, Iterable, Mapping
 from dataclasses import dataclass
 
@@ -49,19 +50,24 @@ def build_trie(actions: list[GroundAction]) -> Trie:
 
 def allowed_actions(
     successors: Mapping[GroundAction, State],
-    visited: Container[State],
+    visits: Mapping[State, int],
     avoid_loops: bool = True,
     preferred: Container[GroundAction] = (),
 ) -> list[GroundAction]:
     """The actions the state constraint allows next, of ``successors`` (applicable action -> its state), in order.
 
-    Loop avoidance drops those leading back to a ``visited`` state unless nothing else is left;
-    then helpful-action pruning keeps those in ``preferred`` unless none of them is left. The one
+    Loop avoidance keeps the actions whose state has been visited least often (``visits``: state -> times
+    on the plan so far; absent is never): those to a new state while there is one, else, rather than
+    circling through one visited state, the least visited (node counting, as in real-time search: in a
+    finite space whose actions can be undone it reaches every state, so a long enough plan reaches the
+    goal). Then helpful-action pruning keeps those in ``preferred`` unless none of them is left. The one
     rule for the constraint's tries and the no-model walk (:mod:`gideon_cd.planners.random_policy`).
     """
     allowed = list(successors)
-    if avoid_loops:
-        allowed = [a for a in allowed if successors[a] not in visited] or allowed  # a loop when it is the only way on
+    if avoid_loops and allowed:
+        counts = [visits.get(successors[a], 0) for a in allowed]
+        least = min(counts)
+        allowed = [a for a, n in zip(allowed, counts, strict=True) if n == least]
     if preferred:
         allowed = [a for a in allowed if a in preferred] or allowed
     return allowed
@@ -70,14 +76,15 @@ def allowed_actions(
 class PlanNode:
     """One partial plan: its state, depth and (lazily) what may follow it."""
 
-    __slots__ = ("tree", "state", "parent", "depth", "visited", "children", "_trie", "_successors", "masks")
+    __slots__ = ("tree", "state", "parent", "depth", "visits", "children", "_trie", "_successors", "masks")
 
     def __init__(self, tree: PlanTree, state: State, parent: PlanNode | None) -> None:
         self.tree = tree
         self.state = state
         self.parent = parent
         self.depth = 0 if parent is None else parent.depth + 1
-        self.visited = tree.visited | {state} if parent is None else parent.visited | {state}
+        self.visits = dict(tree.visits if parent is None else parent.visits)  # state -> times on the path
+        self.visits[state] = self.visits.get(state, 0) + 1
         self.children: dict[GroundAction, PlanNode] = {}
         self._trie: Trie | None = None
         self._successors: dict[GroundAction, State] = {}
@@ -126,7 +133,7 @@ class PlanNode:
         sim = tree.sim
         self._successors = {a: sim.apply(self.state, a) for a in sim.applicable(self.state)}
         preferred = tree.preferred if self.parent is None else ()
-        return build_trie(allowed_actions(self._successors, self.visited, tree.avoid_loops, preferred))
+        return build_trie(allowed_actions(self._successors, self.visits, tree.avoid_loops, preferred))
 
     def child(self, action: GroundAction) -> PlanNode:
         """The node after ``action`` (which must be in this node's trie)."""
@@ -174,7 +181,7 @@ class PlanTree:
         preferred: Collection[GroundAction] | None = None,
     ) -> None:
         self.sim = sim
-        self.visited = frozenset(visited)  # states reached before the root (loop avoidance counts them)
+        self.visits = dict(Counter(visited))  # states reached before the root, repeats too (loop avoidance counts them)
         self.preferred = frozenset(preferred or ())
         self.max_steps = max_steps
         self.stop_at_goal = stop_at_goal

@@ -70,9 +70,10 @@ class StateConstraintProcessor(LogitsProcessor):
     prompt into ``max(num_beams, num_return_sequences)`` consecutive rows: pass the
     same ``num_beams`` and ``num_return_sequences`` here (as for ``transformers``'
     ``PrefixConstrainedLogitsProcessor``). ``initial_states`` (one, or one per
-    simulator) replace the problems' initial states; ``visited_states`` count as
-    visited for loop avoidance (``avoid_loops``: an action returning to a visited state
-    is masked unless it is the only way on); ``preferred_actions`` prune the first action
+    simulator) replace the problems' initial states; ``visited_states`` (the states before
+    the initial one, repeats included) count as visited for loop avoidance (``avoid_loops``: an
+    action returning to a visited state is masked while one to a new state is left, else all but
+    those to the least visited states); ``preferred_actions`` prune the first action
     to those of them still allowed, where one is (:class:`~gideon_cd.decoding.plan_tree.PlanTree`);
     ``max_steps`` bounds the plan length;
     ``stop_at_goal`` makes EOS the only choice once the goal holds.

@@ -486,7 +486,7 @@ class _Run:
         loaded = context.loaded
         self.loaded, self.sim, self.state, self.prompt = loaded, context.sim, context.state, prompt
         self.options, self.start = context.options, context.start
-        self.visited = visited  # earlier states of a stepwise plan, for loop avoidance
+        self.visited = visited  # the states before this one in a stepwise plan, for loop avoidance
         self.preferred = preferred  # the state's helpful actions, the first action's pruning (state mode)
         self.texts = vocab_index(loaded.tokenizer).texts
         tokenizer = loaded.tokenizer
@@ -702,7 +702,7 @@ class _StepwiseRun:
     def __init__(self, context: _Context):
         self.context, self.sim, self.options = context, context.sim, context.options
         self.initial = self.sim.initial_state if context.state is None else context.state
-        self.state, self.visited = self.initial, [self.initial]
+        self.state, self.visited = self.initial, [self.initial]  # every state of the plan so far, repeats too
         self.actions: list[GroundAction] = []
         self.times: list[float] = []
         self.texts: list[str] = []
@@ -742,7 +742,7 @@ class _StepwiseRun:
         step = replace(
             ctx, state=self.state, options=replace(opts, max_steps=1, time_limit=remaining), start=time.monotonic()
         )
-        return _Run(step, prompt, tuple(self.visited), preferred)
+        return _Run(step, prompt, tuple(self.visited[:-1]), preferred)  # the states before this one
 
     def take(self, result: PlanResult) -> PlannedStep | None:
         """Add the action one step's generation gave (its :class:`PlannedStep`), or end the plan (``None``)."""

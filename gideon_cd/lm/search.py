@@ -19,7 +19,7 @@ changes the order of the search, never what it can reach);
 when a dive ends (a dead end, or every child's state already expanded) it pops the
 cheapest open node and dives from there. So when greedy ``state`` mode reaches the
 goal with a ``step`` model without returning to a state it visited (its loop
-avoidance allows that when it is the only way on; search never does), search
+avoidance allows that when no action leads to a new state; search never does), search
 follows exactly its path, one expansion a step, at no extra cost. (Greedy is
 compared over the lines' canonical tokenizations; a model that prefers another
 split of the same text may make state mode choose differently.)

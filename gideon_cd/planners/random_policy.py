@@ -51,7 +51,7 @@ class RandomPolicy(Planner):
         rng = random.Random(digest)
         sim = Simulator(task)
         state = sim.initial_state
-        visited = {state}
+        visits = {state: 1}
         plan: list[GroundAction] = []
         while not sim.goal_reached(state):
             if len(plan) >= self.max_steps:
@@ -62,10 +62,10 @@ class RandomPolicy(Planner):
             if not successors:
                 raise PlanFailure("dead-end", f"no applicable action after {len(plan)} steps")
             line = () if self.line_format is None else helpful_set(sim, self.line_format, state) or ()
-            allowed = allowed_actions(successors, visited, preferred=line)
+            allowed = allowed_actions(successors, visits, preferred=line)
             action = allowed[rng.randrange(len(allowed))]
             state = successors[action]
-            visited.add(state)
+            visits[state] = visits.get(state, 0) + 1
             plan.append(action)
         stats["steps"] = len(plan)
         return plan

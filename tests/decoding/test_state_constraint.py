@@ -312,6 +312,20 @@ def test_visited_states_of_earlier_calls_count_for_loop_avoidance():
     assert {told.vocab.texts[i] for i in allowed_ids(told, prefix)} == {"3"}
 
 
+def test_where_every_state_was_visited_only_the_least_visited_are_allowed():
+    """Node counting: with no new state left, a plan does not circle through the same visited state."""
+    task = parse_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM)
+    sim = Simulator(task)
+    tokenizer = tiny("char")[1]
+    go = {a.args[1]: a for a in sim.applicable(sim.initial_state)}
+    at_s2, at_s3 = (sim.apply(sim.initial_state, go[s]) for s in ("s2", "s3"))
+    prefix = tokenizer("(go s1 s", add_special_tokens=False)["input_ids"]
+    cases = (([at_s2, at_s2, at_s3], {"3"}), ([at_s3, at_s2, at_s3], {"2"}), ([at_s2, at_s3], {"2", "3"}))
+    for history, allowed in cases:
+        proc = StateConstraintProcessor(tokenizer, sim, visited_states=history)
+        assert {proc.vocab.texts[i] for i in allowed_ids(proc, prefix)} == allowed, history
+
+
 @pytest.mark.parametrize("family", ["byte_bpe", "char"])
 def test_numpy_and_torch_writers_give_the_same_new_tensor(family):
     """float32/float16 (numpy), bfloat16 and scores that need grad (torch ops): same mask, scores untouched."""

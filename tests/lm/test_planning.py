@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from gideon_cd.decoding.modes import Mode
 from gideon_cd.errors import GideonError, InternalError, ModelError
+from gideon_cd.lm.lite import load_lite_model
 from gideon_cd.lm.loading import load_model
 from gideon_cd.lm.planning import PlannedStep, PlanResult, Status, parse_line, plan, prompt_for, stream_plan
 from gideon_cd.pddl.logic import GroundAction
@@ -302,3 +303,17 @@ def test_the_bundled_model_prunes_every_domain_but_spanner():
 
     loaded = load_model(None)
     assert {d for d in loaded.domains if not model_prunes_line(loaded, d)} == {"spanner"}
+
+
+TOWER_TO_REBUILD = """(define (problem rebuild) (:domain blocksworld) (:objects b1 b2 b3 b4 b5 b6)
+  (:init (handempty) (ontable b1) (on b5 b1) (clear b5) (ontable b2) (on b6 b2) (on b3 b6) (on b4 b3) (clear b4))
+  (:goal (and (on b4 b3) (on b1 b4) (on b2 b1) (on b5 b2))))"""
+
+
+def test_the_bundled_model_does_not_circle_once_every_next_state_was_visited():
+    """A goal tower whose base is under the others: the bundled model stacks b1 on b4 early and, when every
+    action led back to a visited state, took pick-up/put-down of b5 to the step limit; node counting
+    (the least visited states only) makes it rebuild the tower."""
+    task = parse_task(domain_path("blocksworld").read_text(), TOWER_TO_REBUILD)
+    result = plan(task, model=load_lite_model(), max_steps=300)
+    assert result.status == "solved" and result.report.valid
