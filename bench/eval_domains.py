@@ -21,7 +21,10 @@ beyond the pruning; both with the model's ``--max-steps``, which ``--scale-steps
 by the set's size factor, 3x for ``3x``) and Fast Downward lama-first,
 all under one ``--time-limit``; every plan is checked by the
 validator. Plan lengths are reported against Fast Downward's on the same problem, and search
-mode's expanded nodes against Fast Downward's. Writes ``rows.jsonl`` (one line per plan, as it
+mode's expanded nodes against Fast Downward's. The model's plans are ``plan()``'s, shortened
+(:func:`gideon_cd.pddl.shorten.shorten_plan`), and so are the no-model walks' (not Fast
+Downward's); each row keeps the length as written too (``written``; ``--no-shorten``: neither
+is shortened). Writes ``rows.jsonl`` (one line per plan, as it
 finishes: an interrupted run keeps what it did, and a rerun skips rows already there),
 ``summary.json`` and ``summary.md``.
 """
@@ -76,19 +79,27 @@ def run_job(job: dict) -> dict:
     started = time.perf_counter()
     row = {k: job[k] for k in ("domain", "set", "problem", "solver")}
     if job["solver"] in NO_MODEL or job["solver"] == "fast-downward":
-        options = {"max_steps": job["max_steps"]} if job["solver"] in NO_MODEL else {}
+        options = {"max_steps": job["max_steps"], "shorten": job["shorten"]} if job["solver"] in NO_MODEL else {}
         result = get_planner(job["solver"], **options).solve(task, time_limit=job["time_limit"])
         row.update(valid=result.solved, status=result.status, length=len(result.plan or []))
+        if "written" in result.stats:  # the no-model walks: shortened as plan() shortens the model's plans
+            row["written"] = result.stats["written"]
         row["nodes"] = result.stats.get("expanded")
     else:
         try:
             result = plan(
-                task, model=_MODEL, mode=job["solver"], max_steps=job["max_steps"], time_limit=job["time_limit"]
+                task,
+                model=_MODEL,
+                mode=job["solver"],
+                max_steps=job["max_steps"],
+                time_limit=job["time_limit"],
+                shorten=job["shorten"],
             )
         except GideonError as err:  # a domain the model does not know: a row, not a crash of the run
             row.update(valid=False, status="refused", length=0, nodes=None, message=str(err))
         else:
             row.update(valid=bool(result.report.valid), status=str(result.status), length=len(result.actions))
+            row["written"] = result.shortened_from or len(result.actions)  # the plan as the model wrote it
             row["nodes"] = result.search.nodes_expanded if result.search else None
     row["seconds"] = round(time.perf_counter() - started, 3)
     return row
@@ -130,7 +141,7 @@ def collect_jobs(args: argparse.Namespace) -> list[dict]:
             for solver in solvers:
                 job = {"domain": domain, "set": set_name, "problem": name, "solver": solver}
                 job.update(domain_text=domain_text, problem_text=problem_text)
-                job.update(time_limit=args.time_limit, max_steps=step_limit(args, set_name))
+                job.update(time_limit=args.time_limit, max_steps=step_limit(args, set_name), shorten=args.shorten)
                 jobs.append(job)
     return jobs
 
@@ -155,6 +166,7 @@ def summarise(rows: list[dict]) -> dict:
         reference = "1x" if set_name == "renamed" else set_name
         pairs = [(r, fd.get((domain, reference, r["problem"]))) for r in group if r["valid"]]
         ratios = [r["length"] / max(f["length"], 1) for r, f in pairs if f]
+        written = [r.get("written", r["length"]) / max(f["length"], 1) for r, f in pairs if f]
         nodes = [(r["nodes"], f["nodes"]) for r, f in pairs if f and r["nodes"] is not None and f["nodes"]]
         table[f"{domain}/{set_name}/{solver}"] = {
             "domain": domain,
@@ -166,6 +178,8 @@ def summarise(rows: list[dict]) -> dict:
             "statuses": dict(statuses),
             "median_seconds": round(statistics.median(r["seconds"] for r in group), 3),
             "mean_length_vs_fd": round(statistics.mean(ratios), 3) if ratios else None,
+            "median_length_vs_fd": round(statistics.median(ratios), 3) if ratios else None,
+            "median_written_vs_fd": round(statistics.median(written), 3) if written else None,
             "median_nodes": statistics.median(n for n, _ in nodes) if nodes else None,
             "median_fd_nodes": statistics.median(f for _, f in nodes) if nodes else None,
         }
@@ -176,15 +190,20 @@ def markdown(table: dict, command: str) -> str:
     lines = [
         f"`{command}`",
         "",
-        "| domain | set | solver | n | valid | length / FD | median s | nodes (FD) | statuses |",
-        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | --- |",
+        "| domain | set | solver | n | valid | length / FD | median | as written, median | median s | nodes (FD) "
+        "| statuses |",
+        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
     ]
     for t in table.values():
-        ratio = "" if t["mean_length_vs_fd"] is None else f"{t['mean_length_vs_fd']:.2f}x"
+        ratio, median, written = (
+            "" if t.get(k) is None else f"{t[k]:.2f}x"
+            for k in ("mean_length_vs_fd", "median_length_vs_fd", "median_written_vs_fd")
+        )
         nodes = "" if t["median_nodes"] is None else f"{t['median_nodes']:g} ({t['median_fd_nodes']:g})"
         statuses = ", ".join(f"{k} {v}" for k, v in sorted(t["statuses"].items()))
         lines.append(
-            f"| {t['domain']} | {t['set']} | {t['solver']} | {t['n']} | {t['validity']:.0%} | {ratio} "
+            f"| {t['domain']} | {t['set']} | {t['solver']} | {t['n']} | {t['validity']:.0%} | {ratio} | {median} "
+            f"| {written} "
             f"| {t['median_seconds']:.2f} | {nodes} | {statuses} |"
         )
     return "\n".join(lines) + "\n"
@@ -203,6 +222,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--time-limit", type=float, default=60.0)
     p.add_argument("--max-steps", type=int, default=300)
     p.add_argument("--scale-steps", action="store_true", help="give the 2x and 3x sets two and three times --max-steps")
+    p.add_argument(
+        "--no-shorten",
+        dest="shorten",
+        action="store_false",
+        help="report the model's and the no-model walks' plans as written, not shortened as plan() shortens them",
+    )
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--threads", type=int, default=1, help="torch threads per worker")

@@ -2,7 +2,8 @@
 
 Public API: :func:`load_task` (files) and :func:`parse_task` (text) give a
 :class:`Task` (its :class:`Domain` plus a problem); :func:`validate` (files) and
-:func:`validate_text` (text) check a plan; and (once a model is given or
+:func:`validate_text` (text) check a plan, :func:`shorten_plan` leaves out of one the actions
+its goal does not need; and (once a model is given or
 bundled) :func:`plan` and :func:`stream_plan` write one; :func:`plan_many` and
 :func:`stream_plan_many` plan many problems, their rows decoded together;
 :func:`load_lite_model` runs a small model with numpy instead of torch (greedy state and
@@ -39,6 +40,7 @@ _EXPORTS = {
     "ValidationReport": "gideon_cd.pddl.validate",
     "validate": "gideon_cd.pddl.validate",
     "validate_text": "gideon_cd.pddl.validate",
+    "shorten_plan": "gideon_cd.pddl.shorten",
 }
 
 if TYPE_CHECKING:
@@ -48,6 +50,7 @@ if TYPE_CHECKING:
     from gideon_cd.lm.loading import LoadedModel, load_model
     from gideon_cd.lm.planning import PlannedStep, PlanResult, plan, stream_plan
     from gideon_cd.pddl.logic import GroundAction
+    from gideon_cd.pddl.shorten import shorten_plan
     from gideon_cd.pddl.simulator import Simulator
     from gideon_cd.pddl.state import State, state_from_atoms
     from gideon_cd.pddl.task import Domain, Task, load_task, parse_task
@@ -70,6 +73,7 @@ __all__ = [
     "parse_task",
     "plan",
     "plan_many",
+    "shorten_plan",
     "state_from_atoms",
     "stream_plan",
     "stream_plan_many",

@@ -46,6 +46,7 @@ class ResultRow:
     message: str = ""
     plan: str = ""  # the plan as canonical text
     text: str | None = None  # a model's own text, when it differs from ``plan``
+    written_steps: int | None = None  # a model's (or no-model walk's) plan as written, before shortening
 
     @property
     def key(self) -> tuple[str, str]:

@@ -34,7 +34,8 @@ from gideon_cd.resources import default_model_dir
 
 BASELINES = ("fast-downward", "builtin", "probe")
 # batch_size too: a batched plan's time includes the time its rows shared with the others'
-COMPARABLE = ("data_sha256", "time_limit", "memory_limit_mb", "max_steps", "temperature", "batch_size")
+COMPARABLE = ("data_sha256", "time_limit", "memory_limit_mb", "max_steps", "temperature", "batch_size", "shorten")
+NO_MODEL_WALKS = ("random", "random-helpful")
 
 
 @dataclass
@@ -73,7 +74,7 @@ def run_benchmark(
     for mode in config.modes:
         check_bench_mode(mode)
     problems = load_split(config.data, config.limit)
-    planners = [_planner(b) for b in config.baselines]
+    planners = [_planner(b, config.settings) for b in config.baselines]
     out = config.out
     out.mkdir(parents=True, exist_ok=True)
     run_info = _run_info(config, problems, planners)
@@ -141,12 +142,14 @@ def _load_model(spec: ModelSpec, device: str | None):
     return load_model(spec.source, device=device)
 
 
-def _planner(baseline):
+def _planner(baseline, settings: RunSettings):
     if not isinstance(baseline, str):
         return baseline
     from gideon_cd.planners import get_planner
+    from gideon_cd.planners.registry import resolve_name
 
-    planner = get_planner(baseline)
+    walk = resolve_name(baseline) in NO_MODEL_WALKS  # shortened or not, as the models' plans
+    planner = get_planner(baseline, shorten=settings.shorten) if walk else get_planner(baseline)
     ok, why = planner.available()
     if not ok:
         raise GideonError(f"baseline planner {baseline!r} cannot run here: {why}")
@@ -164,6 +167,7 @@ def _run_info(config: BenchConfig, problems: list[BenchProblem], planners: list)
         "memory_limit_mb": s.memory_limit_mb,
         "max_steps": s.max_steps,
         "temperature": s.temperature,
+        "shorten": s.shorten,
         "batch_size": config.batch_size if config.models else None,
         "workers": config.workers if config.models else None,  # not compared on resume: a plan's time is its own
         "models": [{"label": m.label, "source": m.source, "train_step": m.train_step} for m in config.models],

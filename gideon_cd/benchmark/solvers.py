@@ -52,6 +52,7 @@ class RunSettings:
     max_steps: int = 200
     temperature: float = 0.0
     validate_exe: str | None = None  # VAL's Validate, when it is to be consulted
+    shorten: bool = True  # models' and no-model walks' plans as plan() gives them (shortened), not as written
 
 
 def score_plan(problem: BenchProblem, actions: list[GroundAction]) -> ValidationReport:
@@ -159,6 +160,7 @@ def run_model_many(  # noqa: PLR0913 -- run_model's arguments, the batch size an
         time_limit=settings.time_limit,
         return_exceptions=True,
         workers=workers,
+        shorten=settings.shorten,
     )
     for index, item in events:
         if not isinstance(item, PlannedStep):
@@ -187,6 +189,9 @@ def _model_row(  # noqa: PLR0913 -- run_model's arguments, and what the model re
     row.tokens = result.tokens_generated
     row.nodes = result.search.nodes_expanded if result.search is not None else None
     actions, syntax_error = model_plan(result)
+    row.written_steps = len(actions)
+    if syntax_error is None and result.shortened_from is not None:  # the text is the plan as written
+        actions = list(result.actions)
     row = finish_row(row, problem, actions, settings, syntax_error)
     if result.text != row.plan:
         row.text = result.text
@@ -228,6 +233,7 @@ def run_planner(problem: BenchProblem, planner, settings: RunSettings) -> Result
     row.solver_time_s = result.time_s
     row.message = result.message
     row.nodes = result.stats.get("expanded")
+    row.written_steps = result.stats.get("written")  # a no-model walk's length before shortening
     actions = list(result.plan or [])
     # A classical planner hands over the whole plan at once: its first action comes when it ends.
     row.first_action_s = row.time_s if actions else None

@@ -49,6 +49,9 @@ def solver_summary(solver: str, rows: list[ResultRow]) -> dict[str, Any]:
         "statuses": dict(sorted(Counter(r.status for r in rows).items())),
         "steps": describe(r.steps for r in valid),
         "steps_vs_reference": describe(r.steps / r.reference_steps for r in valid if r.reference_steps),
+        "written_steps_vs_reference": describe(
+            (r.written_steps or r.steps) / r.reference_steps for r in valid if r.reference_steps
+        ),
         "time_s": describe(r.time_s for r in rows),
         "time_s_valid": describe(r.time_s for r in valid),
         "first_action_s": describe(r.first_action_s for r in rows),

@@ -63,6 +63,12 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "2 workers planned 200 problems 1.4x as fast as one process, bench/results/plan_many/workers)",
     )
     p.add_argument("--no-val", action="store_true", help="do not consult VAL's Validate even when it is on PATH")
+    p.add_argument(
+        "--no-shorten",
+        dest="shorten",
+        action="store_false",
+        help="score the models' and no-model walks' plans as written, not shortened as plan() gives them",
+    )
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"results folder (default: {DEFAULT_OUT})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_threads_option(p)
@@ -119,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
             max_steps=args.max_steps,
             temperature=args.temperature,
             validate_exe=None if args.no_val else find_validate(),
+            shorten=args.shorten,
         ),
         limit=args.limit,
         device=args.device,

@@ -51,6 +51,12 @@ def add_parser(sub) -> argparse.ArgumentParser:
     )
     p.add_argument("--json", action="store_true", help="one JSON object per action, then one for the result")
     p.add_argument(
+        "--shorten",
+        action="store_true",
+        help="print the plan once it is complete, without the actions its goal does not need, instead of "
+        "streaming each action as it is written (with --json: the result only)",
+    )
+    p.add_argument(
         "--any-domain",
         action="store_true",
         help="plan even when the model was not trained on this domain (its steps stay executable, not purposeful)",
@@ -86,17 +92,22 @@ def run(args: argparse.Namespace) -> int:
         any_domain=args.any_domain,
         max_nodes=args.max_nodes,
         anytime=args.anytime,
+        shorten=args.shorten,
     ):
-        if isinstance(item, PlannedStep):
-            print(json.dumps({"type": "action", **item.to_dict()}) if args.json else str(item.action), flush=True)
-        else:
+        if not isinstance(item, PlannedStep):
             result = item
+        elif not args.shorten:
+            print(json.dumps({"type": "action", **item.to_dict()}) if args.json else str(item.action), flush=True)
     assert result is not None
+    if args.shorten and not args.json:
+        print(result.plan_text, end="", flush=True)
     if args.json:
         print(json.dumps({"type": "result", **result.to_dict()}), flush=True)
     first = "-" if result.time_to_first_action_s is None else f"{result.time_to_first_action_s:.3f}s"
     print(
-        f"{result.status}: {len(result.actions)} steps, {result.tokens_generated} tokens, "
+        f"{result.status}: {len(result.actions)} steps"
+        + ("" if result.shortened_from is None else f" (shortened from {result.shortened_from})")
+        + f", {result.tokens_generated} tokens, "
         f"first action {first}, total {result.total_time_s:.3f}s ({result.mode} mode, {loaded.name})"
         + ("" if result.report.valid else f"; {result.report.summary()}")
         + _anytime_note(result),

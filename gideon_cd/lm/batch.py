@@ -76,13 +76,15 @@ def plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batch's
     max_nodes: int = DEFAULT_MAX_NODES,
     anytime: bool = False,
     helpful_pruning: bool = True,
+    shorten: bool = True,
     return_exceptions: bool = False,
     workers: int = 1,
     **generation_kwargs: Any,
 ) -> list[PlanResult | GideonError]:
     """Plan every problem, ``batch_size`` rows decoded together; the results in input order.
 
-    The options are :func:`~gideon_cd.lm.planning.plan`'s, for every problem alike.
+    The options are :func:`~gideon_cd.lm.planning.plan`'s, for every problem alike (``shorten`` on by
+    default, as there).
     ``return_exceptions``: a problem that cannot be planned (a file that does not
     parse, a domain the model does not know: a :class:`GideonError`) gets its error in
     its place instead of raising (a failure of the model itself still raises).
@@ -105,6 +107,7 @@ def plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batch's
         max_nodes=max_nodes,
         anytime=anytime,
         helpful_pruning=helpful_pruning,
+        shorten=shorten,
         return_exceptions=return_exceptions,
         workers=workers,
         **generation_kwargs,
@@ -130,6 +133,7 @@ def stream_plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batc
     max_nodes: int = DEFAULT_MAX_NODES,
     anytime: bool = False,
     helpful_pruning: bool = True,
+    shorten: bool = False,
     return_exceptions: bool = False,
     workers: int = 1,
     **generation_kwargs: Any,
@@ -157,6 +161,7 @@ def stream_plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batc
             "max_nodes": max_nodes,
             "anytime": anytime,
             "helpful_pruning": helpful_pruning,
+            "shorten": shorten,
             "return_exceptions": return_exceptions,
             **generation_kwargs,
         }
@@ -165,7 +170,7 @@ def stream_plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batc
     loaded = load_model(model)
     options = _Options(
         mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs, anytime,
-        helpful_pruning,
+        helpful_pruning, shorten,
     )  # fmt: skip
     prepared = _Preparing(problems, loaded, options, any_domain, return_exceptions)
     if mode == Mode.SEARCH or options.beams > 1:

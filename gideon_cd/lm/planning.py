@@ -34,6 +34,7 @@ from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt, helpful_set, pr
 from gideon_cd.lm.recognition import ModelView, model_view
 from gideon_cd.pddl.logic import GroundAction, GroundAtom
 from gideon_cd.pddl.plan_text import format_plan, parse_plan
+from gideon_cd.pddl.shorten import shorten_plan
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import State, state_from_atoms
 from gideon_cd.pddl.task import Task, load_task
@@ -88,6 +89,7 @@ class PlanResult:
     text: str = ""
     from_state: str = "problem"  # "problem": its :init; "given": the caller's initial_state (replanning)
     search: SearchStats | None = None  # search mode: nodes, model calls, time in the model and the simulator
+    shortened_from: int | None = None  # the number of actions written, where shortening left some out
 
     @property
     def solved(self) -> bool:
@@ -113,6 +115,7 @@ class PlanResult:
             "total_time_s": self.total_time_s,
             "action_times_s": list(self.action_times_s),
             "search": None if self.search is None else self.search.to_dict(),
+            "shortened_from": self.shortened_from,
         }
 
 
@@ -133,9 +136,14 @@ def plan(  # noqa: PLR0913 -- the public API: keyword options, as generate() has
     max_nodes: int = DEFAULT_MAX_NODES,
     anytime: bool = False,
     helpful_pruning: bool = True,
+    shorten: bool = True,
     **generation_kwargs: Any,
 ) -> PlanResult:
-    """Plan ``problem`` with ``model`` in ``mode``; see :func:`stream_plan` for the arguments."""
+    """Plan ``problem`` with ``model`` in ``mode``; see :func:`stream_plan` for the arguments.
+
+    Unlike :func:`stream_plan`, ``shorten`` is on by default: the plan comes whole, without the
+    actions its goal does not need.
+    """
     return _last(
         stream_plan(
             domain,
@@ -153,6 +161,7 @@ def plan(  # noqa: PLR0913 -- the public API: keyword options, as generate() has
             max_nodes=max_nodes,
             anytime=anytime,
             helpful_pruning=helpful_pruning,
+            shorten=shorten,
             **generation_kwargs,
         )
     )
@@ -175,6 +184,7 @@ def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generat
     max_nodes: int = DEFAULT_MAX_NODES,
     anytime: bool = False,
     helpful_pruning: bool = True,
+    shorten: bool = False,
     **generation_kwargs: Any,
 ) -> Iterator[PlannedStep | PlanResult]:
     """Yield a :class:`PlannedStep` per generated action, then exactly one :class:`PlanResult`.
@@ -200,12 +210,14 @@ def stream_plan(  # noqa: PLR0913 -- the public API: keyword options, as generat
     its search; the other allowed actions remain where none is (see
     :class:`gideon_cd.decoding.plan_tree.PlanTree`). It applies in the domains where the model's
     recorded pruning check allows it (:func:`gideon_cd.lm.recognition.model_prunes_line`: the
-    bundled model's, all but spanner).
+    bundled model's, all but spanner). ``shorten`` leaves out of a solved plan the actions its goal does not
+    need (:func:`gideon_cd.pddl.shorten.shorten_plan`): the steps still stream as written, and the result
+    holds the shortened plan, with ``shortened_from`` the number written where that is more.
     """
     mode = check_mode(mode)
     options = _Options(
         mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs, anytime,
-        helpful_pruning,
+        helpful_pruning, shorten,
     )  # fmt: skip
     prepared = prepare_plan(domain, problem, load_model(model), options, initial_state, any_domain=any_domain)
     yield from prepared.in_user_names(prepared.items(max_nodes))
@@ -260,19 +272,37 @@ class PreparedPlan:
         return _Run(ctx, prompt)
 
     def to_user(self, item: PlannedStep | PlanResult) -> PlannedStep | PlanResult:
-        """A step or result made on the model's view, in the user's action and object names.
+        """A step or result made on the model's view as the caller gets it: in the user's action and object
+        names, and a solved result shortened where the options ask (:meth:`shortened`).
 
         A result's report replays the mapped plan on the user's own task, so what is
         reported valid is valid for the files the user gave.
         """
         view = self.view
-        if view.renaming is None:
-            return item
         if isinstance(item, PlannedStep):
-            return replace(item, action=view.action_to_user(item.action))
-        actions = [view.action_to_user(a) for a in item.actions]
-        report = replay(Simulator(self.task), actions, self.user_state)
-        return replace(item, actions=actions, report=report, text=self._text_to_user(item.text))
+            return item if view.renaming is None else replace(item, action=view.action_to_user(item.action))
+        if view.renaming is not None:
+            actions = [view.action_to_user(a) for a in item.actions]
+            report = replay(self.user_sim, actions, self.user_state)
+            item = replace(item, actions=actions, report=report, text=self._text_to_user(item.text))
+        return self.shortened(item)
+
+    @functools.cached_property
+    def user_sim(self) -> Simulator:
+        return Simulator(self.task)
+
+    def shortened(self, result: PlanResult) -> PlanResult:
+        """``result`` (in the user's names) without the actions its goal does not need, if the options ask
+        for that and it is solved; its time includes the shortening."""
+        if not (self.context.options.shorten and result.solved):
+            return result
+        start = time.monotonic()
+        actions = shorten_plan(self.user_sim, result.actions, self.user_state)
+        if len(actions) == len(result.actions):
+            return result
+        report = replay(self.user_sim, actions, self.user_state)
+        elapsed = result.total_time_s + time.monotonic() - start
+        return replace(result, actions=actions, report=report, total_time_s=elapsed, shortened_from=len(result.actions))
 
     def _text_to_user(self, text: str) -> str:
         """The model's text with every line that is an action in the user's names (other lines as written),
@@ -287,7 +317,7 @@ class PreparedPlan:
         return "\n".join(lines)
 
     def in_user_names(self, items: Iterator[PlannedStep | PlanResult]) -> Iterator[PlannedStep | PlanResult]:
-        return items if self.view.renaming is None else map(self.to_user, items)
+        return map(self.to_user, items)
 
 
 def prepare_plan(  # noqa: PLR0913 -- stream_plan's problem arguments
@@ -355,6 +385,7 @@ class _Options:
     generate: dict[str, Any]  # passed on to ``model.generate``
     anytime: bool = False  # search mode: go on after the first plan for shorter ones (gideon_cd.lm.search)
     helpful_pruning: bool = True  # state mode, a model with a helpful line: choose among the helpful actions
+    shorten: bool = False  # a solved plan's result leaves out the actions its goal does not need
 
     def __post_init__(self) -> None:
         if self.anytime and self.mode != Mode.SEARCH:

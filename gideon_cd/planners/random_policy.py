@@ -7,7 +7,9 @@ stops at the goal, at a dead end, or after ``max_steps``. What a model adds over
 this row is what it learned; a domain where this row scores close to the model
 tests nothing. It never backtracks, so it is a policy, not a complete planner.
 The walk of a problem is seeded by the problem's own text, so a rerun draws the
-same plan.
+same plan. Its plan is shortened as ``plan()`` shortens a model's
+(:func:`gideon_cd.pddl.shorten.shorten_plan`; ``shorten=False``: as walked), and its
+stats' ``written`` is the length walked.
 
 ``random-helpful`` is the same walk under state mode's helpful-action pruning: where one
 of FF's helpful actions (:func:`gideon_cd.lm.prompts.helpful_set`) is allowed, it takes one
@@ -23,6 +25,7 @@ import time
 from gideon_cd.decoding.plan_tree import allowed_actions
 from gideon_cd.lm.prompts import helpful_set
 from gideon_cd.pddl.logic import GroundAction
+from gideon_cd.pddl.shorten import shorten_plan
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import Task
 from gideon_cd.planners.base import PlanFailure, Planner
@@ -40,10 +43,13 @@ class RandomPolicy(Planner):
     name = "random"
     line_format: str | None = None  # the prompt format whose helpful line prunes the choice (None: no pruning)
 
-    def __init__(self, max_steps: int = DEFAULT_MAX_STEPS, seed: int = 0, line_format: str | None = None) -> None:
+    def __init__(
+        self, max_steps: int = DEFAULT_MAX_STEPS, seed: int = 0, line_format: str | None = None, shorten: bool = True
+    ) -> None:
         self.max_steps = max_steps
         self.seed = seed
         self.line_format = line_format or type(self).line_format
+        self.shorten = shorten
 
     def _plan(self, task: Task, time_limit: float, memory_limit_mb: int, stats: dict) -> list[GroundAction]:
         deadline = time.perf_counter() + time_limit
@@ -67,8 +73,8 @@ class RandomPolicy(Planner):
             state = successors[action]
             visits[state] = visits.get(state, 0) + 1
             plan.append(action)
-        stats["steps"] = len(plan)
-        return plan
+        stats["steps"] = stats["written"] = len(plan)
+        return shorten_plan(sim, plan) if self.shorten else plan
 
 
 class RandomHelpfulPolicy(RandomPolicy):

@@ -123,6 +123,7 @@ class Service:
             True,
             {},
             anytime=request.anytime,
+            shorten=request.shorten,
         )
         prepared = prepare_plan(task, None, load_model(self.model), options, initial)
         return self.batcher.plan(prepared, emit, stop_event)
@@ -263,6 +264,8 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
         initial = state_from_atoms(task, body.state, where="$.state") if body.state is not None else None
         time_limit = min(body.time_limit or cfg.request_timeout, cfg.request_timeout)
         deadline = time.monotonic() + time_limit
+        if body.shorten is None:  # a JSON answer is a whole plan (plan()); a stream's result, the steps sent
+            body = body.model_copy(update={"shorten": not _wants_events(request)})
 
         batched = service.batches(body.mode)
 
@@ -294,6 +297,7 @@ def _plan_alone(  # noqa: PLR0913 -- the request's parts, as the endpoint holds 
         stop_event=stop_event,
         time_limit=max(0.001, deadline - time.monotonic()),
         anytime=body.anytime,
+        shorten=body.shorten,
     ):
         if isinstance(item, PlanResult):
             result = item

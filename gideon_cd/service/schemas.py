@@ -42,6 +42,12 @@ class PlanRequest(_TaskSource):
         description="search mode only: after the first plan, search on for shorter ones until the time limit "
         "(or the end of the search space); the shortest is returned, the plans found in the result's search",
     )
+    shorten: bool | None = Field(
+        None,
+        description="a solved plan's result leaves out the actions its goal does not need (its shortened_from "
+        "counts the actions written); default: a JSON answer is shortened, as plan() shortens, and a stream of "
+        "server-sent events is not, as stream_plan() does not, so its result holds the steps it sent",
+    )
 
 
 class ValidateRequest(_TaskSource):

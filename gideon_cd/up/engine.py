@@ -75,6 +75,7 @@ class GideonEngine(Engine, OneshotPlannerMixin, PlanValidatorMixin):
         temperature: float = 0.0,
         any_domain: bool = False,
         anytime: bool = False,
+        shorten: bool = True,
     ) -> None:
         Engine.__init__(self)
         OneshotPlannerMixin.__init__(self)
@@ -87,6 +88,7 @@ class GideonEngine(Engine, OneshotPlannerMixin, PlanValidatorMixin):
         self.temperature = float(temperature)
         self.any_domain = _flag(any_domain)
         self.anytime = _flag(anytime)
+        self.shorten = _flag(shorten)  # the plan returned leaves out the actions its goal does not need, as plan()
 
     @property
     def name(self) -> str:
@@ -137,7 +139,8 @@ class GideonEngine(Engine, OneshotPlannerMixin, PlanValidatorMixin):
         return self._plan_result(status, plan, message, _metrics(result))
 
     def _plan(self, up_task: UPTask, time_limit: float | None, output_stream: IO[str] | None) -> PlanResult:
-        """Run gideon-cd's planner on the written task; each action goes to ``output_stream`` as it is planned."""
+        """Run gideon-cd's planner on the written task; each action goes to ``output_stream`` as it is planned
+        (as written: the plan returned is shortened unless the engine's ``shorten`` is off)."""
         result = None
         for item in stream_plan(
             up_task.task,
@@ -150,6 +153,7 @@ class GideonEngine(Engine, OneshotPlannerMixin, PlanValidatorMixin):
             any_domain=self.any_domain,
             max_nodes=self.max_nodes,
             anytime=self.anytime,
+            shorten=self.shorten,
         ):
             if isinstance(item, PlanResult):
                 result = item

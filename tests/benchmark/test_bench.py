@@ -515,3 +515,25 @@ def test_search_and_search_anytime_are_two_solvers_of_one_run(tmp_path, tiny_mod
     capsys.readouterr()
     assert main([*argv[:6], "search+forever", *argv[7:]]) == 2
     assert "unknown benchmark mode 'search+forever'" in capsys.readouterr().err
+
+
+TOWER = """(define (problem rebuild) (:domain blocksworld) (:objects b1 b2 b3 b4 b5 b6)
+  (:init (handempty) (ontable b1) (on b5 b1) (clear b5) (ontable b2) (on b6 b2) (on b3 b6) (on b4 b3) (clear b4))
+  (:goal (and (on b4 b3) (on b1 b4) (on b2 b1) (on b5 b2))))"""
+
+
+@pytest.mark.parametrize("shorten", [True, False])
+def test_rows_score_the_plan_plan_returns_and_keep_its_length_as_written(tmp_path, shorten):
+    """The bundled model's plan of a tower holds a detour: scored shortened as plan() returns it, or as written."""
+    record = {"instruction": domain_path("blocksworld").read_text(), "input": TOWER, "output": "", "id": "tower"}
+    data = tmp_path / "test.json"
+    data.write_text(json.dumps([{**record, "domain": "blocksworld"}]))
+    argv = ["bench", "--data", str(data), "--modes", "state", "--baselines", "random-helpful", "--max-steps", "300"]
+    argv += ["--out", str(tmp_path / "out"), "--quiet", "--no-val", *([] if shorten else ["--no-shorten"])]
+    assert main(argv) == 0
+    rows = {r["solver"]: r for r in read_rows(tmp_path / "out")}
+    model = next(r for r in rows.values() if r["kind"] == "model")
+    for row in (model, rows["random-helpful"]):
+        assert row["valid"] and (row["steps"] < row["written_steps"]) == shorten, row["solver"]
+        assert row["steps"] == len(row["plan"].splitlines())
+    assert model["written_steps"] == 50 and (model["text"] or model["plan"]).count("\n") == 50  # text: as written

@@ -79,6 +79,25 @@ def test_anytime_search_exits_0_and_says_what_it_found(capsys):
     assert "shortest proven" not in err
 
 
+TOWER = """(define (problem rebuild) (:domain blocksworld) (:objects b1 b2 b3 b4 b5 b6)
+  (:init (handempty) (ontable b1) (on b5 b1) (clear b5) (ontable b2) (on b6 b2) (on b3 b6) (on b4 b3) (clear b4))
+  (:goal (and (on b4 b3) (on b1 b4) (on b2 b1) (on b5 b2))))"""
+
+
+def test_shorten_prints_the_shortened_plan_once_it_is_complete(capsys, tmp_path):
+    problem = tmp_path / "tower.pddl"
+    problem.write_text(TOWER)
+    assert main(["plan", "blocksworld", str(problem), "--max-steps", "300"]) == 0
+    streamed, _ = capsys.readouterr()
+    assert main(["plan", "blocksworld", str(problem), "--max-steps", "300", "--shorten"]) == 0
+    out, err = capsys.readouterr()
+    plan_file = tmp_path / "p.plan"
+    plan_file.write_text(out)
+    assert validate(str(domain_path("blocksworld")), str(problem), plan_file).valid
+    written, short = streamed.splitlines(), out.splitlines()
+    assert len(short) < len(written) and f"solved: {len(short)} steps (shortened from {len(written)})" in err
+
+
 def test_anytime_outside_search_mode_exits_2(model_dir, capsys):
     assert main(["plan", DOMAIN, PROBLEM, "--model", model_dir, "--mode", "state", "--anytime"]) == 2
     out, err = capsys.readouterr()

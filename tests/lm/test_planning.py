@@ -317,3 +317,19 @@ def test_the_bundled_model_does_not_circle_once_every_next_state_was_visited():
     task = parse_task(domain_path("blocksworld").read_text(), TOWER_TO_REBUILD)
     result = plan(task, model=load_lite_model(), max_steps=300)
     assert result.status == "solved" and result.report.valid
+
+
+def test_plan_shortens_the_plan_it_returns_and_stream_plan_streams_the_steps_as_written():
+    """On the same tower the model's 50 steps hold a detour; plan() returns the plan without the actions its
+    goal does not need, stream_plan() the steps as written, and with shorten=True a shortened result after them."""
+    task = parse_task(domain_path("blocksworld").read_text(), TOWER_TO_REBUILD)
+    model = load_lite_model()
+    items = list(stream_plan(task, model=model, max_steps=300))
+    steps, written = [i.action for i in items[:-1]], items[-1]
+    assert written.actions == steps and written.shortened_from is None
+    short = plan(task, model=model, max_steps=300)
+    assert short.solved and short.report.valid and short.shortened_from == len(steps) > len(short.actions)
+    assert short.to_dict()["shortened_from"] == len(steps)
+    assert plan(task, model=model, max_steps=300, shorten=False).actions == steps
+    streamed = list(stream_plan(task, model=model, max_steps=300, shorten=True))
+    assert [i.action for i in streamed[:-1]] == steps and streamed[-1].actions == short.actions

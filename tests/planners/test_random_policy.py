@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from gideon_cd.pddl.shorten import shorten_plan
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import load_task, parse_task
 from gideon_cd.planners import get_planner
@@ -60,7 +61,7 @@ def test_the_helpful_walk_takes_a_helpful_action_wherever_one_is_new() -> None:
     for domain in ("gripper", "blocksworld", "ferry"):
         task = example(domain)
         sim = Simulator(task)
-        result = get_planner("random-helpful", max_steps=200).solve(task, time_limit=10)
+        result = get_planner("random-helpful", max_steps=200, shorten=False).solve(task, time_limit=10)
         assert result.status == "solved", (domain, result.message)
         state, seen = sim.initial_state, {sim.initial_state}
         for action in result.plan:
@@ -69,3 +70,12 @@ def test_the_helpful_walk_takes_a_helpful_action_wherever_one_is_new() -> None:
                 assert action in line, (domain, str(action))
             state = sim.apply(state, action)
             seen.add(state)
+
+
+def test_the_walk_is_shortened_as_plan_shortens_a_models_plan() -> None:
+    task = example("blocksworld")
+    walked = get_planner("random-helpful", max_steps=300, shorten=False).solve(task, time_limit=10)
+    short = get_planner("random-helpful", max_steps=300).solve(task, time_limit=10)
+    assert walked.status == short.status == "solved"
+    assert short.stats["written"] == len(walked.plan) > len(short.plan)
+    assert short.plan == shorten_plan(Simulator(task), walked.plan)

@@ -151,6 +151,29 @@ def test_cli_json_and_the_service_describe_a_plan_with_the_same_dict(client, mod
     assert events[0].keys() == cli_steps[0].keys()
 
 
+TOWER = """(define (problem rebuild) (:domain blocksworld) (:objects b1 b2 b3 b4 b5 b6)
+  (:init (handempty) (ontable b1) (on b5 b1) (clear b5) (ontable b2) (on b6 b2) (on b3 b6) (on b4 b3) (clear b4))
+  (:goal (and (on b4 b3) (on b1 b4) (on b2 b1) (on b5 b2))))"""
+
+
+def test_a_json_answer_is_shortened_and_a_streams_result_holds_the_steps_it_sent():
+    """The bundled model's 50 steps on this tower hold a detour: plan() leaves it out, stream_plan() does not."""
+    from gideon_cd.lm.lite import load_lite_model
+
+    request = {"domain_name": "blocksworld", "problem": TOWER, "max_steps": 300}
+    server = BackgroundServer(create_app(load_lite_model(), LIMITS))
+    with server as srv, httpx.Client(base_url=srv.url, timeout=60) as c:
+        whole = c.post("/v1/plan", json=request).json()
+        with c.stream("POST", "/v1/plan", json=request, headers=SSE) as r:
+            *steps, result = [e for _, e in _events(r)]
+        with c.stream("POST", "/v1/plan", json={**request, "shorten": True}, headers=SSE) as r:
+            *steps_again, shortened = [e for _, e in _events(r)]
+    sent = [e["action"] for e in steps]
+    assert result["actions"] == sent and result["shortened_from"] is None and len(sent) == 50
+    assert whole["valid"] and whole["shortened_from"] == 50 and whole["steps"] < 50
+    assert [e["action"] for e in steps_again] == sent and shortened["actions"] == whole["actions"]
+
+
 def test_replanning_from_a_mid_plan_state(client):
     sim = Simulator(load_task(domain_path("joint_bar"), EXAMPLES / "problem_00001.pddl"))
     prefix = parse_plan(REFERENCE_PLAN).actions[:6]

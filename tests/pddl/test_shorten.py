@@ -1,0 +1,90 @@
+"""Greedy action elimination: a shortened plan is a valid subsequence of the plan, never longer."""
+
+from __future__ import annotations
+
+import dataclasses
+import random
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gideon_cd.pddl.logic import And, Atom, GroundAction
+from gideon_cd.pddl.plan_text import read_plan
+from gideon_cd.pddl.shorten import shorten_plan
+from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.task import Task, load_task
+from gideon_cd.pddl.validate import replay
+from gideon_cd.resources import domain_path
+
+DOMAINS = ("blocksworld", "gripper", "logistics", "ferry", "miconic", "joint_bar")
+
+
+def example(domain: str) -> tuple[Task, list[GroundAction]]:
+    problem = sorted(domain_path(domain).parent.glob("examples/*.pddl"))[0]
+    plan = read_plan(problem.with_suffix(".plan")).actions
+    return load_task(domain_path(domain), problem), plan
+
+
+def naive_shorten(sim: Simulator, plan: list[GroundAction]) -> list[GroundAction]:
+    """The same elimination without kept states: every try replays the plan from the initial state."""
+    plan = list(plan)
+    i = 0
+    while i < len(plan):
+        state = sim.initial_state
+        for action in plan[:i]:
+            state = sim.apply(state, action)
+        rest = []
+        for action in plan[i + 1 :]:
+            if sim.is_applicable(state, action):
+                state = sim.apply(state, action)
+                rest.append(action)
+        if sim.goal_reached(state):
+            plan[i:] = rest
+        else:
+            i += 1
+    return plan
+
+
+def is_subsequence(short: list, long: list) -> bool:
+    remaining = iter(long)
+    return all(any(a == b for b in remaining) for a in short)
+
+
+def test_a_detour_is_left_out_and_a_needed_plan_kept():
+    task, plan = example("blocksworld")
+    sim = Simulator(task)
+    assert shorten_plan(sim, plan) == plan  # the example's plan needs all its actions
+    state = sim.initial_state
+    pick = next(a for a in sim.applicable(state) if a.name == "pick-up" or a.name == "unstack")
+    held = sim.apply(state, pick)
+    back = next(a for a in sim.applicable(held) if sim.apply(held, a) == state)
+    detour = [pick, back, *plan]
+    assert replay(sim, detour).valid
+    assert shorten_plan(sim, detour) == plan
+
+
+def test_an_invalid_plan_is_handed_back_as_it_is():
+    task, plan = example("gripper")
+    sim = Simulator(task)
+    assert shorten_plan(sim, plan[:-1]) == plan[:-1]  # the goal does not hold at its end
+    assert shorten_plan(sim, plan[1:]) == plan[1:]  # its first step does not apply
+
+
+@settings(max_examples=40, deadline=None)
+@given(domain=st.sampled_from(DOMAINS), seed=st.integers(0, 10**6), steps=st.integers(1, 60), goals=st.integers(1, 6))
+def test_a_random_walk_to_a_goal_of_its_last_state_shortens_to_a_valid_subsequence(domain, seed, steps, goals):
+    """Walks without loop avoidance are full of detours; the goal is some of the fluent facts where the walk ends."""
+    task, _ = example(domain)
+    sim, rng = Simulator(task), random.Random(seed)
+    state, walk = sim.initial_state, []
+    for _ in range(steps):
+        action = rng.choice(sim.applicable(state))
+        state = sim.apply(state, action)
+        walk.append(action)
+    changed = sorted(state - sim.initial_state) or sorted(state)
+    goal = And(tuple(Atom(a[0], tuple(a[1:])) for a in rng.sample(changed, min(goals, len(changed)))))
+    sim = Simulator(dataclasses.replace(task, goal=goal))
+    assert replay(sim, walk).valid
+    short = shorten_plan(sim, walk)
+    assert replay(sim, short).valid and len(short) <= len(walk) and is_subsequence(short, walk)
+    assert short == naive_shorten(sim, walk)
