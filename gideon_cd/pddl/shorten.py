@@ -26,7 +26,8 @@ def shorten_plan(
     """``actions`` without the actions the goal does not need, or as given if it is not a valid plan.
 
     Greedy action elimination from the first action on; ``initial_state`` defaults to the
-    problem's. Costs at most one replay of the rest of the plan per action kept or left out.
+    problem's. Costs at most one replay of the rest of the plan per action kept or left out, less
+    where leaving one out only delays the plan's path.
     """
     start = sim.initial_state if initial_state is None else initial_state
     plan = list(actions)
@@ -35,7 +36,7 @@ def shorten_plan(
         return plan
     i = 0
     while i < len(plan):
-        rest = _replay_skipping(sim, states[i], plan[i + 1 :])
+        rest = _replay_skipping(sim, states, plan, i)
         if rest is not None:
             plan[i:] = rest[0]
             states[i + 1 :] = rest[1]
@@ -56,15 +57,23 @@ def _trajectory(sim: Simulator, state: State, plan: list[GroundAction]) -> list[
 
 
 def _replay_skipping(
-    sim: Simulator, state: State, rest: list[GroundAction]
+    sim: Simulator, states: list[State], plan: list[GroundAction], left_out: int
 ) -> tuple[list[GroundAction], list[State]] | None:
-    """``rest`` from ``state`` without the actions that no longer apply, with the states after each one
-    kept, if the goal holds at the end; else ``None``."""
+    """The plan after ``plan[left_out]`` from the state before it, without the actions that no longer apply,
+    with the state after each one kept, if the goal holds at its end; else ``None``.
+
+    Once the replay is back on the plan's own path (the state after an action is the one the plan had
+    there), the rest is the plan's own and reaches the goal: it is taken as it is, not replayed.
+    """
+    state = states[left_out]
     kept: list[GroundAction] = []
     after: list[State] = []
-    for action in rest:
+    for j in range(left_out + 1, len(plan)):
+        action = plan[j]
         if sim.is_applicable(state, action):
             state = sim.apply(state, action, check=False)
             kept.append(action)
             after.append(state)
+            if state == states[j + 1]:
+                return kept + plan[j + 1 :], after + states[j + 2 :]
     return (kept, after) if sim.goal_reached(state) else None
