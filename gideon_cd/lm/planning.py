@@ -34,7 +34,7 @@ from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt, helpful_set, pr
 from gideon_cd.lm.recognition import ModelView, model_view
 from gideon_cd.pddl.logic import GroundAction, GroundAtom
 from gideon_cd.pddl.plan_text import format_plan, parse_plan
-from gideon_cd.pddl.shorten import shorten_plan
+from gideon_cd.pddl.shorten import kept_steps
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import State, state_from_atoms
 from gideon_cd.pddl.task import Task, load_task
@@ -84,7 +84,7 @@ class PlanResult:
     tokens_generated: int
     time_to_first_action_s: float | None
     total_time_s: float
-    action_times_s: list[float] = field(default_factory=list)
+    action_times_s: list[float] = field(default_factory=list)  # when each action was written (kept ones only)
     mode: Mode = DEFAULT_MODE
     text: str = ""
     from_state: str = "problem"  # "problem": its :init; "given": the caller's initial_state (replanning)
@@ -297,12 +297,21 @@ class PreparedPlan:
         if not (self.context.options.shorten and result.solved):
             return result
         start = time.monotonic()
-        actions = shorten_plan(self.user_sim, result.actions, self.user_state)
-        if len(actions) == len(result.actions):
+        kept = kept_steps(self.user_sim, result.actions, self.user_state)
+        if len(kept) == len(result.actions):
             return result
+        actions = [result.actions[i] for i in kept]
+        times = [result.action_times_s[i] for i in kept] if len(result.action_times_s) == len(result.actions) else []
         report = replay(self.user_sim, actions, self.user_state)
         elapsed = result.total_time_s + time.monotonic() - start
-        return replace(result, actions=actions, report=report, total_time_s=elapsed, shortened_from=len(result.actions))
+        return replace(
+            result,
+            actions=actions,
+            report=report,
+            total_time_s=elapsed,
+            action_times_s=times,
+            shortened_from=len(result.actions),
+        )
 
     def _text_to_user(self, text: str) -> str:
         """The model's text with every line that is an action in the user's names (other lines as written),

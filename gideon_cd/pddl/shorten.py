@@ -29,23 +29,28 @@ def shorten_plan(
     problem's. Costs at most one replay of the rest of the plan per action kept or left out, less
     where leaving one out only delays the plan's path.
     """
+    return [actions[i] for i in kept_steps(sim, actions, initial_state)]
+
+
+def kept_steps(sim: Simulator, actions: Sequence[GroundAction], initial_state: State | None = None) -> list[int]:
+    """The positions in ``actions`` (0-based, in order) of the actions :func:`shorten_plan` keeps."""
     start = sim.initial_state if initial_state is None else initial_state
-    plan = list(actions)
-    states = _trajectory(sim, start, plan)  # states[i]: the state before plan[i]
+    kept = list(range(len(actions)))
+    states = _trajectory(sim, start, actions)  # states[i]: the state before the i-th kept action
     if states is None or not sim.goal_reached(states[-1]):
-        return plan
+        return kept
     i = 0
-    while i < len(plan):
-        rest = _replay_skipping(sim, states, plan, i)
+    while i < len(kept):
+        rest = _replay_skipping(sim, actions, states, kept, i)
         if rest is not None:
-            plan[i:] = rest[0]
+            kept[i:] = rest[0]
             states[i + 1 :] = rest[1]
         else:
             i += 1
-    return plan
+    return kept
 
 
-def _trajectory(sim: Simulator, state: State, plan: list[GroundAction]) -> list[State] | None:
+def _trajectory(sim: Simulator, state: State, plan: Sequence[GroundAction]) -> list[State] | None:
     """Every state along ``plan`` from ``state`` (its length plus one), or ``None`` where a step does not apply."""
     states = [state]
     for action in plan:
@@ -57,23 +62,23 @@ def _trajectory(sim: Simulator, state: State, plan: list[GroundAction]) -> list[
 
 
 def _replay_skipping(
-    sim: Simulator, states: list[State], plan: list[GroundAction], left_out: int
-) -> tuple[list[GroundAction], list[State]] | None:
-    """The plan after ``plan[left_out]`` from the state before it, without the actions that no longer apply,
+    sim: Simulator, actions: Sequence[GroundAction], states: list[State], kept: list[int], left_out: int
+) -> tuple[list[int], list[State]] | None:
+    """The kept actions after ``kept[left_out]`` from the state before it, without those that no longer apply,
     with the state after each one kept, if the goal holds at its end; else ``None``.
 
     Once the replay is back on the plan's own path (the state after an action is the one the plan had
     there), the rest is the plan's own and reaches the goal: it is taken as it is, not replayed.
     """
     state = states[left_out]
-    kept: list[GroundAction] = []
+    rest: list[int] = []
     after: list[State] = []
-    for j in range(left_out + 1, len(plan)):
-        action = plan[j]
+    for j in range(left_out + 1, len(kept)):
+        action = actions[kept[j]]
         if sim.is_applicable(state, action):
             state = sim.apply(state, action, check=False)
-            kept.append(action)
+            rest.append(kept[j])
             after.append(state)
             if state == states[j + 1]:
-                return kept + plan[j + 1 :], after + states[j + 2 :]
-    return (kept, after) if sim.goal_reached(state) else None
+                return rest + kept[j + 1 :], after + states[j + 2 :]
+    return (rest, after) if sim.goal_reached(state) else None

@@ -333,3 +333,5 @@ def test_plan_shortens_the_plan_it_returns_and_stream_plan_streams_the_steps_as_
     assert plan(task, model=model, max_steps=300, shorten=False).actions == steps
     streamed = list(stream_plan(task, model=model, max_steps=300, shorten=True))
     assert [i.action for i in streamed[:-1]] == steps and streamed[-1].actions == short.actions
+    kept = streamed[-1].action_times_s  # each kept action keeps the time it was written at
+    assert len(kept) == len(short.actions) and set(kept) <= {i.elapsed_s for i in streamed[:-1]}
