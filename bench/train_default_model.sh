@@ -54,7 +54,8 @@ cp "$RUN"/best/{training_log.jsonl,training_summary.json} "$DEST"/
 
 # 5. Evaluation: every domain at training sizes (40 test problems a domain) and as renamed copies,
 #    with the no-model rows (random, and random-helpful: the walk pruned to the line) and Fast Downward; 2x and 3x (10 problems a set); the joint-bar reference
-#    problems (the first 100 of each domain, leak-checked by problem key).
+#    problems (the first 100 of each domain, leak-checked by problem key). Plans are scored as plan() returns
+#    them, shortened (gideon_cd.pddl.shorten), the no-model walks' too; each row keeps the length as written.
 #    joint_bar_25 on its own, with 10 s for Fast Downward, which times out on every one at 60 s too.
 python3 bench/eval_domains.py --model "$DEST" --dataset "$RUN/dataset" --modes state --factors "" --n 40 \
     --domains blocksworld,ferry,gripper,logistics,miconic,spanner,joint_bar \

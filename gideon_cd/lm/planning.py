@@ -34,7 +34,7 @@ from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt, helpful_set, pr
 from gideon_cd.lm.recognition import ModelView, model_view
 from gideon_cd.pddl.logic import GroundAction, GroundAtom
 from gideon_cd.pddl.plan_text import format_plan, parse_plan
-from gideon_cd.pddl.shorten import kept_steps
+from gideon_cd.pddl.shorten import shortened_steps
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import State, state_from_atoms
 from gideon_cd.pddl.task import Task, load_task
@@ -84,7 +84,7 @@ class PlanResult:
     tokens_generated: int
     time_to_first_action_s: float | None
     total_time_s: float
-    action_times_s: list[float] = field(default_factory=list)  # when each action was written (kept ones only)
+    action_times_s: list[float] = field(default_factory=list)  # when each was written (shortened: what it stands for)
     mode: Mode = DEFAULT_MODE
     text: str = ""
     from_state: str = "problem"  # "problem": its :init; "given": the caller's initial_state (replanning)
@@ -297,11 +297,12 @@ class PreparedPlan:
         if not (self.context.options.shorten and result.solved):
             return result
         start = time.monotonic()
-        kept = kept_steps(self.user_sim, result.actions, self.user_state)
-        if len(kept) == len(result.actions):
+        steps = shortened_steps(self.user_sim, result.actions, self.user_state)
+        if len(steps) == len(result.actions):
             return result
-        actions = [result.actions[i] for i in kept]
-        times = [result.action_times_s[i] for i in kept] if len(result.action_times_s) == len(result.actions) else []
+        actions = [action for action, _ in steps]
+        timed = len(result.action_times_s) == len(result.actions)
+        times = [result.action_times_s[i] for _, i in steps] if timed else []
         report = replay(self.user_sim, actions, self.user_state)
         elapsed = result.total_time_s + time.monotonic() - start
         return replace(

@@ -1,15 +1,22 @@
-"""Shorten a valid plan by leaving out actions it does not need (greedy action elimination).
+"""Shorten a valid plan: leave out the actions it does not need, and take one action where it takes a detour.
 
 A step-by-step planner commits to actions before it knows the rest of the plan, so
-its plans carry detours: a block put on the table and picked up again, a truck
-sent somewhere and back. :func:`shorten_plan` tries each action in turn: it leaves
-it out, replays the rest from the state before it, skipping every later action
-that no longer applies, and keeps the shorter plan when the goal still holds at
-its end (Nakhost and Müller's *action elimination*, 2010). The result is a
-subsequence of the plan, executable step by step and reaching the goal, so
-it keeps every guarantee the plan had; it is never longer, and the same plan
-always gives the same result. It is not optimal: a detour whose actions each
-serve a later one stays.
+its plans carry detours: a block put on the table and picked up again, a ferry
+sailing to a port where it does nothing on its way to the next. Two rewrites,
+repeated until neither shortens the plan:
+
+- **Action elimination** (Nakhost and Müller, 2010): each action in turn is left
+  out, the rest replayed from the state before it, skipping every later action
+  that no longer applies; the shorter plan is kept when the goal still holds at
+  its end.
+- **Shortcuts**: from each state on the plan, where one applicable action leads
+  to a state the plan reaches later, that action replaces the actions between
+  (and a stretch that comes back to a state it left is cut out); this is their
+  plan neighbourhood search at depth one, without its graph.
+
+Every step of the result applies in turn and the goal holds at its end, so it
+keeps every guarantee the plan had; it is never longer, and the same plan always
+gives the same result. It is not optimal: a detour no single action bypasses stays.
 """
 
 from __future__ import annotations
@@ -19,35 +26,36 @@ from collections.abc import Sequence
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator, State
 
+Step = tuple[GroundAction, int]  # an action, and the position of the written action it stands for
+
 
 def shorten_plan(
     sim: Simulator, actions: Sequence[GroundAction], initial_state: State | None = None
 ) -> list[GroundAction]:
-    """``actions`` without the actions the goal does not need, or as given if it is not a valid plan.
+    """``actions`` made shorter where they need not be so long, or as given if they are not a valid plan.
 
-    Greedy action elimination from the first action on; ``initial_state`` defaults to the
-    problem's. Costs at most one replay of the rest of the plan per action kept or left out, less
-    where leaving one out only delays the plan's path.
+    ``initial_state`` defaults to the problem's. Each round costs one replay of the rest of the plan
+    per action tried (less where leaving one out only delays the plan's path) and one successor
+    generation per state on the plan.
     """
-    return [actions[i] for i in kept_steps(sim, actions, initial_state)]
+    return [action for action, _ in shortened_steps(sim, actions, initial_state)]
 
 
-def kept_steps(sim: Simulator, actions: Sequence[GroundAction], initial_state: State | None = None) -> list[int]:
-    """The positions in ``actions`` (0-based, in order) of the actions :func:`shorten_plan` keeps."""
+def shortened_steps(sim: Simulator, actions: Sequence[GroundAction], initial_state: State | None = None) -> list[Step]:
+    """:func:`shorten_plan`'s actions, each with the position in ``actions`` (0-based) of the action it
+    stands for: itself, or the last of those a shortcut replaces (so a planner can give each its time)."""
     start = sim.initial_state if initial_state is None else initial_state
-    kept = list(range(len(actions)))
-    states = _trajectory(sim, start, actions)  # states[i]: the state before the i-th kept action
+    steps = [(action, i) for i, action in enumerate(actions)]
+    states = _trajectory(sim, start, actions)  # states[i]: the state before steps[i]
     if states is None or not sim.goal_reached(states[-1]):
-        return kept
-    i = 0
-    while i < len(kept):
-        rest = _replay_skipping(sim, actions, states, kept, i)
-        if rest is not None:
-            kept[i:] = rest[0]
-            states[i + 1 :] = rest[1]
-        else:
-            i += 1
-    return kept
+        return steps
+    successors: dict[State, list[tuple[GroundAction, State]]] = {}
+    while True:
+        length = len(steps)
+        _eliminate(sim, steps, states)
+        steps, states = _shortcut(sim, steps, states, successors)
+        if len(steps) == length:
+            return steps
 
 
 def _trajectory(sim: Simulator, state: State, plan: Sequence[GroundAction]) -> list[State] | None:
@@ -61,24 +69,60 @@ def _trajectory(sim: Simulator, state: State, plan: Sequence[GroundAction]) -> l
     return states
 
 
+def _eliminate(sim: Simulator, steps: list[Step], states: list[State]) -> None:
+    """Greedy action elimination from the first step on, in place."""
+    i = 0
+    while i < len(steps):
+        rest = _replay_skipping(sim, steps, states, i)
+        if rest is not None:
+            steps[i:] = rest[0]
+            states[i + 1 :] = rest[1]
+        else:
+            i += 1
+
+
 def _replay_skipping(
-    sim: Simulator, actions: Sequence[GroundAction], states: list[State], kept: list[int], left_out: int
-) -> tuple[list[int], list[State]] | None:
-    """The kept actions after ``kept[left_out]`` from the state before it, without those that no longer apply,
+    sim: Simulator, steps: list[Step], states: list[State], left_out: int
+) -> tuple[list[Step], list[State]] | None:
+    """The steps after ``steps[left_out]`` from the state before it, without those that no longer apply,
     with the state after each one kept, if the goal holds at its end; else ``None``.
 
-    Once the replay is back on the plan's own path (the state after an action is the one the plan had
+    Once the replay is back on the plan's own path (the state after a step is the one the plan had
     there), the rest is the plan's own and reaches the goal: it is taken as it is, not replayed.
     """
     state = states[left_out]
-    rest: list[int] = []
+    rest: list[Step] = []
     after: list[State] = []
-    for j in range(left_out + 1, len(kept)):
-        action = actions[kept[j]]
+    for j in range(left_out + 1, len(steps)):
+        action = steps[j][0]
         if sim.is_applicable(state, action):
             state = sim.apply(state, action, check=False)
-            rest.append(kept[j])
+            rest.append(steps[j])
             after.append(state)
             if state == states[j + 1]:
-                return rest + kept[j + 1 :], after + states[j + 2 :]
+                return rest + steps[j + 1 :], after + states[j + 2 :]
     return (rest, after) if sim.goal_reached(state) else None
+
+
+def _shortcut(
+    sim: Simulator, steps: list[Step], states: list[State], successors: dict[State, list[tuple[GroundAction, State]]]
+) -> tuple[list[Step], list[State]]:
+    """The plan with each stretch that one action bypasses replaced by it, and each loop cut, from the start on."""
+    last = {state: i for i, state in enumerate(states)}  # the last position of each state on the plan
+    out, out_states = [], [states[0]]
+    i = 0
+    while i < len(steps):
+        if last[states[i]] > i:  # the plan comes back here later: what it does in between is a loop
+            i = last[states[i]]
+            continue
+        best, step = i + 1, steps[i]
+        if states[i] not in successors:
+            successors[states[i]] = list(sim.successors(states[i]))
+        for action, state in successors[states[i]]:
+            later = last.get(state, -1)
+            if later > best:
+                best, step = later, (action, steps[later - 1][1])
+        out.append(step)
+        out_states.append(states[best])
+        i = best
+    return out, out_states

@@ -1,4 +1,4 @@
-"""Greedy action elimination: a shortened plan is a valid subsequence of the plan, never longer."""
+"""Shortened plans: valid, never longer, the same as a naive replay of the same rewrites gives."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from gideon_cd.pddl.logic import And, Atom, GroundAction
 from gideon_cd.pddl.plan_text import read_plan
-from gideon_cd.pddl.shorten import shorten_plan
+from gideon_cd.pddl.shorten import shorten_plan, shortened_steps
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import Task, load_task
 from gideon_cd.pddl.validate import replay
@@ -26,13 +26,19 @@ def example(domain: str) -> tuple[Task, list[GroundAction]]:
 
 
 def naive_shorten(sim: Simulator, plan: list[GroundAction]) -> list[GroundAction]:
-    """The same elimination without kept states: every try replays the plan from the initial state."""
+    """The same two rewrites without kept states or successors: every try replays the plan from the start."""
     plan = list(plan)
+    while True:
+        length = len(plan)
+        plan = naive_shortcut(sim, naive_eliminate(sim, plan))
+        if len(plan) == length:
+            return plan
+
+
+def naive_eliminate(sim: Simulator, plan: list[GroundAction]) -> list[GroundAction]:
     i = 0
     while i < len(plan):
-        state = sim.initial_state
-        for action in plan[:i]:
-            state = sim.apply(state, action)
+        state = path(sim, plan[:i])[-1]
         rest = []
         for action in plan[i + 1 :]:
             if sim.is_applicable(state, action):
@@ -45,9 +51,29 @@ def naive_shorten(sim: Simulator, plan: list[GroundAction]) -> list[GroundAction
     return plan
 
 
-def is_subsequence(short: list, long: list) -> bool:
-    remaining = iter(long)
-    return all(any(a == b for b in remaining) for a in short)
+def naive_shortcut(sim: Simulator, plan: list[GroundAction]) -> list[GroundAction]:
+    states, out, i = path(sim, plan), [], 0
+    while i < len(plan):
+        farthest = max(j for j, s in enumerate(states) if s == states[i])
+        if farthest > i:
+            i = farthest
+            continue
+        best, step = i + 1, plan[i]
+        for action in sim.applicable(states[i]):
+            after = sim.apply(states[i], action)
+            later = max((j for j, s in enumerate(states) if s == after), default=-1)
+            if later > best:
+                best, step = later, action
+        out.append(step)
+        i = best
+    return out
+
+
+def path(sim: Simulator, plan: list[GroundAction]) -> list:
+    states = [sim.initial_state]
+    for action in plan:
+        states.append(sim.apply(states[-1], action))
+    return states
 
 
 def test_a_detour_is_left_out_and_a_needed_plan_kept():
@@ -72,7 +98,7 @@ def test_an_invalid_plan_is_handed_back_as_it_is():
 
 @settings(max_examples=40, deadline=None)
 @given(domain=st.sampled_from(DOMAINS), seed=st.integers(0, 10**6), steps=st.integers(1, 60), goals=st.integers(1, 6))
-def test_a_random_walk_to_a_goal_of_its_last_state_shortens_to_a_valid_subsequence(domain, seed, steps, goals):
+def test_a_random_walk_to_a_goal_of_its_last_state_shortens_as_the_naive_rewrites_do(domain, seed, steps, goals):
     """Walks without loop avoidance are full of detours; the goal is some of the fluent facts where the walk ends."""
     task, _ = example(domain)
     sim, rng = Simulator(task), random.Random(seed)
@@ -86,5 +112,22 @@ def test_a_random_walk_to_a_goal_of_its_last_state_shortens_to_a_valid_subsequen
     sim = Simulator(dataclasses.replace(task, goal=goal))
     assert replay(sim, walk).valid
     short = shorten_plan(sim, walk)
-    assert replay(sim, short).valid and len(short) <= len(walk) and is_subsequence(short, walk)
+    assert replay(sim, short).valid and len(short) <= len(walk)
     assert short == naive_shorten(sim, walk)
+    steps = shortened_steps(sim, walk)
+    assert [a for a, _ in steps] == short
+    assert [i for _, i in steps] == sorted({i for _, i in steps}) and all(0 <= i < len(walk) for _, i in steps)
+
+
+def test_one_sail_replaces_a_stop_where_nothing_is_done():
+    """Ferry: sailing to a port and on with nothing done there becomes one sail (a shortcut); action
+    elimination alone cannot find it, as leaving either sail out strands the other."""
+    task, plan = example("ferry")
+    sim = Simulator(task)
+    sail = next(i for i, a in enumerate(plan) if a.name == "sail")
+    origin, there = plan[sail].args
+    via = next(o for o in sorted(task.objects) if o.startswith("l") and o not in (origin, there))
+    detour = [*plan[:sail], GroundAction("sail", (origin, via)), GroundAction("sail", (via, there)), *plan[sail + 1 :]]
+    assert replay(sim, detour).valid
+    assert shorten_plan(sim, detour) == shorten_plan(sim, plan) == plan
+    assert shortened_steps(sim, detour)[sail] == (plan[sail], sail + 1)  # it stands for the second written sail
