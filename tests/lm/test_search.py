@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import random
 import threading
@@ -14,7 +15,8 @@ from gideon_cd.cli import main
 from gideon_cd.decoding.modes import Mode, make_processors
 from gideon_cd.errors import GideonError
 from gideon_cd.lm.loading import load_model
-from gideon_cd.lm.planning import PlannedStep, PlanResult, Status, plan, stream_plan
+from gideon_cd.lm.planning import PlannedStep, PlanResult, Status, stream_plan
+from gideon_cd.lm.planning import plan as shortened_plan
 from gideon_cd.lm.search import _Scorer, greedy_choice
 from gideon_cd.pddl.plan_text import format_plan
 from gideon_cd.pddl.simulator import Simulator
@@ -32,6 +34,10 @@ ROADS_DOMAIN = """(define (domain oneway) (:requirements :strips :typing) (:type
   (:action go :parameters (?a ?b - spot) :precondition (and (at ?a) (road ?a ?b))
     :effect (and (not (at ?a)) (at ?b)))
   (:action finish :parameters (?s - spot) :precondition (and (at ?s) (road ?s ?s)) :effect (done)))"""
+
+# These tests compare the plans search itself finds (greedy dives, anytime improvements), so as written:
+# plan() would shorten them after the search.
+plan = functools.partial(shortened_plan, shorten=False)
 
 
 def roads(spots: int, pairs: list[tuple[int, int]]) -> str:
