@@ -35,7 +35,6 @@ from gideon_cd.resources import default_model_dir
 BASELINES = ("fast-downward", "builtin", "probe")
 # batch_size too: a batched plan's time includes the time its rows shared with the others'
 COMPARABLE = ("data_sha256", "time_limit", "memory_limit_mb", "max_steps", "temperature", "batch_size", "shorten")
-NO_MODEL_WALKS = ("random", "random-helpful")
 
 
 @dataclass
@@ -146,10 +145,11 @@ def _planner(baseline, settings: RunSettings):
     if not isinstance(baseline, str):
         return baseline
     from gideon_cd.planners import get_planner
-    from gideon_cd.planners.registry import resolve_name
+    from gideon_cd.planners.random_policy import RandomPolicy
 
-    walk = resolve_name(baseline) in NO_MODEL_WALKS  # shortened or not, as the models' plans
-    planner = get_planner(baseline, shorten=settings.shorten) if walk else get_planner(baseline)
+    planner = get_planner(baseline)
+    if isinstance(planner, RandomPolicy):  # the no-model walks: shortened or not, as the models' plans
+        planner.shorten = settings.shorten
     ok, why = planner.available()
     if not ok:
         raise GideonError(f"baseline planner {baseline!r} cannot run here: {why}")

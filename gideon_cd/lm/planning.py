@@ -289,7 +289,8 @@ class PreparedPlan:
 
     @functools.cached_property
     def user_sim(self) -> Simulator:
-        return Simulator(self.task)
+        """The simulator of the user's task: the model's own where the model plans it under its names."""
+        return self.context.sim if self.view.renaming is None else Simulator(self.task)
 
     def shortened(self, result: PlanResult) -> PlanResult:
         """``result`` (in the user's names) without the actions its goal does not need, if the options ask
