@@ -1,8 +1,8 @@
 """Each model solver's plan lengths in a ``gideon-cd bench`` run as ratios to a baseline planner's, problem by problem.
 
-Usage (what wrote bench/results/search-anytime/length_ratio.md)::
+Usage (what wrote bench/results/search_anytime/length_ratio.md)::
 
-    python3 bench/length_ratio.py bench/results/search-anytime --baseline fast-downward
+    python3 bench/length_ratio.py bench/results/search_anytime --baseline fast-downward
 
 Two comparisons, each over the problems where both plans are non-empty and valid per our
 validator: against the baseline's plans found within the time limit (its valid rows), and

@@ -2,7 +2,7 @@
 # Benchmark of the bundled default model (gideon_cd/lm/default_model/) on reference joint-bar problems
 # it never saw (the Teriyaki problems of shared/reference/joint-bar, solved by Probe there), in free,
 # grammar and state mode, beside the builtin planner and Fast Downward, one time limit for all.
-# Results go to bench/results/default-reference/ (results.jsonl, summary.json, summary.md, *.png).
+# Results go to bench/results/default_reference/ (results.jsonl, summary.json, summary.md, *.png).
 # Resumable: run it again after an interruption and finished runs are skipped.
 #
 #   bench/run_default_bench.sh                       # 25 + 25 problems, 30 s limit
@@ -17,7 +17,7 @@ REFERENCE=${REFERENCE:-../shared/reference/joint-bar}
 PER_DOMAIN=${PER_DOMAIN:-25}
 TIME_LIMIT=${TIME_LIMIT:-30}
 MAX_STEPS=${MAX_STEPS:-100}
-OUT=${OUT:-bench/results/default-reference}
+OUT=${OUT:-bench/results/default_reference}
 SPLIT=runs/bench/reference-test-${PER_DOMAIN}.json
 # The default model's own dataset: reference problems that occur in its train/val splits are left out.
 DATASET=${DATASET:-runs/default_model/dataset}  # bench/train_default_model.sh's merged dataset
