@@ -6,8 +6,8 @@ Public API: :func:`load_task` (files) and :func:`parse_task` (text) give a
 its goal does not need; and (once a model is given or
 bundled) :func:`plan` and :func:`stream_plan` write one; :func:`plan_many` and
 :func:`stream_plan_many` plan many problems, their rows decoded together;
-:func:`load_lite_model` runs a small model with numpy instead of torch (greedy state and
-search modes, fast to start).
+:class:`PlanOptions` holds their options in one record; :func:`load_lite_model` runs a
+small model with numpy instead of torch (greedy state and search modes, fast to start).
 
 Names are imported on first use, so ``import gideon_cd`` (and any submodule,
 such as the tarski-free plan-text parser) stays cheap.
@@ -26,6 +26,7 @@ _EXPORTS = {
     "load_lite_model": "gideon_cd.lm.lite",
     "plan_many": "gideon_cd.lm.batch",
     "stream_plan_many": "gideon_cd.lm.batch",
+    "PlanOptions": "gideon_cd.lm.options",
     "PlannedStep": "gideon_cd.lm.planning",
     "PlanResult": "gideon_cd.lm.planning",
     "plan": "gideon_cd.lm.planning",
@@ -48,6 +49,7 @@ if TYPE_CHECKING:
     from gideon_cd.lm.batch import plan_many, stream_plan_many
     from gideon_cd.lm.lite import load_lite_model
     from gideon_cd.lm.loading import LoadedModel, load_model
+    from gideon_cd.lm.options import PlanOptions
     from gideon_cd.lm.planning import PlannedStep, PlanResult, plan, stream_plan
     from gideon_cd.pddl.logic import GroundAction
     from gideon_cd.pddl.shorten import shorten_plan
@@ -61,6 +63,7 @@ __all__ = [
     "GideonError",
     "GroundAction",
     "LoadedModel",
+    "PlanOptions",
     "PlanResult",
     "PlannedStep",
     "Simulator",

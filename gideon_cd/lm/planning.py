@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode, make_processors
 from gideon_cd.errors import GideonError, InternalError, PlanSyntaxError
 from gideon_cd.lm.loading import LoadedModel, is_lite, load_model, pad_token_id
+from gideon_cd.lm.options import DEFAULT_MAX_NODES
 from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt, helpful_set, prompt_ids
 from gideon_cd.lm.recognition import ModelView, model_view
 from gideon_cd.pddl.logic import GroundAction, GroundAtom
@@ -58,7 +59,6 @@ class Status(StrEnum):
 
 
 STATUSES: tuple[Status, ...] = tuple(Status)
-DEFAULT_MAX_NODES = 10_000  # search mode's node limit
 _LINE = re.compile(r"\(([^\s()]+)((?: [^\s()]+)*)\)")
 
 
