@@ -13,11 +13,12 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from collections.abc import Collection, Container, Iterable, Mapping
+from collections.abc import Collection, Iterable
 from dataclasses import dataclass
 
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator, State
+from gideon_cd.planners.helpful import allowed_actions
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,31 +47,6 @@ def build_trie(actions: list[GroundAction]) -> Trie:
             node = node.setdefault(ch, {})
         node[text[-1]] = ActionEnd(action, text)
     return root
-
-
-def allowed_actions(
-    successors: Mapping[GroundAction, State],
-    visits: Mapping[State, int],
-    avoid_loops: bool = True,
-    preferred: Container[GroundAction] = (),
-) -> list[GroundAction]:
-    """The actions the state constraint allows next, of ``successors`` (applicable action -> its state), in order.
-
-    Loop avoidance keeps the actions whose state has been visited least often (``visits``: state -> times
-    on the plan so far; absent is never): those to a new state while there is one, else, rather than
-    circling through one visited state, the least visited (node counting, as in real-time search: in a
-    finite space whose actions can be undone it reaches every state, so a long enough plan reaches the
-    goal). Then helpful-action pruning keeps those in ``preferred`` unless none of them is left. The one
-    rule for the constraint's tries and the no-model walk (:mod:`gideon_cd.planners.random_policy`).
-    """
-    allowed = list(successors)
-    if avoid_loops and allowed:
-        counts = [visits.get(successors[a], 0) for a in allowed]
-        least = min(counts)
-        allowed = [a for a, n in zip(allowed, counts, strict=True) if n == least]
-    if preferred:
-        allowed = [a for a in allowed if a in preferred] or allowed
-    return allowed
 
 
 class PlanNode:
@@ -166,7 +142,8 @@ class PlanTree:
     they stay as they are; so pruning never leaves a step without an action where one was
     allowed (it may still lead a plan into a dead end: see
     :func:`gideon_cd.lm.recognition.model_prunes_line`). A stepwise plan passes each step's
-    helpful actions here (:func:`gideon_cd.lm.prompts.helpful_set`).
+    helpful actions here (:func:`gideon_cd.planners.helpful.helpful_set`). What the root allows is
+    :func:`gideon_cd.planners.helpful.allowed_actions`, the no-model walk's rule too.
     """
 
     def __init__(

@@ -77,13 +77,15 @@ from __future__ import annotations
 import contextlib
 import json
 import weakref
-from collections import OrderedDict
 from collections.abc import Collection, Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 from gideon_cd.pddl.logic import GroundAtom, conjuncts, format_atom, format_formula, name_index
 from gideon_cd.pddl.state import parse_atom
 from gideon_cd.pddl.task import Task
+from gideon_cd.planners.helpful import applicable_helpful, ranked_helpful
+from gideon_cd.planners.helpful import helpful_set as pruning_set
+from gideon_cd.planners.relaxed import INF
 
 if TYPE_CHECKING:
     from gideon_cd.pddl.logic import GroundAction
@@ -204,101 +206,28 @@ def _simulated(task: Task, state: Iterable[GroundAtom], sim: Simulator | None) -
     return sim or Simulator(task), state if isinstance(state, frozenset) else State(state)
 
 
-_RELAXED: weakref.WeakKeyDictionary[Any, Any] = weakref.WeakKeyDictionary()  # a simulator's RelaxedTask
-_LAST_RANKED: weakref.WeakKeyDictionary[Any, Any] = weakref.WeakKeyDictionary()  # a simulator's last ranked line
-_EVALUATIONS: weakref.WeakKeyDictionary[Any, OrderedDict] = weakref.WeakKeyDictionary()  # a simulator's recent h_FF
-EVALUATIONS_KEPT = 256  # states whose h_FF each simulator keeps (a plan's neighbouring steps share most)
-
-
 def helpful_actions(sim: Simulator, state: State, deltas: bool = False, lowest: bool = False) -> list[str]:
     """The ``helpful:`` line's actions: FF's helpful actions in ``state`` that apply there, sorted.
 
     A relaxed plan ignores negative preconditions, so a helpful action may not apply;
-    those are left out. Empty where the relaxed goal is unreachable (a dead end).
-    With ``deltas`` (the ``ranked`` format) each action is followed by its successor's h_FF
-    less this state's (``-1``, ``+0``, ``+2``; ``dead`` where the successor's relaxed goal is
-    unreachable), and the actions are sorted by it, then by name (:func:`ranked_helpful`).
+    those are left out (:func:`gideon_cd.planners.helpful.applicable_helpful`). Empty where
+    the relaxed goal is unreachable (a dead end). With ``deltas`` (the ``ranked`` format) each
+    action is followed by its successor's h_FF less this state's (``-1``, ``+0``, ``+2``;
+    ``dead`` where the successor's relaxed goal is unreachable), and the actions are sorted by
+    it, then by name (:func:`gideon_cd.planners.helpful.ranked_helpful`).
     """
-    from gideon_cd.planners.relaxed import INF
-
     if not deltas:
-        return sorted(str(a) for a in _applicable_helpful(sim, state))
+        return sorted(str(a) for a in applicable_helpful(sim, state))
     return [f"{a} {'dead' if delta == INF else f'{int(delta):+d}'}" for delta, a in ranked_helpful(sim, state, lowest)]
 
 
-def ranked_helpful(sim: Simulator, state: State, lowest: bool = False) -> list[tuple[float, GroundAction]]:
-    """The ranked line's (change in h_FF, action) pairs in ``state``, lowest change first, then by name.
-
-    With ``lowest`` only those of the lowest change are kept (``ranked-best``). The last
-    state's whole line is kept per simulator, so the plan loop that prompts with it and then
-    prunes to it (:func:`helpful_set`) computes it once.
-    """
-    last = _LAST_RANKED.get(sim)
-    if last is not None and last[0] == state:
-        ranked = last[1]
-    else:
-        h = _evaluation(sim, state)[0]
-        ranked = sorted(
-            ((_evaluation(sim, sim.apply(state, a))[0] - h, a) for a in _applicable_helpful(sim, state)),
-            key=lambda pair: (pair[0], str(pair[1])),
-        )
-        _LAST_RANKED[sim] = (state, ranked)
-    if lowest and ranked:
-        return [(delta, a) for delta, a in ranked if delta == ranked[0][0]]
-    return ranked
-
-
 def helpful_set(sim: Simulator, fmt: str, state: State) -> frozenset[GroundAction] | None:
-    """The actions state mode's helpful-action pruning keeps in ``state``; ``None`` for a format without a line.
-
-    FF's helpful actions that apply there: the whole helpful line, whatever their change in
-    h_FF, also where a ``ranked-best`` prompt shows only the lowest-change ones. (Pruned to the
-    lowest-change ones, the bundled model solved 1 of 20 blocksworld problems at 2x and 3x;
-    to the whole line, 14; see :class:`gideon_cd.decoding.plan_tree.PlanTree`'s ``preferred``.)
-    """
+    """The actions state mode's helpful-action pruning keeps in ``state`` for a ``fmt`` model; ``None`` for a
+    format without a helpful line. Every line format prunes to the same set
+    (:func:`gideon_cd.planners.helpful.helpful_set`), whatever part of it its prompt shows."""
     if fmt not in LINE_FORMATS:
         return None
-    if fmt == "helpful":
-        return frozenset(_applicable_helpful(sim, state))
-    return frozenset(a for _, a in ranked_helpful(sim, state))
-
-
-def _relaxed(sim: Simulator):
-    """``sim``'s :class:`~gideon_cd.planners.relaxed.RelaxedTask`, built once per simulator."""
-    from gideon_cd.planners.relaxed import RelaxedTask
-
-    relaxed = _RELAXED.get(sim)
-    if relaxed is None:
-        relaxed = _RELAXED[sim] = RelaxedTask(sim)
-    return relaxed
-
-
-def _evaluation(sim: Simulator, state: State) -> tuple[float, list[GroundAction]]:
-    """h_FF of ``state`` and its helpful actions (:meth:`RelaxedTask.evaluate`), kept for ``sim``'s recent states.
-
-    A step's ranked line evaluates the state and each helpful action's successor, and the
-    next steps meet most of those states again (the one chosen, the one undone, the same
-    move made in another order): at 3x gripper and ferry 56-66 % of the evaluations were
-    repeats. The value is the same either way; only the time differs.
-    """
-    kept = _EVALUATIONS.get(sim)
-    if kept is None:
-        kept = _EVALUATIONS[sim] = OrderedDict()
-    found = kept.get(state)
-    if found is not None:
-        kept.move_to_end(state)
-        return found
-    found = _relaxed(sim).evaluate(state)
-    if EVALUATIONS_KEPT > 0:
-        kept[state] = found
-        if len(kept) > EVALUATIONS_KEPT:
-            kept.popitem(last=False)
-    return found
-
-
-def _applicable_helpful(sim: Simulator, state: State) -> list[GroundAction]:
-    """FF's helpful actions in ``state`` that apply there (a relaxed plan ignores negative preconditions)."""
-    return [a for a in _evaluation(sim, state)[1] if sim.is_applicable(state, a)]
+    return pruning_set(sim, state)
 
 
 def _line(name: str, items: list[str] | None) -> str:
@@ -497,8 +426,3 @@ def _drop_word_start_mark(spec: dict) -> bool:
             if step.get("add_prefix_space"):  # the older spelling of the same switch
                 step["add_prefix_space"], changed = False, True
     return changed
-
-
-def training_text(prompt: str, plan_text: str, eos_token: str) -> str:
-    """Prompt plus answer as one training sample (the loss covers the answer and EOS only)."""
-    return prompt + plan_text + eos_token

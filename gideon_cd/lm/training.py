@@ -378,7 +378,7 @@ def pruning_check(
     The walk is the no-model baseline (:class:`gideon_cd.planners.random_policy.RandomPolicy`,
     loop avoidance, ``PRUNING_CHECK_STEPS`` steps), once free among the applicable actions
     (``unpruned``) and once pruned to the helpful actions as state mode prunes a ``fmt`` model
-    (``pruned``, :func:`gideon_cd.lm.prompts.helpful_set`). State mode prunes a domain only
+    (``pruned``, :func:`gideon_cd.planners.helpful.helpful_set`). State mode prunes a domain only
     where the pruned walk solved at least as many (:func:`gideon_cd.lm.recognition.model_prunes_line`):
     pruning that loses what a blind walk finds leads into dead ends, as in spanner, whose
     relaxed plan needs one spanner for all the nuts, so that the helpful actions never hold
@@ -395,8 +395,8 @@ def pruning_check(
             continue
         counts["problems"] += 1
         task = record_task(record)
-        for key, line in (("pruned", fmt), ("unpruned", None)):
-            walk = RandomPolicy(max_steps=PRUNING_CHECK_STEPS, line_format=line)
+        for key, helpful in (("pruned", True), ("unpruned", False)):
+            walk = RandomPolicy(max_steps=PRUNING_CHECK_STEPS, helpful=helpful)
             counts[key] += walk.solve(task, time_limit=60.0).solved
     return dict(sorted(table.items()))
 

@@ -12,8 +12,9 @@ same plan. Its plan is shortened as ``plan()`` shortens a model's
 stats' ``written`` is the length walked.
 
 ``random-helpful`` is the same walk under state mode's helpful-action pruning: where one
-of FF's helpful actions (:func:`gideon_cd.lm.prompts.helpful_set`) is allowed, it takes one
-of those at random. Against it the model row shows what the model adds beyond the pruning.
+of FF's helpful actions (:func:`gideon_cd.planners.helpful.helpful_set`) is allowed, it takes one
+of those at random (:func:`gideon_cd.planners.helpful.allowed_actions`, the state constraint's own
+rule). Against it the model row shows what the model adds beyond the pruning.
 """
 
 from __future__ import annotations
@@ -22,13 +23,12 @@ import hashlib
 import random
 import time
 
-from gideon_cd.decoding.plan_tree import allowed_actions
-from gideon_cd.lm.prompts import helpful_set
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.shorten import shorten_plan
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import Task
 from gideon_cd.planners.base import PlanFailure, Planner
+from gideon_cd.planners.helpful import allowed_actions, helpful_set
 
 DEFAULT_MAX_STEPS = 200
 
@@ -36,19 +36,20 @@ DEFAULT_MAX_STEPS = 200
 class RandomPolicy(Planner):
     """Uniform random applicable actions with loop avoidance; ``seed`` mixes into each problem's own seed.
 
-    ``line_format``: prune each choice to the helpful actions (:func:`gideon_cd.lm.prompts.helpful_set`
-    of that prompt format) where one of them is new, as state mode prunes a model.
+    ``helpful``: prune each choice to the helpful actions (:func:`gideon_cd.planners.helpful.helpful_set`)
+    where one of them is new, as state mode prunes a model of a format with a helpful line (every such
+    format prunes to the same set).
     """
 
     name = "random"
-    line_format: str | None = None  # the prompt format whose helpful line prunes the choice (None: no pruning)
+    helpful: bool = False  # whether FF's helpful actions prune the choice
 
     def __init__(
-        self, max_steps: int = DEFAULT_MAX_STEPS, seed: int = 0, line_format: str | None = None, shorten: bool = True
+        self, max_steps: int = DEFAULT_MAX_STEPS, seed: int = 0, helpful: bool | None = None, shorten: bool = True
     ) -> None:
         self.max_steps = max_steps
         self.seed = seed
-        self.line_format = line_format or type(self).line_format
+        self.helpful = type(self).helpful if helpful is None else helpful
         self.shorten = shorten
 
     def _plan(self, task: Task, time_limit: float, memory_limit_mb: int, stats: dict) -> list[GroundAction]:
@@ -67,7 +68,7 @@ class RandomPolicy(Planner):
             successors = dict(sim.successors(state))
             if not successors:
                 raise PlanFailure("dead-end", f"no applicable action after {len(plan)} steps")
-            line = () if self.line_format is None else helpful_set(sim, self.line_format, state) or ()
+            line = helpful_set(sim, state) if self.helpful else ()
             allowed = allowed_actions(successors, visits, preferred=line)
             action = allowed[rng.randrange(len(allowed))]
             state = successors[action]
@@ -79,7 +80,7 @@ class RandomPolicy(Planner):
 
 class RandomHelpfulPolicy(RandomPolicy):
     """The random walk pruned to the helpful actions wherever one is allowed, as state mode prunes the bundled
-    (``ranked-best``) model (``line_format``: as it prunes a model of another format)."""
+    (``ranked-best``) model, or any model whose prompt has a helpful line."""
 
     name = "random-helpful"
-    line_format = "ranked-best"
+    helpful = True

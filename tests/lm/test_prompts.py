@@ -213,19 +213,20 @@ def test_the_helpful_line_lists_applicable_actions_that_lead_to_the_goal(name: s
         assert build_prompt(task, "helpful", state, sim).endswith("\nhelpful: \n" + RESPONSE_MARKER)  # nothing left
 
 
-def test_a_simulators_recent_evaluations_are_kept_bounded_and_the_same(monkeypatch) -> None:
-    from gideon_cd.lm import prompts
-    from gideon_cd.planners.relaxed import RelaxedTask
+def test_every_line_format_prunes_to_the_whole_applicable_helpful_line() -> None:
+    """State mode prunes a model of any format with a helpful line to one set: the ``helpful`` format's line,
+    the ranked formats' whole line (``ranked-best`` shows only its lowest-change part); other formats, none."""
+    from gideon_cd.lm.prompts import LINE_FORMATS, PROMPT_FORMATS, helpful_actions, helpful_set
 
-    monkeypatch.setattr(prompts, "EVALUATIONS_KEPT", 8)
     task = load_task(domain_path("gripper"), domains_dir() / "gripper" / "examples" / "problem_00001.pddl")
     sim = Simulator(task)
-    fresh, rng, state = RelaxedTask(sim), random.Random(0), sim.initial_state
-    for _ in range(30):
-        got = prompts._evaluation(sim, state)
-        assert got == fresh.evaluate(state)
-        assert prompts._evaluation(sim, state) is got  # kept, not computed again
-        assert len(prompts._EVALUATIONS[sim]) <= 8
+    rng, state = random.Random(0), sim.initial_state
+    for _ in range(20):
+        line = {a for a in sim.applicable(state) if str(a) in helpful_actions(sim, state)}
+        assert line, "gripper's examples have no dead end"
+        for fmt in PROMPT_FORMATS:
+            build_prompt(task, fmt, state, sim)  # a ranked prompt first, as the plan loop prompts, then prunes
+            assert helpful_set(sim, fmt, state) == (line if fmt in LINE_FORMATS else None), fmt
         state = sim.apply(state, rng.choice(sim.applicable(state)))
 
 

@@ -56,7 +56,7 @@ def test_the_no_model_alias() -> None:
 
 
 def test_the_helpful_walk_takes_a_helpful_action_wherever_one_is_new() -> None:
-    from gideon_cd.lm.prompts import helpful_set
+    from gideon_cd.planners.helpful import helpful_set
 
     for domain in ("gripper", "blocksworld", "ferry"):
         task = example(domain)
@@ -65,7 +65,7 @@ def test_the_helpful_walk_takes_a_helpful_action_wherever_one_is_new() -> None:
         assert result.status == "solved", (domain, result.message)
         state, seen = sim.initial_state, {sim.initial_state}
         for action in result.plan:
-            line = helpful_set(sim, "ranked-best", state)
+            line = helpful_set(sim, state)
             if any(sim.apply(state, a) not in seen for a in line):
                 assert action in line, (domain, str(action))
             state = sim.apply(state, action)
