@@ -8,7 +8,6 @@ line is an error, since it means the file was edited or belongs to something els
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -51,9 +50,6 @@ class ResultRow:
     @property
     def key(self) -> tuple[str, str]:
         return (self.problem_id, self.solver)
-
-    def to_json(self) -> str:
-        return json.dumps(asdict(self), sort_keys=False)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ResultRow:

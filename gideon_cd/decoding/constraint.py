@@ -40,10 +40,6 @@ class Cursor:
     ended: bool = False
     violated: bool = False
 
-    @property
-    def at_boundary(self) -> bool:
-        return self.pos is self.node.trie
-
 
 def eos_id_of(tokenizer) -> int:
     eos = tokenizer.eos_token_id
