@@ -3,13 +3,23 @@
 A :class:`SolveJob` (planner name and options, domain and problem text, limits)
 and its :class:`SolveResult` are plain picklable records, so both executors
 ship them as they are. :func:`solve_job` is the one function that runs inside a worker.
+
+Workers never outlive the process that started them: a pool worker ends when its
+parent dies, even by ``kill -9`` (it would otherwise wait forever on the pool's
+pipe, which its siblings keep open), and a Ray task whose worker process dies is
+run again by Ray.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import ctypes
 import multiprocessing
 import os
+import signal
+import sys
+import threading
+import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -66,16 +76,50 @@ def solve_job(job: SolveJob) -> SolveResult:
     )
 
 
+_PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
+_PARENT_POLL_S = 0.5
+
+
+def _end_with_parent(parent: int) -> None:
+    """Pool worker initializer: end this worker as soon as ``parent`` (the process that forked it) dies.
+
+    On Linux the kernel sends the worker SIGKILL when its parent dies (``prctl(PR_SET_PDEATHSIG)``);
+    elsewhere a daemon thread polls the parent pid. Either way the check below covers a parent that
+    died before the worker got here.
+    """
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    else:
+        threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="watch-parent").start()
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+def _watch_parent(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(_PARENT_POLL_S)
+    os._exit(1)
+
+
 def _noop() -> int:
     return os.getpid()
 
 
 class ProcessExecutor:
-    """A pool of ``workers`` forked processes (planners registered before it starts are inherited)."""
+    """A pool of ``workers`` forked processes (planners registered before it starts are inherited).
+
+    The workers are all forked here, by the calling thread, and end when this process dies. (On Linux,
+    strictly, when that thread ends: create and use the executor in one thread, as the pipeline does.)
+    """
 
     def __init__(self, workers: int) -> None:
         self.workers = max(1, workers)
-        self._pool = cf.ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("fork"))
+        self._pool = cf.ProcessPoolExecutor(
+            self.workers,
+            mp_context=multiprocessing.get_context("fork"),
+            initializer=_end_with_parent,
+            initargs=(os.getpid(),),
+        )
         # start every worker now, before progress threads exist, so forking never copies a held lock
         for future in [self._pool.submit(_noop) for _ in range(self.workers)]:
             future.result()

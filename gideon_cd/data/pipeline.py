@@ -30,8 +30,6 @@ replaced, so no problem appears twice or in two splits.
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import json
 import os
 import random
@@ -44,7 +42,14 @@ from typing import TYPE_CHECKING, Any
 
 from gideon_cd.data.dataset import DEFAULT_SPLIT, SPLITS, allocate, record, write_dataset_info, write_json_list
 from gideon_cd.data.executors import SolveJob, SolveResult, make_executor
-from gideon_cd.data.storage import JsonLines, atomic_write_json, atomic_write_text, file_sha256, remove_temporaries
+from gideon_cd.data.storage import (
+    JsonLines,
+    atomic_write_json,
+    atomic_write_text,
+    exclusive_lock,
+    file_sha256,
+    remove_temporaries,
+)
 from gideon_cd.errors import ConfigError, GideonError
 from gideon_cd.planners.base import DEFAULT_MEMORY_LIMIT_MB
 from gideon_cd.planners.registry import DEFAULT_PLANNER, get_planner, resolve_name
@@ -158,21 +163,6 @@ def _slot_labels(sizes: list[int], seed: int, domain: str, batch: int) -> list[s
     labels = [split for split, n in zip(SPLITS, sizes) for _ in range(n)]
     random.Random(f"{seed}/{domain}/{batch}").shuffle(labels)
     return labels
-
-
-@contextlib.contextmanager
-def _exclusive(path: Path):
-    """Hold an exclusive lock on ``path`` so two runs never write the same dataset at once."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("a") as handle:
-        try:
-            fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise GideonError("another pipeline run is writing this dataset", file=str(path.parent.parent)) from None
-        try:
-            yield
-        finally:
-            fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
 
 
 @dataclass(frozen=True)
@@ -431,7 +421,8 @@ class Pipeline:
     def run(self) -> dict:
         manifest, batches = self._plan_batches()
         self.out.mkdir(parents=True, exist_ok=True)
-        with _exclusive(self.out / "logs" / "lock"):
+        # the lock dies with this process, and the worker pool it forks neither inherits it nor outlives it
+        with exclusive_lock(self.out / "logs" / "lock", "another pipeline run is writing this dataset", names=self.out):
             self._remove_stale_temporaries()
             return self._run(manifest, batches)
 

@@ -10,11 +10,15 @@ journal, the benchmark's results, the training log): one JSON value per line,
 flushed and fsynced before :meth:`JsonLines.append` returns, so a ``kill -9``
 loses at most the line being written. A torn last line (no newline) is left out
 on reading and cut off before the next append.
+
+:func:`exclusive_lock` keeps two processes from writing the same output at once,
+with a lock that dies with its owner (a rerun after ``kill -9`` never finds it held).
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import hashlib
 import json
 import os
@@ -102,6 +106,38 @@ def atomic_directory(target: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+@contextlib.contextmanager
+def exclusive_lock(path: str | os.PathLike, busy: str, *, names: str | os.PathLike | None = None) -> Iterator[None]:
+    """Hold an exclusive lock on ``path`` (created if missing) for the ``with`` block; raise if another process has it.
+
+    It is a POSIX record lock (``fcntl.lockf``), which belongs to the process that took it: processes it
+    forks (a worker pool) do not inherit it, and the kernel drops it the moment its owner dies, even by
+    ``kill -9``, so a rerun never waits for a stale lock or needs one removed by hand. (A ``flock`` lock
+    belongs to the open file instead, and lives on in every child that inherited the descriptor.) The
+    owner's pid is written into the file for the error. ``busy`` is the error's message and ``names`` the
+    file or folder it names (default ``path``). Only one lock per file per process: closing any other
+    handle on ``path`` in this process would drop it.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a+", encoding="utf-8") as handle:
+        try:
+            fcntl.lockf(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB, 0, 0, os.SEEK_SET)
+        except OSError:  # EACCES or EAGAIN: a live process holds it
+            handle.seek(0)
+            owner = handle.read().strip()
+            holder = f" (process {owner})" if owner.isdigit() else ""
+            raise GideonError(f"{busy}{holder}", file=str(names if names is not None else path)) from None
+        try:
+            handle.seek(0)
+            handle.truncate()
+            handle.write(f"{os.getpid()}\n")
+            handle.flush()
+            yield
+        finally:
+            fcntl.lockf(handle.fileno(), fcntl.LOCK_UN, 0, 0, os.SEEK_SET)
 
 
 class JsonLines:
