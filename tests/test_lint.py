@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import subprocess
 import sys
 from pathlib import Path
@@ -22,3 +23,114 @@ def test_ruff_check_passes() -> None:
 def test_ruff_format_leaves_every_file_as_it_is() -> None:
     run = ruff("format", "--check", "--no-cache")
     assert run.returncode == 0, run.stdout + run.stderr
+
+
+# --- limits ruff does not check: module and function length, one-way imports, private names -----------------
+
+PACKAGE = ROOT / "gideon_cd"
+MAX_MODULE_LINES = 600
+MAX_FUNCTION_LINES = 60
+BASE = {"errors", "resources"}  # the one error family and the package data: below every layer
+# What each layer may import of the package (DESIGN.md: layers know only what is below them);
+# the layers on top (benchmark, service, up, commands) may import every one.
+LAYERS = {
+    "errors": set(),
+    "resources": set(),
+    "pddl": {"pddl"},
+    "planners": {"pddl", "planners"},
+    "data": {"pddl", "planners", "data"},
+    "decoding": {"pddl", "planners", "decoding"},
+    "lm": {"pddl", "planners", "data", "decoding", "lm"},
+}
+# TEMPORARY, for the coordinator to empty: modules other helpers are splitting by concept as of 2026-12-24
+# (issue #35, item 4), exempt from the length limits until they land. Each must go once it is split.
+BEING_SPLIT = {
+    "lm/planning.py": "H3a",
+    "lm/batch.py": "H3a",
+    "benchmark/runner.py": "H3a",
+    "data/pipeline.py": "H5",
+    "lm/training.py": "H3b",
+    "pddl/matching.py": "H3b",
+    "data/dpgc.py": "H3b",
+    "commands/train.py": "H3b",
+    "commands/serve.py": "H3b",
+}
+# TEMPORARY, for the coordinator to empty: private names still imported across packages, being replaced
+# by public ones as of 2026-12-24 (issue #35, item 3: H3a's public planning options record).
+PRIVATE_IMPORTS_BEING_REMOVED = {
+    ("service/app.py", "gideon_cd.lm.planning", "_Options"),
+    ("service/batching.py", "gideon_cd.lm.planning", "_StepwiseRun"),
+}
+
+
+def package_modules() -> list[tuple[str, ast.Module, str]]:
+    """Every module under gideon_cd/: its path relative to it, its syntax tree and its text."""
+    modules = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        text = path.read_text(encoding="utf-8")
+        modules.append((path.relative_to(PACKAGE).as_posix(), ast.parse(text, str(path)), text))
+    return modules
+
+
+def layer_of(relative: str) -> str:
+    """The package a module belongs to (``lm`` for ``lm/planning.py``), or its own name at the top level."""
+    return relative.split("/")[0].removesuffix(".py")
+
+
+def package_imports(tree: ast.Module) -> list[tuple[int, str, list[str]]]:
+    """(line, module, imported names) of every import of ``gideon_cd`` in ``tree``, lazy ones included."""
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            found.append((node.lineno, node.module, [alias.name for alias in node.names]))
+        elif isinstance(node, ast.Import):
+            found.extend((node.lineno, alias.name, []) for alias in node.names)
+    return [(line, module, names) for line, module, names in found if module.split(".")[0] == "gideon_cd"]
+
+
+def test_no_module_or_function_grows_past_the_limits() -> None:
+    too_long = []
+    for relative, tree, text in package_modules():
+        if relative in BEING_SPLIT:
+            continue
+        lines = len(text.splitlines())
+        if lines > MAX_MODULE_LINES:
+            too_long.append(f"gideon_cd/{relative}: {lines} lines (at most {MAX_MODULE_LINES})")
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                length = node.end_lineno - node.lineno + 1
+                if length > MAX_FUNCTION_LINES:
+                    where = f"gideon_cd/{relative}:{node.lineno}"
+                    too_long.append(f"{where}: {node.name}() is {length} lines (at most {MAX_FUNCTION_LINES})")
+    assert not too_long, "split by concept:\n" + "\n".join(too_long)
+
+
+def test_each_layer_imports_only_the_layers_below_it() -> None:
+    """``pddl`` imports nothing else of the package, ``planners`` only ``pddl`` (so the symbolic planners and the
+    no-model walks never reach a model), ``data`` and ``decoding`` no prompts, training or model."""
+    wrong = []
+    for relative, tree, _ in package_modules():
+        layer = layer_of(relative)
+        if layer not in LAYERS:
+            continue  # the layers on top
+        allowed = LAYERS[layer] | (BASE if LAYERS[layer] else set())
+        for line, module, _names in package_imports(tree):
+            target = module.split(".")[1] if "." in module else "gideon_cd"
+            if target.removesuffix(".py") not in allowed:
+                wrong.append(f"gideon_cd/{relative}:{line}: {layer} imports {module}")
+    assert not wrong, "imports go one way (DESIGN.md):\n" + "\n".join(wrong)
+
+
+def test_no_private_name_is_imported_across_packages() -> None:
+    crossing = []
+    for relative, tree, _ in package_modules():
+        for line, module, names in package_imports(tree):
+            target = module.split(".")[1] if "." in module else "gideon_cd"
+            private = [name for name in names if name.startswith("_") and not name.startswith("__")]
+            private += [part for part in module.split(".") if part.startswith("_") and not part.startswith("__")]
+            if target == layer_of(relative) or not private:
+                continue
+            for name in private:
+                if (relative, module, name) not in PRIVATE_IMPORTS_BEING_REMOVED:
+                    crossing.append(f"gideon_cd/{relative}:{line}: from {module} import {name}")
+    assert not crossing, "make it public where another package needs it:\n" + "\n".join(crossing)
