@@ -11,6 +11,7 @@ from gideon_cd.commands.threads import add_threads_option, use_blas_threads, use
 from gideon_cd.decoding.modes import DEFAULT_MODE, MODES
 from gideon_cd.errors import GideonError
 from gideon_cd.lm.planning import DEFAULT_MAX_NODES
+from gideon_cd.pddl.source import check_input_file
 from gideon_cd.resources import default_model_dir, domain_file
 
 RUNTIMES = ("auto", "lite", "torch")
@@ -74,9 +75,8 @@ def run(args: argparse.Namespace) -> int:
         raise GideonError(f"--temperature must be >= 0, got {args.temperature}")
     if args.anytime and args.mode != "search":
         raise GideonError(f"anytime applies to search mode only, not {args.mode} mode")  # before loading the model
-    for path in (args.domain, args.problem):
-        if not path.is_file():
-            raise GideonError("file not found", file=str(path))
+    for path, kind in ((args.domain, "domain"), (args.problem, "problem")):
+        check_input_file(path, kind)  # before the model loads: missing, a device or FIFO, too large
     loaded = _load(args)
     from gideon_cd.lm.planning import PlannedStep, stream_plan
 

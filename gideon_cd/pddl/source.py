@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import os
 import re
+import stat
 from dataclasses import dataclass
 from functools import cached_property
-from pathlib import Path
 
 from gideon_cd.errors import GideonError, PDDLError, UnsupportedRequirementError
 
@@ -62,12 +62,13 @@ class Source:
     name: str
 
     @classmethod
-    def from_file(cls, path: str | os.PathLike, kind: str) -> Source:
+    def from_file(cls, path: str | os.PathLike, kind: str, max_bytes: int | None = None) -> Source:
         """The PDDL file at ``path`` (``kind``: ``domain`` or ``problem``); unreadable, binary, non-UTF-8
-        and empty files are refused with an error naming the file."""
+        and empty files, and those that are no regular file or larger than ``max_bytes`` (see
+        :func:`read_file_bytes`), are refused with an error naming the file."""
         if not isinstance(path, (str, os.PathLike)):
             raise TypeError(f"a {kind} path must be a str or os.PathLike, not {type(path).__name__}")
-        data = read_file_bytes(path, kind, PDDLError, text_reader="parse_task")
+        data = read_file_bytes(path, kind, PDDLError, text_reader="parse_task", max_bytes=max_bytes)
         name = str(path)
         if b"\x00" in data:
             raise PDDLError(f"{kind} is a binary file, not PDDL text", file=name)
@@ -148,29 +149,99 @@ class Source:
         return False
 
 
-def read_file_bytes(path: str | os.PathLike, kind: str, error: type[GideonError], text_reader: str) -> bytes:
-    """The bytes of the file at ``path``; a missing file, a folder or an unreadable one raise ``error``.
+MAX_FILE_BYTES = 16 * 1024 * 1024  # the default limit on one input file (a domain, problem or plan)
+MAX_FILE_ENV = "GIDEON_CD_MAX_FILE_MB"  # the environment variable that changes it, in MiB (for the CLI)
 
-    A path that does not exist but reads like text (it has a parenthesis or a
-    newline) gets a hint that text goes to ``text_reader``: the loaders never
-    take text for a path or a path for text.
+
+def max_file_bytes() -> int:
+    """The limit on one input file: :data:`MAX_FILE_ENV` in MiB where it is set to a number, else 16 MiB."""
+    value = os.environ.get(MAX_FILE_ENV, "").strip()
+    try:
+        return max(0, int(float(value) * 1024 * 1024)) if value else MAX_FILE_BYTES
+    except ValueError:
+        return MAX_FILE_BYTES
+
+
+def read_file_bytes(
+    path: str | os.PathLike, kind: str, error: type[GideonError], text_reader: str, max_bytes: int | None = None
+) -> bytes:
+    """The bytes of the regular file at ``path``; anything else raises ``error`` naming the file, at once.
+
+    The file is checked first (:func:`check_input_file`: never a device, FIFO or socket, never larger than
+    ``max_bytes``), and at most ``max_bytes + 1`` bytes are read, so a file that grows meanwhile is refused too.
     """
     name = str(path)
+    limit = max_file_bytes() if max_bytes is None else max_bytes
+    check_input_file(path, kind, error, text_reader, limit)
     try:
-        is_dir, exists = Path(path).is_dir(), Path(path).exists()
-    except (OSError, ValueError):  # a name too long for the file system, or with a NUL in it
-        is_dir = exists = False
-    if not exists:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))  # never waits, should a FIFO replace it
+    except OSError as exc:
+        raise error(f"{kind} file cannot be read: {exc.strerror}", file=name) from None
+    with os.fdopen(fd, "rb") as file:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise error(f"{kind} path is {_file_kind(mode)}, not a regular file: it is not read", file=name)
+        try:
+            data = file.read(limit + 1)
+        except OSError as exc:
+            raise error(f"{kind} file cannot be read: {exc.strerror}", file=name) from None
+    if len(data) > limit:
+        raise _too_large(kind, name, error, limit)
+    return data
+
+
+def check_input_file(
+    path: str | os.PathLike,
+    kind: str,
+    error: type[GideonError] = GideonError,
+    text_reader: str = "parse_task",
+    max_bytes: int | None = None,
+) -> None:
+    """Refuse, without opening it, what :func:`read_file_bytes` would not read: ``error`` naming the file.
+
+    A missing file, a folder, a device (``/dev/zero``), a FIFO or a socket (``os.stat``), and a file larger
+    than ``max_bytes`` (default :func:`max_file_bytes`). A path that does not exist but reads like text (it
+    has a parenthesis or a newline) gets a hint that text goes to ``text_reader``: the loaders never take
+    text for a path or a path for text. A command checks its files so before it loads a model.
+    """
+    name = str(path)
+    limit = max_file_bytes() if max_bytes is None else max_bytes
+    try:
+        info = os.stat(path)
+    except (OSError, ValueError):  # missing, a name too long for the file system, or with a NUL in it
+        info = None
+    if info is None:
         if "(" in name or "\n" in name:
             where = f"<{kind}>"
             raise error(f"{kind} file not found: this is text, not a path (text goes to {text_reader})", file=where)
         raise error(f"{kind} file not found", file=name)
-    if is_dir:
+    if stat.S_ISDIR(info.st_mode):
         raise error(f"{kind} path is a directory, not a file", file=name)
-    try:
-        return Path(path).read_bytes()
-    except OSError as exc:
-        raise error(f"{kind} file cannot be read: {exc.strerror}", file=name) from None
+    if not stat.S_ISREG(info.st_mode):
+        raise error(f"{kind} path is {_file_kind(info.st_mode)}, not a regular file: it is not read", file=name)
+    if info.st_size > limit:
+        raise _too_large(kind, name, error, limit)
+
+
+def _file_kind(mode: int) -> str:
+    """What a file that is not a regular one is, in words."""
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "a special file"
+
+
+def _too_large(kind: str, name: str, error: type[GideonError], limit: int) -> GideonError:
+    mib = limit / (1024 * 1024)
+    size = f"{mib:g} MiB" if mib >= 1 else f"{limit:,} bytes"
+    return error(
+        f"{kind} file is larger than {size}, the limit on one input file "
+        f"(set the environment variable {MAX_FILE_ENV} to a number of MiB to raise it)",
+        file=name,
+    )
 
 
 def check_requirements(source: Source) -> None:
