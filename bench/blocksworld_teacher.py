@@ -10,69 +10,40 @@ Usage (the experiment in the README's "One model for every bundled domain")::
         --threads 1 --validity-sample 16 --validity-modes state --validity-max-steps 40 --group-by-length; done
     python3 bench/blocksworld_teacher.py evaluate --out runs/teacher
 
-and the same with each object's facts together in the prompt (``--prompt objects``, below),
-and longer, to tell the prompt from the training budget::
-
-    python3 bench/blocksworld_teacher.py train --prompt objects -- --data runs/teacher/policy/dataset \
-        --base medium --out runs/teacher/objects8_model --prompt-format step --epochs 8 --batch-size 32 \
-        --lr 1.5e-3 --seed 0 --threads 1 --validity-sample 16 --validity-modes state --validity-max-steps 40 \
-        --group-by-length --eval-steps 100000
-    python3 bench/blocksworld_teacher.py train --prompt facts -- ... --out runs/teacher/policy8_model ...
-    python3 bench/blocksworld_teacher.py evaluate --out runs/teacher \
-        --models builtin_model,policy_model,objects_model:objects,policy8_model,objects8_model:objects
-
 ``relabel`` keeps the source dataset's problems of at most ``--max-objects`` blocks,
 split as they were, twice: ``builtin/`` with the plans as the pipeline's planner
 wrote them, and ``policy/`` with the plan that, from every state on its path, takes
 the first action by name among those that start a shortest plan (distances from a
 breadth-first search of the whole reachable state space, so only small problems).
 ``evaluate`` plans the test split in state mode (greedy, lite runtime, 60 steps) with
-each model (``NAME:objects`` for one trained on the objects prompt) and the no-model
-baseline (``random``), and prints solved counts and plan lengths against the shortest
-(``--test SPLIT``: another dataset's split, e.g. gripper's, whose own plans then stand for
+each model and the no-model baseline (``random``), and prints solved counts and plan lengths
+against the shortest (``--test SPLIT``: another dataset's split, e.g. gripper's, whose own plans then stand for
 "the shortest").
 
-``--prompt objects`` is an experiment, not a product format: it replaces the step
-prompt's sorted fact and goal lines, in this process only, by one line per object with
-the fluent facts whose first argument it is and its unmet goal atoms (``b1: (clear b1)
-(ontable b1) todo: (on b1 b3)``), so that what decides a block's move sits together.
-``--prompt arity`` keeps the product's lines but orders the state's facts by their number
-of arguments first (then as the product does), so that facts of one object, as gripper's
-``(at-robby room3)``, come before the relations that must be read against them: a causal
-model reading ``(at ball2 room3)`` has then already seen where the robot is.
-``--prompt can`` is the product's step prompt with one more line, ``can:``, listing every
-action applicable in the state (loop avoidance aside), so that whether a needed ball can be
-picked up here is one look-up in the prompt rather than a join of the ball's place, the goal
-and the robot's room.
-The product's ``helpful`` prompt format (``--prompt-format helpful`` after ``--``, see
-:mod:`gideon_cd.lm.prompts`) began here as ``--prompt helpful``; a model's config names
-its format, so ``evaluate`` and ``bench/decision_accuracy.py`` need no kind for it.
+At commit a30bbaa (2026-12-24) and before, the script also had experimental step prompts (``train --prompt
+objects|arity|can``; ``--prompt helpful`` became the product's ``helpful`` format), which it swapped
+into :mod:`gideon_cd.lm.prompts` at run time; they are retired, with their results in
+``bench/results/blocksworld_teacher/notes.md`` and ``bench/results/constrained_loss/notes.md``.
+``train --prompt facts -- ARGS`` there is ``gideon-cd train ARGS``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections import deque
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from gideon_cd.data.dataset import SPLITS, read_split, write_dataset_info, write_json_list  # noqa: E402
-from gideon_cd.data.generator import problem_key  # noqa: E402
-from gideon_cd.lm import prompts  # noqa: E402
-from gideon_cd.lm.training import record_task  # noqa: E402
-from gideon_cd.pddl.logic import GroundAction, format_atom  # noqa: E402
-from gideon_cd.pddl.plan_text import format_plan  # noqa: E402
-from gideon_cd.pddl.simulator import Simulator  # noqa: E402
-from gideon_cd.pddl.state import State  # noqa: E402
-from gideon_cd.pddl.task import Task  # noqa: E402
+from gideon_cd.data.dataset import SPLITS, read_split, write_dataset_info, write_json_list
+from gideon_cd.data.generator import problem_key
+from gideon_cd.lm.training import record_task
+from gideon_cd.pddl.logic import GroundAction
+from gideon_cd.pddl.plan_text import format_plan
+from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.state import State
+from gideon_cd.pddl.task import Task
 
 MAX_STEPS = 60
-PRODUCT_STEP_PROMPT = prompts.step_prompt
-PRODUCT_FLUENT_FACTS = prompts.fluent_facts
 
 
 def policy_plan(task: Task) -> list[GroundAction]:
@@ -183,46 +154,6 @@ def relabel(source: Path, out: Path, max_objects: int, teachers=TEACHERS, exclud
         print(f"{split}: {len(next(iter(rows.values())))} problems, {steps}")
 
 
-def objects_prompt(task: Task, state, sim: Simulator | None = None, constant_facts=None) -> str:
-    """The ``--prompt objects`` step prompt: nullary facts, then per object its fluent facts and unmet goals."""
-    sim = sim or Simulator(task)
-    state = state if isinstance(state, frozenset) else State(state)
-    facts, todo = prompts.fluent_facts(task, state), sim.unmet_goals(state)
-    lines = [f"domain: {task.domain_name}", " ".join(format_atom(a) for a in facts if len(a) == 1)]
-    for name in sorted(task.objects):
-        mine = " ".join(format_atom(a) for a in facts if a[1:2] == (name,))
-        wanted = " ".join(t for t in sorted(todo) if t[1:].split(" ")[1].rstrip(")") == name)
-        lines.append(f"{name}: {mine}" + (f" todo: {wanted}" if wanted else ""))
-    return "\n".join(line for line in lines if line) + "\n" + prompts.RESPONSE_MARKER
-
-
-def can_prompt(task: Task, state, sim: Simulator | None = None, constant_facts=None) -> str:
-    """The ``--prompt can`` step prompt: the product's, then a ``can:`` line of the applicable actions."""
-    sim = sim or Simulator(task)
-    state = state if isinstance(state, frozenset) else State(state)
-    product = PRODUCT_STEP_PROMPT(task, state, sim, constant_facts).removesuffix(prompts.RESPONSE_MARKER)
-    can = " ".join(sorted(str(a) for a in sim.applicable(state)))
-    return f"{product}can: {can}\n{prompts.RESPONSE_MARKER}"
-
-
-def arity_first_facts(task: Task, facts) -> list:
-    """The ``--prompt arity`` order of the fluent facts: by number of arguments, then as the product sorts them."""
-    return sorted(PRODUCT_FLUENT_FACTS(task, facts), key=len)  # a stable sort keeps the product's order within
-
-
-PROMPTS = {  # --prompt KIND -> the step prompt and the fluent facts' order this process then uses
-    "facts": (PRODUCT_STEP_PROMPT, PRODUCT_FLUENT_FACTS),  # the product's
-    "objects": (objects_prompt, PRODUCT_FLUENT_FACTS),
-    "arity": (PRODUCT_STEP_PROMPT, arity_first_facts),
-    "can": (can_prompt, PRODUCT_FLUENT_FACTS),
-}
-
-
-def use_prompt(kind: str) -> None:
-    """Make this process's step prompt the one ``kind`` names in :data:`PROMPTS`."""
-    prompts.step_prompt, prompts.fluent_facts = PROMPTS[kind]
-
-
 def evaluate(out: Path, models: list[str], result: str = "evaluation.json", test: Path | None = None) -> None:
     from gideon_cd.lm.batch import plan_many
     from gideon_cd.lm.lite import load_lite_model
@@ -232,12 +163,9 @@ def evaluate(out: Path, models: list[str], result: str = "evaluation.json", test
     tasks = [record_task(r) for r in records]
     shortest = [r["output"].count("\n") for r in records]
     rows = {}
-    for spec in models:
-        name, _, kind = spec.partition(":")
-        use_prompt(kind or "facts")
+    for name in models:
         results = plan_many(tasks, load_lite_model(out / name), "state", batch_size=64, max_steps=MAX_STEPS)
-        rows[spec] = [len(r.actions) if r.solved else None for r in results]
-    use_prompt("facts")
+        rows[name] = [len(r.actions) if r.solved else None for r in results]
     baseline = RandomPolicy(max_steps=MAX_STEPS)
     walks = [baseline.solve(task) for task in tasks]
     rows["random (no model)"] = [len(w.plan) if w.solved else None for w in walks]
@@ -259,9 +187,6 @@ def main() -> None:
     make.add_argument("--max-objects", type=int, default=6)
     make.add_argument("--teachers", default=",".join(TEACHERS), help="which labellings to write")
     make.add_argument("--exclude", type=Path, help="a split whose problems are left out (no leak into its tests)")
-    train = sub.add_parser("train", help="gideon-cd train with this process's step prompt (args after --)")
-    train.add_argument("--prompt", choices=tuple(PROMPTS), default="facts")
-    train.add_argument("train_args", nargs=argparse.REMAINDER)
     check = sub.add_parser("evaluate")
     check.add_argument("--out", type=Path, required=True)
     check.add_argument("--models", default="builtin_model,policy_model", help="model folders under --out")
@@ -270,11 +195,6 @@ def main() -> None:
     args = parser.parse_args()
     if args.command == "relabel":
         relabel(args.source, args.out, args.max_objects, args.teachers.split(","), args.exclude)
-    elif args.command == "train":
-        from gideon_cd.cli import main as cli
-
-        use_prompt(args.prompt)
-        sys.exit(cli(["train", *[a for a in args.train_args if a != "--"]]))
     else:
         evaluate(args.out, args.models.split(","), args.result, args.test)
 

@@ -13,26 +13,21 @@ probability it gives the teacher's first answer token by that name: a model that
 with the names' base rates whatever the state gives each name about the same probability
 wherever it is allowed. This is the finer measure for models too young to finish plans;
 validity is measured by planning.
-``DIR:objects`` names a model trained on ``bench/blocksworld_teacher.py``'s objects prompt
-(``DIR:arity``, ``DIR:can``: its other experimental prompts). A model's own format (``step``,
-``helpful``) comes from its config.
+A model's prompt format (``step``, ``helpful``, ...) comes from its config. (At commit a30bbaa,
+2026-12-24, and before, ``DIR:objects``, ``DIR:arity`` and ``DIR:can`` named models trained on
+``bench/blocksworld_teacher.py``'s experimental prompts, which are retired.)
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "bench"))
+from common import markdown_table
 
 
-def measure(spec: str, records: list[dict], batch_size: int = 32) -> dict:
+def measure(model_dir: str, records: list[dict], batch_size: int = 32) -> dict:
     import torch
-    from blocksworld_teacher import use_prompt
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
     from gideon_cd.lm.loading import describe_gideon_config
@@ -46,8 +41,6 @@ def measure(spec: str, records: list[dict], batch_size: int = 32) -> dict:
     )
     from gideon_cd.pddl.plan_text import parse_plan
 
-    model_dir, _, prompt_kind = spec.partition(":")
-    use_prompt(prompt_kind or "facts")
     tokenizer = AutoTokenizer.from_pretrained(model_dir)
     model = AutoModelForCausalLM.from_pretrained(model_dir).eval()
     fmt = describe_gideon_config(model, tokenizer, model_dir, "cpu").prompt_format  # stepwise: step or helpful
@@ -82,9 +75,8 @@ def measure(spec: str, records: list[dict], batch_size: int = 32) -> dict:
             first_p[name] = first_p.get(name, 0.0) + chances[offset]
             offset += width
     decisions = len(split.samples)
-    use_prompt("facts")
     return {
-        "model": spec,
+        "model": model_dir,
         "decisions": decisions,
         "teacher_action": right,
         "allowed_ce": loss / tokens,
@@ -103,6 +95,7 @@ def main() -> None:
     import torch
 
     from gideon_cd.data.dataset import read_split
+    from gideon_cd.data.storage import atomic_write_json
     from gideon_cd.lm.training import canonical_record, own_domains
 
     torch.set_num_threads(1)
@@ -110,24 +103,21 @@ def main() -> None:
     own = own_domains(records)
     records = [canonical_record(r, own) for r in records]
     rows = [measure(m, records) for m in args.models]
-    print("| model | decisions | teacher's action | allowed-only CE / token |\n|---|---|---|---|")
-    for r in rows:
-        share = r["teacher_action"] / r["decisions"]
-        print(f"| {r['model']} | {r['decisions']} | {r['teacher_action']} ({share:.1%}) | {r['allowed_ce']:.4f} |")
+    head = ["model", "decisions", "teacher's action", "allowed-only CE / token"]
+    cells = [
+        (r["model"], r["decisions"], f"{r['teacher_action']} ({r['teacher_action'] / r['decisions']:.1%})")
+        for r in rows
+    ]
+    print(markdown_table(head, [(*c, f"{r['allowed_ce']:.4f}") for c, r in zip(cells, rows)]))
     names = sorted({name for r in rows for name in r["by_action"]})
-    print("\nteacher's action taken, by its name:\n| model | " + " | ".join(names) + " |")
-    print("|---" * (len(names) + 1) + "|")
-    for r in rows:
-        cells = [r["by_action"].get(name, [0, 0]) for name in names]
-        print(f"| {r['model']} | " + " | ".join(f"{taken}/{total}" for taken, total in cells) + " |")
-    print("\nmean probability (allowed tokens only) of the teacher's first answer token, by its action's name:")
-    print("| model | " + " | ".join(names) + " |\n" + "|---" * (len(names) + 1) + "|")
-    for r in rows:
-        print(f"| {r['model']} | " + " | ".join(f"{r['first_token_p'].get(name, 0):.3f}" for name in names) + " |")
+    print("teacher's action taken, by its name:")
+    taken = [[r["model"], *(f"{t}/{n}" for t, n in (r["by_action"].get(k, [0, 0]) for k in names))] for r in rows]
+    print(markdown_table(["model", *names], taken))
+    print("mean probability (allowed tokens only) of the teacher's first answer token, by its action's name:")
+    chances = [[r["model"], *(f"{r['first_token_p'].get(k, 0):.3f}" for k in names)] for r in rows]
+    print(markdown_table(["model", *names], chances))
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        result = {"data": str(args.data), "records": args.records, "rows": rows}
-        args.out.write_text(json.dumps(result, indent=2) + "\n")
+        atomic_write_json(args.out, {"data": str(args.data), "records": args.records, "rows": rows})
 
 
 if __name__ == "__main__":

@@ -23,8 +23,8 @@ from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_REFERENCE = ROOT.parent / "shared" / "reference" / "joint-bar"
+from common import REFERENCE, RESULTS, command_line, map_logged, write_results
+
 REFERENCE_SETS = {"no-macro": "joint_bar", "macro": "joint_bar_25"}
 
 _MODEL = None
@@ -143,9 +143,9 @@ def _group(rows):
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--model", default=str(ROOT / "gideon_cd" / "lm" / "default_model"))
+    p.add_argument("--model", help="the model folder (default: the bundled model)")
     p.add_argument("--dataset", type=Path, required=True, help="the model's DIR/dataset (test split, leak check)")
-    p.add_argument("--reference", type=Path, default=DEFAULT_REFERENCE)
+    p.add_argument("--reference", type=Path, default=REFERENCE)
     p.add_argument("--modes", default="state,free")
     p.add_argument("--max-steps", type=int, default=200)
     p.add_argument(
@@ -160,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--threads", type=int, default=1, help="torch threads per worker")
-    p.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "default_model")
+    p.add_argument("--out", type=Path, default=RESULTS / "default_model")
     args = p.parse_args(argv)
 
     jobs, excluded = collect_jobs(
@@ -169,34 +169,21 @@ def main(argv: list[str] | None = None) -> int:
     wanted = args.sets.split(",")
     jobs = [j for j in jobs if any(j["set"] == w or j["set"].startswith(w + "/") for w in wanted)]
     args.out.mkdir(parents=True, exist_ok=True)
-    rows = []
     started = time.perf_counter()
-    log_path = args.out / "plans.jsonl"
-    with (
-        log_path.open("w") as log,
-        ProcessPoolExecutor(args.workers, initializer=_init, initargs=(args.model, args.threads)) as pool,
-    ):
-        # one line per plan as it finishes, so an interrupted run still leaves its figures
-        for i, row in enumerate(pool.map(_plan_one, jobs, chunksize=2), 1):
-            rows.append(row)
-            log.write(json.dumps(row) + "\n")
-            log.flush()
-            if i % 25 == 0 or i == len(jobs):
-                print(f"  {i}/{len(jobs)} plans, {time.perf_counter() - started:.0f} s", file=sys.stderr, flush=True)
+    with ProcessPoolExecutor(args.workers, initializer=_init, initargs=(args.model, args.threads)) as pool:
+        rows = map_logged(pool, _plan_one, jobs, args.out / "plans.jsonl")
     table = summarise(rows)
     summary = {
-        "model": args.model,
+        "model": args.model or "bundled",
         "dataset": str(args.dataset),
-        "command": "python3 bench/eval_default_model.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "command": command_line(argv),
         "excluded_reference_seen_in_training": excluded,
         "max_steps": args.max_steps,
         "free_max_new_tokens": args.free_max_new_tokens,
         "wall_seconds": round(time.perf_counter() - started, 1),
         "results": table,
     }
-    from gideon_cd.data.storage import atomic_write_text
-
-    atomic_write_text(args.out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    write_results(args.out, {"summary.json": summary})
     print(f"{'set':<22} {'mode':<6} {'n':>4} {'valid':>7}  statuses")
     for s, modes in table.items():
         for m, t in modes.items():

@@ -42,7 +42,8 @@ from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from common import RESULTS, command_line, map_logged, markdown_table, write_results
+
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # the lite runtime: one BLAS thread a worker
 DOMAINS = ("blocksworld", "gripper", "logistics", "ferry", "miconic", "spanner", "joint_bar", "joint_bar_25")
 FIXED_SIZES = {"joint_bar", "joint_bar_25"}  # one chain of 4 links: nothing to scale
@@ -187,13 +188,9 @@ def summarise(rows: list[dict]) -> dict:
 
 
 def markdown(table: dict, command: str) -> str:
-    lines = [
-        f"`{command}`",
-        "",
-        "| domain | set | solver | n | valid | length / FD | median | as written, median | median s | nodes (FD) "
-        "| statuses |",
-        "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
-    ]
+    head = ["domain", "set", "solver", "n", "valid", "length / FD", "median", "as written, median", "median s"]
+    head += ["nodes (FD)", "statuses"]
+    cells = []
     for t in table.values():
         ratio, median, written = (
             "" if t.get(k) is None else f"{t[k]:.2f}x"
@@ -201,17 +198,14 @@ def markdown(table: dict, command: str) -> str:
         )
         nodes = "" if t["median_nodes"] is None else f"{t['median_nodes']:g} ({t['median_fd_nodes']:g})"
         statuses = ", ".join(f"{k} {v}" for k, v in sorted(t["statuses"].items()))
-        lines.append(
-            f"| {t['domain']} | {t['set']} | {t['solver']} | {t['n']} | {t['validity']:.0%} | {ratio} | {median} "
-            f"| {written} "
-            f"| {t['median_seconds']:.2f} | {nodes} | {statuses} |"
-        )
-    return "\n".join(lines) + "\n"
+        cells.append([t["domain"], t["set"], t["solver"], t["n"], f"{t['validity']:.0%}", ratio, median, written])
+        cells[-1] += [f"{t['median_seconds']:.2f}", nodes, statuses]
+    return f"`{command}`\n\n" + markdown_table(head, cells, right=range(3, 10))
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--model", default=str(ROOT / "gideon_cd" / "lm" / "default_model"))
+    p.add_argument("--model", help="the model folder (default: the bundled model)")
     p.add_argument("--dataset", type=Path, required=True, help="the model's DIR/dataset (test split, leak check)")
     p.add_argument("--domains", default=",".join(DOMAINS))
     p.add_argument("--modes", default="state,search")
@@ -232,7 +226,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--threads", type=int, default=1, help="torch threads per worker")
     p.add_argument("--runtime", choices=("lite", "torch"), default="lite", help="how the model runs (default lite)")
-    p.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "domains")
+    p.add_argument("--out", type=Path, default=RESULTS / "domains")
     args = p.parse_args(argv)
     args.domains = args.domains.split(",")
     args.modes = [m for m in args.modes.split(",") if m]
@@ -242,31 +236,20 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    from gideon_cd.data.storage import atomic_write_text
-
     args.out.mkdir(parents=True, exist_ok=True)
     log_path = args.out / "rows.jsonl"
     rows = [json.loads(line) for line in log_path.read_text().splitlines()] if log_path.exists() else []
     done = {(r["domain"], r["set"], r["problem"], r["solver"]) for r in rows}
     jobs = [j for j in collect_jobs(args) if (j["domain"], j["set"], j["problem"], j["solver"]) not in done]
-    started = time.perf_counter()
     print(f"{len(jobs)} plans to make ({len(rows)} already in {log_path})", file=sys.stderr, flush=True)
-    with (
-        log_path.open("a") as log,
-        ProcessPoolExecutor(args.workers, initializer=_init, initargs=(args.model, args.threads, args.runtime)) as pool,
-    ):
-        for i, row in enumerate(pool.map(run_job, jobs, chunksize=1), 1):
-            rows.append(row)
-            log.write(json.dumps(row) + "\n")
-            log.flush()
-            if i % 20 == 0 or i == len(jobs):
-                print(f"  {i}/{len(jobs)} plans, {time.perf_counter() - started:.0f} s", file=sys.stderr, flush=True)
+    settings = (args.model, args.threads, args.runtime)
+    with ProcessPoolExecutor(args.workers, initializer=_init, initargs=settings) as pool:
+        rows += map_logged(pool, run_job, jobs, log_path, append=True)
     table = summarise(rows)
-    command = "python3 bench/eval_domains.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    summary = {"model": args.model, "command": command, "time_limit_s": args.time_limit, "results": table}
-    atomic_write_text(args.out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    command = command_line(argv)
+    summary = {"model": args.model or "bundled", "command": command, "time_limit_s": args.time_limit, "results": table}
     text = markdown(table, command)
-    atomic_write_text(args.out / "summary.md", text)
+    write_results(args.out, {"summary.json": summary, "summary.md": text})
     print(text)
     return 0
 

@@ -12,17 +12,15 @@ ratio shows how much that saves. Prints a table and writes
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import time
-from pathlib import Path
+
+from common import RESULTS, command_line, write_results
 
 from gideon_cd.data.generator import generate_problems
 from gideon_cd.pddl.source import Source
 from gideon_cd.pddl.task import task_from_sources
 from gideon_cd.resources import bundled_domains, domain_path, dpgc_dir
-
-RESULTS = Path(__file__).parent / "results" / "generator_throughput.json"
 
 
 def measure(name: str, n: int, seed: int) -> dict:
@@ -60,10 +58,9 @@ def main() -> None:
             f"{r['config']:<14}{r['problems']:>10}{r['generate_per_s']:>14,.0f}"
             f"{r['load_task_per_s']:>14,.1f}{r['ratio']:>7.0f}x"
         )
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    record = {"machine": platform.platform(), "python": platform.python_version(), "rows": rows}
-    RESULTS.write_text(json.dumps(record, indent=2) + "\n")
-    print(f"written to {RESULTS}")
+    record = {"command": command_line(), "machine": platform.platform(), "python": platform.python_version()}
+    write_results(RESULTS, {"generator_throughput.json": {**record, "rows": rows}})
+    print(f"written to {RESULTS / 'generator_throughput.json'}")
 
 
 if __name__ == "__main__":

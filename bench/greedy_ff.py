@@ -28,20 +28,18 @@ from __future__ import annotations
 import argparse
 import json
 import random
-import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from common import RESULTS, command_line, markdown_table, write_results
 
-from gideon_cd.data.dpgc import scaled_sizes  # noqa: E402
-from gideon_cd.data.generator import generate_problems  # noqa: E402
-from gideon_cd.lm.prompts import helpful_actions  # noqa: E402
-from gideon_cd.pddl.simulator import Simulator  # noqa: E402
-from gideon_cd.pddl.task import Task, parse_task  # noqa: E402
-from gideon_cd.planners.relaxed import RelaxedTask  # noqa: E402
-from gideon_cd.resources import bundled_domains, domain_path, dpgc_dir  # noqa: E402
+from gideon_cd.data.dpgc import scaled_sizes
+from gideon_cd.data.generator import generate_problems
+from gideon_cd.lm.prompts import helpful_actions
+from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.task import Task, parse_task
+from gideon_cd.planners.relaxed import RelaxedTask
+from gideon_cd.resources import bundled_domains, domain_path, dpgc_dir
 
 POLICIES = ("helpful", "successor", "random-helpful", "random", "helpful-h")
 
@@ -86,7 +84,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=97531)
     parser.add_argument("--max-steps", type=int, default=200)
     parser.add_argument("--policies", default=",".join(POLICIES), help="comma-separated, of " + ", ".join(POLICIES))
-    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "greedy_ff")
+    parser.add_argument("--out", type=Path, default=RESULTS / "greedy_ff")
     args = parser.parse_args()
     rows = []
     for name in bundled_domains():
@@ -110,18 +108,12 @@ def main() -> None:
                 }
                 rows.append(row)
                 print(json.dumps(row), flush=True)
-    head = "| domain | size | policy | solved | dead ends | step limit | s |\n|---|---|---|---|---|---|---|\n"
-    lines = [
-        f"| {r['domain']} | {r['size']} | {r['policy']} | {r['solved']}/{r['problems']} | {r['dead_ends']} "
-        f"| {r['step_limits']} | {r['seconds']} |"
-        for r in rows
-    ]
-    table = head + "\n".join(lines) + "\n"
-    args.out.mkdir(parents=True, exist_ok=True)
-    command = " ".join(["python3", "bench/greedy_ff.py", *sys.argv[1:]])
-    summary = {"command": command, "seed": args.seed, "max_steps": args.max_steps, "rows": rows}
-    (args.out / "results.json").write_text(json.dumps(summary, indent=2) + "\n")
-    (args.out / "table.md").write_text(table)
+    head = ["domain", "size", "policy", "solved", "dead ends", "step limit", "s"]
+    keys = ("domain", "size", "policy", "solved", "dead_ends", "step_limits", "seconds")
+    cells = [[f"{r[k]}/{r['problems']}" if k == "solved" else r[k] for k in keys] for r in rows]
+    table = markdown_table(head, cells)
+    summary = {"command": command_line(), "seed": args.seed, "max_steps": args.max_steps, "rows": rows}
+    write_results(args.out, {"results.json": summary, "table.md": table})
     print(table)
 
 

@@ -13,17 +13,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections import Counter
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from gideon_cd.data.dataset import read_split  # noqa: E402
-from gideon_cd.lm.training import record_task  # noqa: E402
-from gideon_cd.pddl.plan_text import parse_plan  # noqa: E402
-from gideon_cd.pddl.simulator import Simulator  # noqa: E402
+from gideon_cd.data.dataset import read_split
+from gideon_cd.lm.training import record_task
+from gideon_cd.pddl.plan_text import parse_plan
+from gideon_cd.pddl.simulator import Simulator
 
 CHOICES = (
     "pick of a placed ball",

@@ -20,10 +20,9 @@ import argparse
 import dataclasses
 import json
 import re
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from common import RESULTS, command_line, markdown_table, write_results
 
 
 def shifted_problem(problem_text: str, shift: int) -> str:
@@ -62,10 +61,8 @@ def run(args: argparse.Namespace) -> list[dict]:
 
 
 def table(rows: list[dict], command: str) -> str:
-    lines = [f"`{command}`", "", "| model | domain | shift | valid | median length |", "|---|---|---:|---:|---:|"]
-    for r in rows:
-        lines.append(f"| {r['model']} | {r['domain']} | {r['shift']} | {r['valid']}/{r['n']} | {r['median_length']} |")
-    return "\n".join(lines) + "\n"
+    cells = [(r["model"], r["domain"], r["shift"], f"{r['valid']}/{r['n']}", r["median_length"]) for r in rows]
+    return f"`{command}`\n\n" + markdown_table(["model", "domain", "shift", "valid", "median length"], cells, (2, 3, 4))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -76,15 +73,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--shifts", default="0,20")
     p.add_argument("--n", type=int, default=10)
     p.add_argument("--max-steps", type=int, default=300)
-    p.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "index_shift")
+    p.add_argument("--out", type=Path, default=RESULTS / "index_shift")
     args = p.parse_args(argv)
     args.models, args.domains = args.models.split(","), args.domains.split(",")
     args.shifts = [int(s) for s in args.shifts.split(",")]
     rows = run(args)
-    command = "python3 bench/index_shift.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.json").write_text(json.dumps({"command": command, "rows": rows}, indent=2) + "\n")
-    (args.out / "table.md").write_text(table(rows, command))
+    command = command_line(argv)
+    write_results(args.out, {"results.json": {"command": command, "rows": rows}, "table.md": table(rows, command)})
     print(table(rows, command))
     return 0
 

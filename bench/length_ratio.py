@@ -17,14 +17,11 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from common import markdown_table, write_results
 
-from gideon_cd.benchmark.results import ResultRow, ResultsLog  # noqa: E402
-from gideon_cd.data.storage import atomic_write_json, atomic_write_text  # noqa: E402
+from gideon_cd.benchmark.results import ResultRow, ResultsLog
 
 WITHIN = 1.1  # the issue's target: plan length at most 1.1x Fast Downward's
 
@@ -71,15 +68,15 @@ def markdown(results: list[dict[str, object]], command: str | None) -> str:
         f"Ratio of each plan's length to the baseline's on the same problem; `<= {WITHIN}x`: problems within the "
         "issue's target. Only problems where both plans are valid and non-empty count.",
         "",
-        f"| solver | baseline plans | problems | median | mean | max | <= {WITHIN}x |",
-        "|---|---|---|---|---|---|---|",
     ]
-    for r in results:
-        cells = [r["solver"], r["baseline_plans"], str(r["problems"])]
-        cells += ["-" if r[k] is None else f"{r[k]:.3f}" for k in ("median", "mean", "max")]
-        cells.append(f"{r[f'within_{WITHIN}x']}/{r['problems']}")
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    cells = [
+        [r["solver"], r["baseline_plans"], r["problems"]]
+        + ["-" if r[k] is None else f"{r[k]:.3f}" for k in ("median", "mean", "max")]
+        + [f"{r[f'within_{WITHIN}x']}/{r['problems']}"]
+        for r in results
+    ]
+    head = ["solver", "baseline plans", "problems", "median", "mean", "max", f"<= {WITHIN}x"]
+    return "\n".join(lines) + "\n" + markdown_table(head, cells)
 
 
 def main() -> int:
@@ -91,9 +88,8 @@ def main() -> int:
     solvers = sorted({r.solver for r in rows if r.kind == "model"})
     results = [ratios(rows, s, args.baseline, late) for late in (False, True) for s in solvers]
     run = json.loads((args.out / "run.json").read_text(encoding="utf-8"))
-    atomic_write_json(args.out / "length_ratio.json", results)
     text = markdown(results, run.get("command"))
-    atomic_write_text(args.out / "length_ratio.md", text)
+    write_results(args.out, {"length_ratio.json": results, "length_ratio.md": text})
     print(text, end="")
     return 0
 

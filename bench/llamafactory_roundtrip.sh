@@ -13,7 +13,6 @@
 # PROBLEMS (joint-bar problems in the dataset, 10), PYTHON (our interpreter, python3).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-ROOT=$PWD
 RUN=${RUN:-runs/llamafactory}
 STEPS=${STEPS:-5}
 TEMPLATE=${TEMPLATE:-alpaca}
@@ -23,7 +22,6 @@ VENV=$RUN/venv
 mkdir -p "$RUN"
 RUN=$(cd "$RUN" && pwd)
 VENV=$RUN/venv
-export PYTHONPATH=$ROOT
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 gideon() { "$PY" -m gideon_cd.cli "$@"; }
 step() {  # step NAME COMMAND...: run it, print its wall time, keep its output in $RUN/NAME.log

@@ -29,7 +29,6 @@ the plan.
 from __future__ import annotations
 
 import argparse
-import json
 import random
 import statistics
 import sys
@@ -37,17 +36,9 @@ import time
 import tracemalloc
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from common import RESULTS, percentile, tiny_models, write_results
 
 MODES = ("free", "grammar", "state", "floor")  # floor: state mode's mask writer alone (fixed ids, no tracking)
-
-
-def _pct(values: list[float], q: float) -> float:
-    if not values:
-        return float("nan")
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
 
 
 class Timed:
@@ -234,11 +225,11 @@ def run_vocab(label: str, model, tokenizer, tasks, new_tokens: int, seed: int, r
             "tokens_per_cpu_s": statistics.median(cpu_rates),
             "ratio_to_free_cpu": statistics.median(cpu_rates) / free_cpu_rate,
             "mask_median_us": statistics.median(masks[mode]) * 1e6 if masks[mode] else 0.0,
-            "mask_p99_us": _pct(masks[mode], 0.99) * 1e6 if masks[mode] else 0.0,
+            "mask_p99_us": percentile(masks[mode], 99) * 1e6 if masks[mode] else 0.0,
         }
     result["fill_floor_median_us"] = fill_floor_us(len(tokenizer))
     result["state_update_ms"] = {
-        d: {"median": statistics.median(v) * 1e3, "p99": _pct(v, 0.99) * 1e3, "nodes": len(v)}
+        d: {"median": statistics.median(v) * 1e3, "p99": percentile(v, 99) * 1e3, "nodes": len(v)}
         for d, v in expand.items()
         if v
     }
@@ -307,7 +298,7 @@ def render(results: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "mask_overhead")
+    parser.add_argument("--out", type=Path, default=RESULTS / "mask_overhead")
     parser.add_argument("--problems", type=int, default=5, help="problems per domain (default 5)")
     parser.add_argument("--new-tokens", type=int, default=200, help="tokens generated per problem and mode")
     parser.add_argument("--large-vocab", type=int, default=150_000)
@@ -319,8 +310,8 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from tests.helpers.tiny_models import build_model, build_tokenizer
-
+    models = tiny_models()
+    build_model, build_tokenizer = models.build_model, models.build_tokenizer
     torch.set_num_threads(args.threads)
     tasks = problems(args.problems, args.seed)
     results: dict = {"settings": vars(args) | {"out": str(args.out)}, "problems": len(tasks), "runs": []}
@@ -332,11 +323,7 @@ def main(argv: list[str] | None = None) -> int:
         results["runs"].append(run_vocab(label, model, tok, tasks, args.new_tokens, args.seed, args.repeat))
     table = render(results)
     print(table)
-    args.out.mkdir(parents=True, exist_ok=True)
-    from gideon_cd.data.storage import atomic_write_text
-
-    atomic_write_text(args.out / "results.json", json.dumps(results, indent=2) + "\n")
-    atomic_write_text(args.out / "table.md", table + "\n")
+    write_results(args.out, {"results.json": results, "table.md": table + "\n"})
     return 0
 
 

@@ -23,8 +23,8 @@ Then, each step a child process whose peak RSS is read from ``wait4``:
    the only evaluation is the Trainer's one sample): seconds per optimizer step
    from the training log's per-step times.
 2. ``gideon-cd plan joint_bar <problem> --model <trained> --mode state --max-steps 5 --json``.
-3. The same plan in-process, with the state constraint's logits processor timed
-   around each call: planning tokens/s and the mask's share of generation time.
+3. The same plan in-process, with the state constraint's time in each generation step
+   (:func:`profile_plan`): planning tokens/s and the mask's share of generation time.
 
 Weights are float32 (training loads checkpoints as float32 on CPU; bfloat16 would
 halve the weights' memory but CPU bfloat16 matmuls are slower without AMX).
@@ -44,8 +44,7 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from common import ROOT, run_timed
 
 # Qwen-2.5 1.5B's config.json, the architecture's numbers.
 PAPER_SHAPE = {
@@ -82,18 +81,15 @@ def run_child(cmd: list[str], threads: int, log: Path) -> dict:
     CPU time (user + system) is given beside wall time because this machine is shared:
     with other jobs running, wall time counts the time spent waiting for a core.
     """
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
-    began = time.perf_counter()
-    with open(log, "w") as out:
-        proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT)
-        _, status, usage = os.wait4(proc.pid, 0)
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    run = run_timed(cmd, env, log)
     return {
         "command": " ".join(cmd[2:] if cmd[1] == "-m" else cmd),
-        "wall_s": round(time.perf_counter() - began, 1),
-        "cpu_s": round(usage.ru_utime + usage.ru_stime, 1),
+        "wall_s": round(run["exit_s"], 1),
+        "cpu_s": round(run["cpu_s"], 1),
         "load_average_after": os.getloadavg()[0],
-        "peak_rss_gib": round(usage.ru_maxrss / 2**20, 2),
-        "exit_status": os.waitstatus_to_exitcode(status),
+        "peak_rss_gib": round(run["peak_rss_mb"] / 1024, 2),
+        "exit_status": run["rc"],
         "log": str(log),
     }
 
@@ -107,16 +103,12 @@ def make_data(out: Path, problems: int) -> Path:
     if not (data / "dataset" / "train.json").is_file():
         cmd = ["pipeline", f"joint_bar={problems}", "--planner", "builtin", "--workers", "1", "--seed", "0"]
         with open(out / "pipeline.log", "w") as log:
-            subprocess.run(_cli(*cmd, "--out", str(data), "--quiet"), cwd=ROOT, check=True, env=_env(), stdout=log)
+            subprocess.run(_cli(*cmd, "--out", str(data), "--quiet"), cwd=ROOT, check=True, stdout=log)
     small = out / "data_two"
     small.mkdir(parents=True, exist_ok=True)
     records = json.loads((data / "dataset" / "train.json").read_text())
     (small / "train.json").write_text(json.dumps(records[:2], indent=1))
     return data / "dataset"
-
-
-def _env() -> dict:
-    return {**os.environ, "PYTHONPATH": str(ROOT)}
 
 
 def corpus_texts(dataset: Path, corpus_mb: float) -> list[str]:
@@ -229,10 +221,15 @@ def step_seconds(model_dir: Path) -> list[float]:
 
 
 def profile_plan(model_dir: Path, problem: Path, max_steps: int, threads: int) -> dict:
-    """State-mode planning in this process, the state constraint timed around every logits-processor call."""
-    import torch
+    """State-mode planning in this process, with the state constraint's time in each generation step.
 
-    from gideon_cd.decoding import state as state_module
+    A forward hook on the model marks the end of each forward pass, and a logits processor passed to
+    ``plan()`` (which puts it after the state constraint) marks the constraint's end: the time between
+    is the constraint's, and transformers' copy of the step's logits.
+    """
+    import torch
+    from transformers import LogitsProcessor
+
     from gideon_cd.decoding.vocab import vocab_index
     from gideon_cd.lm.loading import load_model
     from gideon_cd.lm.planning import plan
@@ -245,20 +242,20 @@ def profile_plan(model_dir: Path, problem: Path, max_steps: int, threads: int) -
     began = time.perf_counter()
     prefixes = vocab_index(loaded.tokenizer).prefixes  # built once per tokenizer (cached), outside generation
     index_s = time.perf_counter() - began
+    forward_ends: list[float] = []
     mask_times: list[float] = []
-    original = state_module.StateConstraintProcessor.__call__
 
-    def timed(self, input_ids, scores):
-        start = time.perf_counter()
-        result = original(self, input_ids, scores)
-        mask_times.append(time.perf_counter() - start)
-        return result
+    class AfterConstraint(LogitsProcessor):
+        def __call__(self, input_ids, scores):
+            mask_times.append(time.perf_counter() - forward_ends[-1])
+            return scores
 
-    state_module.StateConstraintProcessor.__call__ = timed
+    hook = loaded.model.register_forward_hook(lambda *_: forward_ends.append(time.perf_counter()))
     try:
-        result = plan(domain_path("joint_bar"), problem, loaded, "state", max_steps=max_steps)
+        after = [AfterConstraint()]
+        result = plan(domain_path("joint_bar"), problem, loaded, "state", max_steps=max_steps, logits_processor=after)
     finally:
-        state_module.StateConstraintProcessor.__call__ = original
+        hook.remove()
     mask_s = sum(mask_times)
     return {
         "load_s": round(load_s, 1),

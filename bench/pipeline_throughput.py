@@ -20,31 +20,23 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from common import RESULTS, ROOT, command_line, cpu_seconds, write_results
 
-from gideon_cd.data.pipeline import PipelineOptions, parse_spec, run_pipeline  # noqa: E402
-from gideon_cd.planners import available_planners  # noqa: E402
+from gideon_cd.data.pipeline import PipelineOptions, parse_spec, run_pipeline
+from gideon_cd.planners import available_planners
 
 DEFAULT_TOTALS = {"builtin": 60, "fast-downward": 12, "lapkt": 8, "probe": 12}
 
 
-def _cpu_seconds() -> float:
-    own = resource.getrusage(resource.RUSAGE_SELF)
-    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
-
-
 def measure_planner(planner: str, total: int, workers: int, folder: Path) -> dict:
     out = folder / planner
-    cpu0 = _cpu_seconds()
+    cpu0 = cpu_seconds()
     start = time.perf_counter()
     manifest = run_pipeline(
         PipelineOptions(
@@ -59,7 +51,7 @@ def measure_planner(planner: str, total: int, workers: int, folder: Path) -> dic
         )
     )
     wall = time.perf_counter() - start
-    cpu = _cpu_seconds() - cpu0
+    cpu = cpu_seconds() - cpu0
     run = manifest["runs"][-1]
     counts = manifest["counts"]["joint_bar"]
     lengths = {}
@@ -105,7 +97,7 @@ def measure_rss(total: int, folder: Path) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "pipeline_throughput")
+    parser.add_argument("--out", type=Path, default=RESULTS / "pipeline_throughput")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--planners", nargs="*", help="default: every available planner")
     parser.add_argument("--total", type=int, help="problems per planner (default: per-planner sizes)")
@@ -157,17 +149,14 @@ def main(argv: list[str] | None = None) -> int:
     for r in rss:
         table.append(f"{r['total']:>8}{r['main_max_rss_mb']:>13.1f}{r['worker_max_rss_mb']:>15.1f}{r['wall_s']:>8.1f}")
     print("\n" + "\n".join(table))
-    args.out.mkdir(parents=True, exist_ok=True)
     summary = {
-        "command": "python3 bench/pipeline_throughput.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "command": command_line(argv),
         "machine": {"cpus": os.cpu_count(), "load_avg_at_end": os.getloadavg()},
         "planners": [{k: v for k, v in r.items() if k != "lengths"} for r in rows],
         "rss": rss,
     }
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    (args.out / "table.txt").write_text(
-        f"# {summary['command']}\n# load average at the end: {os.getloadavg()}\n" + "\n".join(table) + "\n"
-    )
+    text = f"# {summary['command']}\n# load average at the end: {os.getloadavg()}\n" + "\n".join(table) + "\n"
+    write_results(args.out, {"summary.json": summary, "table.txt": text})
     print(f"\nwrote {args.out / 'summary.json'} and table.txt")
     return 0
 

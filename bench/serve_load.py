@@ -38,13 +38,12 @@ import time
 from pathlib import Path
 
 import httpx
+from common import RESULTS, command_line, percentile, text_table, write_results
 
-from gideon_cd.data.storage import atomic_write_text
 from gideon_cd.resources import domain_path, domains_dir
 from gideon_cd.service import BackgroundServer, ServiceConfig, create_app
 from gideon_cd.service.model_ids import model_id
 
-RESULTS = Path(__file__).parent / "results" / "serve_load"
 PROBLEM = domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl"
 
 
@@ -64,14 +63,6 @@ def random_tiny_model(folder: Path) -> Path:
     Qwen2ForCausalLM(config).save_pretrained(folder)
     tokenizer.save_pretrained(folder)
     return folder
-
-
-def percentile(values: list[float], q: float) -> float | None:
-    """The ``q``-th percentile (nearest rank), or None without values."""
-    if not values:
-        return None
-    ordered = sorted(values)
-    return ordered[min(len(ordered) - 1, max(0, round(q / 100 * len(ordered) + 0.5) - 1))]
 
 
 async def one_request(client: httpx.AsyncClient, body: dict) -> dict:
@@ -179,7 +170,7 @@ def main() -> int:
         default=0,
         help="0 (default): the server in this process; N >= 1: a `gideon-cd serve --workers N` process",
     )
-    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--out", type=Path, default=RESULTS / "serve_load")
     args = parser.parse_args()
 
     from gideon_cd.commands.threads import use_torch_threads
@@ -222,7 +213,7 @@ def main() -> int:
     table = format_table(rows)
     print(table)
     record = {
-        "command": "python3 " + " ".join([sys.argv[0], *sys.argv[1:]]),
+        "command": command_line(),
         "model": "random-weight tiny Qwen2 ('tiny', BPE 1024)" if args.random_tiny else model_id(model.name),
         "torch_threads": threads,
         "problem": "joint_bar/examples/problem_00001.pddl, mode state, streamed /v1/plan",
@@ -237,12 +228,7 @@ def main() -> int:
         "baseline": base["run"],
         "rows": rows,
     }
-    args.out.mkdir(parents=True, exist_ok=True)
-    for name, text in (
-        ("serve_load.json", json.dumps(record, indent=2) + "\n"),
-        ("serve_load.md", _markdown(record, table)),
-    ):
-        atomic_write_text(args.out / name, text)
+    write_results(args.out, {"serve_load.json": record, "serve_load.md": _markdown(record, table)})
     print(f"wrote {args.out}/serve_load.json and serve_load.md")
     return 0
 
@@ -305,11 +291,7 @@ COLUMNS = (
 
 
 def format_table(rows: list[dict]) -> str:
-    lines = [f"{'run':<32}" + "".join(f"{title:>{width}}" for _, title, width, _ in COLUMNS)]
-    for r in rows:
-        cells = (f"{'-':>{w}}" if r[k] is None else f"{r[k]:>{w}{fmt}}" for k, _, w, fmt in COLUMNS)
-        lines.append(f"{r['run']:<32}" + "".join(cells))
-    return "\n".join(lines)
+    return text_table(rows, ("run", 32), COLUMNS)
 
 
 def _markdown(record: dict, table: str) -> str:

@@ -11,8 +11,8 @@ rows run it through transformers, in the same run. The import rows show each
 runtime's floor; the ``--threads`` rows compare a 5-step plan with one and two torch
 threads (the choice of :mod:`gideon_cd.commands.threads`).
 
-Runs this checkout (``python3 -m gideon_cd.cli`` with the repository first on
-``PYTHONPATH``) with the bundled model, or ``--model DIR``. Prints a table; writes
+Runs the installed package (``python3 -m gideon_cd.cli``; installed editable, that is
+this checkout) with the bundled model, or ``--model DIR``. Prints a table; writes
 ``bench/results/startup/startup.json`` and ``startup.md``.
 
     python3 bench/startup.py [--runs 3] [--model DIR]
@@ -21,38 +21,17 @@ Runs this checkout (``python3 -m gideon_cd.cli`` with the repository first on
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
-import time
 from pathlib import Path
 
-from gideon_cd.data.storage import atomic_write_text
+from common import RESULTS, command_line, run_timed, text_table, write_results
+
 from gideon_cd.resources import domains_dir
 
-ROOT = Path(__file__).resolve().parent.parent
-RESULTS = Path(__file__).parent / "results" / "startup"
 PROBLEM = domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl"
-
-
-def timed_run(command: list[str], env: dict[str, str]) -> dict:
-    """Start ``command``; seconds to its first stdout line and to its exit, its CPU seconds and exit code."""
-    start = time.perf_counter()
-    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env, cwd=ROOT)
-    first_line = proc.stdout.readline()
-    first = time.perf_counter() - start if first_line else None
-    proc.stdout.read()
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return {
-        "first_output_s": first,
-        "exit_s": time.perf_counter() - start,
-        "cpu_s": usage.ru_utime + usage.ru_stime,
-        "rc": proc.returncode,
-    }
 
 
 def rows_to_run(model: str | None) -> list[tuple[str, list[str]]]:
@@ -96,40 +75,36 @@ def summarise(label: str, runs: list[dict]) -> dict:
 
 
 COLUMNS = (
-    ("first_output_median_s", "first line", 12),
-    ("first_output_min_s", "min", 8),
-    ("exit_median_s", "exit", 8),
-    ("cpu_median_s", "CPU s", 8),
+    ("first_output_median_s", "first line", 12, ".2f"),
+    ("first_output_min_s", "min", 8, ".2f"),
+    ("exit_median_s", "exit", 8, ".2f"),
+    ("cpu_median_s", "CPU s", 8, ".2f"),
 )
 
 
 def format_table(rows: list[dict]) -> str:
-    lines = [f"{'run (medians; seconds)':<44}" + "".join(f"{title:>{w}}" for _, title, w in COLUMNS)]
-    for r in rows:
-        cells = (f"{'-':>{w}}" if r[k] is None else f"{r[k]:>{w}.2f}" for k, _, w in COLUMNS)
-        lines.append(f"{r['run']:<44}" + "".join(cells))
-    return "\n".join(lines)
+    return text_table(rows, ("run (medians; seconds)", 44), COLUMNS)
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=3, help="fresh processes per row (default 3)")
     parser.add_argument("--model", help="model directory (default: the bundled model)")
-    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--out", type=Path, default=RESULTS / "startup")
     args = parser.parse_args()
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(":")}
+    env = dict(os.environ)
     env.pop("OMP_NUM_THREADS", None)  # the commands' own choice, unless a row passes --threads
     env["HF_HUB_OFFLINE"] = "1"
     load_before = os.getloadavg()
     rows = []
     for label, command in rows_to_run(args.model):
-        timed_run(command, env)  # warm the page cache: the rows measure a warm install
-        rows.append(summarise(label, [timed_run(command, env) for _ in range(args.runs)]))
+        run_timed(command, env)  # warm the page cache: the rows measure a warm install
+        rows.append(summarise(label, [run_timed(command, env) for _ in range(args.runs)]))
         print(format_table(rows[-1:]).splitlines()[1], flush=True)
     table = format_table(rows)
     print("\n" + table)
     record = {
-        "command": "python3 " + " ".join([sys.argv[0], *sys.argv[1:]]),
+        "command": command_line(),
         "model": args.model or "bundled (gideon_cd/lm/default_model)",
         "problem": "joint_bar/examples/problem_00001.pddl, default mode",
         "machine": {
@@ -140,7 +115,6 @@ def main() -> int:
         },
         "rows": rows,
     }
-    args.out.mkdir(parents=True, exist_ok=True)
     markdown = (
         f"# Start-up of gideon-cd plan\n\n`{record['command']}`\n\n"
         f"Model: {record['model']}; {record['problem']}. {args.runs} fresh processes a row (after one warm-up), "
@@ -149,8 +123,7 @@ def main() -> int:
         "a core, CPU times do not).\n\n"
         f"```\n{table}\n```\n"
     )
-    atomic_write_text(args.out / "startup.json", json.dumps(record, indent=2) + "\n")
-    atomic_write_text(args.out / "startup.md", markdown)
+    write_results(args.out, {"startup.json": record, "startup.md": markdown})
     print(f"wrote {args.out}/startup.json and startup.md")
     return 0
 

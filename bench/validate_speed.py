@@ -18,10 +18,8 @@ Targets (issue 2): >= 200 plans/s, median applicable <= 1 ms, peak RSS < 300 MB.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import resource
-import shlex
 import statistics
 import sys
 import tempfile
@@ -30,15 +28,14 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-from gideon_cd.data.storage import atomic_write_text
+from common import REFERENCE, RESULTS, command_line, percentile, write_results
+
 from gideon_cd.pddl.plan_text import read_plan
 from gideon_cd.pddl.simulator import Simulator, State
 from gideon_cd.pddl.task import Task, load_task
 from gideon_cd.pddl.validate import replay, validate
 from gideon_cd.pddl.writer import write_domain, write_problem
 
-ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_REFERENCE = ROOT.parent / "shared" / "reference" / "joint-bar"
 INVALID_MACRO = {"00020", "00043", "00078"}
 
 
@@ -154,10 +151,10 @@ def time_unified_planning(cases: list[Case]) -> list[dict]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--reference", type=Path, default=DEFAULT_REFERENCE)
+    parser.add_argument("--reference", type=Path, default=REFERENCE)
     parser.add_argument("--repeat", type=int, default=5, help="passes over the 200 plans (default 5)")
     parser.add_argument("--up-plans", type=int, default=2, help="plans given to unified-planning (0 skips it)")
-    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "validate_speed")
+    parser.add_argument("--out", type=Path, default=RESULTS / "validate_speed")
     args = parser.parse_args(argv)
     warnings.simplefilter("ignore")  # every reference problem says (:domain joint_bar); that is expected
 
@@ -186,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
 
     n = len(cases) * args.repeat
     results = {
-        "command": "python3 " + " ".join(shlex.quote(a) for a in [sys.argv[0], *(argv or sys.argv[1:])]),
+        "command": command_line(argv),
         "python": platform.python_version(),
         "machine": platform.machine(),
         "plans": len(cases),
@@ -200,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         "speedup_vs_tarski_only": (n / end_to_end_s) / (len(tarski_cases) / tarski_s),
         "applicable_calls": len(app),
         "applicable_median_ms": statistics.median(app) * 1e3,
-        "applicable_p90_ms": sorted(app)[int(0.9 * len(app))] * 1e3,
+        "applicable_p90_ms": percentile(app, 90) * 1e3,
         "applicable_max_ms": max(app) * 1e3,
         "peak_rss_mb_gideon": rss_gideon,
         "peak_rss_mb_with_up": rss_total,
@@ -209,9 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     table = format_table(results)
     print(table)
-    args.out.mkdir(parents=True, exist_ok=True)
-    for name, text in (("results.json", json.dumps(results, indent=2) + "\n"), ("table.txt", table + "\n")):
-        atomic_write_text(args.out / name, text)
+    write_results(args.out, {"results.json": results, "table.txt": table + "\n"})
     return 0
 
 
