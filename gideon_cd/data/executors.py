@@ -146,8 +146,17 @@ def _result(future: cf.Future) -> SolveResult:
         return SolveResult.crash(f"worker died: {exc}")
 
 
+RAY_TASK_RETRIES = 3
+"""How often Ray reruns a job whose worker process died (killed, out of memory, a lost node) before it
+reports a crash. Ray retries only such system failures; a planner's own failure is a result, not retried."""
+
+
 class RayExecutor:
-    """The same jobs as Ray tasks (``pip install 'gideon-cd[ray]'``); connects to ``address`` or starts one."""
+    """The same jobs as Ray tasks (``pip install 'gideon-cd[ray]'``); connects to ``address`` or starts one.
+
+    A job whose worker dies is run again (:data:`RAY_TASK_RETRIES`), so losing a worker mid-run loses
+    and doubles nothing: the pipeline journals each job once, when its one result arrives.
+    """
 
     def __init__(self, workers: int, address: str | None = None) -> None:
         try:
@@ -158,24 +167,36 @@ class RayExecutor:
         self._started = not ray.is_initialized()
         if self._started:
             ray.init(address=address, num_cpus=None if address else workers, include_dashboard=False)
-        self._remote = ray.remote(num_cpus=1)(solve_job)
+        self._remote = ray.remote(num_cpus=1, max_retries=RAY_TASK_RETRIES, retry_exceptions=False)(solve_job)
+        self._pending: set[Any] = set()
         self.workers = max(1, workers)
 
     def submit(self, job: SolveJob) -> Any:
-        return self._remote.remote(job)
+        ref = self._remote.remote(job)
+        self._pending.add(ref)
+        return ref
 
     def wait(self, handles: Iterable[Any]) -> list[tuple[Any, SolveResult]]:
+        """Block until at least one handle is done; return every finished ``(handle, result)``."""
         pending = list(handles)
-        done, _ = self.ray.wait(pending, num_returns=1)
+        self.ray.wait(pending, num_returns=1)
+        done, _ = self.ray.wait(pending, num_returns=len(pending), timeout=0)
         out = []
         for ref in done:
+            self._pending.discard(ref)
             try:
                 out.append((ref, self.ray.get(ref)))
-            except Exception as exc:
-                out.append((ref, SolveResult.crash(str(exc))))
+            except Exception as exc:  # its retries used up: Ray's error says why the worker died
+                first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+                out.append((ref, SolveResult.crash(f"ray task failed: {first}")))
         return out
 
     def close(self, cancel: bool = False) -> None:
+        """Disconnect (or stop the Ray this executor started); ``cancel`` first stops the jobs still running."""
+        if cancel:
+            for ref in self._pending:
+                self.ray.cancel(ref, force=True)
+        self._pending.clear()
         if self._started:
             self.ray.shutdown()
 

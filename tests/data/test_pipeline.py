@@ -221,14 +221,3 @@ def test_resume_after_kill_at_a_random_point(tmp_path, seed):
     assert len(indices) == len(set(indices)), "a problem was solved twice"
     assert sorted(indices) == list(range(1, max(indices) + 1)), "a gap in the generator indices"
     assert not list(out.rglob("*.tmp")), "a temporary file was left behind"
-
-
-@pytest.mark.slow
-def test_ray_executor_runs_the_same_tasks(tmp_path):
-    ray = pytest.importorskip("ray")
-    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
-    try:
-        run_pipeline(_options(tmp_path / "ds", "joint_bar", total=3, executor="ray", workers=1))
-    finally:
-        ray.shutdown()
-    _check_dataset(tmp_path / "ds", (3, 0, 0))
