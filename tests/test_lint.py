@@ -50,7 +50,6 @@ BEING_SPLIT = {
     "benchmark/runner.py": "H3a",
     "data/pipeline.py": "H5",
     "lm/training.py": "H3b",
-    "pddl/matching.py": "H3b",
     "data/dpgc.py": "H3b",
     "commands/train.py": "H3b",
     "commands/serve.py": "H3b",
