@@ -4,9 +4,9 @@ The baseline, measured in the same run, is parsing each generated problem
 with the package's loader (what computing the key or the trivial-goal check from the
 loaded task would cost): the generator keys problems from its own sets, so the
 ratio shows how much that saves. Prints a table and writes
-``bench/results/generator_throughput.json``.
+``bench/results/generator_throughput.json`` (``--out``).
 
-    python3 bench/generator_throughput.py [-n 2000]
+    python3 bench/generator_throughput.py [-n 2000] [--out FILE]
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import platform
 import time
+from pathlib import Path
 
 from common import RESULTS, command_line, write_results
 
@@ -49,6 +50,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("-n", type=int, default=2000, help="problems per config (default 2000)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=RESULTS / "generator_throughput.json", help="the JSON to write")
     args = parser.parse_args()
     names = [d for d in bundled_domains() if (dpgc_dir() / f"{d}.json").exists()]
     rows = [measure(name, args.n, args.seed) for name in names]
@@ -59,8 +61,8 @@ def main() -> None:
             f"{r['load_task_per_s']:>14,.1f}{r['ratio']:>7.0f}x"
         )
     record = {"command": command_line(), "machine": platform.platform(), "python": platform.python_version()}
-    write_results(RESULTS, {"generator_throughput.json": {**record, "rows": rows}})
-    print(f"written to {RESULTS / 'generator_throughput.json'}")
+    write_results(args.out.parent, {args.out.name: {**record, "rows": rows}})
+    print(f"written to {args.out}")
 
 
 if __name__ == "__main__":
