@@ -26,22 +26,28 @@ Identity is :func:`gideon_cd.data.generator.problem_key` (objects, init, goal): 
 generator never repeats a key within a domain, and a problem whose key another
 domain of the same dataset already drew is journaled as a ``duplicate`` and
 replaced, so no problem appears twice or in two splits.
+
+The parts live beside this module: :mod:`~gideon_cd.data.specs` (domain specs and quotas),
+:mod:`~gideon_cd.data.journal` (journal lines, batches, the split assignment),
+:mod:`~gideon_cd.data.executors` (where the planners run) and :mod:`~gideon_cd.data.storage`
+(atomic files, the journal file, the dataset's lock).
 """
 
 from __future__ import annotations
 
 import json
 import os
-import random
 import time
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gideon_cd.data.dataset import DEFAULT_SPLIT, SPLITS, allocate, record, write_dataset_info, write_json_list
 from gideon_cd.data.executors import SolveJob, SolveResult, make_executor
+from gideon_cd.data.journal import Batch, DomainState, JournalEntry, assign_splits
+from gideon_cd.data.specs import DomainSpec, domain_quotas, parse_spec, quota_text
 from gideon_cd.data.storage import (
     JsonLines,
     atomic_write_json,
@@ -53,92 +59,21 @@ from gideon_cd.data.storage import (
 from gideon_cd.errors import ConfigError, GideonError
 from gideon_cd.planners.base import DEFAULT_MEMORY_LIMIT_MB
 from gideon_cd.planners.registry import DEFAULT_PLANNER, get_planner, resolve_name
-from gideon_cd.resources import bundled_domains, domain_path, dpgc_dir
 
 if TYPE_CHECKING:
     from gideon_cd.data.generator import GeneratedProblem
 
+__all__ = ["DomainSpec", "PipelineOptions", "Pipeline", "domain_quotas", "parse_spec", "run_pipeline"]
+
 MANIFEST_VERSION = 1
-_UNBOUNDED = 10**12
 _FAILURE_SAMPLES = 50
-
-
-@dataclass(frozen=True)
-class DomainSpec:
-    """One domain of a dataset: where its PDDL and DPGC files are, and an optional fixed quota."""
-
-    name: str
-    domain_file: Path
-    config_file: Path
-    count: int | None = None
-
-
-def parse_spec(text: str) -> DomainSpec:
-    """``NAME``, ``NAME=COUNT``, ``DOMAIN.pddl:CONFIG.json`` or ``DOMAIN.pddl:CONFIG.json=COUNT``."""
-    body, count = text, None
-    if "=" in text:
-        body, _, raw = text.rpartition("=")
-        try:
-            count = int(raw)
-        except ValueError:
-            raise ConfigError(f"bad quota in spec {text!r}: {raw!r} is not a whole number") from None
-        if count < 0:
-            raise ConfigError(f"bad quota in spec {text!r}: it must be >= 0")
-    if ":" in body:
-        dom, _, cfg = body.partition(":")
-        domain_file, config_file = Path(dom), Path(cfg)
-        for path, what in ((domain_file, "domain"), (config_file, "DPGC config")):
-            if not path.is_file():
-                raise ConfigError(f"{what} file not found (in spec {text!r})", file=str(path))
-        name = None
-    else:
-        if body not in bundled_domains():
-            raise ConfigError(
-                f"unknown domain {body!r}; give a bundled one ({', '.join(bundled_domains())}) "
-                "or DOMAIN.pddl:CONFIG.json"
-            )
-        domain_file, config_file, name = domain_path(body), dpgc_dir() / f"{body}.json", body
-        if not config_file.is_file():
-            raise ConfigError(f"bundled domain {body!r} has no DPGC config", file=str(config_file))
-    if name is None:
-        from gideon_cd.data.dpgc import load_dpgc
-
-        name = load_dpgc(config_file, domain_file).domain_name
-    return DomainSpec(name, domain_file.resolve(), config_file.resolve(), count)
-
-
-def domain_quotas(specs: list[DomainSpec], total: int | None, flag: str = "--total") -> dict[str, int]:
-    """Items per domain: fixed ``=count`` quotas, the rest of ``total`` split evenly (leftovers to the first).
-
-    ``flag`` is the option that gave ``total`` (``--add`` for a batch that grows a dataset), for the error.
-    """
-    fixed = sum(s.count for s in specs if s.count is not None)
-    free = [s for s in specs if s.count is None]
-    if total is None:
-        if free:
-            raise ConfigError("give --total N, or a quota for every domain (NAME=COUNT)")
-        total = fixed
-    if fixed > total or (not free and fixed != total):
-        hint = " (with --add, a NAME=COUNT quota counts the items that batch adds)" if flag == "--add" else ""
-        raise ConfigError(f"the domain quotas add up to {fixed}, but {flag} is {total}{hint}")
-    rest = total - fixed
-    quotas = {}
-    for spec in specs:
-        if spec.count is not None:
-            quotas[spec.name] = spec.count
-        else:
-            k = free.index(spec)
-            quotas[spec.name] = rest // len(free) + (1 if k < rest % len(free) else 0)
-    return quotas
-
-
-def _quota_text(quotas: dict[str, int]) -> str:
-    """Quotas as the command line writes them: ``joint_bar=10 gripper=5``."""
-    return " ".join(f"{name}={count}" for name, count in quotas.items())
 
 
 @dataclass
 class PipelineOptions:
+    """What ``gideon-cd pipeline`` was asked for: the domains, the output folder, the counts, the planner
+    and its limits, and where the planners run (``executor`` ``"process"`` or ``"ray"``)."""
+
     specs: list[DomainSpec]
     out: Path
     total: int | None = None
@@ -159,120 +94,13 @@ def _now() -> str:
     return datetime.now(UTC).isoformat(timespec="seconds")
 
 
-def _slot_labels(sizes: list[int], seed: int, domain: str, batch: int) -> list[str]:
-    labels = [split for split, n in zip(SPLITS, sizes) for _ in range(n)]
-    random.Random(f"{seed}/{domain}/{batch}").shuffle(labels)
-    return labels
-
-
-@dataclass(frozen=True)
-class JournalEntry:
-    """One finished problem, as one line of ``logs/journal.jsonl``."""
-
-    domain: str
-    index: int  # the generator index of the problem in its domain's stream
-    name: str
-    key: str  # :func:`gideon_cd.data.generator.problem_key`
-    status: str  # "solved", a planner failure status, or "duplicate"
-    length: int = 0
-    time_s: float = 0.0
-    message: str = ""
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> JournalEntry:
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in data.items() if k in names})
-
-    @property
-    def solved(self) -> bool:
-        return self.status == "solved"
-
-    def failure(self) -> dict[str, str]:
-        """What the manifest keeps of a failure."""
-        return {"domain": self.domain, "name": self.name, "status": self.status, "message": self.message}
-
-
-@dataclass
-class Batch:
-    """One ``--total`` or ``--add`` run's share of the dataset: its quotas and exact split sizes."""
-
-    kind: str  # "total" | "add"
-    n: int
-    quotas: dict[str, int]
-    sizes: dict[str, list[int]]  # per domain: [train, val, test]
-    complete: bool = False
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> Batch:
-        return cls(data["kind"], data["n"], data["quotas"], data["sizes"], bool(data.get("complete")))
-
-
 @dataclass(frozen=True)
 class _Attempt:
     """A problem handed to a planner and not finished yet."""
 
-    state: _DomainState
+    state: DomainState
     index: int
     problem: GeneratedProblem
-
-
-class _DomainState:
-    """What the journal says about one domain, plus its live candidate stream."""
-
-    def __init__(self, spec: DomainSpec, seed: int) -> None:
-        self.spec = spec
-        self.seed = seed
-        self.finished: dict[int, str] = {}  # index -> status
-        self.solved: dict[int, JournalEntry] = {}  # index -> its entry
-        self.inflight = 0
-        self.max_index = 0
-        self.need = 0
-        self._stream: Iterator[GeneratedProblem] | None = None
-        self._next_index = 1
-
-    @property
-    def name(self) -> str:
-        return self.spec.name
-
-    @property
-    def failed(self) -> int:
-        return len(self.finished) - len(self.solved)
-
-    def record(self, entry: JournalEntry) -> None:
-        self.finished[entry.index] = entry.status
-        self.max_index = max(self.max_index, entry.index)
-        if entry.solved:
-            self.solved[entry.index] = entry
-
-    def next_candidate(self) -> tuple[int, GeneratedProblem] | None:
-        """The next generator index this run has not finished, and its problem."""
-        from gideon_cd.data.generator import generate_problems
-
-        if self._stream is None:
-            self._stream = generate_problems(self.spec.domain_file, self.spec.config_file, _UNBOUNDED, seed=self.seed)
-        for problem in self._stream:
-            index = self._next_index
-            self._next_index += 1
-            if index not in self.finished:
-                return index, problem
-        return None
-
-    def wants_more(self) -> bool:
-        return len(self.solved) + self.inflight < self.need or self._next_index <= self.max_index
-
-    def counts(self) -> dict[str, Any]:
-        failures: dict[str, int] = {}
-        for status in self.finished.values():
-            if status != "solved":
-                failures[status] = failures.get(status, 0) + 1
-        used = min(len(self.solved), self.need)
-        return {
-            "attempted": len(self.finished),
-            "solved": len(self.solved),
-            "used": used,
-            "unused_solved": len(self.solved) - used,
-            "failures": dict(sorted(failures.items())),
-        }
 
 
 @dataclass
@@ -305,7 +133,7 @@ class Pipeline:
         self.journal = JsonLines(self.out / "logs" / "journal.jsonl", sort_keys=True)
         self.log_path = self.out / "logs" / "pipeline.log"
         self.identity = self._identity()
-        self.states: dict[str, _DomainState] = {}
+        self.states: dict[str, DomainState] = {}
         self.claimed: dict[str, str] = {}  # problem key -> the domain that drew it first
         self.failures: list[dict[str, str]] = []
 
@@ -382,7 +210,7 @@ class Pipeline:
             asked = domain_quotas(self.o.specs, self.o.total if self.o.total is not None or counted else first.n)
             if asked != first.quotas:
                 raise ConfigError(
-                    f"{self.out} was built with {_quota_text(first.quotas)}, not {_quota_text(asked)} "
+                    f"{self.out} was built with {quota_text(first.quotas)}, not {quota_text(asked)} "
                     f"(--total {first.n}, not {sum(asked.values())}); rerun it with those counts, "
                     "or use --add N to grow it",
                     file=str(self.manifest_path),
@@ -436,7 +264,7 @@ class Pipeline:
     def _replay_journal(self, batches: list[Batch]) -> None:
         """The domains' states as the journal left them, and which domain drew each problem."""
         self.states = {
-            d["name"]: _DomainState(spec, d["seed"]) for spec, d in zip(self.o.specs, self.identity["domains"])
+            d["name"]: DomainState(spec, d["seed"]) for spec, d in zip(self.o.specs, self.identity["domains"])
         }
         for st in self.states.values():
             st.need = sum(b.quotas[st.name] for b in batches)
@@ -484,7 +312,7 @@ class Pipeline:
     def _workers(self) -> int:
         return self.o.workers if self.o.workers and self.o.workers > 0 else (os.cpu_count() or 1)
 
-    def _job(self, st: _DomainState, text: str) -> SolveJob:
+    def _job(self, st: DomainState, text: str) -> SolveJob:
         return SolveJob(
             planner=self.o.planner,
             domain=st.spec.domain_file.read_text(),
@@ -577,30 +405,10 @@ class Pipeline:
 
     # --- assembly -------------------------------------------------------------------------------
 
-    def _assignments(self, batches: list[Batch]) -> dict[str, list[JournalEntry]]:
-        """Per split: the solved entries that take its slots, in domain order then index order."""
-        out: dict[str, list[JournalEntry]] = {s: [] for s in SPLITS}
-        seen: dict[str, str] = {}
-        for name, st in self.states.items():
-            labels = [
-                label
-                for b, batch in enumerate(batches)
-                for label in _slot_labels(batch.sizes[name], self.o.seed, name, b)
-            ]
-            solved = [st.solved[i] for i in sorted(st.solved)][: len(labels)]
-            for label, entry in zip(labels, solved):
-                if entry.key in seen:
-                    raise GideonError(
-                        f"internal error: problem {entry.key[:12]} would be in {seen[entry.key]} and {label}"
-                    )
-                seen[entry.key] = label
-                out[label].append(entry)
-        return out
-
     def _assemble(self, batches: list[Batch]) -> dict[str, int]:
         from gideon_cd.data.progress import progress_bar
 
-        assignments = self._assignments(batches)
+        assignments = assign_splits(self.states, batches, self.o.seed)
         folder = self.out / "dataset"
         texts = {name: st.spec.domain_file.read_text() for name, st in self.states.items()}
         sizes = {}
