@@ -78,6 +78,7 @@ class DomainState:
         self.need = 0
         self._stream: Iterator[GeneratedProblem] | None = None
         self._next_index = 1
+        self._ahead: tuple[int, GeneratedProblem] | None = None  # the next candidate, drawn but not taken
 
     @property
     def name(self) -> str:
@@ -94,20 +95,32 @@ class DomainState:
             self.solved[entry.index] = entry
 
     def next_candidate(self) -> tuple[int, GeneratedProblem] | None:
-        """The next generator index this run has not finished, and its problem."""
-        from gideon_cd.data.generator import generate_problems
-
-        if self._stream is None:
-            self._stream = generate_problems(self.spec.domain_file, self.spec.config_file, _UNBOUNDED, seed=self.seed)
-        for problem in self._stream:
-            index = self._next_index
-            self._next_index += 1
-            if index not in self.finished:
-                return index, problem
-        return None
+        """The next generator index this run has not finished, and its problem (taken: it is not given again)."""
+        candidate, self._ahead = self._peek(), None
+        return candidate
 
     def wants_more(self) -> bool:
-        return len(self.solved) + self.inflight < self.need or self._next_index <= self.max_index
+        """Whether the quota lacks solved problems (counting those in flight), or a kill left a gap below the
+        highest finished index. A finished domain wants nothing, so rerunning a finished dataset does no work."""
+        if len(self.solved) + self.inflight < self.need:
+            return True
+        ahead = self._peek()
+        return ahead is not None and ahead[0] <= self.max_index
+
+    def _peek(self) -> tuple[int, GeneratedProblem] | None:
+        if self._ahead is None:
+            from gideon_cd.data.generator import generate_problems
+
+            if self._stream is None:
+                spec = self.spec
+                self._stream = generate_problems(spec.domain_file, spec.config_file, _UNBOUNDED, seed=self.seed)
+            for problem in self._stream:
+                index = self._next_index
+                self._next_index += 1
+                if index not in self.finished:
+                    self._ahead = index, problem
+                    break
+        return self._ahead
 
     def counts(self) -> dict[str, Any]:
         failures: dict[str, int] = {}

@@ -82,8 +82,11 @@ def test_single_domain_layout_records_and_manifest(tmp_path):
     assert (out / "logs" / "journal.jsonl").is_file()
     # rerunning the finished command does nothing and changes nothing
     before = {s: [r["id"] for r in recs] for s, recs in splits.items()}
-    run_pipeline(_options(out, "joint_bar", total=10))
+    journal = (out / "logs" / "journal.jsonl").read_text()
+    again = run_pipeline(_options(out, "joint_bar", total=10))
     assert {s: [r["id"] for r in recs] for s, recs in _splits(out).items()} == before
+    assert (out / "logs" / "journal.jsonl").read_text() == journal, "the finished rerun solved more problems"
+    assert again["runs"][-1]["attempted"] == 0 and again["counts"] == manifest["counts"]
 
 
 @pytest.mark.slow  # 10+ problems solved with failures: 4-6 s on 2 cores
