@@ -38,20 +38,13 @@ from typing import Any
 
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode
 from gideon_cd.errors import GideonError, InternalError
+from gideon_cd.lm.generation import GenerationRun, lite_refusal
 from gideon_cd.lm.loading import LoadedModel, is_lite, load_model, pad_token_id
-from gideon_cd.lm.planning import (
-    DEFAULT_MAX_NODES,
-    PlannedStep,
-    PlanResult,
-    PreparedPlan,
-    _last,
-    _Options,
-    _Run,
-    _StepwiseRun,
-    lite_refusal,
-    prepare_plan,
-)
+from gideon_cd.lm.options import PlanOptions
+from gideon_cd.lm.planning import PreparedPlan, prepare_plan
 from gideon_cd.lm.prompts import prompt_ids
+from gideon_cd.lm.results import PlannedStep, PlanResult, last_result
+from gideon_cd.lm.stepwise import StepwiseRun
 from gideon_cd.pddl.task import Task
 
 DEFAULT_BATCH_SIZE = 32  # rows decoded together: the best plans per CPU second in bench/results/plan_many/
@@ -60,125 +53,90 @@ ProblemSpec = Task | tuple[str | Path, str | Path]  # a loaded task, or (domain 
 Event = tuple[int, PlannedStep | PlanResult | GideonError]  # (the problem's index in the input, what happened)
 
 
-def plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batch's
+def plan_many(
     problems: Iterable[ProblemSpec],
     model: Any = None,
     mode: Mode | str = DEFAULT_MODE,
     *,
-    batch_size: int = DEFAULT_BATCH_SIZE,
-    max_steps: int = 200,
-    temperature: float = 0.0,
+    options: PlanOptions | None = None,
     stop_event: threading.Event | None = None,
-    time_limit: float | None = None,
-    stop_at_goal: bool = True,
-    avoid_loops: bool = True,
-    any_domain: bool = False,
-    max_nodes: int = DEFAULT_MAX_NODES,
-    anytime: bool = False,
-    helpful_pruning: bool = True,
-    shorten: bool = True,
+    batch_size: int = DEFAULT_BATCH_SIZE,
     return_exceptions: bool = False,
     workers: int = 1,
-    **generation_kwargs: Any,
+    **overrides: Any,
 ) -> list[PlanResult | GideonError]:
     """Plan every problem, ``batch_size`` rows decoded together; the results in input order.
 
-    The options are :func:`~gideon_cd.lm.planning.plan`'s, for every problem alike (``shorten`` on by
-    default, as there).
+    The options (``options`` and keyword overrides of its fields, other keywords for ``model.generate``)
+    are :func:`~gideon_cd.lm.planning.plan`'s, for every problem alike (``shorten`` on by default, as
+    there); ``stop_event`` cancels every plan.
     ``return_exceptions``: a problem that cannot be planned (a file that does not
     parse, a domain the model does not know: a :class:`GideonError`) gets its error in
     its place instead of raising (a failure of the model itself still raises).
     ``workers`` > 1: the problems are shared among that many processes, one core each
     (:mod:`gideon_cd.lm.workers`).
     """
+    chosen = (options or PlanOptions()).merged(overrides, shorten=True)
     results: dict[int, PlanResult | GideonError] = {}
-    for index, item in stream_plan_many(
+    events = stream_plan_many(
         problems,
         model,
         mode,
-        batch_size=batch_size,
-        max_steps=max_steps,
-        temperature=temperature,
+        options=chosen,
         stop_event=stop_event,
-        time_limit=time_limit,
-        stop_at_goal=stop_at_goal,
-        avoid_loops=avoid_loops,
-        any_domain=any_domain,
-        max_nodes=max_nodes,
-        anytime=anytime,
-        helpful_pruning=helpful_pruning,
-        shorten=shorten,
+        batch_size=batch_size,
         return_exceptions=return_exceptions,
         workers=workers,
-        **generation_kwargs,
-    ):
+    )
+    for index, item in events:
         if not isinstance(item, PlannedStep):
             results[index] = item
     return [results[i] for i in range(len(results))]
 
 
-def stream_plan_many(  # noqa: PLR0913 -- plan()'s keyword options, and the batch's
+def stream_plan_many(
     problems: Iterable[ProblemSpec],
     model: Any = None,
     mode: Mode | str = DEFAULT_MODE,
     *,
-    batch_size: int = DEFAULT_BATCH_SIZE,
-    max_steps: int = 200,
-    temperature: float = 0.0,
+    options: PlanOptions | None = None,
     stop_event: threading.Event | None = None,
-    time_limit: float | None = None,
-    stop_at_goal: bool = True,
-    avoid_loops: bool = True,
-    any_domain: bool = False,
-    max_nodes: int = DEFAULT_MAX_NODES,
-    anytime: bool = False,
-    helpful_pruning: bool = True,
-    shorten: bool = False,
+    batch_size: int = DEFAULT_BATCH_SIZE,
     return_exceptions: bool = False,
     workers: int = 1,
-    **generation_kwargs: Any,
+    **overrides: Any,
 ) -> Iterator[Event]:
     """Yield ``(index, item)`` events: ``index`` is the problem's position in ``problems``, ``item`` a
     :class:`PlannedStep` as soon as its round ends, or its one :class:`PlanResult` after its steps
     (with ``return_exceptions``, a :class:`GideonError` instead). Events of different problems
     interleave; each problem's come in order. ``problems`` is read lazily, as rows free up.
+    The arguments are :func:`plan_many`'s (``shorten`` off by default, as in
+    :func:`~gideon_cd.lm.planning.stream_plan`).
     """
     mode = check_mode(mode)
     if batch_size < 1 or workers < 1:
         raise GideonError(f"batch_size and workers must be >= 1, got {batch_size} and {workers}")
+    chosen = (options or PlanOptions()).merged(overrides, shorten=False)
     if workers > 1:
         from gideon_cd.lm.workers import stream_in_workers
 
-        options = {
-            "mode": mode,
-            "batch_size": batch_size,
-            "max_steps": max_steps,
-            "temperature": temperature,
-            "time_limit": time_limit,
-            "stop_at_goal": stop_at_goal,
-            "avoid_loops": avoid_loops,
-            "any_domain": any_domain,
-            "max_nodes": max_nodes,
-            "anytime": anytime,
-            "helpful_pruning": helpful_pruning,
-            "shorten": shorten,
-            "return_exceptions": return_exceptions,
-            **generation_kwargs,
-        }
-        yield from stream_in_workers(problems, model, workers, stop_event, options)
+        setup = {"mode": mode, "options": chosen, "batch_size": batch_size, "return_exceptions": return_exceptions}
+        yield from stream_in_workers(problems, model, workers, stop_event, setup)
         return
     loaded = load_model(model)
-    options = _Options(
-        mode, max_steps, temperature, stop_event, time_limit, stop_at_goal, avoid_loops, generation_kwargs, anytime,
-        helpful_pruning, shorten,
-    )  # fmt: skip
-    prepared = _Preparing(problems, loaded, options, any_domain, return_exceptions)
+    chosen.check(mode)
+    prepared = _Preparing(problems, loaded, mode, chosen, stop_event, return_exceptions)
+    yield from _planned(prepared, batch_size)
+
+
+def _planned(prepared: _Preparing, batch_size: int) -> Iterator[Event]:
+    """Every prepared problem planned the way its mode and model allow: in rounds, in groups, or one by one."""
+    loaded, mode, options = prepared.loaded, prepared.mode, prepared.options
     if mode == Mode.SEARCH or options.beams > 1:
-        yield from _one_by_one(prepared, max_nodes)
-        return
-    if is_lite(loaded) and (refusal := lite_refusal(options)) is not None:
+        yield from _one_by_one(prepared)
+    elif is_lite(loaded) and (refusal := lite_refusal(mode, options)) is not None:
         raise GideonError(refusal)
-    if loaded.prompt_format in _stepwise_formats():
+    elif loaded.prompt_format in _stepwise_formats():
         yield from _stepwise_rounds(prepared, batch_size)
     else:
         yield from _whole_plan_groups(prepared, batch_size)
@@ -193,9 +151,18 @@ def _stepwise_formats() -> frozenset[str]:
 class _Preparing:
     """The input problems, each made ready to plan (its clock started) when it is taken."""
 
-    def __init__(self, problems, loaded: LoadedModel, options: _Options, any_domain: bool, keep_errors: bool):
+    def __init__(  # the one planning call's parts, as stream_plan_many holds them
+        self,
+        problems: Iterable[ProblemSpec],
+        loaded: LoadedModel,
+        mode: Mode,
+        options: PlanOptions,
+        stop_event: threading.Event | None,
+        keep_errors: bool,
+    ):
         self._problems = enumerate(problems)
-        self.loaded, self.options, self.any_domain, self.keep_errors = loaded, options, any_domain, keep_errors
+        self.loaded, self.mode, self.options, self.stop_event = loaded, mode, options, stop_event
+        self.keep_errors = keep_errors
         self.errors: list[Event] = []  # problems that could not be prepared, not yielded yet
 
     def next(self) -> tuple[int, PreparedPlan] | None:
@@ -203,7 +170,9 @@ class _Preparing:
         for index, spec in self._problems:
             try:
                 domain, problem = (spec, None) if isinstance(spec, Task) else spec
-                return index, prepare_plan(domain, problem, self.loaded, self.options, any_domain=self.any_domain)
+                return index, prepare_plan(
+                    domain, problem, self.loaded, self.mode, self.options, stop_event=self.stop_event
+                )
             except GideonError as exc:
                 if not self.keep_errors:
                     raise
@@ -215,12 +184,12 @@ class _Preparing:
         return errors
 
 
-def _one_by_one(prepared: _Preparing, max_nodes: int) -> Iterator[Event]:
+def _one_by_one(prepared: _Preparing) -> Iterator[Event]:
     while (taken := prepared.next()) is not None:
         yield from prepared.pop_errors()
         index, plan = taken
         try:
-            for item in plan.in_user_names(plan.items(max_nodes)):
+            for item in plan.in_user_names(plan.items()):
                 yield index, item
         except GideonError as exc:
             if not prepared.keep_errors or isinstance(exc, InternalError):
@@ -231,11 +200,11 @@ def _one_by_one(prepared: _Preparing, max_nodes: int) -> Iterator[Event]:
 
 def _stepwise_rounds(prepared: _Preparing, batch_size: int) -> Iterator[Event]:
     """Rounds of one ``generate`` call over the next step of every active plan, refilled as plans end."""
-    active: list[tuple[int, PreparedPlan, _StepwiseRun]] = []
+    active: list[tuple[int, PreparedPlan, StepwiseRun]] = []
     exhausted = False
     lite = _lite_rows(prepared.loaded)  # the lite runtime keeps each plan's cache from one step to the next
     while True:
-        steps: list[tuple[int, PreparedPlan, _StepwiseRun, _Run]] = []
+        steps: list[tuple[int, PreparedPlan, StepwiseRun, GenerationRun]] = []
         while len(steps) < batch_size and (active or not exhausted):
             if not active:
                 taken = prepared.next()
@@ -243,7 +212,7 @@ def _stepwise_rounds(prepared: _Preparing, batch_size: int) -> Iterator[Event]:
                 if taken is None:
                     exhausted = True
                     continue
-                active.append((*taken, _StepwiseRun(taken[1].context)))
+                active.append((*taken, StepwiseRun(taken[1].context)))
             index, plan, run = active.pop(0)
             step = run.next_step()
             if step is None:
@@ -273,7 +242,7 @@ def _lite_rows(loaded: LoadedModel):
 def _whole_plan_groups(prepared: _Preparing, batch_size: int) -> Iterator[Event]:
     """One ``generate`` call per group of ``batch_size`` problems; each plan's steps, then its result."""
     while True:
-        group: list[tuple[int, PreparedPlan, _Run]] = []
+        group: list[tuple[int, PreparedPlan, GenerationRun]] = []
         while len(group) < batch_size and (taken := prepared.next()) is not None:
             group.append((*taken, taken[1].whole_plan_run()))
         yield from prepared.pop_errors()
@@ -285,7 +254,7 @@ def _whole_plan_groups(prepared: _Preparing, batch_size: int) -> Iterator[Event]
             yield index, plan.to_user(result)
 
 
-def generate_rows(runs: list[_Run], lite: Any = None, keys: list[Hashable] | None = None) -> list[PlanResult]:
+def generate_rows(runs: list[GenerationRun], lite: Any = None, keys: list[Hashable] | None = None) -> list[PlanResult]:
     """One ``generate`` call for ``runs`` (one row each, left-padded): each row's result as its run alone gives it.
 
     All runs share one model and the caller's ``generate`` options; each row has its own
@@ -306,7 +275,7 @@ def generate_rows(runs: list[_Run], lite: Any = None, keys: list[Hashable] | Non
             tokens = (lite or LiteRows(loaded.model)).decode(encoded, rows, keys)
         except Exception as exc:
             raise InternalError(f"generation failed: {type(exc).__name__}: {exc}") from exc
-        return [_last(run.finish(row_tokens, [])) for run, row_tokens in zip(runs, tokens)]
+        return [last_result(run.finish(row_tokens, [])) for run, row_tokens in zip(runs, tokens)]
     import torch
 
     width = max(len(ids) for ids in encoded)
@@ -330,7 +299,7 @@ def generate_rows(runs: list[_Run], lite: Any = None, keys: list[Hashable] | Non
         raise InternalError(f"generation failed: {type(exc).__name__}: {exc}") from exc
     generated = ids[:, width:].tolist()
     return [
-        _last(run.finish(tokens[: len(tokens) if ended is None else ended], []))
+        last_result(run.finish(tokens[: len(tokens) if ended is None else ended], []))
         for run, tokens, ended in zip(runs, generated, rows.ended)
     ]
 
@@ -338,7 +307,7 @@ def generate_rows(runs: list[_Run], lite: Any = None, keys: list[Hashable] | Non
 class _Rows:
     """The rows of one batched ``generate`` call: each one's processors, and how many tokens it generated."""
 
-    def __init__(self, runs: list[_Run], width: int, bounds: list[int]) -> None:
+    def __init__(self, runs: list[GenerationRun], width: int, bounds: list[int]) -> None:
         self.runs, self.width, self.bounds = runs, width, bounds
         self.processors = [run.processors(width) for run in runs]
         self.ended: list[int | None] = [None] * len(runs)  # tokens generated when the row ended (its last included)

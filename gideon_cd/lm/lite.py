@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from gideon_cd.errors import ModelError
+from gideon_cd.lm.blas import with_one_blas_thread
 
 LITE_MAX_PARAMETERS = 50_000_000  # above this the numpy forward pass loses to torch's kernels
 _DTYPES = {"F32": np.float32, "F16": np.float16, "F64": np.float64}  # BF16 is read apart: numpy has no bfloat16
@@ -42,11 +43,7 @@ _DTYPES = {"F32": np.float32, "F16": np.float16, "F64": np.float64}  # BF16 is r
 def read_safetensors(path: Path) -> dict[str, np.ndarray]:
     """The tensors of a ``.safetensors`` file as float32 numpy arrays (the format: a JSON header, then raw data)."""
     data = path.read_bytes()
-    try:
-        (size,) = struct.unpack("<Q", data[:8])
-        header = json.loads(data[8 : 8 + size])
-    except (struct.error, ValueError) as exc:
-        raise ModelError(f"not a safetensors file: {exc}", file=str(path)) from None
+    size, header = _safetensors_header(data[:8], lambda n: data[8 : 8 + n], path)
     body = memoryview(data)[8 + size :]
     tensors = {}
     for name, spec in header.items():
@@ -63,6 +60,23 @@ def read_safetensors(path: Path) -> dict[str, np.ndarray]:
             raise ModelError(f"tensor {name}: dtype {spec['dtype']} is not a float type", file=str(path))
         tensors[name] = array.reshape(spec["shape"])
     return tensors
+
+
+def stored_dtypes(path: Path) -> set[str]:
+    """The dtypes (``"F32"``, ``"BF16"``...) of the tensors in a ``.safetensors`` file, from its header alone."""
+    with path.open("rb") as stream:
+        _, header = _safetensors_header(stream.read(8), stream.read, path)
+    return {spec["dtype"] for name, spec in header.items() if name != "__metadata__"}
+
+
+def _safetensors_header(first: bytes, read, path: Path) -> tuple[int, dict]:
+    """The header's size and the header of a ``.safetensors`` file whose first 8 bytes are ``first``; ``read(n)``
+    gives the next ``n`` bytes."""
+    try:
+        (size,) = struct.unpack("<Q", first)
+        return size, json.loads(read(size))
+    except (struct.error, ValueError) as exc:
+        raise ModelError(f"not a safetensors file: {exc}", file=str(path)) from None
 
 
 @dataclass(frozen=True)
@@ -123,6 +137,7 @@ class LiteQwen2:
     def new_cache(self, capacity: int = 128) -> KVCache:
         return KVCache(len(self.layers), self.kv_heads, self.head_dim, capacity)
 
+    @with_one_blas_thread
     def forward(self, ids: list[int], cache: KVCache) -> np.ndarray:
         """Logits (float32) of the token after ``ids``, which continue the sequence in ``cache`` (extended in place)."""
         positions = np.arange(cache.length, cache.length + len(ids))
@@ -130,6 +145,7 @@ class LiteQwen2:
         cache.length += len(ids)
         return self._logits(x[-1:])[0]
 
+    @with_one_blas_thread
     def forward_rows(self, new: list[list[int]], rows: np.ndarray, cache: RowsCache) -> np.ndarray:
         """Logits (rows x vocabulary) of the token after each ``new[i]``, which continues row ``rows[i]`` of ``cache``.
 
@@ -152,6 +168,7 @@ class LiteQwen2:
         cache.lengths[rows] += counts
         return self._logits(x[ends - 1])
 
+    @with_one_blas_thread
     def packed_logits(self, ids: list[int], positions: list[int], visible: np.ndarray, keep: int) -> np.ndarray:
         """Logits of the last ``keep`` tokens of one packed row: token ``i`` at ``positions[i]`` sees the tokens
         ``j`` with ``visible[i, j]`` (search mode's tree of candidate answers after a shared prompt)."""

@@ -12,6 +12,11 @@ forgets one early. A trained gideon-cd model records ``gideon_prompt_format``
 and ``gideon_domains`` in its ``config.json`` (newer ones also ``gideon_canonical_names``,
 ``gideon_constant_facts`` and ``gideon_domain_texts``, kept in :attr:`LoadedModel.extra`);
 other models get the ``gideon`` format.
+
+:func:`planning_model` is what ``plan()`` and ``plan_many()`` load a model with: the lite
+runtime (:mod:`gideon_cd.lm.lite`, numpy, no torch import) wherever it gives the tokens
+transformers gives, else :func:`load_model`. It keeps the last lite model it loaded
+(:data:`LITE_CACHE_SIZE`) beside the cache above.
 """
 
 from __future__ import annotations
@@ -23,12 +28,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gideon_cd.errors import ModelError
+from gideon_cd.decoding.modes import Mode, check_mode
+from gideon_cd.errors import GideonError, ModelError
+from gideon_cd.lm.options import PlanOptions
 from gideon_cd.lm.prompts import DEFAULT_FORMAT, PROMPT_FORMATS, constant_facts_from_config
 from gideon_cd.resources import default_model_dir
 
 MODEL_CACHE_SIZE = 1  # models kept by (path, device); one 1.5B checkpoint is several GB
+LITE_CACHE_SIZE = 1  # lite models kept by folder, apart from those: at most 50M parameters, 200 MB
+RUNTIMES = ("auto", "lite", "torch")  # planning_model's choices: auto picks lite where it gives the same tokens
+LITE_MODES = (Mode.STATE, Mode.SEARCH)  # what the lite runtime decodes (greedily) or scores
 _CACHE: OrderedDict[tuple[str, str], LoadedModel] = OrderedDict()
+_LITE_CACHE: OrderedDict[str, LoadedModel] = OrderedDict()
 _LOCK = threading.Lock()
 _dropped = False  # a model left the cache since the last load: collect garbage before loading the next
 
@@ -143,9 +154,108 @@ def release_model(model: LoadedModel | None = None) -> None:
     """Forget ``model`` (every model when ``None``) from the cache, so it is freed once the caller drops it too."""
     global _dropped
     with _LOCK:
-        for key in [k for k, v in _CACHE.items() if model is None or v is model]:
-            del _CACHE[key]
-            _dropped = True
+        for cache in (_CACHE, _LITE_CACHE):
+            for key in [k for k, v in cache.items() if model is None or v is model]:
+                del cache[key]
+                _dropped = True
+
+
+def planning_model(
+    model: Any,
+    mode: Mode | str,
+    options: PlanOptions | None = None,
+    *,
+    runtime: str = "auto",
+    device: str | None = None,
+) -> LoadedModel:
+    """The model to plan ``mode`` with ``options``: ``model`` (as :func:`load_model` takes it) on ``runtime``.
+
+    ``auto``: a model folder (``None``: the bundled one) runs on the lite runtime where that gives
+    the tokens transformers gives (:func:`runs_on_lite`); anything else (sampling, beams, free and
+    grammar modes, a GPU, a large model, a hub id) goes to :func:`load_model`. ``lite`` insists on
+    the lite runtime (a :class:`GideonError` says why it cannot), ``torch`` is :func:`load_model`. A
+    :class:`LoadedModel` or ``(model, tokenizer)`` pair is used as given, whatever ``runtime``: its
+    runtime was chosen when it was loaded.
+    """
+    if runtime == "lite" and not isinstance(model, LoadedModel | tuple | list):
+        refusal = lite_request_refusal(mode, options or PlanOptions(), device)
+        if refusal is not None:
+            raise GideonError(refusal)
+        if not isinstance(model, str | Path | None):
+            raise ModelError(f"the lite runtime loads a model folder, not a {type(model).__name__}")
+        return _cached_lite(default_model_dir() if model is None else Path(model))
+    if runs_on_lite(model, mode, options, runtime=runtime, device=device) and not isinstance(model, LoadedModel):
+        return _cached_lite(default_model_dir() if model is None else Path(model))
+    return load_model(model, device=device)
+
+
+def runs_on_lite(
+    model: Any,
+    mode: Mode | str,
+    options: PlanOptions | None = None,
+    *,
+    runtime: str = "auto",
+    device: str | None = None,
+) -> bool:
+    """Whether :func:`planning_model` plans this request on the lite runtime (without loading anything).
+
+    On ``auto``: a folder (``None``: the bundled model) holding a float32 Qwen2 checkpoint the lite
+    runtime can run (:func:`~gideon_cd.lm.lite.lite_supported`), for a request it can plan
+    (:func:`lite_request_refusal`: greedy state or search mode, no ``generate`` options, the CPU).
+    A :class:`LoadedModel` runs where it was loaded.
+    """
+    if runtime not in RUNTIMES:
+        raise GideonError(f"runtime must be one of {', '.join(RUNTIMES)}, got {runtime!r}")
+    if isinstance(model, LoadedModel):
+        return is_lite(model)
+    if runtime == "torch" or not isinstance(model, str | Path | None):
+        return False
+    if runtime == "lite":
+        return True
+    if lite_request_refusal(mode, options or PlanOptions(), device) is not None:
+        return False
+    return _lite_gives_same_tokens(default_model_dir() if model is None else Path(model))
+
+
+def lite_request_refusal(mode: Mode | str, options: PlanOptions, device: str | None = None) -> str | None:
+    """Why the lite runtime cannot plan a request in ``mode`` with ``options`` on ``device``, whatever the model
+    (``None``: it can): it decodes greedily in state mode and scores in search mode, on the CPU."""
+    if check_mode(mode) not in LITE_MODES or (options.temperature and options.temperature > 0) or options.generate:
+        return (
+            "the lite runtime plans greedily in state or search mode, with no generate options: "
+            "use transformers (runtime torch, or load_model) for other modes, sampling or beams"
+        )
+    if device not in (None, "cpu"):
+        return f"the lite runtime runs on the CPU: use transformers (runtime torch, or load_model) for {device}"
+    return None
+
+
+def _lite_gives_same_tokens(folder: Path) -> bool:
+    """Whether the lite runtime can run the checkpoint in ``folder`` in transformers' own dtype (float32)."""
+    from gideon_cd.lm.lite import lite_supported, stored_dtypes
+
+    if not folder.is_dir() or lite_supported(folder) is not None:
+        return False
+    try:
+        return stored_dtypes(folder / "model.safetensors") == {"F32"}
+    except (ModelError, OSError, KeyError, TypeError, AttributeError):  # a damaged file: transformers says what
+        return False
+
+
+def _cached_lite(folder: Path) -> LoadedModel:
+    """The lite model of ``folder``, loaded once while it stays among the last :data:`LITE_CACHE_SIZE`."""
+    from gideon_cd.lm.lite import load_lite_model
+
+    key = str(folder.resolve())
+    with _LOCK:
+        cached = _LITE_CACHE.get(key)
+        if cached is not None:
+            _LITE_CACHE.move_to_end(key)
+            return cached
+        while len(_LITE_CACHE) >= LITE_CACHE_SIZE:
+            _LITE_CACHE.popitem(last=False)
+        loaded = _LITE_CACHE[key] = load_lite_model(folder)
+        return loaded
 
 
 def _load(name: str, device: str) -> LoadedModel:

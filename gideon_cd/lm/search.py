@@ -66,9 +66,10 @@ from typing import Any
 import numpy as np
 
 from gideon_cd.errors import GideonError, InternalError, ModelError
+from gideon_cd.lm.context import PlanContext
 from gideon_cd.lm.loading import is_lite
-from gideon_cd.lm.planning import DEFAULT_MAX_NODES, PlannedStep, PlanResult, Status, _Context, prompt_for
-from gideon_cd.lm.prompts import STEPWISE_FORMATS, answer_ids, helpful_set, prompt_ids
+from gideon_cd.lm.prompts import STEPWISE_FORMATS, answer_ids, build_prompt, helpful_set, prompt_ids
+from gideon_cd.lm.results import PlannedStep, PlanResult, Status
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.plan_text import format_plan
 from gideon_cd.pddl.state import State
@@ -117,7 +118,7 @@ class SearchStats:
         }
 
 
-def search_plan(context: _Context, max_nodes: int = DEFAULT_MAX_NODES) -> Iterator[PlannedStep | PlanResult]:
+def search_plan(context: PlanContext) -> Iterator[PlannedStep | PlanResult]:
     """Search a plan from ``context.state`` (``None``: the problem's init); yield its steps once found, then the result.
 
     Nothing is streamed while the search runs: until the goal is reached any prefix
@@ -131,7 +132,7 @@ def search_plan(context: _Context, max_nodes: int = DEFAULT_MAX_NODES) -> Iterat
     most ``max_steps`` actions exists (when ``result.search.depth_limited`` is false,
     the bound cut nothing off and no plan exists at all; when it is true, a longer
     plan may exist); ``timeout`` (``options.time_limit``), ``node-limit``
-    (``max_nodes`` expansions), ``cancelled`` (``options.stop_event``).
+    (``options.max_nodes`` expansions), ``cancelled`` (``context.stop_event``).
     ``options.anytime``: after the first plan, search on for shorter ones until one
     of those limits or the end of the open list (see the module docstring); the result
     is the shortest plan found, ``solved`` however the search ended, and it is still
@@ -145,9 +146,9 @@ def search_plan(context: _Context, max_nodes: int = DEFAULT_MAX_NODES) -> Iterat
         raise GideonError(f"search mode takes no generate options, got {', '.join(sorted(options.generate))}")
     if not options.stop_at_goal:
         raise GideonError("search mode ends at the goal: stop_at_goal=False is not supported")
-    if max_nodes < 0:
-        raise GideonError(f"max_nodes must be >= 0, got {max_nodes}")
-    yield from _Search(context, max_nodes).run()
+    if options.max_nodes < 0:
+        raise GideonError(f"max_nodes must be >= 0, got {options.max_nodes}")
+    yield from _Search(context).run()
 
 
 @dataclass(eq=False, slots=True)
@@ -280,9 +281,10 @@ def greedy_choice(answers: Sequence[Sequence[int]], logprobs: Sequence[Sequence[
 class _Search:
     """One best-first search with greedy dives; counters for :class:`SearchStats`."""
 
-    def __init__(self, context: _Context, max_nodes: int):
+    def __init__(self, context: PlanContext):
         loaded, sim, options = context.loaded, context.sim, context.options
-        self.loaded, self.sim, self.options, self.start, self.max_nodes = loaded, sim, options, context.start, max_nodes
+        self.loaded, self.sim, self.options, self.start = loaded, sim, options, context.start
+        self.mode, self.stop_event, self.max_nodes = context.mode, context.stop_event, options.max_nodes
         self.constant_facts = context.constant_facts  # the prompts' left-out static facts (None: no static line)
         self.given = context.state
         self.initial = sim.initial_state if context.state is None else context.state
@@ -317,7 +319,7 @@ class _Search:
             time_to_first_action_s=now if actions else None,
             total_time_s=time.monotonic() - self.start,
             action_times_s=[now] * len(actions),
-            mode=self.options.mode,
+            mode=self.mode,
             text=format_plan(actions),
             from_state="problem" if self.given is None else "given",
             search=self.stats(),
@@ -370,7 +372,7 @@ class _Search:
 
     def _stop_reason(self) -> Status | None:
         opts = self.options
-        if opts.stop_event is not None and opts.stop_event.is_set():
+        if self.stop_event is not None and self.stop_event.is_set():
             return Status.CANCELLED
         if opts.time_limit is not None:
             left = opts.time_limit - (time.monotonic() - self.start)
@@ -431,13 +433,13 @@ class _Search:
         task, fmt = self.sim.task, self.loaded.prompt_format
         if self.stepwise:
             prompt = self.scorer.prompt_ids(
-                prompt_for(task, fmt, node.state, self.sim, constant_facts=self.constant_facts)
+                build_prompt(task, fmt, node.state, self.sim, constant_facts=self.constant_facts)
             )
             prefix, base = "", node.cost  # a step's lines add up along the path
         else:
             if self._plan_prompt is None:
                 self._plan_prompt = self.scorer.prompt_ids(
-                    prompt_for(task, fmt, self.given, constant_facts=self.constant_facts)
+                    build_prompt(task, fmt, self.given, constant_facts=self.constant_facts)
                 )
             prompt = self._plan_prompt
             prefix, base = format_plan(node.plan()), 0.0  # the whole plan text is scored at once

@@ -16,6 +16,13 @@ model is sent pickled. Greedy plans are the ones a single process makes. An erro
 that is not returned in place (``return_exceptions``) ends the run and is raised
 here. ``stop_event`` is passed on to every worker. A worker that dies is reported
 as an :class:`~gideon_cd.errors.InternalError`.
+
+``plan_many``'s default (``workers=None``) is :func:`default_workers`: for a model folder
+(``None``: the bundled model) that plans on the lite runtime, a worker a core this process
+may run on, at most :data:`MAX_DEFAULT_WORKERS` and one for every :data:`PROBLEMS_PER_WORKER`
+problems; else one process (no workers). A model on transformers would have every worker
+import torch and load its own copy (on a GPU, side by side on one device), and a model the
+caller loaded is the caller's object, used in this process (``workers=N`` sends it pickled).
 """
 
 from __future__ import annotations
@@ -27,14 +34,40 @@ import queue
 import subprocess
 import sys
 import threading
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sized
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 from gideon_cd.errors import GideonError, InternalError
 
+if TYPE_CHECKING:
+    from gideon_cd.decoding.modes import Mode
+    from gideon_cd.lm.options import PlanOptions
+
+MAX_DEFAULT_WORKERS = 8  # the most default_workers chooses: each is a process with its own model and Python
+PROBLEMS_PER_WORKER = 4  # fewer problems a worker than this, and its start-up costs more than it saves
 STOP_POLL_S = 0.1  # how often the parent checks its stop_event while it waits for the workers
 ONE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}  # a worker's BLAS/OpenMP
+
+
+def default_workers(problems: Iterable[Any], model: Any, mode: Mode | str, options: PlanOptions) -> int:
+    """``plan_many``'s worker count where the caller gives none (see the module docstring)."""
+    from gideon_cd.lm.loading import runs_on_lite
+
+    if not isinstance(model, str | os.PathLike | None) or not runs_on_lite(model, mode, options):
+        return 1
+    count = usable_cores()
+    if isinstance(problems, Sized):
+        count = min(count, len(problems) // PROBLEMS_PER_WORKER)
+    return max(1, min(count, MAX_DEFAULT_WORKERS))
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the system tells it, else the machine's)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1
 
 
 def stream_in_workers(
@@ -221,7 +254,8 @@ def _plan_handed_over(channel: BinaryIO, incoming: queue.Queue, setup: dict, sto
             indices.append(taken[0])
             yield taken[1]
 
-    for local, item in stream_plan_many(handed_over(), setup["model"], stop_event=stop, **setup["options"]):
+    events = stream_plan_many(handed_over(), setup["model"], stop_event=stop, workers=1, **setup["options"])
+    for local, item in events:  # workers=1: this process plans what it is handed, it starts no workers of its own
         yield indices[local], item
 
 

@@ -32,8 +32,8 @@ from starlette.concurrency import run_in_threadpool
 
 from gideon_cd.decoding.modes import Mode
 from gideon_cd.errors import GideonError, InternalError
-from gideon_cd.lm.planning import PlanResult
 from gideon_cd.lm.prompts import STEPWISE_FORMATS
+from gideon_cd.lm.results import PlanResult
 from gideon_cd.pddl.plan_text import parse_plan
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import state_from_atoms
@@ -110,22 +110,11 @@ class Service:
     def plan_in_batch(self, request: PlanRequest, task: Any, initial: Any, deadline: float, emit, stop_event) -> Any:
         """Prepare the request's plan here (its own thread), then plan it as a row of the batch."""
         from gideon_cd.lm.loading import load_model
-        from gideon_cd.lm.planning import _Options, prepare_plan
+        from gideon_cd.lm.planning import prepare_plan
 
-        time_limit = max(0.001, deadline - time.monotonic())
-        options = _Options(
-            request.mode,
-            request.max_steps,
-            request.temperature,
-            stop_event,
-            time_limit,
-            True,
-            True,
-            {},
-            anytime=request.anytime,
-            shorten=request.shorten,
-        )
-        prepared = prepare_plan(task, None, load_model(self.model), options, initial)
+        options = request.plan_options(time_limit=max(0.001, deadline - time.monotonic()))
+        options.check(request.mode)
+        prepared = prepare_plan(task, None, load_model(self.model), request.mode, options, initial, stop_event)
         return self.batcher.plan(prepared, emit, stop_event)
 
     @contextmanager
@@ -281,9 +270,7 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
     return app
 
 
-def _plan_alone(  # noqa: PLR0913 -- the request's parts, as the endpoint holds them
-    service: Service, body: PlanRequest, task: Any, initial: Any, deadline: float, emit, stop_event
-) -> Any:
+def _plan_alone(service: Service, body: PlanRequest, task: Any, initial: Any, deadline: float, emit, stop_event) -> Any:
     """The request's plan by the planner alone (``stream_plan``), its steps handed to ``emit``; the result."""
     result = None
     for item in service.stream_plan(
@@ -291,13 +278,9 @@ def _plan_alone(  # noqa: PLR0913 -- the request's parts, as the endpoint holds 
         None,
         model=service.model,
         mode=body.mode,
+        options=body.plan_options(time_limit=max(0.001, deadline - time.monotonic())),
         initial_state=initial,
-        max_steps=body.max_steps,
-        temperature=body.temperature,
         stop_event=stop_event,
-        time_limit=max(0.001, deadline - time.monotonic()),
-        anytime=body.anytime,
-        shorten=body.shorten,
     ):
         if isinstance(item, PlanResult):
             result = item

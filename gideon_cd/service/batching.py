@@ -25,7 +25,9 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from gideon_cd.lm.planning import PlannedStep, PlanResult, PreparedPlan, Status, _StepwiseRun
+from gideon_cd.lm.planning import PreparedPlan
+from gideon_cd.lm.results import PlannedStep, PlanResult, Status
+from gideon_cd.lm.stepwise import StepwiseRun
 
 IDLE_POLL_S = 0.5  # how often an idle batcher checks whether it was closed
 
@@ -35,7 +37,7 @@ class _Row:
 
     def __init__(self, plan: PreparedPlan, emit: Callable[[PlannedStep], None], stop_event: threading.Event) -> None:
         self.plan, self.emit, self.stop_event = plan, emit, stop_event
-        self.run = _StepwiseRun(plan.context)
+        self.run = StepwiseRun(plan.context)
         self.ended = threading.Event()
         self.result: PlanResult | None = None
         self.error: BaseException | None = None

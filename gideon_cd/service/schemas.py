@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode
 from gideon_cd.errors import GideonError
+from gideon_cd.lm.options import DEFAULT_MAX_NODES, PlanOptions
 
 
 class _Strict(BaseModel):
@@ -29,6 +31,12 @@ class _TaskSource(_Strict):
 
 
 class PlanRequest(_TaskSource):
+    """A plan request: the task, the model, the mode, the state to plan from, and the plan's options.
+
+    Every field named after a :class:`~gideon_cd.lm.options.PlanOptions` field is that option
+    (:meth:`plan_options`); ``model.generate`` options are not offered over HTTP.
+    """
+
     model: str | None = Field(None, description="the served model's id (see /v1/models); any other gets 404")
     mode: Mode = DEFAULT_MODE
     max_steps: int = Field(200, ge=1)
@@ -42,12 +50,26 @@ class PlanRequest(_TaskSource):
         description="search mode only: after the first plan, search on for shorter ones until the time limit "
         "(or the end of the search space); the shortest is returned, the plans found in the result's search",
     )
+    any_domain: bool = Field(
+        False, description="plan a domain the model was not trained on (its steps stay executable, not purposeful)"
+    )
+    stop_at_goal: bool = Field(True, description="state mode: the plan ends at the first state where the goal holds")
+    avoid_loops: bool = Field(True, description="state mode: no action back to a state the plan already visited")
+    max_nodes: int = Field(DEFAULT_MAX_NODES, ge=0, description="search mode: the nodes it expands at most")
+    helpful_pruning: bool = Field(
+        True, description="state mode, a model with a helpful line: the model chooses among the helpful actions"
+    )
     shorten: bool | None = Field(
         None,
         description="a solved plan's result leaves out the actions its goal does not need (its shortened_from "
         "counts the actions written); default: a JSON answer is shortened, as plan() shortens, and a stream of "
         "server-sent events is not, as stream_plan() does not, so its result holds the steps it sent",
     )
+
+    def plan_options(self, time_limit: float | None) -> PlanOptions:
+        """The request's plan options, its time limit as the server caps it (``time_limit``)."""
+        named = ({f.name for f in dataclasses.fields(PlanOptions)} & set(type(self).model_fields)) - {"time_limit"}
+        return PlanOptions(**{name: getattr(self, name) for name in named}, time_limit=time_limit)
 
 
 class ValidateRequest(_TaskSource):

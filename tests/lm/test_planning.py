@@ -188,16 +188,16 @@ def stepwise():
 
 
 def test_stepwise_model_is_prompted_with_each_new_state(stepwise, monkeypatch):
-    import gideon_cd.lm.planning as planning
+    import gideon_cd.lm.stepwise as stepwise_runs
 
     prompts: list[str] = []
-    real = planning.prompt_for
+    real = stepwise_runs.build_prompt
 
     def recording(task, fmt, state=None, sim=None, **options):
         prompts.append(fmt)
         return real(task, fmt, state, sim, **options)
 
-    monkeypatch.setattr(planning, "prompt_for", recording)
+    monkeypatch.setattr(stepwise_runs, "build_prompt", recording)
     torch.manual_seed(0)
     result = plan(DOMAIN, PROBLEM, stepwise, "state", max_steps=4, temperature=1.0)
     task = load_task(DOMAIN, PROBLEM)

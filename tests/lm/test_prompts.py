@@ -169,6 +169,7 @@ def test_a_model_without_constant_facts_gets_the_old_prompts_byte_for_byte() -> 
 @pytest.mark.parametrize("fmt", ["step", "compact"])
 def test_plan_prompts_a_model_with_constant_facts_with_the_static_line(fmt: str, monkeypatch) -> None:
     import gideon_cd.lm.planning as planning
+    import gideon_cd.lm.stepwise as stepwise
     from tests.helpers.tiny_models import tiny
 
     model, tokenizer = tiny("byte_bpe")
@@ -181,7 +182,8 @@ def test_plan_prompts_a_model_with_constant_facts_with_the_static_line(fmt: str,
         prompts.append(real(*args, **options))
         return prompts[-1]
 
-    monkeypatch.setattr(planning, "prompt_for", recording)
+    for module in (planning, stepwise):  # whole-plan prompts are built in planning, step prompts in stepwise
+        monkeypatch.setattr(module, "build_prompt", recording)
     task = load_task(domain_path("logistics"), domains_dir() / "logistics" / "examples" / "problem_00001.pddl")
     result = planning.plan(task, None, loaded, "state", max_steps=2, max_new_tokens=40)
     assert result.report.failure is None
