@@ -80,3 +80,30 @@ class InternalError(GideonError):
     the service) handles it with the rest; but the service answers it with 500, not
     400, and the CLI exits 3, not 2.
     """
+
+
+class WorkStopped(GideonError):
+    """Work for a request stopped before its end: its time limit ran out, or it was cancelled.
+
+    Raised from deep inside (grounding, the relaxation) where no partial answer exists;
+    the planning layer turns it into a plan result of status :attr:`status`, so a caller
+    of ``plan()`` sees ``timeout`` or ``cancelled``, never this error.
+    """
+
+    status = "stopped"
+
+
+class TimeLimitReached(WorkStopped):
+    """The request's time limit ran out (:class:`~gideon_cd.pddl.budget.Budget`'s deadline)."""
+
+    status = "timeout"
+
+
+class WorkCancelled(WorkStopped):
+    """The request was cancelled (:class:`~gideon_cd.pddl.budget.Budget`'s stop event was set)."""
+
+    status = "cancelled"
+
+
+class LimitError(GideonError):
+    """A request larger than a configured limit allows; the message names the limit and what raises it."""

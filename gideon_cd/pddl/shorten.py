@@ -17,6 +17,10 @@ repeated until neither shortens the plan:
 Every step of the result applies in turn and the goal holds at its end, so it
 keeps every guarantee the plan had; it is never longer, and the same plan always
 gives the same result. It is not optimal: a detour no single action bypasses stays.
+
+It honours the request's time limit and cancellation (``sim.budget``, a
+:class:`~gideon_cd.pddl.budget.Budget`): once they run out it returns the plan as
+shortened so far, which is as valid as every plan it had.
 """
 
 from __future__ import annotations
@@ -36,7 +40,8 @@ def shorten_plan(
 
     ``initial_state`` defaults to the problem's. Each round costs one replay of the rest of the plan
     per action tried (less where leaving one out only delays the plan's path) and one successor
-    generation per state on the plan.
+    generation per state on the plan. Once ``sim.budget`` runs out (its deadline, its stop event) the
+    plan comes as shortened so far.
     """
     return [action for action, _ in shortened_steps(sim, actions, initial_state)]
 
@@ -50,12 +55,13 @@ def shortened_steps(sim: Simulator, actions: Sequence[GroundAction], initial_sta
     if states is None or not sim.goal_reached(states[-1]):
         return steps
     successors: dict[State, list[tuple[GroundAction, State]]] = {}
-    while True:
+    while sim.budget.exhausted() is None:
         length = len(steps)
         _eliminate(sim, steps, states)
         steps, states = _shortcut(sim, steps, states, successors)
         if len(steps) == length:
-            return steps
+            break
+    return steps
 
 
 def _trajectory(sim: Simulator, state: State, plan: Sequence[GroundAction]) -> list[State] | None:
@@ -70,9 +76,9 @@ def _trajectory(sim: Simulator, state: State, plan: Sequence[GroundAction]) -> l
 
 
 def _eliminate(sim: Simulator, steps: list[Step], states: list[State]) -> None:
-    """Greedy action elimination from the first step on, in place."""
+    """Greedy action elimination from the first step on, in place (until ``sim.budget`` runs out)."""
     i = 0
-    while i < len(steps):
+    while i < len(steps) and sim.budget.exhausted() is None:
         rest = _replay_skipping(sim, steps, states, i)
         if rest is not None:
             steps[i:] = rest[0]
@@ -107,11 +113,14 @@ def _replay_skipping(
 def _shortcut(
     sim: Simulator, steps: list[Step], states: list[State], successors: dict[State, list[tuple[GroundAction, State]]]
 ) -> tuple[list[Step], list[State]]:
-    """The plan with each stretch that one action bypasses replaced by it, and each loop cut, from the start on."""
+    """The plan with each stretch that one action bypasses replaced by it, and each loop cut, from the start on
+    (the plan as it was, should ``sim.budget`` run out meanwhile)."""
     last = {state: i for i, state in enumerate(states)}  # the last position of each state on the plan
     out, out_states = [], [states[0]]
     i = 0
     while i < len(steps):
+        if sim.budget.exhausted() is not None:
+            return steps, states
         if last[states[i]] > i:  # the plan comes back here later: what it does in between is a loop
             i = last[states[i]]
             continue

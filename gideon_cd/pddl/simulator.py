@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 from gideon_cd.errors import InapplicableActionError
+from gideon_cd.pddl.budget import Budget
 from gideon_cd.pddl.logic import (
     And,
     Atom,
@@ -35,10 +36,17 @@ from gideon_cd.pddl.task import ActionSchema, Task
 
 
 class Simulator:
-    """Successor generation and effect application for one :class:`Task`."""
+    """Successor generation and effect application for one :class:`Task`.
 
-    def __init__(self, task: Task) -> None:
+    ``budget`` is what the request this simulator serves may spend (:class:`~gideon_cd.pddl.budget.Budget`;
+    default: no time limit, the default grounding size limit). The simulator's own steps are short and
+    do not check it; the long work built on it does (grounding and h_FF in
+    :mod:`gideon_cd.planners.relaxed`, :mod:`gideon_cd.pddl.shorten`).
+    """
+
+    def __init__(self, task: Task, budget: Budget | None = None) -> None:
         self.task = task
+        self.budget = Budget() if budget is None else budget
         self._typed_sets = {t: frozenset(objs) for t, objs in task.objects_by_type.items()}
         self._preconditions = {a.name: Query(self, a.parameters, a.precondition) for a in task.actions}
         self._effects = {a.name: [(Query(self, g.variables, g.condition), g) for g in a.effects] for a in task.actions}

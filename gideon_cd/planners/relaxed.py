@@ -12,20 +12,40 @@ unconditional operator also achieves are left out by default
 (``conditional="needed"``): they multiply the operator count (a ``forall`` over
 joints and angles) without changing which atoms are reachable, and the search
 runs on the real simulator anyway.
+
+Bounded by the request (the simulator's :class:`~gideon_cd.pddl.budget.Budget`): a
+task whose ground actions could exceed ``max_grounding`` is refused before any is
+built (:func:`grounding_bound`, a :class:`~gideon_cd.errors.LimitError`), and the
+grounding and every h_add evaluation check the deadline and the stop event every
+:data:`~gideon_cd.pddl.budget.CHECK_EVERY` steps. Groundings are kept for later
+tasks in a cache bounded by their estimated bytes (:data:`GROUNDING_CACHE_BYTES`).
 """
 
 from __future__ import annotations
 
 import heapq
 import itertools
-from collections import OrderedDict
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from gideon_cd.pddl.logic import TRUE, And, Atom, EffectGroup, Equals, Formula, GroundAction, GroundAtom, Not
+from gideon_cd.errors import LimitError
+from gideon_cd.pddl.budget import CHECK_EVERY, Budget
+from gideon_cd.pddl.logic import (
+    TRUE,
+    And,
+    Atom,
+    EffectGroup,
+    Equals,
+    Formula,
+    GroundAction,
+    GroundAtom,
+    Not,
+    conjuncts,
+)
 from gideon_cd.pddl.query import Query
 from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.sized_cache import MIB, SizedCache
 from gideon_cd.pddl.state import State
 
 INF = float("inf")
@@ -119,7 +139,9 @@ class _Grounder:
     def __init__(self, sim: Simulator, conditional: str) -> None:
         task = sim.task
         self.task = task
+        self.budget = sim.budget
         self.conditional = conditional
+        self.conditional_count = 0  # ground conditional effects built in the last pass
         self.schemas = [(s, relax(s.precondition)) for s in task.actions]
         self.preconditions = {s.name: Query(sim, s.parameters, pre) for s, pre in self.schemas}
         self.effects = {s.name: [_EffectQuery.of(sim, g) for g in s.effects] for s in task.actions}
@@ -137,12 +159,18 @@ class _Grounder:
             reach |= new_atoms
 
     def _close_unconditional(self, reach: set[GroundAtom]) -> None:
+        budget, countdown = self.budget, CHECK_EVERY
         while True:
             state = State(reach)
             new_atoms: set[GroundAtom] = set()
             for schema, pre in self.schemas:
                 names = schema.parameter_names
                 for b in self.preconditions[schema.name].solutions(state, {}):
+                    countdown -= 1
+                    if not countdown:
+                        countdown = CHECK_EVERY
+                        budget.check("grounding")
+                        self._check_size()
                     action = GroundAction(schema.name, tuple(b[n] for n in names))
                     if action in self.grounded:
                         continue
@@ -165,16 +193,33 @@ class _Grounder:
             for k, group in enumerate(schema.effects)
             if self.conditional != "all" and _saturated(self.task, schema, group, reach)
         }
+        budget, countdown = self.budget, CHECK_EVERY
+        self.conditional_count = 0
         for action, ground in self.grounded.items():
             ground.conditional.clear()
             for k, effect in enumerate(self.effects[action.name]):
                 if not effect.group.adds or effect.unconditional or (action.name, k) in skip:
                     continue
                 for eb in effect.query.solutions(state, ground.binding):
+                    countdown -= 1
+                    if not countdown:
+                        countdown = CHECK_EVERY
+                        budget.check("grounding")
+                        self._check_size()
                     adds = [a.ground(eb) for a in effect.group.adds]
                     ground.conditional.append(ConditionalAdd(positive_atoms(effect.condition, eb), adds))
+                    self.conditional_count += 1
                     new_atoms.update(a for a in adds if a not in reach)
         return new_atoms
+
+    def _check_size(self) -> None:
+        """Refuse the task once its ground actions and conditional effects pass ``max_grounding``: the bound
+        checked before grounding counts actions only, and a ``forall`` effect multiplies what each one holds."""
+        limit = self.budget.max_grounding
+        built = len(self.grounded) + self.conditional_count
+        if limit is not None and built > limit:
+            what = "grounds to more than {limit} actions and conditional effects"
+            raise grounding_too_large(self.task, what, limit)
 
 
 class Grounding:
@@ -183,8 +228,10 @@ class Grounding:
     def __init__(self, sim: Simulator, conditional: str, seed: frozenset[GroundAtom]) -> None:
         if conditional not in ("needed", "all", "none"):
             raise ValueError("conditional must be 'needed', 'all' or 'none'")
+        self.budget = sim.budget
         grounder = _Grounder(sim, conditional)
         reach = grounder.run(seed)
+        grounder._check_size()
         self.reachable = frozenset(reach)
         static = sim.task.static_predicates
         self.atoms: list[GroundAtom] = sorted(a for a in reach if a[0] not in static)
@@ -200,6 +247,11 @@ class Grounding:
         self.op_adds: list[tuple[int, ...]] = [op.adds for op in self.ops]
         self.op_pre_count: list[int] = [len(op.pre) for op in self.ops]
 
+    def estimated_bytes(self) -> int:
+        """About how much memory this grounding holds (its atoms, actions, operators and their indexes)."""
+        ids = sum(len(op.pre) + len(op.adds) for op in self.ops)
+        return ATOM_BYTES * len(self.reachable) + ACTION_BYTES * len(self.actions) + OP_BYTES * len(self.ops) + 16 * ids
+
     def _operators(self, grounded: dict[GroundAction, GroundedAction], conditional: str) -> list[RelaxedOperator]:
         unconditional_adds = {a for g in grounded.values() for a in g.unconditional_adds}
         aid = self.atom_id
@@ -208,7 +260,10 @@ class Grounding:
             return {aid[a] for a in atoms if a in aid}
 
         ops: list[RelaxedOperator] = []
+        budget = self.budget
         for index, action in enumerate(self.actions):
+            if not index % CHECK_EVERY:
+                budget.check("grounding")
             ground = grounded[action]
             pre = ids(ground.preconditions)
             if ground.unconditional_adds:
@@ -222,6 +277,9 @@ class Grounding:
 
 
 _SUPERSET_LIMIT = 20_000
+# The bytes of one reachable atom (its tuple, its set and id entries), ground action and relaxed operator,
+# fitted with tracemalloc on blocksworld, gripper and logistics groundings; 16 more per atom id an operator holds.
+ATOM_BYTES, ACTION_BYTES, OP_BYTES = 250, 150, 200
 
 
 def _seed_atoms(task) -> tuple[frozenset[GroundAtom], bool]:
@@ -248,24 +306,84 @@ def _seed_atoms(task) -> tuple[frozenset[GroundAtom], bool]:
     return frozenset(atoms), True
 
 
-_CACHE: OrderedDict = OrderedDict()
-_CACHE_SIZE = 8
+GROUNDING_CACHE_BYTES = 192 * MIB  # groundings kept for later tasks (of the 256 MiB all gideon-cd's caches keep)
+_CACHE: SizedCache[tuple, Grounding] = SizedCache(GROUNDING_CACHE_BYTES)
 
 
 def grounding_for(sim: Simulator, conditional: str = "needed") -> Grounding:
-    """The :class:`Grounding` of ``sim``'s task, shared with earlier tasks of the same domain, objects and statics."""
-    task = sim.task
+    """The :class:`Grounding` of ``sim``'s task, shared with earlier tasks of the same domain, objects and statics.
+
+    Under ``sim.budget``: a task whose :func:`grounding_bound` passes ``max_grounding`` is refused at once
+    (:class:`~gideon_cd.errors.LimitError`), and grounding stops with
+    :class:`~gideon_cd.errors.TimeLimitReached` or :class:`~gideon_cd.errors.WorkCancelled` when the
+    request runs out of time or is cancelled.
+    """
+    task, budget = sim.task, sim.budget
+    limit = budget.max_grounding
+    if limit is not None:
+        bound = grounding_bound(sim, cap=limit, budget=budget)
+        if bound > limit:
+            what = "could ground to more than {limit} actions (counted from its objects' types and static facts)"
+            raise grounding_too_large(task, what, limit)
     seed, shared = _seed_atoms(task)
     key = (task.domain_text, tuple(sorted(task.objects.items())), seed if shared else frozenset(task.init), conditional)
     found = _CACHE.get(key)
     if found is not None:
-        _CACHE.move_to_end(key)
         return found
     grounding = Grounding(sim, conditional, seed)
-    _CACHE[key] = grounding
-    while len(_CACHE) > _CACHE_SIZE:
-        _CACHE.popitem(last=False)
+    key_bytes = len(task.domain_text) + 120 * len(task.objects) + 50 * len(key[2])
+    _CACHE.put(key, grounding, grounding.estimated_bytes() + key_bytes)
     return grounding
+
+
+def grounding_bound(sim: Simulator, cap: int | None = None, budget: Budget | None = None) -> int:
+    """At most how many ground actions ``sim``'s task has, counted without grounding it (counting stops above ``cap``).
+
+    Per schema: the bindings of its parameters that the static atoms of its relaxed precondition
+    allow (joined in the problem's static facts), times the objects of each parameter's type that no
+    static atom binds. No reachable action can break a static precondition, so every grounding has at
+    most this many actions; where nothing static constrains a schema (blocksworld's ``stack``), it is
+    the product of its parameters' type sizes.
+    """
+    task = sim.task
+    static = task.static_predicates
+    facts = State(a for a in task.init if a[0] in static)
+    total = 0
+    for schema in task.actions:
+        atoms = [p for p in conjuncts(relax(schema.precondition)) if isinstance(p, Atom) and p.predicate in static]
+        bound = {v for a in atoms for v in a.variables()}
+        free = 1
+        for name, typ in schema.parameters:
+            if name not in bound:
+                free *= len(task.objects_of(typ))
+        if free == 0:
+            continue
+        joined = tuple((n, t) for n, t in schema.parameters if n in bound)
+        if not joined:
+            total += free
+        else:
+            count = 0
+            room = None if cap is None else (cap - total) // free + 1  # bindings past which the cap is passed
+            for i, _ in enumerate(Query(sim, joined, And(tuple(atoms))).solutions(facts, {})):
+                count += 1
+                if budget is not None and not i % CHECK_EVERY:
+                    budget.check("counting the ground actions")
+                if room is not None and count >= room:
+                    break
+            total += count * free
+        if cap is not None and total > cap:
+            return total
+    return total
+
+
+def grounding_too_large(task, what: str, limit: int) -> LimitError:
+    """The refusal of ``task``, which ``what`` says (``"grounds to more than {limit} actions"``), naming the limit
+    and how to raise it."""
+    return LimitError(
+        f"the problem {what.format(limit=f'{limit:,}')}, the grounding limit (max_grounding); raise it with "
+        '--max-grounding (max_grounding= in plan(), "max_grounding" over HTTP)',
+        file=task.problem_file or None,
+    )
 
 
 class RelaxedTask:
@@ -283,6 +401,7 @@ class RelaxedTask:
     def __init__(self, sim: Simulator, conditional: str = "needed", trim: bool = True) -> None:
         g = grounding_for(sim, conditional)
         self.grounding = g
+        self.budget = sim.budget
         self.atoms, self.atom_id, self.actions, self.ops = g.atoms, g.atom_id, g.actions, g.ops
         self.pre_of, self.no_pre_ops = g.pre_of, g.no_pre_ops
         self.op_adds, self.op_pre_count = g.op_adds, g.op_pre_count
@@ -315,7 +434,12 @@ class RelaxedTask:
         for o in self.no_pre_ops:
             fired[o] = True
             reach(self.op_adds[o])
+        budget, countdown = self.budget, CHECK_EVERY
         while stack:
+            countdown -= 1
+            if not countdown:
+                countdown = CHECK_EVERY
+                budget.check("computing the relaxation")
             for o in self.pre_of[stack.pop()]:
                 remaining[o] -= 1
                 if remaining[o] == 0:
@@ -332,6 +456,7 @@ class RelaxedTask:
         """
         if self.goal_unreachable:
             return INF, []
+        self.budget.check("computing h_FF")  # and every CHECK_EVERY atoms while it does
         cost, achiever = self._h_add(state)
         if any(cost[g] == INF for g in self.goal_ids):
             return INF, []
@@ -352,11 +477,16 @@ class RelaxedTask:
         goals = self.goal_ids
         open_goals = sum(1 for g in goals if cost[g] == INF)  # a goal reached at zero cost is counted here
         done = [False] * len(cost)
+        budget, countdown = self.budget, CHECK_EVERY
         while heap and open_goals:
             c, p = heapq.heappop(heap)
             if done[p] or c > cost[p]:
                 continue
             done[p] = True
+            countdown -= 1
+            if not countdown:
+                countdown = CHECK_EVERY
+                budget.check("computing h_FF")
             for o in pre_of[p]:
                 total[o] += c
                 remaining[o] -= 1

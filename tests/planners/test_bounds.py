@@ -1,0 +1,193 @@
+"""Work bounded by the request: grounding, h_FF and shortening stop at the deadline or the stop event,
+a problem too large to ground is refused before it is grounded, and the grounding cache is bounded in bytes.
+
+A 1,000-block blocksworld problem (33 KB of PDDL, 2,002,000 ground actions) is the case in point: once,
+building its prompt ground every action, minutes past the request's time limit, and kept gigabytes.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import tracemalloc
+
+import pytest
+
+from gideon_cd.errors import LimitError, TimeLimitReached, WorkCancelled, WorkStopped
+from gideon_cd.pddl.budget import DEFAULT_MAX_GROUNDING, UNLIMITED, Budget
+from gideon_cd.pddl.logic import GroundAction
+from gideon_cd.pddl.plan_text import read_plan
+from gideon_cd.pddl.shorten import shortened_steps
+from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.sized_cache import SizedCache
+from gideon_cd.pddl.task import Task, load_task, parse_task
+from gideon_cd.pddl.validate import replay
+from gideon_cd.planners import relaxed
+from gideon_cd.planners.relaxed import GROUNDING_CACHE_BYTES, Grounding, RelaxedTask, grounding_bound, grounding_for
+from gideon_cd.resources import domain_path
+
+HANG_S = 20.0  # a generous bound that only work ignoring its budget passes (the unbounded run took minutes)
+
+
+def blocks_problem(n: int) -> Task:
+    """``n`` blocks in towers of ten, to be stacked in reverse order: the 1,000-block case of issue #36."""
+    names = [f"b{i}" for i in range(n)]
+    towers = [names[i : i + 10] for i in range(0, n, 10)]
+    init = ["(handempty)"]
+    for tower in towers:
+        init += [f"(ontable {tower[0]})", f"(clear {tower[-1]})"]
+        init += [f"(on {above} {below})" for below, above in zip(tower, tower[1:])]
+    goal = [f"(on {below} {above})" for tower in towers for below, above in zip(tower, tower[1:])]
+    problem = (
+        f"(define (problem blocks-{n}) (:domain blocksworld) (:objects {' '.join(names)})\n"
+        f"(:init {' '.join(init)})\n(:goal (and {' '.join(goal)})))\n"
+    )
+    return parse_task(domain_path("blocksworld").read_text(), problem, problem_file=f"blocks-{n}.pddl")
+
+
+@pytest.fixture(scope="module")
+def thousand_blocks() -> Task:
+    return blocks_problem(1000)
+
+
+def examples(domain: str) -> list[Task]:
+    problems = sorted(domain_path(domain).parent.glob("examples/*.pddl"))
+    return [load_task(domain_path(domain), p) for p in problems]
+
+
+def test_a_problem_too_large_to_ground_is_refused_at_once_naming_the_limit(thousand_blocks) -> None:
+    start = time.monotonic()
+    with pytest.raises(LimitError) as info:
+        grounding_for(Simulator(thousand_blocks))
+    assert time.monotonic() - start < 2.0  # counted from types and static facts, nothing grounded
+    message = str(info.value)
+    assert message.startswith("blocks-1000.pddl: the problem could ground to more than 1,000,000 actions")
+    assert "max_grounding" in message and "--max-grounding" in message
+    assert not isinstance(info.value, WorkStopped)  # a user error (exit 2, HTTP 400), not a timeout
+
+
+def test_the_bound_counts_every_action_and_static_facts_keep_it_tight() -> None:
+    """The bound is never below the grounding (it is an upper bound), and equals it where the grounding
+    starts from every type-correct atom (the small problems of the bundled domains)."""
+    for domain in ("blocksworld", "gripper", "logistics", "ferry", "miconic", "spanner", "joint_bar"):
+        for task in examples(domain):
+            sim = Simulator(task, budget=UNLIMITED)
+            grounded = len(Grounding(sim, "needed", relaxed._seed_atoms(task)[0]).actions)
+            bound = grounding_bound(sim)
+            assert grounded <= bound, (domain, grounded, bound)
+            assert bound <= 1.2 * grounded + 10, (domain, grounded, bound)  # static facts prune, as grounding does
+    assert grounding_bound(Simulator(blocks_problem(100))) == 2 * 100 + 2 * 100 * 100
+
+
+def test_conditional_effects_count_towards_the_limit_while_grounding() -> None:
+    """The bound counts actions; a ``forall`` effect multiplies what each holds, so the grounder counts those too."""
+    task = examples("joint_bar")[0]
+    actions = grounding_bound(Simulator(task, budget=UNLIMITED))
+    with pytest.raises(LimitError, match="actions and conditional effects.*--max-grounding"):
+        Grounding(Simulator(task, budget=Budget(max_grounding=actions)), "all", relaxed._seed_atoms(task)[0])
+    assert Grounding(Simulator(task, budget=UNLIMITED), "all", relaxed._seed_atoms(task)[0]).ops
+
+
+def test_a_raised_limit_grounds_until_the_deadline(thousand_blocks) -> None:
+    start = time.monotonic()
+    budget = Budget.starting(start, time_limit=1.0, max_grounding=3_000_000)
+    with pytest.raises(TimeLimitReached, match="time limit ran out while grounding") as info:
+        RelaxedTask(Simulator(thousand_blocks, budget=budget))
+    assert info.value.status == "timeout"
+    assert time.monotonic() - start < HANG_S
+
+
+def test_grounding_stops_when_the_request_is_cancelled(thousand_blocks) -> None:
+    stop = threading.Event()
+    timer = threading.Timer(0.5, stop.set)
+    timer.start()
+    start = time.monotonic()
+    try:
+        with pytest.raises(WorkCancelled, match="cancelled while grounding") as info:
+            grounding_for(Simulator(thousand_blocks, budget=Budget(stop_event=stop, max_grounding=None)))
+    finally:
+        timer.cancel()
+    assert info.value.status == "cancelled"
+    assert time.monotonic() - start < HANG_S
+
+
+def test_h_ff_evaluation_stops_when_the_request_is_cancelled() -> None:
+    """A grounding already made (and cached) costs nothing; evaluating h_FF on it still honours the deadline."""
+    task = blocks_problem(100)
+    relaxed_task = RelaxedTask(Simulator(task))
+    assert relaxed_task.evaluate(Simulator(task).initial_state)[0] > 0
+    stop = threading.Event()
+    stopped = RelaxedTask(Simulator(task, budget=Budget(stop_event=stop)))
+    stop.set()
+    with pytest.raises(WorkCancelled, match="while computing h_FF"):
+        stopped.evaluate(Simulator(task).initial_state)
+
+
+def test_shortening_out_of_time_returns_the_valid_plan_it_has() -> None:
+    problem = sorted(domain_path("blocksworld").parent.glob("examples/*.pddl"))[0]
+    task = load_task(domain_path("blocksworld"), problem)
+    plan = read_plan(problem.with_suffix(".plan")).actions
+    sim = Simulator(task)
+    state = sim.initial_state
+    pick = next(a for a in sim.applicable(state) if a.name in ("pick-up", "unstack"))
+    back = next(a for a in sim.applicable(sim.apply(state, pick)) if sim.apply(sim.apply(state, pick), a) == state)
+    detour: list[GroundAction] = [pick, back, *plan]
+    assert [a for a, _ in shortened_steps(sim, detour)] == plan
+    spent = Simulator(task, budget=Budget(deadline=time.monotonic()))
+    kept = [a for a, _ in shortened_steps(spent, detour)]
+    assert kept == detour and replay(spent, kept).valid
+    cancelled = threading.Event()
+    cancelled.set()
+    assert [a for a, _ in shortened_steps(Simulator(task, budget=Budget(stop_event=cancelled)), detour)] == detour
+
+
+def test_the_sized_cache_evicts_by_bytes_least_recently_used_first() -> None:
+    cache: SizedCache[str, str] = SizedCache(max_bytes=100)
+    assert cache.put("a", "A", 40) and cache.put("b", "B", 40)
+    assert cache.get("a") == "A"  # now the most recently used
+    assert cache.put("c", "C", 40)  # 120 bytes: "b" goes
+    assert cache.get("b") is None and cache.get("a") == "A" and cache.get("c") == "C"
+    assert cache.bytes == 80 and len(cache) == 2
+    assert not cache.put("huge", "H", 101)  # larger than the whole budget: never kept
+    assert cache.get("huge") is None and cache.bytes == 80
+    assert cache.put("a", "A2", 10) and cache.bytes == 50 and cache.get("a") == "A2"
+
+
+def test_a_groundings_estimated_bytes_are_near_what_it_holds() -> None:
+    """The cache's budget is only as good as the estimate: within 2x of what tracemalloc sees it keep."""
+    for task in (blocks_problem(60), examples("logistics")[-1], examples("joint_bar")[0]):
+        sim = Simulator(task, budget=UNLIMITED)
+        seed = relaxed._seed_atoms(task)[0]
+        tracemalloc.start()
+        try:
+            grounding = Grounding(sim, "needed", seed)
+            held = tracemalloc.get_traced_memory()[0]
+        finally:
+            tracemalloc.stop()
+        assert held / 2 <= grounding.estimated_bytes() <= held * 2, (task.problem_name, held)
+
+
+def test_the_grounding_cache_stays_within_its_byte_budget() -> None:
+    """Groundings of ever larger problems: the cache's estimated bytes never pass its budget, and one
+    larger than the whole budget is used but not kept."""
+    assert GROUNDING_CACHE_BYTES <= 256 * 1024 * 1024
+    for n in (40, 80, 120):
+        grounding_for(Simulator(blocks_problem(n)))
+        assert relaxed._CACHE.bytes <= GROUNDING_CACHE_BYTES
+    small = relaxed._CACHE.max_bytes
+    try:
+        relaxed._CACHE.max_bytes = 1024  # a budget no grounding fits
+        relaxed._CACHE.clear()
+        task = blocks_problem(30)
+        first = grounding_for(Simulator(task))
+        assert len(relaxed._CACHE) == 0 and grounding_for(Simulator(task)) is not first
+    finally:
+        relaxed._CACHE.max_bytes = small
+        relaxed._CACHE.clear()
+
+
+def test_the_default_limit_leaves_every_bundled_and_training_size_problem_alone() -> None:
+    for domain in ("blocksworld", "gripper", "logistics", "ferry", "miconic", "spanner", "joint_bar", "joint_bar_25"):
+        for task in examples(domain):
+            assert grounding_bound(Simulator(task)) < DEFAULT_MAX_GROUNDING / 100
+    assert grounding_bound(Simulator(blocks_problem(700))) < DEFAULT_MAX_GROUNDING
