@@ -45,7 +45,7 @@ def test_a_rerun_with_other_settings_is_refused(built, tmp_path, capsys):
     before = (out / "manifest.json").read_text()
     assert main([*ARGV, "--seed", "1", "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"error: {out / 'manifest.json'}: ") and "(seed differ)" in err
+    assert err.startswith(f"error: {out / 'manifest.json'}: ") and "seed differ)" in err
     assert (out / "manifest.json").read_text() == before
 
 
