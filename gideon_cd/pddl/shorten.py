@@ -33,7 +33,7 @@ from gideon_cd.pddl.sized_cache import MIB, SizedCache
 
 Step = tuple[GroundAction, int]  # an action, and the position of the written action it stands for
 Successors = SizedCache[State, list[tuple[GroundAction, State]]]
-SUCCESSORS_BYTES = 32 * MIB  # the successors one shortening keeps for its next rounds (a state: about 40 bytes an atom)
+SUCCESSORS_BYTES = 32 * MIB  # the successors one shortening keeps for its next rounds (a state: about 60 bytes an atom)
 
 
 def shorten_plan(
@@ -131,7 +131,7 @@ def _shortcut(
         found = successors.get(states[i])
         if found is None:
             found = list(sim.successors(states[i]))
-            successors.put(states[i], found, sum(100 + 40 * len(state) for _, state in found))
+            successors.put(states[i], found, sum(100 + 60 * len(state) for _, state in found))
         for action, state in found:
             later = last.get(state, -1)
             if later > best:
