@@ -24,6 +24,7 @@ import json
 import os
 import shutil
 import tempfile
+import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
@@ -108,36 +109,50 @@ def atomic_directory(target: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
+_LOCKS_HELD: set[str] = set()  # the lock files this process holds (real paths): see exclusive_lock
+_LOCKS_GUARD = threading.Lock()
+
+
 @contextlib.contextmanager
 def exclusive_lock(path: str | os.PathLike, busy: str, *, names: str | os.PathLike | None = None) -> Iterator[None]:
-    """Hold an exclusive lock on ``path`` (created if missing) for the ``with`` block; raise if another process has it.
+    """Hold an exclusive lock on ``path`` (created if missing) for the ``with`` block; raise if another run has it.
 
     It is a POSIX record lock (``fcntl.lockf``), which belongs to the process that took it: processes it
     forks (a worker pool) do not inherit it, and the kernel drops it the moment its owner dies, even by
     ``kill -9``, so a rerun never waits for a stale lock or needs one removed by hand. (A ``flock`` lock
-    belongs to the open file instead, and lives on in every child that inherited the descriptor.) The
-    owner's pid is written into the file for the error. ``busy`` is the error's message and ``names`` the
-    file or folder it names (default ``path``). Only one lock per file per process: closing any other
-    handle on ``path`` in this process would drop it.
+    belongs to the open file instead, and lives on in every child that inherited the descriptor.) Record
+    locks do not exclude the process's own threads, and closing any handle on the file drops them, so
+    this process's held locks are also kept in a set, checked before the file is opened. The owner's pid
+    is written into the file for the error. ``busy`` is the error's message and ``names`` the file or
+    folder it names (default ``path``).
     """
     path = Path(path)
+    where = str(names if names is not None else path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("a+", encoding="utf-8") as handle:
-        try:
-            fcntl.lockf(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB, 0, 0, os.SEEK_SET)
-        except OSError:  # EACCES or EAGAIN: a live process holds it
-            handle.seek(0)
-            owner = handle.read().strip()
-            holder = f" (process {owner})" if owner.isdigit() else ""
-            raise GideonError(f"{busy}{holder}", file=str(names if names is not None else path)) from None
-        try:
-            handle.seek(0)
-            handle.truncate()
-            handle.write(f"{os.getpid()}\n")
-            handle.flush()
-            yield
-        finally:
-            fcntl.lockf(handle.fileno(), fcntl.LOCK_UN, 0, 0, os.SEEK_SET)
+    key = os.path.realpath(path)
+    with _LOCKS_GUARD:
+        if key in _LOCKS_HELD:
+            raise GideonError(f"{busy} (this process, {os.getpid()})", file=where)
+        _LOCKS_HELD.add(key)
+    try:
+        with path.open("a+", encoding="utf-8") as handle:
+            try:
+                fcntl.lockf(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB, 0, 0, os.SEEK_SET)
+            except OSError:  # EACCES or EAGAIN: a live process holds it
+                handle.seek(0)
+                owner = handle.read().strip()
+                raise GideonError(f"{busy} (process {owner})" if owner.isdigit() else busy, file=where) from None
+            try:
+                handle.seek(0)
+                handle.truncate()
+                handle.write(f"{os.getpid()}\n")
+                handle.flush()
+                yield
+            finally:
+                fcntl.lockf(handle.fileno(), fcntl.LOCK_UN, 0, 0, os.SEEK_SET)
+    finally:
+        with _LOCKS_GUARD:
+            _LOCKS_HELD.discard(key)
 
 
 class JsonLines:

@@ -65,6 +65,34 @@ def test_lock_dies_with_its_owner_not_with_its_children(tmp_path):
         holder.wait()
 
 
+_TRY = textwrap.dedent(
+    """
+    import sys
+    from gideon_cd.data.storage import exclusive_lock
+    from gideon_cd.errors import GideonError
+
+    try:
+        with exclusive_lock(sys.argv[1], "busy"):
+            print("free")
+    except GideonError as exc:
+        print(exc)
+    """
+)
+
+
+def test_a_second_lock_in_the_same_process_is_refused_and_the_first_kept(tmp_path):
+    """Record locks do not exclude their own process, and closing a handle on the file would drop them."""
+    lock = tmp_path / "lock"
+    with exclusive_lock(lock, "another run is here"):
+        with pytest.raises(GideonError, match=rf"another run is here \(this process, {os.getpid()}\)"):
+            with exclusive_lock(tmp_path / "." / "lock", "another run is here"):
+                pass
+        other = subprocess.run([sys.executable, "-c", _TRY, str(lock)], capture_output=True, text=True, timeout=60)
+        assert other.stdout.strip() == f"{lock}: busy (process {os.getpid()})", other.stderr
+    with exclusive_lock(lock, "another run is here"):  # released on leaving the block
+        pass
+
+
 def _command(out: Path) -> list[str]:
     return [
         *(sys.executable, "-m", "gideon_cd.cli", "pipeline", "blocksworld", "--total", "30"),
@@ -85,7 +113,7 @@ def _wait_for_entries(proc: subprocess.Popen, out: Path, count: int, timeout_s: 
         time.sleep(0.02)
 
 
-@pytest.mark.slow  # two 30-problem runs and a rerun on 2 workers: about 12 s on 2 cores
+@pytest.mark.slow  # two 30-problem runs and a rerun on 2 workers: 4-15 s on 2 cores, by load
 def test_rerun_after_kill_of_the_parent_alone_gives_the_uninterrupted_dataset(tmp_path):
     killed, whole = tmp_path / "killed", tmp_path / "whole"
     proc = subprocess.Popen(_command(killed), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
