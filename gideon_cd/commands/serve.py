@@ -41,6 +41,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--device", help="torch device, e.g. cpu or cuda (default: automatic)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8000, help="port (default 8000; 0 picks a free one)")
+    _add_request_limits(p)
+    _add_access_and_processes(p)
+    return p
+
+
+def _add_request_limits(p: argparse.ArgumentParser) -> None:
+    """How much work the server takes on at once, and how large and long one request may be."""
     p.add_argument(
         "--max-concurrency",
         type=_positive(int),
@@ -72,6 +79,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument(
         "--max-body-bytes", type=_positive(int), default=1 << 20, help="larger bodies get 413 (default 1048576)"
     )
+
+
+def _add_access_and_processes(p: argparse.ArgumentParser) -> None:
+    """Who may call the server, how many processes and threads serve, and how much they log."""
     p.add_argument(
         "--api-key",
         default=None,
@@ -89,7 +100,6 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--reuse-port", action="store_true", help=argparse.SUPPRESS)  # set for the workers
     add_threads_option(p)
     p.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
-    return p
 
 
 def run(args: argparse.Namespace) -> int:

@@ -10,54 +10,73 @@ from pathlib import Path
 from gideon_cd.lm.prompts import PROMPT_FORMATS
 from gideon_cd.lm.training import TrainConfig
 
+DESCRIPTION = (
+    "Train on DIR/dataset/{train,val}.json. BASE is a checkpoint folder or hub id (fine-tuning with the "
+    "paper's defaults: 4 epochs, lr 5e-5, cosine, batch 1, grad-accum 8, cut-off 3096, gideon prompt) "
+    "or a size name (tiny, small, medium) for a Qwen2 model trained from scratch with its own BPE "
+    "tokenizer (CPU defaults: lr 2e-3, batch 16, cut-off 1024, compact prompt; --prompt-format step trains "
+    "a model that is asked for one action at a time from the current state, helpful: the same with the "
+    "state's helpful actions of a relaxed plan in the prompt, ranked: those actions alone, each with its "
+    "change in h_FF, lowest first, ranked-todo: ranked with the unmet goals before them, ranked-best: "
+    "ranked-todo with only the actions of the lowest change). Multi-GPU: "
+    "accelerate launch -m gideon_cd.cli train ... or torchrun --nproc-per-node N -m gideon_cd.cli train ..."
+)
+
 
 def add_parser(sub) -> argparse.ArgumentParser:
-    p = sub.add_parser(
-        "train",
-        help="train a plan-writing model on an Alpaca dataset",
-        description=(
-            "Train on DIR/dataset/{train,val}.json. BASE is a checkpoint folder or hub id (fine-tuning with the "
-            "paper's defaults: 4 epochs, lr 5e-5, cosine, batch 1, grad-accum 8, cut-off 3096, gideon prompt) "
-            "or a size name (tiny, small, medium) for a Qwen2 model trained from scratch with its own BPE "
-            "tokenizer (CPU defaults: lr 2e-3, batch 16, cut-off 1024, compact prompt; --prompt-format step trains "
-            "a model that is asked for one action at a time from the current state, helpful: the same with the "
-            "state's helpful actions of a relaxed plan in the prompt, ranked: those actions alone, each with its "
-            "change in h_FF, lowest first, ranked-todo: ranked with the unmet goals before them, ranked-best: "
-            "ranked-todo with only the actions of the lowest change). Multi-GPU: "
-            "accelerate launch -m gideon_cd.cli train ... or torchrun --nproc-per-node N -m gideon_cd.cli train ..."
-        ),
-    )
+    p = sub.add_parser("train", help="train a plan-writing model on an Alpaca dataset", description=DESCRIPTION)
     p.add_argument("--data", type=Path, required=True, help="dataset folder with train.json (and val.json)")
     p.add_argument("--base", required=True, help="checkpoint folder, hub id, or tiny/small/medium")
     p.add_argument("--out", type=Path, required=True, help="model folder to write (checkpoints go under it)")
-    # Every option below is the TrainConfig field of the same name; left out, the field's default holds.
-    option = _options_of(p)
+    p.add_argument("--json", action="store_true", help="print the run summary as JSON")
+    # Every option of the groups is the TrainConfig field of the same name; left out, the field's default holds.
+    _schedule_options(_options_of(p.add_argument_group("schedule")))
+    _model_options(_options_of(p.add_argument_group("model")))
+    _evaluation_options(_options_of(p.add_argument_group("evaluation and checkpoints")))
+    _sample_options(_options_of(p.add_argument_group("samples")))
+    return p
+
+
+def _schedule_options(option) -> None:
+    """How long and how fast a run trains, and on what."""
     option("--max-steps", type=int, help="stop after this many optimizer steps (overrides --epochs)")
     option("--epochs", type=float)
     option("--lr", "--learning-rate", dest="learning_rate", type=float)
     option("--batch-size", type=int, help="per-device batch size")
     option("--grad-accum", type=int, help="gradient accumulation steps")
-    option("--cutoff", type=int, help="longest sample in tokens; longer ones are dropped and counted")
-    option("--prompt-format", choices=PROMPT_FORMATS)
     option("--warmup-ratio", type=float)
     option("--weight-decay", type=float)
+    option("--seed", type=int)
+    option("--precision", choices=("auto", "fp32", "fp16", "bf16"))
+    option("--threads", type=int, help="CPU threads for torch (1 is fastest on a busy shared machine)")
+
+
+def _model_options(option) -> None:
+    """The model trained and the one saved."""
     option("--vocab-size", type=int, help="BPE vocabulary size for from-scratch models")
     option("--lora", action="store_true", help="train LoRA adapters (peft), merged into the saved model")
     option("--lora-r", type=int)
     option("--lora-alpha", type=int)
+    option("--save-dtype", choices=("auto", "float32", "float16", "bfloat16"))
+
+
+def _evaluation_options(option) -> None:
+    """When a run evaluates, measures planning validity, logs and checkpoints, and resuming from one."""
     option("--resume", action="store_true", help="continue from the last checkpoint in OUT/checkpoints")
-    option("--seed", type=int)
     option("--eval-steps", type=int, help="evaluate (and checkpoint) every N steps instead of each epoch")
     option("--save-steps", type=int, help="checkpoint every N steps instead of each epoch")
+    option("--logging-steps", type=int)
     option("--validity-sample", type=int, help="val problems planned at each evaluation")
     option("--validity-modes", type=_names, help="comma-separated planning modes to measure ('' for none)")
     option("--validity-max-steps", type=int)
-    option("--precision", choices=("auto", "fp32", "fp16", "bf16"))
-    option("--save-dtype", choices=("auto", "float32", "float16", "bfloat16"))
+
+
+def _sample_options(option) -> None:
+    """What the samples are made of: prompt format, names, length, and the loss over them."""
+    option("--prompt-format", choices=PROMPT_FORMATS)
+    option("--cutoff", type=int, help="longest sample in tokens; longer ones are dropped and counted")
     option("--max-train-samples", type=int, help="use only the first N training records")
-    option("--logging-steps", type=int)
     option("--group-by-length", action="store_true", help="batch samples of similar length (less padding)")
-    option("--threads", type=int, help="CPU threads for torch (1 is fastest on a busy shared machine)")
     option(
         "--canonical-names",
         action=argparse.BooleanOptionalAction,
@@ -76,15 +95,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
         help="add a copy of each training record with its object indices redrawn in order up to 3x the largest, "
         "so the names of larger problems than training are trained too",
     )
-    p.add_argument("--json", action="store_true", help="print the run summary as JSON")
-    return p
 
 
 def _names(text: str) -> tuple[str, ...]:
     return tuple(name.strip() for name in text.split(",") if name.strip())
 
 
-def _options_of(parser: argparse.ArgumentParser):
+def _options_of(parser):
     """``add_argument`` for TrainConfig fields: absent unless given, and the help says the field's default."""
     defaults = {f.name: f.default for f in fields(TrainConfig)}
 
