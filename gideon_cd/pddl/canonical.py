@@ -66,7 +66,12 @@ def canonical_task(task: Task, match: DomainMatch) -> tuple[Task, Renaming]:
     problem = dataclasses.replace(
         known, problem_name=task.problem_name or "problem", objects=best.declared, init=best.init, goal=best.goal
     )
-    task = parse_task(known.domain_text, write_problem(problem), domain_file=known.domain_file or "<domain>")
+    task = parse_task(
+        known.domain_text,
+        write_problem(problem),
+        domain_file=known.domain_file or "<domain>",
+        problem_file=task.problem_file or "<problem>",  # errors about the problem name the user's file
+    )
     return task, Renaming(best.match, best.objects)
 
 
