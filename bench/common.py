@@ -35,6 +35,30 @@ def command_line(argv: Sequence[str] | None = None) -> str:
     return shlex.join(["python3", str(name), *(sys.argv[1:] if argv is None else argv)])
 
 
+def drawn_problems(domain: str, factor: float | None, n: int, seed: int) -> list:
+    """``n`` problems of the bundled ``domain`` from its generator config at ``seed``; with ``factor``, every ranged
+    pool fixed at ``factor`` x its largest count (:func:`~gideon_cd.data.dpgc.scaled_sizes`)."""
+    from gideon_cd.data.dpgc import scaled_sizes
+    from gideon_cd.data.generator import generate_problems
+    from gideon_cd.resources import domain_path, dpgc_dir
+
+    config = json.loads((dpgc_dir() / f"{domain}.json").read_text())
+    sizes = config if factor is None else scaled_sizes(config, factor)
+    return list(generate_problems(domain_path(domain), sizes, n, seed=seed))
+
+
+def seen_keys(dataset: Path) -> set[str]:
+    """The problem keys of a pipeline dataset's train and val splits (a record's ``id``, else computed): what a
+    model trained on it has seen, so that a benchmark can leave those problems out."""
+    from gideon_cd.data.generator import problem_key_from_text
+
+    splits = [dataset / f"{split}.json" for split in ("train", "val")]
+    if not any(path.is_file() for path in splits):
+        raise SystemExit(f"error: {dataset} has no train.json or val.json")
+    records = [r for path in splits if path.is_file() for r in json.loads(path.read_text(encoding="utf-8"))]
+    return {r.get("id") or problem_key_from_text(r["instruction"], r["input"]) for r in records}
+
+
 def cpu_seconds() -> float:
     """CPU seconds (user and system) of this process and of its children that have ended."""
     own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)

@@ -23,7 +23,7 @@ from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from common import REFERENCE, RESULTS, command_line, map_logged, write_results
+from common import REFERENCE, RESULTS, command_line, map_logged, seen_keys, write_results
 
 REFERENCE_SETS = {"no-macro": "joint_bar", "macro": "joint_bar_25"}
 
@@ -69,11 +69,7 @@ def collect_jobs(
     from gideon_cd.pddl.plan_text import parse_plan, read_plan
     from gideon_cd.resources import domain_path
 
-    seen = set()
-    for split in ("train", "val"):
-        path = dataset / f"{split}.json"
-        if path.exists():
-            seen.update(r.get("id") for r in json.loads(path.read_text()))
+    seen = seen_keys(dataset)
     problems = []
     test = json.loads((dataset / "test.json").read_text())
     by_domain = defaultdict(list)

@@ -42,7 +42,7 @@ from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from common import RESULTS, command_line, map_logged, markdown_table, write_results
+from common import RESULTS, command_line, drawn_problems, map_logged, markdown_table, seen_keys, write_results
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # the lite runtime: one BLAS thread a worker
 DOMAINS = ("blocksworld", "gripper", "logistics", "ferry", "miconic", "spanner", "joint_bar", "joint_bar_25")
@@ -108,19 +108,16 @@ def run_job(job: dict) -> dict:
 
 def problems_of(domain: str, args: argparse.Namespace, seen: set[str]) -> list[tuple[str, str, str, str]]:
     """(set, name, domain text, problem text) of one domain: its test problems, larger ones, renamed copies."""
-    from gideon_cd.data.dpgc import scaled_sizes
-    from gideon_cd.data.generator import generate_problems
     from gideon_cd.pddl.obfuscation import random_copy
     from gideon_cd.pddl.task import parse_task
-    from gideon_cd.resources import domain_path, dpgc_dir
+    from gideon_cd.resources import domain_path
 
     text = domain_path(domain).read_text()
     test = [r for r in json.loads((args.dataset / "test.json").read_text()) if r["domain"] == domain][: args.n]
     out = [("1x", f"test[{i}]", r["instruction"], r["input"]) for i, r in enumerate(test)]
     if domain not in FIXED_SIZES:
-        config = json.loads((dpgc_dir() / f"{domain}.json").read_text())
         for factor in args.factors:
-            drawn = generate_problems(domain_path(domain), scaled_sizes(config, factor), args.n, seed=args.seed)
+            drawn = drawn_problems(domain, factor, args.n, args.seed)
             out += [(f"{factor}x", g.name, text, g.text) for g in drawn if g.key not in seen]
     if args.renamed:
         for i, r in enumerate(test):
@@ -130,9 +127,7 @@ def problems_of(domain: str, args: argparse.Namespace, seen: set[str]) -> list[t
 
 
 def collect_jobs(args: argparse.Namespace) -> list[dict]:
-    seen = set()
-    for split in ("train", "val"):
-        seen.update(r["id"] for r in json.loads((args.dataset / f"{split}.json").read_text()))
+    seen = seen_keys(args.dataset)
     jobs = []
     for domain in args.domains:
         for set_name, name, domain_text, problem_text in problems_of(domain, args, seen):

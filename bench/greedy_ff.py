@@ -31,15 +31,13 @@ import random
 import time
 from pathlib import Path
 
-from common import RESULTS, command_line, markdown_table, write_results
+from common import RESULTS, command_line, drawn_problems, markdown_table, write_results
 
-from gideon_cd.data.dpgc import scaled_sizes
-from gideon_cd.data.generator import generate_problems
 from gideon_cd.lm.prompts import helpful_actions
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import Task, parse_task
 from gideon_cd.planners.relaxed import RelaxedTask
-from gideon_cd.resources import bundled_domains, domain_path, dpgc_dir
+from gideon_cd.resources import bundled_domains, domain_path
 
 POLICIES = ("helpful", "successor", "random-helpful", "random", "helpful-h")
 
@@ -89,9 +87,8 @@ def main() -> None:
     rows = []
     for name in bundled_domains():
         text = domain_path(name).read_text()
-        config = json.loads((Path(dpgc_dir()) / f"{name}.json").read_text())
         for factor in (float(f) for f in args.factors.split(",")):
-            drawn = generate_problems(domain_path(name), scaled_sizes(config, factor), args.problems, seed=args.seed)
+            drawn = drawn_problems(name, factor, args.problems, args.seed)
             tasks = [parse_task(text, g.text) for g in drawn]
             for policy in args.policies.split(","):
                 start = time.perf_counter()

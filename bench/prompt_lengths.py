@@ -15,32 +15,25 @@ same prompt in the ``helpful`` format (one more line, the state's helpful action
 from __future__ import annotations
 
 import argparse
-import json
 import re
 import statistics
 from pathlib import Path
 
-from gideon_cd.data.dpgc import scaled_sizes
-from gideon_cd.data.generator import generate_problems
+from common import drawn_problems
+
 from gideon_cd.data.storage import atomic_write_json
 from gideon_cd.lm.prompts import build_prompt, shared_static_facts, static_facts
 from gideon_cd.pddl.matching import canonical_task, match_domain
 from gideon_cd.pddl.task import Task, parse_task
-from gideon_cd.resources import domain_path, dpgc_dir
+from gideon_cd.resources import domain_path
 
 DOMAINS = ("logistics", "miconic", "spanner", "blocksworld", "gripper", "ferry", "joint_bar")
 
 
-def sized_config(name: str, factor: int | None) -> dict:
-    """The bundled config of ``name``; with ``factor``, every ranged pool fixed at ``factor`` x its largest count."""
-    config = json.loads((dpgc_dir() / f"{name}.json").read_text())
-    return config if factor is None else scaled_sizes(config, factor)
-
-
-def canonical_problems(name: str, config: dict, n: int, seed: int) -> list[Task]:
-    domain = domain_path(name)
-    text = domain.read_text()
-    tasks = (parse_task(text, g.text) for g in generate_problems(domain, config, n, seed=seed))
+def canonical_problems(name: str, factor: int | None, n: int, seed: int) -> list[Task]:
+    """``n`` problems drawn from ``name``'s config (:func:`common.drawn_problems`), in canonical names."""
+    text = domain_path(name).read_text()
+    tasks = (parse_task(text, g.text) for g in drawn_problems(name, factor, n, seed))
     return [canonical_task(task, match_domain(task))[0] for task in tasks]
 
 
@@ -49,10 +42,10 @@ def tokens(text: str) -> int:
 
 
 def measure(name: str, train: int, problems: int) -> dict:
-    shared = shared_static_facts(canonical_problems(name, sized_config(name, None), train, seed=1))
+    shared = shared_static_facts(canonical_problems(name, None, train, seed=1))
     row: dict = {"domain": name, "constant_facts": len(shared)}
     for factor in (1, 3):
-        tasks = canonical_problems(name, sized_config(name, factor), problems, seed=7)
+        tasks = canonical_problems(name, factor, problems, seed=7)
         with_static = [build_prompt(t, "step", constant_facts=shared) for t in tasks]
         without = [build_prompt(t, "step") for t in tasks]
         helpful = [build_prompt(t, "helpful", constant_facts=shared) for t in tasks]

@@ -20,7 +20,9 @@ import json
 import sys
 from pathlib import Path
 
-from gideon_cd.data.generator import problem_key, problem_key_from_text
+from common import seen_keys
+
+from gideon_cd.data.generator import problem_key
 from gideon_cd.data.storage import atomic_write_text
 from gideon_cd.pddl.plan_text import format_plan, read_plan
 from gideon_cd.pddl.task import parse_task
@@ -30,19 +32,6 @@ FOLDERS = {
     "joint_bar": ("no-macro/problems", "no-macro/plans-val-format"),
     "joint_bar_25": ("macro/problems", "macro/plans"),
 }
-
-
-def seen_keys(dataset: Path) -> set[str]:
-    """Problem keys of a pipeline dataset's train and val splits (its records' ``id``, else computed)."""
-    keys = set()
-    if not any((dataset / f"{split}.json").is_file() for split in ("train", "val")):
-        raise SystemExit(f"error: {dataset} has no train.json or val.json")
-    for split in ("train", "val"):
-        path = dataset / f"{split}.json"
-        if path.is_file():
-            for record in json.loads(path.read_text(encoding="utf-8")):
-                keys.add(record.get("id") or problem_key_from_text(record["instruction"], record["input"]))
-    return keys
 
 
 def build(reference: Path, per_domain: int | None = None, exclude: set[str] = frozenset()) -> tuple[list[dict], int]:
