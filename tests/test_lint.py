@@ -49,7 +49,6 @@ BEING_SPLIT = {
     "lm/batch.py": "H3a",
     "benchmark/runner.py": "H3a",
     "data/pipeline.py": "H5",
-    "data/dpgc.py": "H3b",
 }
 # TEMPORARY, for the coordinator to empty: private names still imported across packages, being replaced
 # by public ones as of 2026-12-24 (issue #35, item 3: H3a's public planning options record).
