@@ -21,7 +21,7 @@ import ray
 
 from gideon_cd.data.pipeline import PipelineOptions, parse_spec, run_pipeline
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.slow  # a Ray start (6-10 s) and three 30-problem runs: 20-36 s on 2 cores, by load
 
 _TOTAL = 30
 _FILES = ("train.json", "val.json", "test.json", "dataset_info.json")
