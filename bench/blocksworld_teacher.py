@@ -1,6 +1,6 @@
 """Does a greedy model learn blocksworld better from a teacher whose choice depends on the state alone?
 
-Usage (the experiment in the README's "One model for every bundled domain")::
+Usage (the experiment in docs/experiments.md, "Blocksworld: data, teachers, prompts")::
 
     gideon-cd pipeline blocksworld=3000 --planner builtin --workers 2 --seed 11 --time-limit 10 \\
         --out runs/all_model/bw3000
