@@ -39,12 +39,13 @@ from typing import Any
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode
 from gideon_cd.errors import GideonError, InternalError
 from gideon_cd.lm.generation import GenerationRun, lite_refusal
-from gideon_cd.lm.loading import LoadedModel, is_lite, load_model, pad_token_id
+from gideon_cd.lm.loading import LoadedModel, is_lite, pad_token_id, planning_model
 from gideon_cd.lm.options import PlanOptions
 from gideon_cd.lm.planning import PreparedPlan, prepare_plan
 from gideon_cd.lm.prompts import prompt_ids
 from gideon_cd.lm.results import PlannedStep, PlanResult, last_result
 from gideon_cd.lm.stepwise import StepwiseRun
+from gideon_cd.lm.workers import default_workers
 from gideon_cd.pddl.task import Task
 
 DEFAULT_BATCH_SIZE = 32  # rows decoded together: the best plans per CPU second in bench/results/plan_many/
@@ -62,7 +63,7 @@ def plan_many(
     stop_event: threading.Event | None = None,
     batch_size: int = DEFAULT_BATCH_SIZE,
     return_exceptions: bool = False,
-    workers: int = 1,
+    workers: int | None = None,
     **overrides: Any,
 ) -> list[PlanResult | GideonError]:
     """Plan every problem, ``batch_size`` rows decoded together; the results in input order.
@@ -74,7 +75,8 @@ def plan_many(
     parse, a domain the model does not know: a :class:`GideonError`) gets its error in
     its place instead of raising (a failure of the model itself still raises).
     ``workers`` > 1: the problems are shared among that many processes, one core each
-    (:mod:`gideon_cd.lm.workers`).
+    (:mod:`gideon_cd.lm.workers`); ``None``: :func:`~gideon_cd.lm.workers.default_workers` (a model
+    folder or ``None`` on the lite runtime: a worker a core, for every 4 problems a worker; else 1).
     """
     chosen = (options or PlanOptions()).merged(overrides, shorten=True)
     results: dict[int, PlanResult | GideonError] = {}
@@ -103,7 +105,7 @@ def stream_plan_many(
     stop_event: threading.Event | None = None,
     batch_size: int = DEFAULT_BATCH_SIZE,
     return_exceptions: bool = False,
-    workers: int = 1,
+    workers: int | None = None,
     **overrides: Any,
 ) -> Iterator[Event]:
     """Yield ``(index, item)`` events: ``index`` is the problem's position in ``problems``, ``item`` a
@@ -114,16 +116,17 @@ def stream_plan_many(
     :func:`~gideon_cd.lm.planning.stream_plan`).
     """
     mode = check_mode(mode)
-    if batch_size < 1 or workers < 1:
+    if batch_size < 1 or (workers is not None and workers < 1):
         raise GideonError(f"batch_size and workers must be >= 1, got {batch_size} and {workers}")
     chosen = (options or PlanOptions()).merged(overrides, shorten=False)
+    workers = default_workers(problems, model, mode, chosen) if workers is None else workers
     if workers > 1:
         from gideon_cd.lm.workers import stream_in_workers
 
         setup = {"mode": mode, "options": chosen, "batch_size": batch_size, "return_exceptions": return_exceptions}
         yield from stream_in_workers(problems, model, workers, stop_event, setup)
         return
-    loaded = load_model(model)
+    loaded = planning_model(model, mode, chosen)  # a folder or None: the lite runtime where it gives the same plans
     chosen.check(mode)
     prepared = _Preparing(problems, loaded, mode, chosen, stop_event, return_exceptions)
     yield from _planned(prepared, batch_size)

@@ -25,7 +25,7 @@ from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode
 from gideon_cd.errors import GideonError
 from gideon_cd.lm.context import PlanContext
 from gideon_cd.lm.generation import GenerationRun, parse_line
-from gideon_cd.lm.loading import LoadedModel, load_model
+from gideon_cd.lm.loading import LoadedModel, planning_model
 from gideon_cd.lm.options import DEFAULT_MAX_NODES, PlanOptions
 from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt
 from gideon_cd.lm.recognition import ModelView, model_view
@@ -123,7 +123,7 @@ def stream_plan(
     mode = check_mode(mode)
     chosen = (options or PlanOptions()).merged(overrides, shorten=False)
     chosen.check(mode)
-    loaded = load_model(model)
+    loaded = planning_model(model, mode, chosen)  # a folder or None: the lite runtime where it gives the same plan
     prepared = prepare_plan(domain, problem, loaded, mode, chosen, initial_state, stop_event)
     yield from prepared.in_user_names(prepared.items())
 
