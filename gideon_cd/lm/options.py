@@ -17,6 +17,7 @@ from typing import Any
 
 from gideon_cd.decoding.modes import Mode
 from gideon_cd.errors import GideonError
+from gideon_cd.pddl.budget import DEFAULT_MAX_GROUNDING
 
 DEFAULT_MAX_NODES = 10_000  # search mode's node limit
 
@@ -38,6 +39,7 @@ class PlanOptions:
     max_nodes: int = DEFAULT_MAX_NODES  # search mode: the nodes it expands at most
     anytime: bool = False  # search mode only: after the first plan, search on for shorter ones
     helpful_pruning: bool = True  # state mode, a model with a helpful line: choose among the helpful actions
+    max_grounding: int | None = DEFAULT_MAX_GROUNDING  # ground actions at most (refused before any is built); None: any
     shorten: bool | None = None  # leave out of a solved plan what its goal does not need; None: the call's default
     generate: dict[str, Any] = field(default_factory=dict, hash=False)  # passed on to ``model.generate``
 

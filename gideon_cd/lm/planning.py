@@ -31,6 +31,7 @@ from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt
 from gideon_cd.lm.recognition import ModelView, model_view
 from gideon_cd.lm.results import STATUSES, PlannedStep, PlanResult, Status, last_result
 from gideon_cd.lm.stepwise import StepwiseRun
+from gideon_cd.pddl.budget import Budget
 from gideon_cd.pddl.logic import GroundAtom
 from gideon_cd.pddl.plan_text import parse_plan
 from gideon_cd.pddl.shorten import shortened_steps
@@ -180,7 +181,8 @@ class PreparedPlan:
     @functools.cached_property
     def user_sim(self) -> Simulator:
         """The simulator of the user's task: the model's own where the model plans it under its names."""
-        return self.context.sim if self.view.renaming is None else Simulator(self.task)
+        sim = self.context.sim
+        return sim if self.view.renaming is None else Simulator(self.task, budget=sim.budget)
 
     def shortened(self, result: PlanResult) -> PlanResult:
         """``result`` (in the user's names) without the actions its goal does not need, if the options ask
@@ -243,7 +245,7 @@ def prepare_plan(
     user_state = None if initial_state is None else state_from_atoms(task, initial_state, where="initial_state")
     state = None if user_state is None else view.state_to_model(user_state)
     prune = options.helpful_pruning and view.prune_line
-    context = PlanContext(
-        loaded, Simulator(view.task), state, mode, options, stop_event, start, view.constant_facts, prune
-    )
+    budget = Budget.starting(start, options.time_limit, stop_event, options.max_grounding)
+    sim = Simulator(view.task, budget=budget)  # grounding, h_FF and shortening for this plan honour its budget
+    context = PlanContext(loaded, sim, state, mode, options, stop_event, start, view.constant_facts, prune)
     return PreparedPlan(context, view, task, user_state)

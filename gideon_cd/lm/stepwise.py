@@ -7,6 +7,7 @@ from collections.abc import Iterator
 from dataclasses import replace
 
 from gideon_cd.decoding.modes import Mode
+from gideon_cd.errors import WorkStopped
 from gideon_cd.lm.context import PlanContext
 from gideon_cd.lm.generation import GenerationRun
 from gideon_cd.lm.prompts import build_prompt, helpful_set
@@ -62,9 +63,13 @@ class StepwiseRun:
             return None
         ctx = self.context
         fmt = ctx.loaded.prompt_format
-        prompt = build_prompt(ctx.sim.task, fmt, self.state, self.sim, constant_facts=ctx.constant_facts)
-        pruned = self.mode == Mode.STATE and ctx.prune_line
-        preferred = helpful_set(self.sim, fmt, self.state) if pruned else None
+        try:  # the prompt's helpful line and the pruning ground and evaluate the task, under the plan's budget
+            prompt = build_prompt(ctx.sim.task, fmt, self.state, self.sim, constant_facts=ctx.constant_facts)
+            pruned = self.mode == Mode.STATE and ctx.prune_line
+            preferred = helpful_set(self.sim, fmt, self.state) if pruned else None
+        except WorkStopped as exc:  # out of time or cancelled while building the prompt: the plan ends so
+            self.ended, self.over = Status(exc.status), True
+            return None
         step = replace(
             ctx, state=self.state, options=replace(opts, max_steps=1, time_limit=remaining), start=time.monotonic()
         )

@@ -34,6 +34,7 @@ from gideon_cd.decoding.modes import Mode
 from gideon_cd.errors import GideonError, InternalError
 from gideon_cd.lm.prompts import STEPWISE_FORMATS
 from gideon_cd.lm.results import PlanResult
+from gideon_cd.pddl.budget import DEFAULT_MAX_GROUNDING
 from gideon_cd.pddl.plan_text import parse_plan
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import state_from_atoms
@@ -68,6 +69,7 @@ class ServiceConfig:
     request_timeout: float = 120.0  # seconds per request, waiting included; the cap on a request's time_limit
     max_body_bytes: int = 1 << 20  # larger request bodies get 413
     max_steps_limit: int = 1000  # the largest max_steps a plan request may ask for
+    max_grounding_limit: int = DEFAULT_MAX_GROUNDING  # the largest max_grounding a plan request may ask for
     max_tokens_limit: int = 4096  # the largest max_tokens a completion request may ask for
     stop_grace_s: float = 5.0  # after the deadline, how long a generation may take to notice its stop signal
     poll_interval_s: float = 0.1  # how often a waiting request checks for a client disconnect
@@ -249,6 +251,8 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
         check_requested_model(body.model, service.model_id)
         if body.max_steps > cfg.max_steps_limit:
             raise GideonError(f"max_steps is limited to {cfg.max_steps_limit}", json_path="$.max_steps")
+        if body.max_grounding > cfg.max_grounding_limit:
+            raise GideonError(f"max_grounding is limited to {cfg.max_grounding_limit}", json_path="$.max_grounding")
         task = await run_in_threadpool(load_request_task, body.domain, body.domain_name, body.problem)
         initial = state_from_atoms(task, body.state, where="$.state") if body.state is not None else None
         time_limit = min(body.time_limit or cfg.request_timeout, cfg.request_timeout)

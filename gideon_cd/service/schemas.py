@@ -10,6 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode
 from gideon_cd.errors import GideonError
 from gideon_cd.lm.options import DEFAULT_MAX_NODES, PlanOptions
+from gideon_cd.pddl.budget import DEFAULT_MAX_GROUNDING
 
 
 class _Strict(BaseModel):
@@ -58,6 +59,9 @@ class PlanRequest(_TaskSource):
     max_nodes: int = Field(DEFAULT_MAX_NODES, ge=0, description="search mode: the nodes it expands at most")
     helpful_pruning: bool = Field(
         True, description="state mode, a model with a helpful line: the model chooses among the helpful actions"
+    )
+    max_grounding: int = Field(
+        DEFAULT_MAX_GROUNDING, ge=1, description="ground actions at most; a larger problem is refused (400) at once"
     )
     shorten: bool | None = Field(
         None,
