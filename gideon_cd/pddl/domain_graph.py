@@ -13,14 +13,14 @@ with them; :mod:`gideon_cd.pddl.canonical` names a problem's objects with the sa
 
 from __future__ import annotations
 
-import threading
 import zlib
-from collections import Counter, OrderedDict
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from collections import Counter
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from functools import cached_property
 
 from gideon_cd.pddl.logic import TRUE, And, Atom, Equals, Formula, Not, Or, Quantified
 from gideon_cd.pddl.renaming import DomainMatch, SymbolMap
+from gideon_cd.pddl.sized_cache import DOMAIN_CACHE_BYTES, SizedCache
 from gideon_cd.pddl.task import ActionSchema, Task
 
 SEARCH_BUDGET = 400
@@ -382,34 +382,14 @@ class DomainGraph:
         return node
 
 
-class SharedCache:
-    """A small least-recently-used map, safe to share between threads (the server matches from several)."""
-
-    def __init__(self, size: int) -> None:
-        self.size = size
-        self._items: OrderedDict = OrderedDict()
-        self._lock = threading.Lock()
-
-    def get(self, key, make: Callable):
-        """The value of ``key``, made by ``make()`` (outside the lock) when it is not here."""
-        with self._lock:
-            if key in self._items:
-                self._items.move_to_end(key)
-                return self._items[key]
-        value = make()
-        with self._lock:
-            value = self._items.setdefault(key, value)
-            while len(self._items) > self.size:
-                self._items.popitem(last=False)
-        return value
-
-
-_GRAPHS = SharedCache(32)  # domain text -> DomainGraph
+_GRAPHS: SizedCache[str, DomainGraph] = SizedCache(DOMAIN_CACHE_BYTES)  # domain text -> DomainGraph
+GRAPH_BYTES_PER_CHAR = 32  # a domain graph holds about 20-35 bytes for each character of its domain's text
 
 
 def domain_graph_of(task: Task) -> DomainGraph:
-    """The graph of ``task``'s domain, built once per domain text."""
-    return _GRAPHS.get(task.domain_text, lambda: DomainGraph(task))
+    """The graph of ``task``'s domain, built once per domain text (and kept while the cache has room)."""
+    text = task.domain_text
+    return _GRAPHS.get_or_make(text, lambda: DomainGraph(task), lambda _: GRAPH_BYTES_PER_CHAR * len(text))
 
 
 def match_from(

@@ -28,15 +28,15 @@ from gideon_cd.pddl.canonical import canonical_object_names, canonical_task, ren
 from gideon_cd.pddl.domain_graph import (
     SEARCH_BUDGET,
     Isomorphism,
-    SharedCache,
     domain_graph_of,
     match_from,
     signature_types,
     type_map,
 )
 from gideon_cd.pddl.renaming import DomainMatch, Renaming, SymbolMap
+from gideon_cd.pddl.sized_cache import DOMAIN_CACHE_BYTES, SizedCache
 from gideon_cd.pddl.source import Source, declared_name
-from gideon_cd.pddl.task import Task, task_from_sources
+from gideon_cd.pddl.task import DOMAIN_BYTES_PER_CHAR, Task, task_from_sources
 from gideon_cd.resources import bundled_domains, domain_path
 
 __all__ = [
@@ -53,7 +53,8 @@ __all__ = [
     "signature_types",
 ]
 
-_CANDIDATES = SharedCache(32)  # (file name, domain text) -> the candidate loaded with an empty problem
+# (file name, domain text) -> the candidate loaded with an empty problem
+_CANDIDATES: SizedCache[tuple[str, str], Task] = SizedCache(DOMAIN_CACHE_BYTES)
 
 
 def known_domains(own: Mapping[str, str] | None = None) -> dict[str, Path | Task]:
@@ -122,7 +123,7 @@ def _domain_only(source: Source) -> Task:
         empty = Source.from_text(_EMPTY_PROBLEM.format(name=name or "unnamed"), "problem")
         return task_from_sources(source, empty)
 
-    return _CANDIDATES.get((source.name, source.text), load)
+    return _CANDIDATES.get_or_make((source.name, source.text), load, lambda _: DOMAIN_BYTES_PER_CHAR * len(source.text))
 
 
 def _identity_match(name: str, task: Task, known: Task) -> DomainMatch:

@@ -6,19 +6,29 @@ are gigabytes. Each entry here comes with an estimate of its size in bytes (the 
 knows its structure: so many atoms, operators, states), and the least recently used
 entries go once the total passes the cache's budget; an entry larger than the whole
 budget is never kept. Safe to use from several threads.
+
+gideon-cd's caches that outlive a request, and their budgets (240 MiB in all):
+
+- groundings, :data:`gideon_cd.planners.relaxed.GROUNDING_CACHE_BYTES`: 192 MiB;
+- parsed domains (:mod:`gideon_cd.pddl.task`), domain graphs (:mod:`gideon_cd.pddl.domain_graph`) and
+  the bundled domains loaded for matching (:mod:`gideon_cd.pddl.matching`): :data:`DOMAIN_CACHE_BYTES` each.
+
+Those of one request die with it: a shortening's successors (:data:`gideon_cd.pddl.shorten.SUCCESSORS_BYTES`,
+32 MiB) and a plan's h_FF values (:data:`gideon_cd.planners.helpful.EVALUATIONS_KEPT` states).
 """
 
 from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-from collections.abc import Hashable
+from collections.abc import Callable, Hashable
 from typing import Generic, TypeVar
 
 K = TypeVar("K", bound=Hashable)
 V = TypeVar("V")
 
 MIB = 1024 * 1024
+DOMAIN_CACHE_BYTES = 16 * MIB  # each cache keyed by a domain's text
 
 
 class SizedCache(Generic[K, V]):
@@ -54,6 +64,21 @@ class SizedCache(Generic[K, V]):
                 _, (_, dropped) = self._entries.popitem(last=False)
                 self._bytes -= dropped
             return True
+
+    def get_or_make(self, key: K, make: Callable[[], V], size: Callable[[V], int]) -> V:
+        """The value kept for ``key``, else ``make()`` (called outside the lock, so two threads may both make
+        it; the first kept wins) kept as ``size(value)`` bytes."""
+        found = self.get(key)
+        if found is not None:
+            return found
+        value = make()
+        with self._lock:
+            kept = self._entries.get(key)
+            if kept is not None:
+                self._entries.move_to_end(key)
+                return kept[0]
+        self.put(key, value, size(value))
+        return value
 
     def clear(self) -> None:
         with self._lock:

@@ -15,7 +15,6 @@ import os
 import re
 import threading
 import warnings
-from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -43,6 +42,7 @@ from gideon_cd.pddl.logic import (
     Quantified,
 )
 from gideon_cd.pddl.problem_reader import ProblemParts, read_problem
+from gideon_cd.pddl.sized_cache import DOMAIN_CACHE_BYTES, SizedCache
 from gideon_cd.pddl.source import Source, check_requirements, declared_name
 
 
@@ -175,9 +175,8 @@ class Task:
         return self.objects_by_type.get(type_name, ())
 
 
-_DOMAIN_CACHE: OrderedDict[str, Domain] = OrderedDict()
-_DOMAIN_CACHE_SIZE = 32
-_DOMAIN_CACHE_LOCK = threading.Lock()  # the server loads tasks from several threads
+_DOMAIN_CACHE: SizedCache[str, Domain] = SizedCache(DOMAIN_CACHE_BYTES)  # domain text -> Domain (thread-safe)
+DOMAIN_BYTES_PER_CHAR = 16  # a parsed domain holds about 8-14 bytes for each character of its text
 
 
 def load_task(domain: str | os.PathLike, problem: str | os.PathLike, *, cache: bool = True) -> Task:
@@ -216,10 +215,7 @@ def task_from_sources(domain_src: Source, problem_src: Source, *, cache: bool = 
     when it can, else by tarski (which also reports every error precisely).
     ``cache=False`` parses both with tarski and leaves the cache alone.
     """
-    with _DOMAIN_CACHE_LOCK:
-        domain = _DOMAIN_CACHE.get(domain_src.text) if cache else None
-        if domain is not None:
-            _DOMAIN_CACHE.move_to_end(domain_src.text)
+    domain = _DOMAIN_CACHE.get(domain_src.text) if cache else None
     if domain is None:
         check_requirements(domain_src)  # a cached domain passed this check when it was compiled
     check_requirements(problem_src)
@@ -229,10 +225,7 @@ def task_from_sources(domain_src: Source, problem_src: Source, *, cache: bool = 
     if parts is None:
         domain, parts = _parse_with_tarski(domain_src, problem_src)
         if cache:
-            with _DOMAIN_CACHE_LOCK:
-                _DOMAIN_CACHE[domain_src.text] = domain
-                while len(_DOMAIN_CACHE) > _DOMAIN_CACHE_SIZE:
-                    _DOMAIN_CACHE.popitem(last=False)
+            _DOMAIN_CACHE.put(domain_src.text, domain, DOMAIN_BYTES_PER_CHAR * len(domain_src.text))
     _warn_domain_mismatch(domain.name, problem_src)
     problem_name, _ = declared_name(problem_src, "problem")
     return Task(

@@ -14,8 +14,11 @@ import tracemalloc
 import pytest
 
 from gideon_cd.errors import LimitError, TimeLimitReached, WorkCancelled, WorkStopped
+from gideon_cd.pddl import domain_graph, matching
+from gideon_cd.pddl import task as task_module
 from gideon_cd.pddl.budget import DEFAULT_MAX_GROUNDING, UNLIMITED, Budget
 from gideon_cd.pddl.logic import GroundAction
+from gideon_cd.pddl.matching import domain_from_text, match_domain
 from gideon_cd.pddl.plan_text import read_plan
 from gideon_cd.pddl.shorten import shortened_steps
 from gideon_cd.pddl.simulator import Simulator
@@ -151,6 +154,31 @@ def test_the_sized_cache_evicts_by_bytes_least_recently_used_first() -> None:
     assert not cache.put("huge", "H", 101)  # larger than the whole budget: never kept
     assert cache.get("huge") is None and cache.bytes == 80
     assert cache.put("a", "A2", 10) and cache.bytes == 50 and cache.get("a") == "A2"
+
+
+def test_get_or_make_makes_a_missing_value_once_and_keeps_it_by_its_size() -> None:
+    cache: SizedCache[str, list[int]] = SizedCache(max_bytes=100)
+    made: list[str] = []
+
+    def make(key: str, size: int) -> list[int]:
+        return cache.get_or_make(key, lambda: made.append(key) or [size], lambda value: value[0])
+
+    assert make("a", 60) == [60] and make("a", 60) == [60] and made == ["a"]
+    assert make("b", 60) == [60] and cache.get("a") is None  # 120 bytes: "a" went
+    assert make("huge", 500) == [500] and cache.get("huge") is None and cache.get("b") == [60]
+
+
+def test_domain_caches_are_bounded_in_bytes() -> None:
+    """Parsed domains, domain graphs and matching candidates: many distinct large domains (a hostile client's)
+    never keep more than each cache's byte budget."""
+    base = domain_path("blocksworld").read_text()
+    padding = "; " + "x" * 200_000 + "\n"  # a comment: the same domain, a distinct (large) text
+    problem = sorted(domain_path("blocksworld").parent.glob("examples/*.pddl"))[0].read_text()
+    for i in range(12):
+        text = f"{padding}; {i}\n{base}"
+        assert match_domain(parse_task(text, problem), {"mine": domain_from_text(text)}) is not None
+    for cache in (task_module._DOMAIN_CACHE, domain_graph._GRAPHS, matching._CANDIDATES):
+        assert cache.bytes <= cache.max_bytes
 
 
 def test_a_groundings_estimated_bytes_are_near_what_it_holds() -> None:
