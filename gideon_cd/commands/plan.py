@@ -8,9 +8,10 @@ import sys
 from pathlib import Path
 
 from gideon_cd.commands.threads import add_threads_option, use_blas_threads, use_torch_threads
-from gideon_cd.decoding.modes import DEFAULT_MODE, MODES
+from gideon_cd.decoding.modes import DEFAULT_MODE, MODES, check_mode
 from gideon_cd.errors import GideonError
-from gideon_cd.lm.planning import DEFAULT_MAX_NODES
+from gideon_cd.lm.options import DEFAULT_MAX_NODES, PlanOptions
+from gideon_cd.pddl.budget import DEFAULT_MAX_GROUNDING
 from gideon_cd.pddl.source import check_input_file
 from gideon_cd.resources import default_model_dir, domain_file
 
@@ -41,6 +42,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
         action="store_true",
         help="search mode: after the first plan, search on for shorter ones until --time-limit, --max-nodes "
         "or the end of the search space; prints the shortest",
+    )
+    p.add_argument(
+        "--max-grounding",
+        type=int,
+        default=DEFAULT_MAX_GROUNDING,
+        help=f"most ground actions a problem may have; a larger one is refused at once ({DEFAULT_MAX_GROUNDING:,}; "
+        "0: no limit)",
     )
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1... (default: cuda when available)")
     p.add_argument(
@@ -73,8 +81,10 @@ def run(args: argparse.Namespace) -> int:
         raise GideonError(f"--max-nodes must be >= 0, got {args.max_nodes}")
     if args.temperature < 0:
         raise GideonError(f"--temperature must be >= 0, got {args.temperature}")
-    if args.anytime and args.mode != "search":
-        raise GideonError(f"anytime applies to search mode only, not {args.mode} mode")  # before loading the model
+    if args.max_grounding < 0:
+        raise GideonError(f"--max-grounding must be >= 0, got {args.max_grounding}")
+    options = plan_options(args)
+    options.check(check_mode(args.mode))  # before loading the model
     for path, kind in ((args.domain, "domain"), (args.problem, "problem")):
         check_input_file(path, kind)  # before the model loads: missing, a device or FIFO, too large
     loaded = _load(args)
@@ -86,13 +96,7 @@ def run(args: argparse.Namespace) -> int:
         args.problem,
         loaded,
         args.mode,
-        max_steps=args.max_steps,
-        temperature=args.temperature,
-        time_limit=args.time_limit,
-        any_domain=args.any_domain,
-        max_nodes=args.max_nodes,
-        anytime=args.anytime,
-        shorten=args.shorten,
+        options=options,
     ):
         if not isinstance(item, PlannedStep):
             result = item
@@ -114,6 +118,20 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     return 0 if result.status == "solved" else 1
+
+
+def plan_options(args: argparse.Namespace) -> PlanOptions:
+    """The plan's options as the command line sets them."""
+    return PlanOptions(
+        max_steps=args.max_steps,
+        temperature=args.temperature,
+        time_limit=args.time_limit,
+        any_domain=args.any_domain,
+        max_nodes=args.max_nodes,
+        anytime=args.anytime,
+        max_grounding=args.max_grounding or None,
+        shorten=args.shorten,
+    )
 
 
 def _load(args: argparse.Namespace):

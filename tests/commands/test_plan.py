@@ -104,6 +104,16 @@ def test_anytime_outside_search_mode_exits_2(model_dir, capsys):
     assert out == "" and err == "error: anytime applies to search mode only, not state mode\n"
 
 
+def test_max_grounding_refuses_a_problem_that_grounds_to_more_and_zero_lifts_the_limit(capsys):
+    """The bundled model's helpful line grounds the task: ``--max-grounding`` bounds it, and names itself."""
+    problem = str(domains_dir() / "blocksworld" / "examples" / "problem_00001.pddl")
+    assert main(["plan", "blocksworld", problem, "--max-grounding", "1"]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and "--max-grounding" in err and len(err.strip().splitlines()) == 1
+    assert main(["plan", "blocksworld", problem, "--max-grounding", "0", "--shorten"]) == 0
+    assert capsys.readouterr().err.startswith("solved:")
+
+
 @pytest.fixture(scope="module")
 def broken_model_dir(tmp_path_factory):
     """A model whose embedding table is smaller than its tokenizer: its first forward pass fails inside generate."""
