@@ -65,7 +65,7 @@ from typing import Any
 
 import numpy as np
 
-from gideon_cd.errors import GideonError, InternalError, ModelError
+from gideon_cd.errors import GideonError, InternalError, ModelError, WorkStopped
 from gideon_cd.lm.context import PlanContext
 from gideon_cd.lm.loading import is_lite
 from gideon_cd.lm.prompts import STEPWISE_FORMATS, answer_ids, build_prompt, helpful_set, prompt_ids
@@ -360,7 +360,10 @@ class _Search:
             if stop is not None:
                 return (stop, None) if self.best is None else (Status.SOLVED, self.best)
             began = time.monotonic()
-            node = self._expand(node)
+            try:  # a stepwise prompt's helpful line grounds and evaluates the task, under the plan's budget
+                node = self._expand(node)
+            except WorkStopped as exc:  # out of time or cancelled meanwhile: as _stop_reason would say next
+                return (Status(exc.status), None) if self.best is None else (Status.SOLVED, self.best)
             self.slowest = max(self.slowest, time.monotonic() - began)
 
     def _found(self, node: _Node) -> None:
