@@ -42,19 +42,10 @@ LAYERS = {
     "decoding": {"pddl", "planners", "decoding"},
     "lm": {"pddl", "planners", "data", "decoding", "lm"},
 }
-# TEMPORARY, for the coordinator to empty: modules other helpers are splitting by concept as of 2026-12-24
+# TEMPORARY, for the coordinator to empty: modules other helpers are still splitting by concept as of 2026-12-24
 # (issue #35, item 4), exempt from the length limits until they land. Each must go once it is split.
 BEING_SPLIT = {
-    "lm/planning.py": "H3a",
-    "lm/batch.py": "H3a",
-    "benchmark/runner.py": "H3a",
-    "data/pipeline.py": "H5",
-}
-# TEMPORARY, for the coordinator to empty: private names still imported across packages, being replaced
-# by public ones as of 2026-12-24 (issue #35, item 3: H3a's public planning options record).
-PRIVATE_IMPORTS_BEING_REMOVED = {
-    ("service/app.py", "gideon_cd.lm.planning", "_Options"),
-    ("service/batching.py", "gideon_cd.lm.planning", "_StepwiseRun"),
+    "benchmark/runner.py": "H3a",  # run_benchmark() is 63 lines
 }
 
 
@@ -125,7 +116,5 @@ def test_no_private_name_is_imported_across_packages() -> None:
             private += [part for part in module.split(".") if part.startswith("_") and not part.startswith("__")]
             if target == layer_of(relative) or not private:
                 continue
-            for name in private:
-                if (relative, module, name) not in PRIVATE_IMPORTS_BEING_REMOVED:
-                    crossing.append(f"gideon_cd/{relative}:{line}: from {module} import {name}")
+            crossing.extend(f"gideon_cd/{relative}:{line}: from {module} import {name}" for name in private)
     assert not crossing, "make it public where another package needs it:\n" + "\n".join(crossing)

@@ -29,6 +29,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 from starlette.concurrency import run_in_threadpool
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from gideon_cd.decoding.modes import Mode
 from gideon_cd.errors import GideonError, InternalError
@@ -42,18 +43,17 @@ from gideon_cd.pddl.validate import replay
 from gideon_cd.service.batching import Batcher
 from gideon_cd.service.completions import complete
 from gideon_cd.service.concurrency import Admission, Job, Overloaded, Worker
-from gideon_cd.service.limits import ApiKeyAuth, BodySizeLimit, InternalErrorGuard
-from gideon_cd.service.model_ids import UnknownModel, check_requested_model, model_id
+from gideon_cd.service.limits import ApiKeyAuth, BodySizeLimit, InternalErrorGuard, JsonBodyCheck, internal_message
+from gideon_cd.service.model_ids import UnknownModel, check_requested_model, model_id, named_by_id
 from gideon_cd.service.page import add_page_routes
 from gideon_cd.service.schemas import (
     CompletionRequest,
     PlanRequest,
     ValidateRequest,
     error_body,
-    gideon_error_body,
     json_path,
 )
-from gideon_cd.service.tasks import load_request_task
+from gideon_cd.service.tasks import client_error_body, load_request_task
 
 log = logging.getLogger("gideon_cd.service")
 
@@ -91,7 +91,8 @@ class Service:
     """What the endpoints share: the model, the limits, the admission gate and the worker threads."""
 
     def __init__(self, model: Any, config: ServiceConfig, stream_plan: StreamPlan | None) -> None:
-        self.model = model
+        self.model_id = model_id(getattr(model, "name", None))  # what clients see: a name, never a path
+        self.model = named_by_id(model, self.model_id)  # so messages built from the model's name show no path
         self.config = config
         self.admission = Admission(config.max_concurrency, config.queue_size)
         self.worker = Worker(self.admission)
@@ -102,7 +103,6 @@ class Service:
         self.started = time.time()
         self.counts = {"accepted": 0, "rejected": 0, "cancelled": 0, "failed": 0}
         self.jobs: set[Job] = set()
-        self.model_id = model_id(getattr(model, "name", None))  # what clients see: a name, never a path
 
     def batches(self, mode: Mode) -> bool:
         """Whether a plan request in ``mode`` joins the batcher (the real planner, a stepwise model, not search)."""
@@ -232,6 +232,7 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
 
     app = FastAPI(title="gideon-cd planning service", version="1", lifespan=lifespan)
     app.state.service = service
+    app.add_middleware(JsonBodyCheck)  # inside the size limit: reads a bounded body
     app.add_middleware(BodySizeLimit, max_bytes=service.config.max_body_bytes)
     if service.config.api_key:  # outside the size limit: no body is read for a request without the key
         app.add_middleware(ApiKeyAuth, api_key=service.config.api_key)
@@ -484,19 +485,24 @@ def _usage(completion: Any) -> dict[str, int]:
 
 
 def _error_json(exc: BaseException) -> dict[str, Any]:
-    if isinstance(exc, GideonError):
-        return gideon_error_body(exc)
-    return error_body("InternalError", f"{type(exc).__name__}: {exc}")
+    if isinstance(exc, GideonError) and not isinstance(exc, InternalError):
+        return client_error_body(exc)
+    return error_body("InternalError", internal_message(exc))
 
 
 def _add_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(GideonError)
     async def user_error(_request: Request, exc: GideonError) -> JSONResponse:
-        return JSONResponse(gideon_error_body(exc), status_code=400)
+        return JSONResponse(client_error_body(exc), status_code=400)
 
     @app.exception_handler(InternalError)  # more specific than GideonError: not the user's fault
     async def internal_error(_request: Request, exc: InternalError) -> JSONResponse:
-        return JSONResponse(gideon_error_body(exc), status_code=500)
+        return JSONResponse(error_body("InternalError", internal_message(exc)), status_code=500)
+
+    @app.exception_handler(StarletteHTTPException)  # unknown paths, wrong methods: the one error shape
+    async def http_error(_request: Request, exc: StarletteHTTPException) -> JSONResponse:
+        kind = {404: "NotFound", 405: "MethodNotAllowed"}.get(exc.status_code, "HTTPError")
+        return JSONResponse(error_body(kind, str(exc.detail)), status_code=exc.status_code, headers=exc.headers)
 
     @app.exception_handler(RequestValidationError)
     async def bad_body(_request: Request, exc: RequestValidationError) -> JSONResponse:

@@ -16,6 +16,7 @@ from typing import Any
 
 from gideon_cd.errors import GideonError
 from gideon_cd.lm.loading import pad_token_id
+from gideon_cd.service.limits import lone_surrogate
 from gideon_cd.service.schemas import CompletionRequest
 
 
@@ -40,7 +41,11 @@ def complete(
     from transformers import StoppingCriteriaList
 
     tokenizer, model = loaded.tokenizer, loaded.model
-    input_ids = tokenizer(str(request.prompt), return_tensors="pt")["input_ids"].to(model.device)
+    prompt = str(request.prompt)
+    bad = lone_surrogate(prompt)
+    if bad is not None:  # the tokenizer would fail with a TypeError
+        raise GideonError(f"prompt is not valid Unicode: a lone surrogate at character {bad}", json_path="$.prompt")
+    input_ids = tokenizer(prompt, return_tensors="pt")["input_ids"].to(model.device)
     n_prompt = int(input_ids.shape[1])
     if n_prompt == 0:
         raise GideonError("empty prompt", json_path="$.prompt")

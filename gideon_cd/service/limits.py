@@ -1,4 +1,5 @@
-"""ASGI guards around the app: API-key authentication (401), a request body size limit (413), a last-resort 500.
+"""ASGI guards around the app: API-key authentication (401), a request body size limit (413), a check that a
+JSON body is JSON the endpoints can read (400), a last-resort 500.
 
 The key guard checks ``Authorization: Bearer <key>`` as OpenAI-compatible
 servers do, comparing in constant time (``hmac.compare_digest``), before any
@@ -7,6 +8,11 @@ body is read; ``/health`` stays open so load balancers and probes need no key.
 The size guard reads the whole body itself (it is small by construction), so a
 body sent in chunks without a ``Content-Length`` is bounded as well as one that
 declares its size; the endpoint then receives it in one piece.
+
+The JSON guard refuses, in the service's one error shape, what would otherwise reach
+the endpoints as FastAPI's ``{"detail": ...}`` or a 500: a body that is not UTF-8,
+not JSON, nested deeper than any request needs, or holding text that is not valid
+Unicode (a lone surrogate such as ``"\\ud800"``, which no encoder can write back).
 
 The error guard answers an unexpected exception with a JSON 500 and *does not
 re-raise* it (Starlette's own handler re-raises, and uvicorn then drops the
@@ -18,14 +24,18 @@ from __future__ import annotations
 import hmac
 import json
 import logging
+import re
+from typing import Any
 
-from gideon_cd.service.schemas import error_body
+from gideon_cd.errors import GideonError
+from gideon_cd.service.schemas import error_body, json_path
 
 log = logging.getLogger("gideon_cd.service")
 
 
 OPEN_PATHS = frozenset({"/health", "/"})  # answered without a key: health, and the planning page
 OPEN_PREFIXES = ("/static/",)  # the page's own files; the page sends the key (its Token field) on API calls
+MAX_JSON_DEPTH = 32  # nesting a request body may have; every endpoint's body needs 3 levels at most
 
 
 async def send_json(
@@ -121,6 +131,125 @@ class BodySizeLimit:
         await send_json(send, 413, error_body("RequestTooLarge", message), close=True)
 
 
+class JsonBodyCheck:
+    """400 for a request body that is not UTF-8 JSON nested at most ``max_depth`` deep, with valid Unicode text.
+
+    Runs inside :class:`BodySizeLimit`, so the body it reads is bounded. Bodies with a
+    content type other than JSON (or none) are left to the endpoint, which refuses them.
+    """
+
+    def __init__(self, app, max_depth: int = MAX_JSON_DEPTH) -> None:
+        self.app = app
+        self.max_depth = max_depth
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] != "http" or scope["method"] in ("GET", "HEAD", "OPTIONS") or not _json_content(scope):
+            await self.app(scope, receive, send)
+            return
+        chunks: list[bytes] = []
+        more = True
+        while more:
+            message = await receive()
+            if message["type"] == "http.disconnect":
+                return
+            chunks.append(message.get("body", b""))
+            more = message.get("more_body", False)
+        body = b"".join(chunks)
+        problem = json_body_problem(body, self.max_depth) if body else None
+        if problem is not None:
+            await send_json(send, 400, problem)
+            return
+        delivered = False
+
+        async def replay():
+            nonlocal delivered
+            if not delivered:
+                delivered = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
+
+        await self.app(scope, replay, send)
+
+
+def _json_content(scope) -> bool:
+    """Whether FastAPI would read this request's body as JSON: no content type, or a JSON one."""
+    content_type = dict(scope.get("headers") or []).get(b"content-type")
+    if content_type is None:
+        return True
+    kind = content_type.split(b";", 1)[0].strip().lower()
+    return kind == b"application/json" or kind.endswith(b"+json")
+
+
+def json_body_problem(body: bytes, max_depth: int = MAX_JSON_DEPTH) -> dict[str, Any] | None:
+    """The error body for ``body`` if it is not UTF-8 JSON at most ``max_depth`` deep with valid text, else None."""
+    try:
+        text = body.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        message = f"request body is not UTF-8 text: byte {exc.start} (0x{body[exc.start]:02x}) starts no character"
+        return error_body("InvalidRequest", message)
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        return error_body("InvalidRequest", f"request body is not JSON: {exc.msg}", line=exc.lineno, column=exc.colno)
+    except RecursionError:
+        return error_body("InvalidRequest", f"request body nests JSON deeper than {max_depth} levels")
+    return _value_problem(value, max_depth)
+
+
+def _value_problem(value: Any, max_depth: int) -> dict[str, Any] | None:
+    """The error body for the first string (or key) in ``value`` that is not valid Unicode, or nesting too deep."""
+    stack: list[tuple[Any, tuple[Any, ...]]] = [(value, ())]
+    while stack:
+        item, loc = stack.pop()
+        if len(loc) > max_depth:
+            where = json_path(loc)
+            message = f"request body nests JSON deeper than {max_depth} levels (an endpoint's body needs at most 3)"
+            return error_body("InvalidRequest", message, json_path=where)
+        if isinstance(item, str):
+            at = lone_surrogate(item)
+            if at is not None:
+                where = json_path(loc)
+                message = (
+                    f"{where}: text is not valid Unicode: a lone surrogate U+{ord(item[at]):04X} at character {at}"
+                )
+                return error_body("InvalidRequest", message, json_path=where)
+        elif isinstance(item, dict):
+            for key, inner in item.items():
+                if lone_surrogate(key) is not None:
+                    where = json_path(loc)
+                    return error_body("InvalidRequest", f"{where}: a key is not valid Unicode", json_path=where)
+                stack.append((inner, (*loc, key)))
+        elif isinstance(item, list):
+            stack.extend((inner, (*loc, i)) for i, inner in enumerate(item))
+    return None
+
+
+def lone_surrogate(text: str) -> int | None:
+    """The index of the first character of ``text`` that UTF-8 cannot encode (a lone surrogate), or None."""
+    if text.isascii():
+        return None
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError as exc:
+        return exc.start
+    return None
+
+
+_SERVER_PATH = re.compile(r"(?<![\w.~-])(?:/[^\s/'\"()<>:,]+)+/([^\s/'\"()<>:,]+)")
+
+
+def without_server_paths(text: str) -> str:
+    """``text`` with every absolute path cut to its last part (``/srv/x/model.json`` -> ``model.json``)."""
+    return _SERVER_PATH.sub(r"\1", text)
+
+
+def internal_message(exc: BaseException) -> str:
+    """What a 500 tells the client of an unexpected ``exc``: its type and text, without server paths."""
+    if isinstance(exc, GideonError):  # an InternalError: its message says what failed
+        return without_server_paths(exc.message)
+    return without_server_paths(f"{type(exc).__name__}: {exc}")
+
+
 class InternalErrorGuard:
     def __init__(self, app) -> None:
         self.app = app
@@ -141,4 +270,4 @@ class InternalErrorGuard:
         except Exception as exc:
             log.error("internal error in %s %s", scope.get("method"), scope.get("path"), exc_info=exc)
             if not started:
-                await send_json(send, 500, error_body("InternalError", f"{type(exc).__name__}: {exc}"))
+                await send_json(send, 500, error_body("InternalError", internal_message(exc)))

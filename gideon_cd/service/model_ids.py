@@ -3,12 +3,16 @@
 ``default`` for the bundled model, the folder's name for a local checkpoint
 folder, the hub id for a hub model. A request may name the model by this id
 (OpenAI clients always send one); any other name gets 404, as OpenAI-compatible
-servers answer an unknown model.
+servers answer an unknown model. The service holds its model under this id
+(:func:`named_by_id`), so a message the planner builds from the model's name
+(an unknown domain's, say) names it as clients know it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
+from typing import Any
 
 from gideon_cd.resources import default_model_dir
 
@@ -35,6 +39,13 @@ def model_id(name: str | None) -> str:
     if resolved == default_model_dir().resolve():
         return DEFAULT_MODEL_ID
     return resolved.name
+
+
+def named_by_id(model: Any, served: str) -> Any:
+    """``model`` (a :class:`~gideon_cd.lm.loading.LoadedModel`) under the name ``served``; anything else as it is."""
+    if dataclasses.is_dataclass(model) and not isinstance(model, type) and hasattr(model, "name"):
+        return dataclasses.replace(model, name=served)
+    return model
 
 
 def check_requested_model(requested: str | None, served: str) -> None:

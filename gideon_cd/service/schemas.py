@@ -14,7 +14,7 @@ from gideon_cd.pddl.budget import DEFAULT_MAX_GROUNDING
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)  # strict: a bool is no int (max_steps: true), nor "1" one
 
 
 class _TaskSource(_Strict):
@@ -39,7 +39,7 @@ class PlanRequest(_TaskSource):
     """
 
     model: str | None = Field(None, description="the served model's id (see /v1/models); any other gets 404")
-    mode: Mode = DEFAULT_MODE
+    mode: Mode = Field(DEFAULT_MODE, strict=False)  # the enum from its JSON string
     max_steps: int = Field(200, ge=1)
     temperature: float = Field(0.0, ge=0.0, le=5.0)
     state: list[str] | None = Field(
@@ -84,7 +84,7 @@ class ValidateRequest(_TaskSource):
 class CompletionRequest(BaseModel):
     """The subset of OpenAI's ``/v1/completions`` body that a single local model can honour."""
 
-    model_config = ConfigDict(extra="ignore")  # OpenAI clients send fields we do not use (user, logit_bias...)
+    model_config = ConfigDict(extra="ignore", strict=True)  # OpenAI clients send fields we do not use (user...)
 
     model: str | None = None
     prompt: str | list[str]
