@@ -7,15 +7,17 @@ mixins. Engine parameters (``params={...}``): ``mode`` (free, grammar, state, se
 (seconds; ``solve(timeout=...)`` may shorten it), ``max_steps``, ``max_nodes`` and
 ``anytime`` (search mode: search on for shorter plans until the time limit; a plan
 proven shortest is ``SOLVED_OPTIMALLY``), ``temperature`` and ``any_domain`` (plan a
-domain the model was not trained on anyway). A problem outside
+domain the model was not trained on anyway), and the other :class:`~gideon_cd.lm.options.PlanOptions`
+fields in :data:`PARAMETERS` (``shorten`` on by default, as ``plan()`` has it). A problem outside
 :meth:`GideonEngine.supported_kind`, one whose written PDDL gideon-cd cannot read, or
 a domain the model does not know gets UP's ``UNSUPPORTED_PROBLEM`` with the reason in
 its log messages; a bad parameter (an unknown mode, a model that cannot be loaded)
-raises :class:`~gideon_cd.errors.GideonError`.
+raises :class:`~gideon_cd.errors.GideonError`, and an unknown one a ``TypeError``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from collections.abc import Callable
 from typing import IO, Any
@@ -37,7 +39,8 @@ from unified_planning.plans import PlanKind
 
 from gideon_cd.decoding.modes import DEFAULT_MODE, check_mode
 from gideon_cd.errors import GideonError, InternalError, PDDLError
-from gideon_cd.lm.planning import DEFAULT_MAX_NODES, PlanResult, Status, stream_plan
+from gideon_cd.lm.options import PlanOptions
+from gideon_cd.lm.planning import PlanResult, Status, stream_plan
 from gideon_cd.lm.recognition import UnknownDomainError
 from gideon_cd.pddl.validate import validate_text
 from gideon_cd.up import ENGINE_NAME
@@ -65,30 +68,21 @@ _STATUS = {
 class GideonEngine(Engine, OneshotPlannerMixin, PlanValidatorMixin):
     """gideon-cd's planner (an LM writes the plan under the simulator's constraint) and validator, for UP."""
 
-    def __init__(  # noqa: PLR0913 -- UP passes every engine parameter as a keyword
-        self,
-        mode: str = str(DEFAULT_MODE),
-        model: Any = None,
-        time_limit: float | None = None,
-        max_steps: int = 200,
-        max_nodes: int = DEFAULT_MAX_NODES,
-        temperature: float = 0.0,
-        any_domain: bool = False,
-        anytime: bool = False,
-        shorten: bool = True,
-    ) -> None:
+    def __init__(self, mode: str = str(DEFAULT_MODE), model: Any = None, **params: Any) -> None:
+        """``params``: UP's engine parameters other than ``mode`` and ``model``, the :data:`PARAMETERS`."""
+        unknown = sorted(set(params) - set(PARAMETERS))
+        if unknown:
+            raise TypeError(
+                f"unknown gideon-cd engine parameter(s) {', '.join(unknown)}; "
+                f"known: mode, model, {', '.join(PARAMETERS)}"
+            )
         Engine.__init__(self)
         OneshotPlannerMixin.__init__(self)
         PlanValidatorMixin.__init__(self)
         self.mode = check_mode(mode)
         self.model = model
-        self.time_limit = None if time_limit is None else float(time_limit)
-        self.max_steps = int(max_steps)
-        self.max_nodes = int(max_nodes)
-        self.temperature = float(temperature)
-        self.any_domain = _flag(any_domain)
-        self.anytime = _flag(anytime)
-        self.shorten = _flag(shorten)  # the plan returned leaves out the actions its goal does not need, as plan()
+        given = {name: PARAMETERS[name](value) for name, value in params.items()}
+        self.options = dataclasses.replace(PlanOptions(shorten=True), **given)  # shortened by default, as plan()
 
     @property
     def name(self) -> str:
@@ -142,19 +136,8 @@ class GideonEngine(Engine, OneshotPlannerMixin, PlanValidatorMixin):
         """Run gideon-cd's planner on the written task; each action goes to ``output_stream`` as it is planned
         (as written: the plan returned is shortened unless the engine's ``shorten`` is off)."""
         result = None
-        for item in stream_plan(
-            up_task.task,
-            None,
-            model=self.model,
-            mode=self.mode,
-            max_steps=self.max_steps,
-            temperature=self.temperature,
-            time_limit=time_limit,
-            any_domain=self.any_domain,
-            max_nodes=self.max_nodes,
-            anytime=self.anytime,
-            shorten=self.shorten,
-        ):
+        options = dataclasses.replace(self.options, time_limit=time_limit)
+        for item in stream_plan(up_task.task, None, model=self.model, mode=self.mode, options=options):
             if isinstance(item, PlanResult):
                 result = item
             elif output_stream is not None:
@@ -165,7 +148,7 @@ class GideonEngine(Engine, OneshotPlannerMixin, PlanValidatorMixin):
 
     def _limit(self, timeout: float | None) -> float | None:
         """The tighter of the engine's ``time_limit`` and this call's ``timeout``."""
-        limits = [t for t in (self.time_limit, timeout) if t is not None]
+        limits = [t for t in (self.options.time_limit, timeout) if t is not None]
         return min(limits) if limits else None
 
     def _plan_result(
@@ -226,3 +209,26 @@ def _metrics(result: PlanResult) -> dict[str, str]:
 def _flag(value: Any) -> bool:
     """A boolean engine parameter: UP may hand it over as a string ("true", "False")."""
     return value if isinstance(value, bool) else str(value).lower() == "true"
+
+
+def _seconds(value: Any) -> float | None:
+    return None if value is None else float(value)
+
+
+def _count(value: Any) -> int | None:
+    return None if value is None else int(value)
+
+
+PARAMETERS: dict[str, Callable[[Any], Any]] = {  # engine parameter -> its PlanOptions value from what UP passes
+    "time_limit": _seconds,  # seconds; solve(timeout=...) may shorten it
+    "max_steps": int,
+    "max_nodes": int,
+    "temperature": float,
+    "any_domain": _flag,
+    "anytime": _flag,
+    "shorten": _flag,  # the plan returned leaves out the actions its goal does not need, as plan()
+    "stop_at_goal": _flag,
+    "avoid_loops": _flag,
+    "helpful_pruning": _flag,
+    "max_grounding": _count,
+}

@@ -206,6 +206,22 @@ def test_engine_parameters_bound_the_plan_and_an_unsolved_plan_is_no_plan():
         OneshotPlanner(name="gideon-cd", params={"mode": "beam"})
 
 
+def test_engine_parameters_are_the_plan_options_of_the_same_names_and_an_unknown_one_is_a_type_error():
+    import dataclasses
+
+    from gideon_cd.lm.options import PlanOptions
+    from gideon_cd.up.engine import PARAMETERS, GideonEngine
+
+    assert set(PARAMETERS) <= {f.name for f in dataclasses.fields(PlanOptions)}
+    strings = {"max_steps": "7", "any_domain": "true", "shorten": "False", "time_limit": "2.5", "max_grounding": None}
+    with OneshotPlanner(name="gideon-cd", params=strings) as planner:
+        options = planner.options
+    assert options == PlanOptions(max_steps=7, any_domain=True, shorten=False, time_limit=2.5, max_grounding=None)
+    assert GideonEngine().options == PlanOptions(shorten=True)  # shortened by default, as plan()
+    with pytest.raises(TypeError, match="unknown gideon-cd engine parameter.* max_step;"):
+        GideonEngine(max_step=3)
+
+
 def test_a_numeric_problem_is_refused_with_ups_status():
     problem, rooms, move = toy_problem()
     battery = Fluent("battery", IntType(0, 10))
