@@ -159,6 +159,20 @@ class Service:
         self.jobs.add(job)
         return job
 
+    async def call(self, request: Request, work: Callable[[threading.Event], Any]) -> Any:
+        """``work(stop_event)``'s value, run in a worker thread under admission control (429 when full).
+
+        For the endpoints that need no model (validate, trace): they hold a slot as
+        planning does, so a flood of them is refused, not queued without end.
+        ``stop_event`` is set when the client leaves or the request's time is up.
+        """
+        timeout = self.config.request_timeout
+        job = await self.start(request, lambda _emit, stop_event: work(stop_event), wait_s=timeout)
+        value = await _last(self.outcomes(request, job, time.monotonic() + timeout))
+        if value is None:
+            raise ClientGone()
+        return value
+
     async def outcomes(self, request: Request, job: Job, deadline: float) -> AsyncIterator[tuple[str, Any]]:
         """``("item", x)`` for each thing the job emits, ``("tick", None)`` while waiting, then ``("done", value)``.
 
@@ -243,8 +257,9 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
     add_page_routes(app)  # the planning page at / (gideon_cd/service/page.py)
 
     @app.post("/v1/validate")
-    async def validate_plan(body: ValidateRequest) -> dict[str, Any]:
-        return await run_in_threadpool(_validate, body)
+    async def validate_plan(request: Request, body: ValidateRequest) -> dict[str, Any]:
+        """The plan's replay report; it holds a slot while it runs (429 when the server is full)."""
+        return await service.call(request, lambda _stop_event: _validate(body))
 
     @app.post("/v1/plan")
     async def plan(request: Request, body: PlanRequest) -> Response:

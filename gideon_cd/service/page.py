@@ -6,18 +6,28 @@ text, to fill the page's editors); ``POST /v1/trace`` replays a plan and returns
 the fluent state after every executable step and which goal conjuncts hold in it,
 so the page can show each step's state and tick the goals off as a plan streams
 in (the plan stream itself stays as it is: the page traces the plan so far).
+
+A trace grows as steps x fluent facts (4,000 steps over 3,000 objects would be
+hundreds of megabytes), so it is bounded: it runs under admission control like
+planning (429 when the server is full) and lists at most :data:`MAX_TRACE_BYTES`
+of atom text; a longer one is refused with 413 naming that limit, before more is
+built. ``/v1/validate`` checks a plan of any length with an answer that does not
+grow with the states.
 """
 
 from __future__ import annotations
 
+import json
+import threading
 from pathlib import Path
 from typing import Any
 
-from fastapi import FastAPI
-from fastapi.responses import FileResponse
+from fastapi import FastAPI, Request
+from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from starlette.concurrency import run_in_threadpool
 
+from gideon_cd.errors import GideonError
 from gideon_cd.pddl.logic import conjuncts, format_atom, format_formula
 from gideon_cd.pddl.plan_text import PlanStep, parse_plan
 from gideon_cd.pddl.simulator import Simulator, State
@@ -26,9 +36,18 @@ from gideon_cd.pddl.task import Task
 from gideon_cd.pddl.validate import replay
 from gideon_cd.resources import bundled_domains, domain_path
 from gideon_cd.service.schemas import ValidateRequest
-from gideon_cd.service.tasks import load_request_task
+from gideon_cd.service.tasks import client_error_body, load_request_task
 
 STATIC = Path(__file__).resolve().parent / "static"
+MAX_TRACE_BYTES = 16 << 20  # atom text a trace may list (about its answer's size); a longer one gets 413
+
+
+class TraceTooLarge(GideonError):
+    """A trace would list more atom text than its limit allows (413)."""
+
+
+class TraceStopped(GideonError):
+    """The client left, or the request's time ran out, while its trace was built."""
 
 
 def add_page_routes(app: FastAPI) -> None:
@@ -43,10 +62,18 @@ def add_page_routes(app: FastAPI) -> None:
     async def domains() -> dict[str, Any]:
         return await run_in_threadpool(bundled_examples)
 
-    @app.post("/v1/trace")
-    async def trace_plan(body: ValidateRequest) -> dict[str, Any]:
-        """The states a plan passes through (same body as ``/v1/validate``)."""
-        return await run_in_threadpool(_trace, body)
+    @app.post("/v1/trace", response_model=None)
+    async def trace_plan(request: Request, body: ValidateRequest) -> Response:
+        """The states a plan passes through (same body as ``/v1/validate``).
+
+        It holds a slot while it runs (429 when the server is full), and a trace that
+        would list more than :data:`MAX_TRACE_BYTES` of atoms gets 413, naming the limit.
+        """
+        try:
+            content = await request.app.state.service.call(request, lambda stop_event: _trace_json(body, stop_event))
+        except TraceTooLarge as exc:
+            return JSONResponse(client_error_body(exc), status_code=413)
+        return Response(content, media_type="application/json")
 
 
 def bundled_examples() -> dict[str, Any]:
@@ -59,44 +86,86 @@ def bundled_examples() -> dict[str, Any]:
     return {"object": "list", "data": listed}
 
 
-def trace(task: Task, steps: list[PlanStep], state: State | None = None) -> dict[str, Any]:
+def trace(
+    task: Task,
+    steps: list[PlanStep],
+    state: State | None = None,
+    *,
+    max_bytes: int | None = MAX_TRACE_BYTES,
+    stop_event: threading.Event | None = None,
+) -> dict[str, Any]:
     """The plan's replay report, its goal conjuncts, and the fluent state and goal truths before and after each step.
 
     States list only fluent facts (static ones never change and would drown the rest); a
     step's ``added``/``deleted`` are its changes. The trace stops at the first step that
-    cannot run, which the report describes.
+    cannot run, which the report describes. Raises :class:`TraceTooLarge` as soon as the
+    atoms listed pass ``max_bytes`` of text (``None``: no limit), and :class:`TraceStopped`
+    once ``stop_event`` is set.
     """
     sim = Simulator(task)
     start = sim.initial_state if state is None else state
     report = replay(sim, steps, start)
     goals = conjuncts(task.goal)
-    states = [start]
-    for step in steps[: report.executable_steps]:
-        states.append(sim.apply(states[-1], step.action, check=False))
+    runnable = steps[: report.executable_steps]
+    texts: dict[Any, str] = {}
+    listed = 0  # bytes of JSON so far: atoms with their quotes and commas, goal truths, keys
 
-    def snapshot(now: State, before: State | None) -> dict[str, Any]:
-        fluent = {atom for atom in now if atom[0] not in task.static_predicates}
-        previous = fluent if before is None else {a for a in before if a[0] not in task.static_predicates}
+    def names(atoms: set) -> list[str]:
+        nonlocal listed
+        out = []
+        for atom in sorted(atoms):
+            text = texts.get(atom)
+            if text is None:
+                text = texts[atom] = format_atom(atom)
+            out.append(text)
+            listed += len(text) + 4
+        return out
+
+    def fluent(now: State) -> set:
+        return {atom for atom in now if atom[0] not in task.static_predicates}
+
+    def snapshot(now: State, facts: set, previous: set) -> dict[str, Any]:
+        nonlocal listed
+        listed += 64 + 6 * len(goals)  # its keys, and a true or false for each goal
         return {
-            "state": [format_atom(a) for a in sorted(fluent)],
-            "added": [format_atom(a) for a in sorted(fluent - previous)],
-            "deleted": [format_atom(a) for a in sorted(previous - fluent)],
+            "state": names(facts),
+            "added": names(facts - previous),
+            "deleted": names(previous - facts),
             "goals": [sim.holds(goal, now, {}) for goal in goals],
         }
 
+    def check(done: int) -> None:
+        if max_bytes is not None and listed > max_bytes:
+            raise TraceTooLarge(
+                f"the trace lists more than {max_bytes:,} bytes of atoms by step {done} of {len(runnable)} (the "
+                f"server's limit, MAX_TRACE_BYTES; a trace grows as steps x fluent facts): trace a prefix of the plan, "
+                "or check the whole plan with /v1/validate, whose answer does not grow with the states",
+                json_path="$.plan",
+            )
+        if stop_event is not None and stop_event.is_set():
+            raise TraceStopped("the trace stopped: the client left or the request's time ran out")
+
+    now, facts = start, fluent(start)
+    initial = snapshot(now, facts, facts)
+    check(0)
+    traced = []
+    for i, step in enumerate(runnable):
+        after = sim.apply(now, step.action, check=False)
+        after_facts = fluent(after)
+        traced.append({"index": i, "action": str(step.action), **snapshot(after, after_facts, facts)})
+        check(i + 1)
+        now, facts = after, after_facts
     return {
         "goals": [format_formula(goal) for goal in goals],
-        "initial": snapshot(start, None),
-        "steps": [
-            {"index": i, "action": str(step.action), **snapshot(states[i + 1], states[i])}
-            for i, step in enumerate(steps[: report.executable_steps])
-        ],
+        "initial": initial,
+        "steps": traced,
         "summary": report.summary(),
         "report": report.to_dict(),
     }
 
 
-def _trace(body: ValidateRequest) -> dict[str, Any]:
+def _trace_json(body: ValidateRequest, stop_event: threading.Event) -> bytes:
+    """The request's trace as JSON, encoded here (a worker thread), not on the event loop."""
     task = load_request_task(body.domain, body.domain_name, body.problem)
     state = state_from_atoms(task, body.state, where="$.state") if body.state is not None else None
-    return trace(task, list(parse_plan(body.plan).steps), state)
+    return json.dumps(trace(task, list(parse_plan(body.plan).steps), state, stop_event=stop_event)).encode()
