@@ -7,12 +7,15 @@ building its prompt ground every action, minutes past the request's time limit, 
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
 import time
 import tracemalloc
 
 import pytest
 
+from gideon_cd import plan
 from gideon_cd.errors import LimitError, TimeLimitReached, WorkCancelled, WorkStopped
 from gideon_cd.pddl import domain_graph, matching
 from gideon_cd.pddl import task as task_module
@@ -219,3 +222,56 @@ def test_the_default_limit_leaves_every_bundled_and_training_size_problem_alone(
         for task in examples(domain):
             assert grounding_bound(Simulator(task)) < DEFAULT_MAX_GROUNDING / 100
     assert grounding_bound(Simulator(blocks_problem(700))) < DEFAULT_MAX_GROUNDING
+
+
+@pytest.fixture(scope="module")
+def thousand_blocks_file(tmp_path_factory) -> str:
+    path = tmp_path_factory.mktemp("bounds") / "blocks-1000.pddl"
+    path.write_text(blocks_problem(1000).problem_text)
+    return str(path)
+
+
+@pytest.mark.slow
+def test_plan_refuses_a_1000_block_problem_at_once(thousand_blocks_file) -> None:
+    """The default: refused before grounding, an error naming the user's file and the flag (exit 2, HTTP 400)."""
+    start = time.monotonic()
+    with pytest.raises(LimitError, match="blocks-1000.pddl: .*more than 1,000,000 actions.*--max-grounding"):
+        plan(domain_path("blocksworld"), thousand_blocks_file, time_limit=5)
+    assert time.monotonic() - start < HANG_S
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["state", "search"])
+def test_plan_with_a_raised_limit_times_out_at_its_time_limit(thousand_blocks_file, mode) -> None:
+    """Grounding under the plan's budget: ``timeout``, not minutes of grounding past the limit."""
+    start = time.monotonic()
+    result = plan(domain_path("blocksworld"), thousand_blocks_file, mode=mode, time_limit=5, max_grounding=5_000_000)
+    assert str(result.status) == "timeout" and not result.actions
+    assert time.monotonic() - start < HANG_S + 5
+
+
+@pytest.mark.slow
+def test_plan_cancelled_while_grounding_ends_as_cancelled(thousand_blocks_file) -> None:
+    stop = threading.Event()
+    timer = threading.Timer(1.0, stop.set)
+    timer.start()
+    try:
+        result = plan(domain_path("blocksworld"), thousand_blocks_file, stop_event=stop, max_grounding=None)
+    finally:
+        timer.cancel()
+    assert str(result.status) == "cancelled"
+
+
+@pytest.mark.slow
+def test_the_cli_refuses_a_1000_block_problem_with_exit_2(thousand_blocks_file) -> None:
+    start = time.monotonic()
+    result = subprocess.run(
+        [sys.executable, "-m", "gideon_cd.cli", "plan", "blocksworld", thousand_blocks_file, "--time-limit", "5"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 2, result
+    assert result.stderr.startswith(f"error: {thousand_blocks_file}: the problem could ground to more than")
+    assert "--max-grounding" in result.stderr and "Traceback" not in result.stderr
+    assert time.monotonic() - start < HANG_S
