@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,8 +21,8 @@ from typing import Any
 from gideon_cd.benchmark.checkpoints import ModelSpec
 from gideon_cd.benchmark.data import BenchProblem, load_split
 from gideon_cd.benchmark.plots import draw_all
-from gideon_cd.benchmark.results import ResultsLog
-from gideon_cd.benchmark.solvers import RunSettings, check_bench_mode, run_model_many, run_planner
+from gideon_cd.benchmark.results import ResultRow, ResultsLog
+from gideon_cd.benchmark.solvers import ModelRun, RunSettings, check_bench_mode, run_model_many, run_planner
 from gideon_cd.benchmark.summary import summarize
 from gideon_cd.benchmark.tables import render_markdown
 from gideon_cd.data.progress import progress_bar
@@ -74,50 +74,79 @@ def run_benchmark(
         check_bench_mode(mode)
     problems = load_split(config.data, config.limit)
     planners = [_planner(b, config.settings) for b in config.baselines]
+    solvers = [model_solver_name(m, mode) for m in config.models for mode in config.modes] + [p.name for p in planners]
+    if len(set(solvers)) != len(solvers):  # before anything is written: a refused run leaves nothing behind
+        raise GideonError("two solvers have the same name: " + ", ".join(solvers))
     out = config.out
     out.mkdir(parents=True, exist_ok=True)
     run_info = _run_info(config, problems, planners)
     _check_resumable(out / "run.json", run_info)
     atomic_write_json(out / "run.json", run_info)
     log = ResultsLog(out / "results.jsonl")
-    solvers = [model_solver_name(m, mode) for m in config.models for mode in config.modes] + [p.name for p in planners]
-    if len(set(solvers)) != len(solvers):
-        raise GideonError("two solvers have the same name: " + ", ".join(solvers))
     todo = [(p, s) for s in solvers for p in problems if (p.id, s) not in log]
     skipped = len(problems) * len(solvers) - len(todo)
     with progress_bar(progress and bool(todo)) as bar:
         bench = bar.add_task("bench", total=len(todo))
-        for spec in config.models:
-            if all((p.id, model_solver_name(spec, mode)) in log for mode in config.modes for p in problems):
-                continue  # every run of this model is done: do not load it
-            loaded = (load or _load_model)(spec, config.device)
-            for mode in config.modes:
-                solver = model_solver_name(spec, mode)
-                missing = [p for p in problems if (p.id, solver) not in log]
-                bar.update(bench, description=f"{solver} ({config.batch_size} at a time)")
-                rows = run_model_many(
-                    missing,
-                    loaded,
-                    mode,
-                    solver,
-                    spec.label,
-                    spec.train_step,
-                    config.settings,
-                    config.batch_size,
-                    config.workers,
-                )
-                for row in rows:
-                    log.append(row)
-                    bar.advance(bench)
-            release_model(loaded)  # one checkpoint in memory at a time, however many the folder holds
-            del loaded
-        for planner in planners:
-            for problem in problems:
-                if (problem.id, planner.name) in log:
-                    continue
-                bar.update(bench, description=f"{planner.name} {problem.id[:12]}")
-                log.append(run_planner(problem, planner, config.settings))
+
+        def logged(rows: Iterable[ResultRow]) -> None:
+            for row in rows:
+                log.append(row)
                 bar.advance(bench)
+
+        def doing(description: str) -> None:
+            bar.update(bench, description=description)
+
+        _run_models(config, problems, log, load or _load_model, logged, doing)
+        _run_planners(planners, problems, config.settings, log, logged, doing)
+    summary, files = _write_summary(config, run_info, problems, solvers, log)
+    return BenchOutcome(summary, len(todo), skipped, files)
+
+
+def _run_models(
+    config: BenchConfig,
+    problems: list[BenchProblem],
+    log: ResultsLog,
+    load: Callable[[ModelSpec, str | None], Any],
+    logged: Callable[[Iterable[ResultRow]], None],
+    doing: Callable[[str], None],
+) -> None:
+    """Every model's missing rows, mode by mode; a model none of whose rows are missing is not loaded."""
+    for spec in config.models:
+        if all((p.id, model_solver_name(spec, mode)) in log for mode in config.modes for p in problems):
+            continue  # every run of this model is done: do not load it
+        loaded = load(spec, config.device)
+        for mode in config.modes:
+            solver = model_solver_name(spec, mode)
+            missing = [p for p in problems if (p.id, solver) not in log]
+            doing(f"{solver} ({config.batch_size} at a time)")
+            run = ModelRun(solver, spec.label, spec.train_step)
+            logged(run_model_many(missing, loaded, mode, run, config.settings, config.batch_size, config.workers))
+        release_model(loaded)  # one checkpoint in memory at a time, however many the folder holds
+        del loaded
+
+
+def _run_planners(
+    planners: list,
+    problems: list[BenchProblem],
+    settings: RunSettings,
+    log: ResultsLog,
+    logged: Callable[[Iterable[ResultRow]], None],
+    doing: Callable[[str], None],
+) -> None:
+    """Every baseline planner's missing rows, problem by problem."""
+    for planner in planners:
+        for problem in problems:
+            if (problem.id, planner.name) in log:
+                continue
+            doing(f"{planner.name} {problem.id[:12]}")
+            logged([run_planner(problem, planner, settings)])
+
+
+def _write_summary(
+    config: BenchConfig, run_info: dict[str, Any], problems: list[BenchProblem], solvers: list[str], log: ResultsLog
+) -> tuple[dict[str, Any], list[Path]]:
+    """Summary, tables and plots from every row of this run's problems and solvers; the summary and the files."""
+    out = config.out
     ids = {p.id for p in problems}
     rows = [r for r in log.rows.values() if r.problem_id in ids and r.solver in set(solvers)]
     summary_config = {**run_info, "domains": sorted({p.domain for p in problems}), "problems": len(problems)}
@@ -125,8 +154,7 @@ def run_benchmark(
     plots = draw_all(summary, rows, solvers, out)
     atomic_write_json(out / "summary.json", summary)
     atomic_write_text(out / "summary.md", render_markdown(summary, plots))
-    files = [out / "results.jsonl", out / "summary.json", out / "summary.md", *(out / p for p in plots)]
-    return BenchOutcome(summary, len(todo), skipped, files)
+    return summary, [out / "results.jsonl", out / "summary.json", out / "summary.md", *(out / p for p in plots)]
 
 
 def _default_batch_size() -> int:

@@ -19,6 +19,7 @@ from gideon_cd.benchmark.results import ResultRow
 from gideon_cd.benchmark.val import run_val
 from gideon_cd.decoding.modes import MODES, check_mode
 from gideon_cd.errors import GideonError
+from gideon_cd.lm.options import PlanOptions
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.plan_text import format_plan, parse_plan
 from gideon_cd.pddl.simulator import Simulator
@@ -53,6 +54,25 @@ class RunSettings:
     temperature: float = 0.0
     validate_exe: str | None = None  # VAL's Validate, when it is to be consulted
     shorten: bool = True  # models' and no-model walks' plans as plan() gives them (shortened), not as written
+
+    def planner_options(self, anytime: bool = False) -> PlanOptions:
+        """The options a model plans every problem with (``anytime``: the benchmark's :data:`ANYTIME` mode)."""
+        return PlanOptions(
+            max_steps=self.max_steps,
+            temperature=self.temperature,
+            time_limit=self.time_limit,
+            anytime=anytime,
+            shorten=self.shorten,
+        )
+
+
+@dataclass(frozen=True)
+class ModelRun:
+    """What a model's result rows are labelled with: the solver's name, the model's label and its training step."""
+
+    solver: str
+    model_label: str
+    train_step: int | None = None
 
 
 def score_plan(problem: BenchProblem, actions: list[GroundAction]) -> ValidationReport:
@@ -113,26 +133,16 @@ def _timed(row: ResultRow, call):
         row.time_s = time.perf_counter() - start
 
 
-def run_model(
-    problem: BenchProblem,
-    loaded,
-    mode: str,
-    solver: str,
-    model_label: str,
-    train_step: int | None,
-    settings: RunSettings,
-) -> ResultRow:
+def run_model(problem: BenchProblem, loaded, mode: str, run: ModelRun, settings: RunSettings) -> ResultRow:
     """Plan ``problem`` with an already loaded model in ``mode``, alone (:func:`run_model_many` batches them)."""
-    return next(run_model_many([problem], loaded, mode, solver, model_label, train_step, settings, batch_size=1))
+    return next(run_model_many([problem], loaded, mode, run, settings, batch_size=1))
 
 
-def run_model_many(  # noqa: PLR0913 -- run_model's arguments, the batch size and the workers
+def run_model_many(
     problems: Sequence[BenchProblem],
     loaded,
     mode: str,
-    solver: str,
-    model_label: str,
-    train_step: int | None,
+    run: ModelRun,
     settings: RunSettings,
     batch_size: int,
     workers: int = 1,
@@ -146,39 +156,27 @@ def run_model_many(  # noqa: PLR0913 -- run_model's arguments, the batch size an
     A problem that cannot be planned (a :class:`GideonError`) gets an ``error`` row with the message.
     """
     from gideon_cd.lm.batch import stream_plan_many
-    from gideon_cd.lm.planning import PlannedStep
+    from gideon_cd.lm.results import PlannedStep
 
     planner_mode, anytime = plan_options(mode)
     events = stream_plan_many(
         [p.task for p in problems],
         loaded,
         planner_mode,
+        options=settings.planner_options(anytime),
         batch_size=batch_size,
-        anytime=anytime,
-        max_steps=settings.max_steps,
-        temperature=settings.temperature,
-        time_limit=settings.time_limit,
         return_exceptions=True,
         workers=workers,
-        shorten=settings.shorten,
     )
     for index, item in events:
         if not isinstance(item, PlannedStep):
-            yield _model_row(problems[index], item, mode, solver, model_label, train_step, settings)
+            yield _model_row(problems[index], item, mode, run, settings)
 
 
-def _model_row(  # noqa: PLR0913 -- run_model's arguments, and what the model returned
-    problem: BenchProblem,
-    result,
-    mode: str,
-    solver: str,
-    model_label: str,
-    train_step: int | None,
-    settings: RunSettings,
-) -> ResultRow:
+def _model_row(problem: BenchProblem, result, mode: str, run: ModelRun, settings: RunSettings) -> ResultRow:
     """The result row of one model plan (``result`` a PlanResult, or the GideonError it raised)."""
-    row = ResultRow(problem.id, problem.domain, solver, "model", "error", False, 0, 0.0)
-    row.model, row.mode, row.train_step = model_label, mode, train_step
+    row = ResultRow(problem.id, problem.domain, run.solver, "model", "error", False, 0, 0.0)
+    row.model, row.mode, row.train_step = run.model_label, mode, run.train_step
     if isinstance(result, GideonError):
         row.message = str(result)
         return finish_row(row, problem, None, settings)

@@ -54,12 +54,6 @@ def test_a_baseline_that_cannot_run_here_is_refused(split, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="gideon_cd/benchmark/runner.py run_benchmark writes run.json before it checks the solver names, so a "
-    "run refused for two solvers of one name leaves run.json (and --out) behind, and the corrected command with "
-    "other settings into that folder is then refused as if it held results",
-)
 def test_a_refused_run_leaves_nothing_that_refuses_the_next(split, tmp_path, capsys):
     out = tmp_path / "out"
     argv = ["bench", "--data", str(split), "--modes", "none", "--out", str(out), "--quiet"]
