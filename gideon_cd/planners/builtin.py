@@ -19,6 +19,8 @@ from typing import NamedTuple
 
 import psutil
 
+from gideon_cd.errors import LimitError, TimeLimitReached
+from gideon_cd.pddl.budget import Budget
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator, State
 from gideon_cd.pddl.task import Task
@@ -46,9 +48,14 @@ class BuiltinPlanner(Planner):
 
     def _plan(self, task: Task, time_limit: float, memory_limit_mb: int, stats: dict) -> list[GroundAction]:
         deadline = time.perf_counter() + time_limit
-        sim = Simulator(task)
-        relaxed = RelaxedTask(sim, self.conditional)
-        plan = _lazy_search(sim, relaxed, self.weight, deadline, memory_limit_mb, stats)
+        sim = Simulator(task, budget=Budget.starting(time.monotonic(), time_limit))  # grounding and h_FF stop too
+        try:
+            relaxed = RelaxedTask(sim, self.conditional)
+            plan = _lazy_search(sim, relaxed, self.weight, deadline, memory_limit_mb, stats)
+        except TimeLimitReached as exc:
+            raise PlanFailure("timeout", f"no plan within the time limit ({exc})") from None
+        except LimitError as exc:  # too large to ground within the default grounding limit
+            raise PlanFailure("memory", exc.message) from None
         stats["found_length"] = len(plan)
         if self.eliminate:
             plan = eliminate_actions(sim, plan)
