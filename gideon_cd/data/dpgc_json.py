@@ -12,6 +12,7 @@ from typing import Any
 import jsonschema
 
 from gideon_cd.errors import ConfigError
+from gideon_cd.pddl.source import read_file_bytes
 from gideon_cd.resources import dpgc_dir
 
 
@@ -42,11 +43,7 @@ def read_json(path: Path) -> tuple[dict, str, str]:
     """A DPGC file's JSON object, its name for errors and its bytes' sha256; refused where it is no UTF-8
     JSON object or gives a key twice."""
     file = str(path)
-    if not path.exists():
-        raise ConfigError("DPGC file not found", file=file)
-    if path.is_dir():
-        raise ConfigError("DPGC path is a directory, not a file", file=file)
-    data = path.read_bytes()
+    data = read_file_bytes(path, "DPGC", ConfigError, text_reader="load_dpgc, as a dict")  # a regular file, 16 MiB
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -13,6 +13,7 @@ from pathlib import Path
 from gideon_cd.data.executors import SolveJob, make_executor
 from gideon_cd.data.progress import progress_bar
 from gideon_cd.data.storage import JsonLines, atomic_write_text
+from gideon_cd.pddl.source import Source
 from gideon_cd.planners.registry import get_planner
 
 
@@ -35,7 +36,7 @@ def solve_folder(
     counts: dict[str, int] = {"skipped": len(files) - len(todo), "failed": 0}
     if not todo:
         return counts
-    domain_text = Path(domain).read_text()
+    domain_text = Source.from_file(domain, "domain").text  # a regular file of UTF-8 text, 16 MiB at most
     n = max(1, workers or os.cpu_count() or 1)
     executor = make_executor("process", min(n, len(todo)))
     pending = iter(todo)
@@ -48,7 +49,8 @@ def solve_folder(
                     problem = next(pending, None)
                     if problem is None:
                         break
-                    job = SolveJob(planner, domain_text, problem.read_text(), time_limit, memory_limit_mb)
+                    text = Source.from_file(problem, "problem").text
+                    job = SolveJob(planner, domain_text, text, time_limit, memory_limit_mb)
                     inflight[executor.submit(job)] = problem
                 if not inflight:
                     break

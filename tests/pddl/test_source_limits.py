@@ -126,3 +126,13 @@ def test_a_file_at_the_limit_is_read_and_one_byte_more_is_not(tmp_path) -> None:
     assert len(Source.from_file(path, "problem", max_bytes=100).text) == 100
     with pytest.raises(PDDLError, match="larger than"):
         Source.from_file(path, "problem", max_bytes=99)
+
+
+def test_generate_refuses_a_fifo_as_its_config(fifo) -> None:
+    result, elapsed = cli("generate", DOMAIN, "--dpgc", fifo, "-n", "1", "--out", fifo.parent / "out")
+    assert_refused(result, elapsed, fifo, "DPGC path is a FIFO")
+
+
+def test_solve_refuses_a_fifo_among_its_problems(fifo) -> None:
+    result, elapsed = cli("solve", DOMAIN, "--problems", fifo.parent, "--out", fifo.parent / "plans", "--quiet")
+    assert_refused(result, elapsed, fifo, "problem path is a FIFO")
