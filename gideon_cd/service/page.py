@@ -137,9 +137,9 @@ def trace(
     def check(done: int) -> None:
         if max_bytes is not None and listed > max_bytes:
             raise TraceTooLarge(
-                f"the trace lists more than {max_bytes:,} bytes of atoms by step {done} of {len(runnable)} (the "
-                f"server's limit, MAX_TRACE_BYTES; a trace grows as steps x fluent facts): trace a prefix of the plan, "
-                "or check the whole plan with /v1/validate, whose answer does not grow with the states",
+                f"the trace passes {max_bytes:,} bytes (the server's limit, MAX_TRACE_BYTES) at step {done} of "
+                f"{len(runnable)}: a trace grows as steps x fluent facts; trace a prefix of the plan, or check the "
+                "whole plan with /v1/validate, whose answer does not grow with the states",
                 json_path="$.plan",
             )
         if stop_event is not None and stop_event.is_set():
