@@ -9,8 +9,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Collection
+from collections.abc import Collection, Sequence
 from enum import StrEnum
+from typing import Any, TypedDict, Unpack
 
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator, State
@@ -39,22 +40,50 @@ def check_mode(mode: str) -> Mode:
         raise GideonError(f"unknown decoding mode {mode!r}; choose one of {', '.join(MODES)}") from None
 
 
-def make_processors(  # noqa: PLR0913 -- the state constraint's keyword options, passed through
+class TreeOptions(TypedDict, total=False):
+    """What the state constraint passes on to its :class:`~gideon_cd.decoding.plan_tree.PlanTree`, by keyword."""
+
+    max_steps: int  # actions at most
+    stop_at_goal: bool  # the plan ends at the first state where the goal holds
+    avoid_loops: bool  # no action back to a state already visited
+    visited_states: Sequence[State]  # states reached before the tree's root (a stepwise plan's earlier steps)
+    preferred_actions: Collection[GroundAction] | None  # the first action's pruning: these where one is allowed
+
+
+_TREE_KEYWORDS = {  # TreeOptions key -> PlanTree's keyword
+    "max_steps": "max_steps",
+    "stop_at_goal": "stop_at_goal",
+    "avoid_loops": "avoid_loops",
+    "visited_states": "visited",
+    "preferred_actions": "preferred",
+}
+
+
+def plan_tree_keywords(caller: str, options: dict[str, Any]) -> dict[str, Any]:
+    """``options`` (a :class:`TreeOptions`) as PlanTree's keyword arguments; any other key is a ``TypeError``,
+    as Python's own for ``caller``."""
+    unknown = sorted(set(options) - set(_TREE_KEYWORDS))
+    if unknown:
+        raise TypeError(f"{caller}() got an unexpected keyword argument {unknown[0]!r}")
+    return {_TREE_KEYWORDS[key]: value for key, value in options.items()}
+
+
+def make_processors(
     mode: str,
     loaded,
     sim: Simulator,
     *,
     initial_state: State | None = None,
     prompt_length: int | None = None,
-    max_steps: int = 200,
-    stop_at_goal: bool = True,
-    avoid_loops: bool = True,
-    visited_states: tuple[State, ...] = (),
-    preferred_actions: Collection[GroundAction] | None = None,
+    **tree: Unpack[TreeOptions],
 ) -> list:
-    """The logits processors for ``mode`` (an empty list for ``free``; search mode does not decode)."""
+    """The logits processors for ``mode`` (an empty list for ``free``; search mode does not decode).
+
+    ``tree``: the state constraint's :class:`TreeOptions` (``max_steps`` 200 unless given).
+    """
     from gideon_cd.errors import GideonError
 
+    plan_tree_keywords("make_processors", dict(tree))
     check_mode(mode)
     if mode == "search":
         raise GideonError("search mode does not decode: it has no logits processors (plan() runs it as a search)")
@@ -72,10 +101,6 @@ def make_processors(  # noqa: PLR0913 -- the state constraint's keyword options,
             sim,
             initial_states=initial_state,
             prompt_length=prompt_length,
-            max_steps=max_steps,
-            stop_at_goal=stop_at_goal,
-            avoid_loops=avoid_loops,
-            visited_states=visited_states,
-            preferred_actions=preferred_actions,
+            **{"max_steps": 200, **tree},
         )
     ]

@@ -20,16 +20,17 @@ known parent is replayed from its text.
 from __future__ import annotations
 
 import sys
-from collections.abc import Collection, Sequence
+from collections.abc import Sequence
+from typing import Unpack
 
 import numpy as np
 import torch
 from transformers import LogitsProcessor
 
 from gideon_cd.decoding.constraint import Cursor, TokenConstraint
+from gideon_cd.decoding.modes import TreeOptions, plan_tree_keywords
 from gideon_cd.decoding.plan_tree import PlanTree
 from gideon_cd.errors import ModelError
-from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator, State
 
 _NUMPY_DTYPES = frozenset({torch.float16, torch.float32, torch.float64})
@@ -111,7 +112,7 @@ class StateConstraintProcessor(LogitsProcessor):
     True
     """
 
-    def __init__(  # noqa: PLR0913 -- the constraint's public keyword options
+    def __init__(
         self,
         tokenizer,
         simulators: Simulator | Sequence[Simulator],
@@ -120,12 +121,11 @@ class StateConstraintProcessor(LogitsProcessor):
         num_return_sequences: int = 1,
         initial_states: State | Sequence[State | None] | None = None,
         prompt_length: int | None = None,
-        max_steps: int = 10**9,
-        stop_at_goal: bool = True,
-        avoid_loops: bool = True,
-        visited_states: Sequence[State] = (),
-        preferred_actions: Collection[GroundAction] | None = None,
+        **tree: Unpack[TreeOptions],
     ) -> None:
+        """``tree``: the :class:`~gideon_cd.decoding.modes.TreeOptions` every row's plan tree is built with
+        (``max_steps``, ``stop_at_goal``, ``avoid_loops``, ``visited_states``, ``preferred_actions``)."""
+        keywords = plan_tree_keywords(type(self).__name__, dict(tree))
         self.per_prompt = isinstance(simulators, Sequence)
         sims = list(simulators) if self.per_prompt else [simulators]
         if initial_states is None or isinstance(initial_states, frozenset):  # State is a frozenset
@@ -134,18 +134,7 @@ class StateConstraintProcessor(LogitsProcessor):
             states = list(initial_states)
         if not sims or len(states) != len(sims):
             raise ModelError(f"{len(sims)} simulators and {len(states)} initial states: give one state per simulator")
-        self.trees = [
-            PlanTree(
-                s,
-                st,
-                max_steps=max_steps,
-                stop_at_goal=stop_at_goal,
-                avoid_loops=avoid_loops,
-                visited=visited_states,
-                preferred=preferred_actions,
-            )
-            for s, st in zip(sims, states)
-        ]
+        self.trees = [PlanTree(s, st, **keywords) for s, st in zip(sims, states)]
         self.rows_per_prompt = max(1, num_beams, num_return_sequences)
         self.constraint = TokenConstraint(tokenizer)
         self.vocab = self.constraint.vocab
