@@ -115,6 +115,20 @@ def collect_jobs(args: argparse.Namespace) -> list[dict]:
     return jobs
 
 
+def object_counts(domains: list[str], sizes: list[float]) -> dict:
+    """Per domain and size, each ranged pool's object count (what ``1x``, ``2x`` ... mean in objects)."""
+    from gideon_cd.data.dpgc import scaled_sizes
+    from gideon_cd.resources import dpgc_dir
+
+    counts = {}
+    for domain in domains:
+        config = json.loads((dpgc_dir() / f"{domain}.json").read_text())
+        ranged = [name for name, pool in config["objects_pools"].items() if isinstance(pool.get("count"), list)]
+        scaled = {size_name(f): scaled_sizes(config, f)["objects_pools"] for f in sizes}
+        counts[domain] = {size: {name: pools[name]["count"] for name in ranged} for size, pools in scaled.items()}
+    return counts
+
+
 def solve_model(job: dict, domain: Path, problem: Path) -> dict:
     """``plan()`` on the two files as a user calls it, the model loaded beforehand (not counted)."""
     from gideon_cd import GideonError, PlanOptions, plan
@@ -239,6 +253,7 @@ def run_grid(jobs: list[dict], log_path: Path, workers: int) -> list[dict]:
         finally:
             with lock:
                 free.append(cpu)
+        row["load_average"] = os.getloadavg()[0]  # the machine's 1-minute load as the run ended: how shared it was
         with lock, log_path.open("a") as log:
             log.write(json.dumps(row) + "\n")
             rows.append(row)
@@ -284,7 +299,14 @@ def scale_summary(rows: list[dict]) -> dict:
     return {f"{t['domain']}/{t['set']}/{t['solver']}": t for t in ordered}
 
 
-def markdown(table: dict, command: str, time_limit: float) -> str:
+def load_range(loads: list[float]) -> dict | None:
+    """The lowest, median and highest 1-minute load average the runs ended at."""
+    if not loads:
+        return None
+    return {"min": round(min(loads), 2), "median": round(statistics.median(loads), 2), "max": round(max(loads), 2)}
+
+
+def markdown(table: dict, command: str, time_limit: float, counts: dict, load: dict | None) -> str:
     """summary.md: the command, what the columns mean, then a row per domain, size and solver."""
     head = ["domain", "size", "solver", "n", "coverage", "length / FD", "written / FD", "first action s"]
     head += ["plan s", "ms / step", "statuses"]
@@ -306,6 +328,16 @@ def markdown(table: dict, command: str, time_limit: float) -> str:
         " over solved problems. ms / step: median over every run of time over steps (actions written for state"
         " mode and the walks, nodes expanded for the searches).\n\n"
     )
+    sizes = "; ".join(
+        f"{domain} "
+        + ", ".join(f"{size} " + " ".join(f"{c} {n}" for n, c in pools.items()) for size, pools in by.items())
+        for domain, by in counts.items()
+    )
+    notes += f"Objects per size (ranged pools): {sizes}.\n\n"
+    if load is not None:
+        notes += (
+            f"Machine load (1-minute average as runs ended): {load['min']}-{load['max']}, median {load['median']}.\n\n"
+        )
     return f"`{command}`\n\n" + notes + markdown_table(head, cells, right=range(3, 10))
 
 
@@ -375,8 +407,13 @@ def main(argv: list[str] | None = None) -> int:
     grid = [r for r in rows if run_key(r) in wanted]  # this command's grid, whatever else the log holds
     table = scale_summary(grid)
     command = command_line(argv)
-    text = markdown(table, command, args.time_limit)
-    summary = {"command": command, "time_limit_s": args.time_limit, "model_load_counted": False, "results": table}
+    counts = object_counts(args.domains, args.sizes)
+    loads = load_range([r["load_average"] for r in grid if r.get("load_average") is not None])
+    text = markdown(table, command, args.time_limit, counts, loads)
+    summary = {"command": command, "time_limit_s": args.time_limit, "model_load_counted": False}
+    summary.update(object_counts=counts, seed=args.seed, workers=args.workers)
+    summary.update(cores=len(os.sched_getaffinity(0)), load_average=loads)
+    summary["results"] = table
     write_results(args.out, {"summary.json": summary, "summary.md": text})
     plot_coverage(table, args.out / "coverage.png")
     print(text)
