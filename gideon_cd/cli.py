@@ -22,7 +22,7 @@ from gideon_cd.errors import GideonError, InternalError
 
 EXIT_BAD_INPUT = 2
 EXIT_INTERNAL_ERROR = 3
-COMMANDS = ["validate", "generate", "solve", "pipeline", "plan", "train", "bench", "serve"]
+COMMANDS = ["validate", "generate", "solve", "pipeline", "plan", "train", "bench", "serve", "learn"]
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:

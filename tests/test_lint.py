@@ -41,6 +41,7 @@ LAYERS = {
     "data": {"pddl", "planners", "data"},
     "decoding": {"pddl", "planners", "decoding"},
     "lm": {"pddl", "planners", "data", "decoding", "lm"},
+    "learning": {"pddl", "planners", "data", "decoding", "lm", "learning"},
 }
 # TEMPORARY, for the coordinator to empty: modules other helpers are still splitting by concept as of 2026-12-24
 # (issue #35, item 4), exempt from the length limits until they land. Each must go once it is split.
