@@ -53,8 +53,8 @@ class PlanOptions:
         fields = {f.name for f in dataclasses.fields(self)}
         chosen = {k: v for k, v in overrides.items() if k in fields}
         extra = {k: v for k, v in overrides.items() if k not in fields}
-        generate = {**chosen.get("generate", self.generate), **extra}
-        merged = dataclasses.replace(self, **chosen, generate=generate)
+        chosen["generate"] = {**chosen.get("generate", self.generate), **extra}
+        merged = dataclasses.replace(self, **chosen)
         return merged if merged.shorten is not None else dataclasses.replace(merged, shorten=shorten)
 
     def check(self, mode: Mode) -> None:
