@@ -188,12 +188,22 @@ def json_body_problem(body: bytes, max_depth: int = MAX_JSON_DEPTH) -> dict[str,
         message = f"request body is not UTF-8 text: byte {exc.start} (0x{body[exc.start]:02x}) starts no character"
         return error_body("InvalidRequest", message)
     try:
-        value = json.loads(text)
+        value = json.loads(text, parse_constant=_not_json_number)
     except json.JSONDecodeError as exc:
         return error_body("InvalidRequest", f"request body is not JSON: {exc.msg}", line=exc.lineno, column=exc.colno)
     except RecursionError:
         return error_body("InvalidRequest", f"request body nests JSON deeper than {max_depth} levels")
+    except _NotJson as exc:
+        return error_body("InvalidRequest", f"request body is not JSON: {exc}")
     return _value_problem(value, max_depth)
+
+
+class _NotJson(ValueError):
+    """What Python's json module reads but JSON has not (NaN, Infinity)."""
+
+
+def _not_json_number(name: str) -> float:
+    raise _NotJson(f"{name} is no JSON number")
 
 
 def _value_problem(value: Any, max_depth: int) -> dict[str, Any] | None:

@@ -186,6 +186,11 @@ def test_wrong_paths_methods_and_shapes_get_the_error_shape_too(client):
         client.post("/v1/plan", content=b'{"problem": ', headers={"content-type": "application/json"}), 400
     )
     assert error["line"] == 1 and error["column"] == 13 and "not JSON" in error["message"]
+    for constant in (b"NaN", b"-Infinity"):  # Python's json reads them; JSON has no such numbers
+        r = client.post(
+            "/v1/plan", content=b'{"time_limit": ' + constant + b"}", headers={"content-type": "application/json"}
+        )
+        assert "not JSON" in error_of(r, 400)["message"]
 
 
 # ---------------------------------------------------------------- domains and paths
