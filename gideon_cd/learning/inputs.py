@@ -53,12 +53,14 @@ def goal_atoms(goal: Formula) -> tuple[GroundAtom, ...]:
     return tuple(atoms)
 
 
-def example_files(paths: list[Path]) -> list[Path]:
-    """The problem files named: files as given, folders by their ``*.pddl`` files in name order."""
+def example_files(paths: list[Path], domain: Path | None = None) -> list[Path]:
+    """The problem files named: files as given, folders by their ``*.pddl`` files in name order (the domain
+    file left out, where it is in the folder)."""
     files: list[Path] = []
+    skip = domain.resolve() if domain is not None else None
     for path in paths:
         if path.is_dir():
-            found = sorted(p for p in path.glob("*.pddl") if p.is_file())
+            found = sorted(p for p in path.glob("*.pddl") if p.is_file() and p.resolve() != skip)
             if not found:
                 raise GideonError("the folder holds no .pddl problem files", file=str(path))
             files.extend(found)
@@ -91,7 +93,7 @@ def read_examples(domain: Path, paths: list[Path]) -> list[Example]:
     """The domain checked and every example parsed over it (the first error names its file)."""
     check_domain(domain)
     examples = []
-    for path in example_files(paths):
+    for path in example_files(paths, domain):
         task = load_task(domain, path)
         try:
             goal_atoms(task.goal)

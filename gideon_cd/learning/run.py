@@ -73,6 +73,7 @@ class _Run:
         self.planners = planners
         self.started = time.monotonic()
         self.deadline = self.started + 60.0 * options.budget_minutes
+        self.worked = False  # whether this run has done one item of work (every run does at least one)
         self.domain_text = Path(options.domain).read_text(encoding="utf-8")
         self._check_identity()
         self.journal = LearnJournal(options.work / JOURNAL_NAME)
@@ -84,6 +85,8 @@ class _Run:
         return self.deadline - time.monotonic()
 
     def check_budget(self, stage: str) -> None:
+        """Stop where the budget is spent (a run that has done nothing yet does one item first)."""
+        self.worked = True
         if self.left() <= 0:
             raise BudgetSpent(stage)
 
@@ -126,6 +129,8 @@ class _Run:
         try:
             for name, stage in stages:
                 if self.journal.stage_done(name) is None:
+                    if self.worked:
+                        self.check_budget(name)
                     self.say(f"{name}: {self.left():.0f} s of the budget left")
                     self.journal.append("stage", stage=name, **stage())
         except BudgetSpent as spent:
@@ -142,7 +147,7 @@ class _Run:
         for index, example in enumerate(self.examples):
             if index in done:
                 continue
-            if time.monotonic() > stage_end:
+            if self.worked and time.monotonic() > stage_end:
                 break
             limit = max(1.0, min(self.options.time_limit, stage_end - time.monotonic()))
             solution = solve(example.task, self.planners, limit)
@@ -160,7 +165,7 @@ class _Run:
         solved = sum(p["status"] == "solved" for p in drawn)
         index = len(drawn)
         while solved < self.options.problems and index < MAX_DRAWS_PER_PROBLEM * self.options.problems:
-            if time.monotonic() > stage_end:
+            if self.worked and time.monotonic() > stage_end:
                 break
             entry = self._draw_one(index, profile, seen, stage_end)
             solved += entry["status"] == "solved"
@@ -208,17 +213,21 @@ class _Run:
         folder = self.options.work / DATASET_DIR
         sizes = {split: write_json_list(folder / f"{split}.json", items) for split, items in splits.items()}
         write_dataset_info(folder)
+        self.worked = True
         self.say(f"dataset: {sizes['train']} train, {sizes['val']} val, {sizes['test']} test")
         return sizes
 
     def train(self) -> dict:
         reserve = EVALUATION_SHARE * max(0.0, self.left())
-        return train_within(self.options, self.journal, time.monotonic() + max(0.0, self.left() - reserve))
+        done = train_within(self.options, self.journal, time.monotonic() + max(0.0, self.left() - reserve))
+        self.worked = True
+        return done
 
     def evaluate(self) -> dict:
         test = [p for p in self.journal.problems() if p["status"] == "solved" and p["split"] == "test"]
         counts = evaluate_model(self.options, self.domain_text, test[: self.options.evaluate])
         write_card(self.options, self.journal, counts, self.planners)
+        self.worked = True
         return counts
 
     def report(self, stopped_in: str) -> LearnReport:

@@ -6,8 +6,9 @@ resumed run can ask for problem ``i`` alone. It takes one example at random and 
 objects. Its initial state is the example's, or, half the time, a state a random walk reaches
 from it; a second walk from there reaches the state its goal is drawn from. The goal is made
 of that state's atoms of the predicates the examples' goals use, as many as the example's goal
-has, of which the share the examples had already true initially holds initially here too
-(at least one does not: a problem is never solved before it starts). The walks avoid states
+has (fewer where the walk made fewer true), of which the share the examples had already true
+initially holds initially here too (at least one does not: a problem is never solved before it
+starts). The walks avoid states
 they have visited as the state constraint does (:func:`gideon_cd.planners.helpful.allowed_actions`).
 """
 

@@ -1,0 +1,105 @@
+"""``gideon-cd learn`` end to end on a small hand-written domain: a run stopped by its budget, the rerun that
+continues it, the model folder and its card, and plans of a fresh problem through ``plan()`` and ``gideon-cd plan``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+import gideon_cd
+from gideon_cd.cli import main
+
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "learning"
+DOMAIN = FIXTURES / "domain.pddl"
+EXAMPLES = [FIXTURES / f"p{i}.pddl" for i in (1, 2, 3)]
+SMALL = ["--problems", "24", "--base", "tiny", "--max-steps", "20", "--evaluate", "2", "--quiet"]
+
+FRESH = """\
+(define (problem porter-fresh)
+  (:domain porter)
+  (:objects hall1 hall2 hall3 hall4 hall5 - room box1 box2 - parcel)
+  (:init (robot-at hall3) (free) (at box1 hall5) (at box2 hall1)
+         (link hall1 hall2) (link hall2 hall1) (link hall2 hall3) (link hall3 hall2)
+         (link hall3 hall4) (link hall4 hall3) (link hall4 hall5) (link hall5 hall4))
+  (:goal (and (at box1 hall1) (at box2 hall5))))
+"""
+
+
+def journal(model: Path) -> list[dict]:
+    return [json.loads(line) for line in (model / "learning" / "journal.jsonl").read_text().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def learned(tmp_path_factory) -> tuple[Path, list[dict], list[int]]:
+    """A model folder learned in two runs: the first stopped by its budget after one example, the second
+    continuing it; the journal after the first run, and both exit codes."""
+    model = tmp_path_factory.mktemp("learn") / "dk"
+    command = ["learn", str(DOMAIN), *map(str, EXAMPLES), "--out", str(model), *SMALL]
+    first = main([*command, "--budget", "0.0001"])
+    after_first = journal(model)
+    second = main([*command, "--budget", "2"])
+    return model, after_first, [first, second]
+
+
+@pytest.mark.slow
+def test_a_run_stopped_by_its_budget_is_continued_by_the_rerun_and_nothing_is_done_twice(learned):
+    model, after_first, codes = learned
+    assert codes == [1, 0]
+    assert [e["event"] for e in after_first] == ["run", "example", "stopped"]
+    assert after_first[-1] == {"event": "stopped", "stage": "examples", "reason": "budget"}
+    entries = journal(model)
+    assert entries[: len(after_first)] == after_first  # the rerun appended, it rewrote nothing
+    assert [e["run"] for e in entries if e["event"] == "run"] == [1, 2]
+    assert sorted(e["index"] for e in entries if e["event"] == "example") == [0, 1, 2]  # example 1 once
+    stages = [e["stage"] for e in entries if e["event"] == "stage"]
+    assert stages == ["examples", "problems", "dataset", "training", "evaluation"]
+    drawn = [e for e in entries if e["event"] == "problem"]
+    assert [e["index"] for e in drawn] == list(range(len(drawn)))
+    solved = [e for e in drawn if e["status"] == "solved"]
+    assert len(solved) == 24 and len({e["key"] for e in solved}) == 24  # deduplicated
+
+
+@pytest.mark.slow
+def test_the_model_folder_records_its_domain_and_its_card_what_the_run_did(learned):
+    model, _, _ = learned
+    config = json.loads((model / "config.json").read_text())
+    assert config["gideon_domains"] == ["porter"]
+    assert "porter" in config["gideon_domain_texts"]
+    assert config["gideon_prompt_format"] == "ranked-best"
+    splits = {
+        s: json.loads((model / "learning" / "dataset" / f"{s}.json").read_text()) for s in ("train", "val", "test")
+    }
+    assert sum(map(len, splits.values())) == 3 + 24
+    held_out = {r["id"] for r in splits["val"] + splits["test"]}
+    assert held_out and not held_out & {r["id"] for r in splits["train"]}
+    card = (model / "README.md").read_text()
+    assert "| examples solved | 3 of 3 tried |" in card
+    assert "| training steps | 20 |" in card
+    assert f"gideon-cd learn {DOMAIN}" in card and "--budget 0.0001" in card and "--budget 2" in card
+    stage = next(e for e in journal(model) if e.get("stage") == "dataset")
+    assert f"| dataset (train / val / test records) | {stage['train']} / {stage['val']} / {stage['test']} |" in card
+
+
+@pytest.mark.slow
+def test_plan_with_the_learned_model_returns_a_valid_plan_of_a_fresh_problem(learned, tmp_path, capsys):
+    model, _, _ = learned
+    problem = tmp_path / "fresh.pddl"
+    problem.write_text(FRESH)
+    result = gideon_cd.plan(str(DOMAIN), str(problem), model=str(model), max_steps=400)
+    assert result.status == "solved" and result.report.valid  # a known domain, not refused
+    assert main(["plan", str(DOMAIN), str(problem), "--model", str(model), "--max-steps", "400"]) == 0
+    assert "solved" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_complete_folder_is_not_learned_again_and_other_inputs_are_refused(learned, capsys):
+    model, _, _ = learned
+    before = journal(model)
+    command = ["learn", str(DOMAIN), *map(str, EXAMPLES), "--out", str(model), *SMALL, "--budget", "1"]
+    assert main(command) == 0
+    after = journal(model)
+    assert after[: len(before)] == before and [e["event"] for e in after[len(before) :]] == ["run"]
+    assert main([*command, "--seed", "5"]) == 2
+    assert "learned with another seed" in capsys.readouterr().err
