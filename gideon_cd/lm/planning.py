@@ -27,7 +27,7 @@ from gideon_cd.lm.context import PlanContext
 from gideon_cd.lm.generation import GenerationRun, parse_line
 from gideon_cd.lm.loading import LoadedModel, planning_model
 from gideon_cd.lm.options import DEFAULT_MAX_NODES, PlanOptions
-from gideon_cd.lm.prompts import STEPWISE_FORMATS, build_prompt
+from gideon_cd.lm.prompts import LINE_FORMATS, STEPWISE_FORMATS, build_prompt
 from gideon_cd.lm.recognition import ModelView, model_view
 from gideon_cd.lm.results import STATUSES, PlannedStep, PlanResult, Status, last_result
 from gideon_cd.lm.stepwise import StepwiseRun
@@ -39,6 +39,7 @@ from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import State, state_from_atoms
 from gideon_cd.pddl.task import Task, load_task
 from gideon_cd.pddl.validate import replay
+from gideon_cd.planners.relaxed import check_grounding_size
 
 __all__ = [
     "DEFAULT_MAX_NODES",
@@ -241,6 +242,8 @@ def prepare_plan(
         raise GideonError(f"max_steps must be >= 0, got {options.max_steps}")
     task = domain if isinstance(domain, Task) else load_task(domain, problem)
     start = time.monotonic()
+    if loaded.prompt_format in LINE_FORMATS:  # its prompts ground the task: one too large is refused before the rest
+        check_grounding_size(Simulator(task, budget=Budget(max_grounding=options.max_grounding)))
     view = model_view(task, loaded, any_domain=options.any_domain)
     user_state = None if initial_state is None else state_from_atoms(task, initial_state, where="initial_state")
     state = None if user_state is None else view.state_to_model(user_state)

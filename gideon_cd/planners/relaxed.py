@@ -318,13 +318,8 @@ def grounding_for(sim: Simulator, conditional: str = "needed") -> Grounding:
     :class:`~gideon_cd.errors.TimeLimitReached` or :class:`~gideon_cd.errors.WorkCancelled` when the
     request runs out of time or is cancelled.
     """
-    task, budget = sim.task, sim.budget
-    limit = budget.max_grounding
-    if limit is not None:
-        bound = grounding_bound(sim, cap=limit, budget=budget)
-        if bound > limit:
-            what = "could ground to more than {limit} actions (counted from its objects' types and static facts)"
-            raise grounding_too_large(task, what, limit)
+    task = sim.task
+    check_grounding_size(sim)
     seed, shared = _seed_atoms(task)
     key = (task.domain_text, tuple(sorted(task.objects.items())), seed if shared else frozenset(task.init), conditional)
     found = _CACHE.get(key)
@@ -334,6 +329,15 @@ def grounding_for(sim: Simulator, conditional: str = "needed") -> Grounding:
     key_bytes = len(task.domain_text) + 120 * len(task.objects) + 50 * len(key[2])
     _CACHE.put(key, grounding, grounding.estimated_bytes() + key_bytes)
     return grounding
+
+
+def check_grounding_size(sim: Simulator) -> None:
+    """Refuse ``sim``'s task (:class:`~gideon_cd.errors.LimitError`) where its :func:`grounding_bound` passes
+    ``sim.budget.max_grounding``: a planner whose prompts ground the task asks this before anything slower."""
+    limit = sim.budget.max_grounding
+    if limit is not None and grounding_bound(sim, cap=limit, budget=sim.budget) > limit:
+        what = "could ground to more than {limit} actions (counted from its objects' types and static facts)"
+        raise grounding_too_large(sim.task, what, limit)
 
 
 def grounding_bound(sim: Simulator, cap: int | None = None, budget: Budget | None = None) -> int:
