@@ -306,7 +306,7 @@ def _seed_atoms(task) -> tuple[frozenset[GroundAtom], bool]:
     return frozenset(atoms), True
 
 
-GROUNDING_CACHE_BYTES = 192 * MIB  # groundings kept for later tasks (of the 256 MiB all gideon-cd's caches keep)
+GROUNDING_CACHE_BYTES = 192 * MIB  # groundings kept for later tasks (of the 240 MiB in all: gideon_cd.pddl.sized_cache)
 _CACHE: SizedCache[tuple, Grounding] = SizedCache(GROUNDING_CACHE_BYTES)
 
 
