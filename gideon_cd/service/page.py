@@ -98,70 +98,77 @@ def trace(
 
     States list only fluent facts (static ones never change and would drown the rest); a
     step's ``added``/``deleted`` are its changes. The trace stops at the first step that
-    cannot run, which the report describes. Raises :class:`TraceTooLarge` as soon as the
-    atoms listed pass ``max_bytes`` of text (``None``: no limit), and :class:`TraceStopped`
-    once ``stop_event`` is set.
+    cannot run, which the report describes. Raises :class:`TraceTooLarge` as soon as its
+    JSON passes ``max_bytes`` (``None``: no limit), and :class:`TraceStopped` once
+    ``stop_event`` is set.
     """
     sim = Simulator(task)
     start = sim.initial_state if state is None else state
     report = replay(sim, steps, start)
-    goals = conjuncts(task.goal)
     runnable = steps[: report.executable_steps]
-    texts: dict[Any, str] = {}
-    listed = 0  # bytes of JSON so far: atoms with their quotes and commas, goal truths, keys
+    snapshots = _Snapshots(task, sim, max_bytes)
+    now, facts = start, snapshots.fluent(start)
+    initial = snapshots.take(now, facts, facts)
+    traced = []
+    for i, step in enumerate(runnable):
+        snapshots.check(i, len(runnable), stop_event)
+        after = sim.apply(now, step.action, check=False)
+        after_facts = snapshots.fluent(after)
+        traced.append({"index": i, "action": str(step.action), **snapshots.take(after, after_facts, facts)})
+        now, facts = after, after_facts
+    snapshots.check(len(runnable), len(runnable), stop_event)
+    return {
+        "goals": [format_formula(goal) for goal in snapshots.goals],
+        "initial": initial,
+        "steps": traced,
+        "summary": report.summary(),
+        "report": report.to_dict(),
+    }
 
-    def names(atoms: set) -> list[str]:
-        nonlocal listed
-        out = []
-        for atom in sorted(atoms):
-            text = texts.get(atom)
-            if text is None:
-                text = texts[atom] = format_atom(atom)
-            out.append(text)
-            listed += len(text) + 4
-        return out
 
-    def fluent(now: State) -> set:
-        return {atom for atom in now if atom[0] not in task.static_predicates}
+class _Snapshots:
+    """A trace's states as it lists them (each atom formatted once), and the bytes of JSON they take so far."""
 
-    def snapshot(now: State, facts: set, previous: set) -> dict[str, Any]:
-        nonlocal listed
-        listed += 64 + 6 * len(goals)  # its keys, and a true or false for each goal
+    def __init__(self, task: Task, sim: Simulator, max_bytes: int | None) -> None:
+        self.task, self.sim, self.max_bytes = task, sim, max_bytes
+        self.goals = conjuncts(task.goal)
+        self.listed = 0  # atoms with their quotes and commas, goal truths, keys
+        self._texts: dict[Any, str] = {}
+
+    def fluent(self, state: State) -> set:
+        return {atom for atom in state if atom[0] not in self.task.static_predicates}
+
+    def take(self, now: State, facts: set, previous: set) -> dict[str, Any]:
+        """The snapshot of ``now`` (fluent ``facts``), with its changes from ``previous``."""
+        self.listed += 64 + 6 * len(self.goals)  # its keys, and a true or false for each goal
         return {
-            "state": names(facts),
-            "added": names(facts - previous),
-            "deleted": names(previous - facts),
-            "goals": [sim.holds(goal, now, {}) for goal in goals],
+            "state": self._names(facts),
+            "added": self._names(facts - previous),
+            "deleted": self._names(previous - facts),
+            "goals": [self.sim.holds(goal, now, {}) for goal in self.goals],
         }
 
-    def check(done: int) -> None:
-        if max_bytes is not None and listed > max_bytes:
+    def check(self, done: int, total: int, stop_event: threading.Event | None) -> None:
+        """Raise once the trace is past its limit or stopped, ``done`` of its ``total`` steps traced."""
+        if self.max_bytes is not None and self.listed > self.max_bytes:
             raise TraceTooLarge(
-                f"the trace passes {max_bytes:,} bytes (the server's limit, MAX_TRACE_BYTES) at step {done} of "
-                f"{len(runnable)}: a trace grows as steps x fluent facts; trace a prefix of the plan, or check the "
+                f"the trace passes {self.max_bytes:,} bytes (the server's limit, MAX_TRACE_BYTES) at step {done} "
+                f"of {total}: a trace grows as steps x fluent facts; trace a prefix of the plan, or check the "
                 "whole plan with /v1/validate, whose answer does not grow with the states",
                 json_path="$.plan",
             )
         if stop_event is not None and stop_event.is_set():
             raise TraceStopped("the trace stopped: the client left or the request's time ran out")
 
-    now, facts = start, fluent(start)
-    initial = snapshot(now, facts, facts)
-    check(0)
-    traced = []
-    for i, step in enumerate(runnable):
-        after = sim.apply(now, step.action, check=False)
-        after_facts = fluent(after)
-        traced.append({"index": i, "action": str(step.action), **snapshot(after, after_facts, facts)})
-        check(i + 1)
-        now, facts = after, after_facts
-    return {
-        "goals": [format_formula(goal) for goal in goals],
-        "initial": initial,
-        "steps": traced,
-        "summary": report.summary(),
-        "report": report.to_dict(),
-    }
+    def _names(self, atoms: set) -> list[str]:
+        out = []
+        for atom in sorted(atoms):
+            text = self._texts.get(atom)
+            if text is None:
+                text = self._texts[atom] = format_atom(atom)
+            out.append(text)
+            self.listed += len(text) + 4
+        return out
 
 
 def _trace_json(body: ValidateRequest, stop_event: threading.Event) -> bytes:
