@@ -76,7 +76,7 @@ def plan_many(
     its place instead of raising (a failure of the model itself still raises).
     ``workers`` > 1: the problems are shared among that many processes, one core each
     (:mod:`gideon_cd.lm.workers`); ``None``: :func:`~gideon_cd.lm.workers.default_workers` (a model
-    folder or ``None`` on the lite runtime: a worker a core, for every 4 problems a worker; else 1).
+    folder or ``None`` on the lite runtime: a worker a core, for every 16 problems a worker; else 1).
     """
     chosen = (options or PlanOptions()).merged(overrides, shorten=True)
     results: dict[int, PlanResult | GideonError] = {}

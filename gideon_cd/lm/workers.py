@@ -45,7 +45,8 @@ if TYPE_CHECKING:
     from gideon_cd.lm.options import PlanOptions
 
 MAX_DEFAULT_WORKERS = 8  # the most default_workers chooses: each is a process with its own model and Python
-PROBLEMS_PER_WORKER = 4  # fewer problems a worker than this, and its start-up costs more than it saves
+PROBLEMS_PER_WORKER = 16  # a worker's start-up (imports, its model: about 0.85 CPU s) is worth 7 batched joint-bar
+# plans (bench/results/plan_many/default/notes.md): with fewer problems a worker, it costs more than it saves
 STOP_POLL_S = 0.1  # how often the parent checks its stop_event while it waits for the workers
 ONE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}  # a worker's BLAS/OpenMP
 

@@ -133,13 +133,19 @@ def test_default_workers_fit_the_machine_and_the_request():
     assert default_workers(many, load_lite_model(), "state", PlanOptions()) == 1  # the caller's object stays here
 
 
+def test_default_plan_many_of_a_few_problems_plans_as_the_serial_loop_in_this_process():
+    tasks = joint_bar_tasks(3)
+    assert default_workers(tasks, None, "state", PlanOptions()) == 1
+    serial = [plan(task) for task in tasks]
+    assert [(r.actions, r.status, r.text) for r in plan_many(tasks)] == [(r.actions, r.status, r.text) for r in serial]
+
+
+@pytest.mark.slow
 def test_default_plan_many_plans_as_the_serial_loop():
     tasks = joint_bar_tasks(2 * PROBLEMS_PER_WORKER)  # two workers' worth, where there are two cores
     serial = [plan(task) for task in tasks]
     together = plan_many(tasks)
-    in_process = plan_many(tasks, workers=1, batch_size=3)
-    for plans in (together, in_process):
-        assert [(r.actions, r.status, r.text) for r in plans] == [(r.actions, r.status, r.text) for r in serial]
+    assert [(r.actions, r.status, r.text) for r in together] == [(r.actions, r.status, r.text) for r in serial]
 
 
 def test_one_blas_thread_limits_only_while_inside():
