@@ -135,17 +135,16 @@ def solve_model(job: dict, domain: Path, problem: Path) -> dict:
     from gideon_cd.lm.loading import planning_model
 
     mode = MODEL_SOLVERS[job["solver"]]
-    overrides = {"time_limit": job["time_limit"]}
+    overrides = {"time_limit": job["time_limit"]}  # PlanOptions fields only: another keyword would go to generate
     if job["max_steps"] is not None:
         overrides["max_steps"] = job["max_steps"]
-    if job["solver"] != "default":
-        overrides["mode"] = mode
     loading = time.perf_counter()
     planning_model(None, mode, PlanOptions().merged(overrides, shorten=True))  # cached: plan() finds it loaded
     load_s = time.perf_counter() - loading
+    mode_argument = {} if job["solver"] == "default" else {"mode": mode}  # the default row: plan() as a user calls it
     started = time.perf_counter()
     try:
-        result = plan(domain, problem, **overrides)
+        result = plan(domain, problem, **mode_argument, **overrides)
     except GideonError as err:  # refused (a grounding over its limit, a domain not known): a row, not a crash
         seconds = time.perf_counter() - started
         return {
@@ -241,8 +240,7 @@ def run_in_child(job: dict, cpu: int) -> dict:
 
 def run_grid(jobs: list[dict], log_path: Path, workers: int) -> list[dict]:
     """Run ``jobs`` ``workers`` at a time, each on a core of its own; every row appended to ``log_path``."""
-    cores = sorted(os.sched_getaffinity(0))
-    free = list(cores[:workers]) if len(cores) >= workers else [cores[i % len(cores)] for i in range(workers)]
+    free = sorted(os.sched_getaffinity(0))[:workers]  # parse_args allows no more workers than cores
     lock, rows, started = threading.Lock(), [], time.perf_counter()
 
     def one(job: dict) -> dict:
@@ -386,8 +384,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--workers", type=int, default=1, help="runs at a time, each pinned to a core of its own")
     p.add_argument("--out", type=Path, default=RESULTS / "scale")
     args = p.parse_args(argv)
-    if args.problems < 1 or args.workers < 1 or min(args.sizes) <= 0:
-        p.error("--problems and --workers must be at least 1, --sizes above 0")
+    cores = len(os.sched_getaffinity(0))
+    if args.problems < 1 or not 1 <= args.workers <= cores or min(args.sizes) <= 0:
+        p.error(f"--problems must be at least 1, --workers 1 to {cores} (a core each), --sizes above 0")
     return args
 
 
