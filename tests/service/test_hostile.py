@@ -196,23 +196,14 @@ def test_wrong_paths_methods_and_shapes_get_the_error_shape_too(client):
 # ---------------------------------------------------------------- domains and paths
 
 
-def test_any_domain_plans_a_made_up_domain_over_http(client):
-    task = {"domain": LAMPS, "problem": lamps_problem(3, 3)}
-    refused = error_of(client.post("/v1/plan", json=task), 400)
-    assert refused["type"] == "UnknownDomainError"
-    assert '"any_domain": true' in refused["message"] and "--any-domain" not in refused["message"]
-    assert "model default knows" in refused["message"]
-
-    r = client.post("/v1/plan", json={**task, "any_domain": True})
-    assert r.status_code == 200, r.text
-    body = r.json()
-    assert (
-        body["status"] == "solved"
-        and body["valid"]
-        and sorted(body["actions"]) == [f"(switch-on l{i})" for i in range(3)]
-    )
-    check = client.post("/v1/validate", json={**task, "plan": body["plan"]})
-    assert check.status_code == 200 and check.json()["valid"]
+def test_an_unknown_domain_is_refused_naming_the_request_field_not_the_cli_flag(client):
+    """The 400 tells an HTTP client what to send; that ``any_domain: true`` then plans the domain is
+    tests/service/test_plan_options.py's."""
+    error = error_of(client.post("/v1/plan", json={"domain": LAMPS, "problem": lamps_problem(3, 3)}), 400)
+    assert error["type"] == "UnknownDomainError"
+    for text in (error["message"], error["detail"]):
+        assert 'set "any_domain": true in the request' in text and "--any-domain" not in text
+        assert "the model default knows" in text  # by its id, not its folder
 
 
 def test_no_answer_names_a_server_path(client):
