@@ -9,8 +9,9 @@ generator (``dpgc/blocksworld.json`` with its block count narrowed to ``--blocks
 ``--seed``), written to a temporary folder and planned from their files as a user would. In
 one process, after one untimed call each, every problem is planned ``--rounds`` times by the
 default ``gideon_cd.plan(domain, problem)`` and by ``plan(domain, problem, model=lite)`` with
-``lite = load_lite_model()`` loaded once, the two loops alternating so that load on the machine
-falls on both alike; the ratio of their seconds a plan is the figure (target: at most 1.2).
+``lite = load_lite_model()`` loaded once, each problem by both in turn (the order rotating) so that
+load on the machine falls on both alike; the ratio of their seconds over all rounds is the figure
+(target: at most 1.2).
 ``--torch`` adds the loop with ``model=load_model()`` (transformers), what the default ran
 before 2026-12-24. Every plan is checked identical (actions and status) to the default's.
 
@@ -64,14 +65,14 @@ def blocksworld_problems(folder: Path, count: int, blocks: tuple[int, int], seed
     return paths
 
 
-def timed_loop(domain: Path, problems: list[Path], model) -> tuple[float, list]:
-    """Seconds (wall) to plan every problem once with ``model`` (``None``: the default call), and the results."""
+def timed_plan(domain: Path, problem: Path, model) -> tuple[float, object]:
+    """Seconds (wall) to plan ``problem`` with ``model`` (``None``: the default call), and the result."""
     start = time.perf_counter()
     if model is None:
-        results = [gideon_cd.plan(domain, problem) for problem in problems]
+        result = gideon_cd.plan(domain, problem)
     else:
-        results = [gideon_cd.plan(domain, problem, model=model) for problem in problems]
-    return time.perf_counter() - start, results
+        result = gideon_cd.plan(domain, problem, model=model)
+    return time.perf_counter() - start, result
 
 
 def first_calls(domain: Path, problem: Path, count: int) -> list[dict]:
@@ -135,13 +136,16 @@ def main() -> None:
             loops["plan(model=load_model())"] = gideon_cd.load_model(device="cpu")
         for model in loops.values():  # untimed: the default call loads (and keeps) its model here
             gideon_cd.plan(domain, problems[0], model=model)
-        seconds: dict[str, list[float]] = {name: [] for name in loops}
-        results: dict[str, list] = {}
+        seconds: dict[str, list[float]] = {name: [0.0] * args.rounds for name in loops}
+        results: dict[str, list] = {name: [None] * len(problems) for name in loops}
+        names = list(loops)
         for round_number in range(args.rounds):
-            for name, model in loops.items():
-                wall, results[name] = timed_loop(domain, problems, model)
-                seconds[name].append(wall / len(problems))
-                print(json.dumps({"round": round_number, "run": name, "s_per_plan": round(wall / len(problems), 4)}))
+            for index, problem in enumerate(problems):  # each problem by every runtime in turn, the order rotating
+                turn = (round_number + index) % len(names)
+                for name in names[turn:] + names[:turn]:
+                    wall, results[name][index] = timed_plan(domain, problem, loops[name])
+                    seconds[name][round_number] += wall / len(problems)
+            print(json.dumps({"round": round_number, **{n: round(seconds[n][round_number], 4) for n in names}}))
     default = results["default plan()"]
     rows = []
     for name in loops:
@@ -155,9 +159,9 @@ def main() -> None:
                 "identical_to_default": same_plans(default, results[name]),
             }
         )
-    lite_s = rows[1]["s_per_plan_median"]
-    for row in rows:
-        row["x_lite"] = round(row["s_per_plan_median"] / lite_s, 3)
+    lite_s = sum(seconds[names[1]])
+    for row, name in zip(rows, names):
+        row["x_lite"] = round(sum(seconds[name]) / lite_s, 3)  # all rounds' seconds against the lite model's
     first = [r["import_and_plan_s"] for r in fresh]
     summary = {
         "date": "2026-12-24",
@@ -173,7 +177,7 @@ def main() -> None:
         "targets": {"default_x_lite_at_most": 1.2, "first_call_under_s": 2.0},
     }
     table = markdown_table(
-        ["run", "s a plan (median of rounds)", "x explicit lite", "solved", "identical to default"],
+        ["run", "s a plan (median of rounds)", "x explicit lite (all rounds)", "solved", "identical to default"],
         [
             (
                 r["run"],
