@@ -118,8 +118,8 @@ def test_grounding_stops_when_the_request_is_cancelled(thousand_blocks) -> None:
 
 
 def test_h_ff_evaluation_stops_when_the_request_is_cancelled() -> None:
-    """A grounding already made (and cached) costs nothing; evaluating h_FF on it still honours the deadline."""
-    task = blocks_problem(100)
+    """A grounding already made (and cached) costs nothing; evaluating h_FF on it still honours the budget."""
+    task = blocks_problem(40)
     relaxed_task = RelaxedTask(Simulator(task))
     assert relaxed_task.evaluate(Simulator(task).initial_state)[0] > 0
     stop = threading.Event()
@@ -173,20 +173,31 @@ def test_get_or_make_makes_a_missing_value_once_and_keeps_it_by_its_size() -> No
 
 def test_domain_caches_are_bounded_in_bytes() -> None:
     """Parsed domains, domain graphs and matching candidates: many distinct large domains (a hostile client's)
-    never keep more than each cache's byte budget."""
+    never keep more than each cache's byte budget (here 1 MiB each, with 20 KB domains: 16-32 bytes a character)."""
+    caches = (task_module._DOMAIN_CACHE, domain_graph._GRAPHS, matching._CANDIDATES)
+    defaults = [cache.max_bytes for cache in caches]
     base = domain_path("blocksworld").read_text()
-    padding = "; " + "x" * 200_000 + "\n"  # a comment: the same domain, a distinct (large) text
+    padding = "; " + "x" * 20_000 + "\n"  # a comment: the same domain, a distinct (large) text
     problem = sorted(domain_path("blocksworld").parent.glob("examples/*.pddl"))[0].read_text()
-    for i in range(12):
-        text = f"{padding}; {i}\n{base}"
-        assert match_domain(parse_task(text, problem), {"mine": domain_from_text(text)}) is not None
-    for cache in (task_module._DOMAIN_CACHE, domain_graph._GRAPHS, matching._CANDIDATES):
-        assert cache.bytes <= cache.max_bytes
+    try:
+        for cache in caches:
+            cache.max_bytes = 1024 * 1024
+            cache.clear()
+        for i in range(8):
+            text = f"{padding}; {i}\n{base}"
+            assert match_domain(parse_task(text, problem), {"mine": domain_from_text(text)}) is not None
+            for cache in caches:
+                assert cache.bytes <= cache.max_bytes
+        assert all(len(cache) < 8 for cache in caches)  # the oldest went
+    finally:
+        for cache, default in zip(caches, defaults, strict=True):
+            cache.max_bytes = default
+            cache.clear()
 
 
 def test_a_groundings_estimated_bytes_are_near_what_it_holds() -> None:
     """The cache's budget is only as good as the estimate: within 2x of what tracemalloc sees it keep."""
-    for task in (blocks_problem(60), examples("logistics")[-1], examples("joint_bar")[0]):
+    for task in (blocks_problem(30), examples("logistics")[-1], examples("joint_bar")[0]):
         sim = Simulator(task, budget=UNLIMITED)
         seed = relaxed._seed_atoms(task)[0]
         tracemalloc.start()
@@ -199,21 +210,26 @@ def test_a_groundings_estimated_bytes_are_near_what_it_holds() -> None:
 
 
 def test_the_grounding_cache_stays_within_its_byte_budget() -> None:
-    """Groundings of ever larger problems: the cache's estimated bytes never pass its budget, and one
-    larger than the whole budget is used but not kept."""
+    """Groundings of ever larger problems under a 4 MiB budget: the cache's estimated bytes never pass it, the
+    least recently used goes first, and one larger than the whole budget is used but not kept."""
     assert GROUNDING_CACHE_BYTES <= 256 * 1024 * 1024
-    for n in (40, 80, 120):
-        grounding_for(Simulator(blocks_problem(n)))
-        assert relaxed._CACHE.bytes <= GROUNDING_CACHE_BYTES
-    small = relaxed._CACHE.max_bytes
+    default = relaxed._CACHE.max_bytes
     try:
+        relaxed._CACHE.max_bytes = 4 * 1024 * 1024
+        relaxed._CACHE.clear()
+        sizes = {}
+        for n in (20, 30, 40, 50):  # about 0.5, 1, 1.8 and 2.9 MB
+            sizes[n] = grounding_for(Simulator(blocks_problem(n)))
+            assert relaxed._CACHE.bytes <= relaxed._CACHE.max_bytes
+        assert grounding_for(Simulator(blocks_problem(50))) is sizes[50]  # kept
+        assert grounding_for(Simulator(blocks_problem(20))) is not sizes[20]  # evicted, so made again
         relaxed._CACHE.max_bytes = 1024  # a budget no grounding fits
         relaxed._CACHE.clear()
         task = blocks_problem(30)
         first = grounding_for(Simulator(task))
         assert len(relaxed._CACHE) == 0 and grounding_for(Simulator(task)) is not first
     finally:
-        relaxed._CACHE.max_bytes = small
+        relaxed._CACHE.max_bytes = default
         relaxed._CACHE.clear()
 
 
