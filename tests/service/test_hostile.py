@@ -298,21 +298,29 @@ def test_a_trace_that_would_be_huge_is_refused_naming_its_limit(served, client):
 def test_a_1000_block_problem_is_answered_in_time_frees_its_slot_and_its_memory(served, client):
     import random
 
-    def blocksworld(n: int) -> str:
+    def blocksworld(n: int, towers: int) -> str:
+        """``n`` blocks in ``towers`` random towers (``n`` towers: all on the table); the goal, one random tower."""
+        rng = random.Random(n + towers)
         blocks = [f"b{i}" for i in range(n)]
-        tower = blocks[:]
-        random.Random(n).shuffle(tower)
-        init = " ".join(f"(ontable {b}) (clear {b})" for b in blocks)
-        goal = " ".join(f"(on {a} {b})" for a, b in zip(tower, tower[1:], strict=False))
+        order = rng.sample(blocks, n)
+        init = ["(handempty)"]
+        for t in range(towers):
+            stack = order[t::towers]
+            init += [f"(ontable {stack[0]})", f"(clear {stack[-1]})"]
+            init += [f"(on {a} {b})" for b, a in zip(stack, stack[1:], strict=False)]
+        goal_tower = rng.sample(blocks, n)
+        goal = " ".join(f"(on {a} {b})" for a, b in zip(goal_tower, goal_tower[1:], strict=False))
         head = f"(define (problem bw{n}) (:domain blocksworld) (:objects {' '.join(blocks)})"
-        return f"{head} (:init (handempty) {init}) (:goal (and {goal})))"
+        return f"{head} (:init {' '.join(init)}) (:goal (and {goal})))"
 
     server = psutil.Process(served.pid)
     before = server.memory_info().rss
-    # 1,000 blocks twice (the issue's case; the grounding limit refuses it) and 700 (under it: the time limit ends it)
-    for n in (1000, 1000, 700):
+    # 1,000 blocks twice (the issue's case; the grounding limit refuses it), in towers and on the table, and 700
+    # blocks (under the limit: the time limit ends it)
+    for n, towers in ((1000, 40), (1000, 1000), (700, 700)):
         start = time.monotonic()
-        r = client.post("/v1/plan", json={"domain_name": "blocksworld", "problem": blocksworld(n), "time_limit": 5})
+        problem = blocksworld(n, towers)
+        r = client.post("/v1/plan", json={"domain_name": "blocksworld", "problem": problem, "time_limit": 5})
         assert time.monotonic() - start < 10, (n, r.text[:300])
         if r.status_code == 200:
             assert r.json()["status"] in {"timeout", "solved"}
