@@ -32,7 +32,7 @@ from gideon_cd.pddl.task import parse_task
 
 EXAMPLES_SHARE = 0.25  # of the budget left when the stage starts
 PROBLEMS_SHARE = 1 / 3
-EVALUATION_SHARE = 0.05  # kept back for the evaluation and the card
+EVALUATION_SHARE = 0.1  # kept back for the evaluation and the card
 MAX_DRAWS_PER_PROBLEM = 5  # draws allowed per problem asked for (duplicates, goal-less walks, timeouts)
 
 
@@ -219,13 +219,14 @@ class _Run:
 
     def train(self) -> dict:
         reserve = EVALUATION_SHARE * max(0.0, self.left())
-        done = train_within(self.options, self.journal, time.monotonic() + max(0.0, self.left() - reserve))
+        records = int((self.journal.stage_done("dataset") or {}).get("train", 0))
+        done = train_within(self.options, self.journal, time.monotonic() + max(0.0, self.left() - reserve), records)
         self.worked = True
         return done
 
     def evaluate(self) -> dict:
         test = [p for p in self.journal.problems() if p["status"] == "solved" and p["split"] == "test"]
-        counts = evaluate_model(self.options, self.domain_text, test[: self.options.evaluate])
+        counts = evaluate_model(self.options, self.domain_text, test[: self.options.evaluate], self.deadline)
         write_card(self.options, self.journal, counts, self.planners)
         self.worked = True
         return counts

@@ -1,15 +1,18 @@
 """Training within a deadline with the package's ``train()``, and the held-out check of the model it saved.
 
-``train()`` runs a fixed number of steps, so the steps are planned from the run's own speed:
-a first call of :data:`CALIBRATION_STEPS` steps measures the seconds a step and the seconds
-around the steps (data, tokenizer, evaluation, saving), and the second call resumes it to as many
-steps as end before the deadline (or the cap asked for). The plan is journaled first, so a rerun
-after an interruption resumes the same run to the same step count from its last checkpoint.
+``train()`` runs a fixed number of steps, so the steps are planned from this machine's speed: a
+throwaway run of a few steps on a few records measures the seconds a step and the seconds
+around the steps (scaled to the whole dataset), and the real run is given as many steps as end
+before the deadline (or the cap asked for), with its full cosine schedule. The plan is journaled
+first, so a rerun after an interruption resumes the same run, to the same step count, from its
+last checkpoint (one every tenth of the run).
 """
 
 from __future__ import annotations
 
+import shutil
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from gideon_cd.decoding.modes import Mode
@@ -21,8 +24,10 @@ from gideon_cd.pddl.plan_text import parse_plan
 from gideon_cd.pddl.task import parse_task
 
 CALIBRATION_STEPS = 10
+CALIBRATION_RECORDS = 64
 CHECKPOINTS_PER_RUN = 10  # checkpoints a training run saves, so an interruption loses a tenth at most
-EVALUATIONS_PER_RUN = 3  # validation losses and validity checks a training run measures
+EVALUATIONS_PER_RUN = 2  # validation losses and validity checks a training run measures
+EVALUATION_SHARE = 0.15  # of the training window, for those evaluations and the final one
 
 
 def train_config(options: LearnOptions, steps: int) -> TrainConfig:
@@ -52,12 +57,12 @@ def train_config(options: LearnOptions, steps: int) -> TrainConfig:
     )
 
 
-def _train(options: LearnOptions, steps: int) -> TrainSummary:
-    """``train()`` to ``steps`` steps; an interruption says how to go on with ``learn``, not ``train``."""
+def _train(config: TrainConfig) -> TrainSummary:
+    """``train(config)``; an interruption says how to go on with ``learn``, not ``train``."""
     try:
-        return train(train_config(options, steps))
+        return train(config)
     except GideonError:
-        events = list(JsonlLog(Path(options.out) / LOG_NAME).read())
+        events = list(JsonlLog(config.out / LOG_NAME).read())
         if events and events[-1].get("event") == "interrupted":
             raise GideonError(
                 f"learning interrupted while training, at step {events[-1].get('step')}; rerun the same command "
@@ -66,25 +71,49 @@ def _train(options: LearnOptions, steps: int) -> TrainSummary:
         raise
 
 
-def train_within(options: LearnOptions, journal: LearnJournal, deadline: float) -> dict:
-    """Train until ``deadline`` (see the module docstring); the stage's journal fields."""
+def calibrate(options: LearnOptions, records: int) -> tuple[float, float]:
+    """Seconds a step, and the seconds a run of ``records`` training records spends around its steps.
+
+    Measured by a throwaway run of :data:`CALIBRATION_STEPS` steps on the first
+    :data:`CALIBRATION_RECORDS` records, without evaluations, in ``DK/learning/calibration``; its time
+    around the steps (tokenizer, samples, saving) is scaled to ``records``.
+    """
+    folder = options.work / "calibration"
+    shutil.rmtree(folder, ignore_errors=True)
+    config = replace(
+        train_config(options, CALIBRATION_STEPS),
+        out=folder,
+        resume=False,
+        max_train_samples=CALIBRATION_RECORDS,
+        eval_steps=None,
+        save_steps=CALIBRATION_STEPS,
+        validity_sample=0,
+    )
+    started = time.monotonic()
+    summary = _train(config)
+    wall = time.monotonic() - started
+    shutil.rmtree(folder, ignore_errors=True)
+    per_step = summary.train_seconds / max(1, summary.steps)
+    around = max(0.0, wall - summary.train_seconds) * max(1.0, records / CALIBRATION_RECORDS)
+    return per_step, around
+
+
+def train_within(options: LearnOptions, journal: LearnJournal, deadline: float, records: int) -> dict:
+    """Train ``records`` records until ``deadline`` (see the module docstring); the stage's journal fields."""
     plan = journal.train_plan()
     cap = options.max_steps
     if plan is None and cap is not None and cap <= 5 * CALIBRATION_STEPS:
         plan = journal.append("train-plan", steps=cap, reason="the cap asked for")
     if plan is None:
-        started = time.monotonic()
-        first = _train(options, CALIBRATION_STEPS)
-        wall = time.monotonic() - started
-        per_step = first.train_seconds / max(1, first.steps)
-        around = max(0.0, wall - first.train_seconds)
-        affordable = int((deadline - time.monotonic() - around) / max(per_step, 1e-6))
+        per_step, around = calibrate(options, records)
+        window = deadline - time.monotonic()
+        affordable = int(((1.0 - EVALUATION_SHARE) * window - around) / max(per_step, 1e-6))
         steps = max(CALIBRATION_STEPS, min(cap or affordable, affordable))
         plan = journal.append(
             "train-plan", steps=steps, seconds_per_step=round(per_step, 4), seconds_around=round(around, 1)
         )
-        options.progress(f"training: {per_step:.3f} s a step, {steps} steps planned")
-    summary = _train(options, int(plan["steps"]))
+        options.progress(f"training: {per_step:.3f} s a step, {around:.0f} s around them, {steps} steps planned")
+    summary = _train(train_config(options, int(plan["steps"])))
     options.progress(f"training: {summary.steps} steps in {summary.train_seconds:.0f} s")
     return {
         "steps": summary.steps,
@@ -96,17 +125,19 @@ def train_within(options: LearnOptions, journal: LearnJournal, deadline: float) 
     }
 
 
-def evaluate_model(options: LearnOptions, domain_text: str, problems: list[dict]) -> dict:
-    """Plan the held-out ``problems`` (journal lines) with the model in state mode; how many it solved."""
+def evaluate_model(options: LearnOptions, domain_text: str, problems: list[dict], deadline: float) -> dict:
+    """Plan the held-out ``problems`` (journal lines) with the model in state mode, sharing the time left
+    until ``deadline`` (5 to 30 s each); how many it solved."""
     from gideon_cd.lm.planning import plan
 
     solved = valid = 0
     lengths = []
-    for entry in problems:
+    for number, entry in enumerate(problems):
         task = parse_task(domain_text, entry["problem"], problem_file=entry["name"])
         reference = len(parse_plan(entry["plan"]).actions)
+        limit = min(30.0, max(5.0, (deadline - time.monotonic()) / (len(problems) - number)))
         result = plan(
-            task, None, model=str(options.out), mode="state", max_steps=max(50, 4 * reference), time_limit=30.0
+            task, None, model=str(options.out), mode="state", max_steps=max(50, 4 * reference), time_limit=limit
         )
         valid += bool(result.report.valid)
         if result.solved:
