@@ -8,6 +8,7 @@ line is an error, since it means the file was edited or belongs to something els
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -52,7 +53,10 @@ class ResultRow:
         return (self.problem_id, self.solver)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> ResultRow:
+    def from_dict(cls, data: Any) -> ResultRow:
+        """The row a results line holds; TypeError when ``data`` is no JSON object or lacks a field."""
+        if not isinstance(data, dict):
+            raise TypeError(f"{json.dumps(data)[:40]} is no JSON object")
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in names})
 
@@ -67,9 +71,9 @@ class ResultsLog:
         for number, data in self._lines.read(strict=True):
             try:
                 row = ResultRow.from_dict(data)
+                self.rows[row.key] = row  # TypeError too where a key field is no string (unhashable)
             except (ValueError, TypeError) as exc:
                 raise GideonError(f"not a results line ({exc})", file=str(self.path), line=number) from None
-            self.rows[row.key] = row
         self.dropped_partial_line = self._lines.torn
         self._lines.cut_torn_tail()
 

@@ -52,6 +52,7 @@ def test_unknown_fields_of_a_newer_writer_are_ignored(tmp_path):
     [
         ("not json", "not a JSON line"),
         ('{"problem_id": "p2"}', "not a results line"),
+        (json.dumps({**asdict(row("p2")), "solver": ["a", "list"]}), "not a results line"),
     ],
 )
 def test_a_complete_bad_line_is_an_error_at_its_line(tmp_path, line, message):
@@ -66,16 +67,11 @@ def test_a_complete_bad_line_is_an_error_at_its_line(tmp_path, line, message):
     assert path.read_bytes() == before  # nothing cut: the file is someone else's to fix
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AttributeError,
-    reason="a results line that is JSON but no object ([1]) raises AttributeError in ResultRow.from_dict, so "
-    "gideon-cd bench over such a file exits 3 with a traceback instead of 2 naming the file and line",
-)
 @pytest.mark.parametrize("line", ["[1]", '"row"', "3"])
 def test_a_results_line_that_is_no_object_is_bad_input_not_a_crash(tmp_path, line):
     path = tmp_path / "results.jsonl"
     path.write_text(line + "\n")
     with pytest.raises(GideonError) as err:
         ResultsLog(path)
-    assert err.value.file == str(path) and err.value.line == 1
+    assert err.value.file == str(path) and err.value.line == 1 and "not a results line" in err.value.message
+    assert str(err.value).startswith(f"{path}:1: not a results line")
