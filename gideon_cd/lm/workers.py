@@ -11,8 +11,9 @@ A worker asks for its next problem when a row frees up, so the problems are read
 lazily and the faster worker gets more of them. Parent and workers exchange pickled
 messages over the workers' standard input and output. The worker's events come back
 under the problem's index in the caller's input, each problem's in order. Each worker
-loads the model itself from a path or hub id (``None``: the bundled model); a loaded
-model is sent pickled. Greedy plans are the ones a single process makes. An error
+loads the model itself from a path or hub id (``None``: the bundled model), except a
+folder the lite runtime plans with, which is loaded here and sent pickled, as a loaded
+model is. Greedy plans are the ones a single process makes. An error
 that is not returned in place (``return_exceptions``) ends the run and is raised
 here. ``stop_event`` is passed on to every worker. A worker that dies is reported
 as an :class:`~gideon_cd.errors.InternalError`.
@@ -79,7 +80,7 @@ def stream_in_workers(
     options: dict[str, Any],
 ) -> Iterator[tuple[int, Any]]:
     """``stream_plan_many``'s events for ``problems``, planned by ``workers`` processes with ``options``."""
-    pool = _Pool(problems, {"model": model, "options": options}, workers)
+    pool = _Pool(problems, {"model": _model_to_send(model, options), "options": options}, workers)
     try:
         while pool.running:
             if stop_event is not None and stop_event.is_set():
@@ -87,6 +88,17 @@ def stream_in_workers(
             yield from pool.next_events()
     finally:
         pool.close()
+
+
+def _model_to_send(model: Any, options: dict[str, Any]) -> Any:
+    """``model`` as the workers get it: a folder the lite runtime plans with is loaded here once (and kept, as
+    ``plan()`` keeps it) and sent loaded, which a worker unpickles in a fifth of the time it reads the weights."""
+    from gideon_cd.lm.loading import planning_model, runs_on_lite
+
+    mode, chosen = options.get("mode"), options.get("options")
+    if mode is None or not isinstance(model, str | os.PathLike | None) or not runs_on_lite(model, mode, chosen):
+        return model
+    return planning_model(model, mode, chosen)
 
 
 class _Pool:
