@@ -93,7 +93,7 @@ def size_name(factor: float) -> str:
 
 def run_key(row: dict) -> tuple:
     """What identifies one run: a rerun skips a job whose key a row already has."""
-    return (row["domain"], row["set"], row["key"], row["solver"], row["time_limit"])
+    return (row["domain"], row["set"], row["key"], row["solver"], row["time_limit"], row.get("max_steps"))
 
 
 def collect_jobs(args: argparse.Namespace) -> list[dict]:
@@ -219,6 +219,7 @@ def run_in_child(job: dict, cpu: int) -> dict:
     pipes = {"stdin": subprocess.PIPE, "stdout": subprocess.PIPE, "stderr": subprocess.PIPE}
     proc = subprocess.Popen(command, **pipes, text=True, env=env, start_new_session=True)
     row = {k: job[k] for k in ("domain", "set", "factor", "seed", "problem", "key", "solver", "time_limit")}
+    row["max_steps"] = job["max_steps"]  # None: plan()'s default
     row["cpu"] = cpu
     try:
         out, err = proc.communicate(json.dumps(job), timeout=job["time_limit"] + GRACE_S)
