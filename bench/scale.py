@@ -103,7 +103,15 @@ def collect_jobs(args: argparse.Namespace) -> list[dict]:
     for domain in args.domains:
         for factor in args.sizes:
             seed = args.seed + round(factor * 1000)
-            for problem in drawn_problems(domain, factor, args.problems, seed):
+            try:
+                problems = drawn_problems(domain, factor, args.problems, seed)
+            except Exception as err:  # the generator's own limits (2026-12-24: 170+ blocks overflow a float)
+                args.undrawn[f"{domain}/{size_name(factor)}"] = f"{type(err).__name__}: {err}"
+                print(
+                    f"  {domain} {size_name(factor)}: no problems drawn ({type(err).__name__}: {err})", file=sys.stderr
+                )
+                continue
+            for problem in problems:
                 if problem.key in seen:
                     print(f"  {domain} {size_name(factor)}: {problem.name} left out (in training)", file=sys.stderr)
                     continue
@@ -348,6 +356,8 @@ def plot_coverage(table: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     domains = sorted({t["domain"] for t in table.values()})
+    if not domains:  # nothing ran (no problems drawn): no plot
+        return
     fig, axes = plt.subplots(1, len(domains), figsize=(4.5 * len(domains), 3.6), squeeze=False, sharey=True)
     factors = sorted({t["factor"] for t in table.values()})
     for ax, domain in zip(axes[0], domains, strict=True):
@@ -385,6 +395,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--workers", type=int, default=1, help="runs at a time, each pinned to a core of its own")
     p.add_argument("--out", type=Path, default=RESULTS / "scale")
     args = p.parse_args(argv)
+    args.undrawn = {}  # "domain/size" -> why the generator drew no problems there (collect_jobs)
     cores = len(os.sched_getaffinity(0))
     if args.problems < 1 or not 1 <= args.workers <= cores or min(args.sizes) <= 0:
         p.error(f"--problems must be at least 1, --workers 1 to {cores} (a core each), --sizes above 0")
@@ -410,8 +421,9 @@ def main(argv: list[str] | None = None) -> int:
     counts = object_counts(args.domains, args.sizes)
     loads = load_range([r["load_average"] for r in grid if r.get("load_average") is not None])
     text = markdown(table, command, args.time_limit, counts, loads)
+    text += "".join(f"\nNo problems drawn for {cell}: {why}\n" for cell, why in args.undrawn.items())
     summary = {"command": command, "time_limit_s": args.time_limit, "model_load_counted": False}
-    summary.update(object_counts=counts, seed=args.seed, workers=args.workers)
+    summary.update(object_counts=counts, seed=args.seed, workers=args.workers, undrawn=args.undrawn)
     summary.update(cores=len(os.sched_getaffinity(0)), load_average=loads)
     summary["results"] = table
     write_results(args.out, {"summary.json": summary, "summary.md": text})
