@@ -6,14 +6,17 @@ ship them as they are. :func:`solve_job` is the one function that runs inside a 
 
 Workers never outlive the process that started them: a pool worker ends when its
 parent dies, even by ``kill -9`` (it would otherwise wait forever on the pool's
-pipe, which its siblings keep open), and a Ray task whose worker process dies is
-run again by Ray.
+pipe, which its siblings keep open). A worker that dies mid-job (the kernel's
+out-of-memory killer, say) costs that job one try: the process pool starts afresh
+and reruns what was in flight (:data:`WORKER_DEATH_RETRIES`), and Ray reruns its
+task itself (:data:`RAY_TASK_RETRIES`).
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
 import ctypes
+import itertools
 import multiprocessing
 import os
 import signal
@@ -21,6 +24,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterable
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -105,45 +109,162 @@ def _noop() -> int:
     return os.getpid()
 
 
+WORKER_DEATH_RETRIES = 1
+"""How often the process pool reruns a job whose worker died while running it (killed for memory, say)
+before it reports the job as a crash. The other jobs that the death interrupted are rerun without counting."""
+
+_worker_slot: tuple[Any, int] | None = None
+"""In a pool worker: the pool's shared slot array and the index where this worker shows the job it runs."""
+
+
+def _start_worker(parent: int, slots: Any, claim: Any) -> None:
+    """Pool worker initializer: end with ``parent``, and claim a ``(pid, job token)`` pair of ``slots``.
+
+    The parent reads the slots after a worker died, to tell which job that worker was running.
+    """
+    global _worker_slot
+    _end_with_parent(parent)
+    with claim:
+        index = next(i for i in range(0, len(slots), 2) if slots[i] == 0)
+        slots[index] = os.getpid()
+    _worker_slot = (slots, index + 1)
+
+
+def _solve_in_slot(token: int, job: SolveJob) -> SolveResult:
+    """:func:`solve_job` in a pool worker, with ``token`` in the worker's slot while the job runs."""
+    slots, at = _worker_slot
+    slots[at] = token
+    try:
+        return solve_job(job)
+    finally:
+        slots[at] = 0
+
+
+@dataclass(eq=False)
+class _PoolJob:
+    """A job of a :class:`ProcessExecutor` (the handle ``submit`` returns); it outlives a broken pool."""
+
+    token: int
+    job: SolveJob
+    future: cf.Future | None = None
+    result: SolveResult | None = None  # set once known; then ``future`` is no longer looked at
+    deaths: int = 0  # how often a worker died running it
+
+
 class ProcessExecutor:
     """A pool of ``workers`` forked processes (planners registered before it starts are inherited).
 
-    The workers are all forked here, by the calling thread, and end when this process dies. (On Linux,
-    strictly, when that thread ends: create and use the executor in one thread, as the pipeline does.)
+    The workers are forked by the calling thread and end when this process dies. (On Linux, strictly,
+    when that thread ends: create and use the executor in one thread, as the pipeline does; a pool that
+    replaces a broken one is forked in :meth:`submit` or :meth:`wait`, so in that thread too.)
+
+    One worker's death breaks a ``concurrent.futures`` pool as a whole: every job in it fails. So the
+    executor then forks a fresh pool and submits again every job not finished, except one whose worker
+    died running it more than :data:`WORKER_DEATH_RETRIES` times: that one comes back as a crash. Each
+    handle gives exactly one result, so nothing is lost or journaled twice.
     """
 
     def __init__(self, workers: int) -> None:
         self.workers = max(1, workers)
+        self._tokens = itertools.count(1)
+        self._jobs: dict[int, _PoolJob] = {}  # by token: submitted, and not yet returned by :meth:`wait`
+        self._start_pool()
+
+    def _start_pool(self) -> None:
+        context = multiprocessing.get_context("fork")
+        self._slots = context.Array("q", 2 * self.workers, lock=False)  # no lock a dying worker could hold
         self._pool = cf.ProcessPoolExecutor(
             self.workers,
-            mp_context=multiprocessing.get_context("fork"),
-            initializer=_end_with_parent,
-            initargs=(os.getpid(),),
+            mp_context=context,
+            initializer=_start_worker,
+            initargs=(os.getpid(), self._slots, context.Lock()),
         )
-        # start every worker now, before progress threads exist, so forking never copies a held lock
+        # start every worker now (at the first pool, before progress threads exist, so forking never
+        # copies a held lock)
         for future in [self._pool.submit(_noop) for _ in range(self.workers)]:
             future.result()
+        self._processes = list(getattr(self._pool, "_processes", {}).values())
 
     def submit(self, job: SolveJob) -> Any:
-        return self._pool.submit(solve_job, job)
+        handle = _PoolJob(next(self._tokens), job)
+        self._jobs[handle.token] = handle
+        try:
+            handle.future = self._pool.submit(_solve_in_slot, handle.token, job)
+        except BrokenProcessPool:  # a worker died since the last wait; the fresh pool gets this job too
+            self._replace_broken_pool()
+        return handle
 
     def wait(self, handles: Iterable[Any]) -> list[tuple[Any, SolveResult]]:
         """Block until at least one handle is done; return every finished ``(handle, result)``."""
-        done, _ = cf.wait(list(handles), return_when=cf.FIRST_COMPLETED)
-        return [(h, _result(h)) for h in done]
+        handles = list(handles)
+        while True:
+            if any(_broken(h.future) for h in self._jobs.values() if h.result is None):
+                self._replace_broken_pool()
+            for h in handles:
+                if h.result is None and h.future.done():
+                    h.result = _result(h.future)
+            done = [h for h in handles if h.result is not None]
+            if done:
+                for h in done:
+                    self._jobs.pop(h.token, None)
+                return [(h, h.result) for h in done]
+            cf.wait([h.future for h in handles], return_when=cf.FIRST_COMPLETED)
+
+    def _replace_broken_pool(self) -> None:
+        """Fork a fresh pool after a worker died and submit there every job the broken pool did not finish."""
+        self._pool.shutdown(wait=True)  # its manager has failed every unfinished job and ended the workers
+        running = {self._slots[i + 1]: self._slots[i] for i in range(0, len(self._slots), 2) if self._slots[i + 1]}
+        died = {}  # pid: exit code, of the workers that ended by themselves (the pool ends the rest by SIGTERM)
+        for process in self._processes:
+            process.join(timeout=5)
+            if process.exitcode is not None and process.exitcode != -signal.SIGTERM:
+                died[process.pid] = process.exitcode
+        # where no worker is known to have died by itself, every job running is suspect
+        suspects = {token: died.get(pid) for token, pid in running.items() if pid in died or not died}
+        self._start_pool()
+        for handle in self._jobs.values():  # in submission order
+            if handle.result is not None or (handle.future is not None and not _broken(handle.future)):
+                continue  # finished before the break: its result stands
+            if handle.token in suspects:
+                handle.deaths += 1
+                if handle.deaths > WORKER_DEATH_RETRIES:
+                    how = _how_it_ended(suspects[handle.token])
+                    handle.result = SolveResult.crash(f"worker died running this job {handle.deaths} times ({how})")
+                    continue
+            handle.future = self._pool.submit(_solve_in_slot, handle.token, handle.job)
 
     def close(self, cancel: bool = False) -> None:
         if cancel:
-            for process in list(getattr(self._pool, "_processes", {}).values()):
+            for process in list((getattr(self._pool, "_processes", None) or {}).values()):
                 process.kill()
         self._pool.shutdown(wait=not cancel, cancel_futures=cancel)
+        self._jobs.clear()
+
+
+def _broken(future: cf.Future | None) -> bool:
+    """Whether ``future`` failed because its pool broke (a worker died), not by the job's own doing."""
+    if future is None or not future.done() or future.cancelled():
+        return False
+    return isinstance(future.exception(), BrokenProcessPool)
+
+
+def _how_it_ended(exitcode: int | None) -> str:
+    """A dead worker's exit code in words (None: not known which worker it was)."""
+    if exitcode is None:
+        return "how is unknown"
+    if exitcode < 0:
+        try:
+            return f"killed by {signal.Signals(-exitcode).name}"
+        except ValueError:
+            return f"killed by signal {-exitcode}"
+    return f"exit code {exitcode}"
 
 
 def _result(future: cf.Future) -> SolveResult:
     try:
         return future.result()
-    except Exception as exc:  # a worker killed by the OS (e.g. out of memory) breaks its future only
-        return SolveResult.crash(f"worker died: {exc}")
+    except Exception as exc:  # raised by the job outside solve_job's own handling, or its result unpicklable
+        return SolveResult.crash(f"worker failed: {type(exc).__name__}: {exc}")
 
 
 RAY_TASK_RETRIES = 3

@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 
 import pytest
 
-from gideon_cd.data.executors import SolveJob, SolveResult, make_executor, solve_job
+from gideon_cd.data.executors import WORKER_DEATH_RETRIES, SolveJob, SolveResult, make_executor, solve_job
 from gideon_cd.errors import GideonError
 from gideon_cd.pddl.plan_text import format_plan, parse_plan
 from gideon_cd.pddl.simulator import Simulator
@@ -27,8 +28,8 @@ UNSOLVABLE = """(define (problem loop) (:domain blocksworld) (:objects b1 b2)
   (:goal (and (on b1 b2) (on b2 b1))))"""
 
 
-def job(problem: str, planner: str = "builtin") -> SolveJob:
-    return SolveJob(planner, BLOCKS, problem, time_limit=30, memory_limit_mb=2048)
+def job(problem: str, planner: str = "builtin", **options) -> SolveJob:
+    return SolveJob(planner, BLOCKS, problem, time_limit=30, memory_limit_mb=2048, options=options)
 
 
 def test_a_job_gives_the_canonical_plan_text_of_a_valid_plan():
@@ -52,6 +53,7 @@ def run_all(executor, jobs: list[SolveJob]) -> list[SolveResult]:
     pending = set(handles)
     while pending:
         for handle, result in executor.wait(pending):
+            assert handle in pending  # one result a job: none lost, none doubled
             pending.discard(handle)
             results[handles[handle]] = result
     return [results[i] for i in range(len(jobs))]
@@ -73,28 +75,82 @@ def test_an_unknown_executor_is_bad_input():
 
 
 class KilledWorker(BuiltinPlanner):
-    """Its worker is killed mid-job, as the kernel's out-of-memory killer would kill it."""
+    """Its worker is killed mid-job, as the kernel's out-of-memory killer would kill it: on every run, or
+    on the first ``kills`` runs only. Each run adds a line to ``log`` first, when given."""
 
     name = "killed-worker"
 
+    def __init__(self, log: str | None = None, kills: int | None = None) -> None:
+        super().__init__()
+        self.log, self.kills = log, kills
+
     def _plan(self, task, time_limit, memory_limit_mb, stats):
-        os.kill(os.getpid(), signal.SIGKILL)
+        runs = _count_run(self.log)
+        if self.kills is None or runs <= self.kills:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return super()._plan(task, time_limit, memory_limit_mb, stats)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="gideon_cd/data/executors.py ProcessExecutor: one worker killed mid-job breaks the whole "
-    "ProcessPoolExecutor, so the other jobs in flight come back 'crash: worker died' although they were "
-    "solvable, and the next submit raises BrokenProcessPool (the pipeline then stops with a traceback)",
-)
-def test_a_worker_killed_mid_job_fails_that_job_only():
-    register_planner(KilledWorker.name, KilledWorker)  # before the pool forks: its workers know it
+class SlowSolver(BuiltinPlanner):
+    """Solves after ``seconds``: long enough to be mid-job when a sibling worker dies."""
+
+    name = "slow-solver"
+
+    def __init__(self, log: str | None = None, seconds: float = 2.0) -> None:
+        super().__init__()
+        self.log, self.seconds = log, seconds
+
+    def _plan(self, task, time_limit, memory_limit_mb, stats):
+        _count_run(self.log)
+        time.sleep(self.seconds)
+        return super()._plan(task, time_limit, memory_limit_mb, stats)
+
+
+def _count_run(log: str | None) -> int:
+    """Add a line to ``log`` and return how many it has (0 without a log)."""
+    if log is None:
+        return 0
+    with open(log, "a") as handle:
+        handle.write("run\n")
+    with open(log) as handle:
+        return len(handle.readlines())
+
+
+def lines(path) -> int:
+    return len(path.read_text().splitlines()) if path.exists() else 0
+
+
+@pytest.fixture
+def pool():
+    for planner in (KilledWorker, SlowSolver):  # before the pool forks: its workers know them
+        register_planner(planner.name, planner)
     executor = make_executor("process", 2)
-    try:
-        killed, solved = run_all(executor, [job(PROBLEMS[0], KilledWorker.name), job(PROBLEMS[1])])
-        assert killed.status == "crash" and killed.message.startswith("worker died")
-        assert solved.status == "solved"
-        (after,) = run_all(executor, [job(PROBLEMS[0])])
-        assert after.status == "solved"
-    finally:
-        executor.close(cancel=True)
+    yield executor
+    executor.close(cancel=True)
+
+
+def test_a_worker_killed_mid_job_fails_that_job_only(pool, tmp_path):
+    killed_log, slow_log = tmp_path / "killed.log", tmp_path / "slow.log"
+    jobs = [
+        job(PROBLEMS[0], KilledWorker.name, log=str(killed_log)),
+        job(PROBLEMS[1], SlowSolver.name, log=str(slow_log)),  # running beside it at every death
+        *(job(p) for p in (PROBLEMS[0], UNSOLVABLE, PROBLEMS[1])),  # waiting in the pool's queue
+    ]
+    killed, slow, *rest = run_all(pool, jobs)
+    runs = WORKER_DEATH_RETRIES + 1
+    assert killed.status == "crash" and killed.plan is None
+    assert killed.message == f"worker died running this job {runs} times (killed by SIGKILL)"
+    assert lines(killed_log) == runs  # retried, and no more than allowed
+    assert slow.status == "solved" and slow.plan == solve_job(job(PROBLEMS[1])).plan
+    assert lines(slow_log) >= 1  # rerun after each death that cut it off, without counting against it
+    assert [r.status for r in rest] == ["solved", "unsolvable", "solved"]
+    assert rest[0].plan == solve_job(job(PROBLEMS[0])).plan
+    (after,) = run_all(pool, [job(PROBLEMS[0])])  # the executor goes on working after the deaths
+    assert after.status == "solved"
+
+
+def test_a_job_whose_worker_died_only_once_succeeds_on_its_rerun(pool, tmp_path):
+    log = tmp_path / "killed.log"
+    (result,) = run_all(pool, [job(PROBLEMS[0], KilledWorker.name, log=str(log), kills=1)])
+    assert result.status == "solved" and result.plan == solve_job(job(PROBLEMS[0])).plan
+    assert lines(log) == 2
