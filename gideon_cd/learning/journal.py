@@ -8,6 +8,7 @@ is done twice, and a run killed at any moment loses at most the item it was work
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +24,7 @@ class LearnJournal:
         self._lines = JsonLines(path)
 
     def append(self, event: str, **fields: Any) -> dict[str, Any]:
-        entry = {"event": event, **fields}
+        entry = {"event": event, **fields, "time": round(time.time(), 1)}
         self._lines.append(entry)
         self.entries.append(entry)
         return entry

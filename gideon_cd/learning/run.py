@@ -6,7 +6,8 @@ planned with the model, and the model card). The examples may take a quarter of 
 when they start and the drawn problems a third of what is left then; training plans its steps
 to end before the evaluation's reserve. A stage that reaches its share ends there and the run
 goes on; a run whose whole budget is spent stops after the item it is working on, with the
-stage still open, and a rerun with the same folder continues it.
+stage still open, and a rerun with the same folder continues it (once a model is trained, its
+evaluation and card are written whatever is left, planning fewer problems or none).
 """
 
 from __future__ import annotations
@@ -129,7 +130,7 @@ class _Run:
         try:
             for name, stage in stages:
                 if self.journal.stage_done(name) is None:
-                    if self.worked:
+                    if self.worked and name != "evaluation":  # the card is written whatever is left
                         self.check_budget(name)
                     self.say(f"{name}: {self.left():.0f} s of the budget left")
                     self.journal.append("stage", stage=name, **stage())

@@ -25,6 +25,7 @@ from gideon_cd.pddl.task import parse_task
 
 CALIBRATION_STEPS = 10
 CALIBRATION_RECORDS = 64
+AROUND_GROWTH = 1.25  # the real run's time around its steps against the calibration's (see calibrate)
 CHECKPOINTS_PER_RUN = 10  # checkpoints a training run saves, so an interruption loses a tenth at most
 EVALUATIONS_PER_RUN = 2  # validation losses and validity checks a training run measures
 EVALUATION_SHARE = 0.15  # of the training window, for those evaluations and the final one
@@ -75,8 +76,10 @@ def calibrate(options: LearnOptions, records: int) -> tuple[float, float]:
     """Seconds a step, and the seconds a run of ``records`` training records spends around its steps.
 
     Measured by a throwaway run of :data:`CALIBRATION_STEPS` steps on the first
-    :data:`CALIBRATION_RECORDS` records, without evaluations, in ``DK/learning/calibration``; its time
-    around the steps (tokenizer, samples, saving) is scaled to ``records``.
+    :data:`CALIBRATION_RECORDS` records, without evaluations, in ``DK/learning/calibration``. Its time
+    around the steps (imports, the pruning check, tokenizer, samples, saving) hardly grows with the
+    records (ferry, 2026-12-24: 18.4 s for 64 records, imports included, 20.4 s for 303 without them),
+    so a larger dataset only adds :data:`AROUND_GROWTH`.
     """
     folder = options.work / "calibration"
     shutil.rmtree(folder, ignore_errors=True)
@@ -94,7 +97,7 @@ def calibrate(options: LearnOptions, records: int) -> tuple[float, float]:
     wall = time.monotonic() - started
     shutil.rmtree(folder, ignore_errors=True)
     per_step = summary.train_seconds / max(1, summary.steps)
-    around = max(0.0, wall - summary.train_seconds) * max(1.0, records / CALIBRATION_RECORDS)
+    around = max(0.0, wall - summary.train_seconds) * (AROUND_GROWTH if records > CALIBRATION_RECORDS else 1.0)
     return per_step, around
 
 
@@ -127,12 +130,15 @@ def train_within(options: LearnOptions, journal: LearnJournal, deadline: float, 
 
 def evaluate_model(options: LearnOptions, domain_text: str, problems: list[dict], deadline: float) -> dict:
     """Plan the held-out ``problems`` (journal lines) with the model in state mode, sharing the time left
-    until ``deadline`` (5 to 30 s each); how many it solved."""
+    until ``deadline`` (5 to 30 s each, none once it has passed); how many it planned and solved."""
     from gideon_cd.lm.planning import plan
 
     solved = valid = 0
     lengths = []
     for number, entry in enumerate(problems):
+        if time.monotonic() >= deadline:
+            problems = problems[:number]
+            break
         task = parse_task(domain_text, entry["problem"], problem_file=entry["name"])
         reference = len(parse_plan(entry["plan"]).actions)
         limit = min(30.0, max(5.0, (deadline - time.monotonic()) / (len(problems) - number)))

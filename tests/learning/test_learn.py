@@ -4,6 +4,8 @@ continues it, the model folder and its card, and plans of a fresh problem throug
 from __future__ import annotations
 
 import json
+import os
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -11,7 +13,8 @@ import pytest
 import gideon_cd
 from gideon_cd.cli import main
 
-FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "learning"
+ROOT = Path(__file__).resolve().parents[2]
+FIXTURES = ROOT / "tests" / "fixtures" / "learning"
 DOMAIN = FIXTURES / "domain.pddl"
 EXAMPLES = [FIXTURES / f"p{i}.pddl" for i in (1, 2, 3)]
 SMALL = ["--problems", "24", "--base", "tiny", "--max-steps", "20", "--evaluate", "2", "--quiet"]
@@ -39,7 +42,7 @@ def learned(tmp_path_factory) -> tuple[Path, list[dict], list[int]]:
     command = ["learn", str(DOMAIN), *map(str, EXAMPLES), "--out", str(model), *SMALL]
     first = main([*command, "--budget", "0.0001"])
     after_first = journal(model)
-    second = main([*command, "--budget", "2"])
+    second = main([*command, "--budget", "10"])  # an upper bound: the run ends when its work is done
     return model, after_first, [first, second]
 
 
@@ -48,7 +51,11 @@ def test_a_run_stopped_by_its_budget_is_continued_by_the_rerun_and_nothing_is_do
     model, after_first, codes = learned
     assert codes == [1, 0]
     assert [e["event"] for e in after_first] == ["run", "example", "stopped"]
-    assert after_first[-1] == {"event": "stopped", "stage": "examples", "reason": "budget"}
+    assert {k: v for k, v in after_first[-1].items() if k != "time"} == {
+        "event": "stopped",
+        "stage": "examples",
+        "reason": "budget",
+    }
     entries = journal(model)
     assert entries[: len(after_first)] == after_first  # the rerun appended, it rewrote nothing
     assert [e["run"] for e in entries if e["event"] == "run"] == [1, 2]
@@ -77,7 +84,7 @@ def test_the_model_folder_records_its_domain_and_its_card_what_the_run_did(learn
     card = (model / "README.md").read_text()
     assert "| examples solved | 3 of 3 tried |" in card
     assert "| training steps | 20 |" in card
-    assert f"gideon-cd learn {DOMAIN}" in card and "--budget 0.0001" in card and "--budget 2" in card
+    assert f"gideon-cd learn {DOMAIN}" in card and "--budget 0.0001" in card and "--budget 10" in card
     stage = next(e for e in journal(model) if e.get("stage") == "dataset")
     assert f"| dataset (train / val / test records) | {stage['train']} / {stage['val']} / {stage['test']} |" in card
 
@@ -103,3 +110,22 @@ def test_a_complete_folder_is_not_learned_again_and_other_inputs_are_refused(lea
     assert after[: len(before)] == before and [e["event"] for e in after[len(before) :]] == ["run"]
     assert main([*command, "--seed", "5"]) == 2
     assert "learned with another seed" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_ipc_plan_script_writes_the_plan_file_only_when_solved(learned, tmp_path):
+    model, _, _ = learned
+    problem = tmp_path / "fresh.pddl"
+    problem.write_text(FRESH)
+    plan = tmp_path / "fresh.plan"
+    script = ROOT / "bench" / "ipc" / "plan"
+    done = subprocess.run([script, model, DOMAIN, problem, plan], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert gideon_cd.validate(str(DOMAIN), str(problem), str(plan)).valid
+    unreachable = tmp_path / "unreachable.pddl"
+    unreachable.write_text(FRESH.replace("(link hall4 hall5) (link hall5 hall4)", ""))
+    env = {**os.environ, "GIDEON_PLAN_ARGS": "--max-steps 30"}
+    command = [script, model, DOMAIN, unreachable, tmp_path / "no.plan"]
+    failed = subprocess.run(command, capture_output=True, timeout=120, env=env)
+    assert failed.returncode == 1 and not (tmp_path / "no.plan").exists()
+    assert not list(tmp_path.glob("no.plan.*"))  # no temporary left behind
