@@ -119,7 +119,7 @@ def _run_models(
             solver = model_solver_name(spec, mode)
             missing = [p for p in problems if (p.id, solver) not in log]
             doing(f"{solver} ({config.batch_size} at a time)")
-            run = ModelRun(solver, spec.label, spec.train_step)
+            run = ModelRun(solver=solver, model_label=spec.label, train_step=spec.train_step)
             logged(run_model_many(missing, loaded, mode, run, config.settings, config.batch_size, config.workers))
         release_model(loaded)  # one checkpoint in memory at a time, however many the folder holds
         del loaded

@@ -250,5 +250,15 @@ def prepare_plan(
     prune = options.helpful_pruning and view.prune_line
     budget = Budget.starting(start, options.time_limit, stop_event, options.max_grounding)
     sim = Simulator(view.task, budget=budget)  # grounding, h_FF and shortening for this plan honour its budget
-    context = PlanContext(loaded, sim, state, mode, options, stop_event, start, view.constant_facts, prune)
+    context = PlanContext(
+        loaded=loaded,
+        sim=sim,
+        state=state,
+        mode=mode,
+        options=options,
+        stop_event=stop_event,
+        start=start,
+        constant_facts=view.constant_facts,
+        prune_line=prune,
+    )
     return PreparedPlan(context, view, task, user_state)
