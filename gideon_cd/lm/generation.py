@@ -114,7 +114,7 @@ def _generate_hooks():
     return StopWhenRunSays, TokenStreamer, StoppingCriteriaList
 
 
-class _Generate:
+class _GenerateThread:
     """``model.generate`` in a worker thread; the streamer's token ids reach the caller through :attr:`queue`."""
 
     def __init__(self) -> None:
@@ -196,7 +196,7 @@ class GenerationRun:
             generation.join()
         yield from self._finish(generation, seen, prompt_len)
 
-    def _generate(self, ids: list[int]) -> _Generate:
+    def _generate(self, ids: list[int]) -> _GenerateThread:
         """``model.generate`` started in its worker thread, streaming into the returned generation."""
         import torch
 
@@ -206,7 +206,7 @@ class GenerationRun:
         stop_when, streamer, criteria = _generate_hooks()
         kwargs["logits_processor"] = [*self.processors(len(ids)), *kwargs.get("logits_processor", [])]
         kwargs["stopping_criteria"] = criteria([stop_when(self), *kwargs.get("stopping_criteria", [])])
-        generation = _Generate()
+        generation = _GenerateThread()
         if self.options.beams == 1:
             kwargs["streamer"] = streamer(generation.queue)
         generation.start(self.loaded.model, inputs, kwargs)
@@ -282,7 +282,7 @@ class GenerationRun:
     def _text(self, token: int) -> str | None:
         return self.texts[token] if token < len(self.texts) else None
 
-    def _stream(self, generation: _Generate, seen: _Streamed) -> Iterator[PlannedStep]:
+    def _stream(self, generation: _GenerateThread, seen: _Streamed) -> Iterator[PlannedStep]:
         """Yield each action the moment its line is complete; nothing after the first EOS counts."""
         buffer = ""
         for token in generation.tokens():
@@ -299,7 +299,9 @@ class GenerationRun:
                     seen.times.append(time.monotonic() - self.start)
                     yield PlannedStep(len(seen.times) - 1, action, seen.times[-1])
 
-    def _finish(self, generation: _Generate, seen: _Streamed, prompt_len: int) -> Iterator[PlannedStep | PlanResult]:
+    def _finish(
+        self, generation: _GenerateThread, seen: _Streamed, prompt_len: int
+    ) -> Iterator[PlannedStep | PlanResult]:
         """The plan as generated, replayed in the simulator (plus its steps, when beam search streamed none)."""
         if generation.error is not None:
             exc = generation.error
