@@ -28,7 +28,11 @@ processes at a time, each on a core of its own; Fast Downward's processes inheri
 BLAS thread. Python's start, the package's import and the model's load (about 0.2 s on the lite
 runtime) are NOT counted, for any solver; every solver's clock starts at the same call with the
 same two file paths, so reading and grounding the PDDL is counted for everyone. A run that
-overstays its limit by ``GRACE_S`` is killed and counts as unsolved (``killed``).
+overstays its limit by ``GRACE_S`` is killed and counts as unsolved (``killed``). The limit is wall-clock
+time for everyone: a plan that came later than ``--time-limit`` plus ``LATE_S`` counts as unsolved
+(``over-time``; ``rows.jsonl`` keeps the solver's own outcome), since Fast Downward's own limit is CPU
+time and so lets it overstay on a loaded machine. Each row keeps the CPU seconds of its call too
+(``cpu_s``, child processes included).
 
 Per domain, size and solver it reports coverage; the median, over the problems both it and Fast
 Downward solved, of its plan length as returned over Fast Downward's, and of the length as written
@@ -58,7 +62,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import eval_domains
-from common import RESULTS, command_line, drawn_problems, markdown_table, seen_keys, write_results
+from common import RESULTS, command_line, cpu_seconds, drawn_problems, markdown_table, seen_keys, write_results
 from eval_domains import NO_MODEL, summarise
 
 DOMAINS = tuple(d for d in eval_domains.DOMAINS if d not in eval_domains.FIXED_SIZES)  # those whose size can grow
@@ -68,6 +72,7 @@ PLANNER_SOLVERS = {"random": "random", "random-helpful": "random-helpful", "ff-g
 PLANNER_SOLVERS["fast-downward"] = "fast-downward"  # lama-first, the planner's default alias
 SOLVERS = (*MODEL_SOLVERS, *PLANNER_SOLVERS)
 GRACE_S = 60.0  # beyond --time-limit before a run's process is killed: start-up, imports, model load
+LATE_S = 1.0  # beyond --time-limit a plan may come and still count: a solver's latency in stopping
 _RESULT_FIELDS = {  # PlanResult.to_dict()'s keys as of 2026-12-24; any other key a result gains is kept in the row
     "status",
     "mode",
@@ -150,26 +155,21 @@ def solve_model(job: dict, domain: Path, problem: Path) -> dict:
     planning_model(None, mode, PlanOptions().merged(overrides, shorten=True))  # cached: plan() finds it loaded
     load_s = time.perf_counter() - loading
     mode_argument = {} if job["solver"] == "default" else {"mode": mode}  # the default row: plan() as a user calls it
-    started = time.perf_counter()
+    cpu, started = cpu_seconds(), time.perf_counter()
     try:
         result = plan(domain, problem, **mode_argument, **overrides)
     except GideonError as err:  # refused (a grounding over its limit, a domain not known): a row, not a crash
         seconds = time.perf_counter() - started
-        return {
-            "valid": False,
-            "status": "refused",
-            "length": 0,
-            "seconds": seconds,
-            "steps": None,
-            "message": str(err)[:300],
-        }
-    seconds = time.perf_counter() - started
+        refused = {"valid": False, "status": "refused", "length": 0, "steps": None, "message": str(err)[:300]}
+        return {**refused, "seconds": seconds, "cpu_s": cpu_seconds() - cpu}
+    seconds, cpu = time.perf_counter() - started, cpu_seconds() - cpu
     written = result.shortened_from or len(result.actions)
     nodes = result.search.nodes_expanded if result.search else None
     data = result.to_dict()
     row = {"valid": bool(result.report.valid), "status": str(result.status), "length": len(result.actions)}
     row.update(written=written, nodes=nodes, steps=nodes if nodes is not None else written)
-    row.update(first_action_s=result.time_to_first_action_s, seconds=seconds, load_s=load_s, mode=str(result.mode))
+    row.update(first_action_s=result.time_to_first_action_s, seconds=seconds, cpu_s=cpu, load_s=load_s)
+    row["mode"] = str(result.mode)
     row["found_by"] = {k: v for k, v in data.items() if k not in _RESULT_FIELDS} or None
     return row
 
@@ -186,16 +186,16 @@ def solve_planner(job: dict, domain: Path, problem: Path) -> dict:
         planner = get_planner(name, weight=None)  # pure greedy best-first on h_FF
     else:
         planner = get_planner(name)
-    started = time.perf_counter()
+    cpu, started = cpu_seconds(), time.perf_counter()
     result = planner.solve(domain, problem, time_limit=job["time_limit"])
-    seconds = time.perf_counter() - started
+    seconds, cpu = time.perf_counter() - started, cpu_seconds() - cpu  # Fast Downward's processes included
     length = len(result.plan or [])
     written = result.stats.get("written", result.stats.get("found_length", length))
     if job["solver"] in NO_MODEL and result.status == "step-limit":
         written = planner.max_steps  # a walk that ran out of steps wrote that many
     nodes = result.stats.get("expanded")
     row = {"valid": result.solved, "status": result.status, "length": length, "written": written, "nodes": nodes}
-    row.update(steps=nodes if nodes is not None else (written or None), seconds=seconds, load_s=0.0)
+    row.update(steps=nodes if nodes is not None else (written or None), seconds=seconds, cpu_s=cpu, load_s=0.0)
     row.update(first_action_s=seconds if result.solved else None, message=result.message[:300] or None)
     return row
 
@@ -280,6 +280,13 @@ def run_grid(jobs: list[dict], log_path: Path, workers: int) -> list[dict]:
 def _median(values: list) -> float | None:
     present = [v for v in values if v is not None]
     return round(statistics.median(present), 4) if present else None
+
+
+def judged(row: dict) -> dict:
+    """The row as the summary counts it: a plan later than the time limit (plus ``LATE_S``) is not solved."""
+    if row["valid"] and row["seconds"] > row["time_limit"] + LATE_S:
+        return {**row, "valid": False, "status": "over-time", "solver_status": row["status"]}
+    return row
 
 
 def scale_summary(rows: list[dict]) -> dict:
@@ -415,7 +422,7 @@ def main(argv: list[str] | None = None) -> int:
     todo = [j for j in jobs if run_key(j) not in done]
     print(f"{len(todo)} runs to make ({len(jobs) - len(todo)} of {len(jobs)} already in {log_path})", file=sys.stderr)
     rows += run_grid(todo, log_path, args.workers)
-    grid = [r for r in rows if run_key(r) in wanted]  # this command's grid, whatever else the log holds
+    grid = [judged(r) for r in rows if run_key(r) in wanted]  # this command's grid, whatever else the log holds
     table = scale_summary(grid)
     command = command_line(argv)
     counts = object_counts(args.domains, args.sizes)
