@@ -18,7 +18,10 @@ plan's cache kept from one step to the next). Every other mode
 transformers: :func:`load_lite_model` refuses what it cannot run. Its logits agree
 with transformers' to float32 rounding, and its greedy plans are the same
 (``tests/lm/test_lite.py``); where two tokens' logits tie to the last bit the
-lower id wins, as ``torch.argmax`` picks.
+lower id wins, as ``torch.argmax`` picks. ``plan()`` and ``plan_many()`` run a model folder
+(the bundled one included) here by default wherever that gives transformers' tokens
+(:func:`gideon_cd.lm.loading.planning_model`). Its forward passes run numpy's OpenBLAS on
+one thread (:mod:`gideon_cd.lm.blas`).
 """
 
 from __future__ import annotations
