@@ -32,7 +32,7 @@ overstays its limit by ``GRACE_S`` is killed and counts as unsolved (``killed``)
 time for everyone: a plan that came later than ``--time-limit`` plus ``LATE_S`` counts as unsolved
 (``over-time``; ``rows.jsonl`` keeps the solver's own outcome), since Fast Downward's own limit is CPU
 time and so lets it overstay on a loaded machine. Each row keeps the CPU seconds of its call too
-(``cpu_s``, child processes included).
+(``cpu_s``, child processes included, except those a killed Fast Downward never reaped).
 
 Per domain, size and solver it reports coverage; the median, over the problems both it and Fast
 Downward solved, of its plan length as returned over Fast Downward's, and of the length as written
