@@ -13,10 +13,9 @@ from gideon_cd.errors import GideonError
 from gideon_cd.lm.options import DEFAULT_MAX_NODES, PlanOptions
 from gideon_cd.pddl.budget import DEFAULT_MAX_GROUNDING
 from gideon_cd.pddl.source import check_input_file
-from gideon_cd.resources import default_model_dir, domain_file
+from gideon_cd.resources import domain_file
 
-RUNTIMES = ("auto", "lite", "torch")
-LITE_MODES = ("state", "search")  # what the lite runtime decodes (greedily) or scores
+RUNTIMES = ("auto", "lite", "torch")  # gideon_cd.lm.loading.RUNTIMES (not imported here: it loads slowly)
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -87,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     options.check(check_mode(args.mode))  # before loading the model
     for path, kind in ((args.domain, "domain"), (args.problem, "problem")):
         check_input_file(path, kind)  # before the model loads: missing, a device or FIFO, too large
-    loaded = _load(args)
+    loaded = _load(args, options)
     from gideon_cd.lm.planning import PlannedStep, stream_plan
 
     result = None
@@ -134,32 +133,29 @@ def plan_options(args: argparse.Namespace) -> PlanOptions:
     )
 
 
-def _load(args: argparse.Namespace):
-    """The model on the runtime ``--runtime`` asks for (``auto``: lite where it can plan this request)."""
+def _load(args: argparse.Namespace, options: PlanOptions):
+    """The model on the runtime ``--runtime`` asks for (``auto``: lite where it gives transformers' tokens for this
+    request, as ``plan()`` chooses: :func:`gideon_cd.lm.loading.planning_model`)."""
     use_blas_threads(args.threads)  # before numpy loads its BLAS
-    from gideon_cd.lm.lite import lite_supported
-
-    refusal = _lite_refusal(args)
+    refusal = _lite_refusal(args, options)
     if args.runtime == "lite" and refusal is not None:
         raise GideonError(refusal)
-    folder = Path(args.model) if args.model else default_model_dir()
-    auto = args.runtime == "auto" and refusal is None and folder.is_dir() and lite_supported(folder) is None
-    if args.runtime == "lite" or auto:
-        from gideon_cd.lm.lite import load_lite_model
+    from gideon_cd.lm.loading import hide_loading_bars, planning_model, runs_on_lite
 
-        return load_lite_model(folder)
-    from gideon_cd.lm.loading import hide_loading_bars, load_model
-
-    hide_loading_bars()  # one line per action on the terminal, no loading bars
-    use_torch_threads(args.threads)
-    return load_model(args.model, device=args.device)
+    where = {"runtime": args.runtime, "device": args.device}
+    if not runs_on_lite(args.model, args.mode, options, **where):
+        hide_loading_bars()  # one line per action on the terminal, no loading bars
+        use_torch_threads(args.threads)
+    return planning_model(args.model, args.mode, options, **where)
 
 
-def _lite_refusal(args: argparse.Namespace) -> str | None:
-    """Why the lite runtime cannot plan this request, whatever the model (``None``: it can)."""
-    if args.mode not in LITE_MODES or args.temperature != 0:
+def _lite_refusal(args: argparse.Namespace, options: PlanOptions) -> str | None:
+    """Why the lite runtime cannot plan this request, whatever the model (``None``: it can), in the flags' words."""
+    from gideon_cd.lm.loading import lite_request_refusal
+
+    if lite_request_refusal(args.mode, options) is not None:
         return "--runtime lite plans greedily in state or search mode: use --runtime torch otherwise"
-    if args.device not in (None, "cpu"):
+    if lite_request_refusal(args.mode, options, args.device) is not None:
         return f"--runtime lite runs on the CPU: use --runtime torch for --device {args.device}"
     return None
 

@@ -147,3 +147,11 @@ def test_an_unexpected_exception_exits_3_with_its_traceback(monkeypatch, capsys)
     assert main(["plan", DOMAIN, PROBLEM]) == 3
     err = capsys.readouterr().err
     assert err.startswith("Traceback") and err.endswith("internal error: KeyError: 'oops'\n")
+
+
+def test_the_runtime_flag_offers_what_planning_model_takes():
+    """The flag's choices are listed apart (the loading module is slow to import for the parser); they must agree."""
+    from gideon_cd.commands.plan import RUNTIMES
+    from gideon_cd.lm import loading
+
+    assert RUNTIMES == loading.RUNTIMES
