@@ -32,6 +32,8 @@ names, never a domain's meaning.
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import math
 import random
 from collections.abc import Callable, Mapping, Sequence
@@ -118,12 +120,31 @@ def random_forest(items: Sequence[str], rng: random.Random) -> list[list[str]]:
     if n == 0:
         return []
     weights = [math.comb(n - 1, k - 1) * math.factorial(n) // math.factorial(k) for k in range(1, n + 1)]
-    k = rng.choices(range(1, n + 1), weights=weights)[0]
+    k = 1 + weighted_index(weights, rng)
     order = list(items)
     rng.shuffle(order)
     cuts = sorted(rng.sample(range(1, n), k - 1))
     bounds = [0, *cuts, n]
     return [order[a:b] for a, b in zip(bounds, bounds[1:])]
+
+
+def weighted_index(weights: Sequence[int], rng: random.Random) -> int:
+    """An index drawn with probability ``weights[i]`` over their sum, for integer weights of any size.
+
+    Where the sum fits a float this is ``rng.choices``'s own draw (one ``rng.random()`` times the sum,
+    bisected into the cumulative sums), so a seed draws what it drew before; past a float's range
+    (the Lah numbers of 167 or more blocks) ``rng.choices`` raises OverflowError, and the draw is
+    ``rng.randrange`` of the exact integer sum instead: the same distribution.
+    """
+    cumulative = list(itertools.accumulate(weights))
+    total = cumulative[-1]
+    if total <= 0:
+        raise ValueError("weights must have a positive sum")
+    try:
+        scale = float(total)
+    except OverflowError:
+        return bisect.bisect_right(cumulative, rng.randrange(total))
+    return bisect.bisect_right(cumulative, rng.random() * scale, 0, len(cumulative) - 1)
 
 
 def _towers(draw: StructureDraw, params: Mapping[str, object], rng: random.Random) -> SamplerResult:

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import collections
+import math
 import random
 
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from gideon_cd.data.samplers import SAMPLERS, SamplerRefusal, Structure, StructureDraw, random_forest
+from gideon_cd.data.samplers import SAMPLERS, SamplerRefusal, Structure, StructureDraw, random_forest, weighted_index
 
 
 def run(sampler: str, pools: dict[str, tuple[str, ...]], seed: int = 0, draw: StructureDraw | None = None, **params):
@@ -29,6 +30,49 @@ def test_random_forest_is_uniform_over_all_forests_of_three_blocks() -> None:
     counts = collections.Counter(frozenset(map(tuple, random_forest("abc", rng))) for _ in range(13_000))
     assert len(counts) == 13
     assert max(counts.values()) < 1.15 * 1000 and min(counts.values()) > 0.85 * 1000
+
+
+def _forest_with_choices(items, rng: random.Random) -> list[list[str]]:
+    """The forest sampler as it was before 2026-12-24 (``rng.choices`` over the Lah numbers), the reference
+    for draws whose weights fit a float."""
+    n = len(items)
+    weights = [math.comb(n - 1, k - 1) * math.factorial(n) // math.factorial(k) for k in range(1, n + 1)]
+    k = rng.choices(range(1, n + 1), weights=weights)[0]
+    order = list(items)
+    rng.shuffle(order)
+    cuts = sorted(rng.sample(range(1, n), k - 1))
+    bounds = [0, *cuts, n]
+    return [order[a:b] for a, b in zip(bounds, bounds[1:])]
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 10, 50, 120, 166])
+def test_random_forest_draws_what_it_drew_before_where_the_weights_fit_a_float(n: int) -> None:
+    blocks = names("b", n)
+    for seed in range(20):
+        assert random_forest(blocks, random.Random(seed)) == _forest_with_choices(blocks, random.Random(seed))
+
+
+@pytest.mark.parametrize("n", [167, 300])
+def test_random_forest_draws_past_a_floats_range(n: int) -> None:
+    # rng.choices raised OverflowError here (the sum of the Lah numbers passes a float from 167 blocks on)
+    blocks = names("b", n)
+    with pytest.raises(OverflowError):
+        _forest_with_choices(blocks, random.Random(0))
+    forest = random_forest(blocks, random.Random(0))
+    assert sorted(b for tower in forest for b in tower) == sorted(blocks)
+    assert forest == random_forest(blocks, random.Random(0))
+    facts, _ = run("towers", {"blocks": blocks}, 1, objects="blocks", on="on", base="ontable", top="clear")
+    assert sum(1 for f in facts if f[0] == "ontable") == sum(1 for f in facts if f[0] == "clear")
+
+
+def test_weighted_index_of_integers_past_a_float_keeps_the_proportions() -> None:
+    huge = 2**2000  # float(huge) overflows
+    rng = random.Random(5)
+    counts = collections.Counter(weighted_index([huge, 0, 3 * huge], rng) for _ in range(8_000))
+    assert counts[1] == 0
+    assert 0.22 < counts[0] / 8_000 < 0.28
+    with pytest.raises(ValueError):
+        weighted_index([0, 0], rng)
 
 
 @given(st.integers(0, 12), st.integers(0, 2**32))
