@@ -13,10 +13,11 @@ messages over the workers' standard input and output. The worker's events come b
 under the problem's index in the caller's input, each problem's in order. Each worker
 loads the model itself from a path or hub id (``None``: the bundled model), except a
 folder the lite runtime plans with, which is loaded here and sent pickled, as a loaded
-model is. Greedy plans are the ones a single process makes. An error
-that is not returned in place (``return_exceptions``) ends the run and is raised
-here. ``stop_event`` is passed on to every worker. A worker that dies is reported
-as an :class:`~gideon_cd.errors.InternalError`.
+model is. On the lite runtime the calling process is one of the workers (a thread,
+:class:`_LocalWorker`): it has its imports and the model already, so it starts at once.
+Greedy plans are the ones a single process makes. An error that is not returned in
+place (``return_exceptions``) ends the run and is raised here. ``stop_event`` is passed
+on to every worker. A worker that dies is reported as an :class:`~gideon_cd.errors.InternalError`.
 
 ``plan_many``'s default (``workers=None``) is :func:`default_workers`: for a model folder
 (``None``: the bundled model) that plans on the lite runtime, a worker a core this process
@@ -29,13 +30,14 @@ caller loaded is the caller's object, used in this process (``workers=N`` sends 
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import pickle
 import queue
 import subprocess
 import sys
 import threading
-from collections.abc import Iterable, Iterator, Sized
+from collections.abc import Callable, Iterable, Iterator, Sized
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO
 
@@ -113,9 +115,11 @@ class _Pool:
                 f"workers > 1 sends the model and options to each worker pickled, and these cannot be ({exc}): "
                 "pass the model's folder or hub id instead"
             ) from None
-        self._workers: list[_Worker] = []
+        self._workers: list[_Worker | _LocalWorker] = []
         try:
-            for number in range(workers):
+            if _plans_here(setup["model"]):  # the calling process is worker 0: no start-up, its model is loaded
+                self._workers.append(_LocalWorker(0, setup, self._messages))
+            for number in range(len(self._workers), workers):
                 self._workers.append(_Worker(number, payload, self._messages))
         except BaseException:
             self.close()
@@ -161,6 +165,55 @@ class _Pool:
             worker.hang_up()
         for worker in self._workers:
             worker.close()
+
+
+def _plans_here(model: Any) -> bool:
+    """Whether the calling process plans as one of the workers: a model on the lite runtime, loaded here."""
+    from gideon_cd.lm.loading import LoadedModel, is_lite
+
+    return isinstance(model, LoadedModel) and is_lite(model)
+
+
+class _LocalWorker:
+    """The calling process as a worker: a thread planning what it is handed as a worker process does, its messages
+    on the parent's queue. It starts at once (the process has its imports and the model already), which saves a
+    process's start-up (imports: about 0.5 CPU s) and its memory."""
+
+    def __init__(self, number: int, setup: dict[str, Any], messages: queue.Queue) -> None:
+        self.number, self.done, self.started = number, False, False
+        self._incoming: queue.Queue = queue.Queue()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(
+            target=self._run, args=(setup, messages), daemon=True, name=f"plan-worker-{number}"
+        )
+        self._thread.start()
+
+    def send(self, message: tuple) -> None:
+        if message[0] == "problem":
+            self._incoming.put(message[1:])
+        elif message[0] == "end":
+            self._incoming.put(None)
+        else:
+            self._stop.set()
+
+    def _run(self, setup: dict[str, Any], messages: queue.Queue) -> None:
+        def post(message: tuple) -> None:
+            messages.put((self, message))
+
+        try:
+            for index, item in _plan_handed_over(post, self._incoming, setup, self._stop):
+                post(("event", index, item))
+            post(("done",))
+        except Exception as exc:  # noqa: BLE001 -- handed to the parent's thread, which raises it
+            post(("error", exc))
+
+    def hang_up(self) -> None:
+        self._stop.set()
+        self._incoming.put(None)
+
+    def close(self) -> None:
+        self.hang_up()
+        self._thread.join(timeout=10)
 
 
 class _Worker:
@@ -242,7 +295,7 @@ def _worker_main() -> None:
     reader = threading.Thread(target=_read_parent, args=(incoming, stop), daemon=True)
     reader.start()
     try:
-        for index, item in _plan_handed_over(channel, incoming, setup, stop):
+        for index, item in _plan_handed_over(functools.partial(_write, channel), incoming, setup, stop):
             _write(channel, ("event", index, item))
         _write(channel, ("done",))
     except BrokenPipeError:  # the parent is gone: nobody to tell
@@ -252,15 +305,16 @@ def _worker_main() -> None:
     reader.join()  # until the parent closes our input: a reader still blocked on it would abort the exit
 
 
-def _plan_handed_over(channel: BinaryIO, incoming: queue.Queue, setup: dict, stop: threading.Event):
-    """``stream_plan_many`` over the problems the parent hands over one by one, as rows free up; parent's indices."""
+def _plan_handed_over(send: Callable[[tuple], None], incoming: queue.Queue, setup: dict, stop: threading.Event):
+    """``stream_plan_many`` over the problems the parent hands over one by one, as rows free up; parent's indices.
+    ``send`` gives the parent a message (the process's output, or the parent's queue for the calling process)."""
     from gideon_cd.lm.batch import stream_plan_many
 
     indices: list[int] = []  # the parent's index of each problem taken, in the order taken
 
     def handed_over() -> Iterator[Any]:
         while True:
-            _write(channel, ("want",))
+            send(("want",))
             taken = incoming.get()
             if taken is None:
                 return
