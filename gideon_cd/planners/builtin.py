@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 import os
 import time
 from typing import NamedTuple
@@ -24,7 +25,7 @@ from gideon_cd.pddl.budget import Budget
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator, State
 from gideon_cd.pddl.task import Task
-from gideon_cd.planners.base import PlanFailure, Planner
+from gideon_cd.planners.base import DEFAULT_MEMORY_LIMIT_MB, PlanFailure, Planner
 from gideon_cd.planners.relaxed import INF, RelaxedTask
 
 _BOOST = 1000
@@ -87,14 +88,22 @@ class _Budget:
 
 
 def _lazy_search(
-    sim: Simulator, relaxed: RelaxedTask, weight: float | None, deadline: float, memory_limit_mb: int, stats: dict
+    sim: Simulator,
+    relaxed: RelaxedTask,
+    weight: float | None,
+    deadline: float,
+    memory_limit_mb: int,
+    stats: dict,
+    start: State | None = None,
 ) -> list[GroundAction]:
-    """Lazy best-first search: priority h (greedy) or g + weight * h, both with the parent's h.
+    """Lazy best-first search from ``start`` (``None``: the initial state): priority h (greedy) or
+    g + weight * h, both with the parent's h.
 
     Preferred successors (the relaxed plan's helpful actions) get their own queue,
     popped every other step and in a row of ``_BOOST`` after each new best h.
     """
     budget = _Budget(deadline, memory_limit_mb)
+    root = sim.initial_state if start is None else start
     counter = itertools.count()
     nodes: list[_Node] = []
     regular: list = [(0.0, next(counter), -1, None)]
@@ -108,7 +117,7 @@ def _lazy_search(
             boost = max(0, boost - 1)
         else:
             _, _, parent, action = heapq.heappop(regular)
-        state = sim.initial_state if parent < 0 else sim.apply(nodes[parent].state, action)
+        state = root if parent < 0 else sim.apply(nodes[parent].state, action)
         if state in closed:
             continue
         closed.add(state)
@@ -133,6 +142,30 @@ def _lazy_search(
         budget.check(expanded)
     stats.update(expanded=expanded, evaluated=evaluated)
     raise PlanFailure("unsolvable", f"search space exhausted after {expanded} expansions")
+
+
+def search_from(
+    sim: Simulator,
+    start: State | None = None,
+    *,
+    relaxed: RelaxedTask | None = None,
+    weight: float | None = None,
+    deadline: float | None = None,
+    memory_limit_mb: int = DEFAULT_MEMORY_LIMIT_MB,
+    stats: dict | None = None,
+) -> list[GroundAction]:
+    """The builtin search on ``sim`` from ``start`` (``None``: its initial state): a plan from there to the goal.
+
+    For a caller that already holds a simulator and a state (the model's walk, handed over to the search where it
+    ends: :mod:`gideon_cd.lm.fallback`). ``relaxed``: ``sim``'s relaxation if the caller has one (else built here);
+    ``weight`` as :class:`BuiltinPlanner`'s (``None``: pure greedy); ``deadline``: a :func:`time.monotonic` value
+    (``None``: none); ``sim.budget`` bounds its h_FF too (a :class:`~gideon_cd.errors.WorkStopped` comes through).
+    No action elimination. Raises :class:`PlanFailure` (``timeout``, ``memory``, ``unsolvable``).
+    """
+    left = math.inf if deadline is None else deadline - time.monotonic()
+    relaxed = RelaxedTask(sim) if relaxed is None else relaxed
+    found = {} if stats is None else stats
+    return _lazy_search(sim, relaxed, weight, time.perf_counter() + left, memory_limit_mb, found, start)
 
 
 def _path(nodes: list[_Node], node: int) -> list[GroundAction]:
