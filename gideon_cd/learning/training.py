@@ -23,7 +23,8 @@ from gideon_cd.lm.training import CHECKPOINT_DIR, LOG_NAME, TOKENIZER_DIR, Jsonl
 from gideon_cd.pddl.plan_text import parse_plan
 from gideon_cd.pddl.task import parse_task
 
-CALIBRATION_STEPS = 10
+CALIBRATION_STEPS = 30  # timed between its losses at steps 10 and 30 (the ferry smoke's first runs timed its
+# 10 steps whole, start-up and checkpoint included: 0.67 s a step where its real run took 0.16)
 CALIBRATION_RECORDS = 64
 AROUND_GROWTH = 1.25  # the real run's time around its steps against the calibration's (see calibrate)
 CHECKPOINTS_PER_RUN = 10  # checkpoints a training run saves, so an interruption loses a tenth at most
@@ -95,17 +96,26 @@ def calibrate(options: LearnOptions, records: int) -> tuple[float, float]:
     started = time.monotonic()
     summary = _train(config)
     wall = time.monotonic() - started
+    per_step = step_seconds(folder / LOG_NAME) or summary.train_seconds / max(1, summary.steps)
     shutil.rmtree(folder, ignore_errors=True)
-    per_step = summary.train_seconds / max(1, summary.steps)
     around = max(0.0, wall - summary.train_seconds) * (AROUND_GROWTH if records > CALIBRATION_RECORDS else 1.0)
     return per_step, around
+
+
+def step_seconds(log: Path) -> float | None:
+    """Seconds a step between the first and the last loss a training log records (a run's start-up and
+    checkpoints are outside them), or ``None`` with fewer than two."""
+    losses = [e for e in JsonlLog(log).read() if e.get("event") == "log" and "loss" in e]
+    if len(losses) < 2 or losses[-1]["step"] <= losses[0]["step"]:
+        return None
+    return (losses[-1]["time"] - losses[0]["time"]) / (losses[-1]["step"] - losses[0]["step"])
 
 
 def train_within(options: LearnOptions, journal: LearnJournal, deadline: float, records: int) -> dict:
     """Train ``records`` records until ``deadline`` (see the module docstring); the stage's journal fields."""
     plan = journal.train_plan()
     cap = options.max_steps
-    if plan is None and cap is not None and cap <= 5 * CALIBRATION_STEPS:
+    if plan is None and cap is not None and cap <= 2 * CALIBRATION_STEPS:
         plan = journal.append("train-plan", steps=cap, reason="the cap asked for")
     if plan is None:
         per_step, around = calibrate(options, records)
