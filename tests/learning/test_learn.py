@@ -40,7 +40,7 @@ def learned(tmp_path_factory) -> tuple[Path, list[dict], list[int]]:
     continuing it; the journal after the first run, and both exit codes."""
     model = tmp_path_factory.mktemp("learn") / "dk"
     command = ["learn", str(DOMAIN), *map(str, EXAMPLES), "--out", str(model), *SMALL]
-    first = main([*command, "--budget", "0.0001"])
+    first = main([*command, "--budget", "0.000001"])
     after_first = journal(model)
     second = main([*command, "--budget", "10"])  # an upper bound: the run ends when its work is done
     return model, after_first, [first, second]
@@ -84,7 +84,7 @@ def test_the_model_folder_records_its_domain_and_its_card_what_the_run_did(learn
     card = (model / "README.md").read_text()
     assert "| examples solved | 3 of 3 tried |" in card
     assert "| training steps | 20 |" in card
-    assert f"gideon-cd learn {DOMAIN}" in card and "--budget 0.0001" in card and "--budget 10" in card
+    assert f"gideon-cd learn {DOMAIN}" in card and "--budget 1e-06" in card and "--budget 10" in card
     stage = next(e for e in journal(model) if e.get("stage") == "dataset")
     assert f"| dataset (train / val / test records) | {stage['train']} / {stage['val']} / {stage['test']} |" in card
 
