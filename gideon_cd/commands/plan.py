@@ -10,7 +10,7 @@ from pathlib import Path
 from gideon_cd.commands.threads import add_threads_option, use_blas_threads, use_torch_threads
 from gideon_cd.decoding.modes import DEFAULT_MODE, MODES, check_mode
 from gideon_cd.errors import GideonError
-from gideon_cd.lm.options import DEFAULT_MAX_NODES, PlanOptions
+from gideon_cd.lm.options import DEFAULT_MAX_NODES, DEFAULT_TIME_LIMIT, FALLBACKS, PlanOptions
 from gideon_cd.pddl.budget import DEFAULT_MAX_GROUNDING
 from gideon_cd.pddl.source import check_input_file
 from gideon_cd.resources import domain_file
@@ -29,7 +29,19 @@ def add_parser(sub) -> argparse.ArgumentParser:
     )
     p.add_argument("--max-steps", type=int, default=200, help="most actions to write (default 200)")
     p.add_argument("--temperature", type=float, default=0.0, help="0 for greedy (default), >0 to sample")
-    p.add_argument("--time-limit", type=float, default=None, help="seconds before generation stops")
+    p.add_argument(
+        "--time-limit",
+        type=float,
+        default=DEFAULT_TIME_LIMIT,
+        help=f"seconds the plan may take (default {DEFAULT_TIME_LIMIT:g}; 0: no limit)",
+    )
+    p.add_argument(
+        "--fallback",
+        choices=[*FALLBACKS, "none"],
+        default=FALLBACKS[0],
+        help="state mode: where the model's walk ends short of the goal (step limit, dead end, half the time "
+        f"limit spent), the h_FF search plans on in the time left (default {FALLBACKS[0]}; none: the model alone)",
+    )
     p.add_argument(
         "--max-nodes",
         type=int,
@@ -110,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"{result.status}: {len(result.actions)} steps"
         + ("" if result.shortened_from is None else f" (shortened from {result.shortened_from})")
+        + ("" if result.found_by is None else f", found by {result.found_by}")
         + f", {result.tokens_generated} tokens, "
         f"first action {first}, total {result.total_time_s:.3f}s ({result.mode} mode, {loaded.name})"
         + ("" if result.report.valid else f"; {result.report.summary()}")
@@ -124,12 +137,14 @@ def plan_options(args: argparse.Namespace) -> PlanOptions:
     return PlanOptions(
         max_steps=args.max_steps,
         temperature=args.temperature,
-        time_limit=args.time_limit,
+        time_limit=args.time_limit or None,
         any_domain=args.any_domain,
         max_nodes=args.max_nodes,
         anytime=args.anytime,
         max_grounding=args.max_grounding or None,
         shorten=args.shorten,
+        fallback=None if args.fallback == "none" else args.fallback,
+        restart_search=args.shorten,  # the plan printed whole: a walk into a dead end may be searched from the start
     )
 
 

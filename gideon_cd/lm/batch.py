@@ -113,7 +113,9 @@ def stream_plan_many(
     (with ``return_exceptions``, a :class:`GideonError` instead). Events of different problems
     interleave; each problem's come in order. ``problems`` is read lazily, as rows free up.
     The arguments are :func:`plan_many`'s (``shorten`` off by default, as in
-    :func:`~gideon_cd.lm.planning.stream_plan`).
+    :func:`~gideon_cd.lm.planning.stream_plan`, and so is ``restart_search``). A row whose walk ends short
+    of the goal hands over to the fallback search alone, in this thread, before the next round
+    (:meth:`~gideon_cd.lm.planning.PreparedPlan.completed`): the other rows wait meanwhile.
     """
     mode = check_mode(mode)
     if batch_size < 1 or (workers is not None and workers < 1):
@@ -221,7 +223,8 @@ def _stepwise_rounds(prepared: _Preparing, batch_size: int) -> Iterator[Event]:
             if step is None:
                 if lite is not None:
                     lite.release(index)
-                yield index, plan.to_user(run.result())
+                for item in plan.completed(plan.to_user(run.result())):
+                    yield index, item
             else:
                 steps.append((index, plan, run, step))
         if not steps:
@@ -254,7 +257,8 @@ def _whole_plan_groups(prepared: _Preparing, batch_size: int) -> Iterator[Event]
         for (index, plan, _), result in zip(group, generate_rows([g[2] for g in group])):
             for i, action in enumerate(result.actions):
                 yield index, plan.to_user(PlannedStep(i, action, result.action_times_s[i]))
-            yield index, plan.to_user(result)
+            for item in plan.completed(plan.to_user(result)):
+                yield index, item
 
 
 def generate_rows(runs: list[GenerationRun], lite: Any = None, keys: list[Hashable] | None = None) -> list[PlanResult]:

@@ -18,8 +18,12 @@ from typing import Any
 from gideon_cd.decoding.modes import Mode
 from gideon_cd.errors import GideonError
 from gideon_cd.pddl.budget import DEFAULT_MAX_GROUNDING
+from gideon_cd.planners.base import DEFAULT_TIME_LIMIT
+
+__all__ = ["DEFAULT_MAX_NODES", "DEFAULT_TIME_LIMIT", "FALLBACKS", "PlanOptions"]
 
 DEFAULT_MAX_NODES = 10_000  # search mode's node limit
+FALLBACKS = ("builtin",)  # the searches a state-mode walk that ends short of the goal may hand over to
 
 
 @dataclass(frozen=True)
@@ -28,11 +32,14 @@ class PlanOptions:
 
     ``PlanOptions(max_steps=50, time_limit=5.0)`` passed as ``plan(domain, problem, options=...)`` plans as
     ``plan(domain, problem, max_steps=50, time_limit=5.0)`` does; a keyword argument given beside it wins.
+    By default a plan has :data:`DEFAULT_TIME_LIMIT` seconds (60, the model-free planners' default too) and in
+    state mode a walk that ends short of the goal hands the time left to the builtin h_FF search
+    (``fallback``; :mod:`gideon_cd.lm.fallback`).
     """
 
     max_steps: int = 200  # actions at most
     temperature: float = 0.0  # 0: greedy; above 0: plain sampling (search mode: divides the logits)
-    time_limit: float | None = None  # seconds from the plan's start (its parsing done); None: no limit
+    time_limit: float | None = DEFAULT_TIME_LIMIT  # seconds from the plan's start (its parsing done); None: no limit
     stop_at_goal: bool = True  # state mode: the plan ends at the first state where the goal holds
     avoid_loops: bool = True  # state mode: no action back to a state the plan has already visited
     any_domain: bool = False  # plan a domain the model was not trained on (else UnknownDomainError)
@@ -41,6 +48,8 @@ class PlanOptions:
     helpful_pruning: bool = True  # state mode, a model with a helpful line: choose among the helpful actions
     max_grounding: int | None = DEFAULT_MAX_GROUNDING  # ground actions at most (refused before any is built); None: any
     shorten: bool | None = None  # leave out of a solved plan what its goal does not need; None: the call's default
+    fallback: str | None = "builtin"  # state mode: where the walk ends short of the goal, search on (lm/fallback.py)
+    restart_search: bool | None = None  # fallback from a dead end: search from the start; None: the call's default
     generate: dict[str, Any] = field(default_factory=dict, hash=False)  # passed on to ``model.generate``
 
     def merged(self, overrides: Mapping[str, Any], *, shorten: bool) -> PlanOptions:
@@ -48,19 +57,23 @@ class PlanOptions:
 
         A key that names a field replaces it; any other key is a ``model.generate`` option, added to
         :attr:`generate`. ``shorten`` is the call's default where neither sets it (``plan()`` shortens, a
-        stream does not).
+        stream does not), and ``restart_search``'s too: a call that returns its plan whole may drop a walk
+        that ended at a dead end for a search from the start, a stream keeps the steps it sent a prefix.
         """
         fields = {f.name for f in dataclasses.fields(self)}
         chosen = {k: v for k, v in overrides.items() if k in fields}
         extra = {k: v for k, v in overrides.items() if k not in fields}
         chosen["generate"] = {**chosen.get("generate", self.generate), **extra}
         merged = dataclasses.replace(self, **chosen)
-        return merged if merged.shorten is not None else dataclasses.replace(merged, shorten=shorten)
+        defaults = {name: shorten for name in ("shorten", "restart_search") if getattr(merged, name) is None}
+        return dataclasses.replace(merged, **defaults) if defaults else merged
 
     def check(self, mode: Mode) -> None:
         """Refuse options that ``mode`` cannot honour (a :class:`GideonError`)."""
         if self.anytime and mode != Mode.SEARCH:
             raise GideonError(f"anytime applies to search mode only, not {mode} mode")
+        if self.fallback is not None and self.fallback not in FALLBACKS:
+            raise GideonError(f"fallback must be one of {', '.join(FALLBACKS)} or None, got {self.fallback!r}")
 
     @property
     def beams(self) -> int:

@@ -6,7 +6,9 @@ a ``step``-format model by one generation per action (:class:`~gideon_cd.lm.step
 and search mode by a best-first search that scores actions with the model (:mod:`gideon_cd.lm.search`).
 In state mode the constraint itself ends the plan at the goal, at a dead end or at the step limit.
 Whatever the mode, the result is replayed in the simulator (:func:`gideon_cd.pddl.validate.replay`);
-text a model writes can never crash anything, it only makes the result ``invalid``. Many problems at
+text a model writes can never crash anything, it only makes the result ``invalid``. A state-mode walk
+that ends short of the goal hands the time left to the builtin h_FF search (:mod:`gideon_cd.lm.fallback`,
+:meth:`PreparedPlan.completed`), unless ``fallback=None``. Many problems at
 once, their rows decoded together: :mod:`gideon_cd.lm.batch` (``plan_many``), which runs the same run
 objects a row each. The options of a plan are one :class:`~gideon_cd.lm.options.PlanOptions`.
 """
@@ -24,12 +26,13 @@ from typing import Any
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode
 from gideon_cd.errors import GideonError
 from gideon_cd.lm.context import PlanContext
+from gideon_cd.lm.fallback import hands_over, planned_on
 from gideon_cd.lm.generation import GenerationRun, parse_line
 from gideon_cd.lm.loading import LoadedModel, planning_model
 from gideon_cd.lm.options import DEFAULT_MAX_NODES, PlanOptions
 from gideon_cd.lm.prompts import LINE_FORMATS, STEPWISE_FORMATS, build_prompt
 from gideon_cd.lm.recognition import ModelView, model_view
-from gideon_cd.lm.results import STATUSES, PlannedStep, PlanResult, Status, last_result
+from gideon_cd.lm.results import STATUSES, FoundBy, PlannedStep, PlanResult, Status, last_result
 from gideon_cd.lm.stepwise import StepwiseRun
 from gideon_cd.pddl.budget import Budget
 from gideon_cd.pddl.logic import GroundAtom
@@ -44,6 +47,7 @@ from gideon_cd.planners.relaxed import check_grounding_size
 __all__ = [
     "DEFAULT_MAX_NODES",
     "STATUSES",
+    "FoundBy",
     "PlanOptions",
     "PlannedStep",
     "PlanResult",
@@ -73,7 +77,8 @@ def plan(
     """Plan ``problem`` with ``model`` in ``mode``; see :func:`stream_plan` for the arguments.
 
     Unlike :func:`stream_plan`, ``shorten`` is on by default: the plan comes whole, without the
-    actions its goal does not need.
+    actions its goal does not need; and ``restart_search`` is on by default: where the model's walk ended
+    at a dead end, the fallback search may start again from the initial state.
     """
     chosen = (options or PlanOptions()).merged(overrides, shorten=True)
     return last_result(
@@ -121,6 +126,13 @@ def stream_plan(
     bundled model's, all but spanner). ``shorten`` leaves out of a solved plan the actions its goal does not
     need (:func:`gideon_cd.pddl.shorten.shorten_plan`): the steps still stream as written, and the result
     holds the shortened plan, with ``shortened_from`` the number written where that is more.
+    ``time_limit`` is 60 s by default (:data:`~gideon_cd.lm.options.DEFAULT_TIME_LIMIT`; ``None``: no limit).
+    ``fallback`` (state mode; default ``"builtin"``, ``None``: off): a walk that ends short of the goal
+    (step limit, dead end, or half the time limit spent) hands the time left to the builtin h_FF search
+    from the state it reached, whose steps stream after the model's (:mod:`gideon_cd.lm.fallback`);
+    ``result.found_by`` says which part found the plan. ``restart_search`` (off by default here, on in
+    :func:`plan`): where the walk's last state is a dead end, the search starts again from the initial
+    state, so the steps streamed are then not a prefix of the result.
     """
     mode = check_mode(mode)
     chosen = (options or PlanOptions()).merged(overrides, shorten=False)
@@ -221,7 +233,28 @@ class PreparedPlan:
         return "\n".join(lines)
 
     def in_user_names(self, items: Iterator[PlannedStep | PlanResult]) -> Iterator[PlannedStep | PlanResult]:
-        return map(self.to_user, items)
+        """``items`` (made on the model's view) as the caller gets them: :meth:`to_user`, then :meth:`completed`."""
+        for item in items:
+            if isinstance(item, PlannedStep):
+                yield self.to_user(item)
+            else:
+                yield from self.completed(self.to_user(item))
+
+    def completed(self, result: PlanResult) -> Iterator[PlannedStep | PlanResult]:
+        """The plan's last items from its result in the user's names (as :meth:`to_user` gives it): where the walk
+        ended short of the goal with time left, the fallback search's steps and the plan it completes
+        (:func:`gideon_cd.lm.fallback.planned_on`, shortened as the options ask); else the result itself.
+        Either way a solved result says which part found it (``found_by``)."""
+        if result.solved:
+            yield replace(result, found_by=FoundBy.MODEL)
+            return
+        if not hands_over(self.context, result):
+            yield result
+            return
+        initial = self.user_sim.initial_state if self.user_state is None else self.user_state
+        restart = bool(self.context.options.restart_search)
+        for item in planned_on(self.user_sim, result, initial, self.context.start, restart=restart):
+            yield item if isinstance(item, PlannedStep) else self.shortened(item)
 
 
 def prepare_plan(

@@ -24,16 +24,24 @@ class Status(StrEnum):
     """Why a plan ended; members are their own names as strings (``Status.SOLVED == "solved"``)."""
 
     SOLVED = "solved"  # the goal holds after the last action, every action applicable
-    DEAD_END = "dead-end"  # state mode: no applicable action left (loop avoidance included)
+    DEAD_END = "dead-end"  # state mode: no applicable action left (loop avoidance included), or no way to the goal
     STEP_LIMIT = "step-limit"  # max_steps actions written without reaching the goal
     INVALID = "invalid"  # free or grammar mode: a line that is not an applicable action, or no goal
     CANCELLED = "cancelled"  # stop_event, or the consumer closed the stream
     TIMEOUT = "timeout"  # time_limit ran out
-    UNSOLVABLE = "unsolvable"  # search mode: no plan within max_steps (gideon_cd.lm.search.search_plan)
+    UNSOLVABLE = "unsolvable"  # search mode: no plan within max_steps; the fallback: none from the start at all
     NODE_LIMIT = "node-limit"  # search mode: max_nodes nodes expanded without reaching the goal
 
 
 STATUSES: tuple[Status, ...] = tuple(Status)
+
+
+class FoundBy(StrEnum):
+    """Which part of the planner found a solved plan (:attr:`PlanResult.found_by`)."""
+
+    MODEL = "model"  # the model wrote all of it (every mode)
+    MODEL_AND_SEARCH = "model+search"  # the model's walk, then the fallback search from where it ended
+    SEARCH = "search"  # the fallback search alone (the walk wrote nothing, or ended at a dead end: from the start)
 
 
 @dataclass(frozen=True)
@@ -64,6 +72,8 @@ class PlanResult:
     from_state: str = "problem"  # "problem": its :init; "given": the caller's initial_state (replanning)
     search: SearchStats | None = None  # search mode: nodes, model calls, time in the model and the simulator
     shortened_from: int | None = None  # the number of actions written, where shortening left some out
+    found_by: FoundBy | None = None  # a solved plan: which part found it; None: not solved
+    search_steps: int | None = None  # of the actions written, those the fallback search added; None: no search ran
 
     @property
     def solved(self) -> bool:
@@ -90,6 +100,8 @@ class PlanResult:
             "action_times_s": list(self.action_times_s),
             "search": None if self.search is None else self.search.to_dict(),
             "shortened_from": self.shortened_from,
+            "found_by": None if self.found_by is None else str(self.found_by),
+            "search_steps": self.search_steps,
         }
 
 

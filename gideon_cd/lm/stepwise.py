@@ -9,6 +9,7 @@ from dataclasses import replace
 from gideon_cd.decoding.modes import Mode
 from gideon_cd.errors import WorkStopped
 from gideon_cd.lm.context import PlanContext
+from gideon_cd.lm.fallback import walk_time_limit
 from gideon_cd.lm.generation import GenerationRun
 from gideon_cd.lm.prompts import build_prompt, helpful_set
 from gideon_cd.lm.results import PlannedStep, PlanResult, Status, last_result
@@ -22,7 +23,8 @@ class StepwiseRun:
     The simulator computes each new state and it becomes the next prompt; in state mode
     every earlier state of the plan is passed to the constraint, so loop avoidance spans
     the whole plan. The plan ends when the goal holds (checked before each call, so the
-    model is never asked past it), at a dead end, at ``max_steps``, or (free and grammar
+    model is never asked past it), at a dead end, at ``max_steps``, at its time limit (where a fallback
+    search may follow, its share of it: :func:`gideon_cd.lm.fallback.walk_time_limit`), or (free and grammar
     modes) at the first line that is not an applicable action, which makes it ``invalid``.
     """
 
@@ -56,7 +58,7 @@ class StepwiseRun:
         if self.over or len(self.actions) >= opts.max_steps or at_goal:
             self.over = True
             return None
-        limit = opts.time_limit
+        limit = walk_time_limit(opts, self.mode)  # all of the time limit, or the walk's share where a search follows
         remaining = None if limit is None else limit - (time.monotonic() - self.context.start)
         if remaining is not None and remaining <= 0:
             self.ended, self.over = Status.TIMEOUT, True

@@ -21,7 +21,8 @@ def model_dir(tmp_path_factory):
 
 
 def test_plan_prints_executable_lines_and_summary(model_dir, capsys, tmp_path):
-    code = main(["plan", DOMAIN, PROBLEM, "--model", model_dir, "--max-steps", "3", "--temperature", "1"])
+    argv = ["plan", DOMAIN, PROBLEM, "--model", model_dir, "--max-steps", "3", "--temperature", "1"]
+    code = main([*argv, "--fallback", "none"])
     out, err = capsys.readouterr()
     assert code == 1  # a random model does not reach the goal in 3 steps
     lines = out.splitlines()
@@ -31,15 +32,29 @@ def test_plan_prints_executable_lines_and_summary(model_dir, capsys, tmp_path):
     report = validate(DOMAIN, PROBLEM, plan_file)
     assert report.executable_steps == 3 and report.failure is None
     assert err.startswith("step-limit: 3 steps") and "first action" in err
+    assert main(argv) == 0  # by default the h_FF search plans on where the walk ended: a whole plan streams
+    out, err = capsys.readouterr()
+    plan_file.write_text(out)
+    assert validate(DOMAIN, PROBLEM, plan_file).valid and len(out.splitlines()) > 3
+    assert err.startswith("solved: ") and "found by model+search" in err
+
+
+def test_plan_help_names_the_default_time_limit_and_the_fallback(capsys):
+    with pytest.raises(SystemExit):
+        main(["plan", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "seconds the plan may take (default 60; 0: no limit)" in out
+    assert "--fallback {builtin,none}" in out and "(default builtin; none: the model alone)" in out
 
 
 def test_plan_json_lines(model_dir, capsys):
     code = main(["plan", DOMAIN, PROBLEM, "--model", model_dir, "--max-steps", "2", "--json", "--mode", "state"])
     out, _ = capsys.readouterr()
     records = [json.loads(line) for line in out.splitlines()]
-    assert [r["type"] for r in records] == ["action", "action", "result"]
-    assert records[-1]["status"] == "step-limit" and records[-1]["actions"] == [r["action"] for r in records[:-1]]
-    assert code == 1
+    assert [r["type"] for r in records[:3]] == ["action", "action", "action"] and records[-1]["type"] == "result"
+    assert records[-1]["status"] == "solved" and records[-1]["actions"] == [r["action"] for r in records[:-1]]
+    assert records[-1]["found_by"] == "model+search" and records[-1]["search_steps"] == len(records) - 3
+    assert code == 0
 
 
 def test_plan_free_mode_runs(model_dir, capsys):

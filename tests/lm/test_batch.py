@@ -85,7 +85,11 @@ def test_stream_events_are_each_problems_steps_then_its_result(stepwise):
         steps, result = items[:-1], items[-1]
         assert all(isinstance(s, PlannedStep) for s in steps) and isinstance(result, PlanResult)
         assert [s.action for s in steps] == result.actions and [s.index for s in steps] == list(range(len(steps)))
-        assert result.report.failure is None and len(result.actions) == 3  # the constraint keeps every step legal
+        assert result.report.failure is None  # the constraint and the fallback search keep every step legal
+        assert result.solved and result.found_by in ("model", "model+search")  # the search ends a walk cut at 3
+        assert result.search_steps is None or len(result.actions) == 3 + result.search_steps
+    walks = list(stream_plan_many(tasks, stepwise, "state", batch_size=2, max_steps=3, fallback=None))
+    assert all(len(item.actions) == 3 for _, item in walks if isinstance(item, PlanResult))  # the model alone
 
 
 def test_problems_as_file_pairs_and_batch_sizes_from_one_to_more_than_problems(stepwise):
@@ -105,7 +109,7 @@ def test_bad_problems_raise_or_take_their_place(stepwise, tmp_path):
         plan_many([good, (domain_path("joint_bar"), broken)], stepwise, max_steps=1)
     results = plan_many([good, (domain_path("joint_bar"), broken), good], stepwise, max_steps=1, return_exceptions=True)
     assert isinstance(results[1], GideonError) and results[1].file == str(broken)
-    assert results[0].actions == results[2].actions and len(results[0].actions) == 1
+    assert results[0].actions == results[2].actions and results[0].solved
     with pytest.raises(GideonError, match="batch_size"):
         plan_many([good], stepwise, batch_size=0)
 
@@ -128,3 +132,19 @@ def test_bundled_default_model_batched_plans_are_its_plans_one_by_one():
     alone = [plan(task, None, None, max_steps=60) for task in tasks]
     for one, many in zip(alone, plan_many(tasks, None, batch_size=4, max_steps=60)):
         same_plan(one, many)
+
+
+def test_each_row_falls_back_alone_as_plan_does_with_the_bundled_model():
+    """A row whose walk ends short of the goal hands over to the search on its own: every result is plan()'s,
+    and a walk into a dead end is searched again from the start (plan_many returns plans whole)."""
+    from gideon_cd.pddl.task import parse_task
+    from tests.lm.test_planning import ONE_WAY_DOMAIN, ONE_WAY_PROBLEM
+
+    examples = sorted((domains_dir() / "blocksworld" / "examples").glob("problem_*.pddl"))[:3]
+    pairs = [(domain_path("blocksworld"), p) for p in examples]
+    many = plan_many(pairs, max_steps=2, workers=1)
+    alone = [plan(d, p, max_steps=2) for d, p in pairs]
+    assert [r.actions for r in many] == [r.actions for r in alone] and all(r.solved for r in many)
+    assert [r.found_by for r in many] == [r.found_by for r in alone] and "model+search" in {r.found_by for r in many}
+    dead_end = plan_many([parse_task(ONE_WAY_DOMAIN, ONE_WAY_PROBLEM)], any_domain=True, max_steps=3, workers=1)
+    assert dead_end[0].solved and dead_end[0].found_by == "search"

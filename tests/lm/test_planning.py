@@ -35,7 +35,7 @@ def bpe():
 
 
 def test_stream_yields_each_action_then_one_result(bpe):
-    items = list(stream_plan(DOMAIN, PROBLEM, bpe, "state", max_steps=3, temperature=1.0))
+    items = list(stream_plan(DOMAIN, PROBLEM, bpe, "state", max_steps=3, temperature=1.0, fallback=None))
     steps, results = items[:-1], items[-1:]
     assert all(isinstance(s, PlannedStep) for s in steps) and isinstance(results[0], PlanResult)
     result = results[0]
@@ -101,7 +101,7 @@ def test_free_and_grammar_output_is_validated_never_crashes(bpe, mode):
 
 
 def test_beam_search_through_plan(bpe):
-    result = plan(DOMAIN, PROBLEM, bpe, "state", max_steps=2, num_beams=3)
+    result = plan(DOMAIN, PROBLEM, bpe, "state", max_steps=2, num_beams=3, fallback=None)
     assert result.status == "step-limit" and len(result.actions) == 2 and result.report.failure is None
 
 
@@ -199,7 +199,7 @@ def test_stepwise_model_is_prompted_with_each_new_state(stepwise, monkeypatch):
 
     monkeypatch.setattr(stepwise_runs, "build_prompt", recording)
     torch.manual_seed(0)
-    result = plan(DOMAIN, PROBLEM, stepwise, "state", max_steps=4, temperature=1.0)
+    result = plan(DOMAIN, PROBLEM, stepwise, "state", max_steps=4, temperature=1.0, fallback=None)
     task = load_task(DOMAIN, PROBLEM)
     sim = Simulator(task)
     assert result.status == "step-limit" and len(result.actions) == 4 and result.report.failure is None
@@ -236,9 +236,8 @@ def test_stepwise_dead_end_ends_the_plan_without_looping():
     model = build_model(tokenizer, seed=2, prompt_format="step")
     for seed in range(4):
         torch.manual_seed(seed)
-        result = plan(
-            parse_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM), None, (model, tokenizer), max_steps=20, temperature=1.0
-        )
+        task = parse_task(DEAD_END_DOMAIN, DEAD_END_PROBLEM)
+        result = plan(task, None, (model, tokenizer), max_steps=20, temperature=1.0, fallback=None)
         # s1 -> s2 -> s1 may be forced once, but never again: then s3, a dead end
         assert result.status == "dead-end" and len(result.actions) in (1, 3)
         assert str(result.actions[-1]) == "(go s1 s3)"
@@ -279,8 +278,8 @@ def test_state_mode_prunes_a_ranked_model_to_its_prompts_line_where_its_check_al
         strays = 0
         for seed in range(3):
             torch.manual_seed(seed)
-            result = plan(domain, problem, (model, tokenizer), "state", max_steps=8, temperature=1.0,
-                          helpful_pruning=pruning)  # fmt: skip
+            options = {"max_steps": 8, "temperature": 1.0, "helpful_pruning": pruning, "fallback": None}
+            result = plan(domain, problem, (model, tokenizer), "state", **options)  # the model's own steps
             state, seen = sim.initial_state, {sim.initial_state}
             for action in result.actions:
                 line = helpful_set(sim, "ranked-best", state)
@@ -335,3 +334,84 @@ def test_plan_shortens_the_plan_it_returns_and_stream_plan_streams_the_steps_as_
     assert [i.action for i in streamed[:-1]] == steps and streamed[-1].actions == short.actions
     kept = streamed[-1].action_times_s  # each kept action keeps the time it was written at
     assert len(kept) == len(short.actions) and set(kept) <= {i.elapsed_s for i in streamed[:-1]}
+
+
+# The default plan: the model's state-mode walk, then the builtin h_FF search where it ends short (lm/fallback.py).
+
+BLOCKS = domain_path("blocksworld")
+BLOCKS_PROBLEM = domains_dir() / "blocksworld" / "examples" / "problem_00003.pddl"
+
+ONE_WAY_DOMAIN = """(define (domain one-way)
+  (:requirements :strips :typing :negative-preconditions)
+  (:types place)
+  (:predicates (at ?p - place) (road ?from ?to - place) (key-at ?p - place) (have-key) (door ?p - place) (open)
+               (box-shut ?p - place) (have-bar) (bar-at ?p - place))
+  (:action go :parameters (?from ?to - place) :precondition (and (at ?from) (road ?from ?to))
+    :effect (and (at ?to) (not (at ?from))))
+  (:action fetch :parameters (?p - place) :precondition (and (at ?p) (bar-at ?p))
+    :effect (and (have-bar) (not (bar-at ?p))))
+  (:action pry :parameters (?p - place) :precondition (and (at ?p) (have-bar) (box-shut ?p))
+    :effect (not (box-shut ?p)))
+  (:action take :parameters (?p - place) :precondition (and (at ?p) (key-at ?p) (not (box-shut ?p)))
+    :effect (and (have-key) (not (key-at ?p))))
+  (:action unlock :parameters (?p - place) :precondition (and (at ?p) (door ?p) (have-key)) :effect (open)))
+"""
+ONE_WAY_PROBLEM = """(define (problem one-way-1) (:domain one-way) (:objects p0 p1 - place)
+  (:init (at p0) (road p0 p1) (key-at p0) (box-shut p0) (bar-at p0) (door p1))
+  (:goal (open)))
+"""  # the road is one way: going before the key is taken leads into a dead end
+
+
+def _streamed(items: list) -> tuple[list[PlannedStep], PlanResult]:
+    assert isinstance(items[-1], PlanResult) and all(isinstance(i, PlannedStep) for i in items[:-1])
+    return items[:-1], items[-1]
+
+
+def test_a_walk_at_its_step_limit_hands_over_to_the_search_and_its_steps_stream_after_the_models():
+    walked = plan(BLOCKS, BLOCKS_PROBLEM, max_steps=2, fallback=None)  # as before the fallback: the model alone
+    assert walked.status == "step-limit" and len(walked.actions) == 2
+    assert walked.found_by is None and walked.search_steps is None
+    steps, result = _streamed(list(stream_plan(BLOCKS, BLOCKS_PROBLEM, max_steps=2)))
+    assert result.status == "solved" and result.report.valid and result.found_by == "model+search"
+    assert [s.action for s in steps] == result.actions  # as written, the model's two first: the stream is the plan
+    assert result.actions[:2] == walked.actions and [s.index for s in steps] == list(range(len(steps)))
+    assert result.search_steps == len(result.actions) - 2 > 0 and result.mode == "state"
+    assert result.time_to_first_action_s == steps[0].elapsed_s < steps[2].elapsed_s <= result.total_time_s
+    assert replay(Simulator(load_task(BLOCKS, BLOCKS_PROBLEM)), result.actions).valid
+    as_json = result.to_dict()
+    assert as_json["found_by"] == "model+search" and as_json["search_steps"] == result.search_steps
+    whole = plan(BLOCKS, BLOCKS_PROBLEM, max_steps=2)  # plan() shortens: written counts stay the walk's + search's
+    assert whole.solved and whole.found_by == "model+search" and whole.actions[:2] == walked.actions
+    assert (whole.shortened_from or len(whole.actions)) == 2 + whole.search_steps
+
+
+def test_a_model_that_solves_alone_is_named_and_the_free_and_search_modes_never_fall_back():
+    alone = plan(BLOCKS, BLOCKS_PROBLEM)
+    assert alone.solved and alone.found_by == "model" and alone.search_steps is None
+    assert alone.to_dict()["found_by"] == "model"
+    for mode in ("free", "grammar"):
+        unaided = plan(BLOCKS, BLOCKS_PROBLEM, mode=mode, max_steps=2)
+        assert unaided.search_steps is None and unaided.found_by in (None, "model")
+    searched = plan(BLOCKS, BLOCKS_PROBLEM, mode="search")
+    assert searched.solved and searched.found_by == "model" and searched.search_steps is None
+
+
+def test_a_walk_into_a_dead_end_is_searched_again_from_the_start_only_where_the_plan_comes_whole():
+    task = parse_task(ONE_WAY_DOMAIN, ONE_WAY_PROBLEM)
+    walked = plan(task, None, any_domain=True, max_steps=3, fallback=None)
+    assert walked.status == "dead-end" and [str(a) for a in walked.actions] == ["(go p0 p1)"]  # the premise
+    whole = plan(task, None, any_domain=True, max_steps=3)
+    assert whole.solved and whole.found_by == "search" and str(whole.actions[0]) != "(go p0 p1)"
+    assert replay(Simulator(task), whole.actions).valid and whole.search_steps == len(whole.actions)
+    steps, streamed = _streamed(list(stream_plan(task, None, any_domain=True, max_steps=3)))
+    assert streamed.status == "dead-end" and streamed.search_steps == 0  # the search proved it: nothing reachable
+    assert [s.action for s in steps] == streamed.actions == walked.actions  # what was sent stays the result
+    again = list(stream_plan(task, None, any_domain=True, max_steps=3, restart_search=True))
+    assert again[-1].found_by == "search" and [i.action for i in again[:-1]] == walked.actions  # asked: steps no prefix
+
+
+def test_the_fallback_keeps_to_the_time_limit_and_stops_at_once_when_cancelled():
+    event = threading.Event()
+    event.set()
+    assert plan(BLOCKS, BLOCKS_PROBLEM, max_steps=2, stop_event=event).status == "cancelled"
+    assert plan(BLOCKS, BLOCKS_PROBLEM, max_steps=2, time_limit=0.0).status == "timeout"

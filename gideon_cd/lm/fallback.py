@@ -1,0 +1,126 @@
+"""The default plan's second part: where the model's state-mode walk ends short of the goal, a search plans on.
+
+The model writes greedily in state mode, its first action streamed at once. A walk that
+ends without the goal (its step limit, a dead end, or its share of the time limit:
+:data:`WALK_SHARE`) hands the time left to the builtin lazy best-first h_FF search with
+helpful actions (:func:`gideon_cd.planners.builtin.search_from`), from the state the walk
+reached: the steps already streamed stay a valid prefix and the search's steps come after
+them, all executable by construction. Where that state is a dead end (the search exhausts
+every state it can reach) and ``restart_search`` is on (by default where the caller gets the
+plan whole: ``plan()``, ``plan_many()``, a JSON ``/v1/plan``), the search starts again from
+the initial state. The result says
+which part found the plan (:class:`~gideon_cd.lm.results.FoundBy`) and how many of its
+actions the search added (``search_steps``). Free, grammar and search modes never fall
+back: they measure the model unaided. ``PlanOptions(fallback=None)`` plans as before.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+
+from gideon_cd.decoding.modes import Mode
+from gideon_cd.errors import LimitError, WorkStopped
+from gideon_cd.lm.context import PlanContext
+from gideon_cd.lm.options import PlanOptions
+from gideon_cd.lm.results import FoundBy, PlannedStep, PlanResult, Status
+from gideon_cd.pddl.logic import GroundAction
+from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.state import State
+from gideon_cd.pddl.validate import replay
+from gideon_cd.planners.base import PlanFailure
+from gideon_cd.planners.builtin import search_from
+from gideon_cd.planners.helpful import relaxed_task
+
+WALK_SHARE = 0.5  # of a time limit, the most the model's walk takes where a fallback search may follow it
+_HANDED_OVER = (Status.STEP_LIMIT, Status.DEAD_END, Status.TIMEOUT)  # walk ends the search may follow (time left)
+
+
+def falls_back(options: PlanOptions, mode: Mode) -> bool:
+    """Whether a plan in ``mode`` with ``options`` hands a walk that ends short of the goal to a search."""
+    return mode == Mode.STATE and options.fallback is not None
+
+
+def walk_time_limit(options: PlanOptions, mode: Mode) -> float | None:
+    """The seconds the model's walk may take: the whole time limit, or :data:`WALK_SHARE` of it where a search
+    may follow (so a walk that wanders leaves the search time to find the plan)."""
+    if options.time_limit is None or not falls_back(options, mode):
+        return options.time_limit
+    return options.time_limit * WALK_SHARE
+
+
+def hands_over(context: PlanContext, walk: PlanResult) -> bool:
+    """Whether ``walk`` (the model's result) goes on to the search: short of the goal, a valid prefix, time left."""
+    return (
+        falls_back(context.options, context.mode)
+        and walk.status in _HANDED_OVER
+        and walk.report.failure is None
+        and walk.report.final_state is not None
+        and context.sim.budget.exhausted() is None
+    )
+
+
+@dataclass(frozen=True)
+class _Searched:
+    actions: list[GroundAction] | None  # the plan from the state searched from; None: none found
+    status: Status | None = None  # why none was found (None: keep the walk's)
+    exhausted: bool = False  # every state reachable from there was searched: a dead end
+
+
+def planned_on(
+    sim: Simulator, walk: PlanResult, initial: State, start: float, *, restart: bool
+) -> Iterator[PlannedStep | PlanResult]:
+    """The search's steps (numbered after the walk's), then the walk's result completed by the search.
+
+    ``sim`` is the task's (its budget the plan's), ``initial`` the state the plan started from and
+    ``start`` its clock (a :func:`time.monotonic` value). ``restart``: a walk that ended at a dead end is
+    dropped for a search from ``initial`` (the caller keeps only the result); no steps are yielded for
+    that plan. The result is not shortened (the caller does that).
+    """
+    prefix = list(walk.actions)
+    found = _search(sim, walk.report.final_state)
+    if found.actions is None and found.exhausted and prefix and restart:
+        prefix, found = [], _search(sim, initial)  # the walk led into a dead end: search from the start instead
+        restarted = True
+    else:
+        restarted = False
+    if found.actions is None:
+        status = found.status or walk.status
+        if found.exhausted and not prefix:
+            status = Status.UNSOLVABLE  # every state reachable from the start searched
+        yield replace(walk, status=status, total_time_s=time.monotonic() - start, search_steps=0)
+        return
+    elapsed = time.monotonic() - start
+    if not restarted:
+        for i, action in enumerate(found.actions):
+            yield PlannedStep(len(prefix) + i, action, elapsed)
+    actions = prefix + found.actions
+    report = replay(sim, actions, initial)
+    times = list(walk.action_times_s)[: len(prefix)] + [elapsed] * len(found.actions)
+    yield replace(
+        walk,
+        actions=actions,
+        status=Status.SOLVED if report.valid else Status.INVALID,
+        report=report,
+        time_to_first_action_s=times[0] if times else None,
+        total_time_s=elapsed,
+        action_times_s=times,
+        found_by=(FoundBy.MODEL_AND_SEARCH if prefix else FoundBy.SEARCH) if report.valid else None,
+        search_steps=len(found.actions),
+    )
+
+
+def _search(sim: Simulator, state: State) -> _Searched:
+    """The builtin greedy h_FF search from ``state`` until the plan's deadline (``sim.budget``)."""
+    try:
+        relaxed = relaxed_task(sim)  # the prompts' own relaxation where the plan's simulator is the task's
+        return _Searched(search_from(sim, state, relaxed=relaxed, weight=None, deadline=sim.budget.deadline))
+    except PlanFailure as failure:
+        if failure.status == "unsolvable":
+            return _Searched(None, Status.DEAD_END, exhausted=True)
+        return _Searched(None, Status.TIMEOUT if failure.status == "timeout" else None)
+    except WorkStopped as exc:  # out of time or cancelled inside h_FF
+        return _Searched(None, Status(exc.status))
+    except LimitError:  # too large to ground for the search: the walk's result stands
+        return _Searched(None)
