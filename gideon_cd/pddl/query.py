@@ -11,7 +11,7 @@ from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 from gideon_cd.pddl.logic import Atom, Binding, Formula, GroundAtom, conjuncts, free_variables, is_variable
-from gideon_cd.pddl.state import State
+from gideon_cd.pddl.state import GrowingAtoms, State
 
 if TYPE_CHECKING:
     from gideon_cd.pddl.simulator import Simulator
@@ -46,9 +46,9 @@ class Query:
             else:
                 self.filters.append((part, free_variables(part) & own))
 
-    def solutions(self, state: State, outer: Binding) -> Iterator[dict[str, str]]:
+    def solutions(self, state: State | GrowingAtoms, outer: Binding) -> Iterator[dict[str, str]]:
         """Each binding (``outer`` extended by ``variables``) under which the condition holds in ``state``."""
-        if not isinstance(state, State):
+        if not isinstance(state, (State, GrowingAtoms)):
             state = State(state)  # a plain set of atoms (e.g. ``state | {atom}``) is accepted too
         binding = dict(outer)
         for name in self.types:

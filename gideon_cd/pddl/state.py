@@ -54,6 +54,59 @@ class State(frozenset):
         return "State({" + ", ".join(format_atom(a) for a in sorted(self)) + "})"
 
 
+class GrowingAtoms:
+    """A set of ground atoms that only grows, with :class:`State`'s lookups (``index``, ``matching``, ``in``)
+    kept up to date as atoms are added, so a :class:`~gideon_cd.pddl.query.Query` joins against it.
+
+    For the grounding fixpoint (:mod:`gideon_cd.planners.relaxed`), whose reached atoms grow each
+    round: a fresh :class:`State` a round re-sorted and re-indexed every atom (at 200 blocks, one
+    round per block of the tallest tower). Atoms keep the order they were added in, not sorted order.
+    Add nothing while a query over it is being iterated.
+    """
+
+    __slots__ = ("_atoms", "_index", "_by_argument")
+
+    def __init__(self, atoms: Iterable[GroundAtom] = ()) -> None:
+        self._atoms: set[GroundAtom] = set()
+        self._index: dict[str, list[GroundAtom]] = {}
+        self._by_argument: dict[str, dict[int, dict[str, list[GroundAtom]]]] = {}
+        self.update(atoms)
+
+    def update(self, atoms: Iterable[GroundAtom]) -> None:
+        """Add ``atoms`` (those already here are skipped), and to every lookup table built so far."""
+        have, index, tables = self._atoms, self._index, self._by_argument
+        for atom in atoms:
+            if atom in have:
+                continue
+            have.add(atom)
+            index.setdefault(atom[0], []).append(atom)
+            for position, table in tables.get(atom[0], {}).items():
+                table.setdefault(atom[position], []).append(atom)
+
+    def __contains__(self, atom: object) -> bool:
+        return atom in self._atoms
+
+    def __len__(self) -> int:
+        return len(self._atoms)
+
+    def __iter__(self):
+        return iter(self._atoms)
+
+    def index(self) -> dict[str, list[GroundAtom]]:
+        """The atoms of each predicate, in the order they were added."""
+        return self._index
+
+    def matching(self, predicate: str, position: int, value: str) -> list[GroundAtom]:
+        """The atoms of ``predicate`` whose argument ``position`` (1-based) is ``value``; tables built lazily."""
+        tables = self._by_argument.setdefault(predicate, {})
+        table = tables.get(position)
+        if table is None:
+            table = tables[position] = {}
+            for atom in self._index.get(predicate, ()):
+                table.setdefault(atom[position], []).append(atom)
+        return table.get(value, [])
+
+
 def parse_atom(item: GroundAtom | Iterable[str] | str) -> GroundAtom:
     """A ground atom from a tuple or from text such as ``"(in-centre joint1)"`` (parentheses optional).
 

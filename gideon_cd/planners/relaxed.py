@@ -4,6 +4,11 @@ Grounding: every schema's precondition is relaxed (positive atoms and
 (in)equalities kept, everything else assumed true, which over-approximates) and
 joined, with the simulator's own query engine, against the atoms reachable so
 far, until no new atom appears. Only reachable ground actions are ever built.
+The fixpoint is semi-naive: after the first round, a round joins only bindings
+that use an atom new in the round before (each precondition atom in turn taken
+from those new atoms, the rest from all reached), so no round enumerates again
+what an earlier one found (blocksworld at 200 blocks: 29 s before, see
+``bench/results/core_speed/``).
 
 Each ground action becomes one relaxed operator (fluent preconditions -> its
 unconditional adds); a conditional effect becomes an extra operator with the
@@ -46,7 +51,7 @@ from gideon_cd.pddl.logic import (
 from gideon_cd.pddl.query import Query
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.sized_cache import MIB, SizedCache
-from gideon_cd.pddl.state import State
+from gideon_cd.pddl.state import GrowingAtoms, State
 
 INF = float("inf")
 
@@ -133,6 +138,46 @@ class _EffectQuery(NamedTuple):
         return not self.group.variables and self.condition == TRUE
 
 
+class _DeltaJoin(NamedTuple):
+    """A schema's relaxed precondition split at one positive atom: ``atom`` is matched against the atoms new
+    in a round, ``rest`` (a query over the parameters ``atom`` leaves unbound) against everything reached."""
+
+    atom: Atom
+    types: tuple[frozenset[str] | None, ...]  # per argument of ``atom``: its variable's objects (None: a constant)
+    rest: Query
+
+    def bindings(self, fact: GroundAtom) -> dict[str, str] | None:
+        """The binding of ``atom``'s variables under which it is ``fact`` (``None``: none, or ill-typed)."""
+        binding: dict[str, str] = {}
+        for arg, allowed, value in zip(self.atom.args, self.types, fact[1:]):
+            if allowed is None:
+                if arg != value:
+                    return None
+            elif arg in binding:
+                if binding[arg] != value:
+                    return None
+            elif value in allowed:
+                binding[arg] = value
+            else:
+                return None
+        return binding
+
+
+def _delta_joins(sim: Simulator, schema, pre: Formula) -> tuple[list[_DeltaJoin], frozenset[GroundAtom]]:
+    """The :class:`_DeltaJoin` of each positive precondition atom with variables, and the variable-free ones."""
+    parts = conjuncts(pre)
+    types = dict(schema.parameters)
+    joins = []
+    for i, part in enumerate(parts):
+        if isinstance(part, Atom) and part.variables():
+            bound = part.variables()
+            rest = Query(sim, tuple(p for p in schema.parameters if p[0] not in bound), And(parts[:i] + parts[i + 1 :]))
+            arg_types = tuple(sim.typed_objects(types[a]) if a in types else None for a in part.args)
+            joins.append(_DeltaJoin(part, arg_types, rest))
+    ground = frozenset(part.ground({}) for part in parts if isinstance(part, Atom) and not part.variables())
+    return joins, ground
+
+
 class _Grounder:
     """The reachability fixpoint behind a :class:`Grounding` (thrown away once it is reached)."""
 
@@ -144,28 +189,44 @@ class _Grounder:
         self.conditional_count = 0  # ground conditional effects built in the last pass
         self.schemas = [(s, relax(s.precondition)) for s in task.actions]
         self.preconditions = {s.name: Query(sim, s.parameters, pre) for s, pre in self.schemas}
+        self.delta_joins = {s.name: _delta_joins(sim, s, pre) for s, pre in self.schemas}
         self.effects = {s.name: [_EffectQuery.of(sim, g) for g in s.effects] for s in task.actions}
+        # per schema: its relaxed precondition's positive atoms and its unconditional adds, grounded per action
+        self.pre_atoms = {s.name: [p for p in conjuncts(pre) if isinstance(p, Atom)] for s, pre in self.schemas}
+        self.unconditional_adds = {
+            s.name: [a for e in self.effects[s.name] if e.unconditional for a in e.group.adds] for s in task.actions
+        }
         self.grounded: dict[GroundAction, GroundedAction] = {}
 
     def run(self, seed: frozenset[GroundAtom]) -> set[GroundAtom]:
         """Alternate two fixpoints until neither adds an atom: preconditions with unconditional adds
         (cheap, many rounds), then one pass over the conditional effects. Returns the reachable atoms."""
         reach: set[GroundAtom] = set(seed)
+        new_atoms: set[GroundAtom] | None = None  # the first round joins everything
         while True:
-            self._close_unconditional(reach)
+            self._close_unconditional(reach, new_atoms)
             new_atoms = self._conditional_pass(reach)
             if not new_atoms:
                 return reach
             reach |= new_atoms
 
-    def _close_unconditional(self, reach: set[GroundAtom]) -> None:
+    def _close_unconditional(self, reach: set[GroundAtom], delta: set[GroundAtom] | None) -> None:
+        """Ground every action ``reach`` enables, adding their unconditional adds to ``reach`` until none is new.
+
+        ``delta``: the atoms new since every binding in the rest of ``reach`` was joined (``None``: none was)."""
         budget, countdown = self.budget, CHECK_EVERY
+        state = GrowingAtoms(reach)
         while True:
-            state = State(reach)
+            new_by_predicate: dict[str, list[GroundAtom]] | None = None
+            if delta is not None:
+                new_by_predicate = {}
+                for atom in delta:
+                    new_by_predicate.setdefault(atom[0], []).append(atom)
             new_atoms: set[GroundAtom] = set()
-            for schema, pre in self.schemas:
+            for schema, _ in self.schemas:
                 names = schema.parameter_names
-                for b in self.preconditions[schema.name].solutions(state, {}):
+                pre_atoms, add_atoms = self.pre_atoms[schema.name], self.unconditional_adds[schema.name]
+                for b in self._new_bindings(schema.name, state, delta, new_by_predicate):
                     countdown -= 1
                     if not countdown:
                         countdown = CHECK_EVERY
@@ -174,12 +235,33 @@ class _Grounder:
                     action = GroundAction(schema.name, tuple(b[n] for n in names))
                     if action in self.grounded:
                         continue
-                    uncond = {a.ground(b) for e in self.effects[schema.name] if e.unconditional for a in e.group.adds}
-                    self.grounded[action] = GroundedAction(positive_atoms(pre, b), uncond, [], b)
+                    uncond = {a.ground(b) for a in add_atoms}
+                    self.grounded[action] = GroundedAction([a.ground(b) for a in pre_atoms], uncond, [], b)
                     new_atoms.update(a for a in uncond if a not in reach)
             if not new_atoms:
                 return
             reach |= new_atoms
+            state.update(new_atoms)
+            delta = new_atoms
+
+    def _new_bindings(
+        self,
+        name: str,
+        state: GrowingAtoms,
+        delta: set[GroundAtom] | None,
+        new_by_predicate: dict[str, list[GroundAtom]] | None,
+    ) -> Iterable[dict[str, str]]:
+        """The bindings of schema ``name``'s relaxed precondition in ``state`` that use an atom of ``delta``
+        (every binding where ``delta`` is ``None``), some more than once."""
+        joins, ground = self.delta_joins[name]
+        if delta is None or new_by_predicate is None or not ground.isdisjoint(delta):
+            yield from self.preconditions[name].solutions(state, {})
+            return
+        for join in joins:
+            for fact in new_by_predicate.get(join.atom.predicate, ()):
+                binding = join.bindings(fact)
+                if binding is not None:
+                    yield from join.rest.solutions(state, binding)
 
     def _conditional_pass(self, reach: set[GroundAtom]) -> set[GroundAtom]:
         """Ground every action's conditional effects in ``reach``; the atoms they add that are new."""
@@ -190,8 +272,11 @@ class _Grounder:
         skip = {
             (schema.name, k)
             for schema in self.task.actions
-            for k, group in enumerate(schema.effects)
-            if self.conditional != "all" and _saturated(self.task, schema, group, reach)
+            for k, effect in enumerate(self.effects[schema.name])
+            if self.conditional != "all"
+            and effect.group.adds
+            and not effect.unconditional
+            and _saturated(self.task, schema, effect.group, reach)
         }
         budget, countdown = self.budget, CHECK_EVERY
         self.conditional_count = 0
