@@ -33,6 +33,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from gideon_cd.decoding.modes import Mode
 from gideon_cd.errors import GideonError, InternalError
+from gideon_cd.lm.options import DEFAULT_TIME_LIMIT
 from gideon_cd.lm.prompts import STEPWISE_FORMATS
 from gideon_cd.lm.results import PlanResult
 from gideon_cd.pddl.budget import DEFAULT_MAX_GROUNDING
@@ -117,7 +118,14 @@ class Service:
         options = request.plan_options(time_limit=max(0.001, deadline - time.monotonic()))
         options.check(request.mode)
         prepared = prepare_plan(task, None, load_model(self.model), request.mode, options, initial, stop_event)
-        return self.batcher.plan(prepared, emit, stop_event)
+        walked = self.batcher.plan(prepared, emit, stop_event)
+        result = None
+        for item in prepared.completed(walked):  # a fallback search runs here, in the request's thread
+            if isinstance(item, PlanResult):
+                result = item
+            else:
+                emit(item)
+        return result
 
     @contextmanager
     def solo(self, stop_event: threading.Event) -> Iterator[None]:
@@ -217,6 +225,7 @@ class Service:
             "max_concurrency": c.max_concurrency,
             "queue_size": c.queue_size,
             "request_timeout_s": c.request_timeout,
+            "default_time_limit_s": min(DEFAULT_TIME_LIMIT, c.request_timeout),  # a plan request without time_limit
             "max_body_bytes": c.max_body_bytes,
             "auth": "bearer" if c.api_key else "none",
             "batching": self.batcher.stats(),
@@ -273,8 +282,9 @@ def create_app(model: Any, config: ServiceConfig | None = None, *, stream_plan: 
         initial = state_from_atoms(task, body.state, where="$.state") if body.state is not None else None
         time_limit = min(body.time_limit or cfg.request_timeout, cfg.request_timeout)
         deadline = time.monotonic() + time_limit
-        if body.shorten is None:  # a JSON answer is a whole plan (plan()); a stream's result, the steps sent
-            body = body.model_copy(update={"shorten": not _wants_events(request)})
+        whole = not _wants_events(request)  # a JSON answer is a whole plan (plan()); a stream's result, the steps sent
+        unset = [name for name in ("shorten", "restart_search") if getattr(body, name) is None]
+        body = body.model_copy(update=dict.fromkeys(unset, whole))
 
         batched = service.batches(body.mode)
 

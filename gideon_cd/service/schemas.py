@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode
 from gideon_cd.errors import GideonError
-from gideon_cd.lm.options import DEFAULT_MAX_NODES, PlanOptions
+from gideon_cd.lm.options import DEFAULT_MAX_NODES, DEFAULT_TIME_LIMIT, FALLBACKS, PlanOptions
 from gideon_cd.pddl.budget import DEFAULT_MAX_GROUNDING
 
 
@@ -45,7 +45,22 @@ class PlanRequest(_TaskSource):
     state: list[str] | None = Field(
         None, description="ground atoms such as '(in-centre joint1)' to plan from instead of the initial state"
     )
-    time_limit: float | None = Field(None, gt=0, description="seconds; capped by the server's --request-timeout")
+    time_limit: float | None = Field(
+        DEFAULT_TIME_LIMIT,
+        gt=0,
+        description=f"seconds (default {DEFAULT_TIME_LIMIT:g}; null: the server's --request-timeout, "
+        "which caps it in any case)",
+    )
+    fallback: Literal[FALLBACKS] | None = Field(  # type: ignore[valid-type]  # the names in FALLBACKS
+        FALLBACKS[0],
+        description="state mode: where the model's walk ends short of the goal (step limit, dead end, half the "
+        "time limit spent), this search plans on from where it ended in the time left; null: the model alone",
+    )
+    restart_search: bool | None = Field(
+        None,
+        description="with the fallback: where the walk ended in a dead end, search again from the start (the "
+        "steps sent are then no prefix of the plan); default: a JSON answer does, a stream of events does not",
+    )
     anytime: bool = Field(
         False,
         description="search mode only: after the first plan, search on for shorter ones until the time limit "

@@ -57,7 +57,11 @@ def test_concurrent_requests_share_rounds_and_plan_what_each_plans_alone(step_mo
     problems = [p.read_text() for p in EXAMPLES]
     bodies = [_request(problems[i % len(problems)], max_steps=1 + i % 3) for i in range(7)]
     domain = domain_path("joint_bar").read_text()
-    alone = [plan(parse_task(domain, b["problem"]), model=step_model, max_steps=b["max_steps"]) for b in bodies]
+    as_streamed = {"shorten": False, "restart_search": False}  # what a stream of events plans (the fallback's too)
+    alone = [
+        plan(parse_task(domain, b["problem"]), model=step_model, max_steps=b["max_steps"], **as_streamed)
+        for b in bodies
+    ]
     config = ServiceConfig(max_concurrency=3, queue_size=4, batch_size=3, batch_wait_s=0.05, request_timeout=60)
     with BackgroundServer(create_app(step_model, config)) as srv:
         answers = asyncio.run(_burst(srv.url, bodies))

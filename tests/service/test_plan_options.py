@@ -37,6 +37,7 @@ LAMPS_PROBLEM = """(define (problem three-lamps) (:domain lamp-room)
   (:goal (and (lit a) (lit b) (lit c))))
 """
 LIMITS = ServiceConfig(max_concurrency=2, queue_size=4, request_timeout=60.0)
+SSE = {"Accept": "text/event-stream"}
 
 
 @pytest.fixture(scope="module")
@@ -85,6 +86,13 @@ def test_request_fields_map_onto_plan_options_by_name():
     assert request.plan_options(time_limit=3.0) == expected  # the time limit is the server's cap of the request's
 
 
+def test_a_request_has_the_libraries_default_time_limit_and_fallback():
+    request = PlanRequest(domain=LAMPS_DOMAIN, problem=LAMPS_PROBLEM)
+    assert request.time_limit == PlanOptions().time_limit == 60.0 and request.fallback == "builtin"
+    assert "default 60" in PlanRequest.model_json_schema()["properties"]["time_limit"]["description"]
+    assert request.plan_options(time_limit=60.0).fallback == "builtin"
+
+
 @pytest.mark.slow  # a server over the bundled model
 @pytest.mark.parametrize("mode", ["state", "search"])  # the batched path, and the request's own
 def test_any_domain_true_plans_a_made_up_domain_over_http(client, mode):
@@ -111,8 +119,29 @@ def test_plan_options_reach_the_planner_over_http_as_in_the_library(client):
     onward = client.post("/v1/plan", json={**search, "stop_at_goal": False})
     assert onward.status_code == 400 and "stop_at_goal=False" in onward.json()["error"]["message"]
     assert client.post("/v1/plan", json={**search, "max_nodes": 0}).json()["status"] == "node-limit"
-    short = client.post("/v1/plan", json={**request, "max_steps": 2, "shorten": False})
+    short = client.post("/v1/plan", json={**request, "max_steps": 2, "shorten": False, "fallback": None})
     assert short.status_code == 200 and short.json()["status"] == "step-limit"
     task = parse_task(LAMPS_DOMAIN, LAMPS_PROBLEM)
-    library = plan(task, None, options=PlanOptions(max_steps=2, any_domain=True, shorten=False))
+    library = plan(task, None, options=PlanOptions(max_steps=2, any_domain=True, shorten=False, fallback=None))
     assert short.json()["actions"] == [str(a) for a in library.actions] and len(library.actions) == 2
+    finished = client.post("/v1/plan", json={**request, "max_steps": 2, "shorten": False})  # the default fallback
+    assert _solves_the_lamps(finished.json()) and finished.json()["found_by"] == "model+search"
+    alone = plan(task, None, options=PlanOptions(max_steps=2, any_domain=True, shorten=False))
+    assert finished.json()["actions"] == [str(a) for a in alone.actions] and alone.found_by == "model+search"
+    assert finished.json()["actions"][:2] == short.json()["actions"]  # the model's walk, then the search's steps
+    bad = client.post("/v1/plan", json={**request, "fallback": "lama"})
+    assert bad.status_code == 400 and bad.json()["error"]["json_path"] == "$.fallback"
+
+
+@pytest.mark.slow  # a server over the bundled model
+def test_the_search_steps_stream_after_the_models_and_health_names_the_default_time_limit(client):
+    """Server-sent events (the batched path): the walk's steps, then the search's, then the result they make."""
+    import json
+
+    assert client.get("/health").json()["default_time_limit_s"] == 60.0  # the library's, under --request-timeout
+    request = {"domain": LAMPS_DOMAIN, "problem": LAMPS_PROBLEM, "any_domain": True, "max_steps": 2}
+    with client.stream("POST", "/v1/plan", json=request, headers=SSE) as response:
+        events = [json.loads(line[len("data:") :]) for line in response.iter_lines() if line.startswith("data:")]
+    actions, result = [e["action"] for e in events if e["type"] == "action"], events[-1]
+    assert result["type"] == "result" and result["found_by"] == "model+search" and _solves_the_lamps(result)
+    assert actions == result["actions"] and result["search_steps"] == len(actions) - 2  # a stream's result: as sent

@@ -94,7 +94,8 @@ def test_health_and_models_describe_the_server(client, loaded, model_dir):
 
 
 def test_json_plan_is_executable_and_reports_itself(client):
-    r = client.post("/v1/plan", json=_plan_request(max_steps=3), headers={"Accept": "application/json"})
+    walk = _plan_request(max_steps=3, fallback=None)  # the model alone: the step limit bounds the plan
+    r = client.post("/v1/plan", json=walk, headers={"Accept": "application/json"})
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["status"] in {"solved", "dead-end", "step-limit", "timeout"}
@@ -139,7 +140,7 @@ def test_cli_json_and_the_service_describe_a_plan_with_the_same_dict(client, mod
     main(["plan", str(domain_path("joint_bar")), problem, "--model", str(model_dir), "--max-steps", "3", "--json"])
     *cli_steps, cli_result = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     assert cli_result.pop("type") == "result" and {s.pop("type") for s in cli_steps} == {"action"}
-    served = client.post("/v1/plan", json=_plan_request(max_steps=3)).json()
+    served = client.post("/v1/plan", json=_plan_request(max_steps=3, shorten=False)).json()  # as the stream: whole
     with client.stream("POST", "/v1/plan", json=_plan_request(max_steps=3), headers=SSE) as r:
         *events, last = [e for _, e in _events(r)]
     for record in (*events, last):
