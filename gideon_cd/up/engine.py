@@ -4,7 +4,9 @@ UP's factory keys engines by name, so one name (``gideon-cd``) serving both
 ``OneshotPlanner(name=...)`` and ``PlanValidator(name=...)`` is one class with both
 mixins. Engine parameters (``params={...}``): ``mode`` (free, grammar, state, search),
 ``model`` (a model directory or hub id; default the bundled model), ``time_limit``
-(seconds; ``solve(timeout=...)`` may shorten it), ``max_steps``, ``max_nodes`` and
+(seconds, default 60: :data:`~gideon_cd.lm.options.DEFAULT_TIME_LIMIT`; ``solve(timeout=...)`` may
+shorten it), ``fallback`` (state mode: where the model's walk ends short of the goal, the builtin
+h_FF search plans on; ``"none"``: the model alone), ``max_steps``, ``max_nodes`` and
 ``anytime`` (search mode: search on for shorter plans until the time limit; a plan
 proven shortest is ``SOLVED_OPTIMALLY``), ``temperature`` and ``any_domain`` (plan a
 domain the model was not trained on anyway), and the other :class:`~gideon_cd.lm.options.PlanOptions`
@@ -136,7 +138,9 @@ class GideonEngine(Engine, OneshotPlannerMixin, PlanValidatorMixin):
         """Run gideon-cd's planner on the written task; each action goes to ``output_stream`` as it is planned
         (as written: the plan returned is shortened unless the engine's ``shorten`` is off)."""
         result = None
-        options = dataclasses.replace(self.options, time_limit=time_limit)
+        restart = self.options.restart_search
+        restart = output_stream is None if restart is None else restart  # nothing streamed: the plan is whole
+        options = dataclasses.replace(self.options, time_limit=time_limit, restart_search=restart)
         for item in stream_plan(up_task.task, None, model=self.model, mode=self.mode, options=options):
             if isinstance(item, PlanResult):
                 result = item
@@ -197,13 +201,16 @@ class GideonEngine(Engine, OneshotPlannerMixin, PlanValidatorMixin):
 
 def _metrics(result: PlanResult) -> dict[str, str]:
     """What UP's ``metrics`` can carry of a gideon-cd result (UP wants strings)."""
-    return {
+    metrics = {
         "engine_internal_time": str(result.total_time_s),
         "gideon_status": str(result.status),
         "mode": str(result.mode),
         "steps": str(len(result.actions)),
         "tokens_generated": str(result.tokens_generated),
     }
+    if result.found_by is not None:  # which part found the plan: model, model+search or search
+        metrics["found_by"] = str(result.found_by)
+    return metrics
 
 
 def _flag(value: Any) -> bool:
@@ -219,6 +226,11 @@ def _count(value: Any) -> int | None:
     return None if value is None else int(value)
 
 
+def _fallback(value: Any) -> str | None:
+    """The ``fallback`` parameter: a search's name, or ``None`` / ``"none"`` for the model alone."""
+    return None if value is None or str(value).lower() == "none" else str(value)
+
+
 PARAMETERS: dict[str, Callable[[Any], Any]] = {  # engine parameter -> its PlanOptions value from what UP passes
     "time_limit": _seconds,  # seconds; solve(timeout=...) may shorten it
     "max_steps": int,
@@ -231,4 +243,6 @@ PARAMETERS: dict[str, Callable[[Any], Any]] = {  # engine parameter -> its PlanO
     "avoid_loops": _flag,
     "helpful_pruning": _flag,
     "max_grounding": _count,
+    "fallback": _fallback,
+    "restart_search": _flag,
 }

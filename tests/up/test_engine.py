@@ -194,11 +194,15 @@ def test_a_domain_the_model_does_not_know_is_refused_with_ups_status():
 @pytest.mark.slow  # loads the bundled model
 def test_engine_parameters_bound_the_plan_and_an_unsolved_plan_is_no_plan():
     problem = read_example("joint_bar", "problem_00001")
-    with OneshotPlanner(name="gideon-cd", params={"mode": "state", "max_steps": 2}) as planner:
-        short = planner.solve(problem)
+    with OneshotPlanner(name="gideon-cd", params={"mode": "state", "max_steps": 2, "fallback": "none"}) as planner:
+        short = planner.solve(problem)  # the model alone
     assert short.status == PlanGenerationResultStatus.UNSOLVABLE_INCOMPLETELY and short.plan is None
     assert short.metrics["gideon_status"] == "step-limit" and short.metrics["steps"] == "2"
-    assert "step-limit" in short.log_messages[0].message
+    assert "step-limit" in short.log_messages[0].message and "found_by" not in short.metrics
+    with OneshotPlanner(name="gideon-cd", params={"mode": "state", "max_steps": 2}) as planner:
+        finished = planner.solve(problem)  # by default the h_FF search plans on where the walk ended
+    assert finished.status == PlanGenerationResultStatus.SOLVED_SATISFICING and finished.plan is not None
+    assert finished.metrics["gideon_status"] == "solved" and finished.metrics["found_by"] == "model+search"
     with OneshotPlanner(name="gideon-cd", params={"mode": "grammar", "time_limit": 30}) as planner:
         hurried = planner.solve(problem, timeout=0.001)  # the call's timeout is tighter than the engine's
     assert hurried.status == PlanGenerationResultStatus.TIMEOUT and hurried.plan is None
@@ -218,6 +222,10 @@ def test_engine_parameters_are_the_plan_options_of_the_same_names_and_an_unknown
         options = planner.options
     assert options == PlanOptions(max_steps=7, any_domain=True, shorten=False, time_limit=2.5, max_grounding=None)
     assert GideonEngine().options == PlanOptions(shorten=True)  # shortened by default, as plan()
+    assert GideonEngine().options.time_limit == 60.0 and GideonEngine().options.fallback == "builtin"
+    assert (
+        GideonEngine(fallback="None").options.fallback is None and GideonEngine(fallback=None).options.fallback is None
+    )
     with pytest.raises(TypeError, match="unknown gideon-cd engine parameter.* max_step;"):
         GideonEngine(max_step=3)
 
