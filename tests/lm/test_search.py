@@ -131,7 +131,10 @@ def test_replanning_searches_from_the_given_state(bundled):
 def test_search_solves_spanner_where_greedy_walks_past_the_spanners(whole_plan, name):
     """Spanner's links are one way: greedy state mode with a model that never saw spanner ends in a dead end."""
     domain, problem = domain_path("spanner"), domains_dir() / "spanner" / "examples" / f"{name}.pddl"
-    assert plan(domain, problem, whole_plan, "state", any_domain=True).status == Status.DEAD_END
+    assert plan(domain, problem, whole_plan, "state", any_domain=True, fallback=None).status == Status.DEAD_END
+    default = plan(domain, problem, whole_plan, "state", any_domain=True)  # the fallback searches from the start
+    assert default.status == Status.SOLVED and default.found_by == "search"
+    assert replay(Simulator(load_task(domain, problem)), default.actions).valid
     result = plan(domain, problem, whole_plan, "search", any_domain=True)
     assert result.status == Status.SOLVED
     check_result(load_task(domain, problem), result)
@@ -141,8 +144,8 @@ def test_search_solves_spanner_where_greedy_walks_past_the_spanners(whole_plan, 
 def test_search_solves_a_maze_greedy_state_mode_fails(family, request):
     model = request.getfixturevalue(family)
     task = parse_task(ROADS_DOMAIN, MAZE)
-    greedy = plan(task, None, model, "state", max_steps=30)
-    assert greedy.status != Status.SOLVED  # the random model walks into a dead end
+    greedy = plan(task, None, model, "state", max_steps=30, fallback=None)
+    assert greedy.status != Status.SOLVED  # the random model alone walks into a dead end
     searched = plan(task, None, model, "search", max_steps=30)
     assert searched.status == Status.SOLVED and len(searched.actions) == 6
     assert searched.search.nodes_expanded > 6  # it backtracked
