@@ -10,11 +10,13 @@ last checkpoint (one every tenth of the run).
 
 from __future__ import annotations
 
+import random
 import shutil
 import time
 from dataclasses import replace
 from pathlib import Path
 
+from gideon_cd.data.dataset import read_split, write_json_list
 from gideon_cd.decoding.modes import Mode
 from gideon_cd.errors import GideonError
 from gideon_cd.learning.journal import LearnJournal
@@ -76,19 +78,24 @@ def _train(config: TrainConfig) -> TrainSummary:
 def calibrate(options: LearnOptions, records: int) -> tuple[float, float]:
     """Seconds a step, and the seconds a run of ``records`` training records spends around its steps.
 
-    Measured by a throwaway run of :data:`CALIBRATION_STEPS` steps on the first
-    :data:`CALIBRATION_RECORDS` records, without evaluations, in ``DK/learning/calibration``. Its time
-    around the steps (imports, the pruning check, tokenizer, samples, saving) hardly grows with the
-    records (ferry, 2026-12-24: 18.4 s for 64 records, imports included, 20.4 s for 303 without them),
-    so a larger dataset only adds :data:`AROUND_GROWTH`.
+    Measured by a throwaway run of :data:`CALIBRATION_STEPS` steps, without evaluations, in
+    ``DK/learning/calibration``, on :data:`CALIBRATION_RECORDS` training records drawn at random
+    (the first ones are the examples, the largest problems: on ferry they timed 0.30 s a step where
+    the whole dataset's run took 0.17), batched by length as the real run is. Its time around the
+    steps (imports, the pruning check, tokenizer, samples, saving) hardly grows with the records
+    (ferry, 2026-12-24: 18.4 s for 64 records, imports included, 20.4 s for 303 without them), so a
+    larger dataset only adds :data:`AROUND_GROWTH`.
     """
     folder = options.work / "calibration"
     shutil.rmtree(folder, ignore_errors=True)
+    train_records = read_split(options.work / DATASET_DIR / "train.json")
+    sample = random.Random(options.seed).sample(train_records, min(CALIBRATION_RECORDS, len(train_records)))
+    write_json_list(folder / DATASET_DIR / "train.json", sample)
     config = replace(
         train_config(options, CALIBRATION_STEPS),
+        data=folder / DATASET_DIR,
         out=folder,
         resume=False,
-        max_train_samples=CALIBRATION_RECORDS,
         eval_steps=None,
         save_steps=CALIBRATION_STEPS,
         validity_sample=0,

@@ -12,6 +12,8 @@ import pytest
 
 import gideon_cd
 from gideon_cd.cli import main
+from gideon_cd.learning import LearnOptions
+from gideon_cd.learning.training import calibrate
 
 ROOT = Path(__file__).resolve().parents[2]
 FIXTURES = ROOT / "tests" / "fixtures" / "learning"
@@ -129,3 +131,13 @@ def test_the_ipc_plan_script_writes_the_plan_file_only_when_solved(learned, tmp_
     failed = subprocess.run(command, capture_output=True, timeout=120, env=env)
     assert failed.returncode == 1 and not (tmp_path / "no.plan").exists()
     assert not list(tmp_path.glob("no.plan.*"))  # no temporary left behind
+
+
+@pytest.mark.slow
+def test_the_calibration_times_steps_on_a_sample_of_the_dataset_and_leaves_nothing_behind(learned):
+    model, _, _ = learned
+    options = LearnOptions(domain=DOMAIN, examples=EXAMPLES, out=model, base="tiny")
+    per_step, around = calibrate(options, records=27)
+    assert 0 < per_step < around  # a tiny model's step is shorter than the run's start-up
+    assert not (model / "learning" / "calibration").exists()
+    assert json.loads((model / "config.json").read_text())["gideon_domains"] == ["porter"]  # the model untouched
