@@ -258,6 +258,10 @@ class _Worker:
                 messages.put((self, pickle.load(self.process.stdout)))
         except (EOFError, OSError, pickle.UnpicklingError):
             messages.put((self, ("exit",)))
+        except Exception as exc:  # noqa: BLE001 -- e.g. a class this process lacks: say so, or the parent waits forever
+            unreadable = f"plan_many worker {self.number} sent what this process cannot read ({type(exc).__name__})"
+            unreadable += f": {exc}"
+            messages.put((self, ("error", InternalError(unreadable))))
 
     def hang_up(self) -> None:
         """Tell the worker to stop and close its input, without waiting for it to exit."""
@@ -318,6 +322,8 @@ def _plan_handed_over(send: Callable[[tuple], None], incoming: queue.Queue, setu
             taken = incoming.get()
             if taken is None:
                 return
+            if isinstance(taken, Exception):  # what the parent sent could not be read here
+                raise InternalError(f"plan_many worker: cannot read the problem sent to it: {taken}")
             indices.append(taken[0])
             yield taken[1]
 
@@ -340,6 +346,8 @@ def _read_parent(incoming: queue.Queue, stop: threading.Event) -> None:
     except (EOFError, OSError, pickle.UnpicklingError):
         stop.set()
         incoming.put(None)
+    except Exception as exc:  # noqa: BLE001 -- e.g. a problem whose class this process lacks: the planner raises it
+        incoming.put(exc)
 
 
 def _picklable(exc: BaseException) -> bool:

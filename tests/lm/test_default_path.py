@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from gideon_cd.data.generator import generate_problems
-from gideon_cd.errors import GideonError
+from gideon_cd.errors import GideonError, InternalError
 from gideon_cd.lm.batch import plan_many
 from gideon_cd.lm.blas import one_blas_thread
 from gideon_cd.lm.lite import load_lite_model
@@ -169,3 +169,20 @@ def test_one_blas_thread_limits_only_while_inside():
     assert (inside, still, after) == (1, 1, before)
     with one_blas_thread():  # here the environment chose (tests/conftest.py): nothing to change, nothing raised
         pass
+
+
+def _refuse_to_load():
+    raise AttributeError("Can't get attribute 'Renamed' on <module 'gideon_cd.lm.results'>")
+
+
+class _ProblemThatCannotBeRead:
+    """A problem the parent can send but a worker process cannot rebuild (as a class one side lacks)."""
+
+    def __reduce__(self):
+        return (_refuse_to_load, ())
+
+
+def test_a_problem_a_worker_cannot_read_is_an_internal_error_not_a_hang():
+    tasks = joint_bar_tasks(1)
+    with pytest.raises(InternalError, match="cannot read the problem"):
+        plan_many([tasks[0], _ProblemThatCannotBeRead(), tasks[0]], max_steps=5, workers=2)
