@@ -7,13 +7,15 @@ when they start and the drawn problems a third of what is left then; training pl
 to end before the evaluation's reserve. A stage that reaches its share ends there and the run
 goes on; a run whose whole budget is spent stops after the item it is working on, with the
 stage still open, and a rerun with the same folder continues it (once a model is trained, its
-evaluation and card are written whatever is left, planning fewer problems or none).
+evaluation and card are written whatever is left, planning fewer problems or none). Training's
+checkpoints go once the stage is recorded as done, so the folder keeps the model and its record only.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -29,6 +31,7 @@ from gideon_cd.learning.options import DATASET_DIR, IDENTITY_NAME, JOURNAL_NAME,
 from gideon_cd.learning.solving import solve, usable_planners
 from gideon_cd.learning.training import evaluate_model, train_within
 from gideon_cd.learning.walks import draw_problem
+from gideon_cd.lm.training import CHECKPOINT_DIR
 from gideon_cd.pddl.task import parse_task
 
 EXAMPLES_SHARE = 0.25  # of the budget left when the stage starts
@@ -134,6 +137,8 @@ class _Run:
                         self.check_budget(name)
                     self.say(f"{name}: {self.left():.0f} s of the budget left")
                     self.journal.append("stage", stage=name, **stage())
+                    if name == "training":  # recorded as done: its checkpoints will never be resumed
+                        shutil.rmtree(Path(self.options.out) / CHECKPOINT_DIR, ignore_errors=True)
         except BudgetSpent as spent:
             self.journal.append("stopped", stage=spent.stage, reason="budget")
             self.say(f"the budget ended in the {spent.stage} stage; rerun the same command to continue")

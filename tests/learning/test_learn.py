@@ -73,6 +73,7 @@ def test_a_run_stopped_by_its_budget_is_continued_by_the_rerun_and_nothing_is_do
 @pytest.mark.slow
 def test_the_model_folder_records_its_domain_and_its_card_what_the_run_did(learned):
     model, _, _ = learned
+    assert (model / "model.safetensors").is_file() and not (model / "checkpoints").exists()  # done: none kept
     config = json.loads((model / "config.json").read_text())
     assert config["gideon_domains"] == ["porter"]
     assert "porter" in config["gideon_domain_texts"]
