@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode
-from gideon_cd.errors import GideonError
+from gideon_cd.errors import GideonError, WorkStopped
 from gideon_cd.lm.context import PlanContext
 from gideon_cd.lm.fallback import hands_over, planned_on
 from gideon_cd.lm.generation import GenerationRun, parse_line
@@ -153,6 +153,7 @@ class PreparedPlan:
     view: ModelView
     task: Task  # the user's task
     user_state: State | None  # the user's initial state, in the user's names
+    stopped: Status | None = None  # timeout/cancelled while the view was found: the plan ends before its model runs
 
     @property
     def stepwise(self) -> bool:
@@ -161,6 +162,8 @@ class PreparedPlan:
     def items(self) -> Iterator[PlannedStep | PlanResult]:
         """The plan's steps and result on the model's view, planned alone."""
         ctx = self.context
+        if self.stopped is not None:
+            return iter([self.stopped_result(self.stopped)])
         if ctx.mode == Mode.SEARCH:
             from gideon_cd.lm.search import search_plan
 
@@ -168,6 +171,21 @@ class PreparedPlan:
         if self.stepwise:
             return StepwiseRun(ctx).run()
         return self.whole_plan_run().run()
+
+    def stopped_result(self, status: Status) -> PlanResult:
+        """The empty plan of a request stopped (``status``: timeout or cancelled) before its model ran."""
+        ctx = self.context
+        report = replay(ctx.sim, [], ctx.state)
+        return PlanResult(
+            actions=[],
+            status=Status.SOLVED if report.valid else status,
+            report=report,
+            tokens_generated=0,
+            time_to_first_action_s=None,
+            total_time_s=time.monotonic() - ctx.start,
+            mode=ctx.mode,
+            from_state="problem" if ctx.state is None else "given",
+        )
 
     def whole_plan_run(self) -> GenerationRun:
         """The one generation of a whole-plan (not stepwise) model."""
@@ -277,11 +295,15 @@ def prepare_plan(
     start = time.monotonic()
     if loaded.prompt_format in LINE_FORMATS:  # its prompts ground the task: one too large is refused before the rest
         check_grounding_size(Simulator(task, budget=Budget(max_grounding=options.max_grounding)))
-    view = model_view(task, loaded, any_domain=options.any_domain)
+    budget = Budget.starting(start, options.time_limit, stop_event, options.max_grounding)
+    stopped = None
+    try:  # naming a large problem's objects takes seconds: under the plan's budget
+        view = model_view(task, loaded, any_domain=options.any_domain, budget=budget)
+    except WorkStopped as exc:  # the plan ends at once (items()); batched rows end on the budget spent
+        view, stopped = ModelView(task), Status(exc.status)
     user_state = None if initial_state is None else state_from_atoms(task, initial_state, where="initial_state")
     state = None if user_state is None else view.state_to_model(user_state)
     prune = options.helpful_pruning and view.prune_line
-    budget = Budget.starting(start, options.time_limit, stop_event, options.max_grounding)
     sim = Simulator(view.task, budget=budget)  # grounding, h_FF and shortening for this plan honour its budget
     context = PlanContext(
         loaded=loaded,
@@ -294,4 +316,4 @@ def prepare_plan(
         constant_facts=view.constant_facts,
         prune_line=prune,
     )
-    return PreparedPlan(context, view, task, user_state)
+    return PreparedPlan(context, view, task, user_state, stopped)

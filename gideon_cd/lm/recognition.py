@@ -27,6 +27,7 @@ from dataclasses import dataclass, replace
 
 from gideon_cd.errors import GideonError
 from gideon_cd.lm.loading import LoadedModel
+from gideon_cd.pddl.budget import Budget
 from gideon_cd.pddl.logic import GroundAction, GroundAtom
 from gideon_cd.pddl.matching import Renaming, canonical_task, known_domains, match_domain
 from gideon_cd.pddl.state import State
@@ -63,11 +64,14 @@ class ModelView:
         return State(facts)
 
 
-def model_view(task: Task, loaded: LoadedModel, *, any_domain: bool = False) -> ModelView:
+def model_view(task: Task, loaded: LoadedModel, *, any_domain: bool = False, budget: Budget | None = None) -> ModelView:
     """The view of ``task`` that ``loaded`` plans in; raises :class:`UnknownDomainError` for a domain it does not know.
 
     A model that records no domains (a checkpoint not trained by gideon-cd) is given
     the task as it is. ``any_domain`` plans an unknown domain anyway, in the user's names.
+    ``budget`` (the request's) bounds the canonical naming of the problem's objects, seconds for a
+    thousand objects: :class:`~gideon_cd.errors.TimeLimitReached` or :class:`~gideon_cd.errors.WorkCancelled`
+    once it has run out, which the planning layer turns into a ``timeout`` or ``cancelled`` result.
     """
     known = loaded.domains
     if not known:
@@ -76,7 +80,7 @@ def model_view(task: Task, loaded: LoadedModel, *, any_domain: bool = False) -> 
     if match is not None and match.domain in known:
         view = ModelView(task) if match.is_identity and not loaded.extra.get("canonical_names") else None
         if view is None:
-            canonical, renaming = canonical_task(task, match)
+            canonical, renaming = canonical_task(task, match, budget)
             view = ModelView(canonical, renaming)
         domain = match.domain
         return replace(

@@ -14,11 +14,13 @@ user's names either.
 from __future__ import annotations
 
 import dataclasses
-from collections import Counter
-from collections.abc import Callable, Collection, Iterable, Iterator, Mapping
+import heapq
+from collections import Counter, defaultdict
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from functools import cached_property
 
+from gideon_cd.pddl.budget import Budget
 from gideon_cd.pddl.domain_graph import (
     LabelledGraph,
     domain_graph_of,
@@ -45,7 +47,7 @@ from gideon_cd.pddl.task import Task, parse_task
 from gideon_cd.pddl.writer import write_problem
 
 
-def canonical_task(task: Task, match: DomainMatch) -> tuple[Task, Renaming]:
+def canonical_task(task: Task, match: DomainMatch, budget: Budget | None = None) -> tuple[Task, Renaming]:
     """``task``'s problem over the known domain, in its names and with canonical object names.
 
     The problem is written as PDDL text (objects by type, facts sorted, the goal's conjuncts
@@ -58,10 +60,14 @@ def canonical_task(task: Task, match: DomainMatch) -> tuple[Task, Renaming]:
     one a search finds depends on the user's names; so each is tried and the one that gives the
     smallest canonical problem is used: it is the returned renaming's ``match``. Objects no
     parameter or predicate argument can take are left out.
+
+    ``budget`` (the request's) bounds the naming, whose colour refinement takes seconds on problems of
+    a thousand objects: :class:`~gideon_cd.errors.TimeLimitReached` or
+    :class:`~gideon_cd.errors.WorkCancelled` once it has run out.
     """
     _check_fits(task, match)
     variants = [_composed(match, symmetry) for symmetry in domain_graph_of(match.canonical).symmetries]
-    best = min((_CanonicalProblem.of(task, variant) for variant in variants), key=lambda p: p.key)
+    best = min((_CanonicalProblem.of(task, variant, budget) for variant in variants), key=lambda p: p.key)
     known = match.canonical
     problem = dataclasses.replace(
         known, problem_name=task.problem_name or "problem", objects=best.declared, init=best.init, goal=best.goal
@@ -120,10 +126,10 @@ class _CanonicalProblem:
     goal: Formula
 
     @classmethod
-    def of(cls, task: Task, match: DomainMatch) -> _CanonicalProblem:
+    def of(cls, task: Task, match: DomainMatch, budget: Budget | None = None) -> _CanonicalProblem:
         init = frozenset(_atom_to_canonical(atom, match) for atom in task.init)
         goal = _formula_to_canonical(task.goal, match, lambda term: term)
-        objects = {**match.constants, **canonical_object_names(task, match, init, goal)}
+        objects = {**match.constants, **canonical_object_names(task, match, init, goal, budget)}
 
         def rename(term: str) -> str:
             return objects.get(term, term)
@@ -201,7 +207,9 @@ def _sorted_formula(formula: Formula) -> Formula:
     return formula
 
 
-def canonical_object_names(task: Task, match: DomainMatch, init: Iterable[GroundAtom], goal: Formula) -> dict[str, str]:
+def canonical_object_names(
+    task: Task, match: DomainMatch, init: Iterable[GroundAtom], goal: Formula, budget: Budget | None = None
+) -> dict[str, str]:
     """A name for each object of ``task`` (constants excepted) that does not depend on the user's names.
 
     ``init`` and ``goal`` are the problem's in the known domain's predicates (objects still the
@@ -224,12 +232,18 @@ def canonical_object_names(task: Task, match: DomainMatch, init: Iterable[Ground
     time where objects are left tied. Tied objects are usually interchangeable (a symmetry of the
     problem), and then it does not matter which one is taken first; where they are not (rare,
     highly regular problems) the first in declaration order is taken, so names can depend on it.
+    ``budget`` bounds the refinement (see :func:`canonical_task`).
     """
     objects = _usable_objects(task)
-    rank = _structural_rank(task, match, objects, init, goal)
+    rank = _structural_rank(task, match, objects, init, goal, budget)
     prefixes = _prefixes(task, match, objects, init)
     static = match.canonical.static_predicates
-    relations = [atom[1:] for atom in init if len(atom) == 3 and atom[0] in static]
+    static_pairs = [atom for atom in init if len(atom) == 3 and atom[0] in static]
+    relations = [atom[1:] for atom in static_pairs]
+    pairs_of: dict[str, list[GroundAtom]] = defaultdict(list)  # object -> the static binary facts it is in
+    for atom in static_pairs:
+        for obj in set(atom[1:]):
+            pairs_of[obj].append(atom)
     known = match.canonical
     reserved = set(known.type_parents) | set(known.predicates) | set(known.objects)
     names: dict[str, str] = {}
@@ -240,7 +254,7 @@ def canonical_object_names(task: Task, match: DomainMatch, init: Iterable[Ground
         if related[prefix]:
             order = _along_relations(members, rank, relations)
         else:
-            order = sorted(members, key=lambda o: (_relation_key(o, names, init, static), rank[o]))
+            order = sorted(members, key=lambda o: (_relation_key(o, names, pairs_of[o]), rank[o]))
         index = 0
         for obj in order:
             index += 1
@@ -256,15 +270,15 @@ def _related_within(members: list[str], relations: Iterable[tuple[str, ...]]) ->
     return any(x in inside and y in inside and x != y for x, y in relations)
 
 
-def _relation_key(obj: str, names: Mapping[str, str], init: Iterable[GroundAtom], static: Collection[str]) -> tuple:
-    """How ``obj`` relates by static binary facts to objects already named: (predicate, position, their index)."""
+def _relation_key(obj: str, names: Mapping[str, str], pairs: Iterable[GroundAtom]) -> tuple:
+    """How ``obj`` relates by its static binary facts ``pairs`` to objects already named: (predicate, position,
+    their index)."""
     key = []
-    for atom in init:
-        if len(atom) == 3 and atom[0] in static and obj in atom[1:]:
-            position = atom.index(obj, 1)
-            other = atom[3 - position]
-            if other in names:
-                key.append((atom[0], position, _name_key(names[other])))
+    for atom in pairs:
+        position = atom.index(obj, 1)
+        other = atom[3 - position]
+        if other in names:
+            key.append((atom[0], position, _name_key(names[other])))
     return tuple(sorted(key))
 
 
@@ -284,14 +298,22 @@ def _usable_objects(task: Task) -> list[str]:
 
 
 def _structural_rank(
-    task: Task, match: DomainMatch, objects: list[str], init: Iterable[GroundAtom], goal: Formula
+    task: Task,
+    match: DomainMatch,
+    objects: list[str],
+    init: Iterable[GroundAtom],
+    goal: Formula,
+    budget: Budget | None = None,
 ) -> dict[str, int]:
-    """A total order of ``objects`` by colour refinement of the problem graph, individualising ties."""
+    """A total order of ``objects`` by colour refinement of the problem graph, individualising ties.
+
+    Each refinement checks ``budget`` before every round (:meth:`LabelledGraph.refine`).
+    """
     graph, elements = _problem_graph(task, match, objects, init, goal)
-    colors = graph.stable
+    colors = graph.stable_colouring(budget)  # a problem's graph is made once: nothing to keep
     while (cell := target_cell([colors[elements[o]] for o in objects])) is not None:
         chosen = next(elements[o] for o in objects if colors[elements[o]] == cell)
-        colors = graph.refine(individualize(colors, chosen))
+        colors = graph.refine(individualize(colors, chosen), budget)
     return {o: colors[elements[o]] for o in objects}
 
 
@@ -306,15 +328,25 @@ def _along_relations(members: list[str], rank: Mapping[str, int], relations: Ite
         if x in inside and y in inside and x != y:
             successors[x].add(y)
     waiting = Counter(y for ys in successors.values() for y in ys)
-    remaining = set(members)
+    ready = [(rank[m], m) for m in members if waiting[m] == 0]  # a heap: the lowest-ranked ready one next
+    heapq.heapify(ready)
+    by_rank = sorted(members, key=rank.__getitem__)  # where none is ready: the lowest-ranked one not placed
+    lowest = 0
+    placed: set[str] = set()
     order = []
-    while remaining:
-        ready = [m for m in remaining if waiting[m] == 0]
-        node = min(ready or remaining, key=rank.__getitem__)
+    while len(order) < len(members):
+        if ready:
+            node = heapq.heappop(ready)[1]
+        else:
+            while by_rank[lowest] in placed:
+                lowest += 1
+            node = by_rank[lowest]
         order.append(node)
-        remaining.remove(node)
+        placed.add(node)
         for y in successors[node]:
             waiting[y] -= 1
+            if waiting[y] == 0 and y not in placed:
+                heapq.heappush(ready, (rank[y], y))
     return order
 
 

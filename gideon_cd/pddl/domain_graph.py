@@ -18,6 +18,7 @@ from collections import Counter
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from functools import cached_property
 
+from gideon_cd.pddl.budget import Budget
 from gideon_cd.pddl.logic import TRUE, And, Atom, Equals, Formula, Not, Or, Quantified
 from gideon_cd.pddl.renaming import DomainMatch, SymbolMap
 from gideon_cd.pddl.sized_cache import DOMAIN_CACHE_BYTES, SizedCache
@@ -59,20 +60,28 @@ class LabelledGraph:
 
     @cached_property
     def stable(self) -> list[int]:
-        """The stable colouring from the labels alone."""
-        return self.refine([_code(label) for label in self.labels])
+        """The stable colouring from the labels alone (made once)."""
+        return self.stable_colouring()
 
-    def refine(self, colors: Sequence[int]) -> list[int]:
+    def stable_colouring(self, budget: Budget | None = None) -> list[int]:
+        """The stable colouring from the labels alone, refined under ``budget`` (see :meth:`refine`)."""
+        return self.refine([_code(label) for label in self.labels], budget)
+
+    def refine(self, colors: Sequence[int], budget: Budget | None = None) -> list[int]:
         """Colour refinement from ``colors`` to the stable colouring.
 
         An element's new colour hashes its colour and the multiset of (fact label, its role, the
         colours in the fact) over its facts. Only integers are hashed, and Python hashes those
         the same in every process, so colours are deterministic, comparable between graphs, and
         equal for elements that correspond under an isomorphism, whatever order they were added in.
+        ``budget`` (a request's, for a problem's graph) is checked before each round, a pass over the
+        whole graph: :class:`~gideon_cd.errors.WorkStopped` once it has run out.
         """
         current = list(colors)
         classes = len(set(current))
         while True:
+            if budget is not None:
+                budget.check("naming the problem's objects")
             fact_codes = [hash((label, *[current[e] for e in elements])) for label, elements in self._coded_facts]
             current = [
                 hash((current[e], *sorted(fact_codes[f] + role for f, role in facts)))

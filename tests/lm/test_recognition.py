@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import re
+import threading
+import time
 from pathlib import Path
 
 import pytest
 
 from gideon_cd.cli import main
+from gideon_cd.errors import TimeLimitReached, WorkCancelled
 from gideon_cd.lm.loading import LoadedModel
 from gideon_cd.lm.planning import plan
 from gideon_cd.lm.recognition import UnknownDomainError, model_view
+from gideon_cd.pddl.budget import Budget
 from gideon_cd.pddl.task import load_task
 from gideon_cd.resources import domain_path
 from tests.helpers.paths import DPGC_FIXTURES
@@ -61,6 +65,21 @@ def test_a_renamed_copy_is_planned_in_the_bundled_names_and_answered_in_the_user
     users = {a.name for a in task.actions}
     assert all(a.name in users for a in result.actions), [str(a) for a in result.actions]
     assert result.report.failure is None, "every step is executable in the user's own files"
+
+
+def test_naming_a_copys_objects_honours_the_requests_budget(tmp_path: Path) -> None:
+    """A renamed copy's objects are named under the budget: spent or cancelled, recognition stops with the
+    request's error (the planning layer's timeout or cancelled result); with time left the view is unchanged."""
+    task = load_task(*renamed_copy(tmp_path))
+    with pytest.raises(TimeLimitReached, match="while naming the problem's objects"):
+        model_view(task, knowing_joint_bar(), budget=Budget(deadline=time.monotonic() - 1))
+    cancelled = threading.Event()
+    cancelled.set()
+    with pytest.raises(WorkCancelled, match="while naming the problem's objects"):
+        model_view(task, knowing_joint_bar(), budget=Budget(stop_event=cancelled))
+    ample = model_view(task, knowing_joint_bar(), budget=Budget.starting(time.monotonic(), 60, threading.Event()))
+    unbounded = model_view(task, knowing_joint_bar())
+    assert ample.task.problem_text == unbounded.task.problem_text and ample.renaming == unbounded.renaming
 
 
 def test_the_bundled_domain_under_its_own_names_is_planned_as_it_is() -> None:

@@ -21,7 +21,7 @@ from gideon_cd.pddl import domain_graph, matching
 from gideon_cd.pddl import task as task_module
 from gideon_cd.pddl.budget import DEFAULT_MAX_GROUNDING, UNLIMITED, Budget
 from gideon_cd.pddl.logic import GroundAction
-from gideon_cd.pddl.matching import domain_from_text, match_domain
+from gideon_cd.pddl.matching import canonical_task, domain_from_text, match_domain
 from gideon_cd.pddl.plan_text import read_plan
 from gideon_cd.pddl.shorten import shortened_steps
 from gideon_cd.pddl.simulator import Simulator
@@ -111,6 +111,31 @@ def test_grounding_stops_when_the_request_is_cancelled(thousand_blocks) -> None:
     try:
         with pytest.raises(WorkCancelled, match="cancelled while grounding") as info:
             grounding_for(Simulator(thousand_blocks, budget=Budget(stop_event=stop, max_grounding=None)))
+    finally:
+        timer.cancel()
+    assert info.value.status == "cancelled"
+    assert time.monotonic() - start < HANG_S
+
+
+def test_canonical_naming_stops_at_the_deadline(thousand_blocks) -> None:
+    """Naming the objects of 1,000 blocks in towers of ten refines colours for about 6 s; under a budget it stops."""
+    match = match_domain(thousand_blocks)
+    start = time.monotonic()
+    with pytest.raises(TimeLimitReached, match="while naming the problem's objects") as info:
+        canonical_task(thousand_blocks, match, Budget.starting(start, time_limit=0.3, max_grounding=None))
+    assert info.value.status == "timeout"
+    assert time.monotonic() - start < HANG_S
+
+
+def test_canonical_naming_stops_when_the_request_is_cancelled_from_another_thread(thousand_blocks) -> None:
+    match = match_domain(thousand_blocks)
+    stop = threading.Event()
+    timer = threading.Timer(0.3, stop.set)
+    timer.start()
+    start = time.monotonic()
+    try:
+        with pytest.raises(WorkCancelled, match="cancelled while naming the problem's objects") as info:
+            canonical_task(thousand_blocks, match, Budget(stop_event=stop, max_grounding=None))
     finally:
         timer.cancel()
     assert info.value.status == "cancelled"
@@ -264,6 +289,31 @@ def test_plan_with_a_raised_limit_times_out_at_its_time_limit(thousand_blocks_fi
     result = plan(domain_path("blocksworld"), thousand_blocks_file, mode=mode, time_limit=5, max_grounding=5_000_000)
     assert str(result.status) == "timeout" and not result.actions
     assert time.monotonic() - start < HANG_S + 5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["state", "search"])
+def test_plan_out_of_time_while_naming_objects_returns_a_timeout_result(thousand_blocks_file, mode) -> None:
+    """The default model is trained on canonical names: recognising the problem names its 1,000 objects
+    (about 6 s unbounded), under the plan's budget, so ``time_limit=1`` ends as ``timeout``, not an error."""
+    start = time.monotonic()
+    result = plan(domain_path("blocksworld"), thousand_blocks_file, mode=mode, time_limit=1, max_grounding=5_000_000)
+    assert str(result.status) == "timeout" and not result.actions and not result.report.valid
+    assert time.monotonic() - start < 10.0  # only a hang fails this
+
+
+@pytest.mark.slow
+def test_plan_cancelled_from_another_thread_while_naming_objects_ends_as_cancelled(thousand_blocks_file) -> None:
+    stop = threading.Event()
+    timer = threading.Timer(0.3, stop.set)
+    timer.start()
+    start = time.monotonic()
+    try:
+        result = plan(domain_path("blocksworld"), thousand_blocks_file, stop_event=stop, max_grounding=5_000_000)
+    finally:
+        timer.cancel()
+    assert str(result.status) == "cancelled" and not result.actions
+    assert time.monotonic() - start < 10.0
 
 
 @pytest.mark.slow
