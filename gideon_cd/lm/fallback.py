@@ -1,17 +1,17 @@
 """The default plan's second part: where the model's state-mode walk ends short of the goal, a search plans on.
 
-The model writes greedily in state mode, its first action streamed at once. A walk that
-ends without the goal (its step limit, a dead end, or its share of the time limit:
-:data:`WALK_SHARE`) hands the time left to the builtin lazy best-first h_FF search with
-helpful actions (:func:`gideon_cd.planners.builtin.search_from`), from the state the walk
-reached: the steps already streamed stay a valid prefix and the search's steps come after
-them, all executable by construction. Where that state is a dead end (the search exhausts
-every state it can reach) and ``restart_search`` is on (by default where the caller gets the
-plan whole: ``plan()``, ``plan_many()``, a JSON ``/v1/plan``), the search starts again from
-the initial state. The result says
-which part found the plan (:class:`~gideon_cd.lm.results.FoundBy`) and how many of its
-actions the search added (``search_steps``). Free, grammar and search modes never fall
-back: they measure the model unaided. ``PlanOptions(fallback=None)`` plans as before.
+The model writes greedily in state mode, its first action streamed at once. A walk that ends without
+the goal (its step limit, a dead end, its share of the time limit: :data:`WALK_SHARE`, or
+:data:`STALL_STEPS` steps without a better h_FF: :class:`Progress`) hands the time left to the
+builtin lazy best-first h_FF search with helpful actions
+(:func:`gideon_cd.planners.builtin.search_from`), from the state the walk reached: the steps already
+streamed stay a valid prefix and the search's steps come after them, all executable by construction.
+Where that state is a dead end (the search exhausts every state it can reach) and ``restart_search``
+is on (by default where the caller gets the plan whole: ``plan()``, ``plan_many()``, a JSON
+``/v1/plan``), the search starts again from the initial state. The result says which part found the
+plan (:class:`~gideon_cd.lm.results.FoundBy`) and how many of its actions the search added
+(``search_steps``). Free, grammar and search modes never fall back: they measure the model unaided.
+``PlanOptions(fallback=None)`` plans as before.
 """
 
 from __future__ import annotations
@@ -31,10 +31,12 @@ from gideon_cd.pddl.state import State
 from gideon_cd.pddl.validate import replay
 from gideon_cd.planners.base import PlanFailure
 from gideon_cd.planners.builtin import search_from
-from gideon_cd.planners.helpful import relaxed_task
+from gideon_cd.planners.helpful import evaluation, relaxed_task
+from gideon_cd.planners.relaxed import INF
 
 WALK_SHARE = 0.5  # of a time limit, the most the model's walk takes where a fallback search may follow it
-_HANDED_OVER = (Status.STEP_LIMIT, Status.DEAD_END, Status.TIMEOUT)  # walk ends the search may follow (time left)
+STALL_STEPS = 25  # steps without a new best h_FF after which a walk that a search may follow hands over
+_HANDED_OVER = (Status.STEP_LIMIT, Status.DEAD_END, Status.TIMEOUT, Status.STALLED)  # the search may follow these
 
 
 def falls_back(options: PlanOptions, mode: Mode) -> bool:
@@ -48,6 +50,23 @@ def walk_time_limit(options: PlanOptions, mode: Mode) -> float | None:
     if options.time_limit is None or not falls_back(options, mode):
         return options.time_limit
     return options.time_limit * WALK_SHARE
+
+
+class Progress:
+    """Whether a walk still makes progress: the best h_FF of its states so far, and the steps since it improved.
+
+    Asked only of a model whose prompts evaluate each state anyway (a helpful line: the value is cached,
+    :func:`gideon_cd.planners.helpful.evaluation`), so watching costs nothing.
+    """
+
+    def __init__(self) -> None:
+        self.best, self.since = INF, 0
+
+    def stalled(self, sim: Simulator, state: State) -> bool:
+        """Take the walk's new ``state``: whether :data:`STALL_STEPS` steps have gone by without a new best h_FF."""
+        h, _ = evaluation(sim, state)
+        self.best, self.since = (h, 0) if h < self.best else (self.best, self.since + 1)
+        return self.since >= STALL_STEPS
 
 
 def hands_over(context: PlanContext, walk: PlanResult) -> bool:
@@ -76,7 +95,8 @@ def planned_on(
     ``sim`` is the task's (its budget the plan's), ``initial`` the state the plan started from and
     ``start`` its clock (a :func:`time.monotonic` value). ``restart``: a walk that ended at a dead end is
     dropped for a search from ``initial`` (the caller keeps only the result); no steps are yielded for
-    that plan. The result is not shortened (the caller does that).
+    that plan. The result's ``text`` is the plan as written (the model's lines, then a line per action
+    the search added, as a strict reader of the text expects); it is not shortened (the caller does that).
     """
     prefix = list(walk.actions)
     found = _search(sim, walk.report.final_state)
@@ -98,9 +118,12 @@ def planned_on(
     actions = prefix + found.actions
     report = replay(sim, actions, initial)
     times = list(walk.action_times_s)[: len(prefix)] + [elapsed] * len(found.actions)
+    written = walk.text if prefix else ""  # the plan as written, line by line: the model's lines, then the search's
+    written += "\n" if written and not written.endswith("\n") else ""
     yield replace(
         walk,
         actions=actions,
+        text=written + "".join(f"{action}\n" for action in found.actions),
         status=Status.SOLVED if report.valid else Status.INVALID,
         report=report,
         time_to_first_action_s=times[0] if times else None,

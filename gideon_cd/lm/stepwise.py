@@ -9,9 +9,9 @@ from dataclasses import replace
 from gideon_cd.decoding.modes import Mode
 from gideon_cd.errors import WorkStopped
 from gideon_cd.lm.context import PlanContext
-from gideon_cd.lm.fallback import walk_time_limit
+from gideon_cd.lm.fallback import Progress, falls_back, walk_time_limit
 from gideon_cd.lm.generation import GenerationRun
-from gideon_cd.lm.prompts import build_prompt, helpful_set
+from gideon_cd.lm.prompts import LINE_FORMATS, build_prompt, helpful_set
 from gideon_cd.lm.results import PlannedStep, PlanResult, Status, last_result
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.validate import ValidationReport, replay
@@ -24,7 +24,8 @@ class StepwiseRun:
     every earlier state of the plan is passed to the constraint, so loop avoidance spans
     the whole plan. The plan ends when the goal holds (checked before each call, so the
     model is never asked past it), at a dead end, at ``max_steps``, at its time limit (where a fallback
-    search may follow, its share of it: :func:`gideon_cd.lm.fallback.walk_time_limit`), or (free and grammar
+    search may follow, its share of it: :func:`gideon_cd.lm.fallback.walk_time_limit`; and there once its
+    h_FF stops improving: :class:`gideon_cd.lm.fallback.Progress`), or (free and grammar
     modes) at the first line that is not an applicable action, which makes it ``invalid``.
     """
 
@@ -38,6 +39,8 @@ class StepwiseRun:
         self.tokens = 0
         self.ended: Status | None = None  # the status a generation ended the plan with, if any
         self.over = False
+        watched = falls_back(self.options, self.mode) and context.loaded.prompt_format in LINE_FORMATS
+        self.progress = Progress() if watched else None  # a walk a search may follow hands over once it stalls
 
     def run(self) -> Iterator[PlannedStep | PlanResult]:
         """Plan alone: one ``generate`` call per action."""
@@ -66,6 +69,9 @@ class StepwiseRun:
         ctx = self.context
         fmt = ctx.loaded.prompt_format
         try:  # the prompt's helpful line and the pruning ground and evaluate the task, under the plan's budget
+            if self.progress is not None and self.progress.stalled(self.sim, self.state):
+                self.ended, self.over = Status.STALLED, True
+                return None
             prompt = build_prompt(ctx.sim.task, fmt, self.state, self.sim, constant_facts=ctx.constant_facts)
             pruned = self.mode == Mode.STATE and ctx.prune_line
             preferred = helpful_set(self.sim, fmt, self.state) if pruned else None

@@ -376,6 +376,7 @@ def test_a_walk_at_its_step_limit_hands_over_to_the_search_and_its_steps_stream_
     assert [s.action for s in steps] == result.actions  # as written, the model's two first: the stream is the plan
     assert result.actions[:2] == walked.actions and [s.index for s in steps] == list(range(len(steps)))
     assert result.search_steps == len(result.actions) - 2 > 0 and result.mode == "state"
+    assert result.text == "".join(f"{a}\n" for a in result.actions)  # as written, line by line: a strict reader's
     assert result.time_to_first_action_s == steps[0].elapsed_s < steps[2].elapsed_s <= result.total_time_s
     assert replay(Simulator(load_task(BLOCKS, BLOCKS_PROBLEM)), result.actions).valid
     as_json = result.to_dict()
@@ -415,3 +416,14 @@ def test_the_fallback_keeps_to_the_time_limit_and_stops_at_once_when_cancelled()
     event.set()
     assert plan(BLOCKS, BLOCKS_PROBLEM, max_steps=2, stop_event=event).status == "cancelled"
     assert plan(BLOCKS, BLOCKS_PROBLEM, max_steps=2, time_limit=0.0).status == "timeout"
+
+
+def test_a_walk_whose_h_ff_stops_improving_stalls_and_a_better_state_resets_the_count():
+    from gideon_cd.lm.fallback import STALL_STEPS, Progress
+    from gideon_cd.planners.builtin import search_from
+
+    sim = Simulator(load_task(BLOCKS, BLOCKS_PROBLEM))
+    progress = Progress()
+    assert not any(progress.stalled(sim, sim.initial_state) for _ in range(STALL_STEPS))
+    assert progress.stalled(sim, sim.initial_state)  # STALL_STEPS steps gone by without a new best h_FF
+    assert not progress.stalled(sim, replay(sim, search_from(sim)).final_state)  # the goal: h 0, a new best
