@@ -39,8 +39,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "--fallback",
         choices=[*FALLBACKS, "none"],
         default=FALLBACKS[0],
-        help="state mode: where the model's walk ends short of the goal (step limit, dead end, half the time "
-        f"limit spent), the h_FF search plans on in the time left (default {FALLBACKS[0]}; none: the model alone)",
+        help="state mode: where the model's walk ends short of the goal (step limit, dead end, no progress, half "
+        "the time limit spent), the h_FF search plans on in the time left "
+        f"(default {FALLBACKS[0]}; none: the model alone)",
     )
     p.add_argument(
         "--max-nodes",

@@ -128,7 +128,8 @@ def stream_plan(
     holds the shortened plan, with ``shortened_from`` the number written where that is more.
     ``time_limit`` is 60 s by default (:data:`~gideon_cd.lm.options.DEFAULT_TIME_LIMIT`; ``None``: no limit).
     ``fallback`` (state mode; default ``"builtin"``, ``None``: off): a walk that ends short of the goal
-    (step limit, dead end, or half the time limit spent) hands the time left to the builtin h_FF search
+    (step limit, dead end, 25 steps without a better h_FF, or half the time limit spent) hands the time left
+    to the builtin h_FF search
     from the state it reached, whose steps stream after the model's (:mod:`gideon_cd.lm.fallback`);
     ``result.found_by`` says which part found the plan. ``restart_search`` (off by default here, on in
     :func:`plan`): where the walk's last state is a dead end, the search starts again from the initial

@@ -53,8 +53,9 @@ class PlanRequest(_TaskSource):
     )
     fallback: Literal[FALLBACKS] | None = Field(  # type: ignore[valid-type]  # the names in FALLBACKS
         FALLBACKS[0],
-        description="state mode: where the model's walk ends short of the goal (step limit, dead end, half the "
-        "time limit spent), this search plans on from where it ended in the time left; null: the model alone",
+        description="state mode: where the model's walk ends short of the goal (step limit, dead end, no "
+        "progress, half the time limit spent), this search plans on from where it ended in the time left; "
+        "null: the model alone",
     )
     restart_search: bool | None = Field(
         None,
