@@ -38,6 +38,7 @@ def train_config(options: LearnOptions, steps: int) -> TrainConfig:
     """The bundled model's recipe (:data:`PROMPT_FORMAT`, the constrained loss, spread indices) for ``steps``."""
     out = Path(options.out)
     checkpoints = out / CHECKPOINT_DIR
+    remove_torn_checkpoints(checkpoints)
     resume = (out / TOKENIZER_DIR).is_dir() and checkpoints.is_dir() and any(checkpoints.glob("checkpoint-*"))
     return TrainConfig(
         data=options.work / DATASET_DIR,
@@ -59,6 +60,19 @@ def train_config(options: LearnOptions, steps: int) -> TrainConfig:
         validity_modes=(Mode.STATE,),
         validity_max_steps=100,
     )
+
+
+def remove_torn_checkpoints(folder: Path) -> list[Path]:
+    """Remove the checkpoints an interruption left half-written; the ones removed.
+
+    The ``Trainer`` writes a checkpoint's files in place and its ``trainer_state.json`` last, and
+    resumes from the highest-numbered folder, whole or not: a run interrupted while saving left
+    ``checkpoint-6`` without its state, and the rerun failed with "Can't find a valid checkpoint".
+    """
+    torn = [p for p in sorted(folder.glob("checkpoint-*")) if p.is_dir() and not (p / "trainer_state.json").is_file()]
+    for path in torn:
+        shutil.rmtree(path)
+    return torn
 
 
 def _train(config: TrainConfig) -> TrainSummary:

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -13,7 +15,7 @@ import pytest
 import gideon_cd
 from gideon_cd.cli import main
 from gideon_cd.learning import LearnOptions
-from gideon_cd.learning.training import calibrate
+from gideon_cd.learning.training import calibrate, remove_torn_checkpoints
 
 ROOT = Path(__file__).resolve().parents[2]
 FIXTURES = ROOT / "tests" / "fixtures" / "learning"
@@ -142,3 +144,42 @@ def test_the_calibration_times_steps_on_a_sample_of_the_dataset_and_leaves_nothi
     assert 0 < per_step < around  # a tiny model's step is shorter than the run's start-up
     assert not (model / "learning" / "calibration").exists()
     assert json.loads((model / "config.json").read_text())["gideon_domains"] == ["porter"]  # the model untouched
+
+
+@pytest.mark.slow
+def test_training_interrupted_midway_resumes_from_its_checkpoint_on_the_rerun(tmp_path):
+    model = tmp_path / "dk"
+    options = ["--problems", "8", "--base", "small", "--max-steps", "30", "--evaluate", "1", "--quiet"]
+    command = ["learn", str(DOMAIN), *map(str, EXAMPLES), "--out", str(model), *options, "--budget", "10"]
+    process = subprocess.Popen(["gideon-cd", *command], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list((model / "checkpoints").glob("checkpoint-*/trainer_state.json")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=60)
+    assert process.returncode == 2, err
+    assert "learning interrupted while training, at step" in err and "rerun the same command" in err
+    interrupted = journal(model)
+    assert not any(e.get("stage") == "training" for e in interrupted)
+    assert main(command) == 0
+    entries = journal(model)
+    assert entries[: len(interrupted)] == interrupted
+    assert len([e for e in entries if e["event"] == "train-plan"]) == 1  # the same plan, resumed
+    assert [e["event"] for e in entries if e["event"] in ("example", "problem")] == [
+        e["event"] for e in interrupted if e["event"] in ("example", "problem")
+    ]  # nothing drawn or solved again
+    log = [json.loads(line) for line in (model / "training_log.jsonl").read_text().splitlines()]
+    stopped = next(e["step"] for e in log if e["event"] == "interrupted")
+    resumed = [e for e in log if e["event"] == "data"][-1]
+    assert resumed["resume"] is True and 0 < stopped < 30
+    assert log[-1]["event"] == "done" and log[-1]["steps"] == 30
+
+
+def test_a_checkpoint_an_interruption_left_half_written_is_removed_before_resuming(tmp_path):
+    whole, torn = tmp_path / "checkpoint-6", tmp_path / "checkpoint-12"
+    for folder in (whole, torn):
+        folder.mkdir()
+        (folder / "model.safetensors").write_bytes(b"")
+    (whole / "trainer_state.json").write_text("{}")
+    assert remove_torn_checkpoints(tmp_path) == [torn]
+    assert whole.is_dir() and not torn.exists()
