@@ -20,7 +20,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from functools import cached_property
 
-from gideon_cd.pddl.budget import Budget
+from gideon_cd.pddl.budget import CHECK_EVERY, Budget
 from gideon_cd.pddl.domain_graph import (
     LabelledGraph,
     domain_graph_of,
@@ -309,7 +309,7 @@ def _structural_rank(
 
     Each refinement checks ``budget`` before every round (:meth:`LabelledGraph.refine`).
     """
-    graph, elements = _problem_graph(task, match, objects, init, goal)
+    graph, elements = _problem_graph(task, match, objects, init, goal, budget)
     colors = graph.stable_colouring(budget)  # a problem's graph is made once: nothing to keep
     while (cell := target_cell([colors[elements[o]] for o in objects])) is not None:
         chosen = next(elements[o] for o in objects if colors[elements[o]] == cell)
@@ -351,15 +351,27 @@ def _along_relations(members: list[str], rank: Mapping[str, int], relations: Ite
 
 
 def _problem_graph(
-    task: Task, match: DomainMatch, objects: list[str], init: Iterable[GroundAtom], goal: Formula
+    task: Task,
+    match: DomainMatch,
+    objects: list[str],
+    init: Iterable[GroundAtom],
+    goal: Formula,
+    budget: Budget | None = None,
 ) -> tuple[LabelledGraph, dict[str, int]]:
-    """Objects (labelled by known type), constants (by known name), init and goal facts (by known predicate)."""
+    """Objects (labelled by known type), constants (by known name), init and goal facts (by known predicate).
+
+    ``budget`` is checked every :data:`~gideon_cd.pddl.budget.CHECK_EVERY` facts (a second per 100,000 facts).
+    """
     graph = LabelledGraph()
     elements = {o: graph.add(f"object {match.types[task.objects[o]]}") for o in objects}
     elements.update({c: graph.add(f"constant {match.constants[c]}") for c in task.domain_constants})
-    for atom in init:
+    for i, atom in enumerate(init):
+        if budget is not None and not i % CHECK_EVERY:
+            budget.check("naming the problem's objects")
         graph.fact(f"init {atom[0]}", *(elements[a] for a in atom[1:]))
-    for path, atom in _goal_atoms(goal, ""):
+    for i, (path, atom) in enumerate(_goal_atoms(goal, "")):
+        if budget is not None and not i % CHECK_EVERY:
+            budget.check("naming the problem's objects")
         variables = ",".join(str(i) for i, a in enumerate(atom.args) if is_variable(a))
         label = f"goal {path} {atom.predicate} {variables}"
         graph.fact(label, *(elements[a] for a in atom.args if not is_variable(a)))
