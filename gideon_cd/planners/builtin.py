@@ -117,7 +117,8 @@ def _lazy_search(
             boost = max(0, boost - 1)
         else:
             _, _, parent, action = heapq.heappop(regular)
-        state = root if parent < 0 else sim.apply(nodes[parent].state, action)
+        # the action came from sim.applicable(parent state): no need to test it again
+        state = root if parent < 0 else sim.apply(nodes[parent].state, action, check=False)
         if state in closed:
             continue
         closed.add(state)
@@ -177,22 +178,37 @@ def _path(nodes: list[_Node], node: int) -> list[GroundAction]:
     return plan[::-1]
 
 
-def _reaches_goal(sim: Simulator, plan: list[GroundAction]) -> bool:
-    state = sim.initial_state
-    for action in plan:
-        if not sim.is_applicable(state, action):
-            return False
-        state = sim.apply(state, action)
-    return sim.goal_reached(state)
-
-
 def eliminate_actions(sim: Simulator, plan: list[GroundAction]) -> list[GroundAction]:
-    """Drop single actions, first to last, as long as the remaining plan still reaches the goal."""
+    """Drop single actions, first to last, as long as the remaining plan still reaches the goal.
+
+    ``plan`` must be valid. Each try replays only the actions after the dropped one, from the state
+    before it (the prefix is the same), and stops early where its state meets the plan's own again:
+    from there the rest of the plan reaches the goal as it did. The plan is the one that replaying
+    every candidate whole from the initial state gives.
+    """
+    states = [sim.initial_state]  # states[k]: the state after plan[:k]
+    for action in plan:
+        states.append(sim.apply(states[-1], action, check=False))
     i = 0
     while i < len(plan):
-        candidate = plan[:i] + plan[i + 1 :]
-        if _reaches_goal(sim, candidate):
-            plan = candidate
-        else:
+        replayed = _without(sim, plan, states, i)
+        if replayed is None:
             i += 1
+        else:
+            plan, states = plan[:i] + plan[i + 1 :], states[: i + 1] + replayed
     return plan
+
+
+def _without(sim: Simulator, plan: list[GroundAction], states: list[State], i: int) -> list[State] | None:
+    """The states after ``plan[i + 1:]`` from ``states[i]`` (``plan`` without action ``i``), completed with the
+    plan's own once they meet them, if that reaches the goal; else ``None``."""
+    state, replayed = states[i], []
+    for j in range(i + 1, len(plan)):
+        action = plan[j]
+        if not sim.is_applicable(state, action):
+            return None
+        state = sim.apply(state, action, check=False)
+        replayed.append(state)
+        if state == states[j + 1]:  # the same state before the same rest of the plan
+            return replayed + states[j + 2 :]
+    return replayed if sim.goal_reached(state) else None

@@ -54,6 +54,8 @@ from gideon_cd.pddl.sized_cache import MIB, SizedCache
 from gideon_cd.pddl.state import GrowingAtoms, State
 
 INF = float("inf")
+UNREACHED = 1 << 62
+"""The h_add cost of an atom not reached (costs are integers: the sums of unit action costs)."""
 
 
 def relax(formula: Formula) -> Formula:
@@ -498,6 +500,9 @@ class RelaxedTask:
         goal = positive_atoms(relax(sim.task.goal), {})
         self.goal_unreachable = any(a not in g.reachable for a in goal)
         self.goal_ids = sorted({aid[a] for a in goal if a in aid})
+        self._is_goal = [False] * len(self.atoms)
+        for g in self.goal_ids:
+            self._is_goal[g] = True
         self._reach_of_init: list[bool] | None = None
         self._live_pre_of = self.pre_of
         if trim:
@@ -547,7 +552,7 @@ class RelaxedTask:
             return INF, []
         self.budget.check("computing h_FF")  # and every CHECK_EVERY atoms while it does
         cost, achiever = self._h_add(state)
-        if any(cost[g] == INF for g in self.goal_ids):
+        if any(cost[g] == UNREACHED for g in self.goal_ids):
             return INF, []
         chosen = self._relaxed_plan(cost, achiever)
         ops = self.ops
@@ -555,68 +560,88 @@ class RelaxedTask:
         helpful = sorted(self.actions[ops[o].action] for o in chosen if all(cost[q] == 0 for q in ops[o].pre))
         return float(len(actions)), helpful
 
-    def _h_add(self, state: Iterable[GroundAtom]) -> tuple[list[float], list[int]]:
-        """Each atom's h_add cost from ``state`` and the operator achieving it cheapest (-1: none),
-        computed until every goal has its cost."""
-        adds = self.op_adds
-        cost, achiever, heap = self._initial_costs(state)
-        pre_of = self._pre_of_for(heap)
+    def _h_add(self, state: Iterable[GroundAtom]) -> tuple[list[int], list[int]]:
+        """Each atom's h_add cost from ``state`` (:data:`UNREACHED`: none) and the operator achieving it
+        cheapest (-1: none), computed until every goal has its cost.
+
+        A Dijkstra over integer costs with a bucket per cost (an operator's cost is one more than the sum
+        of its preconditions', so it never lands in the bucket being read): atoms are settled by cost,
+        then by id, as a heap of (cost, atom) would, so ties go to the same achievers.
+        """
+        adds, is_goal = self.op_adds, self._is_goal
+        cost, achiever, buckets = self._initial_costs(state)
+        pre_of = self._pre_of_for(buckets[0])
+        keys = sorted(buckets)  # the costs that have a bucket, a heap
         remaining = self.op_pre_count.copy()
-        total = [0.0] * len(remaining)
-        goals = self.goal_ids
-        open_goals = sum(1 for g in goals if cost[g] == INF)  # a goal reached at zero cost is counted here
-        done = [False] * len(cost)
+        total = [0] * len(remaining)
+        open_goals = sum(1 for g in self.goal_ids if cost[g] == UNREACHED)  # one reached at zero cost is counted
         budget, countdown = self.budget, CHECK_EVERY
-        while heap and open_goals:
-            c, p = heapq.heappop(heap)
-            if done[p] or c > cost[p]:
-                continue
-            done[p] = True
-            countdown -= 1
-            if not countdown:
-                countdown = CHECK_EVERY
-                budget.check("computing h_FF")
-            for o in pre_of[p]:
-                total[o] += c
-                remaining[o] -= 1
-                if remaining[o] == 0:
-                    new = total[o] + 1.0
+        pop, push, bucket_of = heapq.heappop, heapq.heappush, buckets.get
+        while keys and open_goals:
+            c = pop(keys)
+            bucket = buckets.pop(c)
+            bucket.sort()
+            next_cost = c + 1
+            for p in bucket:
+                if cost[p] != c:  # reached cheaper since it was put here
+                    continue
+                countdown -= 1
+                if not countdown:
+                    countdown = CHECK_EVERY
+                    budget.check("computing h_FF")
+                for o in pre_of[p]:
+                    left = remaining[o] - 1
+                    if left:
+                        remaining[o] = left
+                        total[o] += c
+                        continue
+                    new = total[o] + next_cost  # every precondition reached: the operator applies
                     for q in adds[o]:
-                        if new < cost[q]:
-                            if cost[q] == INF and q in goals:
+                        was = cost[q]
+                        if new < was:
+                            if was == UNREACHED and is_goal[q]:
                                 open_goals -= 1
-                            cost[q], achiever[q] = new, o
-                            heapq.heappush(heap, (new, q))
+                            cost[q] = new
+                            achiever[q] = o
+                            waiting = bucket_of(new)
+                            if waiting is None:
+                                buckets[new] = [q]
+                                push(keys, new)
+                            else:
+                                waiting.append(q)
+                if not open_goals:
+                    break
         return cost, achiever
 
-    def _pre_of_for(self, heap: list[tuple[float, int]]) -> list[list[int]]:
-        """The trimmed operator lists when every atom of the state (cost 0 in ``heap``) is one the
+    def _pre_of_for(self, state_ids: list[int]) -> list[list[int]]:
+        """The trimmed operator lists when every atom of the state (``state_ids``) is one the
         initial state reaches, else all of them (a state given from elsewhere may reach more)."""
         reach = self._reach_of_init
-        if reach is None or not all(reach[i] for c, i in heap if c == 0.0):
+        if reach is None or not all(reach[i] for i in state_ids):
             return self.pre_of
         return self._live_pre_of
 
-    def _initial_costs(self, state: Iterable[GroundAtom]) -> tuple[list[float], list[int], list[tuple[float, int]]]:
-        """Costs 0 for the atoms of ``state`` and 1 for what operators without preconditions add; the heap."""
+    def _initial_costs(self, state: Iterable[GroundAtom]) -> tuple[list[int], list[int], dict[int, list[int]]]:
+        """Costs 0 for the atoms of ``state`` and 1 for what operators without preconditions add; the
+        buckets of atoms by cost (bucket 0: the state's atoms)."""
         aid, adds = self.atom_id, self.op_adds
-        cost = [INF] * len(self.atoms)
+        cost = [UNREACHED] * len(self.atoms)
         achiever = [-1] * len(self.atoms)
-        heap: list[tuple[float, int]] = []
+        ids: list[int] = []
         for atom in state:
             i = aid.get(atom)
-            if i is not None:
-                cost[i] = 0.0
-                heap.append((0.0, i))
-        heapq.heapify(heap)
+            if i is not None and cost[i]:
+                cost[i] = 0
+                ids.append(i)
+        buckets = {0: ids}
         for o in self.no_pre_ops:
             for q in adds[o]:
-                if 1.0 < cost[q]:
-                    cost[q], achiever[q] = 1.0, o
-                    heapq.heappush(heap, (1.0, q))
-        return cost, achiever, heap
+                if 1 < cost[q]:
+                    cost[q], achiever[q] = 1, o
+                    buckets.setdefault(1, []).append(q)
+        return cost, achiever, buckets
 
-    def _relaxed_plan(self, cost: list[float], achiever: list[int]) -> set[int]:
+    def _relaxed_plan(self, cost: list[int], achiever: list[int]) -> set[int]:
         """The operators of the relaxed plan: the goals' achievers, then their preconditions' achievers."""
         ops = self.ops
         chosen: set[int] = set()
