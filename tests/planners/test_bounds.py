@@ -17,6 +17,7 @@ import pytest
 
 from gideon_cd import plan
 from gideon_cd.errors import LimitError, TimeLimitReached, WorkCancelled, WorkStopped
+from gideon_cd.lm.batch import plan_many
 from gideon_cd.pddl import domain_graph, matching
 from gideon_cd.pddl import task as task_module
 from gideon_cd.pddl.budget import DEFAULT_MAX_GROUNDING, UNLIMITED, Budget
@@ -300,6 +301,21 @@ def test_plan_out_of_time_while_naming_objects_returns_a_timeout_result(thousand
     result = plan(domain_path("blocksworld"), thousand_blocks_file, mode=mode, time_limit=1, max_grounding=5_000_000)
     assert str(result.status) == "timeout" and not result.actions and not result.report.valid
     assert time.monotonic() - start < 10.0  # only a hang fails this
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("batch_size", [1, 4])
+def test_plan_many_out_of_time_while_naming_objects_times_out_that_problem(thousand_blocks_file, batch_size) -> None:
+    """One by one and in batched rows alike: the large problem's result is ``timeout``, the small one beside
+    it is still solved."""
+    blocks = domain_path("blocksworld")
+    small = sorted(blocks.parent.glob("examples/*.pddl"))[0]
+    start = time.monotonic()
+    problems = [(blocks, thousand_blocks_file), (blocks, small)]
+    results = plan_many(problems, batch_size=batch_size, workers=1, time_limit=1, max_grounding=5_000_000)
+    assert [str(r.status) for r in results] == ["timeout", "solved"]
+    assert not results[0].actions
+    assert time.monotonic() - start < 10.0
 
 
 @pytest.mark.slow
