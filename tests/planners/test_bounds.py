@@ -7,6 +7,7 @@ building its prompt ground every action, minutes past the request's time limit, 
 
 from __future__ import annotations
 
+import random
 import subprocess
 import sys
 import threading
@@ -301,6 +302,33 @@ def test_plan_out_of_time_while_naming_objects_returns_a_timeout_result(thousand
     result = plan(domain_path("blocksworld"), thousand_blocks_file, mode=mode, time_limit=1, max_grounding=5_000_000)
     assert str(result.status) == "timeout" and not result.actions and not result.report.valid
     assert time.monotonic() - start < 10.0  # only a hang fails this
+
+
+@pytest.mark.slow
+def test_plan_of_1000_blocks_named_at_once_times_out_while_grounding(tmp_path) -> None:
+    """Random towers have few ties, so naming their objects takes well under a second: here the plan's time runs
+    out in the grounding of its first prompt, under the same budget."""
+    rng = random.Random(0)
+    order = rng.sample([f"b{i}" for i in range(1000)], 1000)
+    cuts = [0, *sorted(rng.sample(range(1, 1000), 99)), 1000]
+    towers = [order[a:b] for a, b in zip(cuts, cuts[1:])]
+    init = ["(handempty)"]
+    for tower in towers:
+        init += [f"(ontable {tower[0]})", f"(clear {tower[-1]})"]
+        init += [f"(on {above} {below})" for below, above in zip(tower, tower[1:])]
+    goal = [f"(on {b} {a})" for a, b in zip(order, order[1:])]  # one tower of all the blocks
+    problem = tmp_path / "random-towers.pddl"
+    problem.write_text(
+        f"(define (problem random-towers) (:domain blocksworld) (:objects {' '.join(order)})\n"
+        f"(:init {' '.join(init)})\n(:goal (and {' '.join(goal)})))\n"
+    )
+    task = load_task(domain_path("blocksworld"), problem)
+    start = time.monotonic()
+    canonical_task(task, match_domain(task), Budget.starting(start, time_limit=1.0, max_grounding=None))  # in time
+    start = time.monotonic()
+    result = plan(domain_path("blocksworld"), problem, time_limit=1, max_grounding=5_000_000)
+    assert str(result.status) == "timeout" and not result.actions
+    assert time.monotonic() - start < 10.0  # grounding all of it unbounded takes minutes
 
 
 @pytest.mark.slow
