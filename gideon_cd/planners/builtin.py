@@ -111,38 +111,39 @@ def _lazy_search(
     closed: set[State] = set()
     best_h = INF
     boost = expanded = evaluated = 0
-    while regular or preferred:
-        if preferred and (boost > 0 or expanded % 2 == 0 or not regular):
-            _, _, parent, action = heapq.heappop(preferred)
-            boost = max(0, boost - 1)
-        else:
-            _, _, parent, action = heapq.heappop(regular)
-        # the action came from sim.applicable(parent state): no need to test it again
-        state = root if parent < 0 else sim.apply(nodes[parent].state, action, check=False)
-        if state in closed:
-            continue
-        closed.add(state)
-        nodes.append(_Node(state, parent, action, 0 if parent < 0 else nodes[parent].g + 1))
-        if sim.goal_reached(state):
-            stats.update(expanded=expanded, evaluated=evaluated)
-            return _path(nodes, len(nodes) - 1)
-        h, helpful = relaxed.evaluate(state)
-        evaluated += 1
-        if h == INF:
-            continue
-        if h < best_h:
-            best_h, boost = h, boost + _BOOST
-        expanded += 1
-        key = h if weight is None else nodes[-1].g + 1 + weight * h
-        helpful_set = set(helpful)
-        for succ in sim.applicable(state):
-            entry = (key, next(counter), len(nodes) - 1, succ)
-            heapq.heappush(regular, entry)
-            if succ in helpful_set:
-                heapq.heappush(preferred, entry)
-        budget.check(expanded)
-    stats.update(expanded=expanded, evaluated=evaluated)
-    raise PlanFailure("unsolvable", f"search space exhausted after {expanded} expansions")
+    try:  # the counts are kept however the search ends (a timeout too: evaluations a second)
+        while regular or preferred:
+            if preferred and (boost > 0 or expanded % 2 == 0 or not regular):
+                _, _, parent, action = heapq.heappop(preferred)
+                boost = max(0, boost - 1)
+            else:
+                _, _, parent, action = heapq.heappop(regular)
+            # the action came from sim.applicable(parent state): no need to test it again
+            state = root if parent < 0 else sim.apply(nodes[parent].state, action, check=False)
+            if state in closed:
+                continue
+            closed.add(state)
+            nodes.append(_Node(state, parent, action, 0 if parent < 0 else nodes[parent].g + 1))
+            if sim.goal_reached(state):
+                return _path(nodes, len(nodes) - 1)
+            h, helpful = relaxed.evaluate(state)
+            evaluated += 1
+            if h == INF:
+                continue
+            if h < best_h:
+                best_h, boost = h, boost + _BOOST
+            expanded += 1
+            key = h if weight is None else nodes[-1].g + 1 + weight * h
+            helpful_set = set(helpful)
+            for succ in sim.applicable(state):
+                entry = (key, next(counter), len(nodes) - 1, succ)
+                heapq.heappush(regular, entry)
+                if succ in helpful_set:
+                    heapq.heappush(preferred, entry)
+            budget.check(expanded)
+        raise PlanFailure("unsolvable", f"search space exhausted after {expanded} expansions")
+    finally:
+        stats.update(expanded=expanded, evaluated=evaluated)
 
 
 def search_from(

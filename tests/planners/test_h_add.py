@@ -21,6 +21,7 @@ from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import State
 from gideon_cd.pddl.task import load_task, parse_task
+from gideon_cd.planners import get_planner
 from gideon_cd.planners.builtin import eliminate_actions, search_from
 from gideon_cd.planners.relaxed import INF, UNREACHED, RelaxedTask
 from gideon_cd.resources import domain_path, domains_dir, dpgc_dir
@@ -216,3 +217,12 @@ def test_elimination_of_walks_with_detours_drops_what_the_reference_drops() -> N
         assert shortened == reference_eliminate(sim, plan)
         dropped += len(plan) - len(shortened)
     assert dropped > 0
+
+
+def test_a_timed_out_search_reports_what_it_evaluated() -> None:
+    config = json.loads((dpgc_dir() / "blocksworld.json").read_text())
+    problem = next(generate_problems(domain_path("blocksworld"), scaled_sizes(config, 5.0), 1, seed=8))
+    task = parse_task(domain_path("blocksworld").read_text(), problem.text, cache=False)
+    result = get_planner("builtin", weight=None).solve(task, time_limit=2.0)
+    assert result.status == "timeout"
+    assert result.stats["evaluated"] >= 1 and result.stats["expanded"] <= result.stats["evaluated"]
