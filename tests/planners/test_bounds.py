@@ -120,7 +120,8 @@ def test_grounding_stops_when_the_request_is_cancelled(thousand_blocks) -> None:
 
 
 def test_canonical_naming_stops_at_the_deadline(thousand_blocks) -> None:
-    """Naming the objects of 1,000 blocks in towers of ten refines colours for about 6 s; under a budget it stops."""
+    """Naming the objects of 1,000 blocks in towers of ten refines colours for 1.4 s (2,000: 6.3 s; one tie broken
+    a tower); under a budget it stops."""
     match = match_domain(thousand_blocks)
     start = time.monotonic()
     with pytest.raises(TimeLimitReached, match="while naming the problem's objects") as info:
@@ -297,7 +298,8 @@ def test_plan_with_a_raised_limit_times_out_at_its_time_limit(thousand_blocks_fi
 @pytest.mark.parametrize("mode", ["state", "search"])
 def test_plan_out_of_time_while_naming_objects_returns_a_timeout_result(thousand_blocks_file, mode) -> None:
     """The default model is trained on canonical names: recognising the problem names its 1,000 objects
-    (about 6 s unbounded), under the plan's budget, so ``time_limit=1`` ends as ``timeout``, not an error."""
+    (1.4 s unbounded, 6.3 s for 2,000), under the plan's budget, so ``time_limit=1`` ends as ``timeout``, not an
+    error."""
     start = time.monotonic()
     result = plan(domain_path("blocksworld"), thousand_blocks_file, mode=mode, time_limit=1, max_grounding=5_000_000)
     assert str(result.status) == "timeout" and not result.actions and not result.report.valid
