@@ -29,6 +29,33 @@ def add_parser(sub) -> argparse.ArgumentParser:
     )
     p.add_argument("--max-steps", type=int, default=200, help="most actions to write (default 200)")
     p.add_argument("--temperature", type=float, default=0.0, help="0 for greedy (default), >0 to sample")
+    _add_limits(p)
+    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1... (default: cuda when available)")
+    p.add_argument(
+        "--runtime",
+        choices=RUNTIMES,
+        default="auto",
+        help="lite: the model through numpy, no torch import (greedy state and search modes, small Qwen2 "
+        "models); torch: transformers; auto (default): lite where it can run the model, mode and device, else torch",
+    )
+    p.add_argument("--json", action="store_true", help="one JSON object per action, then one for the result")
+    p.add_argument(
+        "--shorten",
+        action="store_true",
+        help="print the plan once it is complete, without the actions its goal does not need, instead of "
+        "streaming each action as it is written (with --json: the result only)",
+    )
+    p.add_argument(
+        "--any-domain",
+        action="store_true",
+        help="plan even when the model was not trained on this domain (its steps stay executable, not purposeful)",
+    )
+    add_threads_option(p)
+    return p
+
+
+def _add_limits(p: argparse.ArgumentParser) -> None:
+    """The plan's limits (time, nodes, grounding) and what happens within them (the fallback, anytime search)."""
     p.add_argument(
         "--time-limit",
         type=float,
@@ -62,28 +89,6 @@ def add_parser(sub) -> argparse.ArgumentParser:
         help=f"most ground actions a problem may have; a larger one is refused at once ({DEFAULT_MAX_GROUNDING:,}; "
         "0: no limit)",
     )
-    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1... (default: cuda when available)")
-    p.add_argument(
-        "--runtime",
-        choices=RUNTIMES,
-        default="auto",
-        help="lite: the model through numpy, no torch import (greedy state and search modes, small Qwen2 "
-        "models); torch: transformers; auto (default): lite where it can run the model, mode and device, else torch",
-    )
-    p.add_argument("--json", action="store_true", help="one JSON object per action, then one for the result")
-    p.add_argument(
-        "--shorten",
-        action="store_true",
-        help="print the plan once it is complete, without the actions its goal does not need, instead of "
-        "streaming each action as it is written (with --json: the result only)",
-    )
-    p.add_argument(
-        "--any-domain",
-        action="store_true",
-        help="plan even when the model was not trained on this domain (its steps stay executable, not purposeful)",
-    )
-    add_threads_option(p)
-    return p
 
 
 def run(args: argparse.Namespace) -> int:

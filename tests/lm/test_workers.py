@@ -55,7 +55,7 @@ def test_a_bad_problem_raises_with_its_location_or_takes_its_place(lite, tmp_pat
     assert raised.value.file == str(broken)
     results = plan_many([good, bad, good], lite, max_steps=2, workers=2, return_exceptions=True)
     assert isinstance(results[1], GideonError) and results[1].file == str(broken)
-    assert results[0].actions == results[2].actions and len(results[0].actions) == 2
+    assert results[0].actions == results[2].actions and results[0].solved  # the fallback search ends the 2-step walk
     with pytest.raises(GideonError, match="workers"):
         plan_many([good], lite, workers=0)
 
