@@ -63,6 +63,7 @@ class RunSettings:
             time_limit=self.time_limit,
             anytime=anytime,
             shorten=self.shorten,
+            fallback=None,  # the model's own plans; plan()'s default, its search fallback included: bench/scale.py
         )
 
 

@@ -87,7 +87,7 @@ def test_plan_and_the_service_plan_from_the_same_state(task: Task, tmp_path) -> 
 
     atoms = [f"({' '.join(a)})" for a in fluent_and_one_static(task)]
     model = load_model(save_tiny(tmp_path / "tiny"), device="cpu")
-    library = plan(domain_path("joint_bar"), EXAMPLE, model, initial_state=atoms, max_steps=0)
+    library = plan(domain_path("joint_bar"), EXAMPLE, model, initial_state=atoms, max_steps=0, fallback=None)
     seen = []
 
     def recording(*args, **kwargs):  # the real planner; the state it gets is recorded
