@@ -69,7 +69,7 @@ def test_loading_never_changes_the_callers_tokenizer():
     loaded = load_model((model, tokenizer))
     assert loaded.tokenizer is tokenizer and tokenizer.pad_token is None and tokenizer.pad_token_id is None
     problem = domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl"
-    result = plan(domain_path("joint_bar"), problem, loaded, "state", max_steps=2)
+    result = plan(domain_path("joint_bar"), problem, loaded, "state", max_steps=2, fallback=None)  # the model's steps
     assert len(result.actions) == 2 and result.report.failure is None
     assert tokenizer.pad_token is None
 
