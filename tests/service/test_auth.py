@@ -16,7 +16,7 @@ from gideon_cd.service import BackgroundServer, ServiceConfig, create_app
 
 KEY = "sk-test-0123456789"
 PROBLEM = (domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl").read_text()
-PLAN_REQUEST = {"domain_name": "joint_bar", "problem": PROBLEM, "max_steps": 1}
+PLAN_REQUEST = {"domain_name": "joint_bar", "problem": PROBLEM, "max_steps": 1, "fallback": None}  # one step
 CONFIG = ServiceConfig(max_concurrency=1, queue_size=4, request_timeout=30.0, api_key=KEY)
 
 

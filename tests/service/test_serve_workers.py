@@ -52,7 +52,8 @@ def test_two_workers_share_the_port_answer_with_the_key_and_stop_together(model_
         key = {"Authorization": "Bearer sk-workers"}
 
         def one(_: int) -> httpx.Response:
-            return httpx.post(url + "/v1/plan", json=_plan_request(max_steps=2), headers=key, timeout=120)
+            walk = _plan_request(max_steps=2, fallback=None)  # the model alone: two steps
+            return httpx.post(url + "/v1/plan", json=walk, headers=key, timeout=120)
 
         with concurrent.futures.ThreadPoolExecutor(8) as pool:
             answers = list(pool.map(one, range(8)))
