@@ -11,7 +11,7 @@ ratio compares two figures of the same run on the same problems. Problems are dr
 DPGC configs at ``--sizes`` times their largest training size (``common.drawn_problems``, fresh seeds
 of our own), one a cell. Each child is pinned to one core. Parts (``--parts``):
 
-- ``ground``: the relaxed grounding (``relaxed.Grounding``, from the seed grounding uses) at
+- ``ground``: the relaxed grounding (``grounding.Grounding``, from the seed grounding uses) at
   ``--ground-sizes``, no size limit: seconds, atoms, ground actions;
 - ``eval``: h_FF (``RelaxedTask.evaluate``) on the ``--states`` states of a seeded random walk,
   after the relaxed task is built: evaluations a second; ``same``: the values and helpful actions
@@ -67,12 +67,15 @@ def _task(job: dict):
 
 
 def child_ground(job: dict) -> dict:
-    from gideon_cd.planners import relaxed
+    try:  # the grounding has its own module since 2026-12-24; a baseline commit may predate it
+        from gideon_cd.planners import grounding as module
+    except ImportError:
+        from gideon_cd.planners import relaxed as module
 
     sim = _task(job)
     started = time.perf_counter()
-    seed, shared = relaxed._seed_atoms(sim.task)
-    grounding = relaxed.Grounding(sim, "needed", seed)
+    seed, shared = module._seed_atoms(sim.task)
+    grounding = module.Grounding(sim, "needed", seed)
     seconds = time.perf_counter() - started
     return {"seconds": seconds, "seed": "superset" if shared else "init", "atoms": len(grounding.atoms)} | {
         "actions": len(grounding.actions),

@@ -43,11 +43,6 @@ LAYERS = {
     "lm": {"pddl", "planners", "data", "decoding", "lm"},
     "learning": {"pddl", "planners", "data", "decoding", "lm", "learning"},
 }
-# TEMPORARY, for the coordinator to empty: modules other helpers are still splitting by concept as of 2026-12-24
-# (issue #35, item 4), exempt from the length limits until they land. Each must go once it is split.
-BEING_SPLIT = {
-    "benchmark/runner.py": "H3a",  # run_benchmark() is 63 lines
-}
 
 
 def package_modules() -> list[tuple[str, ast.Module, str]]:
@@ -78,8 +73,6 @@ def package_imports(tree: ast.Module) -> list[tuple[int, str, list[str]]]:
 def test_no_module_or_function_grows_past_the_limits() -> None:
     too_long = []
     for relative, tree, text in package_modules():
-        if relative in BEING_SPLIT:
-            continue
         lines = len(text.splitlines())
         if lines > MAX_MODULE_LINES:
             too_long.append(f"gideon_cd/{relative}: {lines} lines (at most {MAX_MODULE_LINES})")

@@ -42,7 +42,7 @@ from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import State, state_from_atoms
 from gideon_cd.pddl.task import Task, load_task
 from gideon_cd.pddl.validate import replay
-from gideon_cd.planners.relaxed import check_grounding_size
+from gideon_cd.planners.grounding import check_grounding_size
 
 __all__ = [
     "DEFAULT_MAX_NODES",

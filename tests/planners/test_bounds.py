@@ -30,8 +30,9 @@ from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.sized_cache import SizedCache
 from gideon_cd.pddl.task import Task, load_task, parse_task
 from gideon_cd.pddl.validate import replay
-from gideon_cd.planners import relaxed
-from gideon_cd.planners.relaxed import GROUNDING_CACHE_BYTES, Grounding, RelaxedTask, grounding_bound, grounding_for
+from gideon_cd.planners import grounding
+from gideon_cd.planners.grounding import GROUNDING_CACHE_BYTES, Grounding, grounding_bound, grounding_for
+from gideon_cd.planners.relaxed import RelaxedTask
 from gideon_cd.resources import domain_path
 
 HANG_S = 20.0  # a generous bound that only work ignoring its budget passes (the unbounded run took minutes)
@@ -80,7 +81,7 @@ def test_the_bound_counts_every_action_and_static_facts_keep_it_tight() -> None:
     for domain in ("blocksworld", "gripper", "logistics", "ferry", "miconic", "spanner", "joint_bar"):
         for task in examples(domain):
             sim = Simulator(task, budget=UNLIMITED)
-            grounded = len(Grounding(sim, "needed", relaxed._seed_atoms(task)[0]).actions)
+            grounded = len(Grounding(sim, "needed", grounding._seed_atoms(task)[0]).actions)
             bound = grounding_bound(sim)
             assert grounded <= bound, (domain, grounded, bound)
             assert bound <= 1.2 * grounded + 10, (domain, grounded, bound)  # static facts prune, as grounding does
@@ -92,8 +93,8 @@ def test_conditional_effects_count_towards_the_limit_while_grounding() -> None:
     task = examples("joint_bar")[0]
     actions = grounding_bound(Simulator(task, budget=UNLIMITED))
     with pytest.raises(LimitError, match="actions and conditional effects.*--max-grounding"):
-        Grounding(Simulator(task, budget=Budget(max_grounding=actions)), "all", relaxed._seed_atoms(task)[0])
-    assert Grounding(Simulator(task, budget=UNLIMITED), "all", relaxed._seed_atoms(task)[0]).ops
+        Grounding(Simulator(task, budget=Budget(max_grounding=actions)), "all", grounding._seed_atoms(task)[0])
+    assert Grounding(Simulator(task, budget=UNLIMITED), "all", grounding._seed_atoms(task)[0]).ops
 
 
 def test_a_raised_limit_grounds_until_the_deadline(thousand_blocks) -> None:
@@ -227,38 +228,38 @@ def test_a_groundings_estimated_bytes_are_near_what_it_holds() -> None:
     """The cache's budget is only as good as the estimate: within 2x of what tracemalloc sees it keep."""
     for task in (blocks_problem(30), examples("logistics")[-1], examples("joint_bar")[0]):
         sim = Simulator(task, budget=UNLIMITED)
-        seed = relaxed._seed_atoms(task)[0]
+        seed = grounding._seed_atoms(task)[0]
         tracemalloc.start()
         try:
-            grounding = Grounding(sim, "needed", seed)
+            built = Grounding(sim, "needed", seed)
             held = tracemalloc.get_traced_memory()[0]
         finally:
             tracemalloc.stop()
-        assert held / 2 <= grounding.estimated_bytes() <= held * 2, (task.problem_name, held)
+        assert held / 2 <= built.estimated_bytes() <= held * 2, (task.problem_name, held)
 
 
 def test_the_grounding_cache_stays_within_its_byte_budget() -> None:
     """Groundings of ever larger problems under a 4 MiB budget: the cache's estimated bytes never pass it, the
     least recently used goes first, and one larger than the whole budget is used but not kept."""
     assert GROUNDING_CACHE_BYTES <= 256 * 1024 * 1024
-    default = relaxed._CACHE.max_bytes
+    default = grounding._CACHE.max_bytes
     try:
-        relaxed._CACHE.max_bytes = 4 * 1024 * 1024
-        relaxed._CACHE.clear()
+        grounding._CACHE.max_bytes = 4 * 1024 * 1024
+        grounding._CACHE.clear()
         sizes = {}
         for n in (20, 30, 40, 50):  # about 0.5, 1, 1.8 and 2.9 MB
             sizes[n] = grounding_for(Simulator(blocks_problem(n)))
-            assert relaxed._CACHE.bytes <= relaxed._CACHE.max_bytes
+            assert grounding._CACHE.bytes <= grounding._CACHE.max_bytes
         assert grounding_for(Simulator(blocks_problem(50))) is sizes[50]  # kept
         assert grounding_for(Simulator(blocks_problem(20))) is not sizes[20]  # evicted, so made again
-        relaxed._CACHE.max_bytes = 1024  # a budget no grounding fits
-        relaxed._CACHE.clear()
+        grounding._CACHE.max_bytes = 1024  # a budget no grounding fits
+        grounding._CACHE.clear()
         task = blocks_problem(30)
         first = grounding_for(Simulator(task))
-        assert len(relaxed._CACHE) == 0 and grounding_for(Simulator(task)) is not first
+        assert len(grounding._CACHE) == 0 and grounding_for(Simulator(task)) is not first
     finally:
-        relaxed._CACHE.max_bytes = default
-        relaxed._CACHE.clear()
+        grounding._CACHE.max_bytes = default
+        grounding._CACHE.clear()
 
 
 def test_the_default_limit_leaves_every_bundled_and_training_size_problem_alone() -> None:

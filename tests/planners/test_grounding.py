@@ -19,8 +19,8 @@ from gideon_cd.pddl.logic import GroundAction, GroundAtom
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import GrowingAtoms, State
 from gideon_cd.pddl.task import Task, load_task, parse_task
-from gideon_cd.planners import relaxed
-from gideon_cd.planners.relaxed import GroundedAction, _Grounder, positive_atoms
+from gideon_cd.planners import grounding
+from gideon_cd.planners.grounding import GroundedAction, _Grounder, positive_atoms
 from gideon_cd.resources import domain_path, domains_dir, dpgc_dir
 
 DOMAINS = sorted(p.name for p in domains_dir().iterdir() if (p / "examples").is_dir())
@@ -61,7 +61,7 @@ def _grounded(grounder_class, task: Task, seed: frozenset[GroundAtom], condition
 
 def _assert_same_grounding(task: Task, conditional: str = "needed") -> int:
     """Both fixpoints from both seeds give the same reached atoms and ground actions; the actions' count."""
-    superset, _ = relaxed._seed_atoms(task)
+    superset, _ = grounding._seed_atoms(task)
     for seed in (superset, frozenset(task.init)):
         reach, grounded = _grounded(_Grounder, task, seed, conditional)
         naive_reach, naive_grounded = _grounded(_NaiveGrounder, task, seed, conditional)
