@@ -185,7 +185,7 @@ def test_stepwise_training_records_its_format_and_plans(dataset, tmp_path, fmt):
     assert summary.train_samples == sum(len(parse_plan(r["output"]).actions) for r in records)
     assert "state_valid" in summary.validity
     problem = domains_dir() / "joint_bar" / "examples" / "problem_00002.pddl"
-    result = plan(domain_path("joint_bar"), problem, model=str(out), mode="state", max_steps=3)
+    result = plan(domain_path("joint_bar"), problem, model=str(out), mode="state", max_steps=3, fallback=None)
     assert result.report.failure is None and len(result.actions) == 3
 
 
@@ -486,7 +486,7 @@ def test_plan_with_a_canonical_model_on_a_renamed_copy(canonical_model, tmp_path
     (tmp_path / "d.pddl").write_text(copy.domain)
     (tmp_path / "p.pddl").write_text(copy.problem)
     renamed = load_task(tmp_path / "d.pddl", tmp_path / "p.pddl")
-    result = plan(renamed, None, model=str(canonical_model), mode="state", max_steps=3)
+    result = plan(renamed, None, model=str(canonical_model), mode="state", max_steps=3, fallback=None)
     assert len(result.actions) == 3 and result.report.failure is None, "executable in the user's own files"
     assert {a.name for a in result.actions} <= {a.name for a in renamed.actions}
     assert all(arg in renamed.objects for a in result.actions for arg in a.args)
@@ -514,7 +514,7 @@ def test_a_renamed_copy_of_a_domain_the_model_was_trained_on_but_we_do_not_bundl
     assert view.task.domain_name == "mine" and view.renaming is not None
     trained_on = record_task(canonical_record(mine_records()[0], own_domains(mine_records())))
     assert (view.task.objects, view.task.init) == (trained_on.objects, trained_on.init), "the problem it was trained on"
-    result = plan(renamed, None, model=str(canonical_model), mode="state", max_steps=3)
+    result = plan(renamed, None, model=str(canonical_model), mode="state", max_steps=3, fallback=None)
     assert len(result.actions) == 3 and result.report.failure is None, "executable in the user's own files"
     assert {a.name for a in result.actions} <= {a.name for a in renamed.actions}
 
@@ -532,7 +532,9 @@ def test_validity_during_training_is_batched_with_the_plans_of_one_at_a_time(pro
     metadata = ModelMetadata(prompt_format, DOMAINS)
     loaded = metadata.loaded(model, tokenizer)
     modes = ("free", "state")
-    alone = {mode: [plan(record_task(r), None, loaded, mode, max_steps=3) for r in records] for mode in modes}
+    alone = {
+        mode: [plan(record_task(r), None, loaded, mode, max_steps=3, fallback=None) for r in records] for mode in modes
+    }
     model.train()  # as the trainer leaves it: measure_validity plans in eval mode and gives the mode back
     for batch_size in (1, 4):
         measured = measure_validity(model, tokenizer, records, metadata, max_steps=3, batch_size=batch_size)

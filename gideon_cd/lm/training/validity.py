@@ -72,7 +72,13 @@ def measure_validity(
         for mode in modes:
             extra = {"max_new_tokens": free_max_new_tokens} if mode == Mode.FREE and free_max_new_tokens else {}
             outcomes = plan_many(
-                tasks, loaded, mode, batch_size=batch_size or DEFAULT_BATCH_SIZE, max_steps=max_steps, **extra
+                tasks,
+                loaded,
+                mode,
+                batch_size=batch_size or DEFAULT_BATCH_SIZE,
+                max_steps=max_steps,
+                fallback=None,  # the model's own plans: no search finishes them
+                **extra,
             )
             statuses: dict[str, int] = {}
             for outcome in outcomes:
