@@ -7,6 +7,7 @@ needs a path of its own.
 
 from __future__ import annotations
 
+import datetime
 import importlib.util
 import json
 import math
@@ -57,6 +58,18 @@ def seen_keys(dataset: Path) -> set[str]:
         raise SystemExit(f"error: {dataset} has no train.json or val.json")
     records = [r for path in splits if path.is_file() for r in json.loads(path.read_text(encoding="utf-8"))]
     return {r.get("id") or problem_key_from_text(r["instruction"], r["input"]) for r in records}
+
+
+def commit() -> str:
+    """The checkout's commit, with ``+changes`` when files the package is built from differ from it."""
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout
+    dirty = subprocess.run(["git", "status", "--porcelain", "gideon_cd"], capture_output=True, text=True, cwd=ROOT)
+    return head.strip() + ("+changes" if dirty.stdout.strip() else "")
+
+
+def today() -> str:
+    """The run's date (ISO), which every result records beside its commit."""
+    return datetime.date.today().isoformat()
 
 
 def cpu_seconds() -> float:

@@ -36,7 +36,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from common import RESULTS, ROOT, command_line, markdown_table, write_results
+from common import RESULTS, ROOT, command_line, commit, markdown_table, today, write_results
 
 import gideon_cd
 from gideon_cd.data.generator import generate_problems
@@ -105,13 +105,6 @@ def same_plans(a: list, b: list) -> int:
     return sum(x.actions == y.actions and x.status == y.status for x, y in zip(a, b))
 
 
-def commit() -> str:
-    """The checkout's commit, with ``+changes`` when files the package is built from differ from it."""
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout
-    dirty = subprocess.run(["git", "status", "--porcelain", "gideon_cd"], capture_output=True, text=True, cwd=ROOT)
-    return head.strip() + ("+changes" if dirty.stdout.strip() else "")
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--problems", type=int, default=10)
@@ -164,7 +157,7 @@ def main() -> None:
         row["x_lite"] = round(sum(seconds[name]) / lite_s, 3)  # all rounds' seconds against the lite model's
     first = [r["import_and_plan_s"] for r in fresh]
     summary = {
-        "date": "2026-12-24",
+        "date": today(),
         "commit": commit(),
         "command": command_line(),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at the end",
@@ -195,7 +188,7 @@ def main() -> None:
         f" of {len(first)} ({', '.join(f'{s:.2f}' for s in first)}); whole process "
         f"{statistics.median(r['process_s'] for r in fresh):.2f} s; torch imported: "
         f"{any(r['torch_imported'] for r in fresh)}.\n\n{len(problems)} blocksworld problems of {low}-{high} blocks "
-        f"(seed {args.seed}), state mode, greedy; 2026-12-24, commit {summary['commit']}.\n"
+        f"(seed {args.seed}), state mode, greedy; {summary['date']}, commit {summary['commit']}.\n"
     )
     write_results(args.out, {"results.json": summary, "table.md": table})
     print(table)

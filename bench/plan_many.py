@@ -28,11 +28,10 @@ import functools
 import json
 import os
 import platform
-import subprocess
 import time
 from pathlib import Path
 
-from common import RESULTS, ROOT, command_line, cpu_seconds, markdown_table, write_results
+from common import RESULTS, command_line, commit, cpu_seconds, markdown_table, today, write_results
 
 import gideon_cd
 from gideon_cd.data.generator import generate_problems
@@ -65,13 +64,6 @@ def measure(label: str, run, tasks: list) -> tuple[dict, list]:
         "tokens_generated": sum(r.tokens_generated for r in results),
     }
     return row, results
-
-
-def commit() -> str:
-    """The checkout's commit, with ``+changes`` when files the package is built from differ from it."""
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout
-    dirty = subprocess.run(["git", "status", "--porcelain", "gideon_cd"], capture_output=True, text=True, cwd=ROOT)
-    return head.strip() + ("+changes" if dirty.stdout.strip() else "")
 
 
 def table(rows: list[dict], baseline: dict, torch_serial: dict | None) -> str:
@@ -132,7 +124,7 @@ def main() -> None:
         torch_serial = add("serial plan(model=load_model())", lambda ts: [gideon_cd.plan(t, model=loaded) for t in ts])
         add("plan_many(model=load_model())", lambda ts: gideon_cd.plan_many(ts, loaded))
     summary = {
-        "date": "2026-12-24",
+        "date": today(),
         "commit": commit(),
         "command": command_line(),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at the end",
@@ -146,7 +138,7 @@ def main() -> None:
     text = table(rows, baseline, torch_serial)
     text += (
         f"\n{len(tasks)} joint-bar problems (generator seed {args.seed}), state mode, greedy, the defaults; "
-        f"default workers here: {workers}; 2026-12-24, commit {summary['commit']}, load average "
+        f"default workers here: {workers}; {summary['date']}, commit {summary['commit']}, load average "
         f"{os.getloadavg()[0]:.1f} at the end.\n"
     )
     write_results(args.out, {"results.json": summary, "table.md": text})
