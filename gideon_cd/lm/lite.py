@@ -10,7 +10,7 @@ checkpoint's ``model.safetensors``, and its ``tokenizer.json`` through ``tokeniz
 
 It serves exactly one job: greedy decoding under the state constraint
 (:class:`gideon_cd.decoding.constraint.TokenConstraint`), one token at a time with a
-key/value cache, as :class:`gideon_cd.lm.planning._Run` asks of it, for one sequence
+key/value cache, as :class:`gideon_cd.lm.generation.GenerationRun` asks of it, for one sequence
 (:class:`LiteGeneration`) or for many decoded together (:class:`LiteRows`, what
 ``plan_many`` runs: their tokens packed into the same matrix products, and each
 plan's cache kept from one step to the next). Every other mode
@@ -421,8 +421,8 @@ def load_lite_model(folder: str | Path | None = None):
 class LiteGeneration:
     """Greedy decoding under the state constraint, token by token, in the caller's thread.
 
-    The same interface as :class:`gideon_cd.lm.planning._Generation` (``tokens``,
-    ``error``, ``ids``, ``join``), so a :class:`~gideon_cd.lm.planning._Run` streams its
+    The same interface as :class:`gideon_cd.lm.generation._GenerateThread` (``tokens``,
+    ``error``, ``ids``, ``join``), so a :class:`~gideon_cd.lm.generation.GenerationRun` streams its
     actions the same way: ``should_stop`` is asked after each token, as ``generate``'s
     stopping criterion is, and generation also ends at EOS/PAD or after ``max_new_tokens``.
     """
