@@ -112,3 +112,18 @@ def test_no_private_name_is_imported_across_packages() -> None:
                 continue
             crossing.extend(f"gideon_cd/{relative}:{line}: from {module} import {name}" for name in private)
     assert not crossing, "make it public where another package needs it:\n" + "\n".join(crossing)
+
+
+def test_bench_scripts_run_against_the_installed_package() -> None:
+    """No bench script edits its import path: each imports the installed gideon_cd and bench/common.py."""
+    edits = []
+    for script in sorted((ROOT / "bench").rglob("*.py")):
+        for node in ast.walk(ast.parse(script.read_text(encoding="utf-8"))):
+            if (
+                isinstance(node, ast.Attribute)
+                and node.attr == "path"
+                and isinstance(node.value, ast.Name)
+                and node.value.id == "sys"
+            ):
+                edits.append(f"{script.relative_to(ROOT)}:{node.lineno}: sys.path")
+    assert not edits, "bench scripts import the installed package (bench/README.md):\n" + "\n".join(edits)
