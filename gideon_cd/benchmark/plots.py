@@ -99,25 +99,58 @@ def plot_checkpoints(curve: list[dict[str, Any]], path: Path) -> bool:
     return True
 
 
+_MODEL_LINE = {"linewidth": 4, "alpha": 0.6, "zorder": 2}
+_BASELINE_LINE = {"linewidth": 1.2, "linestyle": "--", "zorder": 3}
+
+
 def plot_validity_by_size(sizes: dict[str, dict[str, list[dict[str, Any]]]], path: Path) -> bool:
-    """Validity (%) against problem size, one line per solver and domain; False when there is one bucket only."""
+    """Validity (%) against problem size, a panel per domain and a line per solver (one colour a solver in
+    every panel, one legend below them); False when there is one bucket only."""
     if not sizes or all(len(buckets) < 2 for buckets in sizes.values()):
         return False
-    fig, ax = _figure(7, 4)
-    for domain, buckets in sizes.items():
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    columns = min(4, len(sizes))
+    rows = -(-len(sizes) // columns)
+    fig = Figure(figsize=(3.2 * columns + 0.6, 2.6 * rows + 0.8))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, columns, squeeze=False, sharey=True)
+    colours = _solver_colours(sizes)
+    for ax, (domain, buckets) in zip(axes.flat, sizes.items()):
         labels = list(buckets)
         for i, first in enumerate(next(iter(buckets.values()))):
             values = [buckets[b][i]["validity_pct"] for b in labels]
-            name = first["solver"] if len(sizes) == 1 else f"{domain}: {first['solver']}"
-            colour = MODE_COLOURS.get(first["mode"]) if first["mode"] else None  # planners: the colour cycle
-            ax.plot(labels, values, marker="o", label=name, color=colour)
-    ax.set_xlabel("objects per problem")
-    ax.set_ylabel("valid plans (%)")
-    ax.set_ylim(0, 105)
-    ax.set_title("Validity against problem size")
-    ax.legend(fontsize="small")
+            # a model's line wide and below, so that a baseline sharing its 100 % shows on it
+            style = _MODEL_LINE if first.get("kind") == "model" else _BASELINE_LINE
+            ax.plot(labels, values, marker="o", label=first["solver"], color=colours[first["solver"]], **style)
+        ax.set_title(domain if len(sizes) > 1 else "Validity against problem size", fontsize="medium")
+        ax.set_ylim(0, 105)
+        ax.tick_params(labelsize="small")
+    for ax in axes.flat[len(sizes) :]:
+        ax.set_visible(False)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("valid plans (%)")
+    for ax in axes[-1, :]:
+        ax.set_xlabel("objects per problem")
+    handles, names = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncols=min(4, len(names)), fontsize="small", frameon=False)
+    fig.tight_layout(rect=(0, 0.06 + 0.02 * (len(names) // 4), 1, 1))
     _save(fig, path)
     return True
+
+
+def _solver_colours(sizes: dict[str, dict[str, list[dict[str, Any]]]]) -> dict[str, str]:
+    """One colour a solver: a model's by its mode, a planner's from a fixed cycle, in order of appearance."""
+    cycle = ["#1f77b4", "#ff7f0e", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf"]
+    colours: dict[str, str] = {}
+    for buckets in sizes.values():
+        for entry in next(iter(buckets.values())):
+            if entry["solver"] not in colours:
+                mode = entry.get("mode")
+                planner = cycle[len(colours) % len(cycle)]
+                colours[entry["solver"]] = MODE_COLOURS[mode] if mode and mode in MODE_COLOURS else planner
+    return colours
 
 
 def draw_all(summary: dict[str, Any], rows: list[ResultRow], solvers: list[str], out: Path) -> list[str]:
