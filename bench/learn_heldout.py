@@ -21,21 +21,29 @@ import gideon_cd
 from gideon_cd.data.storage import atomic_write_json
 from gideon_cd.planners import get_planner
 
+SOLVERS = (  # (row key, mode, plan() options): the default, the model alone, search mode
+    ("default", "state", {}),
+    ("model alone", "state", {"fallback": None}),
+    ("search", "search", {}),
+)
+KEYS = tuple(key for key, _, _ in SOLVERS) + ("lama-first",)
+
 
 def run(model: str, domain: Path, problem: Path, time_limit: float) -> dict:
     """One problem's row: each solver's status, length and seconds."""
     row: dict = {"problem": problem.name}
-    for mode in ("state", "search"):
+    for key, mode, options in SOLVERS:
         started = time.perf_counter()
         result = gideon_cd.plan(
-            str(domain), str(problem), model=model, mode=mode, time_limit=time_limit, max_steps=5000
+            str(domain), str(problem), model=model, mode=mode, time_limit=time_limit, max_steps=5000, **options
         )
         seconds = time.perf_counter() - started
         solved = result.solved and result.report.valid
-        row[mode] = {
+        row[key] = {
             "status": str(result.status),
             "length": len(result.actions) if solved else None,
             "s": round(seconds, 2),
+            "found_by": str(result.found_by) if result.found_by else None,
         }
     fd = get_planner("fast-downward").solve(domain, problem, time_limit=time_limit)
     row["lama-first"] = {"status": fd.status, "length": len(fd.plan) if fd.solved else None, "s": round(fd.time_s, 2)}
@@ -54,14 +62,14 @@ def main() -> None:
 
     torch.set_num_threads(1)
     rows = []
-    print(f"{'problem':10} {'state':>16} {'search':>16} {'lama-first':>16}")
+    print(f"{'problem':10} " + " ".join(f"{key:>16}" for key in KEYS))
     for problem in args.problems:
         row = run(args.model, args.domain, problem, args.time_limit)
         rows.append(row)
-        cells = [f"{row[k]['status']}:{row[k]['length'] or '-'}" for k in ("state", "search", "lama-first")]
+        cells = [f"{row[k]['status']}:{row[k]['length'] or '-'}" for k in KEYS]
         print(f"{row['problem']:10} " + " ".join(f"{c:>16}" for c in cells), flush=True)
     totals = {}
-    for key in ("state", "search", "lama-first"):
+    for key in KEYS:
         ratios = [
             r[key]["length"] / r["lama-first"]["length"] for r in rows if r[key]["length"] and r["lama-first"]["length"]
         ]

@@ -29,7 +29,8 @@ def card_text(options: LearnOptions, journal: LearnJournal, evaluation: dict, pl
     for entry in [*solved_examples, *solved]:
         by_planner[entry["planner"]] = by_planner.get(entry["planner"], 0) + 1
     runs = journal.runs()
-    held_out = f"{evaluation.get('solved', 0)} of {evaluation.get('planned', 0)} held-out drawn problems solved"
+    checked, passed = evaluation.get("planned", 0), evaluation.get("solved", 0)
+    held_out = f"{passed} of {checked} held-out drawn problems solved by the model alone"
     if evaluation.get("median_length_ratio") is not None:
         held_out += f" in state mode (median plan length {evaluation['median_length_ratio']:.2f}x the planners')"
     drawn = ", ".join(f"{k} {v}" for k, v in sorted(statuses.items()))

@@ -173,8 +173,14 @@ def evaluate_model(options: LearnOptions, domain_text: str, problems: list[dict]
         task = parse_task(domain_text, entry["problem"], problem_file=entry["name"])
         reference = len(parse_plan(entry["plan"]).actions)
         limit = min(30.0, max(5.0, (deadline - time.monotonic()) / (len(problems) - number)))
-        result = plan(
-            task, None, model=str(options.out), mode="state", max_steps=max(50, 4 * reference), time_limit=limit
+        result = plan(  # the model alone (fallback=None): the card says what the model learned, not the search
+            task,
+            None,
+            model=str(options.out),
+            mode="state",
+            max_steps=max(50, 4 * reference),
+            time_limit=limit,
+            fallback=None,
         )
         valid += bool(result.report.valid)
         if result.solved:
