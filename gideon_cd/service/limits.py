@@ -114,17 +114,7 @@ class BodySizeLimit:
                 return
             chunks.append(chunk)
             more = message.get("more_body", False)
-        body = b"".join(chunks)
-        delivered = False
-
-        async def replay():
-            nonlocal delivered
-            if not delivered:
-                delivered = True
-                return {"type": "http.request", "body": body, "more_body": False}
-            return await receive()  # later calls report the client's disconnect
-
-        await self.app(scope, replay, send)
+        await self.app(scope, _replaying(b"".join(chunks), receive), send)
 
     async def _refuse(self, send, size: int) -> None:
         message = f"request body of {size}+ bytes is over the limit of {self.max_bytes} bytes (--max-body-bytes)"
@@ -159,16 +149,22 @@ class JsonBodyCheck:
         if problem is not None:
             await send_json(send, 400, problem)
             return
-        delivered = False
+        await self.app(scope, _replaying(body, receive), send)
 
-        async def replay():
-            nonlocal delivered
-            if not delivered:
-                delivered = True
-                return {"type": "http.request", "body": body, "more_body": False}
-            return await receive()
 
-        await self.app(scope, replay, send)
+def _replaying(body: bytes, receive):
+    """An ASGI ``receive`` that hands the app ``body`` (already read) whole, then the client's own messages
+    (a later call reports its disconnect)."""
+    delivered = False
+
+    async def replay():
+        nonlocal delivered
+        if not delivered:
+            delivered = True
+            return {"type": "http.request", "body": body, "more_body": False}
+        return await receive()
+
+    return replay
 
 
 def _json_content(scope) -> bool:
