@@ -38,8 +38,8 @@ from typing import Any
 
 from gideon_cd.decoding.modes import DEFAULT_MODE, Mode, check_mode
 from gideon_cd.errors import GideonError, InternalError
-from gideon_cd.lm.generation import GenerationRun, lite_refusal
-from gideon_cd.lm.loading import LoadedModel, is_lite, pad_token_id, planning_model
+from gideon_cd.lm.generation import GenerationRun
+from gideon_cd.lm.loading import LoadedModel, is_lite, lite_request_refusal, pad_token_id, planning_model
 from gideon_cd.lm.options import PlanOptions
 from gideon_cd.lm.planning import PreparedPlan, prepare_plan
 from gideon_cd.lm.prompts import prompt_ids
@@ -139,7 +139,7 @@ def _planned(prepared: _Preparing, batch_size: int) -> Iterator[Event]:
     loaded, mode, options = prepared.loaded, prepared.mode, prepared.options
     if mode == Mode.SEARCH or options.beams > 1:
         yield from _one_by_one(prepared)
-    elif is_lite(loaded) and (refusal := lite_refusal(mode, options)) is not None:
+    elif is_lite(loaded) and (refusal := lite_request_refusal(mode, options)) is not None:
         raise GideonError(refusal)
     elif loaded.prompt_format in _stepwise_formats():
         yield from _stepwise_rounds(prepared, batch_size)

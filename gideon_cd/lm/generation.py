@@ -22,8 +22,7 @@ from typing import Any
 from gideon_cd.decoding.modes import Mode, make_processors
 from gideon_cd.errors import GideonError, InternalError, PlanSyntaxError
 from gideon_cd.lm.context import PlanContext
-from gideon_cd.lm.loading import is_lite, pad_token_id
-from gideon_cd.lm.options import PlanOptions
+from gideon_cd.lm.loading import is_lite, lite_request_refusal, pad_token_id
 from gideon_cd.lm.prompts import prompt_ids
 from gideon_cd.lm.results import PlannedStep, PlanResult, Status
 from gideon_cd.pddl.logic import GroundAction
@@ -59,16 +58,6 @@ def max_line_chars(task: Task) -> int:
             size += 1 + max((len(o) for o in task.objects_of(typ)), default=0)
         longest = max(longest, size)
     return longest
-
-
-def lite_refusal(mode: Mode, options: PlanOptions) -> str | None:
-    """Why the lite runtime cannot decode in ``mode`` with these options (``None``: it can)."""
-    if mode != Mode.STATE or (options.temperature and options.temperature > 0) or options.generate:
-        return (
-            "the lite runtime decodes greedily in state mode (and scores in search mode), with no generate "
-            "options: load the model with transformers for other modes, sampling or beams"
-        )
-    return None
 
 
 def _sampling(temperature: float) -> dict[str, Any]:
@@ -225,7 +214,7 @@ class GenerationRun:
         from gideon_cd.lm.lite import GreedyRow
 
         opts = self.options
-        refusal = lite_refusal(self.mode, opts)
+        refusal = lite_request_refusal(self.mode, opts)  # the mode generates here: state is what lite decodes
         if refusal is not None:
             raise GideonError(refusal)
         tree = PlanTree(
