@@ -107,7 +107,7 @@ class PlanNode:
     def _expand_now(self) -> Trie:
         tree = self.tree
         sim = tree.sim
-        self._successors = {a: sim.apply(self.state, a) for a in sim.applicable(self.state)}
+        self._successors = dict(sim.successors(self.state))
         preferred = tree.preferred if self.parent is None else ()
         return build_trie(allowed_actions(self._successors, self.visits, tree.avoid_loops, preferred))
 

@@ -204,11 +204,13 @@ class PreparedPlan:
         view = self.view
         if isinstance(item, PlannedStep):
             return item if view.renaming is None else replace(item, action=view.action_to_user(item.action))
+        # shortened on the model's view, whose simulator keeps the successors its decoding expanded on the way
+        item = self.shortened(item, self.context.sim, self.context.state)
         if view.renaming is not None:
             actions = [view.action_to_user(a) for a in item.actions]
             report = replay(self.user_sim, actions, self.user_state)
             item = replace(item, actions=actions, report=report, text=self._text_to_user(item.text))
-        return self.shortened(item)
+        return item
 
     @functools.cached_property
     def user_sim(self) -> Simulator:
@@ -216,19 +218,21 @@ class PreparedPlan:
         sim = self.context.sim
         return sim if self.view.renaming is None else Simulator(self.task, budget=sim.budget)
 
-    def shortened(self, result: PlanResult) -> PlanResult:
-        """``result`` (in the user's names) without the actions its goal does not need, if the options ask
-        for that and it is solved; its time includes the shortening."""
+    def shortened(self, result: PlanResult, sim: Simulator | None = None, state: State | None = None) -> PlanResult:
+        """``result`` without the actions its goal does not need, if the options ask for that and it is solved;
+        its time includes the shortening. ``sim`` and ``state``: the task and initial state the result's actions
+        are in (default: the user's)."""
         if not (self.context.options.shorten and result.solved):
             return result
+        sim, state = (self.user_sim, self.user_state) if sim is None else (sim, state)
         start = time.monotonic()
-        steps = shortened_steps(self.user_sim, result.actions, self.user_state)
+        steps = shortened_steps(sim, result.actions, state)
         if len(steps) == len(result.actions):
             return result
         actions = [action for action, _ in steps]
         timed = len(result.action_times_s) == len(result.actions)
         times = [result.action_times_s[i] for _, i in steps] if timed else []
-        report = replay(self.user_sim, actions, self.user_state)
+        report = replay(sim, actions, state)
         elapsed = result.total_time_s + time.monotonic() - start
         return replace(
             result,

@@ -29,11 +29,8 @@ from collections.abc import Sequence
 
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator, State
-from gideon_cd.pddl.sized_cache import MIB, SizedCache
 
 Step = tuple[GroundAction, int]  # an action, and the position of the written action it stands for
-Successors = SizedCache[State, list[tuple[GroundAction, State]]]
-SUCCESSORS_BYTES = 32 * MIB  # the successors one shortening keeps for its next rounds (a state: about 60 bytes an atom)
 
 
 def shorten_plan(
@@ -57,11 +54,10 @@ def shortened_steps(sim: Simulator, actions: Sequence[GroundAction], initial_sta
     states = _trajectory(sim, start, actions)  # states[i]: the state before steps[i]
     if states is None or not sim.goal_reached(states[-1]):
         return steps
-    successors: Successors = SizedCache(SUCCESSORS_BYTES)  # what a later round would generate again
     while sim.budget.exhausted() is None:
         length = len(steps)
         _eliminate(sim, steps, states)
-        steps, states = _shortcut(sim, steps, states, successors)
+        steps, states = _shortcut(sim, steps, states)
         if len(steps) == length:
             break
     return steps
@@ -113,9 +109,7 @@ def _replay_skipping(
     return (rest, after) if sim.goal_reached(state) else None
 
 
-def _shortcut(
-    sim: Simulator, steps: list[Step], states: list[State], successors: Successors
-) -> tuple[list[Step], list[State]]:
+def _shortcut(sim: Simulator, steps: list[Step], states: list[State]) -> tuple[list[Step], list[State]]:
     """The plan with each stretch that one action bypasses replaced by it, and each loop cut, from the start on
     (the plan as it was, should ``sim.budget`` run out meanwhile)."""
     last = {state: i for i, state in enumerate(states)}  # the last position of each state on the plan
@@ -128,11 +122,7 @@ def _shortcut(
             i = last[states[i]]
             continue
         best, step = i + 1, steps[i]
-        found = successors.get(states[i])
-        if found is None:
-            found = list(sim.successors(states[i]))
-            successors.put(states[i], found, sum(100 + 60 * len(state) for _, state in found))
-        for action, state in found:
+        for action, state in sim.successors(states[i]):  # kept by the simulator: its decoding expanded most of them
             later = last.get(state, -1)
             if later > best:
                 best, step = later, (action, steps[later - 1][1])

@@ -12,14 +12,16 @@ deletes are applied before adds.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Sequence
 
 from gideon_cd.errors import InapplicableActionError
 from gideon_cd.pddl.budget import Budget
 from gideon_cd.pddl.logic import (
+    TRUE,
     And,
     Atom,
     Binding,
+    EffectGroup,
     Equals,
     Formula,
     GroundAction,
@@ -31,8 +33,14 @@ from gideon_cd.pddl.logic import (
     format_formula,
 )
 from gideon_cd.pddl.query import Query
+from gideon_cd.pddl.sized_cache import MIB, SizedCache
 from gideon_cd.pddl.state import State
 from gideon_cd.pddl.task import ActionSchema, Task
+
+SUCCESSORS_BYTES = 16 * MIB
+"""The successors one simulator keeps (by estimated bytes: about 60 an atom of each state). A plan asks for the
+same states' successors again: its decoding expands each state it writes from, its shortening each state on the
+plan, its search the states it meets again."""
 
 
 class Simulator:
@@ -49,7 +57,8 @@ class Simulator:
         self.budget = Budget() if budget is None else budget
         self._typed_sets = {t: frozenset(objs) for t, objs in task.objects_by_type.items()}
         self._preconditions = {a.name: Query(self, a.parameters, a.precondition) for a in task.actions}
-        self._effects = {a.name: [(Query(self, g.variables, g.condition), g) for g in a.effects] for a in task.actions}
+        self._effects = {a.name: _compiled_effects(self, a.effects) for a in task.actions}
+        self._successors: SizedCache[State, list[tuple[GroundAction, State]]] = SizedCache(SUCCESSORS_BYTES)
         self._quantifiers: dict[Quantified, Query] = {}
         self.initial_state = State(task.init)
 
@@ -133,16 +142,23 @@ class Simulator:
         adds: set[GroundAtom] = set()
         deletes: set[GroundAtom] = set()
         for query, group in self._effects[action.name]:
-            for b in query.solutions(state, binding):
+            for b in (binding,) if query is None else query.solutions(state, binding):
                 deletes.update(atom.ground(b) for atom in group.deletes)
                 adds.update(atom.ground(b) for atom in group.adds)
         if not adds and not deletes:
             return state if isinstance(state, State) else State(state)
         return State((state - deletes) | adds)
 
-    def successors(self, state: State) -> Iterable[tuple[GroundAction, State]]:
-        for action in self.applicable(state):
-            yield action, self.apply(state, action, check=False)
+    def successors(self, state: State) -> list[tuple[GroundAction, State]]:
+        """Each action applicable in ``state`` (in :meth:`applicable`'s order) with the state after it.
+
+        The recent states' lists are kept (:data:`SUCCESSORS_BYTES`); the caller must not change the list.
+        """
+        found = self._successors.get(state)
+        if found is None:
+            found = [(action, self.apply(state, action, check=False)) for action in self.applicable(state)]
+            self._successors.put(state, found, sum(100 + 60 * len(after) for _, after in found))
+        return found
 
     # --- goal ----------------------------------------------------------------------------------
 
@@ -152,3 +168,10 @@ class Simulator:
     def unmet_goals(self, state: State) -> list[str]:
         """The goal's top-level conjuncts that are false in ``state``, as PDDL text."""
         return [format_formula(part) for part in conjuncts(self.task.goal) if not self.holds(part, state, {})]
+
+
+def _compiled_effects(sim: Simulator, groups: Sequence[EffectGroup]) -> list[tuple[Query | None, EffectGroup]]:
+    """Each effect group with the query that binds its variables under its condition, or ``None`` for a plain
+    effect (no variables, no condition), which applies once under the action's own binding."""
+    plain = [not g.variables and g.condition == TRUE for g in groups]
+    return [(None if p else Query(sim, g.variables, g.condition), g) for p, g in zip(plain, groups, strict=True)]

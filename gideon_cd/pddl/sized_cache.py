@@ -13,8 +13,8 @@ gideon-cd's caches that outlive a request, and their budgets (240 MiB in all):
 - parsed domains (:mod:`gideon_cd.pddl.task`), domain graphs (:mod:`gideon_cd.pddl.domain_graph`) and
   the bundled domains loaded for matching (:mod:`gideon_cd.pddl.matching`): :data:`DOMAIN_CACHE_BYTES` each.
 
-Those of one request die with it: a shortening's successors (:data:`gideon_cd.pddl.shorten.SUCCESSORS_BYTES`,
-32 MiB) and a plan's h_FF values (:data:`gideon_cd.planners.helpful.EVALUATIONS_KEPT` states).
+Those of one request die with it: a simulator's successors (:data:`gideon_cd.pddl.simulator.SUCCESSORS_BYTES`,
+16 MiB) and a plan's h_FF values (:data:`gideon_cd.planners.helpful.EVALUATIONS_KEPT` states).
 """
 
 from __future__ import annotations

@@ -92,8 +92,9 @@ def ranked_helpful(sim: Simulator, state: State, lowest: bool = False) -> list[t
         ranked = last[1]
     else:
         h = evaluation(sim, state)[0]
+        after = dict(sim.successors(state))  # the plan's decoding expands this state too: kept by the simulator
         ranked = sorted(
-            ((evaluation(sim, sim.apply(state, a))[0] - h, a) for a in applicable_helpful(sim, state)),
+            ((evaluation(sim, after[a])[0] - h, a) for a in applicable_helpful(sim, state)),
             key=lambda pair: (pair[0], str(pair[1])),
         )
         _LAST_RANKED[sim] = (state, ranked)

@@ -119,6 +119,17 @@ def test_lifted_equals_brute_force_along_reference_plans(reference_dir: Path) ->
                 assert sim.applicable(state) == brute_force_applicable(sim, state)
 
 
+def test_successors_are_each_applicable_action_applied_and_kept_per_state() -> None:
+    """A state's successors are its applicable actions with the states after them, the same list when asked
+    again (the simulator keeps it for the plan's decoding, shortening and search), and a fresh simulator agrees."""
+    sim = Simulator(JB_MACRO)
+    for state in plan_states(JB_MACRO, JB / "macro" / "00001.plan"):
+        found = sim.successors(state)
+        assert found == [(a, sim.apply(state, a)) for a in brute_force_applicable(sim, state)]
+        assert sim.successors(state) is found
+        assert Simulator(JB_MACRO).successors(state) == found
+
+
 def test_lifted_equals_brute_force_on_joint_bar_random_states() -> None:
     """Random joint-bar states: the reference statics plus random fluents."""
     rng = random.Random(7)
