@@ -125,6 +125,8 @@ class _Pool:
             self.close()
             raise
         self._source = enumerate(problems)
+        # before every worker is up, each is served at most its share: the first up would take every row
+        self._early_share = len(problems) // workers if isinstance(problems, Sized) else 0
         self._waiting: list[_Worker] = []  # workers that asked for a problem and wait for the answer
         self._stopped = False
         self.running = workers
@@ -147,11 +149,12 @@ class _Pool:
         elif kind == "want":
             worker.started = True
             self._waiting.append(worker)
-            if all(w.started for w in self._workers):  # none served before all are up: the first would take every row
-                for asking in self._waiting:
-                    taken = next(self._source, None)  # also once stopped: each problem gets its cancelled result
-                    asking.send(("end",) if taken is None else ("problem", *taken))
-                self._waiting.clear()
+            all_up = all(w.started for w in self._workers)
+            for asking in [w for w in self._waiting if all_up or w.taken < self._early_share]:
+                taken = next(self._source, None)  # also once stopped: each problem gets its cancelled result
+                asking.send(("end",) if taken is None else ("problem", *taken))
+                asking.taken += 1
+                self._waiting.remove(asking)
         elif kind == "error":
             raise message[1]
         elif kind == "done":
@@ -180,7 +183,7 @@ class _LocalWorker:
     process's start-up (imports: about 0.5 CPU s) and its memory."""
 
     def __init__(self, number: int, setup: dict[str, Any], messages: queue.Queue) -> None:
-        self.number, self.done, self.started = number, False, False
+        self.number, self.done, self.started, self.taken = number, False, False, 0
         self._incoming: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         self._thread = threading.Thread(
@@ -220,7 +223,7 @@ class _Worker:
     """One worker process, and the thread that reads its messages into the parent's queue."""
 
     def __init__(self, number: int, setup: bytes, messages: queue.Queue) -> None:
-        self.number, self.done, self.started = number, False, False
+        self.number, self.done, self.started, self.taken = number, False, False, 0
         package_root = str(Path(__file__).resolve().parents[2])  # the gideon_cd this process runs, not another one
         path = os.pathsep.join(p for p in (package_root, os.environ.get("PYTHONPATH", "")) if p)
         self.process = subprocess.Popen(
