@@ -90,6 +90,13 @@ def _sample_options(option) -> None:
         "as planning in state mode will mask them (from scratch it learned best here at --lr 5e-4, batch 32)",
     )
     option(
+        "--unaided-weight",
+        type=float,
+        help="with --constrained-loss: add this weight times the ordinary cross-entropy over the whole "
+        "vocabulary on the answer tokens, so the model also writes applicable actions unaided (free and "
+        "grammar modes); 0 trains the constrained loss alone",
+    )
+    option(
         "--spread-indices",
         action="store_true",
         help="add a copy of each training record with its object indices redrawn in order up to 3x the largest, "

@@ -1,4 +1,5 @@
-"""Training with --constrained-loss: the state constraint's mask, and the allowed-only cross-entropy."""
+"""Training with --constrained-loss: the state constraint's mask, the allowed-only cross-entropy, and the
+mixed loss that adds the full-vocabulary cross-entropy (--unaided-weight)."""
 
 from __future__ import annotations
 
@@ -9,8 +10,10 @@ import pytest
 import torch
 
 from gideon_cd.decoding.plan_tree import action_line
+from gideon_cd.errors import ConfigError
 from gideon_cd.lm.planning import plan
 from gideon_cd.lm.prompts import answer_ids
+from gideon_cd.lm.sizes import build_scratch_config
 from gideon_cd.lm.tokenizer import train_tokenizer
 from gideon_cd.lm.training import (
     LOG_NAME,
@@ -139,3 +142,108 @@ def test_training_with_the_constrained_loss_logs_it_and_plans(tmp_path: Path):
     problem = sorted((domains_dir() / "blocksworld" / "examples").glob("*.pddl"))[0]
     result = plan(domain_path("blocksworld"), problem, model=str(out), mode="state", max_steps=3)
     assert result.report.failure is None and len(result.actions) >= 1
+
+
+def small_batch(tokenizer, n: int = 3) -> tuple[dict, list[dict]]:
+    """A :class:`PadCollator` batch of the first step samples of two blocksworld problems, with their masks."""
+    records = blocksworld_records()[:2]
+    prompts, answers, _ = record_samples(records, "step")
+    split = encode_split(tokenizer, prompts, answers, cutoff=10_000)
+    attach_allowed(tokenizer, split, record_roots(records, "step"))
+    return PadCollator(tokenizer.pad_token_id, len(tokenizer))(split.samples[:n]), split.samples[:n]
+
+
+def tiny_qwen2(tokenizer):
+    """A freshly initialised tiny Qwen2 of the test's tokenizer (seeded: the same weights every run)."""
+    from transformers import Qwen2ForCausalLM
+
+    torch.manual_seed(0)
+    return Qwen2ForCausalLM(build_scratch_config("tiny", tokenizer)).eval()
+
+
+def hand_losses(logits, samples) -> tuple[float, float]:
+    """(allowed-only, full-vocabulary) cross-entropy of the samples' answer tokens, averaged, token by token."""
+    constrained, full, count = 0.0, 0.0, 0
+    for row, sample in enumerate(samples):
+        first = len(sample["input_ids"]) - len(sample["allowed"])
+        for j, ids in enumerate(sample["allowed"]):
+            token = sample["input_ids"][first + j]
+            scores = logits[row, first + j - 1]
+            constrained -= torch.log_softmax(scores[torch.tensor(ids)], 0)[list(ids).index(token)].item()
+            full -= torch.log_softmax(scores, 0)[token].item()
+            count += 1
+    return constrained / count, full / count
+
+
+@pytest.mark.parametrize("weight", [0.0, 0.5, 2.0])
+def test_the_mixed_loss_is_the_constrained_loss_plus_the_weighted_full_cross_entropy(tokenizer, weight):
+    batch, samples = small_batch(tokenizer)
+    model = tiny_qwen2(tokenizer)
+    with torch.no_grad():
+        logits = model(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"]).logits
+        plain_class, mixed_class = constrained_loss_trainer(), constrained_loss_trainer(weight)
+        plain = plain_class.__new__(plain_class).compute_loss(model, dict(batch))
+        mixed = mixed_class.__new__(mixed_class).compute_loss(model, dict(batch))
+    constrained, full = hand_losses(logits, samples)
+    assert full > constrained > 0  # the full softmax also spreads mass over the masked tokens
+    assert plain.item() == pytest.approx(constrained, rel=1e-5)
+    assert mixed.item() == pytest.approx(constrained + weight * full, rel=1e-5)
+    if weight == 0.0:
+        assert mixed.item() == plain.item()
+
+
+def test_the_mixed_loss_sends_gradient_to_the_masked_tokens_and_the_constrained_loss_does_not(tokenizer):
+    batch, samples = small_batch(tokenizer, n=1)
+    ever_allowed = {t for ids in samples[0]["allowed"] for t in ids}
+    masked = [t for t in range(len(tokenizer)) if t not in ever_allowed]  # at every answer position
+    grads = {}
+    for weight in (0.0, 1.0):
+        model = tiny_qwen2(tokenizer)
+        trainer_class = constrained_loss_trainer(weight)
+        trainer_class.__new__(trainer_class).compute_loss(model, dict(batch)).backward()
+        grads[weight] = model.lm_head.weight.grad  # tied to the embeddings: their rows are the tokens' logits
+    first_prompt_tokens = set(samples[0]["input_ids"])
+    untouched = [t for t in masked if t not in first_prompt_tokens]  # rows that only the logits could move
+    assert untouched
+    assert grads[0.0][untouched].abs().max().item() == 0.0
+    assert grads[1.0][untouched].abs().max().item() > 0.0
+
+
+def test_an_unaided_weight_needs_the_constrained_loss_and_is_not_negative(tmp_path: Path):
+    with pytest.raises(ConfigError, match="constrained"):
+        TrainConfig(data=tmp_path, base="tiny", out=tmp_path, unaided_weight=0.5).resolved()
+    with pytest.raises(ConfigError, match="at least 0"):
+        TrainConfig(data=tmp_path, base="tiny", out=tmp_path, constrained_loss=True, unaided_weight=-1).resolved()
+
+
+def test_training_with_the_mixed_loss_logs_both_parts(tmp_path: Path):
+    folder = tmp_path / "dataset"
+    folder.mkdir()
+    records = blocksworld_records()
+    for split, rows in (("train", records), ("val", records[:1])):
+        (folder / f"{split}.json").write_text(json.dumps(rows))
+    out = tmp_path / "model"
+    config = TrainConfig(
+        data=folder,
+        base="tiny",
+        out=out,
+        max_steps=2,
+        batch_size=8,
+        prompt_format="step",
+        constrained_loss=True,
+        unaided_weight=0.5,
+        logging_steps=1,
+        eval_steps=2,
+        validity_sample=0,
+        validity_modes=(),
+    )
+    train(config)
+    log = [json.loads(line) for line in (out / LOG_NAME).read_text().splitlines()]
+    assert next(e for e in log if e["event"] == "data")["unaided_weight"] == 0.5
+    steps = [e for e in log if e["event"] == "log" and "loss" in e]
+    assert steps and all(e["unaided_loss"] > e["constrained_loss"] > 0 for e in steps)
+    evals = [e for e in log if e["event"] == "log" and "eval_loss" in e]
+    assert evals and all(
+        e["eval_loss"] == pytest.approx(e["eval_constrained_loss"] + 0.5 * e["eval_unaided_loss"], rel=1e-4)
+        for e in evals
+    )

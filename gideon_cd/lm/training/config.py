@@ -76,6 +76,7 @@ class TrainConfig:
     threads: int | None = None  # CPU threads for torch; 1 is fastest on a busy shared machine
     canonical_names: bool | None = None  # train in bundled domains' names and canonical object names
     constrained_loss: bool = False  # the loss sees only the tokens the state constraint allows (attach_allowed)
+    unaided_weight: float = 0.0  # with constrained_loss: plus this times the full-vocabulary cross-entropy
     spread_indices: bool = False  # add a copy of each record with its object indices redrawn (spread_indices)
 
     def resolved(self) -> TrainConfig:
@@ -112,6 +113,10 @@ class TrainConfig:
             raise ConfigError("precision must be auto, fp32, fp16 or bf16")
         if self.save_dtype not in ("auto", "float32", "float16", "bfloat16"):
             raise ConfigError("save_dtype must be auto, float32, float16 or bfloat16")
+        if self.unaided_weight < 0:
+            raise ConfigError("unaided_weight must be at least 0")
+        if self.unaided_weight and not self.constrained_loss:
+            raise ConfigError("--unaided-weight adds to --constrained-loss; without it the loss is already unaided")
         for mode in self.validity_modes:
             try:
                 check_mode(mode)

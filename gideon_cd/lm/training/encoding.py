@@ -2,8 +2,9 @@
 
 The loss covers the plan tokens and EOS only (the prompt's labels are ``IGNORE_INDEX``), and
 with ``constrained_loss`` only the choice among the tokens the state constraint allows at each
-of them (:func:`attach_allowed`, :func:`constrained_loss_trainer`). Samples longer than the
-cut-off are dropped whole and counted.
+of them (:func:`attach_allowed`, :func:`constrained_loss_trainer`), optionally plus a weighted
+ordinary cross-entropy over the whole vocabulary (``unaided_weight``: :func:`mixed_answer_loss`).
+Samples longer than the cut-off are dropped whole and counted.
 """
 
 from __future__ import annotations
@@ -102,30 +103,67 @@ class PadCollator:
         return {"answer_positions": torch.tensor(positions, dtype=torch.long), "answer_allowed": allowed}
 
 
-def constrained_loss_trainer():
-    """The ``Trainer`` subclass whose loss is the cross-entropy over the allowed tokens only.
+def constrained_loss_trainer(unaided_weight: float = 0.0):
+    """The ``Trainer`` subclass whose loss is the cross-entropy over the allowed tokens only, plus
+    ``unaided_weight`` times the ordinary cross-entropy over the whole vocabulary (:func:`mixed_answer_loss`).
 
     At every answer position, the logits of the tokens the state constraint would mask at
     planning time are set to ``-inf`` before the softmax, so the loss measures the choice among
     the executable continuations, which is all that planning in state mode ever asks of the
-    model; no gradient goes to telling inapplicable actions apart from applicable ones.
+    model; with ``unaided_weight`` 0 no gradient goes to telling inapplicable actions apart from
+    applicable ones. A positive weight also teaches the model to write the action unaided (free
+    and grammar modes, which mask nothing or only the syntax); both parts go to the log beside the loss.
     """
-    import torch
     from transformers import Trainer
 
     class ConstrainedLossTrainer(Trainer):
+        weight = unaided_weight
+
         def compute_loss(self, model, inputs, return_outputs=False, num_items_in_batch=None):
             positions = inputs.pop("answer_positions")
             allowed = inputs.pop("answer_allowed")
             inputs.pop("labels")  # the answer tokens are read from input_ids; the model computes no loss of its own
             outputs = model(**inputs)
-            scores, targets = allowed_answer_scores(outputs.logits, inputs["input_ids"], positions, allowed)
-            loss = torch.nn.functional.cross_entropy(scores, targets, reduction="sum")
-            count = num_items_in_batch if num_items_in_batch is not None else targets.numel()
-            loss = loss / max(1, int(count))
+            count = num_items_in_batch if num_items_in_batch is not None else positions.numel()
+            loss, parts = mixed_answer_loss(
+                outputs.logits, inputs["input_ids"], positions, allowed, self.weight, max(1, int(count))
+            )
+            if self.weight:
+                self._add_parts("train" if model.training else "eval", parts, inputs["input_ids"].shape[0])
             return (loss, outputs) if return_outputs else loss
 
+        def _add_parts(self, phase: str, parts, rows: int) -> None:
+            """Sum the batch's two loss parts, weighted by its rows as the Trainer's eval loss is, until the
+            next log of ``phase`` (train or eval) reads them."""
+            sums = self.__dict__.setdefault("loss_parts", {}).setdefault(phase, [0.0, 0.0, 0])
+            sums[0], sums[1] = sums[0] + rows * parts[0].item(), sums[1] + rows * parts[1].item()
+            sums[2] += rows
+
+        def log(self, logs, *args, **kwargs):
+            parts = self.__dict__.get("loss_parts", {})
+            for phase, prefix, key in (("train", "", "loss"), ("eval", "eval_", "eval_loss")):
+                sums = parts.pop(phase, None)
+                if sums and key in logs:
+                    logs[f"{prefix}constrained_loss"] = sums[0] / sums[2]
+                    logs[f"{prefix}unaided_loss"] = sums[1] / sums[2]
+            super().log(logs, *args, **kwargs)
+
     return ConstrainedLossTrainer
+
+
+def mixed_answer_loss(logits, input_ids, positions, allowed, unaided_weight: float, count: int):
+    """(loss, (constrained, unaided)) of a :class:`PadCollator` batch: the cross-entropy over the allowed
+    tokens plus ``unaided_weight`` times the one over every token, each summed over the answer tokens and
+    divided by ``count``; the parts detached (the unaided one 0 where the weight is 0: it is not computed then)."""
+    import torch
+
+    scores, targets = allowed_answer_scores(logits, input_ids, positions, allowed)
+    constrained = torch.nn.functional.cross_entropy(scores, targets, reduction="sum") / count
+    if not unaided_weight:
+        return constrained, (constrained.detach(), torch.zeros(()))
+    rows = logits.reshape(-1, logits.shape[-1]).index_select(0, positions - 1).float()
+    unaided = torch.nn.functional.cross_entropy(rows, targets, reduction="sum") / count
+    return constrained + unaided_weight * unaided, (constrained.detach(), unaided.detach())
 
 
 def allowed_answer_scores(logits, input_ids, positions, allowed):

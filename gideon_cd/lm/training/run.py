@@ -196,6 +196,7 @@ def _log_data(
         domains=data.domains,
         canonical_names=cfg.canonical_names,
         constrained_loss=cfg.constrained_loss,
+        unaided_weight=cfg.unaided_weight,
         unmasked_samples=encoded.unmasked,
         vocab=len(tokenizer),
         parameters=count_parameters(base_model),
@@ -220,7 +221,7 @@ def _trainer(cfg: TrainConfig, model, tokenizer, data: RunData, encoded: Encoded
     validity_records = random.Random(cfg.seed).sample(valid_pool, min(cfg.validity_sample, len(valid_pool)))
     has_val = bool(val_split.samples)
     args = _training_arguments(cfg, len(train_split.samples), evaluate=has_val or bool(validity_records))
-    trainer_class = constrained_loss_trainer() if cfg.constrained_loss else Trainer
+    trainer_class = constrained_loss_trainer(cfg.unaided_weight) if cfg.constrained_loss else Trainer
     base_model = model.get_base_model() if cfg.lora else model
     vocab_width = base_model.config.vocab_size if cfg.constrained_loss else None
     callbacks = training_callbacks(log, validity_records, tokenizer, cfg, data.metadata, 2 * longest_answer + 16)
