@@ -14,10 +14,15 @@ from __future__ import annotations
 
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
+from gideon_cd.pddl.costs import TOTAL_COST, Number, read_number
 from gideon_cd.pddl.logic import TRUE, And, Atom, Equals, Formula, GroundAtom, Not, Or, Quantified
 from gideon_cd.pddl.source import Source
+
+if TYPE_CHECKING:
+    from gideon_cd.pddl.task import Domain
 
 _NAME = re.compile(r"[a-z][a-z0-9_\-]*\Z")
 # Words tarski's grammar treats as keywords: an object of that name goes to tarski (which refuses it).
@@ -38,11 +43,14 @@ class _Fallback(Exception):
 
 @dataclass(frozen=True)
 class ProblemParts:
-    """What a problem adds to its domain: objects (constants included), init and goal."""
+    """What a problem adds to its domain: objects (constants included), init and goal; the functions'
+    values of the init and whether the metric minimizes ``(total-cost)`` (:mod:`gideon_cd.pddl.costs`)."""
 
     objects: dict[str, str]
     init: frozenset[GroundAtom]
     goal: Formula
+    numeric: dict[GroundAtom, Number] = field(default_factory=dict)
+    minimize_cost: bool = False
 
 
 def _tree(source: Source) -> SExpr:
@@ -87,11 +95,12 @@ def _typed_list(items: list, pattern: re.Pattern, types: Mapping[str, str | None
 
 
 class _Reader:
-    def __init__(self, type_parents, predicates, constants: dict[str, str], reserved: frozenset[str]) -> None:
-        self.type_parents = type_parents
-        self.predicates = predicates
-        self.objects = dict(constants)
-        self.reserved = reserved
+    def __init__(self, domain: Domain) -> None:
+        self.type_parents = domain.type_parents
+        self.predicates = domain.predicates
+        self.functions = domain.functions
+        self.objects = dict(domain.constants)
+        self.reserved = domain.reserved
 
     def is_subtype(self, child: str, parent: str) -> bool:
         current: str | None = child
@@ -109,15 +118,16 @@ class _Reader:
                 raise _Fallback
             self.objects[name] = typ
 
-    def atom(self, expr: SExpr, variables: Mapping[str, str]) -> Atom:
+    def atom(self, expr: SExpr, variables: Mapping[str, str], signatures: Mapping | None = None) -> Atom:
+        """A predicate's atom (of a function's term, where ``signatures`` are the functions')."""
         if not expr or not all(isinstance(x, str) for x in expr):
             raise _Fallback
         name, args = expr[0], tuple(expr[1:])
-        if name == "=":
+        if name == "=" and signatures is None:
             if len(args) != 2 or any(a not in variables and a not in self.objects for a in args):
                 raise _Fallback
             return Equals(args[0], args[1])
-        signature = self.predicates.get(name)
+        signature = (self.predicates if signatures is None else signatures).get(name)
         if signature is None or len(signature) != len(args):
             raise _Fallback
         for arg, typ in zip(args, signature):
@@ -125,6 +135,15 @@ class _Reader:
             if actual is None or not self.is_subtype(actual, typ):
                 raise _Fallback
         return Atom(name, args)
+
+    def value(self, fact: SExpr) -> tuple[GroundAtom, Number]:
+        """A function's value in the init, ``(= (road-length l1 l2) 17)``."""
+        if len(fact) != 3 or not isinstance(fact[1], list) or not isinstance(fact[2], str):
+            raise _Fallback
+        number = read_number(fact[2])
+        if number is None:
+            raise _Fallback
+        return self.atom(fact[1], {}, self.functions).ground({}), number
 
     def formula(self, expr, variables: Mapping[str, str]) -> Formula:
         if not isinstance(expr, list) or not expr:
@@ -150,36 +169,37 @@ class _Reader:
         raise _Fallback
 
 
-def read_problem(
-    source: Source,
-    type_parents: Mapping[str, str | None],
-    predicates: Mapping[str, tuple[str, ...]],
-    constants: dict[str, str],
-    reserved: frozenset[str],
-) -> ProblemParts | None:
-    """Objects, init and goal of ``source``, or ``None`` when tarski must parse it instead.
+_SECTIONS = frozenset({":domain", ":requirements", ":objects", ":init", ":goal", ":metric"})
 
-    ``constants`` are the domain's (name -> type); ``reserved`` are names an object
-    may not take (types, predicates), as tarski refuses those.
+
+def read_problem(source: Source, domain: Domain) -> ProblemParts | None:
+    """Objects, init and goal of ``source`` over ``domain``, or ``None`` when tarski must parse it instead.
+
+    Names an object may not take (``domain.reserved``: types, predicates, functions) go to tarski,
+    which refuses them.
     """
     try:
         tree = _tree(source)
         if len(tree) < 3 or tree[0] != "define" or not isinstance(tree[1], list) or tree[1][:1] != ["problem"]:
             raise _Fallback
-        reader = _Reader(type_parents, predicates, constants, reserved)
+        reader = _Reader(domain)
         sections: dict[str, list] = {}
         for section in tree[2:]:
             if not isinstance(section, list) or not section or section[0] in sections:
                 raise _Fallback
             sections[section[0]] = section[1:]
-        if not set(sections) <= {":domain", ":requirements", ":objects", ":init", ":goal"} or ":goal" not in sections:
+        if not set(sections) <= _SECTIONS or ":goal" not in sections or len(sections[":goal"]) != 1:
+            raise _Fallback
+        metric = sections.get(":metric")
+        if metric not in (None, ["minimize", [TOTAL_COST]]):
             raise _Fallback
         reader.declare(sections.get(":objects", []))
         facts = sections.get(":init", [])
-        if any(not isinstance(fact, list) or fact[:1] == ["="] for fact in facts) or len(sections[":goal"]) != 1:
+        if any(not isinstance(fact, list) for fact in facts):
             raise _Fallback
-        init = frozenset(reader.atom(fact, {}).ground({}) for fact in facts)
+        init = frozenset(reader.atom(fact, {}).ground({}) for fact in facts if fact[:1] != ["="])
+        numeric = dict(reader.value(fact) for fact in facts if fact[:1] == ["="])
         goal = reader.formula(sections[":goal"][0], {})
-        return ProblemParts(reader.objects, init, goal)
+        return ProblemParts(reader.objects, init, goal, numeric, metric is not None)
     except (_Fallback, IndexError, RecursionError):
         return None

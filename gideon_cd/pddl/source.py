@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 from gideon_cd.errors import GideonError, PDDLError, UnsupportedRequirementError
+from gideon_cd.pddl.costs import check_numeric
 
 SUPPORTED_REQUIREMENTS = frozenset(
     {
@@ -28,6 +29,7 @@ SUPPORTED_REQUIREMENTS = frozenset(
         ":quantified-preconditions",
         ":conditional-effects",
         ":adl",
+        ":action-costs",  # the cost effects and functions only: gideon_cd.pddl.costs
     }
 )
 UNSUPPORTED_REQUIREMENTS = {
@@ -41,9 +43,9 @@ UNSUPPORTED_REQUIREMENTS = {
     ":derived-predicates": ":derived-predicates",
     ":preferences": ":preferences",
     ":constraints": ":constraints",
-    ":action-costs": ":action-costs",
 }
-# Constructs that imply an unsupported requirement even when it is not declared.
+# Constructs that imply an unsupported requirement even when it is not declared ((:functions is read where the
+# domain declares :action-costs; gideon_cd.pddl.costs then refuses every use of it but action costs).
 UNSUPPORTED_CONSTRUCTS = {
     "(:durative-action": ":durative-actions",
     "(:derived": ":derived-predicates",
@@ -245,8 +247,9 @@ def _too_large(kind: str, name: str, error: type[GideonError], limit: int) -> Gi
 
 
 def check_requirements(source: Source) -> None:
-    """Refuse requirements and constructs the simulator does not implement, naming them."""
+    """Refuse requirements and constructs the simulator does not implement, naming them and their place."""
     tokens = source.tokens()
+    declared: set[str] = set()
     for i, (token, _) in enumerate(tokens):
         if token == ":requirements" and i > 0 and tokens[i - 1][0] == "(":
             for req, req_offset in tokens[i + 1 :]:
@@ -260,14 +263,19 @@ def check_requirements(source: Source) -> None:
                     )
                 if req not in SUPPORTED_REQUIREMENTS:
                     raise source.error(f"unknown requirement {req}", req_offset)
+                declared.add(req)
     for i in range(1, len(tokens)):
         construct = "(" + tokens[i][0]
+        if construct == "(:functions" and ":action-costs" in declared:
+            continue
         if tokens[i - 1][0] == "(" and construct in UNSUPPORTED_CONSTRUCTS:
+            hint = "; action costs need the requirement :action-costs" if construct == "(:functions" else ""
             raise source.error(
-                f"requirement {UNSUPPORTED_CONSTRUCTS[construct]} is not supported ({construct[1:]} found)",
+                f"requirement {UNSUPPORTED_CONSTRUCTS[construct]} is not supported ({construct[1:]} found{hint})",
                 tokens[i - 1][1],
                 UnsupportedRequirementError,
             )
+    check_numeric(source)
 
 
 def declared_name(source: Source, keyword: str) -> tuple[str | None, int | None]:

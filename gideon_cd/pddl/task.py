@@ -15,6 +15,7 @@ import os
 import re
 import threading
 import warnings
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
@@ -24,10 +25,19 @@ from tarski.fstrips import AddEffect, DelEffect, UniversalEffect
 from tarski.io import PDDLReader
 from tarski.io._fstrips.reader import UnsupportedLanguageFeature
 from tarski.syntax import Atom as TAtom
-from tarski.syntax import CompoundFormula, Connective, Contradiction, QuantifiedFormula, Quantifier, Tautology
-from tarski.syntax.builtins import BuiltinPredicateSymbol
+from tarski.syntax import (
+    CompoundFormula,
+    CompoundTerm,
+    Connective,
+    Contradiction,
+    QuantifiedFormula,
+    Quantifier,
+    Tautology,
+)
+from tarski.syntax.builtins import BuiltinFunctionSymbol, BuiltinPredicateSymbol
 
 from gideon_cd.errors import PDDLError
+from gideon_cd.pddl.costs import TOTAL_COST, Number, as_number
 from gideon_cd.pddl.logic import (
     FALSE,
     TRUE,
@@ -36,6 +46,7 @@ from gideon_cd.pddl.logic import (
     EffectGroup,
     Equals,
     Formula,
+    GroundAction,
     GroundAtom,
     Not,
     Or,
@@ -48,12 +59,18 @@ from gideon_cd.pddl.source import Source, check_requirements, declared_name
 
 @dataclass(frozen=True)
 class ActionSchema:
-    """A lifted action: typed parameters, a precondition and flattened effects."""
+    """A lifted action: typed parameters, a precondition and flattened effects.
+
+    ``cost`` is what its ``(increase (total-cost) X)`` effect adds (:mod:`gideon_cd.pddl.costs`): a number, a
+    function term (an :class:`Atom` whose predicate is the function); without a cost effect ``0`` in a domain
+    that declares ``total-cost`` (tarski's reading), else ``None``.
+    """
 
     name: str
     parameters: tuple[tuple[str, str], ...]
     precondition: Formula
     effects: tuple[EffectGroup, ...]
+    cost: Number | Atom | None = None
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
@@ -66,7 +83,8 @@ class Domain:
 
     ``type_parents`` maps each type to its parent (``object`` to ``None``),
     ``constants`` each domain constant to its type, ``predicates`` each predicate
-    to its argument types; ``text`` is the PDDL it was compiled from.
+    to its argument types; ``text`` is the PDDL it was compiled from; ``functions``
+    maps each declared numeric function (``total-cost``, ``road-length``) to its argument types.
     """
 
     name: str
@@ -75,6 +93,7 @@ class Domain:
     predicates: dict[str, tuple[str, ...]]
     actions: tuple[ActionSchema, ...]
     text: str = field(default="", repr=False)
+    functions: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
     @cached_property
     def action_by_name(self) -> dict[str, ActionSchema]:
@@ -95,7 +114,13 @@ class Domain:
     @cached_property
     def reserved(self) -> frozenset[str]:
         """Names a problem's object may not take (tarski refuses them)."""
-        return frozenset(self.type_parents) | frozenset(self.predicates)
+        return frozenset(self.type_parents) | frozenset(self.predicates) | frozenset(self.functions)
+
+    @cached_property
+    def has_action_costs(self) -> bool:
+        """Whether the domain declares ``total-cost``, which its actions' cost effects increase (an action
+        without one then costs 0, as in Fast Downward)."""
+        return TOTAL_COST in self.functions or any(schema.cost is not None for schema in self.actions)
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,7 +129,9 @@ class Task:
 
     ``objects`` maps every object, the domain's constants included, to its type.
     The domain's parts are also readable from the task (``task.actions``,
-    ``task.predicates``...), as every caller of the simulator does.
+    ``task.predicates``...), as every caller of the simulator does. ``numeric`` holds
+    the functions' values of the ``:init`` (``("road-length", "l1", "l2") -> 17``) and
+    ``minimize_cost`` whether the problem's metric is ``(:metric minimize (total-cost))``.
     """
 
     domain: Domain
@@ -115,6 +142,8 @@ class Task:
     problem_text: str = field(repr=False)
     domain_file: str = ""
     problem_file: str = ""
+    numeric: dict[GroundAtom, Number] = field(default_factory=dict)
+    minimize_cost: bool = False
 
     @property
     def domain_name(self) -> str:
@@ -174,6 +203,35 @@ class Task:
     def objects_of(self, type_name: str) -> tuple[str, ...]:
         return self.objects_by_type.get(type_name, ())
 
+    @property
+    def action_costs(self) -> bool:
+        """Whether actions cost what their cost effects say: the domain has them and the problem's metric
+        minimizes ``(total-cost)``, as Fast Downward counts them; else every action costs 1."""
+        return self.minimize_cost and self.domain.has_action_costs
+
+    def action_cost(self, action: GroundAction) -> Number:
+        """What ``action`` (of a known schema, with its arity) costs: 1 without :attr:`action_costs`, else its
+        cost effect's number or function value (0 without a cost effect). A function term the ``:init`` gives
+        no value raises :class:`PDDLError` naming the problem file."""
+        if not self.action_costs:
+            return 1
+        schema = self.action_by_name[action.name]
+        cost = schema.cost
+        if not isinstance(cost, Atom):
+            return 0 if cost is None else cost
+        term = cost.ground(dict(zip(schema.parameter_names, action.args)))
+        value = self.numeric.get(term)
+        if value is None:
+            raise PDDLError(
+                f"the cost of {action} is undefined: the :init gives ({' '.join(term)}) no value",
+                file=self.problem_file or None,
+            )
+        return value
+
+    def plan_cost(self, actions: Iterable[GroundAction]) -> Number:
+        """The sum of :meth:`action_cost` over ``actions`` (their number, without :attr:`action_costs`)."""
+        return sum(self.action_cost(action) for action in actions)
+
 
 _DOMAIN_CACHE: SizedCache[str, Domain] = SizedCache(DOMAIN_CACHE_BYTES)  # domain text -> Domain (thread-safe)
 DOMAIN_BYTES_PER_CHAR = 16  # a parsed domain holds about 8-14 bytes for each character of its text
@@ -221,7 +279,7 @@ def task_from_sources(domain_src: Source, problem_src: Source, *, cache: bool = 
     check_requirements(problem_src)
     parts = None
     if domain is not None:
-        parts = read_problem(problem_src, domain.type_parents, domain.predicates, domain.constants, domain.reserved)
+        parts = read_problem(problem_src, domain)
     if parts is None:
         domain, parts = _parse_with_tarski(domain_src, problem_src)
         if cache:
@@ -237,6 +295,8 @@ def task_from_sources(domain_src: Source, problem_src: Source, *, cache: bool = 
         problem_text=problem_src.text,
         domain_file=domain_src.name,
         problem_file=problem_src.name,
+        numeric=parts.numeric,
+        minimize_cost=parts.minimize_cost,
     )
 
 
@@ -474,18 +534,37 @@ def _compile_domain(problem, domain_src: Source) -> Domain:
                 parameters=params,
                 precondition=_formula(action.precondition),
                 effects=tuple(_effect_groups(action.effects)),
+                cost=None if action.cost is None else _cost(action.cost.addend),
             )
         )
+    functions = {
+        str(f.symbol).lower(): tuple(s.name.lower() for s in f.domain)
+        for f in language.functions
+        if not isinstance(f.symbol, BuiltinFunctionSymbol) and f.codomain.name == "number"
+    }
     domain_name, _ = declared_name(domain_src, "domain")
     name = domain_name or str(problem.domain_name or "")
-    return Domain(name, type_parents, constants, predicates, tuple(actions), domain_src.text)
+    return Domain(name, type_parents, constants, predicates, tuple(actions), domain_src.text, functions)
+
+
+def _cost(addend) -> Number | Atom:
+    """An action's cost (what its ``(increase (total-cost) X)`` adds): a number or a function term."""
+    if isinstance(addend, CompoundTerm):
+        return Atom(str(addend.symbol.symbol).lower(), tuple(_term(t) for t in addend.subterms))
+    return as_number(addend.symbol)
 
 
 def _compile_problem(problem) -> ProblemParts:
     objects = {str(c.symbol).lower(): c.sort.name.lower() for c in problem.language.constants()}
+    facts = problem.init.as_atoms()
     init = frozenset(
-        (str(a.predicate.symbol).lower(), *(_term(t) for t in a.subterms))
-        for a in problem.init.as_atoms()
-        if isinstance(a, TAtom)
+        (str(a.predicate.symbol).lower(), *(_term(t) for t in a.subterms)) for a in facts if isinstance(a, TAtom)
     )
-    return ProblemParts(objects, init, _formula(problem.goal))
+    numeric = {
+        (str(term.symbol.symbol).lower(), *(_term(t) for t in term.subterms)): as_number(value.symbol)
+        for term, value in (fact for fact in facts if isinstance(fact, tuple))
+    }
+    metric = problem.plan_metric
+    target = getattr(getattr(metric, "opt_expression", None), "symbol", None)  # (total-cost): checked before tarski
+    minimize = metric is not None and metric.opt_type.value == "minimize" and getattr(target, "name", "") == TOTAL_COST
+    return ProblemParts(objects, init, _formula(problem.goal), numeric, minimize)

@@ -2,7 +2,9 @@
 
 Semantics follow VAL: a plan is valid when every step is a known action over
 declared objects of the right types, each precondition holds in the state the
-step is applied to, and the goal holds after the last step.
+step is applied to, and the goal holds after the last step. The report gives the
+plan's length and its cost (:meth:`~gideon_cd.pddl.task.Task.plan_cost`: the
+length, unless the task has action costs).
 """
 
 from __future__ import annotations
@@ -11,6 +13,8 @@ import os
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from gideon_cd.errors import PDDLError
+from gideon_cd.pddl.costs import Number
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.plan_text import PlanStep, parse_plan, read_plan
 from gideon_cd.pddl.simulator import Simulator, State
@@ -23,7 +27,7 @@ class StepFailure:
 
     step: int
     action: str
-    kind: str  # unknown-action | wrong-arity | unknown-object | wrong-type | precondition
+    kind: str  # unknown-action | wrong-arity | unknown-object | wrong-type | precondition | undefined-cost
     message: str
     false_preconditions: tuple[str, ...] = ()
     line: int | None = None
@@ -32,12 +36,20 @@ class StepFailure:
 
 @dataclass(frozen=True)
 class ValidationReport:
+    """A replayed plan: whether it is valid, its length, how far it ran and why it stopped.
+
+    ``plan_cost`` is the cost of the steps that ran (the plan's cost, when it is valid); ``action_costs``
+    whether that counts the task's action costs (else each step costs 1).
+    """
+
     valid: bool
     plan_length: int
     executable_steps: int
     goal_reached: bool
     unmet_goals: tuple[str, ...]
     failure: StepFailure | None = None
+    plan_cost: Number = 0
+    action_costs: bool = False
     final_state: State | None = field(default=None, repr=False, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
@@ -47,7 +59,7 @@ class ValidationReport:
 
     def summary(self) -> str:
         if self.valid:
-            return f"valid plan of {self.plan_length} steps"
+            return f"valid plan of {self.plan_length} steps" + (f", cost {self.plan_cost}" if self.action_costs else "")
         if self.failure:
             return f"invalid: step {self.failure.step} {self.failure.action}: {self.failure.message}"
         return f"invalid: goal not reached after {self.plan_length} steps; unmet: {' '.join(self.unmet_goals)}"
@@ -88,11 +100,18 @@ def check_step(sim: Simulator, state: State, action: GroundAction, number: int) 
 def replay(sim: Simulator, steps: list[PlanStep] | list[GroundAction], state: State | None = None) -> ValidationReport:
     """Execute ``steps`` from ``state`` (default: the initial state) and report."""
     state = sim.initial_state if state is None else state
+    costs = sim.task.action_costs
     executed = 0
+    cost: Number = 0
     failure = None
     for number, step in enumerate(steps, 1):
         action = step.action if isinstance(step, PlanStep) else step
         failure = check_step(sim, state, action, number)
+        if failure is None and costs:
+            try:
+                cost += sim.task.action_cost(action)
+            except PDDLError as exc:
+                failure = StepFailure(number, str(action), "undefined-cost", exc.message)
         if failure is not None:
             if isinstance(step, PlanStep):
                 failure = StepFailure(**{**asdict(failure), "line": step.line, "column": step.column})
@@ -107,6 +126,8 @@ def replay(sim: Simulator, steps: list[PlanStep] | list[GroundAction], state: St
         goal_reached=reached,
         unmet_goals=tuple(sim.unmet_goals(state)),
         failure=failure,
+        plan_cost=cost if costs else executed,
+        action_costs=costs,
         final_state=state,
     )
 

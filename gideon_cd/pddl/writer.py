@@ -8,9 +8,10 @@ replanning writes a problem whose initial state is the current one.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 
-from gideon_cd.pddl.logic import And, EffectGroup, Formula, GroundAtom, format_atom, format_formula
+from gideon_cd.pddl.costs import Number
+from gideon_cd.pddl.logic import And, Atom, EffectGroup, Formula, GroundAtom, format_atom, format_formula
 from gideon_cd.pddl.task import ActionSchema, Task
 
 
@@ -31,8 +32,16 @@ def _effect_text(group: EffectGroup) -> str:
     return body
 
 
+def _cost_text(schema: ActionSchema) -> str:
+    """The action's cost effect, ``(increase (total-cost) X)``, or nothing."""
+    if schema.cost is None:
+        return ""
+    amount = format_formula(schema.cost) if isinstance(schema.cost, Atom) else str(schema.cost)
+    return f"(increase (total-cost) {amount})"
+
+
 def _action_text(schema: ActionSchema) -> str:
-    effects = " ".join(_effect_text(g) for g in schema.effects)
+    effects = " ".join(part for part in [*(_effect_text(g) for g in schema.effects), _cost_text(schema)] if part)
     return (
         f"  (:action {schema.name}\n"
         f"    :parameters ({_typed(schema.parameters)})\n"
@@ -43,8 +52,16 @@ def _action_text(schema: ActionSchema) -> str:
 
 _REQUIREMENTS = (
     "(:requirements :strips :typing :equality :negative-preconditions :disjunctive-preconditions "
-    ":quantified-preconditions :conditional-effects)"
+    ":quantified-preconditions :conditional-effects{})"
 )
+
+
+def _functions_text(functions: Mapping[str, tuple[str, ...]]) -> str:
+    declared = (
+        "(" + " ".join([name, *(f"?x{i} - {t}" for i, t in enumerate(types))]) + ") - number"
+        for name, types in functions.items()
+    )
+    return f"  (:functions {' '.join(declared)})\n" if functions else ""
 
 
 def write_domain(task: Task) -> str:
@@ -55,12 +72,14 @@ def write_domain(task: Task) -> str:
         "(" + " ".join([name, *(f"?x{i} - {t}" for i, t in enumerate(types_))]) + ")"
         for name, types_ in task.predicates.items()
     )
+    functions = task.domain.functions
     parts = [
         f"(define (domain {task.domain_name})\n",
-        f"  {_REQUIREMENTS}\n",
+        f"  {_REQUIREMENTS.format(' :action-costs' if functions else '')}\n",
         f"  (:types {types})\n",
         f"  (:constants {constants})\n" if constants else "",
         f"  (:predicates {predicates})\n",
+        _functions_text(functions),
         *(_action_text(a) for a in task.actions),
         ")\n",
     ]
@@ -72,10 +91,13 @@ def write_problem(
     init: Iterable[GroundAtom] | None = None,
     name: str | None = None,
 ) -> str:
-    """The problem of ``task`` as PDDL text, optionally with another initial state (facts written sorted)."""
+    """The problem of ``task`` as PDDL text, optionally with another initial state (facts written sorted).
+
+    The functions' values and the metric are the task's (action costs: no action changes them)."""
     objects = [(o, t) for o, t in task.objects.items() if o not in task.domain_constants]
     facts = sorted(task.init if init is None else init)
-    return format_problem(name or task.problem_name, task.domain_name, objects, facts, task.goal)
+    costs = {"numeric": task.numeric, "minimize_cost": task.minimize_cost}
+    return format_problem(name or task.problem_name, task.domain_name, objects, facts, task.goal, **costs)
 
 
 def format_problem(
@@ -84,10 +106,15 @@ def format_problem(
     objects: Iterable[tuple[str, str]],
     init: Iterable[GroundAtom],
     goal: Formula,
+    *,
+    numeric: Mapping[GroundAtom, Number] | None = None,
+    minimize_cost: bool = False,
 ) -> str:
     """A problem as canonical PDDL text from its parts: ``objects`` (name, type) grouped by type in
-    first-seen order, the ``init`` facts in the order given, the ``goal`` formula."""
-    return ProblemWriter(domain_name)(name, objects, init, goal)
+    first-seen order, the ``init`` facts in the order given, the ``goal`` formula; the functions'
+    values ``numeric`` (written sorted, after the facts) and ``(:metric minimize (total-cost))``
+    where ``minimize_cost`` (:mod:`gideon_cd.pddl.costs`)."""
+    return ProblemWriter(domain_name)(name, objects, init, goal, numeric=numeric, minimize_cost=minimize_cost)
 
 
 class ProblemWriter:
@@ -101,18 +128,29 @@ class ProblemWriter:
         self.domain_name = domain_name
         self._leading = [f"    {format_atom(a)}" for a in leading_facts]
 
-    def __call__(self, name: str, objects: Iterable[tuple[str, str]], init: Iterable[GroundAtom], goal: Formula) -> str:
-        """The problem whose init is the leading facts followed by ``init``."""
+    def __call__(
+        self,
+        name: str,
+        objects: Iterable[tuple[str, str]],
+        init: Iterable[GroundAtom],
+        goal: Formula,
+        *,
+        numeric: Mapping[GroundAtom, Number] | None = None,
+        minimize_cost: bool = False,
+    ) -> str:
+        """The problem whose init is the leading facts followed by ``init`` (and ``numeric``'s values)."""
         by_type: dict[str, list[str]] = {}
         for obj, typ in objects:
             by_type.setdefault(typ, []).append(obj)
         object_lines = "\n".join(f"    {' '.join(objs)} - {typ}" for typ, objs in by_type.items())
-        facts = "\n".join([*self._leading, *(f"    {format_atom(a)}" for a in init)])
+        values = [f"    (= {format_atom(term)} {value})" for term, value in sorted((numeric or {}).items())]
+        facts = "\n".join([*self._leading, *(f"    {format_atom(a)}" for a in init), *values])
         return (
             f"(define (problem {name})\n"
             f"  (:domain {self.domain_name})\n"
             f"  (:objects\n{object_lines})\n"
             f"  (:init\n{facts})\n"
             f"  (:goal {format_formula(goal)})\n"
-            ")\n"
+            + ("  (:metric minimize (total-cost))\n" if minimize_cost else "")
+            + ")\n"
         )

@@ -271,6 +271,9 @@ def test_goal_is_an_arbitrary_formula(adl: Task) -> None:
 
 def problem_pairs(reference: Path | None = None) -> list[tuple[Path, Path]]:
     pairs = [(FIXTURES / "blocks.pddl", FIXTURES / "blocks-p1.pddl"), (FIXTURES / "adl.pddl", FIXTURES / "adl-p1.pddl")]
+    pairs += [
+        (FIXTURES.parent / "costs" / "domain.pddl", FIXTURES.parent / "costs" / f"{p}.pddl") for p in ("p1", "p2")
+    ]
     pairs += [(JB / "no-macro" / "domain.pddl", p) for p in sorted((JB / "no-macro").glob("0*.pddl"))]
     pairs += [(JB / "macro" / "domain.pddl", p) for p in sorted((JB / "macro").glob("0*.pddl"))]
     return pairs
@@ -285,13 +288,7 @@ def test_fast_reader_matches_tarski_on_fixtures() -> None:
             fast = load_task(domain, problem)
             assert same_task(fast, slow), problem
             assert fast.problem_file == str(problem) and fast.domain_file == str(domain)
-            parts = read_problem(
-                Source.from_file(problem, "problem"),
-                slow.type_parents,
-                slow.predicates,
-                {c: slow.objects[c] for c in slow.domain_constants},
-                frozenset(slow.type_parents) | set(slow.predicates),
-            )
+            parts = read_problem(Source.from_file(problem, "problem"), slow.domain)
             assert parts is not None, f"fast reader fell back on {problem}"
 
 
