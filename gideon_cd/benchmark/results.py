@@ -47,6 +47,7 @@ class ResultRow:
     plan: str = ""  # the plan as canonical text
     text: str | None = None  # a model's own text, when it differs from ``plan``
     written_steps: int | None = None  # a model's (or no-model walk's) plan as written, before shortening
+    cost: float | None = None  # a valid plan's cost (Task.plan_cost: its steps, unless the task has action costs)
 
     @property
     def key(self) -> tuple[str, str]:

@@ -107,6 +107,7 @@ def finish_row(
     row.goal_reached = report.goal_reached
     row.failure = _why(report) if not report.valid else syntax_error
     row.valid = row.status == SOLVED and report.valid and syntax_error is None
+    row.cost = report.plan_cost if row.valid else None
     row.plan = format_plan(actions)
     if settings.validate_exe and actions and syntax_error is None:
         verdict = run_val(settings.validate_exe, problem.domain_text, problem.problem_text, row.plan)

@@ -127,6 +127,7 @@ def run(args: argparse.Namespace) -> int:
     first = "-" if result.time_to_first_action_s is None else f"{result.time_to_first_action_s:.3f}s"
     print(
         f"{result.status}: {len(result.actions)} steps"
+        + (f", cost {result.report.plan_cost}" if result.report.action_costs else "")
         + ("" if result.shortened_from is None else f" (shortened from {result.shortened_from})")
         + ("" if result.found_by is None else f", found by {result.found_by}")
         + f", {result.tokens_generated} tokens, "

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from gideon_cd.pddl.costs import Number
 from gideon_cd.pddl.plan_text import format_plan
 from gideon_cd.pddl.task import Task
 from gideon_cd.planners.registry import get_planner
@@ -26,6 +27,7 @@ class Solution:
     length: int = 0
     planner: str = ""
     seconds: float = 0.0
+    cost: Number = 0  # the plan's cost: its length, unless the task has action costs
 
 
 def usable_planners(names: tuple[str, ...]) -> tuple[str, ...]:
@@ -42,5 +44,6 @@ def solve(task: Task, planners: tuple[str, ...], time_limit: float, memory_limit
         seconds += result.time_s
         status = result.status
         if result.solved and result.plan is not None:
-            return Solution("solved", format_plan(result.plan), len(result.plan), name, round(seconds, 3))
+            plan = result.plan
+            return Solution("solved", format_plan(plan), len(plan), name, round(seconds, 3), task.plan_cost(plan))
     return Solution(status, seconds=round(seconds, 3))

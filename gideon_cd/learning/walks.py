@@ -10,6 +10,7 @@ has (fewer where the walk made fewer true), of which the share the examples had 
 initially holds initially here too (at least one does not: a problem is never solved before it
 starts). The walks avoid states
 they have visited as the state constraint does (:func:`gideon_cd.planners.helpful.allowed_actions`).
+A problem keeps its example's function values and metric (action costs, :mod:`gideon_cd.pddl.costs`).
 """
 
 from __future__ import annotations
@@ -80,4 +81,5 @@ def draw_problem(
     name = f"learn_{index:05d}"
     objects = [(o, t) for o, t in task.objects.items() if o not in task.domain_constants]
     formula = And(tuple(Atom(atom[0], tuple(atom[1:])) for atom in goal))
-    return DrawnProblem(name, format_problem(name, task.domain_name, objects, sorted(start), formula), which)
+    costs = {"numeric": task.numeric, "minimize_cost": task.minimize_cost}  # the example's action costs
+    return DrawnProblem(name, format_problem(name, task.domain_name, objects, sorted(start), formula, **costs), which)

@@ -16,6 +16,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 
 from gideon_cd.errors import GideonError
+from gideon_cd.pddl.costs import Number
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import Task, load_task
@@ -36,6 +37,7 @@ class PlannerResult:
     time_s: float = 0.0
     message: str = ""
     stats: dict = field(default_factory=dict)
+    cost: Number | None = None  # a solved plan's cost (Task.plan_cost: its length, unless the task has action costs)
 
     @property
     def solved(self) -> bool:
@@ -95,7 +97,7 @@ class Planner(ABC):
         if not report.valid:
             why = report.failure.message if report.failure else "goal not reached: " + " ".join(report.unmet_goals)
             return PlannerResult("invalid", None, elapsed, f"plan rejected by the validator: {why}", stats)
-        return PlannerResult("solved", list(actions), elapsed, "", stats)
+        return PlannerResult("solved", list(actions), elapsed, "", stats, report.plan_cost)
 
     @abstractmethod
     def _plan(self, task: Task, time_limit: float, memory_limit_mb: int, stats: dict) -> list[GroundAction]:

@@ -89,3 +89,30 @@ def test_drawn_problems_are_reproducible_of_the_examples_kind_and_not_solved_ini
         assert {atom[0] for atom in goal} == {"at"} and 1 <= len(goal) <= len(examples[problem.example].goal_atoms)
         assert not goal <= task.init  # at least one goal atom is false initially
     assert len({d.text for d in made}) > len(made) // 2
+
+
+COSTS = FIXTURES.parent / "costs"
+
+
+def test_a_domain_with_action_costs_is_learned_from_and_its_drawn_problems_keep_the_costs():
+    examples = read_examples(COSTS / "domain.pddl", [COSTS / "p1.pddl", COSTS / "p2.pddl"])
+    assert all(example.task.action_costs for example in examples)
+    profile = goal_profile(examples)
+    made = [d for d in (draw_problem(i, examples, profile, seed=1, walk_length=4) for i in range(20)) if d]
+    assert made
+    for problem in made:
+        task = parse_task((COSTS / "domain.pddl").read_text(), problem.text)
+        example = examples[problem.example].task
+        assert task.numeric == example.numeric and task.action_costs  # the example's road lengths and metric
+
+
+def test_a_numeric_effect_beyond_action_costs_is_refused_at_once_with_its_place(tmp_path, capsys):
+    domain = tmp_path / "domain.pddl"
+    text = (COSTS / "domain.pddl").read_text().replace("(increase (total-cost) 2)", "(decrease (total-cost) 2)")
+    domain.write_text(text)
+    assert main(["learn", str(domain), str(COSTS / "p1.pddl"), "--out", str(tmp_path / "dk"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    line = text[: text.index("(decrease")].count("\n") + 1
+    column = text.index("(decrease") - text.rfind("\n", 0, text.index("(decrease"))
+    assert err.startswith(f"error: {domain}:{line}:{column}: learn cannot handle this domain: the numeric effect")
+    assert not (tmp_path / "dk").exists()
