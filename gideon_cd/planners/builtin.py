@@ -26,6 +26,7 @@ from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator, State
 from gideon_cd.pddl.task import Task
 from gideon_cd.planners.base import DEFAULT_MEMORY_LIMIT_MB, PlanFailure, Planner
+from gideon_cd.planners.grounded import successors_for
 from gideon_cd.planners.relaxed import INF, RelaxedTask
 
 _BOOST = 1000
@@ -104,9 +105,10 @@ def _lazy_search(
     """
     budget = _Budget(deadline, memory_limit_mb)
     root = sim.initial_state if start is None else start
+    moves = successors_for(sim, relaxed, root)
     counter = itertools.count()
     nodes: list[_Node] = []
-    regular: list = [(0.0, next(counter), -1, None)]
+    regular: list = [(0.0, 0, next(counter), -1, None)]  # (key, rank, insertion, parent node, action)
     preferred: list = []
     closed: set[State] = set()
     best_h = INF
@@ -114,19 +116,19 @@ def _lazy_search(
     try:  # the counts are kept however the search ends (a timeout too: evaluations a second)
         while regular or preferred:
             if preferred and (boost > 0 or expanded % 2 == 0 or not regular):
-                _, _, parent, action = heapq.heappop(preferred)
+                *_, parent, action = heapq.heappop(preferred)
                 boost = max(0, boost - 1)
             else:
-                _, _, parent, action = heapq.heappop(regular)
-            # the action came from sim.applicable(parent state): no need to test it again
-            state = root if parent < 0 else sim.apply(nodes[parent].state, action, check=False)
+                *_, parent, action = heapq.heappop(regular)
+            # the action came from applicable(parent state): no need to test it again
+            state = root if parent < 0 else moves.apply(nodes[parent].state, action)
             if state in closed:
                 continue
             closed.add(state)
             nodes.append(_Node(state, parent, action, 0 if parent < 0 else nodes[parent].g + 1))
-            if sim.goal_reached(state):
+            if moves.goal_reached(state):
                 return _path(nodes, len(nodes) - 1)
-            h, helpful = relaxed.evaluate(state)
+            h, helpful, relaxed_plan = relaxed.search_evaluate(state)
             evaluated += 1
             if h == INF:
                 continue
@@ -134,12 +136,12 @@ def _lazy_search(
                 best_h, boost = h, boost + _BOOST
             expanded += 1
             key = h if weight is None else nodes[-1].g + 1 + weight * h
-            helpful_set = set(helpful)
-            for succ in sim.applicable(state):
-                entry = (key, next(counter), len(nodes) - 1, succ)
-                heapq.heappush(regular, entry)
-                if succ in helpful_set:
-                    heapq.heappush(preferred, entry)
+            ranks = moves.ranks(relaxed, helpful, relaxed_plan)  # the helpful successors' order among themselves
+            for succ in moves.applicable(state):
+                n = next(counter)
+                heapq.heappush(regular, (key, 0, n, len(nodes) - 1, succ))
+                if succ in ranks:
+                    heapq.heappush(preferred, (key, ranks[succ], n, len(nodes) - 1, succ))
             budget.check(expanded)
         raise PlanFailure("unsolvable", f"search space exhausted after {expanded} expansions")
     finally:

@@ -22,6 +22,10 @@ from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.planners.grounding import grounding_for, positive_atoms, relax
 
 INF = float("inf")
+ARRAY_MIN_OPS = 8_000
+"""From this many operators on, the search takes h_FF from :mod:`gideon_cd.planners.array_ff` (numpy, a cost
+level at a time: 2-3x faster at 10x the training sizes, slower on small tasks, where the levels are few
+operators each); below it, :meth:`RelaxedTask.evaluate`'s."""
 UNREACHED = 1 << 62
 """The h_add cost of an atom not reached (costs are integers: the sums of unit action costs)."""
 
@@ -53,6 +57,9 @@ class RelaxedTask:
         for g in self.goal_ids:
             self._is_goal[g] = True
         self._reach_of_init: list[bool] | None = None
+        self._array = None  # the search's numpy h_FF (array_ff.ArrayRelaxation), built on first use
+        self.task = sim.task
+        self._successors = None  # the search's successors from the grounding (grounded.GroundedSuccessors), likewise
         self._live_pre_of = self.pre_of
         if trim:
             reach, live = self._reachable(sim.initial_state)
@@ -97,17 +104,35 @@ class RelaxedTask:
         back through each atom's cheapest achiever. Helpful actions are the relaxed
         plan's actions whose relaxed preconditions hold in ``state``.
         """
+        h, helpful, _ = self.evaluate_plan(state)
+        return h, helpful
+
+    def evaluate_plan(self, state: Iterable[GroundAtom]) -> tuple[float, list[GroundAction], set[int]]:
+        """:meth:`evaluate`'s h_FF and helpful actions, and the relaxed plan's operators (empty on a dead end)."""
         if self.goal_unreachable:
-            return INF, []
+            return INF, [], set()
         self.budget.check("computing h_FF")  # and every CHECK_EVERY atoms while it does
         cost, achiever = self._h_add(state)
         if any(cost[g] == UNREACHED for g in self.goal_ids):
-            return INF, []
+            return INF, [], set()
         chosen = self._relaxed_plan(cost, achiever)
         ops = self.ops
         actions = {ops[o].action for o in chosen}
         helpful = sorted(self.actions[ops[o].action] for o in chosen if all(cost[q] == 0 for q in ops[o].pre))
-        return float(len(actions)), helpful
+        return float(len(actions)), helpful, chosen
+
+    def search_evaluate(self, state: Iterable[GroundAtom]) -> tuple[float, list[GroundAction], set[int]]:
+        """h_FF, helpful actions and relaxed plan as the builtin search takes them: :meth:`evaluate_plan`'s on tasks
+        of fewer than
+        :data:`ARRAY_MIN_OPS` operators, else :class:`~gideon_cd.planners.array_ff.ArrayRelaxation`'s (the same
+        h_add costs; ties between achievers may go the other way, so the h_FF value may differ by a tie)."""
+        if len(self.ops) < ARRAY_MIN_OPS:
+            return self.evaluate_plan(state)
+        if self._array is None:
+            from gideon_cd.planners.array_ff import ArrayRelaxation  # it builds on this module
+
+            self._array = ArrayRelaxation(self)
+        return self._array.evaluate(state)
 
     def _h_add(self, state: Iterable[GroundAtom]) -> tuple[list[int], list[int]]:
         """Each atom's h_add cost from ``state`` (:data:`UNREACHED`: none) and the operator achieving it

@@ -82,11 +82,17 @@ def reference_h_add(relaxed: RelaxedTask, state) -> tuple[list[float], list[int]
 
 def reference_evaluate(relaxed: RelaxedTask, state) -> tuple[float, list[GroundAction]]:
     """h_FF and the helpful actions from :func:`reference_h_add`, read back as before."""
+    h, helpful, _ = reference_evaluate_plan(relaxed, state)
+    return h, helpful
+
+
+def reference_evaluate_plan(relaxed: RelaxedTask, state) -> tuple[float, list[GroundAction], set[int]]:
+    """:func:`reference_evaluate`'s values and the relaxed plan's operators (what the search ranks by)."""
     if relaxed.goal_unreachable:
-        return INF, []
+        return INF, [], set()
     cost, achiever = reference_h_add(relaxed, state)
     if any(cost[g] == INF for g in relaxed.goal_ids):
-        return INF, []
+        return INF, [], set()
     ops = relaxed.ops
     chosen: set[int] = set()
     marked = [False] * len(cost)
@@ -103,7 +109,7 @@ def reference_evaluate(relaxed: RelaxedTask, state) -> tuple[float, list[GroundA
         stack.extend(q for q in ops[o].pre if cost[q] > 0 and not marked[q])
     actions = {ops[o].action for o in chosen}
     helpful = sorted(relaxed.actions[ops[o].action] for o in chosen if all(cost[q] == 0 for q in ops[o].pre))
-    return float(len(actions)), helpful
+    return float(len(actions)), helpful, chosen
 
 
 def _assert_same_along_walks(sim: Simulator, walks: int = 2, steps: int = 25, seed: int = 0) -> int:
@@ -152,10 +158,12 @@ def test_dead_ends_and_states_beyond_the_trimmed_lists_evaluate_as_the_reference
 
 
 class _ReferenceRelaxedTask(RelaxedTask):
-    """h_FF by the reference above, for the search to run on."""
+    """h_FF by the reference above, for the search to run on (the search reads :meth:`RelaxedTask.evaluate_plan`
+    on these small tasks, :data:`~gideon_cd.planners.relaxed.ARRAY_MIN_OPS` operators and more: tests/planners/
+    test_array_ff.py)."""
 
-    def evaluate(self, state):
-        return reference_evaluate(self, state)
+    def evaluate_plan(self, state):
+        return reference_evaluate_plan(self, state)
 
 
 def reference_eliminate(sim: Simulator, plan: list[GroundAction]) -> list[GroundAction]:

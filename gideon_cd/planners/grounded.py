@@ -1,0 +1,180 @@
+"""The builtin search's successors from the grounding instead of the simulator's lifted queries.
+
+:meth:`Simulator.applicable <gideon_cd.pddl.simulator.Simulator.applicable>` joins every schema's
+precondition against the state each time a state is expanded; on a STRIPS task the grounding
+(:mod:`gideon_cd.planners.grounding`) already holds every ground action a reachable state can fire,
+so the applicable ones are those whose fluent preconditions the state holds all of: one numpy count
+over the state's atoms. Effects are the schema's, grounded once per action. The successors, their
+order (schemas in domain order, then by arguments) and the states after them are the simulator's
+(tests hold them to it), so the search finds the same plans either way.
+
+Only for tasks whose every precondition is a conjunction of positive atoms and (in)equalities, whose
+effects are plain (no ``forall``, no ``when``) and whose goal is a conjunction of positive atoms, and
+only from a state whose fluent atoms the grounding reached; :func:`grounded_successors` returns
+``None`` otherwise and the search asks the simulator.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+from gideon_cd.pddl.logic import TRUE, And, Atom, Equals, Formula, GroundAction, GroundAtom, Not, conjuncts
+from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.state import State
+from gideon_cd.planners.relaxed import RelaxedTask
+
+
+def _strips_precondition(formula: Formula) -> bool:
+    """Whether ``formula`` is a conjunction of positive atoms and (in)equalities (the grounding decided those)."""
+    if formula == TRUE:
+        return True
+    parts = conjuncts(formula) if isinstance(formula, And) else [formula]
+    return all(isinstance(p, (Atom, Equals)) or (isinstance(p, Not) and isinstance(p.arg, Equals)) for p in parts)
+
+
+def is_strips(sim: Simulator) -> bool:
+    """Whether ``sim``'s task has only STRIPS preconditions, plain effects and a conjunctive positive goal."""
+    task = sim.task
+    for schema in task.actions:
+        if not _strips_precondition(schema.precondition):
+            return False
+        if any(g.variables or g.condition != TRUE for g in schema.effects):
+            return False
+    goal = task.goal
+    return goal == TRUE or all(isinstance(p, Atom) and not p.variables() for p in conjuncts(goal))
+
+
+class GroundedSuccessors:
+    """Applicable actions, successor states and the goal test of a STRIPS task, from its grounding."""
+
+    def __init__(self, sim: Simulator, relaxed: RelaxedTask) -> None:
+        task = sim.task
+        position = {schema.name: i for i, schema in enumerate(task.actions)}
+        self.actions: list[GroundAction] = sorted(relaxed.actions, key=lambda a: (position[a.name], a))
+        static, aid = task.static_predicates, relaxed.atom_id
+        self.atom_id = aid
+        pre_of: list[list[int]] = [[] for _ in relaxed.atoms]
+        counts = []
+        for index, action in enumerate(self.actions):
+            schema = task.action_by_name[action.name]
+            binding = dict(zip(schema.parameter_names, action.args))
+            fluent = {p.ground(binding) for p in conjuncts(schema.precondition) if isinstance(p, Atom)}
+            fluent = {a for a in fluent if a[0] not in static}
+            counts.append(len(fluent))
+            for atom in fluent:
+                pre_of[aid[atom]].append(index)
+        self.pre_count = np.asarray(counts, dtype=np.int64)
+        lengths = np.fromiter((len(r) for r in pre_of), dtype=np.int64, count=len(pre_of))
+        self.pointers = np.zeros(len(pre_of) + 1, dtype=np.int64)
+        np.cumsum(lengths, out=self.pointers[1:])
+        self.flat = np.fromiter((i for r in pre_of for i in r), dtype=np.int64, count=int(self.pointers[-1]))
+        self.sim = sim
+        self._effects: dict[GroundAction, tuple[frozenset[GroundAtom], frozenset[GroundAtom]]] = {}
+        self.goal = frozenset(p.ground({}) for p in conjuncts(task.goal) if isinstance(p, Atom))
+        self.index = {a: i for i, a in enumerate(relaxed.actions)}  # an action's index in the relaxation's list
+        self._delete_ids: dict[GroundAction, tuple[int, ...]] = {}
+
+    def covers(self, state: Iterable[GroundAtom]) -> bool:
+        """Whether every fluent atom of ``state`` is one the grounding reached (else some action it lacks might
+        apply in the states after it)."""
+        static = self.sim.task.static_predicates
+        return all(a in self.atom_id for a in state if a[0] not in static)
+
+    def applicable(self, state: State) -> list[GroundAction]:
+        """The actions applicable in ``state``, in :meth:`Simulator.applicable`'s order."""
+        get = self.atom_id.get
+        ids = np.fromiter((i for i in map(get, state) if i is not None), dtype=np.int64)
+        starts = self.pointers[ids]
+        lengths = self.pointers[ids + 1] - starts
+        total = int(lengths.sum())
+        offsets = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths) + np.arange(total, dtype=np.int64)
+        held = np.bincount(self.flat[offsets], minlength=len(self.actions))
+        actions = self.actions
+        return [actions[i] for i in np.flatnonzero(held == self.pre_count).tolist()]
+
+    def apply(self, state: State, action: GroundAction) -> State:
+        """The state after ``action`` (applicable in ``state``): its deletes, then its adds, as the simulator."""
+        effects = self._effects.get(action)
+        if effects is None:
+            schema = self.sim.task.action_by_name[action.name]
+            binding = dict(zip(schema.parameter_names, action.args))
+            adds = frozenset(a.ground(binding) for g in schema.effects for a in g.adds)
+            deletes = frozenset(a.ground(binding) for g in schema.effects for a in g.deletes)
+            effects = self._effects[action] = (adds, deletes)
+        adds, deletes = effects
+        if not adds and not deletes:
+            return state
+        return State((state - deletes) | adds)
+
+    def goal_reached(self, state: State) -> bool:
+        return self.goal <= state
+
+    def ranks(self, relaxed: RelaxedTask, helpful: list[GroundAction], plan: Iterable[int]) -> dict[GroundAction, int]:
+        """Per helpful action, how many atoms it deletes that the relaxed plan (``plan``: its operators) still
+        needs (a goal, or a precondition of another of its actions) and none of its actions adds back.
+
+        The search tries a state's helpful successors in this order (then the simulator's): one that breaks
+        nothing the relaxed plan relies on usually takes a step along it, so its h_FF is one less; moving the
+        gripper robot away from the balls it is about to pick does not (gripper at 5x: 2,789 -> 1,560
+        evaluations to the same plan length)."""
+        ops, is_goal, index = relaxed.ops, relaxed._is_goal, self.index
+        made: set[int] = set()
+        users: dict[int, set[int]] = {}
+        for o in plan:
+            made.update(ops[o].adds)
+            for q in ops[o].pre:
+                users.setdefault(q, set()).add(ops[o].action)
+        found = {}
+        for action in helpful:
+            own = index[action]
+            broken = 0
+            for d in self._deletes(action):
+                if d not in made and (is_goal[d] or len(users.get(d, ())) > (own in users.get(d, ()))):
+                    broken += 1
+            found[action] = broken
+        return found
+
+    def _deletes(self, action: GroundAction) -> tuple[int, ...]:
+        """The atom ids ``action`` deletes (its static ones aside)."""
+        found = self._delete_ids.get(action)
+        if found is None:
+            schema = self.sim.task.action_by_name[action.name]
+            binding = dict(zip(schema.parameter_names, action.args))
+            atoms = {a.ground(binding) for g in schema.effects for a in g.deletes}
+            found = self._delete_ids[action] = tuple(sorted(self.atom_id[a] for a in atoms if a in self.atom_id))
+        return found
+
+
+class SimulatorSuccessors:
+    """The same interface on the simulator's lifted queries, for the tasks :class:`GroundedSuccessors` does not
+    cover; every helpful action ranks 0 (their order stays the simulator's)."""
+
+    def __init__(self, sim: Simulator) -> None:
+        self.sim = sim
+        self.applicable = sim.applicable
+        self.goal_reached = sim.goal_reached
+
+    def apply(self, state: State, action: GroundAction) -> State:
+        return self.sim.apply(state, action, check=False)
+
+    def ranks(self, relaxed: RelaxedTask, helpful: list[GroundAction], plan: Iterable[int]) -> dict[GroundAction, int]:
+        return dict.fromkeys(helpful, 0)
+
+
+def successors_for(sim: Simulator, relaxed: RelaxedTask, start: State) -> GroundedSuccessors | SimulatorSuccessors:
+    """The search's successors from ``start``: :class:`GroundedSuccessors` where they apply, else the simulator's."""
+    grounded = grounded_successors(sim, relaxed, start)
+    return SimulatorSuccessors(sim) if grounded is None else grounded
+
+
+def grounded_successors(sim: Simulator, relaxed: RelaxedTask, start: State) -> GroundedSuccessors | None:
+    """``relaxed``'s :class:`GroundedSuccessors` for a search from ``start`` where the task and state allow it
+    (module docstring), built once per relaxation; else ``None``."""
+    if relaxed.task is not sim.task or not is_strips(sim):
+        return None
+    found = relaxed._successors
+    if found is None:
+        found = relaxed._successors = GroundedSuccessors(sim, relaxed)
+    return found if found.covers(start) else None

@@ -1,0 +1,80 @@
+"""The search's successors from the grounding (planners/grounded.py) are the simulator's: the same actions in the
+same order, the same states after them, the same goal test; where they cannot be (effects with conditions, a
+state the grounding did not reach) the search asks the simulator."""
+
+from __future__ import annotations
+
+import json
+import random
+
+import pytest
+
+from gideon_cd.data.dpgc import scaled_sizes
+from gideon_cd.data.generator import generate_problems
+from gideon_cd.pddl.simulator import Simulator
+from gideon_cd.pddl.state import State
+from gideon_cd.pddl.task import load_task, parse_task
+from gideon_cd.planners.grounded import GroundedSuccessors, grounded_successors, is_strips
+from gideon_cd.planners.relaxed import RelaxedTask
+from gideon_cd.resources import domain_path, domains_dir, dpgc_dir
+
+STRIPS = ["blocksworld", "ferry", "gripper", "logistics", "miconic", "spanner"]
+
+
+def _sims(domain: str) -> list[Simulator]:
+    example = sorted((domains_dir() / domain / "examples").glob("problem_*.pddl"))[0]
+    config = json.loads((dpgc_dir() / f"{domain}.json").read_text())
+    drawn = next(generate_problems(domain_path(domain), scaled_sizes(config, 2.0), 1, seed=5))
+    text = domain_path(domain).read_text()
+    return [Simulator(load_task(domain_path(domain), example)), Simulator(parse_task(text, drawn.text, cache=False))]
+
+
+@pytest.mark.parametrize("domain", STRIPS)
+def test_grounded_successors_are_the_simulators(domain: str) -> None:
+    for sim in _sims(domain):
+        relaxed = RelaxedTask(sim)
+        grounded = grounded_successors(sim, relaxed, sim.initial_state)
+        assert isinstance(grounded, GroundedSuccessors)
+        rng, state = random.Random(2), sim.initial_state
+        for _ in range(40):
+            actions = sim.applicable(state)
+            assert grounded.applicable(state) == actions
+            assert grounded.goal_reached(state) == sim.goal_reached(state)
+            for action in actions:
+                assert grounded.apply(state, action) == sim.apply(state, action)
+            if not actions:
+                break
+            state = sim.apply(state, rng.choice(actions))
+        goal = State(sim.initial_state | grounded.goal)
+        assert grounded.goal_reached(goal) and sim.goal_reached(goal)
+
+
+def test_tasks_with_conditional_effects_use_the_simulator() -> None:
+    example = sorted((domains_dir() / "joint_bar" / "examples").glob("problem_*.pddl"))[0]
+    sim = Simulator(load_task(domain_path("joint_bar"), example))
+    assert not is_strips(sim)
+    assert grounded_successors(sim, RelaxedTask(sim), sim.initial_state) is None
+
+
+def test_a_state_the_grounding_did_not_reach_uses_the_simulator() -> None:
+    sim = _sims("logistics")[1]
+    relaxed = RelaxedTask(sim)
+    assert grounded_successors(sim, relaxed, sim.initial_state) is not None
+    unknown = State(sim.initial_state | {("in", "nowhere-package", "nowhere-truck")})
+    assert grounded_successors(sim, relaxed, unknown) is None
+
+
+def test_helpful_actions_that_break_the_relaxed_plan_rank_after_those_that_do_not() -> None:
+    sim = _sims("gripper")[1]  # rooms, balls, a robot with two grippers
+    relaxed = RelaxedTask(sim)
+    grounded = grounded_successors(sim, relaxed, sim.initial_state)
+    h, helpful, plan = relaxed.search_evaluate(sim.initial_state)
+    ranks = grounded.ranks(relaxed, helpful, plan)
+    assert set(ranks) == set(helpful)
+    picks = [a for a in helpful if a.name == "pick"]
+    moves = [a for a in helpful if a.name == "move"]
+    assert picks and moves
+    assert all(ranks[a] == 0 for a in picks)  # a ball the relaxed plan carries: it drops it again
+    assert all(ranks[a] > 0 for a in moves)  # leaves the room whose balls the relaxed plan picks up
+    for a in picks:
+        assert relaxed.search_evaluate(grounded.apply(sim.initial_state, a))[0] == h - 1
