@@ -18,7 +18,6 @@ atoms), object fluents, conditional or quantified cost effects and any other met
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Union
 
 from gideon_cd.errors import UnsupportedRequirementError
@@ -42,6 +41,8 @@ _REFUSED = {
     ),
     "preference": "preferences are not supported (requirement :preferences)",
 }
+_FACT_HEADS = frozenset({*_REFUSED, *_CONNECTIVES, "at", "=", "exists", "forall", "when", "increase"})
+_TRIGGERS = frozenset({*_REFUSED, "increase", "=", ":functions", ":metric"})
 
 
 def as_number(value: float | str) -> Number:
@@ -55,50 +56,55 @@ def read_number(token: str) -> Number | None:
     return as_number(token) if _NUMBER.match(token) else None
 
 
-@dataclass(frozen=True)
-class Token:
-    text: str
-    offset: int
-
-
-@dataclass(frozen=True)
 class Node:
-    """A parenthesised list of the text: its items (tokens and lists) and the offset of its ``(``."""
+    """A parenthesised list of the text: its items (token texts and lists) and the offset of its ``(``.
 
-    items: tuple[Token | Node, ...]
-    offset: int
+    A plain class with slots and plain strings for tokens: every problem is walked before it is read, and
+    this keeps the walk a small share of a load."""
+
+    __slots__ = ("items", "offset")
+
+    def __init__(self, items: list[str | Node], offset: int) -> None:
+        self.items = items
+        self.offset = offset
 
     @property
     def head(self) -> str | None:
         first = self.items[0] if self.items else None
-        return first.text if isinstance(first, Token) else None
+        return first if isinstance(first, str) else None
 
-    def words(self) -> list[str] | None:
-        """The items' texts where every item is a token (no nested list), else ``None``."""
-        return [i.text for i in self.items] if all(isinstance(i, Token) for i in self.items) else None
+    def flat(self) -> bool:
+        """Whether every item is a token (no nested list)."""
+        return all(isinstance(item, str) for item in self.items)
 
 
 def read_tree(source: Source) -> Node | None:
     """The text's first top-level list, or ``None`` where the parentheses do not balance (tarski reports that)."""
-    stack: list[tuple[list, int]] = []
+    stack: list[Node] = []
     for text, offset in source.tokens():
         if text == "(":
-            stack.append(([], offset))
+            stack.append(Node([], offset))
         elif text == ")":
             if not stack:
                 return None
-            items, start = stack.pop()
-            node = Node(tuple(items), start)
+            node = stack.pop()
             if not stack:
                 return node
-            stack[-1][0].append(node)
+            stack[-1].items.append(node)
         elif stack:
-            stack[-1][0].append(Token(text, offset))
+            stack[-1].items.append(text)
     return None
 
 
 def check_numeric(source: Source) -> None:
-    """Refuse every numeric construct of ``source`` but action costs, naming its place (see the module docstring)."""
+    """Refuse every numeric construct of ``source`` but action costs, naming its place (see the module docstring).
+
+    Text without a numeric word or a number (most problems) is not walked: tarski refuses what is left (a
+    function term where the domain declares no function).
+    """
+    tokens = source.tokens()
+    if _TRIGGERS.isdisjoint(token for token, _ in tokens) and not any(token[0].isdigit() for token, _ in tokens):
+        return
     tree = read_tree(source)
     if tree is None or tree.head != "define":
         return
@@ -112,7 +118,7 @@ class _Checker:
     def __init__(self, source: Source) -> None:
         self.source = source
 
-    def refuse(self, node: Node | Token, message: str) -> None:
+    def refuse(self, node: Node, message: str) -> None:
         raise self.source.error(message, node.offset, UnsupportedRequirementError)
 
     def section(self, node: Node) -> None:
@@ -136,27 +142,26 @@ class _Checker:
         function = None
         for i, item in enumerate(items):
             if isinstance(item, Node):
-                function = item.head
-            elif item.text.startswith("-") and function is not None:
-                typ = item.text[1:] or (_text(items[i + 1]) if i + 1 < len(items) else "")
+                function = item
+            elif item.startswith("-") and function is not None:
+                typ = item[1:] or (_text(items[i + 1]) if i + 1 < len(items) else "")
                 if typ != "number":
                     self.refuse(
-                        item,
-                        f"the function '{function}' of type {typ} is not supported (requirement :object-fluents); "
-                        "action costs are functions of type number",
+                        function,
+                        f"the function '{function.head}' of type {typ} is not supported (requirement "
+                        ":object-fluents); action costs are functions of type number",
                     )
 
     def action(self, node: Node) -> None:
         items = node.items
         costs: list[Node] = []
         for keyword, value in zip(items, items[1:]):
-            if isinstance(keyword, Token) and keyword.text in (":precondition", ":effect"):
-                effect = keyword.text == ":effect"
-                self.formula(value, effect=effect, nested=False, costs=costs)
+            if keyword in (":precondition", ":effect"):
+                self.formula(value, effect=keyword == ":effect", nested=False, costs=costs)
         if len(costs) > 1:
             self.refuse(costs[1], "an action may have one (increase (total-cost) ...) effect (:action-costs)")
 
-    def formula(self, node: Token | Node, effect: bool, nested: bool, costs: list[Node] | None = None) -> None:
+    def formula(self, node: str | Node, effect: bool, nested: bool, costs: list[Node] | None = None) -> None:
         """Check a precondition, goal or effect (``nested``: inside an effect's ``when`` or ``forall``)."""
         if not isinstance(node, Node) or not node.items:
             return
@@ -172,7 +177,7 @@ class _Checker:
             self.cost(node, effect, nested)
             if costs is not None:
                 costs.append(node)
-        elif node.words() is None:
+        elif not node.flat():
             self.refuse(node, f"a function term in ({head} ...) is not supported (requirement :numeric-fluents)")
 
     def cost(self, node: Node, effect: bool, nested: bool) -> None:
@@ -197,33 +202,27 @@ class _Checker:
                 "such as (road-length ?from ?to) (:action-costs)",
             )
 
-    def fact(self, node: Token | Node) -> None:
+    def fact(self, node: str | Node) -> None:
         """An init fact: an atom, or ``(= (function object...) number)``."""
-        if (
-            isinstance(node, Node)
-            and node.head == "at"
-            and len(node.items) == 3
-            and read_number(str(_text(node.items[1]))) is not None
-        ):
-            self.refuse(node, "timed initial literals are not supported (requirement :timed-initial-literals)")
-        if not isinstance(node, Node) or node.head != "=" or len(node.items) != 3:
-            self.formula(node, effect=False, nested=False)
+        if not isinstance(node, Node):
             return
-        term, value = _text(node.items[1]), _text(node.items[2])
-        if not isinstance(term, list):
-            self.formula(node, effect=False, nested=False)  # (= a b) between objects
-        elif not term or not all(isinstance(word, str) for word in term):
+        items = node.items
+        if node.head not in _FACT_HEADS and node.flat():
+            return  # an atom of objects: the most common fact by far
+        if node.head == "at" and len(items) == 3 and isinstance(items[1], str) and read_number(items[1]) is not None:
+            self.refuse(node, "timed initial literals are not supported (requirement :timed-initial-literals)")
+        if node.head != "=" or len(items) != 3 or not isinstance(items[1], Node):
+            self.formula(node, effect=False, nested=False)  # an atom, or (= a b) between objects
+        elif not items[1].items or not items[1].flat():
             self.refuse(node, "a function's value is given for a term of objects, as (= (road-length l1 l2) 17)")
-        elif not isinstance(value, str) or read_number(value) is None:
+        elif not isinstance(items[2], str) or read_number(items[2]) is None:
             self.refuse(
                 node,
-                f"the value of ({' '.join(term)}) must be a non-negative number (:action-costs; numeric "
+                f"the value of ({' '.join(items[1].items)}) must be a non-negative number (:action-costs; numeric "
                 "fluents are not supported)",
             )
 
 
-def _text(item: Token | Node) -> str | list | None:
+def _text(item: str | Node) -> str | list:
     """A token's text, or a list's items as texts (nested lists as lists)."""
-    if isinstance(item, Token):
-        return item.text
-    return [_text(i) for i in item.items]
+    return item if isinstance(item, str) else [_text(i) for i in item.items]

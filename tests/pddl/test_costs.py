@@ -147,7 +147,7 @@ REFUSED_IN_DOMAIN = [
     ("(link ?from ?to))", "(link ?from ?to) (> (corridor-length ?from ?to) 2))", "(>", "numeric comparison (> ...)"),
     ("(link ?from ?to))", "(link ?from ?to) (= (corridor-length ?from ?to) 2))", "(=", "function term in (= ...)"),
     ("(robot-at ?from)", "(robot-at (where ?from))", "(robot-at", "function term in (robot-at ...)"),
-    ("(corridor-length ?a - room ?b - room) - number", "(where ?p - parcel) - room", "- room", "'where' of type room"),
+    ("(corridor-length ?a - room ?b - room) - number", "(where ?p - parcel) - room", "(where", "'where' of type room"),
 ]
 
 
