@@ -10,6 +10,7 @@ last checkpoint (one every tenth of the run).
 
 from __future__ import annotations
 
+import dataclasses
 import random
 import shutil
 import time
@@ -147,7 +148,8 @@ def train_within(options: LearnOptions, journal: LearnJournal, deadline: float, 
             "train-plan", steps=steps, seconds_per_step=round(per_step, 4), seconds_around=round(around, 1)
         )
         options.progress(f"training: {per_step:.3f} s a step, {around:.0f} s around them, {steps} steps planned")
-    summary = _train(train_config(options, int(plan["steps"])))
+    stop_at = time.time() + (deadline - time.monotonic())  # the steps were planned; the deadline still holds
+    summary = _train(dataclasses.replace(train_config(options, int(plan["steps"])), stop_at=stop_at))
     options.progress(f"training: {summary.steps} steps in {summary.train_seconds:.0f} s")
     return {
         "steps": summary.steps,

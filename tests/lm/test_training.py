@@ -313,6 +313,19 @@ def test_resume_continues_from_the_last_checkpoint(dataset, tmp_path):
     assert [e["resume"] for e in data_events] == [False, True]
 
 
+def test_training_ends_at_stop_at_with_its_model_saved(dataset, tmp_path):
+    """A deadline already passed (``stop_at``, what ``gideon-cd learn``'s budget sets) ends training after its
+    first step of the ten asked for, and the model is saved and plans as at a normal end."""
+    out = tmp_path / "deadline"
+    summary = train(
+        TrainConfig(data=dataset, base="tiny", out=out, max_steps=10, batch_size=4, validity_modes=(), stop_at=0.0)
+    )
+    assert summary.steps == 1
+    problem = domains_dir() / "joint_bar" / "examples" / "problem_00001.pddl"
+    result = plan(domain_path("joint_bar"), problem, model=str(out), mode="state", max_steps=3, fallback=None)
+    assert result.actions and result.report.executable_steps == len(result.actions)
+
+
 def test_bad_dataset_is_reported_with_its_json_path(tmp_path):
     split = tmp_path / "train.json"
     split.write_text(json.dumps([{"instruction": "x", "input": "y"}]))

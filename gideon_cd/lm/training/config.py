@@ -78,6 +78,7 @@ class TrainConfig:
     constrained_loss: bool = False  # the loss sees only the tokens the state constraint allows (attach_allowed)
     unaided_weight: float = 0.0  # with constrained_loss: plus this times the full-vocabulary cross-entropy
     spread_indices: bool = False  # add a copy of each record with its object indices redrawn (spread_indices)
+    stop_at: float | None = None  # a time.time() after which training ends at the next step, saved as at its end
 
     def resolved(self) -> TrainConfig:
         """A copy with every ``None`` default filled in for this base."""

@@ -94,8 +94,9 @@ def measure_validity(
 def training_callbacks(
     log: JsonlLog, validity_records, tokenizer, cfg: TrainConfig, metadata: ModelMetadata, free_max_new_tokens: int
 ) -> list:
-    """The Trainer callbacks of a run: every log entry into ``log``, and validity after each evaluation
-    (``free_max_new_tokens`` bounds free mode, whose early models may never end a plan)."""
+    """The Trainer callbacks of a run: every log entry into ``log``, validity after each evaluation
+    (``free_max_new_tokens`` bounds free mode, whose early models may never end a plan), and the end at
+    ``cfg.stop_at``."""
     from transformers import TrainerCallback
 
     class LogCallback(TrainerCallback):
@@ -136,4 +137,12 @@ def training_callbacks(
             loss = f"val loss {entry['val_loss']:.4f}" if "val_loss" in entry else "no val loss"
             print(f"[validity] step {state.global_step}: {loss}; valid plans: {summary or 'not measured'}", flush=True)
 
-    return [LogCallback(), ValidityCallback()]
+    class StopAtCallback(TrainerCallback):
+        """End training after the step during which ``cfg.stop_at`` passed (a budget's end): the model is saved
+        as at the end of its steps, so a run under a deadline (``gideon-cd learn``) keeps it."""
+
+        def on_step_end(self, args, state, control, **kwargs):
+            if cfg.stop_at is not None and time.time() >= cfg.stop_at:
+                control.should_training_stop = True
+
+    return [LogCallback(), ValidityCallback(), StopAtCallback()]
