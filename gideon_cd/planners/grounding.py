@@ -437,22 +437,50 @@ def grounding_bound(sim: Simulator, cap: int | None = None, budget: Budget | Non
                 free *= len(task.objects_of(typ))
         if free == 0:
             continue
-        joined = tuple((n, t) for n, t in schema.parameters if n in bound)
-        if not joined:
-            total += free
-        else:
-            count = 0
-            room = None if cap is None else (cap - total) // free + 1  # bindings past which the cap is passed
-            for i, _ in enumerate(Query(sim, joined, And(tuple(atoms))).solutions(facts, {})):
-                count += 1
-                if budget is not None and not i % CHECK_EVERY:
-                    budget.check("counting the ground actions")
-                if room is not None and count >= room:
-                    break
-            total += count * free
+        room = None if cap is None else (cap - total) // free + 1  # bindings past which the cap is passed
+        total += _static_bindings(sim, schema.parameters, atoms, facts, room, budget) * free
         if cap is not None and total > cap:
             return total
     return total
+
+
+def _static_bindings(
+    sim: Simulator, parameters: tuple[tuple[str, str], ...], atoms: list[Atom], facts: State, room: int | None, budget
+) -> int:
+    """How many bindings of ``parameters``' variables in ``atoms`` the static ``facts`` allow (stopping at ``room``).
+
+    The atoms fall into groups that share no variable (logistics' ``(obj ?o) (truck ?t) (location ?l)``: three),
+    and the count is the product of each group's own, so only the bindings within a group are enumerated,
+    never their cross product (which at 10x logistics was a few million bindings, seconds of a plan's start).
+    """
+    count = 1
+    for group in _variable_groups(atoms):
+        names = {v for a in group for v in a.variables()}
+        joined = tuple((n, t) for n, t in parameters if n in names)
+        found = 0
+        limit = None if room is None else -(-room // count)  # the group's count past which the product passes room
+        for i, _ in enumerate(Query(sim, joined, And(tuple(group))).solutions(facts, {})):
+            found += 1
+            if budget is not None and not i % CHECK_EVERY:
+                budget.check("counting the ground actions")
+            if limit is not None and found >= limit:
+                break
+        count *= found
+        if count == 0 or (room is not None and count >= room):
+            return count
+    return count
+
+
+def _variable_groups(atoms: list[Atom]) -> list[list[Atom]]:
+    """``atoms`` in groups connected by shared variables, each group in the atoms' order, groups by first atom."""
+    groups: list[tuple[set[str], list[Atom]]] = []
+    for atom in atoms:
+        names = set(atom.variables())
+        touching = [g for g in groups if g[0] & names]
+        merged = (names.union(*(g[0] for g in touching)), [a for g in touching for a in g[1]] + [atom])
+        groups = [g for g in groups if not g[0] & names] + [merged]
+    order = {id(a): i for i, a in enumerate(atoms)}
+    return sorted((sorted(g[1], key=lambda a: order[id(a)]) for g in groups), key=lambda g: order[id(g[0])])
 
 
 def grounding_too_large(task, what: str, limit: int) -> LimitError:

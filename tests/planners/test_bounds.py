@@ -88,6 +88,40 @@ def test_the_bound_counts_every_action_and_static_facts_keep_it_tight() -> None:
     assert grounding_bound(Simulator(blocks_problem(100))) == 2 * 100 + 2 * 100 * 100
 
 
+def naive_bound(sim: Simulator) -> int:
+    """The bound's definition, counted by one query over every static atom of each schema (their cross product)."""
+    from gideon_cd.pddl.logic import And, Atom, conjuncts
+    from gideon_cd.pddl.query import Query
+    from gideon_cd.pddl.state import State
+    from gideon_cd.planners.grounding import relax
+
+    task = sim.task
+    facts = State(a for a in task.init if a[0] in task.static_predicates)
+    total = 0
+    for schema in task.actions:
+        parts = conjuncts(relax(schema.precondition))
+        atoms = [p for p in parts if isinstance(p, Atom) and p.predicate in task.static_predicates]
+        bound = {v for a in atoms for v in a.variables()}
+        joined = tuple((n, t) for n, t in schema.parameters if n in bound)
+        count = sum(1 for _ in Query(sim, joined, And(tuple(atoms))).solutions(facts, {})) if atoms else 1
+        for name, typ in schema.parameters:
+            if name not in bound:
+                count *= len(task.objects_of(typ))
+        total += count
+    return total
+
+
+def test_the_bound_counts_groups_of_static_atoms_apart_as_their_cross_product_would() -> None:
+    """Static atoms that share no variable are counted apart and multiplied: the same bound as one join over all,
+    and a cap below it still stops the count above the cap."""
+    for domain in ("blocksworld", "gripper", "logistics", "ferry", "miconic", "spanner", "joint_bar"):
+        for task in examples(domain):
+            sim = Simulator(task, budget=UNLIMITED)
+            exact = naive_bound(sim)
+            assert grounding_bound(sim) == exact, domain
+            assert grounding_bound(sim, cap=exact // 2) > exact // 2, domain
+
+
 def test_conditional_effects_count_towards_the_limit_while_grounding() -> None:
     """The bound counts actions; a ``forall`` effect multiplies what each holds, so the grounder counts those too."""
     task = examples("joint_bar")[0]
