@@ -2,7 +2,8 @@
 
 The model writes greedily in state mode, its first action streamed at once. A walk that ends without
 the goal (its step limit, a dead end, its share of the time limit: :data:`WALK_SHARE`, or
-:data:`STALL_STEPS` steps without a better h_FF: :class:`Progress`) hands the time left to the
+:data:`STALL_STEPS` steps without a better h_FF, or a pace too slow to reach the goal in its share:
+:class:`Progress`) hands the time left to the
 builtin lazy best-first h_FF search with helpful actions
 (:func:`gideon_cd.planners.builtin.search_from`), from the state the walk reached: the steps already
 streamed stay a valid prefix and the search's steps come after them, all executable by construction.
@@ -62,11 +63,26 @@ class Progress:
     def __init__(self) -> None:
         self.best, self.since = INF, 0
 
-    def stalled(self, sim: Simulator, state: State) -> bool:
-        """Take the walk's new ``state``: whether :data:`STALL_STEPS` steps have gone by without a new best h_FF."""
+    def stalled(self, sim: Simulator, state: State, pace: Pace | None = None) -> bool:
+        """Take the walk's new ``state``: whether :data:`STALL_STEPS` steps have gone by without a new best h_FF,
+        or (``pace`` given) the walk is too slow to end in its time: at the seconds its steps have taken each,
+        the h_FF steps left would outlast the walk's time left, so the search gets that time instead (at 10x
+        blocksworld a step of the walk took about 1 s, at 10x logistics 15 s, where the search expands
+        hundreds of states a second)."""
         h, _ = evaluation(sim, state)
         self.best, self.since = (h, 0) if h < self.best else (self.best, self.since + 1)
-        return self.since >= STALL_STEPS
+        if self.since >= STALL_STEPS:
+            return True
+        return pace is not None and pace.steps > 0 and h < INF and h * pace.elapsed_s / pace.steps > pace.left_s
+
+
+@dataclass(frozen=True)
+class Pace:
+    """How far a walk has come in its time: steps taken, seconds since the plan began, seconds of its share left."""
+
+    steps: int
+    elapsed_s: float
+    left_s: float
 
 
 def hands_over(context: PlanContext, walk: PlanResult) -> bool:

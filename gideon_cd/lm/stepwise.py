@@ -9,7 +9,7 @@ from dataclasses import replace
 from gideon_cd.decoding.modes import Mode
 from gideon_cd.errors import WorkStopped
 from gideon_cd.lm.context import PlanContext
-from gideon_cd.lm.fallback import Progress, falls_back, walk_time_limit
+from gideon_cd.lm.fallback import Pace, Progress, falls_back, walk_time_limit
 from gideon_cd.lm.generation import GenerationRun
 from gideon_cd.lm.prompts import LINE_FORMATS, build_prompt, helpful_set
 from gideon_cd.lm.results import PlannedStep, PlanResult, Status, last_result
@@ -25,8 +25,8 @@ class StepwiseRun:
     the whole plan. The plan ends when the goal holds (checked before each call, so the
     model is never asked past it), at a dead end, at ``max_steps``, at its time limit (where a fallback
     search may follow, its share of it: :func:`gideon_cd.lm.fallback.walk_time_limit`; and there once its
-    h_FF stops improving: :class:`gideon_cd.lm.fallback.Progress`), or (free and grammar
-    modes) at the first line that is not an applicable action, which makes it ``invalid``.
+    h_FF stops improving or its pace cannot reach the goal in its time: :class:`gideon_cd.lm.fallback.Progress`),
+    or (free and grammar modes) at the first line that is not an applicable action, which makes it ``invalid``.
     """
 
     def __init__(self, context: PlanContext):
@@ -69,7 +69,9 @@ class StepwiseRun:
         ctx = self.context
         fmt = ctx.loaded.prompt_format
         try:  # the prompt's helpful line and the pruning ground and evaluate the task, under the plan's budget
-            if self.progress is not None and self.progress.stalled(self.sim, self.state):
+            elapsed = time.monotonic() - ctx.start
+            pace = None if remaining is None else Pace(len(self.actions), elapsed, remaining)
+            if self.progress is not None and self.progress.stalled(self.sim, self.state, pace):
                 self.ended, self.over = Status.STALLED, True
                 return None
             prompt = build_prompt(ctx.sim.task, fmt, self.state, self.sim, constant_facts=ctx.constant_facts)

@@ -117,7 +117,10 @@ def evaluation(sim: Simulator, state: State) -> tuple[float, list[GroundAction]]
     A step's ranked line evaluates the state and each helpful action's successor, and the
     next steps meet most of those states again (the one chosen, the one undone, the same
     move made in another order): at 3x gripper and ferry 56-66 % of the evaluations were
-    repeats. The value is the same either way; only the time differs.
+    repeats. The value is the same either way; only the time differs. It is the search's evaluation
+    (:meth:`RelaxedTask.search_evaluate`): on tasks of :data:`~gideon_cd.planners.relaxed.ARRAY_MIN_OPS`
+    operators and more (far past the bundled model's training sizes) the array form, 2-3x faster there,
+    whose h_FF may differ by a tie; below, :meth:`RelaxedTask.evaluate`'s values exactly.
     """
     kept = _EVALUATIONS.get(sim)
     if kept is None:
@@ -126,7 +129,8 @@ def evaluation(sim: Simulator, state: State) -> tuple[float, list[GroundAction]]
     if found is not None:
         kept.move_to_end(state)
         return found
-    found = relaxed_task(sim).evaluate(state)
+    h, helpful, _ = relaxed_task(sim).search_evaluate(state)  # on large tasks the array form, as the search's
+    found = (h, helpful)
     if EVALUATIONS_KEPT > 0:
         kept[state] = found
         if len(kept) > EVALUATIONS_KEPT:

@@ -418,6 +418,19 @@ def test_the_fallback_keeps_to_the_time_limit_and_stops_at_once_when_cancelled()
     assert plan(BLOCKS, BLOCKS_PROBLEM, max_steps=2, time_limit=0.0).status == "timeout"
 
 
+def test_a_walk_too_slow_to_reach_the_goal_in_its_time_hands_over():
+    """At the seconds a step has taken so far, the h_FF steps left must fit in the walk's time left."""
+    from gideon_cd.lm.fallback import Pace, Progress
+    from gideon_cd.planners.helpful import evaluation
+
+    sim = Simulator(load_task(BLOCKS, BLOCKS_PROBLEM))
+    h, _ = evaluation(sim, sim.initial_state)
+    assert h > 1
+    assert not Progress().stalled(sim, sim.initial_state, Pace(steps=2, elapsed_s=1.0, left_s=h / 2 + 0.1))
+    assert Progress().stalled(sim, sim.initial_state, Pace(steps=2, elapsed_s=1.0, left_s=h / 2 - 0.1))
+    assert not Progress().stalled(sim, sim.initial_state, Pace(steps=0, elapsed_s=9.0, left_s=0.1))  # no step yet
+
+
 def test_a_walk_whose_h_ff_stops_improving_stalls_and_a_better_state_resets_the_count():
     from gideon_cd.lm.fallback import STALL_STEPS, Progress
     from gideon_cd.planners.builtin import search_from
