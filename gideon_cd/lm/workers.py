@@ -150,7 +150,8 @@ class _Pool:
             worker.started = True
             self._waiting.append(worker)
             all_up = all(w.started for w in self._workers)
-            for asking in [w for w in self._waiting if all_up or w.taken < self._early_share]:
+            ready = [w for w in self._waiting if all_up or w.taken < self._early_share]
+            for asking in sorted(ready, key=lambda w: w.taken):  # the one with the fewest problems first
                 taken = next(self._source, None)  # also once stopped: each problem gets its cancelled result
                 asking.send(("end",) if taken is None else ("problem", *taken))
                 asking.taken += 1
