@@ -223,7 +223,7 @@ def _stepwise_rounds(prepared: _Preparing, batch_size: int) -> Iterator[Event]:
             if step is None:
                 if lite is not None:
                     lite.release(index)
-                for item in plan.completed(plan.to_user(run.result())):
+                for item in plan.completed(run.result()):
                     yield index, item
             else:
                 steps.append((index, plan, run, step))
@@ -257,7 +257,7 @@ def _whole_plan_groups(prepared: _Preparing, batch_size: int) -> Iterator[Event]
         for (index, plan, _), result in zip(group, generate_rows([g[2] for g in group])):
             for i, action in enumerate(result.actions):
                 yield index, plan.to_user(PlannedStep(i, action, result.action_times_s[i]))
-            for item in plan.completed(plan.to_user(result)):
+            for item in plan.completed(result):
                 yield index, item
 
 

@@ -205,7 +205,7 @@ class PreparedPlan:
         if isinstance(item, PlannedStep):
             return item if view.renaming is None else replace(item, action=view.action_to_user(item.action))
         # shortened on the model's view, whose simulator keeps the successors its decoding expanded on the way
-        item = self.shortened(item, self.context.sim, self.context.state)
+        item = self.shortened(item)
         if view.renaming is not None:
             actions = [view.action_to_user(a) for a in item.actions]
             report = replay(self.user_sim, actions, self.user_state)
@@ -218,13 +218,12 @@ class PreparedPlan:
         sim = self.context.sim
         return sim if self.view.renaming is None else Simulator(self.task, budget=sim.budget)
 
-    def shortened(self, result: PlanResult, sim: Simulator | None = None, state: State | None = None) -> PlanResult:
-        """``result`` without the actions its goal does not need, if the options ask for that and it is solved;
-        its time includes the shortening. ``sim`` and ``state``: the task and initial state the result's actions
-        are in (default: the user's)."""
+    def shortened(self, result: PlanResult) -> PlanResult:
+        """``result`` (on the model's view) without the actions its goal does not need, if the options ask for that
+        and it is solved; its time includes the shortening."""
         if not (self.context.options.shorten and result.solved):
             return result
-        sim, state = (self.user_sim, self.user_state) if sim is None else (sim, state)
+        sim, state = self.context.sim, self.context.state
         start = time.monotonic()
         steps = shortened_steps(sim, result.actions, state)
         if len(steps) == len(result.actions):
@@ -256,28 +255,34 @@ class PreparedPlan:
         return "\n".join(lines)
 
     def in_user_names(self, items: Iterator[PlannedStep | PlanResult]) -> Iterator[PlannedStep | PlanResult]:
-        """``items`` (made on the model's view) as the caller gets them: :meth:`to_user`, then :meth:`completed`."""
+        """``items`` (made on the model's view) as the caller gets them: steps by :meth:`to_user`, the result by
+        :meth:`completed`."""
         for item in items:
             if isinstance(item, PlannedStep):
                 yield self.to_user(item)
             else:
-                yield from self.completed(self.to_user(item))
+                yield from self.completed(item)
 
     def completed(self, result: PlanResult) -> Iterator[PlannedStep | PlanResult]:
-        """The plan's last items from its result in the user's names (as :meth:`to_user` gives it): where the walk
-        ended short of the goal with time left, the fallback search's steps and the plan it completes
-        (:func:`gideon_cd.lm.fallback.planned_on`, shortened as the options ask); else the result itself.
-        Either way a solved result says which part found it (``found_by``)."""
+        """The plan's last items from its result on the model's view, in the user's names (:meth:`to_user`, which
+        also shortens): where the walk ended short of the goal with time left, the fallback search's steps and
+        the plan it completes (:func:`gideon_cd.lm.fallback.planned_on`); else the result itself. Either way a
+        solved result says which part found it (``found_by``).
+
+        The search runs on the model's view too: its simulator has the grounding and the successors the walk's
+        prompts built (at 10x logistics the grounding alone took 10 s), and the view is the user's task renamed.
+        """
         if result.solved:
-            yield replace(result, found_by=FoundBy.MODEL)
+            yield self.to_user(replace(result, found_by=FoundBy.MODEL))
             return
-        if not hands_over(self.context, result):
-            yield result
+        ctx = self.context
+        if not hands_over(ctx, result):
+            yield self.to_user(result)
             return
-        initial = self.user_sim.initial_state if self.user_state is None else self.user_state
-        restart = bool(self.context.options.restart_search)
-        for item in planned_on(self.user_sim, result, initial, self.context.start, restart=restart):
-            yield item if isinstance(item, PlannedStep) else self.shortened(item)
+        initial = ctx.sim.initial_state if ctx.state is None else ctx.state
+        restart = bool(ctx.options.restart_search)
+        for item in planned_on(ctx.sim, result, initial, ctx.start, restart=restart):
+            yield self.to_user(item)
 
 
 def prepare_plan(

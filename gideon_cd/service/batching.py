@@ -49,7 +49,7 @@ class _Row:
     def cancel(self) -> None:
         """End the plan where it is, as a cancelled one (its client is gone, or the server stops)."""
         self.run.ended, self.run.over = Status.CANCELLED, True
-        self.finish(self.plan.to_user(self.run.result()))
+        self.finish(self.run.result())
 
 
 class Batcher:
@@ -68,7 +68,8 @@ class Batcher:
         self.largest_round = 0
 
     def plan(self, plan: PreparedPlan, emit: Callable[[PlannedStep], None], stop_event: threading.Event) -> PlanResult:
-        """Plan ``plan`` as a row of the batch: ``emit`` each step, return the result (or raise its error)."""
+        """Plan ``plan`` as a row of the batch: ``emit`` each step (in the user's names), return the walk's result on
+        the model's view, for :meth:`PreparedPlan.completed` (or raise its error)."""
         self._ensure_started()
         row = _Row(plan, emit, stop_event)
         self._incoming.put(row)
@@ -139,7 +140,7 @@ class Batcher:
             try:
                 step = row.run.next_step()
                 if step is None:
-                    row.finish(row.plan.to_user(row.run.result()))
+                    row.finish(row.run.result())
                     continue
             except Exception as exc:  # this row's own failure (building its prompt): only it fails
                 row.finish(error=exc)
