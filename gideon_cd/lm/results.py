@@ -31,7 +31,7 @@ class Status(StrEnum):
     TIMEOUT = "timeout"  # time_limit ran out
     UNSOLVABLE = "unsolvable"  # search mode: no plan within max_steps; the fallback: none from the start at all
     NODE_LIMIT = "node-limit"  # search mode: max_nodes nodes expanded without reaching the goal
-    STALLED = "stalled"  # state mode with a fallback: the walk's h_FF stopped improving (lm.fallback.Progress)
+    STALLED = "stalled"  # state mode with a fallback: its h_FF stopped improving or its pace was too slow (Progress)
 
 
 STATUSES: tuple[Status, ...] = tuple(Status)
