@@ -158,17 +158,7 @@ def relaxed_plan_value(
     """h_FF (the relaxed plan's distinct actions), the helpful actions and the relaxed plan's operators from each
     atom's cost and achiever (costs 0: the state's atoms, no achiever used); the plan goes back from the goals."""
     ops = relaxed.ops
-    chosen: set[int] = set()
-    marked = [False] * len(cost)
-    stack = [g for g in relaxed.goal_ids if cost[g] > 0]
-    while stack:
-        p = stack.pop()
-        if marked[p]:
-            continue
-        marked[p] = True
-        o = achiever[p]
-        chosen.add(o)
-        stack.extend(q for q in ops[o].pre if cost[q] > 0 and not marked[q])
+    chosen = relaxed._relaxed_plan(cost, achiever)  # the one extraction, back from the goals
     actions = {ops[o].action for o in chosen}
     names = relaxed.actions  # sorted: the order of their indices is theirs (and integers compare faster)
     helpful = [names[a] for a in sorted(ops[o].action for o in chosen if all(cost[q] == 0 for q in ops[o].pre))]
