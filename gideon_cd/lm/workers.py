@@ -127,7 +127,6 @@ class _Pool:
         self._source = enumerate(problems)
         # before every worker is up, each is served at most its share: the first up would take every row
         self._early_share = len(problems) // workers if isinstance(problems, Sized) else 0
-        self._waiting: list[_Worker] = []  # workers that asked for a problem and wait for the answer
         self._stopped = False
         self.running = workers
 
@@ -146,16 +145,10 @@ class _Pool:
         kind = message[0]
         if kind == "event":
             yield message[1], message[2]
-        elif kind == "want":
+        elif kind == "want":  # ("want", n): n more rows of the worker's are free
             worker.started = True
-            self._waiting.append(worker)
-            all_up = all(w.started for w in self._workers)
-            ready = [w for w in self._waiting if all_up or w.taken < self._early_share]
-            for asking in sorted(ready, key=lambda w: w.taken):  # the one with the fewest problems first
-                taken = next(self._source, None)  # also once stopped: each problem gets its cancelled result
-                asking.send(("end",) if taken is None else ("problem", *taken))
-                asking.taken += 1
-                self._waiting.remove(asking)
+            worker.wanted += message[1]
+            self._serve()
         elif kind == "error":
             raise message[1]
         elif kind == "done":
@@ -163,6 +156,25 @@ class _Pool:
             self.running -= 1
         elif not worker.done:  # "exit": its output closed before it said it was done
             raise InternalError(f"plan_many worker {worker.number} exited with code {worker.process.wait()}")
+
+    def _serve(self) -> None:
+        """Hand out problems one at a time, each to the asking worker with the fewest so far.
+
+        Until every worker is up, each is served at most its early share: the first up would take every row.
+        A worker asks for all its free rows at once, so one that comes up late is seen wanting them all and is
+        served before the rows of one that started earlier, which keeps the workers' shares even.
+        """
+        all_up = all(w.started for w in self._workers)
+        while ready := [w for w in self._workers if w.wanted and (all_up or w.taken < self._early_share)]:
+            asking = min(ready, key=lambda w: w.taken)
+            taken = next(self._source, None)  # also once stopped: each problem gets its cancelled result
+            if taken is None:
+                asking.send(("end",))
+                asking.wanted = 0
+            else:
+                asking.send(("problem", *taken))
+                asking.taken += 1
+                asking.wanted -= 1
 
     def close(self) -> None:
         for worker in self._workers:  # all told first, then waited for: they wind down side by side
@@ -184,7 +196,7 @@ class _LocalWorker:
     process's start-up (imports: about 0.5 CPU s) and its memory."""
 
     def __init__(self, number: int, setup: dict[str, Any], messages: queue.Queue) -> None:
-        self.number, self.done, self.started, self.taken = number, False, False, 0
+        self.number, self.done, self.started, self.taken, self.wanted = number, False, False, 0, 0
         self._incoming: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         self._thread = threading.Thread(
@@ -224,7 +236,7 @@ class _Worker:
     """One worker process, and the thread that reads its messages into the parent's queue."""
 
     def __init__(self, number: int, setup: bytes, messages: queue.Queue) -> None:
-        self.number, self.done, self.started, self.taken = number, False, False, 0
+        self.number, self.done, self.started, self.taken, self.wanted = number, False, False, 0, 0
         package_root = str(Path(__file__).resolve().parents[2])  # the gideon_cd this process runs, not another one
         path = os.pathsep.join(p for p in (package_root, os.environ.get("PYTHONPATH", "")) if p)
         self.process = subprocess.Popen(
@@ -316,13 +328,14 @@ def _worker_main() -> None:
 def _plan_handed_over(send: Callable[[tuple], None], incoming: queue.Queue, setup: dict, stop: threading.Event):
     """``stream_plan_many`` over the problems the parent hands over one by one, as rows free up; parent's indices.
     ``send`` gives the parent a message (the process's output, or the parent's queue for the calling process)."""
-    from gideon_cd.lm.batch import stream_plan_many
+    from gideon_cd.lm.batch import DEFAULT_BATCH_SIZE, stream_plan_many
 
     indices: list[int] = []  # the parent's index of each problem taken, in the order taken
+    rows = setup["options"].get("batch_size", DEFAULT_BATCH_SIZE)
 
     def handed_over() -> Iterator[Any]:
+        send(("want", rows))  # every row is free at first: asked for at once, so the parent sees how many
         while True:
-            send(("want",))
             taken = incoming.get()
             if taken is None:
                 return
@@ -330,6 +343,8 @@ def _plan_handed_over(send: Callable[[tuple], None], incoming: queue.Queue, setu
                 raise InternalError(f"plan_many worker: cannot read the problem sent to it: {taken}")
             indices.append(taken[0])
             yield taken[1]
+            if len(indices) >= rows:  # past the first rows, the next one asked for is the one a freed row wants
+                send(("want", 1))
 
     events = stream_plan_many(handed_over(), setup["model"], stop_event=stop, workers=1, **setup["options"])
     for local, item in events:  # workers=1: this process plans what it is handed, it starts no workers of its own
