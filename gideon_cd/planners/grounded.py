@@ -16,6 +16,7 @@ only from a state whose fluent atoms the grounding reached; :func:`grounded_succ
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterable
 
 import numpy as np
@@ -57,12 +58,14 @@ class GroundedSuccessors:
         self.atom_id = aid
         pre_of: list[list[int]] = [[] for _ in relaxed.atoms]
         counts = []
+        self._pre: dict[GroundAction, frozenset[GroundAtom]] = {}  # each action's fluent preconditions
         for index, action in enumerate(self.actions):
             schema = task.action_by_name[action.name]
             binding = dict(zip(schema.parameter_names, action.args))
             fluent = {p.ground(binding) for p in conjuncts(schema.precondition) if isinstance(p, Atom)}
             fluent = {a for a in fluent if a[0] not in static}
             counts.append(len(fluent))
+            self._pre[action] = frozenset(fluent)
             for atom in fluent:
                 pre_of[aid[atom]].append(index)
         self.pre_count = np.asarray(counts, dtype=np.int64)
@@ -74,6 +77,7 @@ class GroundedSuccessors:
         self._effects: dict[GroundAction, tuple[frozenset[GroundAtom], frozenset[GroundAtom]]] = {}
         self.goal = frozenset(p.ground({}) for p in conjuncts(task.goal) if isinstance(p, Atom))
         self.index = {a: i for i, a in enumerate(relaxed.actions)}  # an action's index in the relaxation's list
+        self._order = {a: i for i, a in enumerate(self.actions)}.__getitem__
         self._delete_ids: dict[GroundAction, tuple[int, ...]] = {}
 
     def covers(self, state: Iterable[GroundAtom]) -> bool:
@@ -96,6 +100,13 @@ class GroundedSuccessors:
 
     def apply(self, state: State, action: GroundAction) -> State:
         """The state after ``action`` (applicable in ``state``): its deletes, then its adds, as the simulator."""
+        adds, deletes = self._effects_of(action)
+        if not adds and not deletes:
+            return state
+        return State((state - deletes) | adds)
+
+    def _effects_of(self, action: GroundAction) -> tuple[frozenset[GroundAtom], frozenset[GroundAtom]]:
+        """``action``'s adds and deletes (ground atoms), kept."""
         effects = self._effects.get(action)
         if effects is None:
             schema = self.sim.task.action_by_name[action.name]
@@ -103,10 +114,70 @@ class GroundedSuccessors:
             adds = frozenset(a.ground(binding) for g in schema.effects for a in g.adds)
             deletes = frozenset(a.ground(binding) for g in schema.effects for a in g.deletes)
             effects = self._effects[action] = (adds, deletes)
-        adds, deletes = effects
-        if not adds and not deletes:
-            return state
-        return State((state - deletes) | adds)
+        return effects
+
+    def lookahead(self, relaxed: RelaxedTask, state: State, plan: Iterable[int]) -> list[tuple[GroundAction, State]]:
+        """The relaxed plan (``plan``: its operators) carried out in the real task from ``state`` as far as it goes.
+
+        Step by step, of its actions left that apply and add something, the first (in the grounding's order)
+        that deletes nothing the goal or another of them needs (unless a third adds it back) is applied; where
+        each such action breaks something, the one after which most of the others apply (the ferry sails where
+        the car it holds goes). It stops when none applies. Where relaxed plans are nearly real ones (transport,
+        lifts), one evaluation buys many steps, as YAHSP's lookahead states do. Returns each action with the
+        state after it, without the detours that come back to a state on the way.
+        """
+        ops, names = relaxed.ops, relaxed.actions
+        left = sorted({names[ops[o].action] for o in plan}, key=self._order)
+        needed = Counter(self.goal)  # per atom: the goal, and the actions left that need it
+        made: Counter = Counter()  # per atom: the actions left that add it
+        users: dict[GroundAtom, list[GroundAction]] = {}
+        for action in left:
+            needed.update(self._pre[action])
+            made.update(self._effects_of(action)[0])
+            for atom in self._pre[action]:
+                users.setdefault(atom, []).append(action)
+        taken, current, remaining = [], state, set(left)
+        seen = {state: 0}  # each state on the way: how many steps lead to it
+        while chosen := self._next_step(left, current, needed, made, (users, remaining)):
+            left.remove(chosen)
+            remaining.discard(chosen)
+            needed.subtract(self._pre[chosen])
+            made.subtract(self._effects_of(chosen)[0])
+            current = self.apply(current, chosen)
+            if current in seen:  # a detour back to a state on the way (a block picked up and put down): cut
+                del taken[seen[current] :]
+            else:
+                taken.append((chosen, current))
+                seen[current] = len(taken)
+                if self.goal <= current:
+                    break
+        return taken
+
+    def _next_step(
+        self, left: list[GroundAction], state: State, needed: Counter, made: Counter, users: tuple
+    ) -> GroundAction | None:
+        """:meth:`lookahead`'s next action, or ``None``; ``users``: per atom, the actions left that need it, and
+        the set of those left."""
+        breaking = []
+        for action in left:
+            pre = self._pre[action]
+            adds, deletes = self._effects_of(action)
+            if not pre <= state or adds <= state:
+                continue
+            if all(needed[d] - (d in pre) <= 0 or made[d] - (d in adds) > 0 for d in deletes & state):
+                return action
+            breaking.append(action)
+        if len(breaking) < 2:
+            return breaking[0] if breaking else None
+        return max(breaking, key=lambda a: self._enabled(a, state, users))
+
+    def _enabled(self, action: GroundAction, state: State, users: tuple) -> int:
+        """How many of the actions left apply after ``action`` that did not before it."""
+        by_atom, remaining = users
+        adds, deletes = self._effects_of(action)
+        after = (state - deletes) | adds
+        new = {b for atom in adds - state for b in by_atom.get(atom, ()) if b in remaining and b != action}
+        return sum(self._pre[b] <= after for b in new)
 
     def goal_reached(self, state: State) -> bool:
         return self.goal <= state

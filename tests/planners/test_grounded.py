@@ -78,3 +78,39 @@ def test_helpful_actions_that_break_the_relaxed_plan_rank_after_those_that_do_no
     assert all(ranks[a] > 0 for a in moves)  # leaves the room whose balls the relaxed plan picks up
     for a in picks:
         assert relaxed.search_evaluate(grounded.apply(sim.initial_state, a))[0] == h - 1
+
+
+@pytest.mark.parametrize("domain", STRIPS)
+def test_lookahead_steps_apply_in_turn_and_never_come_back(domain: str) -> None:
+    """The relaxed plan's lookahead gives the simulator's states, each step applicable where it is taken, no state
+    twice (the start included), and it stops at the goal."""
+    for sim in _sims(domain):
+        relaxed = RelaxedTask(sim)
+        grounded = grounded_successors(sim, relaxed, sim.initial_state)
+        state = sim.initial_state
+        for _ in range(5):
+            _, _, plan = relaxed.search_evaluate(state)
+            steps = grounded.lookahead(relaxed, state, plan)
+            seen = {state}
+            for action, after in steps:
+                assert sim.is_applicable(state, action)
+                assert sim.apply(state, action) == after
+                assert after not in seen
+                seen.add(after)
+                state = after
+            assert all(not sim.goal_reached(s) for _, s in steps[:-1])
+            if not steps or sim.goal_reached(state):
+                break
+
+
+def test_lookahead_takes_many_steps_an_evaluation_on_transport() -> None:
+    """On ferry at 5x the training size the greedy search evaluates fewer states than its plan has steps: each
+    lookahead state carries the relaxed plan several real steps on (without it, at least one evaluation a step)."""
+    from gideon_cd.planners.builtin import BuiltinPlanner
+
+    config = json.loads((dpgc_dir() / "ferry.json").read_text())
+    drawn = next(generate_problems(domain_path("ferry"), scaled_sizes(config, 5.0), 1, seed=11))
+    task = parse_task(domain_path("ferry").read_text(), drawn.text, cache=False)
+    result = BuiltinPlanner(weight=None, eliminate=False).solve(task, time_limit=60)
+    assert result.solved
+    assert result.stats["evaluated"] < len(result.plan) / 2
