@@ -30,6 +30,8 @@ from collections.abc import Sequence
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator, State
 
+REPLAY_CHECK_EVERY = 32  # replayed steps between two looks at the budget
+
 Step = tuple[GroundAction, int]  # an action, and the position of the written action it stands for
 
 
@@ -93,12 +95,16 @@ def _replay_skipping(
     with the state after each one kept, if the goal holds at its end; else ``None``.
 
     Once the replay is back on the plan's own path (the state after a step is the one the plan had
-    there), the rest is the plan's own and reaches the goal: it is taken as it is, not replayed.
+    there), the rest is the plan's own and reaches the goal: it is taken as it is, not replayed. Once
+    ``sim.budget`` runs out it gives ``None`` (checked every :data:`REPLAY_CHECK_EVERY` steps: a replay of a
+    long plan over large states takes a second).
     """
     state = states[left_out]
     rest: list[Step] = []
     after: list[State] = []
     for j in range(left_out + 1, len(steps)):
+        if not (j - left_out) % REPLAY_CHECK_EVERY and sim.budget.exhausted() is not None:
+            return None  # out of time: the plan stays as it is
         action = steps[j][0]
         if sim.is_applicable(state, action):
             state = sim.apply(state, action, check=False)

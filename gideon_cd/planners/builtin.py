@@ -202,13 +202,14 @@ def eliminate_actions(sim: Simulator, plan: list[GroundAction]) -> list[GroundAc
     ``plan`` must be valid. Each try replays only the actions after the dropped one, from the state
     before it (the prefix is the same), and stops early where its state meets the plan's own again:
     from there the rest of the plan reaches the goal as it did. The plan is the one that replaying
-    every candidate whole from the initial state gives.
+    every candidate whole from the initial state gives. Once ``sim.budget`` runs out (the planner's time
+    limit) it returns the plan as shortened so far, as valid as the one it was given.
     """
     states = [sim.initial_state]  # states[k]: the state after plan[:k]
     for action in plan:
         states.append(sim.apply(states[-1], action, check=False))
     i = 0
-    while i < len(plan):
+    while i < len(plan) and sim.budget.exhausted() is None:  # past the deadline: the plan as shortened so far
         replayed = _without(sim, plan, states, i)
         if replayed is None:
             i += 1

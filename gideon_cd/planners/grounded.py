@@ -175,9 +175,9 @@ class GroundedSuccessors:
         """How many of the actions left apply after ``action`` that did not before it."""
         by_atom, remaining = users
         adds, deletes = self._effects_of(action)
-        after = (state - deletes) | adds
+        lost = deletes - adds  # the state after it, without copying the state (static atoms make it large)
         new = {b for atom in adds - state for b in by_atom.get(atom, ()) if b in remaining and b != action}
-        return sum(self._pre[b] <= after for b in new)
+        return sum(not self._pre[b] & lost and all(p in adds or p in state for p in self._pre[b]) for b in new)
 
     def goal_reached(self, state: State) -> bool:
         return self.goal <= state

@@ -131,3 +131,37 @@ def test_one_sail_replaces_a_stop_where_nothing_is_done():
     assert replay(sim, detour).valid
     assert shorten_plan(sim, detour) == shorten_plan(sim, plan) == plan
     assert shortened_steps(sim, detour)[sail] == (plan[sail], sail + 1)  # it stands for the second written sail
+
+
+def test_a_stop_midway_keeps_a_valid_plan_and_the_replays_look_at_the_budget():
+    """A budget stopped before shortening gives the plan back as it is; one stopped midway (its stop event set
+    by the shortening's own steps) gives a valid plan, no longer than the one it was given."""
+    import threading
+
+    from gideon_cd.pddl.budget import Budget
+
+    task, _ = example("ferry")
+    sim, rng = Simulator(task), random.Random(7)
+    state, walk = sim.initial_state, []
+    for _ in range(300):
+        action = rng.choice(sim.applicable(state))
+        state = sim.apply(state, action)
+        walk.append(action)
+    sim = Simulator(dataclasses.replace(task, goal=And(tuple(Atom(a[0], tuple(a[1:])) for a in sorted(state)[:3]))))
+    stop = threading.Event()
+    sim.budget = Budget(None, stop, None)
+    stop.set()
+    assert shorten_plan(sim, walk) == walk
+    stop.clear()
+    applied = []
+    apply = sim.apply
+
+    def counting(state, action, **kwargs):
+        applied.append(action)
+        if len(applied) == len(walk) + 100:  # past the first replay of the whole walk
+            stop.set()
+        return apply(state, action, **kwargs)
+
+    sim.apply = counting
+    short = shorten_plan(sim, walk)
+    assert replay(Simulator(sim.task), short).valid and len(short) <= len(walk)

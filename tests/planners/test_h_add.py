@@ -12,11 +12,13 @@ from __future__ import annotations
 import heapq
 import json
 import random
+import time
 
 import pytest
 
 from gideon_cd.data.dpgc import scaled_sizes
 from gideon_cd.data.generator import generate_problems
+from gideon_cd.pddl.budget import Budget
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import State
@@ -225,6 +227,23 @@ def test_elimination_of_walks_with_detours_drops_what_the_reference_drops() -> N
         assert shortened == reference_eliminate(sim, plan)
         dropped += len(plan) - len(shortened)
     assert dropped > 0
+
+
+def test_elimination_past_the_deadline_returns_the_plan_as_it_is() -> None:
+    # the walk-and-search plan of the test above, on a simulator whose budget has run out: nothing dropped
+    rng, checked = random.Random(4), 0
+    for sim in _fixed_problems()[:6]:
+        state, walk = sim.initial_state, []
+        for _ in range(15):
+            action = rng.choice(sim.applicable(state))
+            walk.append(action)
+            state = sim.apply(state, action)
+        plan = walk + search_from(sim, state, relaxed=RelaxedTask(sim))
+        if len(eliminate_actions(sim, plan)) < len(plan):
+            sim.budget = Budget.starting(time.monotonic() - 10, time_limit=1)
+            assert eliminate_actions(sim, plan) == plan
+            checked += 1
+    assert checked
 
 
 def test_a_timed_out_search_reports_what_it_evaluated() -> None:
