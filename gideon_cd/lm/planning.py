@@ -294,15 +294,16 @@ def prepare_plan(
     initial_state: Iterable[GroundAtom | str] | None = None,
     stop_event: threading.Event | None = None,
 ) -> PreparedPlan:
-    """Load the task, find the model's view of it and the state to start from; the plan's clock starts here.
+    """Load the task, find the model's view of it and the state to start from; the plan's clock starts here,
+    before the files are read.
 
     ``options`` are taken as they are (:meth:`PlanOptions.merged` gives a call's), ``mode`` checked
     (:func:`~gideon_cd.decoding.modes.check_mode`).
     """
     if options.max_steps < 0:
         raise GideonError(f"max_steps must be >= 0, got {options.max_steps}")
+    start = time.monotonic()  # reading the files is on the clock too (at 20x miconic, 4.5 s of it)
     task = domain if isinstance(domain, Task) else load_task(domain, problem)
-    start = time.monotonic()
     if loaded.prompt_format in LINE_FORMATS:  # its prompts ground the task: one too large is refused before the rest
         check_grounding_size(Simulator(task, budget=Budget(max_grounding=options.max_grounding)))
     budget = Budget.starting(start, options.time_limit, stop_event, options.max_grounding)

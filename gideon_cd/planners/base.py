@@ -82,8 +82,9 @@ class Planner(ABC):
             return PlannerResult("unavailable", None, 0.0, why)
         task = domain if isinstance(domain, Task) else load_task(domain, problem)
         stats: dict = {}
+        left = max(0.0, float(time_limit) - (time.perf_counter() - start))  # reading the files is on the clock too
         try:
-            actions = self._plan(task, float(time_limit), int(memory_limit_mb), stats)
+            actions = self._plan(task, left, int(memory_limit_mb), stats)
         except PlanFailure as failure:
             return PlannerResult(failure.status, None, time.perf_counter() - start, failure.message, stats)
         except MemoryError:
