@@ -100,8 +100,8 @@ def _lazy_search(
     """Lazy best-first search from ``start`` (``None``: the initial state): priority h (greedy) or
     g + weight * h, both with the parent's h.
 
-    Preferred successors (the relaxed plan's helpful actions) get their own queue,
-    popped every other step and in a row of ``_BOOST`` after each new best h.
+    Preferred successors (the relaxed plan's helpful actions) get their own queue, popped every other step
+    and in a row of ``_BOOST`` after each new best h; greedy on a STRIPS task, the lookahead state goes first.
     """
     budget = _Budget(deadline, memory_limit_mb)
     root = sim.initial_state if start is None else start
@@ -111,8 +111,7 @@ def _lazy_search(
     regular: list = [(0.0, 0, next(counter), -1, None)]  # (key, rank, insertion, parent node, action)
     preferred: list = []
     closed: set[State] = set()
-    best_h = INF
-    boost = expanded = evaluated = 0
+    best_h, boost, expanded, evaluated = INF, 0, 0, 0
     try:  # the counts are kept however the search ends (a timeout too: evaluations a second)
         while regular or preferred:
             if preferred and (boost > 0 or expanded % 2 == 0 or not regular):

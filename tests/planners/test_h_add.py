@@ -213,16 +213,23 @@ def test_the_builtin_search_and_elimination_find_the_reference_plans(weight: flo
         assert eliminate_actions(sim, found) == reference_eliminate(sim, want)
 
 
-def test_elimination_of_walks_with_detours_drops_what_the_reference_drops() -> None:
-    # a random walk, then the search's plan from where it ends: a valid plan with much to drop
-    rng, dropped = random.Random(4), 0
+def _walks_then_searches() -> list[tuple[Simulator, list[GroundAction]]]:
+    """A random walk on each of six fixed problems, then the search's plan from where it ends: valid plans with
+    much to drop."""
+    rng, found = random.Random(4), []
     for sim in _fixed_problems()[:6]:
         state, walk = sim.initial_state, []
         for _ in range(15):
             action = rng.choice(sim.applicable(state))
             walk.append(action)
             state = sim.apply(state, action)
-        plan = walk + search_from(sim, state, relaxed=RelaxedTask(sim))
+        found.append((sim, walk + search_from(sim, state, relaxed=RelaxedTask(sim))))
+    return found
+
+
+def test_elimination_of_walks_with_detours_drops_what_the_reference_drops() -> None:
+    dropped = 0
+    for sim, plan in _walks_then_searches():
         shortened = eliminate_actions(sim, plan)
         assert shortened == reference_eliminate(sim, plan)
         dropped += len(plan) - len(shortened)
@@ -230,16 +237,9 @@ def test_elimination_of_walks_with_detours_drops_what_the_reference_drops() -> N
 
 
 def test_elimination_past_the_deadline_returns_the_plan_as_it_is() -> None:
-    # the walk-and-search plan of the test above, on a simulator whose budget has run out: nothing dropped
-    rng, checked = random.Random(4), 0
-    for sim in _fixed_problems()[:6]:
-        state, walk = sim.initial_state, []
-        for _ in range(15):
-            action = rng.choice(sim.applicable(state))
-            walk.append(action)
-            state = sim.apply(state, action)
-        plan = walk + search_from(sim, state, relaxed=RelaxedTask(sim))
-        if len(eliminate_actions(sim, plan)) < len(plan):
+    checked = 0
+    for sim, plan in _walks_then_searches():
+        if len(eliminate_actions(sim, plan)) < len(plan):  # on a simulator whose budget has run out: nothing dropped
             sim.budget = Budget.starting(time.monotonic() - 10, time_limit=1)
             assert eliminate_actions(sim, plan) == plan
             checked += 1
