@@ -37,6 +37,7 @@ from gideon_cd.planners.relaxed import INF
 
 WALK_SHARE = 0.5  # of a time limit, the most the model's walk takes where a fallback search may follow it
 STALL_STEPS = 25  # steps without a new best h_FF after which a walk that a search may follow hands over
+PACE_MIN_STEPS = 2  # steps after the first before the walk's pace is judged (the first grounds and names the task)
 _HANDED_OVER = (Status.STEP_LIMIT, Status.DEAD_END, Status.TIMEOUT, Status.STALLED)  # the search may follow these
 
 
@@ -73,12 +74,14 @@ class Progress:
         self.best, self.since = (h, 0) if h < self.best else (self.best, self.since + 1)
         if self.since >= STALL_STEPS:
             return True
-        return pace is not None and pace.steps > 0 and h < INF and h * pace.elapsed_s / pace.steps > pace.left_s
+        if pace is None or pace.steps < PACE_MIN_STEPS or h == INF:
+            return False
+        return h * pace.elapsed_s / pace.steps > pace.left_s
 
 
 @dataclass(frozen=True)
 class Pace:
-    """How far a walk has come in its time: steps taken, seconds since the plan began, seconds of its share left."""
+    """How fast a walk goes: steps taken after its first, the seconds they took, seconds of its share left."""
 
     steps: int
     elapsed_s: float

@@ -69,8 +69,7 @@ class StepwiseRun:
         ctx = self.context
         fmt = ctx.loaded.prompt_format
         try:  # the prompt's helpful line and the pruning ground and evaluate the task, under the plan's budget
-            elapsed = time.monotonic() - ctx.start
-            pace = None if remaining is None else Pace(len(self.actions), elapsed, remaining)
+            pace = None if remaining is None else self._pace(remaining)
             if self.progress is not None and self.progress.stalled(self.sim, self.state, pace):
                 self.ended, self.over = Status.STALLED, True
                 return None
@@ -84,6 +83,13 @@ class StepwiseRun:
             ctx, state=self.state, options=replace(opts, max_steps=1, time_limit=remaining), start=time.monotonic()
         )
         return GenerationRun(step, prompt, tuple(self.visited[:-1]), preferred)  # the states before this one
+
+    def _pace(self, remaining: float) -> Pace | None:
+        """The walk's steps after its first and the seconds they took (the first also reads, grounds and names the
+        task: at 5x spanner its 2 s made 100 steps of 20 ms look like 200 s); ``None`` before the second."""
+        if len(self.times) < 2:
+            return None
+        return Pace(len(self.times) - 1, self.times[-1] - self.times[0], remaining)
 
     def take(self, result: PlanResult) -> PlannedStep | None:
         """Add the action one step's generation gave (its :class:`PlannedStep`), or end the plan (``None``)."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import threading
 
 import pytest
@@ -9,6 +10,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from gideon_cd.data.dpgc import scaled_sizes
+from gideon_cd.data.generator import generate_problems
 from gideon_cd.decoding.modes import Mode
 from gideon_cd.errors import GideonError, InternalError, ModelError
 from gideon_cd.lm.lite import load_lite_model
@@ -18,7 +21,7 @@ from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import load_task, parse_task
 from gideon_cd.pddl.validate import replay
-from gideon_cd.resources import bundled_domains, domain_path, domains_dir
+from gideon_cd.resources import bundled_domains, domain_path, domains_dir, dpgc_dir
 from tests.helpers.tiny_models import near_goal_states, tiny
 
 DOMAIN = domain_path("joint_bar")
@@ -420,7 +423,7 @@ def test_the_fallback_keeps_to_the_time_limit_and_stops_at_once_when_cancelled()
 
 def test_a_walk_too_slow_to_reach_the_goal_in_its_time_hands_over():
     """At the seconds a step has taken so far, the h_FF steps left must fit in the walk's time left."""
-    from gideon_cd.lm.fallback import Pace, Progress
+    from gideon_cd.lm.fallback import PACE_MIN_STEPS, Pace, Progress
     from gideon_cd.planners.helpful import evaluation
 
     sim = Simulator(load_task(BLOCKS, BLOCKS_PROBLEM))
@@ -428,7 +431,18 @@ def test_a_walk_too_slow_to_reach_the_goal_in_its_time_hands_over():
     assert h > 1
     assert not Progress().stalled(sim, sim.initial_state, Pace(steps=2, elapsed_s=1.0, left_s=h / 2 + 0.1))
     assert Progress().stalled(sim, sim.initial_state, Pace(steps=2, elapsed_s=1.0, left_s=h / 2 - 0.1))
-    assert not Progress().stalled(sim, sim.initial_state, Pace(steps=0, elapsed_s=9.0, left_s=0.1))  # no step yet
+    too_few = PACE_MIN_STEPS - 1  # steps after the first: the first grounds and names the task, so it is not timed
+    assert not Progress().stalled(sim, sim.initial_state, Pace(steps=too_few, elapsed_s=9.0, left_s=0.1))
+
+
+@pytest.mark.slow
+def test_a_walk_whose_first_step_is_slow_keeps_going_when_its_later_steps_are_fast():
+    """Spanner at 5x the training size: the first step reads, grounds and names the task (seconds), the rest
+    take milliseconds, and the model's walk (which no h_FF search replaces on spanner) reaches the goal."""
+    config = json.loads((dpgc_dir() / "spanner.json").read_text())
+    drawn = next(generate_problems(domain_path("spanner"), scaled_sizes(config, 5.0), 1, seed=777))
+    result = plan(parse_task(domain_path("spanner").read_text(), drawn.text, cache=False))
+    assert result.status == "solved" and result.found_by == "model"
 
 
 def test_a_walk_whose_h_ff_stops_improving_stalls_and_a_better_state_resets_the_count():
