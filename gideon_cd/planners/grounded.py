@@ -127,57 +127,23 @@ class GroundedSuccessors:
         state after it, without the detours that come back to a state on the way.
         """
         ops, names = relaxed.ops, relaxed.actions
-        left = sorted({names[ops[o].action] for o in plan}, key=self._order)
-        needed = Counter(self.goal)  # per atom: the goal, and the actions left that need it
-        made: Counter = Counter()  # per atom: the actions left that add it
-        users: dict[GroundAtom, list[GroundAction]] = {}
-        for action in left:
-            needed.update(self._pre[action])
-            made.update(self._effects_of(action)[0])
-            for atom in self._pre[action]:
-                users.setdefault(atom, []).append(action)
-        taken, current, remaining = [], state, set(left)
+        left = _PlanLeft(self, sorted({names[ops[o].action] for o in plan}, key=self._order))
+        taken, current = [], state
         seen = {state: 0}  # each state on the way: how many steps lead to it
-        while chosen := self._next_step(left, current, needed, made, (users, remaining)):
-            left.remove(chosen)
-            remaining.discard(chosen)
-            needed.subtract(self._pre[chosen])
-            made.subtract(self._effects_of(chosen)[0])
+        while chosen := left.next_step(current):
+            left.take(chosen)
             current = self.apply(current, chosen)
             if current in seen:  # a detour back to a state on the way (a block picked up and put down): cut
-                del taken[seen[current] :]
+                back = seen[current]
+                for _, cut in taken[back:]:
+                    del seen[cut]
+                del taken[back:]
             else:
                 taken.append((chosen, current))
                 seen[current] = len(taken)
                 if self.goal <= current:
                     break
         return taken
-
-    def _next_step(
-        self, left: list[GroundAction], state: State, needed: Counter, made: Counter, users: tuple
-    ) -> GroundAction | None:
-        """:meth:`lookahead`'s next action, or ``None``; ``users``: per atom, the actions left that need it, and
-        the set of those left."""
-        breaking = []
-        for action in left:
-            pre = self._pre[action]
-            adds, deletes = self._effects_of(action)
-            if not pre <= state or adds <= state:
-                continue
-            if all(needed[d] - (d in pre) <= 0 or made[d] - (d in adds) > 0 for d in deletes & state):
-                return action
-            breaking.append(action)
-        if len(breaking) < 2:
-            return breaking[0] if breaking else None
-        return max(breaking, key=lambda a: self._enabled(a, state, users))
-
-    def _enabled(self, action: GroundAction, state: State, users: tuple) -> int:
-        """How many of the actions left apply after ``action`` that did not before it."""
-        by_atom, remaining = users
-        adds, deletes = self._effects_of(action)
-        lost = deletes - adds  # the state after it, without copying the state (static atoms make it large)
-        new = {b for atom in adds - state for b in by_atom.get(atom, ()) if b in remaining and b != action}
-        return sum(not self._pre[b] & lost and all(p in adds or p in state for p in self._pre[b]) for b in new)
 
     def goal_reached(self, state: State) -> bool:
         return self.goal <= state
@@ -249,3 +215,50 @@ def grounded_successors(sim: Simulator, relaxed: RelaxedTask, start: State) -> G
     if found is None:
         found = relaxed._successors = GroundedSuccessors(sim, relaxed)
     return found if found.covers(start) else None
+
+
+class _PlanLeft:
+    """The relaxed plan's actions a lookahead has not taken yet, with per atom how many of them (and the goal)
+    need it, how many add it, and which of them need it."""
+
+    def __init__(self, moves: GroundedSuccessors, actions: list[GroundAction]) -> None:
+        self.pre, self.effects = moves._pre, moves._effects_of
+        self.actions, self.remaining = actions, set(actions)
+        self.needed = Counter(moves.goal)
+        self.made: Counter = Counter()
+        self.users: dict[GroundAtom, list[GroundAction]] = {}
+        for action in actions:
+            self.needed.update(self.pre[action])
+            self.made.update(self.effects(action)[0])
+            for atom in self.pre[action]:
+                self.users.setdefault(atom, []).append(action)
+
+    def take(self, action: GroundAction) -> None:
+        self.actions.remove(action)
+        self.remaining.discard(action)
+        self.needed.subtract(self.pre[action])
+        self.made.subtract(self.effects(action)[0])
+
+    def next_step(self, state: State) -> GroundAction | None:
+        """Of the actions left that apply in ``state`` and add something, the first that deletes nothing the
+        goal or another of them needs unless a third adds it back; else the one after which most others
+        apply; ``None`` where none applies."""
+        needed, made, breaking = self.needed, self.made, []
+        for action in self.actions:
+            pre = self.pre[action]
+            adds, deletes = self.effects(action)
+            if not pre <= state or adds <= state:
+                continue
+            if all(needed[d] - (d in pre) <= 0 or made[d] - (d in adds) > 0 for d in deletes & state):
+                return action
+            breaking.append(action)
+        if len(breaking) < 2:
+            return breaking[0] if breaking else None
+        return max(breaking, key=lambda a: self._enabled(a, state))
+
+    def _enabled(self, action: GroundAction, state: State) -> int:
+        """How many of the actions left apply after ``action`` that did not before it."""
+        adds, deletes = self.effects(action)
+        lost = deletes - adds  # the state after it, without copying the state (static atoms make it large)
+        new = {b for atom in adds - state for b in self.users.get(atom, ()) if b in self.remaining and b != action}
+        return sum(not self.pre[b] & lost and all(p in adds or p in state for p in self.pre[b]) for b in new)
