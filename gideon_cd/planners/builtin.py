@@ -26,7 +26,7 @@ from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator, State
 from gideon_cd.pddl.task import Task
 from gideon_cd.planners.base import DEFAULT_MEMORY_LIMIT_MB, PlanFailure, Planner
-from gideon_cd.planners.grounded import GroundedSuccessors, successors_for
+from gideon_cd.planners.grounded import successors_for
 from gideon_cd.planners.relaxed import INF, RelaxedTask
 
 _BOOST = 1000
@@ -101,7 +101,7 @@ def _lazy_search(
     g + weight * h, both with the parent's h.
 
     Preferred successors (the relaxed plan's helpful actions) get their own queue, popped every other step
-    and in a row of ``_BOOST`` after each new best h; greedy on a STRIPS task, the lookahead state goes first.
+    and in a row of ``_BOOST`` after each new best h; greedy, the lookahead state (STRIPS tasks) goes first.
     """
     budget = _Budget(deadline, memory_limit_mb)
     root = sim.initial_state if start is None else start
@@ -142,24 +142,26 @@ def _lazy_search(
                 heapq.heappush(regular, (key, 0, n, here, succ))
                 if succ in ranks:
                     heapq.heappush(preferred, (key, ranks[succ], n, here, succ))
-            if weight is None and isinstance(moves, GroundedSuccessors):
-                _push_lookahead(nodes, preferred, (key, next(counter)), moves.lookahead(relaxed, state, relaxed_plan))
+            if weight is None:
+                _push_lookahead(nodes, preferred, key, next(counter), moves.lookahead(relaxed, state, relaxed_plan))
             budget.check(expanded)
         raise PlanFailure("unsolvable", f"search space exhausted after {expanded} expansions")
     finally:
         stats.update(expanded=expanded, evaluated=evaluated)
 
 
-def _push_lookahead(nodes: list[_Node], preferred: list, key: tuple, steps: list[tuple[GroundAction, State]]) -> None:
+def _push_lookahead(
+    nodes: list[_Node], preferred: list, key: float, insertion: int, steps: list[tuple[GroundAction, State]]
+) -> None:
     """Queue the state the relaxed plan's lookahead (``steps``, from the node last added) ends in, ahead of the
-    preferred successors of the same value; the states on the way become nodes, neither closed nor expanded."""
+    preferred successors of the same ``key``; the states on the way become nodes, neither closed nor expanded."""
     if len(steps) < 2:  # one step is a successor, queued already
         return
     parent = len(nodes) - 1
     for action, state in steps[:-1]:
         nodes.append(_Node(state, parent, action, nodes[parent].g + 1))
         parent = len(nodes) - 1
-    heapq.heappush(preferred, (key[0], -1, key[1], parent, steps[-1][0]))
+    heapq.heappush(preferred, (key, -1, insertion, parent, steps[-1][0]))
 
 
 def search_from(

@@ -177,16 +177,14 @@ class GroundedSuccessors:
         """The atom ids ``action`` deletes (its static ones aside)."""
         found = self._delete_ids.get(action)
         if found is None:
-            schema = self.sim.task.action_by_name[action.name]
-            binding = dict(zip(schema.parameter_names, action.args))
-            atoms = {a.ground(binding) for g in schema.effects for a in g.deletes}
-            found = self._delete_ids[action] = tuple(sorted(self.atom_id[a] for a in atoms if a in self.atom_id))
+            deletes = self._effects_of(action)[1]
+            found = self._delete_ids[action] = tuple(sorted(self.atom_id[a] for a in deletes if a in self.atom_id))
         return found
 
 
 class SimulatorSuccessors:
     """The same interface on the simulator's lifted queries, for the tasks :class:`GroundedSuccessors` does not
-    cover; every helpful action ranks 0 (their order stays the simulator's)."""
+    cover; every helpful action ranks 0 (their order stays the simulator's), and there is no lookahead."""
 
     def __init__(self, sim: Simulator) -> None:
         self.sim = sim
@@ -198,6 +196,10 @@ class SimulatorSuccessors:
 
     def ranks(self, relaxed: RelaxedTask, helpful: list[GroundAction], plan: Iterable[int]) -> dict[GroundAction, int]:
         return dict.fromkeys(helpful, 0)
+
+    def lookahead(self, relaxed: RelaxedTask, state: State, plan: Iterable[int]) -> list[tuple[GroundAction, State]]:
+        """No lookahead: its steps would need the grounding's STRIPS effects, which these tasks lack."""
+        return []
 
 
 def successors_for(sim: Simulator, relaxed: RelaxedTask, start: State) -> GroundedSuccessors | SimulatorSuccessors:
