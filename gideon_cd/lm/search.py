@@ -59,7 +59,7 @@ import heapq
 import itertools
 import math
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -170,6 +170,9 @@ class _Node:
         return actions[::-1]
 
 
+PACKED_ANSWER_TOKENS = 1024  # answer tokens one forward pass scores at most (see _Scorer.token_logprobs)
+
+
 class _Scorer:
     """Log-probabilities of candidate answers after one shared prompt, all in one batched forward pass."""
 
@@ -203,13 +206,31 @@ class _Scorer:
     def answer_ids(self, text: str) -> list[int]:
         return answer_ids(self.tokenizer, text)
 
-    def token_logprobs(self, prompt: list[int], answers: Sequence[list[int]]) -> list[list[float]]:
+    def token_logprobs(
+        self, prompt: list[int], answers: Sequence[list[int]], between: Callable[[], None] | None = None
+    ) -> list[list[float]]:
         """For each answer, the log-probability of each of its tokens given the prompt and its earlier tokens.
 
-        One forward pass over one packed row: the prompt and the answers' common first
-        tokens once, then each answer's remaining tokens, each attending to the shared
-        part and its own earlier tokens only, at the positions it would have alone (a
-        tree attention mask). The shared context is computed once, not once per answer.
+        Answers go :data:`PACKED_ANSWER_TOKENS` tokens at most a forward pass (:meth:`packed_logprobs`), and
+        ``between`` (the plan's budget check) runs before every pass but the first, so that a state with
+        thousands of applicable actions neither overstays the time limit in one pass nor pays for
+        one row's quadratic mask and attention: 2,049 answers of childsnack at 4x its training sizes
+        took 24 s as one row.
+        """
+        result: list[list[float]] = []
+        for chunk in _chunks(answers, PACKED_ANSWER_TOKENS):
+            if result and between is not None:
+                between()
+            result.extend(self.packed_logprobs(prompt, chunk))
+        return result
+
+    def packed_logprobs(self, prompt: list[int], answers: Sequence[list[int]]) -> list[list[float]]:
+        """:meth:`token_logprobs` of ``answers`` in one forward pass over one packed row.
+
+        The row holds the prompt and the answers' common first tokens once, then each
+        answer's remaining tokens, each attending to the shared part and its own earlier
+        tokens only, at the positions it would have alone (a tree attention mask). The
+        shared context is computed once, not once per answer.
         """
         common = _common_prefix(answers)
         shared = prompt + list(answers[0][:common])
@@ -242,6 +263,18 @@ class _Scorer:
             before = [len(shared) - 1] + list(range(start, start + len(tail) - 1))  # where each tail token is predicted
             result.append(head + [at(p, t) for p, t in zip(before, tail)])
         return result
+
+
+def _chunks(answers: Sequence[list[int]], tokens: int) -> Iterator[Sequence[list[int]]]:
+    """``answers`` in order, in runs of at most ``tokens`` tokens together (one answer, however long, at least)."""
+    start, used = 0, 0
+    for i, answer in enumerate(answers):
+        if i > start and used + len(answer) > tokens:
+            yield answers[start:i]
+            start, used = i, 0
+        used += len(answer)
+    if start < len(answers):
+        yield answers[start:]
 
 
 def _logsumexp(logits: np.ndarray) -> np.ndarray:
@@ -447,7 +480,9 @@ class _Search:
             prompt = self._plan_prompt
             prefix, base = format_plan(node.plan()), 0.0  # the whole plan text is scored at once
         answers = [self.scorer.answer_ids(prefix + format_plan([a])) for a in actions]
-        logprobs = self.scorer.token_logprobs(prompt, answers)
+        logprobs = self.scorer.token_logprobs(
+            prompt, answers, lambda: self.sim.budget.check("scoring a state's actions")
+        )
         among = list(range(len(actions)))
         if self.pruned:
             preferred = helpful_set(self.sim, fmt, node.state) or ()

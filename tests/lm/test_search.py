@@ -13,7 +13,8 @@ import torch
 
 from gideon_cd.cli import main
 from gideon_cd.decoding.modes import Mode, make_processors
-from gideon_cd.errors import GideonError
+from gideon_cd.errors import GideonError, TimeLimitReached
+from gideon_cd.lm import search
 from gideon_cd.lm.loading import load_model
 from gideon_cd.lm.planning import PlannedStep, PlanResult, Status, stream_plan
 from gideon_cd.lm.planning import plan as shortened_plan
@@ -251,6 +252,26 @@ def test_packed_scores_equal_one_forward_pass_per_answer(whole_plan):
             logits = model(input_ids=torch.tensor([prompt + answer])).logits[0].float().log_softmax(-1)
         alone = [float(logits[len(prompt) - 1 + j, t]) for j, t in enumerate(answer)]
         assert got == pytest.approx(alone, abs=1e-4)
+
+
+def test_answers_past_one_pass_are_scored_in_several_with_the_budget_checked_between(whole_plan, monkeypatch):
+    scorer = _Scorer(load_model(whole_plan), 0.0)
+    prompt = scorer.prompt_ids("domain: oneway\ninit: (at s0)\n### Response:\n")
+    answers = [scorer.answer_ids(f"(go s{i} s{i + 1})\n") for i in range(7)]
+    whole = scorer.token_logprobs(prompt, answers)
+    monkeypatch.setattr(search, "PACKED_ANSWER_TOKENS", 2 * len(answers[0]))  # two answers a pass
+    checks = []
+    chunked = scorer.token_logprobs(prompt, answers, lambda: checks.append(1))
+    assert scorer.calls == 1 + 4 and len(checks) == 3  # 7 answers: passes of 2, 2, 2, 1; a check before each but one
+    for got, want in zip(chunked, whole):
+        assert got == pytest.approx(want, abs=1e-4)
+
+    def out_of_time() -> None:
+        raise TimeLimitReached("the time limit ran out while scoring")
+
+    with pytest.raises(TimeLimitReached):
+        scorer.token_logprobs(prompt, answers, out_of_time)
+    assert scorer.calls == 1 + 4 + 1  # stopped after the first pass
 
 
 def test_greedy_choice_is_the_argmax_token_walk():
