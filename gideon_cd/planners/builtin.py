@@ -65,7 +65,7 @@ class BuiltinPlanner(Planner):
 
 
 class _Node(NamedTuple):
-    state: State
+    state: State | None  # None: a lookahead's step on the way (see _push_lookahead)
     parent: int  # index of the parent node, -1 for the root
     action: GroundAction | None  # the action from the parent
     g: int  # steps from the root
@@ -154,12 +154,14 @@ def _push_lookahead(
     nodes: list[_Node], preferred: list, key: float, insertion: int, steps: list[tuple[GroundAction, State]]
 ) -> None:
     """Queue the state the relaxed plan's lookahead (``steps``, from the node last added) ends in, ahead of the
-    preferred successors of the same ``key``; the states on the way become nodes, neither closed nor expanded."""
+    preferred successors of the same ``key``; the steps on the way become nodes, neither closed nor expanded, which
+    keep no state but the last (the one the queued action applies to): on floortile two thirds of a search's
+    memory were the lookahead's states on the way, which nothing reads again."""
     if len(steps) < 2:  # one step is a successor, queued already
         return
     parent = len(nodes) - 1
-    for action, state in steps[:-1]:
-        nodes.append(_Node(state, parent, action, nodes[parent].g + 1))
+    for number, (action, state) in enumerate(steps[:-1], 2):
+        nodes.append(_Node(state if number == len(steps) else None, parent, action, nodes[parent].g + 1))
         parent = len(nodes) - 1
     heapq.heappush(preferred, (key, -1, insertion, parent, steps[-1][0]))
 
