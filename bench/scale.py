@@ -151,13 +151,15 @@ def solve_model(job: dict, domain: Path, problem: Path) -> dict:
     overrides = {"time_limit": job["time_limit"]}  # PlanOptions fields only: another keyword would go to generate
     if job["max_steps"] is not None:
         overrides["max_steps"] = job["max_steps"]
+    model = job.get("model")  # a model folder (bench/learn_scale.py's learned ones); None: the bundled model
     loading = time.perf_counter()
-    planning_model(None, mode, PlanOptions().merged(overrides, shorten=True))  # cached: plan() finds it loaded
+    planning_model(model, mode, PlanOptions().merged(overrides, shorten=True))  # cached: plan() finds it loaded
     load_s = time.perf_counter() - loading
     mode_argument = {} if job["solver"] == "default" else {"mode": mode}  # the default row: plan() as a user calls it
+    model_argument = {} if model is None else {"model": model}
     cpu, started = cpu_seconds(), time.perf_counter()
     try:
-        result = plan(domain, problem, **mode_argument, **overrides)
+        result = plan(domain, problem, **mode_argument, **model_argument, **overrides)
     except GideonError as err:  # refused (a grounding over its limit, a domain not known): a row, not a crash
         seconds = time.perf_counter() - started
         refused = {"valid": False, "status": "refused", "length": 0, "steps": None, "message": str(err)[:300]}
@@ -201,14 +203,16 @@ def solve_planner(job: dict, domain: Path, problem: Path) -> dict:
 
 
 def run_job_here(job: dict) -> dict:
-    """One run in this process (the child): the problem written to a file, then the solver's call."""
+    """One run in this process (the child): the problem written to a file, then the solver's call on it and the
+    job's domain file (``domain_file``; else the bundled domain of that name)."""
     from gideon_cd.resources import domain_path
 
+    domain = Path(job["domain_file"]) if job.get("domain_file") else domain_path(job["domain"])
     with tempfile.TemporaryDirectory(prefix="gideon-scale-") as folder:
         problem = Path(folder) / "problem.pddl"
         problem.write_text(job["problem_text"])
         solve = solve_model if job["solver"] in MODEL_SOLVERS else solve_planner
-        return solve(job, domain_path(job["domain"]), problem)
+        return solve(job, domain, problem)
 
 
 def child_main(cpu: int) -> int:
