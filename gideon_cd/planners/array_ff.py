@@ -29,7 +29,7 @@ from gideon_cd.planners.relaxed import INF, RelaxedTask
 _UNREACHED = np.int64(1) << np.int64(61)  # the key of an atom not reached (above every cost x operator count)
 
 
-def _csr(rows: list[list[int]] | list[tuple[int, ...]]) -> tuple[np.ndarray, np.ndarray]:
+def csr(rows: list[list[int]] | list[tuple[int, ...]]) -> tuple[np.ndarray, np.ndarray]:
     """Row pointers and column indices of ``rows`` (a list of int sequences) as int64 arrays."""
     lengths = np.fromiter((len(r) for r in rows), dtype=np.int64, count=len(rows))
     pointers = np.zeros(len(rows) + 1, dtype=np.int64)
@@ -38,7 +38,7 @@ def _csr(rows: list[list[int]] | list[tuple[int, ...]]) -> tuple[np.ndarray, np.
     return pointers, flat
 
 
-def _gather(pointers: np.ndarray, flat: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def gather(pointers: np.ndarray, flat: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The entries of CSR ``rows`` one after the other, and each row's length."""
     starts = pointers[rows]
     lengths = pointers[rows + 1] - starts
@@ -66,10 +66,10 @@ class ArrayRelaxation:
         self.n_atoms, self.n_ops = len(relaxed.atoms), len(relaxed.ops)
         self.width = np.int64(max(1, self.n_ops))  # key = cost * width + achiever
         self.pre_count = np.asarray(relaxed.op_pre_count, dtype=np.int64)
-        self.add_ptr, self.add_idx = _csr(relaxed.op_adds)
-        self.full = _csr(relaxed.pre_of)
+        self.add_ptr, self.add_idx = csr(relaxed.op_adds)
+        self.full = csr(relaxed.pre_of)
         live = relaxed._live_pre_of
-        self.live = self.full if live is relaxed.pre_of else _csr(live)
+        self.live = self.full if live is relaxed.pre_of else csr(live)
         self.goals = np.asarray(relaxed.goal_ids, dtype=np.int64)
         self.no_pre = np.asarray(relaxed.no_pre_ops, dtype=np.int64)
 
@@ -101,7 +101,7 @@ class ArrayRelaxation:
             parts = buckets.pop(c)
             found = _distinct(parts[0] if len(parts) == 1 else np.concatenate(parts), stamp)
             found = found[key[found] // width == c]  # not those lowered to a cheaper level since
-            ops, _ = _gather(pointers, flat, found)
+            ops, _ = gather(pointers, flat, found)
             if not len(ops):
                 continue
             np.subtract.at(remaining, ops, 1)
@@ -119,7 +119,7 @@ class ArrayRelaxation:
     def _offer(self, key: np.ndarray, buckets: dict[int, list[np.ndarray]], ops: np.ndarray, costs: np.ndarray) -> None:
         """Let ``ops`` (each applicable at its cost in ``costs``) lower the keys of what they add; each atom
         lowered goes into the bucket of its new cost."""
-        atoms, lengths = _gather(self.add_ptr, self.add_idx, ops)
+        atoms, lengths = gather(self.add_ptr, self.add_idx, ops)
         if not len(atoms):
             return
         offered = np.repeat(costs * self.width + ops, lengths)

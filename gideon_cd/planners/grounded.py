@@ -3,12 +3,13 @@
 :meth:`Simulator.applicable <gideon_cd.pddl.simulator.Simulator.applicable>` joins every schema's
 precondition against the state each time a state is expanded; on a STRIPS task the grounding
 (:mod:`gideon_cd.planners.grounding`) already holds every ground action a reachable state can fire,
-so the applicable ones are those whose fluent preconditions the state holds all of: one numpy count
-over the state's atoms. Effects are the schema's, grounded once per action. The successors, their
+so the applicable ones are those whose fluent preconditions the state holds all of, and whose negated
+fluent preconditions it holds none of: two numpy counts over the state's atoms (a negated static atom is
+decided once, from the initial state). Effects are the schema's, grounded once per action. The successors, their
 order (schemas in domain order, then by arguments) and the states after them are the simulator's
 (tests hold them to it), so the search finds the same plans either way.
 
-Only for tasks whose every precondition is a conjunction of positive atoms and (in)equalities, whose
+Only for tasks whose every precondition is a conjunction of atoms, negated atoms and (in)equalities, whose
 effects are plain (no ``forall``, no ``when``) and whose goal is a conjunction of positive atoms, and
 only from a state whose fluent atoms the grounding reached; :func:`grounded_successors` returns
 ``None`` otherwise and the search asks the simulator.
@@ -24,19 +25,30 @@ import numpy as np
 from gideon_cd.pddl.logic import TRUE, And, Atom, Equals, Formula, GroundAction, GroundAtom, Not, conjuncts
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import State
+from gideon_cd.planners.array_ff import csr, gather
 from gideon_cd.planners.relaxed import RelaxedTask
 
 
 def _strips_precondition(formula: Formula) -> bool:
-    """Whether ``formula`` is a conjunction of positive atoms and (in)equalities (the grounding decided those)."""
+    """Whether ``formula`` is a conjunction of atoms, negated atoms and (in)equalities (the grounding decided the
+    (in)equalities)."""
     if formula == TRUE:
         return True
     parts = conjuncts(formula) if isinstance(formula, And) else [formula]
-    return all(isinstance(p, (Atom, Equals)) or (isinstance(p, Not) and isinstance(p.arg, Equals)) for p in parts)
+    return all(
+        isinstance(p, (Atom, Equals)) or (isinstance(p, Not) and isinstance(p.arg, (Atom, Equals))) for p in parts
+    )
+
+
+def _negated_atoms(formula: Formula) -> list[Atom]:
+    """The atoms a STRIPS precondition (:func:`_strips_precondition`) requires false."""
+    parts = conjuncts(formula) if isinstance(formula, And) else [formula]
+    return [p.arg for p in parts if isinstance(p, Not) and isinstance(p.arg, Atom)]
 
 
 def is_strips(sim: Simulator) -> bool:
-    """Whether ``sim``'s task has only STRIPS preconditions, plain effects and a conjunctive positive goal."""
+    """Whether ``sim``'s task has only STRIPS preconditions (negated atoms allowed), plain effects and a
+    conjunctive positive goal."""
     task = sim.task
     for schema in task.actions:
         if not _strips_precondition(schema.precondition):
@@ -57,22 +69,31 @@ class GroundedSuccessors:
         static, aid = task.static_predicates, relaxed.atom_id
         self.atom_id = aid
         pre_of: list[list[int]] = [[] for _ in relaxed.atoms]
+        negated_of: list[list[int]] = [[] for _ in relaxed.atoms]
         counts = []
         self._pre: dict[GroundAction, frozenset[GroundAtom]] = {}  # each action's fluent preconditions
+        self._negated: dict[GroundAction, frozenset[GroundAtom]] = {}  # the fluent atoms it needs false
+        never = []  # the actions a negated static precondition rules out: the relaxation has them, no state does
         for index, action in enumerate(self.actions):
             schema = task.action_by_name[action.name]
             binding = dict(zip(schema.parameter_names, action.args))
             fluent = {p.ground(binding) for p in conjuncts(schema.precondition) if isinstance(p, Atom)}
             fluent = {a for a in fluent if a[0] not in static}
-            counts.append(len(fluent))
-            self._pre[action] = frozenset(fluent)
+            negated = {p.ground(binding) for p in _negated_atoms(schema.precondition)}
+            blocked = any(a[0] in static and a in sim.initial_state for a in negated)  # then it never applies
+            negated = {a for a in negated if a[0] not in static and a in aid}  # one never reached never holds
+            counts.append(-1 if blocked else len(fluent))
+            if blocked:
+                never.append(action)
+            self._pre[action], self._negated[action] = frozenset(fluent), frozenset(negated)
             for atom in fluent:
                 pre_of[aid[atom]].append(index)
+            for atom in negated:
+                negated_of[aid[atom]].append(index)
         self.pre_count = np.asarray(counts, dtype=np.int64)
-        lengths = np.fromiter((len(r) for r in pre_of), dtype=np.int64, count=len(pre_of))
-        self.pointers = np.zeros(len(pre_of) + 1, dtype=np.int64)
-        np.cumsum(lengths, out=self.pointers[1:])
-        self.flat = np.fromiter((i for r in pre_of for i in r), dtype=np.int64, count=int(self.pointers[-1]))
+        self.pointers, self.flat = csr(pre_of)
+        self.negated_pointers, self.negated_flat = csr(negated_of) if any(negated_of) else (None, None)
+        self.never = frozenset(never)
         self.sim = sim
         self._effects: dict[GroundAction, tuple[frozenset[GroundAtom], frozenset[GroundAtom]]] = {}
         self.goal = frozenset(p.ground({}) for p in conjuncts(task.goal) if isinstance(p, Atom))
@@ -90,13 +111,11 @@ class GroundedSuccessors:
         """The actions applicable in ``state``, in :meth:`Simulator.applicable`'s order."""
         get = self.atom_id.get
         ids = np.fromiter((i for i in map(get, state) if i is not None), dtype=np.int64)
-        starts = self.pointers[ids]
-        lengths = self.pointers[ids + 1] - starts
-        total = int(lengths.sum())
-        offsets = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths) + np.arange(total, dtype=np.int64)
-        held = np.bincount(self.flat[offsets], minlength=len(self.actions))
+        ready = _counts(self.pointers, self.flat, ids, len(self.actions)) == self.pre_count
+        if self.negated_pointers is not None:
+            ready &= _counts(self.negated_pointers, self.negated_flat, ids, len(self.actions)) == 0
         actions = self.actions
-        return [actions[i] for i in np.flatnonzero(held == self.pre_count).tolist()]
+        return [actions[i] for i in np.flatnonzero(ready).tolist()]
 
     def apply(self, state: State, action: GroundAction) -> State:
         """The state after ``action`` (applicable in ``state``): its deletes, then its adds, as the simulator."""
@@ -202,6 +221,11 @@ class SimulatorSuccessors:
         return []
 
 
+def _counts(pointers: np.ndarray, flat: np.ndarray, ids: np.ndarray, size: int) -> np.ndarray:
+    """Per column (``size`` of them), how many of the CSR rows ``ids`` hold it."""
+    return np.bincount(gather(pointers, flat, ids)[0], minlength=size)
+
+
 def successors_for(sim: Simulator, relaxed: RelaxedTask, start: State) -> GroundedSuccessors | SimulatorSuccessors:
     """The search's successors from ``start``: :class:`GroundedSuccessors` where they apply, else the simulator's."""
     grounded = grounded_successors(sim, relaxed, start)
@@ -221,10 +245,11 @@ def grounded_successors(sim: Simulator, relaxed: RelaxedTask, start: State) -> G
 
 class _PlanLeft:
     """The relaxed plan's actions a lookahead has not taken yet, with per atom how many of them (and the goal)
-    need it, how many add it, and which of them need it."""
+    need it, how many add it, and which of them need it (those that never apply left out)."""
 
     def __init__(self, moves: GroundedSuccessors, actions: list[GroundAction]) -> None:
-        self.pre, self.effects = moves._pre, moves._effects_of
+        self.pre, self.negated, self.effects = moves._pre, moves._negated, moves._effects_of
+        actions = [a for a in actions if a not in moves.never]
         self.actions, self.remaining = actions, set(actions)
         self.needed = Counter(moves.goal)
         self.made: Counter = Counter()
@@ -249,7 +274,7 @@ class _PlanLeft:
         for action in self.actions:
             pre = self.pre[action]
             adds, deletes = self.effects(action)
-            if not pre <= state or adds <= state:
+            if not pre <= state or adds <= state or not self.negated[action].isdisjoint(state):
                 continue
             if all(needed[d] - (d in pre) <= 0 or made[d] - (d in adds) > 0 for d in deletes & state):
                 return action
@@ -263,4 +288,10 @@ class _PlanLeft:
         adds, deletes = self.effects(action)
         lost = deletes - adds  # the state after it, without copying the state (static atoms make it large)
         new = {b for atom in adds - state for b in self.users.get(atom, ()) if b in self.remaining and b != action}
-        return sum(not self.pre[b] & lost and all(p in adds or p in state for p in self.pre[b]) for b in new)
+        return sum(self._applies_after(b, state, adds, lost) for b in new)
+
+    def _applies_after(self, action: GroundAction, state: State, adds: frozenset, lost: frozenset) -> bool:
+        """Whether ``action`` applies in the state ``state`` becomes by adding ``adds`` and losing ``lost``."""
+        if self.pre[action] & lost or not all(p in adds or p in state for p in self.pre[action]):
+            return False
+        return all(n not in adds and (n not in state or n in lost) for n in self.negated[action])

@@ -14,6 +14,7 @@ from gideon_cd.data.generator import generate_problems
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import State
 from gideon_cd.pddl.task import load_task, parse_task
+from gideon_cd.pddl.validate import replay
 from gideon_cd.planners.grounded import GroundedSuccessors, grounded_successors, is_strips
 from gideon_cd.planners.relaxed import RelaxedTask
 from gideon_cd.resources import domain_path, domains_dir, dpgc_dir
@@ -47,6 +48,58 @@ def test_grounded_successors_are_the_simulators(domain: str) -> None:
             state = sim.apply(state, rng.choice(actions))
         goal = State(sim.initial_state | grounded.goal)
         assert grounded.goal_reached(goal) and sim.goal_reached(goal)
+
+
+DOORS = """(define (domain doors)
+ (:requirements :typing :negative-preconditions)
+ (:types room key)
+ (:predicates (at ?r - room) (open ?a - room ?b - room) (wall ?a - room ?b - room) (holding ?k - key)
+              (in ?k - key ?r - room) (visited ?r - room))
+ (:action move :parameters (?a - room ?b - room)
+  :precondition (and (at ?a) (not (at ?b)) (not (wall ?a ?b)) (open ?a ?b))
+  :effect (and (at ?b) (not (at ?a)) (visited ?b)))
+ (:action unlock :parameters (?a - room ?b - room ?k - key)
+  :precondition (and (at ?a) (holding ?k) (not (open ?a ?b)) (not (wall ?a ?b)))
+  :effect (and (open ?a ?b) (open ?b ?a)))
+ (:action take :parameters (?k - key ?r - room)
+  :precondition (and (at ?r) (in ?k ?r) (not (holding ?k)))
+  :effect (and (holding ?k) (not (in ?k ?r))))
+ (:action drop :parameters (?k - key ?r - room)
+  :precondition (and (at ?r) (holding ?k))
+  :effect (and (not (holding ?k)) (in ?k ?r))))"""
+DOORS_PROBLEM = """(define (problem doors-1) (:domain doors)
+ (:objects r0 r1 r2 r3 r4 - room k0 k1 - key)
+ (:init (at r0) (in k0 r0) (in k1 r2) (open r0 r1) (open r1 r0) (wall r0 r4) (wall r4 r0) (wall r1 r4) (wall r4 r1))
+ (:goal (and (visited r4) (in k0 r3))))"""
+
+
+def test_negated_preconditions_are_checked_from_the_grounding_as_the_simulator_checks_them() -> None:
+    """Negated fluent atoms (``(not (at ?b))``, ``(not (holding ?k))``) and negated static ones (``(not (wall ?a
+    ?b))``) give the simulator's applicable actions; the lookahead takes only actions that apply; the search
+    plans on the grounding, and its plan is valid."""
+    from gideon_cd.planners.builtin import BuiltinPlanner
+
+    sim = Simulator(parse_task(DOORS, DOORS_PROBLEM, cache=False))
+    relaxed = RelaxedTask(sim)
+    assert is_strips(sim)
+    grounded = grounded_successors(sim, relaxed, sim.initial_state)
+    assert isinstance(grounded, GroundedSuccessors)
+    rng, state, refused = random.Random(3), sim.initial_state, 0
+    for _ in range(200):
+        actions = sim.applicable(state)
+        assert grounded.applicable(state) == actions
+        refused += sum(1 for a in grounded.actions if a not in actions and grounded._pre[a] <= state)
+        for action in actions:
+            assert grounded.apply(state, action) == sim.apply(state, action)
+        _, _, plan = relaxed.search_evaluate(state)
+        current = state
+        for action, after in grounded.lookahead(relaxed, state, plan):  # each step from the one before
+            assert sim.is_applicable(current, action) and sim.apply(current, action) == after
+            current = after
+        state = sim.apply(state, rng.choice(actions)) if rng.random() < 0.9 else sim.initial_state
+    assert refused  # some states held an action's positive preconditions but not its negated ones
+    result = BuiltinPlanner(weight=None).solve(sim.task, time_limit=30)
+    assert result.solved and replay(sim, result.plan).valid
 
 
 def test_tasks_with_conditional_effects_use_the_simulator() -> None:
