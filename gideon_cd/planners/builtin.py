@@ -31,6 +31,8 @@ from gideon_cd.planners.relaxed import INF, RelaxedTask
 
 _BOOST = 1000
 _CHECK_EVERY = 256
+LOOKAHEAD_TRIAL = 50  # lookahead ends evaluated before _LookaheadRecord judges
+LOOKAHEAD_MIN_SHARE = 0.05  # of them that must come out closer for it to go on (floortile 0.1-0.5 %, blocksworld 9 %)
 
 
 class BuiltinPlanner(Planner):
@@ -104,21 +106,19 @@ def _lazy_search(
     and in a row of ``_BOOST`` after each new best h; greedy, the lookahead state (STRIPS tasks) goes first.
     """
     budget = _Budget(deadline, memory_limit_mb)
-    root = sim.initial_state if start is None else start
-    moves = successors_for(sim, relaxed, root)
+    moves = successors_for(sim, relaxed, sim.initial_state if start is None else start)
+    root = moves.searched(sim.initial_state if start is None else start)
     counter = itertools.count()
     nodes: list[_Node] = []
     regular: list = [(0.0, 0, next(counter), -1, None)]  # (key, rank, insertion, parent node, action)
     preferred: list = []
     closed: set[State] = set()
-    best_h, boost, expanded, evaluated = INF, 0, 0, 0
+    best_h, boost, expanded, evaluated, looked = INF, 0, 0, 0, _LookaheadRecord()
     try:  # the counts are kept however the search ends (a timeout too: evaluations a second)
         while regular or preferred:
-            if preferred and (boost > 0 or expanded % 2 == 0 or not regular):
-                *_, parent, action = heapq.heappop(preferred)
-                boost = max(0, boost - 1)
-            else:
-                *_, parent, action = heapq.heappop(regular)
+            queue = preferred if preferred and (boost > 0 or expanded % 2 == 0 or not regular) else regular
+            queued_key, rank, _, parent, action = heapq.heappop(queue)
+            boost = max(0, boost - 1) if queue is preferred else boost
             # the action came from applicable(parent state): no need to test it again
             state = root if parent < 0 else moves.apply(nodes[parent].state, action)
             if state in closed:
@@ -129,6 +129,8 @@ def _lazy_search(
                 return _path(nodes, len(nodes) - 1)
             h, helpful, relaxed_plan = relaxed.search_evaluate(state)
             evaluated += 1
+            if rank < 0:  # a lookahead's end: did it get closer than the state it started from?
+                looked.record(h < queued_key)
             if h == INF:
                 continue
             if h < best_h:
@@ -142,12 +144,32 @@ def _lazy_search(
                 heapq.heappush(regular, (key, 0, n, here, succ))
                 if succ in ranks:
                     heapq.heappush(preferred, (key, ranks[succ], n, here, succ))
-            if weight is None:
+            if weight is None and looked.worth_it():
                 _push_lookahead(nodes, preferred, key, next(counter), moves.lookahead(relaxed, state, relaxed_plan))
             budget.check(expanded)
         raise PlanFailure("unsolvable", f"search space exhausted after {expanded} expansions")
     finally:
-        stats.update(expanded=expanded, evaluated=evaluated)
+        stats.update(expanded=expanded, evaluated=evaluated, lookahead=looked.counts())
+
+
+class _LookaheadRecord:
+    """How often the lookahead's end states came out closer to the goal (lower h_FF) than the states they started
+    from, and whether to go on looking ahead: yes for the first :data:`LOOKAHEAD_TRIAL`, then while at least
+    :data:`LOOKAHEAD_MIN_SHARE` of them did. On floortile few do (a painted tile blocks the way), and the
+    lookahead's steps cost more than the search it saves; on ferry, transport and childsnack most do."""
+
+    def __init__(self) -> None:
+        self.tried = self.closer = 0
+
+    def record(self, closer: bool) -> None:
+        self.tried += 1
+        self.closer += closer
+
+    def worth_it(self) -> bool:
+        return self.tried < LOOKAHEAD_TRIAL or self.closer >= LOOKAHEAD_MIN_SHARE * self.tried
+
+    def counts(self) -> dict[str, int]:
+        return {"ends": self.tried, "closer": self.closer}
 
 
 def _push_lookahead(

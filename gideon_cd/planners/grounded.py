@@ -97,9 +97,18 @@ class GroundedSuccessors:
         self.sim = sim
         self._effects: dict[GroundAction, tuple[frozenset[GroundAtom], frozenset[GroundAtom]]] = {}
         self.goal = frozenset(p.ground({}) for p in conjuncts(task.goal) if isinstance(p, Atom))
+        self.static = static
         self.index = {a: i for i, a in enumerate(relaxed.actions)}  # an action's index in the relaxation's list
         self._order = {a: i for i, a in enumerate(self.actions)}.__getitem__
         self._delete_ids: dict[GroundAction, tuple[int, ...]] = {}
+
+    def searched(self, state: State) -> State:
+        """``state`` as the search holds it: without its static atoms, which every state of the task shares and
+        nothing here reads (applicability, effects, the goal and h_FF look at fluent atoms only), unless the goal
+        names one. On floortile 56 of a state's 75 atoms are static, and the states were most of the memory."""
+        if any(a[0] in self.static for a in self.goal):
+            return state
+        return State(a for a in state if a[0] not in self.static)
 
     def covers(self, state: Iterable[GroundAtom]) -> bool:
         """Whether every fluent atom of ``state`` is one the grounding reached (else some action it lacks might
@@ -212,6 +221,10 @@ class SimulatorSuccessors:
 
     def apply(self, state: State, action: GroundAction) -> State:
         return self.sim.apply(state, action, check=False)
+
+    def searched(self, state: State) -> State:
+        """The state as it is: the simulator's queries join against its static atoms too."""
+        return state
 
     def ranks(self, relaxed: RelaxedTask, helpful: list[GroundAction], plan: Iterable[int]) -> dict[GroundAction, int]:
         return dict.fromkeys(helpful, 0)

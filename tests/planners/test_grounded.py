@@ -167,3 +167,43 @@ def test_lookahead_takes_many_steps_an_evaluation_on_transport() -> None:
     result = BuiltinPlanner(weight=None, eliminate=False).solve(task, time_limit=60)
     assert result.solved
     assert result.stats["evaluated"] < len(result.plan) / 2
+
+
+def test_search_states_leave_out_static_atoms_unless_the_goal_names_one() -> None:
+    sim = _sims("logistics")[1]  # in-city and airport are static
+    relaxed = RelaxedTask(sim)
+    grounded = grounded_successors(sim, relaxed, sim.initial_state)
+    static = sim.task.static_predicates
+    full, searched = sim.initial_state, grounded.searched(sim.initial_state)
+    assert searched == {a for a in full if a[0] not in static} and len(searched) < len(full)
+    assert grounded.applicable(searched) == grounded.applicable(full)
+    for action in grounded.applicable(full):
+        assert grounded.apply(searched, action) == grounded.searched(grounded.apply(full, action))
+    assert relaxed.search_evaluate(searched)[0] == relaxed.search_evaluate(full)[0]
+    named = GroundedSuccessors(sim, relaxed)
+    named.goal = named.goal | {next(a for a in full if a[0] in static)}
+    assert named.searched(full) == full
+
+
+def test_the_lookahead_stops_once_its_ends_seldom_come_closer(monkeypatch: pytest.MonkeyPatch) -> None:
+    from gideon_cd.planners import builtin
+
+    record = builtin._LookaheadRecord()
+    for _ in range(builtin.LOOKAHEAD_TRIAL - 1):
+        record.record(False)
+    assert record.worth_it()  # still on trial
+    record.record(False)
+    assert not record.worth_it()
+    record.closer = round(0.06 * record.tried) + 1  # above the share: on again
+    assert record.worth_it()
+
+    config = json.loads((dpgc_dir() / "ferry.json").read_text())
+    drawn = next(generate_problems(domain_path("ferry"), scaled_sizes(config, 5.0), 1, seed=11))
+    task = parse_task(domain_path("ferry").read_text(), drawn.text, cache=False)
+    always = builtin.BuiltinPlanner(weight=None, eliminate=False).solve(task, time_limit=60)
+    assert always.solved and always.stats["lookahead"]["closer"] > always.stats["lookahead"]["ends"] / 2
+    monkeypatch.setattr(builtin, "LOOKAHEAD_TRIAL", 3)
+    monkeypatch.setattr(builtin, "LOOKAHEAD_MIN_SHARE", 1.01)  # no share is enough: off after three ends
+    stopped = builtin.BuiltinPlanner(weight=None, eliminate=False).solve(task, time_limit=60)
+    assert stopped.solved and stopped.stats["lookahead"]["ends"] <= 4 < always.stats["lookahead"]["ends"]
+    assert stopped.stats["evaluated"] > always.stats["evaluated"]  # without it, ferry needs more evaluations
