@@ -76,18 +76,20 @@ def split(folder: Path, examples: int, sizes: list[float], per_size: int) -> dic
 
 
 def learn_one(domain: str, folder: Path, examples: list[Path], out: Path, budget: float, cpu: int) -> dict:
-    """``gideon-cd learn`` on ``examples`` into ``out``, pinned to ``cpu`` (skipped where ``out`` has its card)."""
+    """``gideon-cd learn`` on ``examples`` into ``out``, pinned to ``cpu`` (skipped where ``out`` has its card); what it
+    took, with the command as the record shows it (the examples' paths left out)."""
     if (out / CARD).is_file():
         return {"domain": domain, "skipped": True}
-    command = ["gideon-cd", "learn", str(folder / "domain.pddl"), *map(str, examples), "--out", str(out)]
-    command += ["--budget", f"{budget:g}"]
+    options = ["--out", str(out), "--budget", f"{budget:g}"]
+    command = ["gideon-cd", "learn", str(folder / "domain.pddl"), *map(str, examples), *options]
+    shown = " ".join(["gideon-cd", "learn", str(folder / "domain.pddl"), "<examples>", *options])
     out.parent.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     with (out.parent / f"{domain}.log").open("a") as log:
         rc = subprocess.run(
             command, stdout=log, stderr=subprocess.STDOUT, preexec_fn=lambda: os.sched_setaffinity(0, {cpu})
         ).returncode
-    return {"domain": domain, "rc": rc, "seconds": round(time.perf_counter() - started, 1), "command": command}
+    return {"domain": domain, "rc": rc, "seconds": round(time.perf_counter() - started, 1), "command": shown}
 
 
 def learn_all(plans: dict, args: argparse.Namespace) -> dict:
@@ -106,11 +108,7 @@ def learn_all(plans: dict, args: argparse.Namespace) -> dict:
         finally:
             free.append(cpu)
         if not done.get("skipped"):
-            record[domain] = {
-                **done,
-                "command": " ".join(done["command"][:3]) + " <examples> " + " ".join(done["command"][-4:]),
-            }
-            record[domain]["budget_minutes"] = args.budget
+            record[domain] = {**done, "budget_minutes": args.budget}
             write_results(args.out, {"learning.json": record})
         print(f"  learned {domain}: {record.get(domain)}", file=sys.stderr, flush=True)
 
@@ -144,9 +142,10 @@ def ipc_scores(rows: list[dict]) -> dict:
             best[key] = min(best.get(key, r["length"]), r["length"])
     scores = defaultdict(float)
     for r in rows:
+        score = 0.0
         if r["valid"]:  # a plan of no actions (the goal held already) is the best there is
             score = best[(r["domain"], r["problem"])] / r["length"] if r["length"] else 1.0
-        scores[f"{r['domain']}/{r['set']}/{r['solver']}"] += score if r["valid"] else 0.0
+        scores[f"{r['domain']}/{r['set']}/{r['solver']}"] += score
     return {k: round(v, 2) for k, v in scores.items()}
 
 

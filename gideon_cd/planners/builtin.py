@@ -55,7 +55,7 @@ class BuiltinPlanner(Planner):
         sim = Simulator(task, budget=Budget.starting(time.monotonic(), time_limit))  # grounding and h_FF stop too
         try:
             relaxed = RelaxedTask(sim, self.conditional)
-            plan = _lazy_search(sim, relaxed, self.weight, deadline, memory_limit_mb, stats)
+            plan = _lazy_search(sim, relaxed, self.weight, deadline, memory_limit_mb, stats, sim.initial_state)
         except TimeLimitReached as exc:
             raise PlanFailure("timeout", f"no plan within the time limit ({exc})") from None
         except LimitError as exc:  # too large to ground within the default grounding limit
@@ -97,17 +97,17 @@ def _lazy_search(
     deadline: float,
     memory_limit_mb: int,
     stats: dict,
-    start: State | None = None,
+    start: State,
 ) -> list[GroundAction]:
-    """Lazy best-first search from ``start`` (``None``: the initial state): priority h (greedy) or
+    """Lazy best-first search from ``start``: priority h (greedy) or
     g + weight * h, both with the parent's h.
 
     Preferred successors (the relaxed plan's helpful actions) get their own queue, popped every other step
     and in a row of ``_BOOST`` after each new best h; greedy, the lookahead state (STRIPS tasks) goes first.
     """
     budget = _Budget(deadline, memory_limit_mb)
-    moves = successors_for(sim, relaxed, sim.initial_state if start is None else start)
-    root = moves.searched(sim.initial_state if start is None else start)
+    moves = successors_for(sim, relaxed, start)
+    root = moves.searched(start)
     counter = itertools.count()
     nodes: list[_Node] = []
     regular: list = [(0.0, 0, next(counter), -1, None)]  # (key, rank, insertion, parent node, action)
@@ -181,9 +181,9 @@ def _push_lookahead(
     memory were the lookahead's states on the way, which nothing reads again."""
     if len(steps) < 2:  # one step is a successor, queued already
         return
-    parent = len(nodes) - 1
-    for number, (action, state) in enumerate(steps[:-1], 2):
-        nodes.append(_Node(state if number == len(steps) else None, parent, action, nodes[parent].g + 1))
+    parent, last = len(nodes) - 1, len(steps) - 2  # steps[last]'s state is the one the queued action applies to
+    for i, (action, state) in enumerate(steps[:-1]):
+        nodes.append(_Node(state if i == last else None, parent, action, nodes[parent].g + 1))
         parent = len(nodes) - 1
     heapq.heappush(preferred, (key, -1, insertion, parent, steps[-1][0]))
 
@@ -209,6 +209,7 @@ def search_from(
     left = math.inf if deadline is None else deadline - time.monotonic()
     relaxed = RelaxedTask(sim) if relaxed is None else relaxed
     found = {} if stats is None else stats
+    start = sim.initial_state if start is None else start
     return _lazy_search(sim, relaxed, weight, time.perf_counter() + left, memory_limit_mb, found, start)
 
 

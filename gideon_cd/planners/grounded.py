@@ -73,7 +73,6 @@ class GroundedSuccessors:
         counts = []
         self._pre: dict[GroundAction, frozenset[GroundAtom]] = {}  # each action's fluent preconditions
         self._negated: dict[GroundAction, frozenset[GroundAtom]] = {}  # the fluent atoms it needs false
-        never = []  # the actions a negated static precondition rules out: the relaxation has them, no state does
         for index, action in enumerate(self.actions):
             schema = task.action_by_name[action.name]
             binding = dict(zip(schema.parameter_names, action.args))
@@ -82,9 +81,7 @@ class GroundedSuccessors:
             negated = {p.ground(binding) for p in _negated_atoms(schema.precondition)}
             blocked = any(a[0] in static and a in sim.initial_state for a in negated)  # then it never applies
             negated = {a for a in negated if a[0] not in static and a in aid}  # one never reached never holds
-            counts.append(-1 if blocked else len(fluent))
-            if blocked:
-                never.append(action)
+            counts.append(-1 if blocked else len(fluent))  # -1: no state holds that many, so it never applies
             self._pre[action], self._negated[action] = frozenset(fluent), frozenset(negated)
             for atom in fluent:
                 pre_of[aid[atom]].append(index)
@@ -93,7 +90,8 @@ class GroundedSuccessors:
         self.pre_count = np.asarray(counts, dtype=np.int64)
         self.pointers, self.flat = csr(pre_of)
         self.negated_pointers, self.negated_flat = csr(negated_of) if any(negated_of) else (None, None)
-        self.never = frozenset(never)
+        # the actions a negated static precondition rules out: the relaxation has them, no state does
+        self.never = frozenset(a for a, count in zip(self.actions, counts) if count < 0)
         self.sim = sim
         self._effects: dict[GroundAction, tuple[frozenset[GroundAtom], frozenset[GroundAtom]]] = {}
         self.goal = frozenset(p.ground({}) for p in conjuncts(task.goal) if isinstance(p, Atom))
