@@ -1,11 +1,11 @@
-"""h_FF over numpy arrays: the search's heuristic, level by level instead of atom by atom.
+"""h_FF over the grounding's arrays: the search's heuristic, compiled instead of one Python step per atom.
 
 :class:`~gideon_cd.planners.relaxed.RelaxedTask` settles one atom at a time in Python, which at 10x the
 training sizes costs 10-40 ms a state (blocksworld at 100 blocks: 20,200 operators, 10,301 atoms), most
-of the builtin search's time. Here a whole cost level is settled at once: the operators whose
-preconditions it completes, their costs and what they add are numpy gathers and scatters over the
-grounding's operators (CSR arrays), so a state costs about one pass of vector work per cost level
-(ferry reaches its goals within 5 levels, blocksworld at 100 blocks within about 50).
+of the builtin search's time. Here the grounding's operators are CSR arrays (preconditions, adds), and
+h_add, the relaxed plan and the helpful actions' ranks are loops over them compiled by numba
+(:mod:`gideon_cd.planners.ff_kernels`): about 0.5 ms a state at 100 blocks (numpy a cost level at a time,
+which this replaced on 2026-12-24, took 4.7 ms; Python 10-40 ms).
 
 The values are h_add's and h_FF's with one fixed rule for ties: an atom's achiever is the operator of
 least cost, then of least index (:func:`reference_evaluate`, a plain fixpoint over the same operators,
@@ -24,6 +24,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from gideon_cd.pddl.logic import GroundAction, GroundAtom
+from gideon_cd.planners.ff_kernels import broken_counts, h_add_keys, relaxed_plan
 from gideon_cd.planners.relaxed import INF, RelaxedTask
 
 _UNREACHED = np.int64(1) << np.int64(61)  # the key of an atom not reached (above every cost x operator count)
@@ -49,15 +50,8 @@ def gather(pointers: np.ndarray, flat: np.ndarray, rows: np.ndarray) -> tuple[np
     return flat[offsets + np.arange(total, dtype=np.int64)], lengths
 
 
-def _distinct(values: np.ndarray, stamp: np.ndarray) -> np.ndarray:
-    """``values`` (indices into ``stamp``) with repeats left out, in no particular order; ``stamp`` is scratch."""
-    positions = np.arange(len(values), dtype=np.int64)
-    stamp[values] = positions
-    return values[stamp[values] == positions]
-
-
 class ArrayRelaxation:
-    """h_FF and helpful actions of one :class:`RelaxedTask`'s operators, computed with numpy (module docstring)."""
+    """h_FF and helpful actions of one :class:`RelaxedTask`'s operators, from compiled loops (module docstring)."""
 
     def __init__(self, relaxed: RelaxedTask) -> None:
         self.relaxed = relaxed
@@ -72,6 +66,11 @@ class ArrayRelaxation:
         self.live = self.full if live is relaxed.pre_of else csr(live)
         self.goals = np.asarray(relaxed.goal_ids, dtype=np.int64)
         self.no_pre = np.asarray(relaxed.no_pre_ops, dtype=np.int64)
+        self.op_pre_ptr, self.op_pre_idx = csr([op.pre for op in relaxed.ops])
+        self.op_action = np.fromiter((op.action for op in relaxed.ops), dtype=np.int64, count=self.n_ops)
+        self.is_goal = np.zeros(self.n_atoms, dtype=np.bool_)
+        self.is_goal[self.goals] = True
+        self._levels = 256  # h_add_keys' buckets, one per cost; grown when a task's costs go past them
 
     def state_ids(self, state: Iterable[GroundAtom]) -> np.ndarray:
         """The atom ids of ``state``'s atoms that the grounding knows (static ones are not atoms here)."""
@@ -82,59 +81,28 @@ class ArrayRelaxation:
         """Per atom: its h_add cost times the operator count plus its achiever (0 for the state's atoms,
         :data:`_UNREACHED` where not reached), final for every atom up to the costliest goal."""
         ids = self.state_ids(state)
-        key = np.full(self.n_atoms, _UNREACHED, dtype=np.int64)
-        key[ids] = 0
         reach = self.relaxed._reach_of_init
         pointers, flat = self.live if reach is not None and all(reach[i] for i in ids.tolist()) else self.full
-        remaining = self.pre_count.copy()
-        total = np.zeros(self.n_ops, dtype=np.int64)
-        stamp = np.empty(max(self.n_atoms, self.n_ops), dtype=np.int64)  # for dropping repeats without a sort
-        buckets: dict[int, list[np.ndarray]] = {0: [ids]}
-        if len(self.no_pre):
-            self._offer(key, buckets, self.no_pre, np.ones(len(self.no_pre), dtype=np.int64))
-        levels = sorted(buckets)  # the costs that have a bucket, a heap
-        goals, width = self.goals, self.width
-        while levels:
-            c = heapq.heappop(levels)
-            if int(key[goals].max()) < (c + 1) * width:
-                break  # every goal's cost is at most c, so final: only cheaper levels could lower it
-            parts = buckets.pop(c)
-            found = _distinct(parts[0] if len(parts) == 1 else np.concatenate(parts), stamp)
-            found = found[key[found] // width == c]  # not those lowered to a cheaper level since
-            ops, _ = gather(pointers, flat, found)
-            if not len(ops):
-                continue
-            np.subtract.at(remaining, ops, 1)
-            if c:
-                np.add.at(total, ops, c)
-            fired = ops[remaining[ops] == 0]
-            if len(fired):
-                fired, before = _distinct(fired, stamp), len(buckets)
-                self._offer(key, buckets, fired, total[fired] + 1)
-                if len(buckets) != before:
-                    levels = list(set(levels) | set(buckets))
-                    heapq.heapify(levels)
-        return key
+        while True:
+            key, finished = h_add_keys(
+                self._levels, ids, self.n_atoms, (self.pre_count, pointers, flat), (self.add_ptr, self.add_idx),
+                self.no_pre, self.goals, self.width, _UNREACHED,
+            )  # fmt: skip
+            if finished:
+                return key
+            self._levels *= 4  # a cost reached the buckets' end: again with more (h_add's costs are sums)
 
-    def _offer(self, key: np.ndarray, buckets: dict[int, list[np.ndarray]], ops: np.ndarray, costs: np.ndarray) -> None:
-        """Let ``ops`` (each applicable at its cost in ``costs``) lower the keys of what they add; each atom
-        lowered goes into the bucket of its new cost."""
-        atoms, lengths = gather(self.add_ptr, self.add_idx, ops)
-        if not len(atoms):
-            return
-        offered = np.repeat(costs * self.width + ops, lengths)
-        better = offered < key[atoms]
-        atoms, offered = atoms[better], offered[better]
-        if not len(atoms):
-            return
-        np.minimum.at(key, atoms, offered)
-        levels = offered // self.width
-        low = int(levels.min())
-        if low == int(levels.max()):
-            buckets.setdefault(low, []).append(atoms)
-            return
-        for level in np.unique(levels).tolist():
-            buckets.setdefault(level, []).append(atoms[levels == level])
+    def broken(self, plan: Iterable[int], own: list[int], deletes: list[tuple[int, ...]]) -> list[int]:
+        """Per action ``own[i]`` of the relaxation (deleting the atom ids ``deletes[i]``), how many atoms the relaxed
+        plan (``plan``: its operators) still needs that it deletes (:meth:`GroundedSuccessors.ranks
+        <gideon_cd.planners.grounded.GroundedSuccessors.ranks>`, whose loop this is)."""
+        chosen = np.fromiter(plan, dtype=np.int64)
+        delete_ptr, delete_idx = csr(deletes)
+        counts = broken_counts(
+            chosen, self.add_ptr, self.add_idx, self.op_pre_ptr, self.op_pre_idx, self.op_action, self.is_goal,
+            np.asarray(own, dtype=np.int64), delete_ptr, delete_idx,
+        )  # fmt: skip
+        return counts.tolist()
 
     def evaluate(self, state: Iterable[GroundAtom]) -> tuple[float, list[GroundAction], set[int]]:
         """h_FF of ``state`` (inf on a relaxed dead end), its helpful actions and the relaxed plan's operators, as
@@ -147,9 +115,11 @@ class ArrayRelaxation:
         key = self.keys(state)
         if int(key[self.goals].max()) >= _UNREACHED:
             return INF, [], set()
-        cost = (key // self.width).tolist()
-        achiever = (key % self.width).tolist()
-        return relaxed_plan_value(self.relaxed, cost, achiever)
+        h, chosen, helpful = relaxed_plan(
+            key, self.width, self.goals, self.op_pre_ptr, self.op_pre_idx, self.op_action, len(self.actions)
+        )
+        names = self.actions
+        return float(h), [names[a] for a in helpful.tolist()], set(chosen.tolist())
 
 
 def relaxed_plan_value(

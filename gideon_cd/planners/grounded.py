@@ -183,6 +183,9 @@ class GroundedSuccessors:
         gripper robot away from the balls it is about to pick does not (gripper at 5x: 2,789 -> 1,560
         evaluations to the same plan length)."""
         ops, is_goal, index = relaxed.ops, relaxed._is_goal, self.index
+        if relaxed._array is not None:  # the search's h_FF is the compiled one: so is this loop
+            counts = relaxed._array.broken(plan, [index[a] for a in helpful], [self._deletes(a) for a in helpful])
+            return dict(zip(helpful, counts))
         made: set[int] = set()
         users: dict[int, set[int]] = {}
         for o in plan:

@@ -23,9 +23,9 @@ from gideon_cd.planners.grounding import grounding_for, positive_atoms, relax
 
 INF = float("inf")
 ARRAY_MIN_OPS = 8_000
-"""From this many operators on, the search takes h_FF from :mod:`gideon_cd.planners.array_ff` (numpy, a cost
-level at a time: 2-3x faster at 10x the training sizes, slower on small tasks, where the levels are few
-operators each); below it, :meth:`RelaxedTask.evaluate`'s."""
+"""From this many operators on, the search takes h_FF from :mod:`gideon_cd.planners.array_ff` (compiled loops:
+about 10x faster at 10x the training sizes, but the first search of a process loads numba and the compiled
+code, 0.5-1 s); below it, :meth:`RelaxedTask.evaluate`'s."""
 UNREACHED = 1 << 62
 """The h_add cost of an atom not reached (costs are integers: the sums of unit action costs)."""
 
@@ -57,7 +57,7 @@ class RelaxedTask:
         for g in self.goal_ids:
             self._is_goal[g] = True
         self._reach_of_init: list[bool] | None = None
-        self._array = None  # the search's numpy h_FF (array_ff.ArrayRelaxation), built on first use
+        self._array = None  # the search's compiled h_FF (array_ff.ArrayRelaxation), built on first use
         self.task = sim.task
         self._successors = None  # the search's successors from the grounding (grounded.GroundedSuccessors), likewise
         self._live_pre_of = self.pre_of

@@ -1,4 +1,4 @@
-"""The numpy h_FF (planners/array_ff.py) computes what its naive reference (a heap Dijkstra) computes, and the
+"""The compiled h_FF (planners/array_ff.py) computes what its naive reference (a heap Dijkstra) computes, and the
 builtin search on it finds the plans it finds on the reference.
 
 Both break ties between achievers by (cost, operator index); the h_add costs are RelaxedTask's own."""
@@ -74,7 +74,7 @@ def test_states_beyond_the_trimmed_lists_and_dead_ends_evaluate_as_the_reference
 
 
 class _ArrayTask(RelaxedTask):
-    """The search on the numpy h_FF whatever the task's size."""
+    """The search on the compiled h_FF whatever the task's size."""
 
     def search_evaluate(self, state):
         if self._array is None:
@@ -88,7 +88,7 @@ class _ReferenceTask(RelaxedTask):
 
 
 @pytest.mark.parametrize("domain", ["blocksworld", "ferry", "logistics"])
-def test_the_search_on_the_numpy_h_ff_finds_the_reference_plans(domain: str) -> None:
+def test_the_search_on_the_compiled_h_ff_finds_the_reference_plans(domain: str) -> None:
     sim = _drawn(domain, 2.0)
     found = search_from(sim, relaxed=_ArrayTask(sim), weight=None)
     assert found == search_from(sim, relaxed=_ReferenceTask(sim), weight=None)
@@ -96,7 +96,7 @@ def test_the_search_on_the_numpy_h_ff_finds_the_reference_plans(domain: str) -> 
 
 
 @pytest.mark.slow
-def test_large_tasks_search_on_the_numpy_h_ff_small_ones_on_relaxed_task() -> None:
+def test_large_tasks_search_on_the_compiled_h_ff_small_ones_on_relaxed_task() -> None:
     small_sim = _drawn("blocksworld", 1.0)
     small = RelaxedTask(small_sim)
     assert len(small.ops) < ARRAY_MIN_OPS

@@ -207,3 +207,24 @@ def test_the_lookahead_stops_once_its_ends_seldom_come_closer(monkeypatch: pytes
     stopped = builtin.BuiltinPlanner(weight=None, eliminate=False).solve(task, time_limit=60)
     assert stopped.solved and stopped.stats["lookahead"]["ends"] <= 4 < always.stats["lookahead"]["ends"]
     assert stopped.stats["evaluated"] > always.stats["evaluated"]  # without it, ferry needs more evaluations
+
+
+@pytest.mark.parametrize("domain", STRIPS)
+def test_the_compiled_ranks_are_the_python_loops(domain: str) -> None:
+    from gideon_cd.planners.array_ff import ArrayRelaxation
+
+    sim = _sims(domain)[1]
+    relaxed, plain = RelaxedTask(sim), RelaxedTask(sim)
+    relaxed._array = ArrayRelaxation(relaxed)  # what the search has on tasks of ARRAY_MIN_OPS operators or more
+    grounded = GroundedSuccessors(sim, relaxed)
+    rng, state, compared = random.Random(4), sim.initial_state, 0
+    for _ in range(30):
+        _, helpful, plan = relaxed.search_evaluate(state)
+        if helpful:
+            compared += 1
+            assert grounded.ranks(relaxed, helpful, plan) == grounded.ranks(plain, helpful, plan)
+        applicable = grounded.applicable(state)
+        if not applicable:  # spanner's man walks one way
+            break
+        state = grounded.apply(state, rng.choice(applicable))
+    assert compared
