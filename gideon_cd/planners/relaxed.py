@@ -22,10 +22,11 @@ from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.planners.grounding import grounding_for, positive_atoms, relax
 
 INF = float("inf")
-ARRAY_MIN_OPS = 8_000
-"""From this many operators on, the search takes h_FF from :mod:`gideon_cd.planners.array_ff` (compiled loops:
-about 10x faster at 10x the training sizes, but the first search of a process loads numba and the compiled
-code, 0.5-1 s); below it, :meth:`RelaxedTask.evaluate`'s."""
+ARRAY_MIN_OPS = 2_000
+"""From this many operators on, the search (and the prompts' h_FF, :mod:`gideon_cd.planners.helpful`) takes h_FF
+from :mod:`gideon_cd.planners.array_ff` (compiled loops: 3x faster at 100 operators, 15x at 5,000, 10x at 20,000,
+but the first evaluation of a process loads numba and the compiled code, 0.8 s, which a small task's whole search
+does not take); below it, :meth:`RelaxedTask.evaluate`'s. Blocksworld reaches it at 2x-5x the training sizes."""
 UNREACHED = 1 << 62
 """The h_add cost of an atom not reached (costs are integers: the sums of unit action costs)."""
 
