@@ -2,12 +2,10 @@
 
 Both are plain loops over the grounding's CSR arrays, compiled by numba on first use (and cached on disk
 beside this file, or in numba's per-user cache where that is read-only), so a state costs one pass over the
-operators its atoms reach, not one Python step per atom. At 100 blocks (20,200 operators) that is about 0.8 ms
-a state against 4.7 ms for the numpy loop a cost level at a time that this replaced, and 10-40 ms in Python.
+operators its atoms reach, not one Python step per atom or one numpy call per cost level. At 100 blocks
+(20,200 operators) that is 0.5 ms a state against 4.7 ms for the level-by-level numpy loop this replaced.
 
-They compute what :class:`~gideon_cd.planners.relaxed.RelaxedTask` computes in Python, step for step: the same
-order of atoms, the same achiever on ties, the same place to stop, so a task's h_FF, helpful actions and
-relaxed plan do not depend on which of the two computed them. Nothing here keeps scratch between calls.
+Nothing here allocates scratch that outlives a call, so calls from several threads do not share state.
 """
 
 from __future__ import annotations
@@ -26,121 +24,116 @@ def _push(head: np.ndarray, entry_atom: np.ndarray, entry_next: np.ndarray, entr
 
 
 @njit(cache=True)
-def _bucket(head: np.ndarray, entry_atom: np.ndarray, entry_next: np.ndarray, c: int) -> np.ndarray:
-    """The atoms of the bucket of cost ``c``, sorted (the order ``RelaxedTask`` reads a bucket in)."""
-    n, current = 0, head[c]
-    while current >= 0:
-        n, current = n + 1, entry_next[current]
-    atoms, current = np.empty(n, dtype=np.int64), head[c]
-    for i in range(n):
-        atoms[i], current = entry_atom[current], entry_next[current]
-    return np.sort(atoms)
-
-
-@njit(cache=True)
 def _offer(  # noqa: PLR0913 (compiled: arrays one by one)
     o: int,
     new_cost: int,
-    adds: tuple[np.ndarray, np.ndarray],
+    width: np.int64,
+    add_ptr: np.ndarray,
+    add_idx: np.ndarray,
+    key: np.ndarray,
     cost: np.ndarray,
-    achiever: np.ndarray,
-    is_goal: np.ndarray,
-    unreached: int,
     buckets: tuple[np.ndarray, np.ndarray, np.ndarray],
     entries: int,
-) -> tuple[int, int]:
-    """Let operator ``o``, applicable at ``new_cost`` (below the buckets' end), lower the costs of what it adds;
-    each atom lowered goes into the bucket of ``new_cost``. The next free entry, and how many goals got a cost."""
-    add_ptr, add_idx = adds
-    reached = 0
+) -> int:
+    """Let operator ``o``, applicable at ``new_cost``, lower the keys of what it adds, each atom lowered into the
+    bucket of ``new_cost``; the next free entry, or -1 where ``new_cost`` is past the buckets."""
+    head, entry_atom, entry_next = buckets
+    offered = new_cost * width + o
     for f in range(add_ptr[o], add_ptr[o + 1]):
         q = add_idx[f]
-        if new_cost < cost[q]:
-            reached += is_goal[q] and cost[q] == unreached
-            cost[q], achiever[q] = new_cost, o
-            entries = _push(buckets[0], buckets[1], buckets[2], entries, q, new_cost)
-    return entries, reached
+        if offered < key[q]:
+            if new_cost >= head.shape[0]:
+                return -1
+            key[q], cost[q] = offered, new_cost
+            entries = _push(head, entry_atom, entry_next, entries, q, new_cost)
+    return entries
 
 
 @njit(cache=True)
-def h_add(  # noqa: PLR0913 (a compiled kernel takes the grounding's arrays one by one)
+def h_add_keys(  # noqa: PLR0913 (a compiled kernel takes the grounding's arrays one by one)
     levels: int,
     state_ids: np.ndarray,
     n_atoms: int,
     pre: tuple[np.ndarray, np.ndarray, np.ndarray],
     adds: tuple[np.ndarray, np.ndarray],
     no_pre: np.ndarray,
-    is_goal: np.ndarray,
-    unreached: int,
-) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Each atom's h_add cost (``unreached``: none) and achiever (-1: none), as ``RelaxedTask._h_add`` computes
-    them, and ``False`` (unfinished) where a cost reached ``levels``, for the caller to ask again with more.
-    ``pre``: each operator's precondition count, and per atom the operators needing it (CSR); ``adds``: each
-    operator's adds (CSR).
+    goals: np.ndarray,
+    width: np.int64,
+    unreached: np.int64,
+) -> tuple[np.ndarray, bool]:
+    """Per atom its h_add cost times ``width`` plus its achiever (0 for the state's atoms, ``unreached`` where not
+    reached), final up to the costliest goal; ``False`` (unfinished) where a cost reached ``levels``. ``pre``: each
+    operator's precondition count, and per atom the operators needing it (CSR); ``adds``: each operator's adds.
 
-    A bucket (a linked list) per integer cost, read in order, each sorted by atom; an operator's cost is one more
-    than the sum of its preconditions', so it never lands in the bucket being read. An atom keeps the first
-    operator that offers it less than it has. It stops once every goal has a cost.
+    A Dijkstra with a bucket (a linked list) per integer cost: an operator costs more than each of its
+    preconditions, so it never lands in the bucket being read, whose keys are final. Each operator fires once.
     """
-    pre_count, pre_ptr, pre_idx = pre
-    cost, achiever = np.full(n_atoms, unreached, dtype=np.int64), np.full(n_atoms, -1, dtype=np.int64)
+    (pre_count, pre_ptr, pre_idx), (add_ptr, add_idx) = pre, adds
+    key = np.full(n_atoms, unreached, dtype=np.int64)
+    cost = np.full(n_atoms, -1, dtype=np.int64)
+    settled, is_goal = np.zeros(n_atoms, dtype=np.bool_), np.zeros(n_atoms, dtype=np.bool_)
+    is_goal[goals] = True
+    open_goals = int(is_goal.sum())
     remaining, total = pre_count.copy(), np.zeros(pre_count.shape[0], dtype=np.int64)
-    capacity = state_ids.shape[0] + adds[1].shape[0] + 1
-    buckets = (np.full(levels, -1, dtype=np.int64), np.empty(capacity, dtype=np.int64), np.empty(capacity, dtype=np.int64))  # fmt: skip # noqa: E501
+    capacity = state_ids.shape[0] + add_idx.shape[0] + 1
+    buckets = (
+        np.full(levels, -1, dtype=np.int64),
+        np.empty(capacity, dtype=np.int64),
+        np.empty(capacity, dtype=np.int64),
+    )
     entries = 0
     for i in state_ids:
-        if cost[i]:
-            cost[i] = 0
-            entries = _push(buckets[0], buckets[1], buckets[2], entries, i, 0)
-    if levels < 2:
-        return cost, achiever, False
+        key[i], cost[i] = 0, 0
+        entries = _push(buckets[0], buckets[1], buckets[2], entries, i, 0)
     for o in no_pre:
-        entries, _ = _offer(o, 1, adds, cost, achiever, is_goal, unreached, buckets, entries)
-    open_goals = np.sum(is_goal & (cost == unreached))
-    c, top = 0, 1
-    while open_goals and c <= top:
-        for p in _bucket(buckets[0], buckets[1], buckets[2], c):
-            if cost[p] != c:  # lowered to a cheaper bucket since it was put here
+        entries = _offer(o, 1, width, add_ptr, add_idx, key, cost, buckets, entries)
+        if entries < 0:
+            return key, False
+    c = 0
+    while open_goals > 0 and c < levels:
+        current = buckets[0][c]
+        while current >= 0:
+            p = buckets[1][current]
+            current = buckets[2][current]
+            if settled[p] or cost[p] != c:  # settled already, or lowered to a cheaper bucket since
                 continue
+            settled[p] = True
+            open_goals -= is_goal[p]
             for e in range(pre_ptr[p], pre_ptr[p + 1]):
                 o = pre_idx[e]
                 remaining[o] -= 1
-                if remaining[o]:
-                    total[o] += c
-                elif total[o] + c + 1 >= levels:  # every precondition reached, at a cost past the buckets
-                    return cost, achiever, False
-                else:  # every precondition reached: the operator applies
-                    entries, reached = _offer(o, total[o] + c + 1, adds, cost, achiever, is_goal, unreached, buckets, entries)  # fmt: skip # noqa: E501
-                    open_goals -= reached
-                    top = max(top, total[o] + c + 1)
-            if not open_goals:
-                break
+                total[o] += c
+                if not remaining[o]:  # every precondition settled: the operator applies
+                    entries = _offer(o, total[o] + 1, width, add_ptr, add_idx, key, cost, buckets, entries)
+                    if entries < 0:
+                        return key, False
         c += 1
-    return cost, achiever, True
+    return key, True
 
 
 @njit(cache=True)
-def relaxed_plan(  # noqa: PLR0913 (compiled: arrays one by one)
-    cost: np.ndarray,
-    achiever: np.ndarray,
+def relaxed_plan(
+    key: np.ndarray,
+    width: np.int64,
     goals: np.ndarray,
     op_pre_ptr: np.ndarray,
     op_pre_idx: np.ndarray,
     op_action: np.ndarray,
     n_actions: int,
 ) -> tuple[int, np.ndarray, np.ndarray]:
-    """From :func:`h_add`'s costs and achievers (every goal reached): the number of distinct actions of the relaxed
-    plan (h_FF), its operators, and the sorted action indices of those of its operators whose preconditions all
-    hold in the state (cost 0), one per operator. The plan goes back from the goals through each atom's achiever,
-    as ``RelaxedTask._relaxed_plan``."""
-    n_atoms, n_ops = cost.shape[0], op_action.shape[0]
+    """From :func:`h_add_keys`' keys (every goal reached): the number of distinct actions of the relaxed plan
+    (h_FF), its operators, and the sorted action indices of those of its operators whose preconditions all hold
+    in the state (cost 0), one per operator. The plan goes back from the goals through each atom's achiever."""
+    n_atoms, n_ops = key.shape[0], op_action.shape[0]
     marked = np.zeros(n_atoms, dtype=np.bool_)
-    chosen_flag, action_flag = np.zeros(n_ops, dtype=np.bool_), np.zeros(n_actions, dtype=np.bool_)
+    chosen_flag = np.zeros(n_ops, dtype=np.bool_)
+    action_flag = np.zeros(n_actions, dtype=np.bool_)
     stack = np.empty(goals.shape[0] + op_pre_idx.shape[0] + 1, dtype=np.int64)
-    chosen, helpful = np.empty(n_ops, dtype=np.int64), np.empty(n_ops, dtype=np.int64)
+    chosen = np.empty(n_ops, dtype=np.int64)
+    helpful = np.empty(n_ops, dtype=np.int64)
     depth, n_chosen, n_helpful, h = 0, 0, 0, 0
     for g in goals:
-        if cost[g] > 0:
+        if key[g] >= width:  # cost above 0: not in the state
             stack[depth] = g
             depth += 1
     while depth:
@@ -149,18 +142,20 @@ def relaxed_plan(  # noqa: PLR0913 (compiled: arrays one by one)
         if marked[p]:
             continue
         marked[p] = True
-        o = achiever[p]
-        if o < 0 or chosen_flag[o]:
+        o = key[p] % width
+        if chosen_flag[o]:
             continue
-        chosen_flag[o], chosen[n_chosen] = True, o
+        chosen_flag[o] = True
+        chosen[n_chosen] = o
         n_chosen += 1
         a = op_action[o]
-        h += not action_flag[a]
-        action_flag[a] = True
+        if not action_flag[a]:
+            action_flag[a] = True
+            h += 1
         applies = True
         for e in range(op_pre_ptr[o], op_pre_ptr[o + 1]):
             q = op_pre_idx[e]
-            if cost[q] > 0:
+            if key[q] >= width:
                 applies = False
                 if not marked[q]:
                     stack[depth] = q

@@ -119,8 +119,8 @@ def evaluation(sim: Simulator, state: State) -> tuple[float, list[GroundAction]]
     move made in another order): at 3x gripper and ferry 56-66 % of the evaluations were
     repeats. The value is the same either way; only the time differs. It is the search's evaluation
     (:meth:`RelaxedTask.search_evaluate`): on tasks of :data:`~gideon_cd.planners.relaxed.ARRAY_MIN_OPS`
-    operators and more (past the bundled model's training sizes) computed by compiled loops, 10x faster there,
-    with the same values.
+    operators and more (far past the bundled model's training sizes) the compiled form, 10x faster there,
+    whose h_FF may differ by a tie; below, :meth:`RelaxedTask.evaluate`'s values exactly.
     """
     kept = _EVALUATIONS.get(sim)
     if kept is None:

@@ -22,12 +22,13 @@ from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.planners.grounding import grounding_for, positive_atoms, relax
 
 INF = float("inf")
-ARRAY_MIN_OPS = 2_000
-"""From this many operators on, :meth:`RelaxedTask.search_evaluate` (the search's h_FF, and the prompts':
-:mod:`gideon_cd.planners.helpful`) computes :meth:`RelaxedTask.evaluate_plan`'s values with the compiled loops of
-:mod:`gideon_cd.planners.array_ff`: 3x faster at 100 operators, 11x at 5,000, 20x at 20,000, but the first
-evaluation of a process loads numba and the compiled code, 0.8 s, which a small task's whole search does not take.
-Blocksworld reaches it at 2x-5x the training sizes."""
+ARRAY_MIN_OPS = 8_000
+"""From this many operators on, the search (and the prompts', :mod:`gideon_cd.planners.helpful`) takes h_FF from
+:mod:`gideon_cd.planners.array_ff` (compiled loops: 10x faster at 20,000 operators, but the first evaluation of a
+process loads numba and the compiled code, 0.8 s), whose ties between achievers are its own; below it,
+:meth:`RelaxedTask.evaluate`'s. Lowering it to 2,000 (commit f0577f4, reverted) sped up the 5x sizes but put
+that 0.8 s before the first action there, and the changed ties cost the IPC childsnack p94 its plan (51
+expansions became a timeout: bench/results/scale/compiled_ff/notes.md)."""
 UNREACHED = 1 << 62
 """The h_add cost of an atom not reached (costs are integers: the sums of unit action costs)."""
 
@@ -124,9 +125,10 @@ class RelaxedTask:
         return float(len(actions)), helpful, chosen
 
     def search_evaluate(self, state: Iterable[GroundAtom]) -> tuple[float, list[GroundAction], set[int]]:
-        """:meth:`evaluate_plan`'s values, as the builtin search takes them: computed by :meth:`evaluate_plan` on tasks
-        of fewer than :data:`ARRAY_MIN_OPS` operators, else by :class:`~gideon_cd.planners.array_ff.ArrayRelaxation`'s
-        compiled loops (the same values, faster)."""
+        """h_FF, helpful actions and relaxed plan as the builtin search takes them: :meth:`evaluate_plan`'s on tasks
+        of fewer than
+        :data:`ARRAY_MIN_OPS` operators, else :class:`~gideon_cd.planners.array_ff.ArrayRelaxation`'s (the same
+        h_add costs; ties between achievers may go the other way, so the h_FF value may differ by a tie)."""
         if len(self.ops) < ARRAY_MIN_OPS:
             return self.evaluate_plan(state)
         if self._array is None:
