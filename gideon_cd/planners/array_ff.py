@@ -119,7 +119,7 @@ class ArrayRelaxation:
             key, self.width, self.goals, self.op_pre_ptr, self.op_pre_idx, self.op_action, len(self.actions)
         )
         names = self.actions
-        return float(h), [names[a] for a in helpful.tolist()], set(chosen.tolist())
+        return float(h), [names[a] for a in sorted(helpful.tolist())], set(chosen.tolist())
 
 
 def relaxed_plan_value(

@@ -122,8 +122,9 @@ def relaxed_plan(
     n_actions: int,
 ) -> tuple[int, np.ndarray, np.ndarray]:
     """From :func:`h_add_keys`' keys (every goal reached): the number of distinct actions of the relaxed plan
-    (h_FF), its operators, and the sorted action indices of those of its operators whose preconditions all hold
-    in the state (cost 0), one per operator. The plan goes back from the goals through each atom's achiever."""
+    (h_FF), its operators, and the action indices of those of its operators whose preconditions all hold
+    in the state (cost 0), one per operator, unsorted (numba's sort takes seconds to compile). The plan goes back
+    from the goals through each atom's achiever."""
     n_atoms, n_ops = key.shape[0], op_action.shape[0]
     marked = np.zeros(n_atoms, dtype=np.bool_)
     chosen_flag = np.zeros(n_ops, dtype=np.bool_)
@@ -163,7 +164,7 @@ def relaxed_plan(
         if applies:
             helpful[n_helpful] = a
             n_helpful += 1
-    return h, chosen[:n_chosen].copy(), np.sort(helpful[:n_helpful])
+    return h, chosen[:n_chosen].copy(), helpful[:n_helpful].copy()
 
 
 @njit(cache=True)

@@ -324,9 +324,9 @@ def test_plan_refuses_a_1000_block_problem_at_once(thousand_blocks_file) -> None
 def test_plan_with_a_raised_limit_times_out_at_its_time_limit(thousand_blocks_file, mode) -> None:
     """Grounding under the plan's budget: ``timeout``, not minutes of grounding past the limit."""
     start = time.monotonic()
-    result = plan(domain_path("blocksworld"), thousand_blocks_file, mode=mode, time_limit=5, max_grounding=5_000_000)
-    assert str(result.status) == "timeout" and not result.actions
-    assert time.monotonic() - start < HANG_S + 5
+    result = plan(domain_path("blocksworld"), thousand_blocks_file, mode=mode, time_limit=2.5, max_grounding=5_000_000)
+    assert str(result.status) == "timeout" and not result.actions  # naming takes 1.4 s: grounding ran out
+    assert time.monotonic() - start < HANG_S + 2.5
 
 
 @pytest.mark.slow
