@@ -46,6 +46,17 @@ def _negated_atoms(formula: Formula) -> list[Atom]:
     return [p.arg for p in parts if isinstance(p, Not) and isinstance(p.arg, Atom)]
 
 
+def _precondition_parts(
+    formula: Formula, static: frozenset[str] | set[str]
+) -> tuple[list[Atom], list[Atom], list[Atom]]:
+    """A STRIPS precondition's fluent atoms, and the static and the fluent atoms it requires false: read once a
+    schema, not once an action (at 10x logistics, 201,782 actions)."""
+    parts = conjuncts(formula) if isinstance(formula, And) else [formula]
+    fluent = list(dict.fromkeys(p for p in parts if isinstance(p, Atom) and p.predicate not in static))
+    negated = _negated_atoms(formula)
+    return fluent, [a for a in negated if a.predicate in static], [a for a in negated if a.predicate not in static]
+
+
 def is_strips(sim: Simulator) -> bool:
     """Whether ``sim``'s task has only STRIPS preconditions (negated atoms allowed), plain effects and a
     conjunctive positive goal."""
@@ -73,14 +84,13 @@ class GroundedSuccessors:
         counts = []
         self._pre: dict[GroundAction, frozenset[GroundAtom]] = {}  # each action's fluent preconditions
         self._negated: dict[GroundAction, frozenset[GroundAtom]] = {}  # the fluent atoms it needs false
+        parts = {s.name: (s.parameter_names, *_precondition_parts(s.precondition, static)) for s in task.actions}
         for index, action in enumerate(self.actions):
-            schema = task.action_by_name[action.name]
-            binding = dict(zip(schema.parameter_names, action.args))
-            fluent = {p.ground(binding) for p in conjuncts(schema.precondition) if isinstance(p, Atom)}
-            fluent = {a for a in fluent if a[0] not in static}
-            negated = {p.ground(binding) for p in _negated_atoms(schema.precondition)}
-            blocked = any(a[0] in static and a in sim.initial_state for a in negated)  # then it never applies
-            negated = {a for a in negated if a[0] not in static and a in aid}  # one never reached never holds
+            names, fluent_atoms, negated_static, negated_fluent = parts[action.name]
+            binding = dict(zip(names, action.args))
+            fluent = {p.ground(binding) for p in fluent_atoms}
+            blocked = any(p.ground(binding) in sim.initial_state for p in negated_static)  # then it never applies
+            negated = {a for a in (p.ground(binding) for p in negated_fluent) if a in aid}  # one never reached: false
             counts.append(-1 if blocked else len(fluent))  # -1: no state holds that many, so it never applies
             self._pre[action], self._negated[action] = frozenset(fluent), frozenset(negated)
             for atom in fluent:
