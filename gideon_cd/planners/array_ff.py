@@ -86,7 +86,7 @@ class ArrayRelaxation:
         while True:
             key, finished = h_add_keys(
                 self._levels, ids, self.n_atoms, (self.pre_count, pointers, flat), (self.add_ptr, self.add_idx),
-                self.no_pre, self.goals, self.width, _UNREACHED,
+                self.no_pre, self.is_goal, self.width, _UNREACHED,
             )  # fmt: skip
             if finished:
                 return key

@@ -1,6 +1,7 @@
-"""The compiled inner loops of :mod:`gideon_cd.planners.array_ff`: h_add to every goal, and the relaxed plan.
+"""The compiled inner loops of :mod:`gideon_cd.planners.array_ff`: h_add to every goal, the relaxed plan, and
+the helpful actions' ranks.
 
-Both are plain loops over the grounding's CSR arrays, compiled by numba on first use (and cached on disk
+All are plain loops over the grounding's CSR arrays, compiled by numba on first use (and cached on disk
 beside this file, or in numba's per-user cache where that is read-only), so a state costs one pass over the
 operators its atoms reach, not one Python step per atom or one numpy call per cost level. At 100 blocks
 (20,200 operators) that is 0.5 ms a state against 4.7 ms for the level-by-level numpy loop this replaced.
@@ -57,13 +58,14 @@ def h_add_keys(  # noqa: PLR0913 (a compiled kernel takes the grounding's arrays
     pre: tuple[np.ndarray, np.ndarray, np.ndarray],
     adds: tuple[np.ndarray, np.ndarray],
     no_pre: np.ndarray,
-    goals: np.ndarray,
+    is_goal: np.ndarray,
     width: np.int64,
     unreached: np.int64,
 ) -> tuple[np.ndarray, bool]:
     """Per atom its h_add cost times ``width`` plus its achiever (0 for the state's atoms, ``unreached`` where not
-    reached), final up to the costliest goal; ``False`` (unfinished) where a cost reached ``levels``. ``pre``: each
-    operator's precondition count, and per atom the operators needing it (CSR); ``adds``: each operator's adds.
+    reached), final up to the costliest goal (``is_goal``: per atom, whether the goal names it); ``False``
+    (unfinished) where a cost reached ``levels``. ``pre``: each operator's precondition count, and per atom the
+    operators needing it (CSR); ``adds``: each operator's adds.
 
     A Dijkstra with a bucket (a linked list) per integer cost: an operator costs more than each of its
     preconditions, so it never lands in the bucket being read, whose keys are final. Each operator fires once.
@@ -71,8 +73,7 @@ def h_add_keys(  # noqa: PLR0913 (a compiled kernel takes the grounding's arrays
     (pre_count, pre_ptr, pre_idx), (add_ptr, add_idx) = pre, adds
     key = np.full(n_atoms, unreached, dtype=np.int64)
     cost = np.full(n_atoms, -1, dtype=np.int64)
-    settled, is_goal = np.zeros(n_atoms, dtype=np.bool_), np.zeros(n_atoms, dtype=np.bool_)
-    is_goal[goals] = True
+    settled = np.zeros(n_atoms, dtype=np.bool_)
     open_goals = int(is_goal.sum())
     remaining, total = pre_count.copy(), np.zeros(pre_count.shape[0], dtype=np.int64)
     capacity = state_ids.shape[0] + add_idx.shape[0] + 1

@@ -22,7 +22,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from gideon_cd.pddl.logic import TRUE, And, Atom, Equals, Formula, GroundAction, GroundAtom, Not, conjuncts
+from gideon_cd.pddl.logic import TRUE, Atom, Equals, Formula, GroundAction, GroundAtom, Not, conjuncts
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import State
 from gideon_cd.planners.array_ff import csr, gather
@@ -34,16 +34,10 @@ def _strips_precondition(formula: Formula) -> bool:
     (in)equalities)."""
     if formula == TRUE:
         return True
-    parts = conjuncts(formula) if isinstance(formula, And) else [formula]
     return all(
-        isinstance(p, (Atom, Equals)) or (isinstance(p, Not) and isinstance(p.arg, (Atom, Equals))) for p in parts
+        isinstance(p, (Atom, Equals)) or (isinstance(p, Not) and isinstance(p.arg, (Atom, Equals)))
+        for p in conjuncts(formula)
     )
-
-
-def _negated_atoms(formula: Formula) -> list[Atom]:
-    """The atoms a STRIPS precondition (:func:`_strips_precondition`) requires false."""
-    parts = conjuncts(formula) if isinstance(formula, And) else [formula]
-    return [p.arg for p in parts if isinstance(p, Not) and isinstance(p.arg, Atom)]
 
 
 def _precondition_parts(
@@ -51,9 +45,9 @@ def _precondition_parts(
 ) -> tuple[list[Atom], list[Atom], list[Atom]]:
     """A STRIPS precondition's fluent atoms, and the static and the fluent atoms it requires false: read once a
     schema, not once an action (at 10x logistics, 201,782 actions)."""
-    parts = conjuncts(formula) if isinstance(formula, And) else [formula]
+    parts = conjuncts(formula)
     fluent = list(dict.fromkeys(p for p in parts if isinstance(p, Atom) and p.predicate not in static))
-    negated = _negated_atoms(formula)
+    negated = [p.arg for p in parts if isinstance(p, Not) and isinstance(p.arg, Atom)]
     return fluent, [a for a in negated if a.predicate in static], [a for a in negated if a.predicate not in static]
 
 

@@ -28,7 +28,7 @@ ARRAY_MIN_OPS = 8_000
 process loads numba and the compiled code, 0.8 s), whose ties between achievers are its own; below it,
 :meth:`RelaxedTask.evaluate`'s. Lowering it to 2,000 (commit f0577f4, reverted) sped up the 5x sizes but put
 that 0.8 s before the first action there, and the changed ties cost the IPC childsnack p94 its plan (51
-expansions became a timeout: bench/results/scale/compiled_ff/notes.md)."""
+expansions became a timeout: bench/results/scale/compiled_ff/tries/notes.md)."""
 UNREACHED = 1 << 62
 """The h_add cost of an atom not reached (costs are integers: the sums of unit action costs)."""
 
