@@ -311,10 +311,20 @@ def scale_summary(rows: list[dict]) -> dict:
             median_plan_s=_median([r["seconds"] for r in solved]),
             median_ms_per_step=_median(per_step),
             found_by=sorted({json.dumps(r["found_by"]) for r in solved if r.get("found_by")}) or None,
+            median_model_share=_median([share for r in solved if (share := model_share(r)) is not None]),
         )
     order = {solver: i for i, solver in enumerate(SOLVERS)}
     ordered = sorted(table.values(), key=lambda t: (t["domain"], t["factor"], order.get(t["solver"], 99)))
     return {f"{t['domain']}/{t['set']}/{t['solver']}": t for t in ordered}
+
+
+def model_share(row: dict) -> float | None:
+    """The part of a default row's plan as written that the model's walk wrote (the rest the search added);
+    ``None`` for solvers that do not say which part found the plan."""
+    found = row.get("found_by") or {}
+    if "found_by" not in found or not row.get("written"):
+        return None
+    return (row["written"] - (found.get("search_steps") or 0)) / row["written"]
 
 
 def load_range(loads: list[float]) -> dict | None:
@@ -326,8 +336,8 @@ def load_range(loads: list[float]) -> dict | None:
 
 def markdown(table: dict, command: str, time_limit: float, counts: dict, load: dict | None) -> str:
     """summary.md: the command, what the columns mean, then a row per domain, size and solver."""
-    head = ["domain", "size", "solver", "n", "coverage", "length / FD", "written / FD", "first action s"]
-    head += ["plan s", "ms / step", "statuses"]
+    head = ["domain", "size", "solver", "n", "coverage", "length / FD", "written / FD", "model wrote"]
+    head += ["first action s", "plan s", "ms / step", "statuses"]
 
     def cell(value: float | None, fmt: str) -> str:
         return "" if value is None else format(value, fmt)
@@ -337,12 +347,14 @@ def markdown(table: dict, command: str, time_limit: float, counts: dict, load: d
         statuses = ", ".join(f"{k} {v}" for k, v in sorted(t["statuses"].items()))
         cells.append([t["domain"], t["set"], t["solver"], t["n"], f"{t['valid']}/{t['n']}"])
         cells[-1] += [cell(t["median_length_vs_fd"], ".2f"), cell(t["median_written_vs_fd"], ".2f")]
-        cells[-1] += [cell(t["median_first_action_s"], ".2f"), cell(t["median_plan_s"], ".2f")]
+        cells[-1] += [cell(t.get("median_model_share"), ".0%"), cell(t["median_first_action_s"], ".2f")]
+        cells[-1] += [cell(t["median_plan_s"], ".2f")]
         cells[-1] += [cell(t["median_ms_per_step"], ".1f"), statuses]
     notes = (
         f"Each run on one core, {time_limit:g} s a problem; process start, imports and the model's load are not"
         " counted for any solver. length / FD and written / FD: medians of per-problem ratios over the problems"
-        " both the solver and Fast Downward solved (written: before shortening). first action s, plan s: medians"
+        " both the solver and Fast Downward solved (written: before shortening). model wrote: median share of the"
+        " plan as written that the model's walk wrote, the search the rest. first action s, plan s: medians"
         " over solved problems. ms / step: median over every run of time over steps (actions written for state"
         " mode and the walks, nodes expanded for the searches).\n\n"
     )
@@ -356,7 +368,7 @@ def markdown(table: dict, command: str, time_limit: float, counts: dict, load: d
         notes += (
             f"Machine load (1-minute average as runs ended): {load['min']}-{load['max']}, median {load['median']}.\n\n"
         )
-    return f"`{command}`\n\n" + notes + markdown_table(head, cells, right=range(3, 10))
+    return f"`{command}`\n\n" + notes + markdown_table(head, cells, right=range(3, 11))
 
 
 def plot_coverage(table: dict, path: Path) -> None:

@@ -2,11 +2,12 @@
 
 The model writes greedily in state mode, its first action streamed at once. A walk that ends without
 the goal (its step limit, a dead end, its share of the time limit: :data:`WALK_SHARE`, or
-:data:`STALL_STEPS` steps without a better h_FF, or a pace too slow to reach the goal in its share:
-:class:`Progress`) hands the time left to the
+:data:`STALL_STEPS` steps without a better h_FF, or detours past :data:`DETOUR_FACTOR`, or a pace too
+slow to reach the goal in its share: :class:`Progress`) hands the time left to the
 builtin lazy best-first h_FF search with helpful actions
 (:func:`gideon_cd.planners.builtin.search_from`), from the state the walk reached: the steps already
-streamed stay a valid prefix and the search's steps come after them, all executable by construction.
+streamed stay a valid prefix and the search's steps come after them, all executable by construction,
+shortened before they stream (:func:`_shortened_suffix`).
 Where that state is a dead end (the search exhausts every state it can reach) and ``restart_search``
 is on (by default where the caller gets the plan whole: ``plan()``, ``plan_many()``, a JSON
 ``/v1/plan``), the search starts again from the initial state. The result says which part found the
@@ -27,6 +28,7 @@ from gideon_cd.lm.context import PlanContext
 from gideon_cd.lm.options import PlanOptions
 from gideon_cd.lm.results import FoundBy, PlannedStep, PlanResult, Status
 from gideon_cd.pddl.logic import GroundAction
+from gideon_cd.pddl.shorten import shorten_plan
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import State
 from gideon_cd.pddl.validate import replay
@@ -36,6 +38,10 @@ from gideon_cd.planners.helpful import evaluation, relaxed_task
 from gideon_cd.planners.relaxed import INF
 
 WALK_SHARE = 0.5  # of a time limit, the most the model's walk takes where a fallback search may follow it
+SUFFIX_SHORTENING_SHARE = 0.5  # of the time left, the most the search's steps take to be shortened before they stream
+DETOUR_FACTOR = 2.0  # a walk whose steps and h_FF left pass this times its first h_FF hands over: FF's relaxed
+# plan can be half a good plan's length (relaxed, blocksworld's hand stays empty after a pick-up, so no block is
+# ever put down), so below 2 the rule would end walks that are on a good plan
 STALL_STEPS = 25  # steps without a new best h_FF after which a walk that a search may follow hands over
 PACE_MIN_STEPS = 2  # steps after the first before the walk's pace is judged (the first grounds and names the task)
 _HANDED_OVER = (Status.STEP_LIMIT, Status.DEAD_END, Status.TIMEOUT, Status.STALLED)  # the search may follow these
@@ -63,16 +69,22 @@ class Progress:
 
     def __init__(self) -> None:
         self.best, self.since = INF, 0
+        self.first: float | None = None  # h_FF of the walk's first state
+        self.steps = -1  # the walk's actions so far (states taken, less the first)
 
     def stalled(self, sim: Simulator, state: State, pace: Pace | None = None) -> bool:
-        """Take the walk's new ``state``: whether :data:`STALL_STEPS` steps have gone by without a new best h_FF,
-        or (``pace`` given) the walk is too slow to end in its time: at the seconds its steps have taken each,
-        the h_FF steps left would outlast the walk's time left, so the search gets that time instead (at 10x
-        blocksworld a step of the walk took about 1 s, at 10x logistics 15 s, where the search expands
-        hundreds of states a second)."""
+        """Take the walk's new ``state`` (its first included): whether :data:`STALL_STEPS` steps have gone by
+        without a new best h_FF; or its length so far and the h_FF left come to more than
+        :data:`DETOUR_FACTOR` times the first state's h_FF (the walk's detours would make the plan as written
+        long, which the search's shortened steps would not); or (``pace`` given) the walk is too slow to end
+        in its time: at the seconds its steps have taken each, the h_FF steps left would outlast the walk's
+        time left, so the search gets that time instead (at 10x blocksworld a step of the walk took about
+        1 s, at 10x logistics 15 s, where the search expands hundreds of states a second)."""
         h, _ = evaluation(sim, state)
+        self.steps += 1
+        self.first = h if self.first is None else self.first
         self.best, self.since = (h, 0) if h < self.best else (self.best, self.since + 1)
-        if self.since >= STALL_STEPS:
+        if self.since >= STALL_STEPS or self.steps + h > DETOUR_FACTOR * self.first:
             return True
         if pace is None or pace.steps < PACE_MIN_STEPS or h == INF:
             return False
@@ -124,6 +136,8 @@ def planned_on(
         restarted = True
     else:
         restarted = False
+    if found.actions is not None and not restarted:  # not streamed yet: shortened before it is
+        found = replace(found, actions=_shortened_suffix(sim, walk.report.final_state, found.actions))
     if found.actions is None:
         status = found.status or walk.status
         if found.exhausted and not prefix:
@@ -151,6 +165,19 @@ def planned_on(
         found_by=(FoundBy.MODEL_AND_SEARCH if prefix else FoundBy.SEARCH) if report.valid else None,
         search_steps=len(found.actions),
     )
+
+
+def _shortened_suffix(sim: Simulator, state: State, actions: list[GroundAction]) -> list[GroundAction]:
+    """The search's ``actions`` from ``state`` shortened (:func:`~gideon_cd.pddl.shorten.shorten_plan`) in at most
+    :data:`SUFFIX_SHORTENING_SHARE` of the plan's time left, so the plan's own shortening keeps the rest.
+
+    Its steps are not streamed yet, so what the caller sees written is the shorter plan: a greedy h_FF
+    search's plans carry detours (1.6x lama-first's at 2x blocksworld, written as they are)."""
+    budget = sim.budget
+    if budget.deadline is not None:
+        now = time.monotonic()
+        budget = replace(budget, deadline=now + max(0.0, budget.deadline - now) * SUFFIX_SHORTENING_SHARE)
+    return shorten_plan(sim, actions, state, budget)
 
 
 def _search(sim: Simulator, state: State) -> _Searched:

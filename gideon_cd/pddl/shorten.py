@@ -19,14 +19,15 @@ keeps every guarantee the plan had; it is never longer, and the same plan always
 gives the same result. It is not optimal: a detour no single action bypasses stays.
 
 It honours the request's time limit and cancellation (``sim.budget``, a
-:class:`~gideon_cd.pddl.budget.Budget`): once they run out it returns the plan as
-shortened so far, which is as valid as every plan it had.
+:class:`~gideon_cd.pddl.budget.Budget`, or a tighter one the caller passes): once they run
+out it returns the plan as shortened so far, which is as valid as every plan it had.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
+from gideon_cd.pddl.budget import Budget
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator, State
 
@@ -36,30 +37,33 @@ Step = tuple[GroundAction, int]  # an action, and the position of the written ac
 
 
 def shorten_plan(
-    sim: Simulator, actions: Sequence[GroundAction], initial_state: State | None = None
+    sim: Simulator, actions: Sequence[GroundAction], initial_state: State | None = None, budget: Budget | None = None
 ) -> list[GroundAction]:
     """``actions`` made shorter where they need not be so long, or as given if they are not a valid plan.
 
     ``initial_state`` defaults to the problem's. Each round costs one replay of the rest of the plan
     per action tried (less where leaving one out only delays the plan's path) and one successor
-    generation per state on the plan. Once ``sim.budget`` runs out (its deadline, its stop event) the
-    plan comes as shortened so far.
+    generation per state on the plan. Once ``budget`` (default ``sim.budget``) runs out (its deadline, its
+    stop event) the plan comes as shortened so far.
     """
-    return [action for action, _ in shortened_steps(sim, actions, initial_state)]
+    return [action for action, _ in shortened_steps(sim, actions, initial_state, budget)]
 
 
-def shortened_steps(sim: Simulator, actions: Sequence[GroundAction], initial_state: State | None = None) -> list[Step]:
+def shortened_steps(
+    sim: Simulator, actions: Sequence[GroundAction], initial_state: State | None = None, budget: Budget | None = None
+) -> list[Step]:
     """:func:`shorten_plan`'s actions, each with the position in ``actions`` (0-based) of the action it
     stands for: itself, or the last of those a shortcut replaces (so a planner can give each its time)."""
+    budget = sim.budget if budget is None else budget
     start = sim.initial_state if initial_state is None else initial_state
     steps = [(action, i) for i, action in enumerate(actions)]
     states = _trajectory(sim, start, actions)  # states[i]: the state before steps[i]
     if states is None or not sim.goal_reached(states[-1]):
         return steps
-    while sim.budget.exhausted() is None:
+    while budget.exhausted() is None:
         length = len(steps)
-        _eliminate(sim, steps, states)
-        steps, states = _shortcut(sim, steps, states)
+        _eliminate(sim, steps, states, budget)
+        steps, states = _shortcut(sim, steps, states, budget)
         if len(steps) == length:
             break
     return steps
@@ -76,11 +80,11 @@ def _trajectory(sim: Simulator, state: State, plan: Sequence[GroundAction]) -> l
     return states
 
 
-def _eliminate(sim: Simulator, steps: list[Step], states: list[State]) -> None:
-    """Greedy action elimination from the first step on, in place (until ``sim.budget`` runs out)."""
+def _eliminate(sim: Simulator, steps: list[Step], states: list[State], budget: Budget) -> None:
+    """Greedy action elimination from the first step on, in place (until ``budget`` runs out)."""
     i = 0
-    while i < len(steps) and sim.budget.exhausted() is None:
-        rest = _replay_skipping(sim, steps, states, i)
+    while i < len(steps) and budget.exhausted() is None:
+        rest = _replay_skipping(sim, steps, states, i, budget)
         if rest is not None:
             steps[i:] = rest[0]
             states[i + 1 :] = rest[1]
@@ -89,21 +93,21 @@ def _eliminate(sim: Simulator, steps: list[Step], states: list[State]) -> None:
 
 
 def _replay_skipping(
-    sim: Simulator, steps: list[Step], states: list[State], left_out: int
+    sim: Simulator, steps: list[Step], states: list[State], left_out: int, budget: Budget
 ) -> tuple[list[Step], list[State]] | None:
     """The steps after ``steps[left_out]`` from the state before it, without those that no longer apply,
     with the state after each one kept, if the goal holds at its end; else ``None``.
 
     Once the replay is back on the plan's own path (the state after a step is the one the plan had
     there), the rest is the plan's own and reaches the goal: it is taken as it is, not replayed. Once
-    ``sim.budget`` runs out it gives ``None`` (checked every :data:`REPLAY_CHECK_EVERY` steps: a replay of a
+    ``budget`` runs out it gives ``None`` (checked every :data:`REPLAY_CHECK_EVERY` steps: a replay of a
     long plan over large states takes a second).
     """
     state = states[left_out]
     rest: list[Step] = []
     after: list[State] = []
     for j in range(left_out + 1, len(steps)):
-        if not (j - left_out) % REPLAY_CHECK_EVERY and sim.budget.exhausted() is not None:
+        if not (j - left_out) % REPLAY_CHECK_EVERY and budget.exhausted() is not None:
             return None  # out of time: the plan stays as it is
         action = steps[j][0]
         if sim.is_applicable(state, action):
@@ -115,14 +119,14 @@ def _replay_skipping(
     return (rest, after) if sim.goal_reached(state) else None
 
 
-def _shortcut(sim: Simulator, steps: list[Step], states: list[State]) -> tuple[list[Step], list[State]]:
+def _shortcut(sim: Simulator, steps: list[Step], states: list[State], budget: Budget) -> tuple[list[Step], list[State]]:
     """The plan with each stretch that one action bypasses replaced by it, and each loop cut, from the start on
-    (the plan as it was, should ``sim.budget`` run out meanwhile)."""
+    (the plan as it was, should ``budget`` run out meanwhile)."""
     last = {state: i for i, state in enumerate(states)}  # the last position of each state on the plan
     out, out_states = [], [states[0]]
     i = 0
     while i < len(steps):
-        if sim.budget.exhausted() is not None:
+        if budget.exhausted() is not None:
             return steps, states
         if last[states[i]] > i:  # the plan comes back here later: what it does in between is a loop
             i = last[states[i]]

@@ -12,6 +12,7 @@ import pytest
 
 from gideon_cd.data.generator import generate_problems
 from gideon_cd.errors import GideonError, InternalError
+from gideon_cd.lm import workers
 from gideon_cd.lm.batch import plan_many
 from gideon_cd.lm.blas import one_blas_thread
 from gideon_cd.lm.lite import load_lite_model
@@ -141,8 +142,12 @@ def test_default_plan_many_of_a_few_problems_plans_as_the_serial_loop_in_this_pr
 
 
 @pytest.mark.slow
-def test_default_plan_many_plans_as_the_serial_loop():
-    tasks = joint_bar_tasks(2 * PROBLEMS_PER_WORKER)  # two workers' worth, where there are two cores
+def test_default_plan_many_plans_as_the_serial_loop(monkeypatch):
+    # two workers' worth, where there are two cores; fewer problems a worker than the product's
+    # threshold (tested above) so that the serial reference stays a few seconds
+    monkeypatch.setattr(workers, "PROBLEMS_PER_WORKER", 3)
+    tasks = joint_bar_tasks(2 * 3)
+    assert default_workers(tasks, None, "state", PlanOptions()) == min(2, usable_cores())
     serial = [plan(task) for task in tasks]
     together = plan_many(tasks)
     assert [(r.actions, r.status, r.text) for r in together] == [(r.actions, r.status, r.text) for r in serial]

@@ -390,7 +390,7 @@ def test_a_walk_at_its_step_limit_hands_over_to_the_search_and_its_steps_stream_
 
 
 def test_a_model_that_solves_alone_is_named_and_the_free_and_search_modes_never_fall_back():
-    alone = plan(BLOCKS, BLOCKS_PROBLEM)
+    alone = plan(domain_path("gripper"), domains_dir() / "gripper" / "examples" / "problem_00001.pddl")
     assert alone.solved and alone.found_by == "model" and alone.search_steps is None
     assert alone.to_dict()["found_by"] == "model"
     for mode in ("free", "grammar"):
@@ -421,6 +421,31 @@ def test_the_fallback_keeps_to_the_time_limit_and_stops_at_once_when_cancelled()
     assert plan(BLOCKS, BLOCKS_PROBLEM, max_steps=2, time_limit=0.0).status == "timeout"
 
 
+def test_a_walk_whose_length_and_h_ff_left_pass_twice_its_first_h_ff_hands_over():
+    """The detour rule: steps taken plus h_FF left above DETOUR_FACTOR x the first state's h_FF."""
+    from gideon_cd.lm.fallback import DETOUR_FACTOR, Progress
+    from gideon_cd.planners.helpful import evaluation
+
+    sim = Simulator(load_task(BLOCKS, BLOCKS_PROBLEM))
+    h = evaluation(sim, sim.initial_state)[0]
+    within = int(DETOUR_FACTOR * h - h)  # steps on the spot that keep steps + h within the factor
+    progress = Progress()
+    assert not any(progress.stalled(sim, sim.initial_state) for _ in range(within + 1))  # the first state, then those
+    assert progress.stalled(sim, sim.initial_state)  # one step more than that: handed over
+
+
+def test_the_searchs_steps_are_shortened_before_they_stream():
+    """What the search adds after the walk is written shortened: no action of it can be left out."""
+    from gideon_cd.pddl.shorten import shorten_plan
+
+    steps, result = _streamed(list(stream_plan(BLOCKS, BLOCKS_PROBLEM, max_steps=2)))
+    sim = Simulator(load_task(BLOCKS, BLOCKS_PROBLEM))
+    suffix = result.actions[2:]
+    assert result.search_steps == len(suffix) > 0 and [s.action for s in steps][2:] == suffix
+    state = replay(sim, result.actions[:2]).final_state
+    assert shorten_plan(sim, suffix, state) == suffix
+
+
 def test_a_walk_too_slow_to_reach_the_goal_in_its_time_hands_over():
     """At the seconds a step has taken so far, the h_FF steps left must fit in the walk's time left."""
     from gideon_cd.lm.fallback import PACE_MIN_STEPS, Pace, Progress
@@ -448,8 +473,12 @@ def test_a_walk_whose_first_step_is_slow_keeps_going_when_its_later_steps_are_fa
 def test_a_walk_whose_h_ff_stops_improving_stalls_and_a_better_state_resets_the_count():
     from gideon_cd.lm.fallback import STALL_STEPS, Progress
     from gideon_cd.planners.builtin import search_from
+    from gideon_cd.planners.helpful import evaluation
 
-    sim = Simulator(load_task(BLOCKS, BLOCKS_PROBLEM))
+    config = json.loads((dpgc_dir() / "blocksworld.json").read_text())
+    drawn = next(generate_problems(BLOCKS, scaled_sizes(config, 4.0), 1, seed=5))  # 40 blocks
+    sim = Simulator(parse_task(BLOCKS.read_text(), drawn.text))
+    assert evaluation(sim, sim.initial_state)[0] > STALL_STEPS + 1  # so no detour ends the walk first
     progress = Progress()
     assert not any(progress.stalled(sim, sim.initial_state) for _ in range(STALL_STEPS))
     assert progress.stalled(sim, sim.initial_state)  # STALL_STEPS steps gone by without a new best h_FF

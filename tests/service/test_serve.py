@@ -161,7 +161,7 @@ def test_a_json_answer_is_shortened_and_a_streams_result_holds_the_steps_it_sent
     """The bundled model's 50 steps on this tower hold a detour: plan() leaves it out, stream_plan() does not."""
     from gideon_cd.lm.lite import load_lite_model
 
-    request = {"domain_name": "blocksworld", "problem": TOWER, "max_steps": 300}
+    request = {"domain_name": "blocksworld", "problem": TOWER, "max_steps": 300, "fallback": None}  # the model alone
     server = BackgroundServer(create_app(load_lite_model(), LIMITS))
     with server as srv, httpx.Client(base_url=srv.url, timeout=60) as c:
         whole = c.post("/v1/plan", json=request).json()
