@@ -38,7 +38,6 @@ from gideon_cd.planners.helpful import evaluation, relaxed_task
 from gideon_cd.planners.relaxed import INF
 
 WALK_SHARE = 0.5  # of a time limit, the most the model's walk takes where a fallback search may follow it
-SUFFIX_SHORTENING_SHARE = 0.5  # of the time left, the most the search's steps take to be shortened before they stream
 DETOUR_FACTOR = 2.0  # a walk whose steps and h_FF left pass this times its first h_FF hands over: FF's relaxed
 # plan can be half a good plan's length (relaxed, blocksworld's hand stays empty after a pick-up, so no block is
 # ever put down), so below 2 the rule would end walks that are on a good plan
@@ -136,8 +135,10 @@ def planned_on(
         restarted = True
     else:
         restarted = False
+    settled = 0
     if found.actions is not None and not restarted:  # not streamed yet: shortened before it is
-        found = replace(found, actions=_shortened_suffix(sim, walk.report.final_state, found.actions))
+        actions, converged = _shortened_suffix(sim, walk.report.final_state, found.actions)
+        found, settled = replace(found, actions=actions), len(actions) if converged else 0
     if found.actions is None:
         status = found.status or walk.status
         if found.exhausted and not prefix:
@@ -164,20 +165,19 @@ def planned_on(
         action_times_s=times,
         found_by=(FoundBy.MODEL_AND_SEARCH if prefix else FoundBy.SEARCH) if report.valid else None,
         search_steps=len(found.actions),
+        settled_steps=settled,
     )
 
 
-def _shortened_suffix(sim: Simulator, state: State, actions: list[GroundAction]) -> list[GroundAction]:
-    """The search's ``actions`` from ``state`` shortened (:func:`~gideon_cd.pddl.shorten.shorten_plan`) in at most
-    :data:`SUFFIX_SHORTENING_SHARE` of the plan's time left, so the plan's own shortening keeps the rest.
+def _shortened_suffix(sim: Simulator, state: State, actions: list[GroundAction]) -> tuple[list[GroundAction], bool]:
+    """The search's ``actions`` from ``state`` shortened (:func:`~gideon_cd.pddl.shorten.shorten_plan`, in the
+    plan's time left), and whether that ended before the time did (so it could shorten them no further, and the
+    plan's own shortening need not try them again).
 
     Its steps are not streamed yet, so what the caller sees written is the shorter plan: a greedy h_FF
     search's plans carry detours (1.6x lama-first's at 2x blocksworld, written as they are)."""
-    budget = sim.budget
-    if budget.deadline is not None:
-        now = time.monotonic()
-        budget = replace(budget, deadline=now + max(0.0, budget.deadline - now) * SUFFIX_SHORTENING_SHARE)
-    return shorten_plan(sim, actions, state, budget)
+    shortened = shorten_plan(sim, actions, state)
+    return shortened, sim.budget.exhausted() is None
 
 
 def _search(sim: Simulator, state: State) -> _Searched:

@@ -225,7 +225,8 @@ class PreparedPlan:
             return result
         sim, state = self.context.sim, self.context.state
         start = time.monotonic()
-        steps = shortened_steps(sim, result.actions, state)
+        settled = len(result.actions) - result.settled_steps if result.settled_steps else None
+        steps = shortened_steps(sim, result.actions, state, settled=settled)
         if len(steps) == len(result.actions):
             return result
         actions = [action for action, _ in steps]

@@ -75,6 +75,8 @@ class PlanResult:
     shortened_from: int | None = None  # the number of actions written, where shortening left some out
     found_by: FoundBy | None = None  # a solved plan: which part found it; None: not solved
     search_steps: int | None = None  # of the actions written, those the fallback search added; None: no search ran
+    settled_steps: int = 0  # the last actions, already as short as shortening makes them (the search's, shortened
+    # before they streamed): the plan's own shortening need not try them again while the ones before stay
 
     @property
     def solved(self) -> bool:

@@ -19,15 +19,14 @@ keeps every guarantee the plan had; it is never longer, and the same plan always
 gives the same result. It is not optimal: a detour no single action bypasses stays.
 
 It honours the request's time limit and cancellation (``sim.budget``, a
-:class:`~gideon_cd.pddl.budget.Budget`, or a tighter one the caller passes): once they run
-out it returns the plan as shortened so far, which is as valid as every plan it had.
+:class:`~gideon_cd.pddl.budget.Budget`): once they run out it returns the plan as
+shortened so far, which is as valid as every plan it had.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
-from gideon_cd.pddl.budget import Budget
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator, State
 
@@ -37,33 +36,39 @@ Step = tuple[GroundAction, int]  # an action, and the position of the written ac
 
 
 def shorten_plan(
-    sim: Simulator, actions: Sequence[GroundAction], initial_state: State | None = None, budget: Budget | None = None
+    sim: Simulator, actions: Sequence[GroundAction], initial_state: State | None = None
 ) -> list[GroundAction]:
     """``actions`` made shorter where they need not be so long, or as given if they are not a valid plan.
 
     ``initial_state`` defaults to the problem's. Each round costs one replay of the rest of the plan
     per action tried (less where leaving one out only delays the plan's path) and one successor
-    generation per state on the plan. Once ``budget`` (default ``sim.budget``) runs out (its deadline, its
-    stop event) the plan comes as shortened so far.
+    generation per state on the plan. Once ``sim.budget`` runs out (its deadline, its stop event) the
+    plan comes as shortened so far.
     """
-    return [action for action, _ in shortened_steps(sim, actions, initial_state, budget)]
+    return [action for action, _ in shortened_steps(sim, actions, initial_state)]
 
 
 def shortened_steps(
-    sim: Simulator, actions: Sequence[GroundAction], initial_state: State | None = None, budget: Budget | None = None
+    sim: Simulator, actions: Sequence[GroundAction], initial_state: State | None = None, settled: int | None = None
 ) -> list[Step]:
     """:func:`shorten_plan`'s actions, each with the position in ``actions`` (0-based) of the action it
-    stands for: itself, or the last of those a shortcut replaces (so a planner can give each its time)."""
-    budget = sim.budget if budget is None else budget
+    stands for: itself, or the last of those a shortcut replaces (so a planner can give each its time).
+
+    ``settled``: the actions from that position on are already this shortening's result from the state
+    before them (the default plan's search steps, shortened before they streamed). Every end of such a
+    plan is that too, from its own first state, so wherever the plan still ends in them (the same actions
+    from the same states) no try on them can succeed and none is made: the same result, in the time the
+    actions before them take."""
     start = sim.initial_state if initial_state is None else initial_state
     steps = [(action, i) for i, action in enumerate(actions)]
     states = _trajectory(sim, start, actions)  # states[i]: the state before steps[i]
     if states is None or not sim.goal_reached(states[-1]):
         return steps
-    while budget.exhausted() is None:
+    tail = [] if settled is None else list(zip(actions[settled:], states[settled:], strict=False))
+    while sim.budget.exhausted() is None:
         length = len(steps)
-        _eliminate(sim, steps, states, budget)
-        steps, states = _shortcut(sim, steps, states, budget)
+        _eliminate(sim, steps, states, tail)
+        steps, states = _shortcut(sim, steps, states, tail)
         if len(steps) == length:
             break
     return steps
@@ -80,34 +85,45 @@ def _trajectory(sim: Simulator, state: State, plan: Sequence[GroundAction]) -> l
     return states
 
 
-def _eliminate(sim: Simulator, steps: list[Step], states: list[State], budget: Budget) -> None:
-    """Greedy action elimination from the first step on, in place (until ``budget`` runs out)."""
-    i = 0
-    while i < len(steps) and budget.exhausted() is None:
-        rest = _replay_skipping(sim, steps, states, i, budget)
+def _settled_at(steps: list[Step], states: list[State], tail: list[tuple[GroundAction, State]]) -> int:
+    """The first position from which ``steps`` end in the last of ``tail``'s steps (an action and the state
+    before it: a plan already shortened from its first state), the same actions from the same states."""
+    n, m = len(steps), 0
+    while m < min(n, len(tail)) and steps[n - 1 - m][0] == tail[-1 - m][0] and states[n - 1 - m] == tail[-1 - m][1]:
+        m += 1
+    return n - m
+
+
+def _eliminate(sim: Simulator, steps: list[Step], states: list[State], tail: list[tuple[GroundAction, State]]) -> None:
+    """Greedy action elimination from the first step on, in place, up to the steps ``tail`` settles (until
+    ``sim.budget`` runs out)."""
+    i, end = 0, _settled_at(steps, states, tail)
+    while i < end and sim.budget.exhausted() is None:
+        rest = _replay_skipping(sim, steps, states, i)
         if rest is not None:
             steps[i:] = rest[0]
             states[i + 1 :] = rest[1]
+            end = _settled_at(steps, states, tail)
         else:
             i += 1
 
 
 def _replay_skipping(
-    sim: Simulator, steps: list[Step], states: list[State], left_out: int, budget: Budget
+    sim: Simulator, steps: list[Step], states: list[State], left_out: int
 ) -> tuple[list[Step], list[State]] | None:
     """The steps after ``steps[left_out]`` from the state before it, without those that no longer apply,
     with the state after each one kept, if the goal holds at its end; else ``None``.
 
     Once the replay is back on the plan's own path (the state after a step is the one the plan had
     there), the rest is the plan's own and reaches the goal: it is taken as it is, not replayed. Once
-    ``budget`` runs out it gives ``None`` (checked every :data:`REPLAY_CHECK_EVERY` steps: a replay of a
+    ``sim.budget`` runs out it gives ``None`` (checked every :data:`REPLAY_CHECK_EVERY` steps: a replay of a
     long plan over large states takes a second).
     """
     state = states[left_out]
     rest: list[Step] = []
     after: list[State] = []
     for j in range(left_out + 1, len(steps)):
-        if not (j - left_out) % REPLAY_CHECK_EVERY and budget.exhausted() is not None:
+        if not (j - left_out) % REPLAY_CHECK_EVERY and sim.budget.exhausted() is not None:
             return None  # out of time: the plan stays as it is
         action = steps[j][0]
         if sim.is_applicable(state, action):
@@ -119,15 +135,19 @@ def _replay_skipping(
     return (rest, after) if sim.goal_reached(state) else None
 
 
-def _shortcut(sim: Simulator, steps: list[Step], states: list[State], budget: Budget) -> tuple[list[Step], list[State]]:
+def _shortcut(
+    sim: Simulator, steps: list[Step], states: list[State], tail: list[tuple[GroundAction, State]]
+) -> tuple[list[Step], list[State]]:
     """The plan with each stretch that one action bypasses replaced by it, and each loop cut, from the start on
-    (the plan as it was, should ``budget`` run out meanwhile)."""
+    (the plan as it was, should ``sim.budget`` run out meanwhile); the steps ``tail`` settles as they are."""
     last = {state: i for i, state in enumerate(states)}  # the last position of each state on the plan
     out, out_states = [], [states[0]]
-    i = 0
+    i, end = 0, _settled_at(steps, states, tail)
     while i < len(steps):
-        if budget.exhausted() is not None:
+        if sim.budget.exhausted() is not None:
             return steps, states
+        if i >= end:
+            return out + steps[i:], out_states + states[i + 1 :]
         if last[states[i]] > i:  # the plan comes back here later: what it does in between is a loop
             i = last[states[i]]
             continue

@@ -119,6 +119,30 @@ def test_a_random_walk_to_a_goal_of_its_last_state_shortens_as_the_naive_rewrite
     assert [i for _, i in steps] == sorted({i for _, i in steps}) and all(0 <= i < len(walk) for _, i in steps)
 
 
+@settings(max_examples=40, deadline=None)
+@given(domain=st.sampled_from(DOMAINS), seed=st.integers(0, 10**6), steps=st.integers(2, 60), cut=st.floats(0, 1))
+def test_a_plan_whose_end_is_already_shortened_shortens_as_if_none_of_it_were(domain, seed, steps, cut):
+    """``settled``: a walk's prefix, then its rest shortened from the state the prefix reaches (as the default
+    plan's search steps are before they stream): the same result as shortening all of it, told nothing."""
+    task, _ = example(domain)
+    sim, rng = Simulator(task), random.Random(seed)
+    state, walk = sim.initial_state, []
+    for _ in range(steps):
+        action = rng.choice(sim.applicable(state))
+        state = sim.apply(state, action)
+        walk.append(action)
+    changed = sorted(state - sim.initial_state) or sorted(state)
+    goal = And(tuple(Atom(a[0], tuple(a[1:])) for a in rng.sample(changed, min(3, len(changed)))))
+    sim = Simulator(dataclasses.replace(task, goal=goal))
+    prefix = walk[: int(cut * steps)]
+    plan = prefix + shorten_plan(sim, walk[len(prefix) :], replay(sim, prefix).final_state)
+    told = shortened_steps(sim, plan, settled=len(prefix))
+    assert told == shortened_steps(sim, plan)
+    assert shortened_steps(sim, plan[len(prefix) :], replay(sim, prefix).final_state, settled=0) == [
+        (a, i) for i, a in enumerate(plan[len(prefix) :])
+    ]  # all of it settled: nothing tried, nothing changed
+
+
 def test_one_sail_replaces_a_stop_where_nothing_is_done():
     """Ferry: sailing to a port and on with nothing done there becomes one sail (a shortcut); action
     elimination alone cannot find it, as leaving either sail out strands the other."""
