@@ -61,6 +61,8 @@ def shortened_steps(
     actions before them take."""
     start = sim.initial_state if initial_state is None else initial_state
     steps = [(action, i) for i, action in enumerate(actions)]
+    if sim.budget.exhausted() is not None:  # no time to shorten: not even to replay it (at 20x miconic, 0.5 s)
+        return steps
     states = _trajectory(sim, start, actions)  # states[i]: the state before steps[i]
     if states is None or not sim.goal_reached(states[-1]):
         return steps
