@@ -96,10 +96,9 @@ def test_an_invalid_plan_is_handed_back_as_it_is():
     assert shorten_plan(sim, plan[1:]) == plan[1:]  # its first step does not apply
 
 
-@settings(max_examples=40, deadline=None)
-@given(domain=st.sampled_from(DOMAINS), seed=st.integers(0, 10**6), steps=st.integers(1, 60), goals=st.integers(1, 6))
-def test_a_random_walk_to_a_goal_of_its_last_state_shortens_as_the_naive_rewrites_do(domain, seed, steps, goals):
-    """Walks without loop avoidance are full of detours; the goal is some of the fluent facts where the walk ends."""
+def random_walk_to_its_end(domain: str, seed: int, steps: int, goals: int) -> tuple[Simulator, list[GroundAction]]:
+    """A random walk of ``steps`` from the example's initial state (no loop avoidance: full of detours), and the
+    simulator of the task whose goal is ``goals`` of the fluent facts where the walk ends."""
     task, _ = example(domain)
     sim, rng = Simulator(task), random.Random(seed)
     state, walk = sim.initial_state, []
@@ -109,7 +108,14 @@ def test_a_random_walk_to_a_goal_of_its_last_state_shortens_as_the_naive_rewrite
         walk.append(action)
     changed = sorted(state - sim.initial_state) or sorted(state)
     goal = And(tuple(Atom(a[0], tuple(a[1:])) for a in rng.sample(changed, min(goals, len(changed)))))
-    sim = Simulator(dataclasses.replace(task, goal=goal))
+    return Simulator(dataclasses.replace(task, goal=goal)), walk
+
+
+@settings(max_examples=40, deadline=None)
+@given(domain=st.sampled_from(DOMAINS), seed=st.integers(0, 10**6), steps=st.integers(1, 60), goals=st.integers(1, 6))
+def test_a_random_walk_to_a_goal_of_its_last_state_shortens_as_the_naive_rewrites_do(domain, seed, steps, goals):
+    """Walks without loop avoidance are full of detours; the goal is some of the fluent facts where the walk ends."""
+    sim, walk = random_walk_to_its_end(domain, seed, steps, goals)
     assert replay(sim, walk).valid
     short = shorten_plan(sim, walk)
     assert replay(sim, short).valid and len(short) <= len(walk)
@@ -124,16 +130,7 @@ def test_a_random_walk_to_a_goal_of_its_last_state_shortens_as_the_naive_rewrite
 def test_a_plan_whose_end_is_already_shortened_shortens_as_if_none_of_it_were(domain, seed, steps, cut):
     """``settled``: a walk's prefix, then its rest shortened from the state the prefix reaches (as the default
     plan's search steps are before they stream): the same result as shortening all of it, told nothing."""
-    task, _ = example(domain)
-    sim, rng = Simulator(task), random.Random(seed)
-    state, walk = sim.initial_state, []
-    for _ in range(steps):
-        action = rng.choice(sim.applicable(state))
-        state = sim.apply(state, action)
-        walk.append(action)
-    changed = sorted(state - sim.initial_state) or sorted(state)
-    goal = And(tuple(Atom(a[0], tuple(a[1:])) for a in rng.sample(changed, min(3, len(changed)))))
-    sim = Simulator(dataclasses.replace(task, goal=goal))
+    sim, walk = random_walk_to_its_end(domain, seed, steps, goals=3)
     prefix = walk[: int(cut * steps)]
     plan = prefix + shorten_plan(sim, walk[len(prefix) :], replay(sim, prefix).final_state)
     told = shortened_steps(sim, plan, settled=len(prefix))
