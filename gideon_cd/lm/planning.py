@@ -241,6 +241,7 @@ class PreparedPlan:
             total_time_s=elapsed,
             action_times_s=times,
             shortened_from=len(result.actions),
+            settled_steps=0,  # they counted the written plan's last actions, which this plan need not end in
         )
 
     def _text_to_user(self, text: str) -> str:
