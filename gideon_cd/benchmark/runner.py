@@ -22,7 +22,14 @@ from gideon_cd.benchmark.checkpoints import ModelSpec
 from gideon_cd.benchmark.data import BenchProblem, load_split
 from gideon_cd.benchmark.plots import draw_all
 from gideon_cd.benchmark.results import ResultRow, ResultsLog
-from gideon_cd.benchmark.solvers import ModelRun, RunSettings, check_bench_mode, run_model_many, run_planner
+from gideon_cd.benchmark.solvers import (
+    ModelRun,
+    RunSettings,
+    check_bench_mode,
+    plan_options,
+    run_model_many,
+    run_planner,
+)
 from gideon_cd.benchmark.summary import summarize
 from gideon_cd.benchmark.tables import render_markdown
 from gideon_cd.data.progress import progress_bar
@@ -96,7 +103,7 @@ def run_benchmark(
         def doing(description: str) -> None:
             bar.update(bench, description=description)
 
-        _run_models(config, problems, log, load or _load_model, logged, doing)
+        _run_models(config, problems, log, load, logged, doing)
         _run_planners(planners, problems, config.settings, log, logged, doing)
     summary, files = _write_summary(config, run_info, problems, solvers, log)
     return BenchOutcome(summary, len(todo), skipped, files)
@@ -106,23 +113,52 @@ def _run_models(
     config: BenchConfig,
     problems: list[BenchProblem],
     log: ResultsLog,
-    load: Callable[[ModelSpec, str | None], Any],
+    load: Callable[[ModelSpec, str | None], Any] | None,
     logged: Callable[[Iterable[ResultRow]], None],
     doing: Callable[[str], None],
 ) -> None:
-    """Every model's missing rows, mode by mode; a model none of whose rows are missing is not loaded."""
+    """Every model's missing rows, mode by mode; a model none of whose rows are missing is not loaded.
+
+    Without ``load``, each mode plans on the runtime ``plan()`` picks for it (:func:`planning_model`: the lite
+    runtime for greedy state and search mode on a folder it runs, transformers for the rest), so the rows
+    time what a user's ``plan()`` runs, and the workers start without importing torch. ``load`` (the
+    caller's own loading) is used for every mode instead.
+    """
     for spec in config.models:
         if all((p.id, model_solver_name(spec, mode)) in log for mode in config.modes for p in problems):
             continue  # every run of this model is done: do not load it
-        loaded = load(spec, config.device)
+        held: list[Any] = []  # every model its modes loaded: a lite one, and one transformers model at most
         for mode in config.modes:
             solver = model_solver_name(spec, mode)
             missing = [p for p in problems if (p.id, solver) not in log]
+            if not missing:
+                continue
+            loaded = _mode_model(spec, mode, config, load, held)
             doing(f"{solver} ({config.batch_size} at a time)")
             run = ModelRun(solver=solver, model_label=spec.label, train_step=spec.train_step)
             logged(run_model_many(missing, loaded, mode, run, config.settings, config.batch_size, config.workers))
-        release_model(loaded)  # one checkpoint in memory at a time, however many the folder holds
-        del loaded
+            del loaded
+        while held:  # one checkpoint in memory at a time, however many the folder holds
+            release_model(held.pop())
+
+
+def _mode_model(
+    spec: ModelSpec, mode: str, config: BenchConfig, load: Callable[[ModelSpec, str | None], Any] | None, held: list
+) -> Any:
+    """The model ``mode``'s rows plan with: ``load``'s where given, else as :func:`_run_models` says."""
+    from gideon_cd.lm.loading import is_lite, planning_model, runs_on_lite
+
+    if load is None:
+        planner_mode, anytime = plan_options(mode)
+        options = config.settings.planner_options(anytime)
+        if runs_on_lite(spec.source, planner_mode, options, device=config.device):
+            held.append(planning_model(spec.source, planner_mode, options, device=config.device))
+            return held[-1]
+    for model in held:
+        if load is not None or not is_lite(model):
+            return model
+    held.append((load or _load_model)(spec, config.device))
+    return held[-1]
 
 
 def _run_planners(

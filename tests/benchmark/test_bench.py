@@ -475,9 +475,9 @@ def test_batched_model_runs_and_workers_give_the_rows_of_one_at_a_time(tmp_path,
     argv = ["bench", "--data", str(data), "--model", str(tiny_model), "--modes", "free,state", "--baselines", "none"]
     argv += ["--max-steps", "3", "--quiet"]
     rows = {}
-    # one at a time, batched (a full batch and a part), in two workers: state mode only there, as
-    # each mode starts its own workers (about 8 s each to import transformers) and tests/lm/test_workers.py
-    # checks the modes in workers
+    # one at a time, batched (a full batch and a part), in two workers: state mode only there (on the lite
+    # runtime, as plan() runs it), as each mode starts its own workers (free mode's import transformers, about
+    # 8 s each) and tests/lm/test_workers.py checks the modes in workers
     for size, workers, modes in ((1, 1, "free,state"), (3, 1, "free,state"), (3, 2, "state")):
         out = tmp_path / f"batch-{size}-{workers}"
         options = ["--batch-size", str(size), "--workers", str(workers), "--out", str(out)]
@@ -494,6 +494,29 @@ def test_batched_model_runs_and_workers_give_the_rows_of_one_at_a_time(tmp_path,
                 assert row[field] == alone[key][field], (key, field)
     assert main([*argv, "--batch-size", "0", "--out", str(tmp_path / "zero")]) == 2
     assert main([*argv, "--workers", "0", "--out", str(tmp_path / "zero")]) == 2
+
+
+def test_each_mode_plans_on_the_runtime_plan_picks_for_it(tmp_path, tiny_model):
+    """Greedy state and search mode on the lite runtime, free mode on transformers (one model for the modes that
+    need it), and a caller's own loading for every mode."""
+    from gideon_cd.benchmark.runner import _mode_model
+    from gideon_cd.lm.loading import is_lite, runs_on_lite
+
+    assert runs_on_lite(tiny_model, "state")
+    config = BenchConfig(data=tmp_path / "test.json", out=tmp_path / "out", models=[ModelSpec(tiny_model, "tiny")])
+    held: list = []
+    runtimes = {mode: is_lite(_mode_model(config.models[0], mode, config, None, held)) for mode in ("state", "search")}
+    free, grammar = (_mode_model(config.models[0], mode, config, None, held) for mode in ("free", "grammar"))
+    assert runtimes == {"state": True, "search": True} and not is_lite(free) and grammar is free
+    own, calls = [], []
+
+    def load(spec, device):
+        calls.append(spec.label)
+        return "the caller's"
+
+    spec = config.models[0]
+    assert [_mode_model(spec, mode, config, load, own) for mode in ("state", "free")] == ["the caller's"] * 2
+    assert calls == ["tiny"]  # loaded once for both modes
 
 
 def test_search_and_search_anytime_are_two_solvers_of_one_run(tmp_path, tiny_model, capsys):
