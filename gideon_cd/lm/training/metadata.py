@@ -40,7 +40,7 @@ def pruning_check(
         counts["problems"] += 1
         task = record_task(record)
         for key, helpful in (("pruned", True), ("unpruned", False)):
-            walk = RandomPolicy(max_steps=PRUNING_CHECK_STEPS, helpful=helpful)
+            walk = RandomPolicy(max_steps=PRUNING_CHECK_STEPS, helpful=helpful, shorten=False)  # solved or not
             counts[key] += walk.solve(task, time_limit=60.0).solved
     return dict(sorted(table.items()))
 
