@@ -153,11 +153,19 @@ def test_training_interrupted_midway_resumes_from_its_checkpoint_on_the_rerun(tm
     command = ["learn", str(DOMAIN), *map(str, EXAMPLES), "--out", str(model), *options, "--budget", "10"]
     process = subprocess.Popen(["gideon-cd", *command], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
-    while not list((model / "checkpoints").glob("checkpoint-*/trainer_state.json")) and time.monotonic() < deadline:
+    while not _checkpoints(model) and time.monotonic() < deadline:
         time.sleep(0.05)
-    process.send_signal(signal.SIGINT)
+    ignored = _ignored_signals(process.pid)
+    for _ in range(3):  # Ctrl-C again if training went on past the next checkpoint (under CI's load one went unseen)
+        seen = _checkpoints(model)
+        process.send_signal(signal.SIGINT)
+        while process.poll() is None and _checkpoints(model) <= seen:
+            time.sleep(0.05)
+        if process.poll() is not None:
+            break
     _, err = process.communicate(timeout=60)
-    assert process.returncode == 2, err
+    stages = [e for e in journal(model) if e.get("event") == "stage"]
+    assert process.returncode == 2, f"ignored signals {ignored}; stages done {stages}; stderr: {err[-2000:]}"
     assert "learning interrupted while training, at step" in err and "rerun the same command" in err
     interrupted = journal(model)
     assert not any(e.get("stage") == "training" for e in interrupted)
@@ -173,6 +181,17 @@ def test_training_interrupted_midway_resumes_from_its_checkpoint_on_the_rerun(tm
     resumed = [e for e in log if e["event"] == "data"][-1]
     assert resumed["resume"] is True and 0 < stopped < 30
     assert log[-1]["event"] == "done" and log[-1]["steps"] == 30
+
+
+def _checkpoints(model: Path) -> set[str]:
+    return {p.parent.name for p in (model / "checkpoints").glob("checkpoint-*/trainer_state.json")}
+
+
+def _ignored_signals(pid: int) -> str:
+    """The signal mask a process ignores (``/proc``), for a failure's message."""
+    status = Path(f"/proc/{pid}/status")
+    lines = status.read_text().splitlines() if status.exists() else []
+    return next((line for line in lines if line.startswith("SigIgn")), "unknown")
 
 
 def test_a_checkpoint_an_interruption_left_half_written_is_removed_before_resuming(tmp_path):
