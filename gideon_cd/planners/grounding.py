@@ -22,6 +22,7 @@ tasks in a cache bounded by their estimated bytes (:data:`GROUNDING_CACHE_BYTES`
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -367,18 +368,22 @@ def _seed_atoms(task) -> tuple[frozenset[GroundAtom], bool]:
     """
     static = task.static_predicates
     fluent = [(name, types) for name, types in task.predicates.items() if name not in static]
-    total = 0
-    for _, types in fluent:
-        size = 1
-        for t in types:
-            size *= len(task.objects_of(t))
-        total += size
-    if total > _SUPERSET_LIMIT:
+    if grounds_from_init(task):
         return frozenset(task.init), False
     atoms = {a for a in task.init if a[0] in static}
     for name, types in fluent:
         atoms.update((name, *args) for args in itertools.product(*(task.objects_of(t) for t in types)))
     return frozenset(atoms), True
+
+
+def grounds_from_init(task) -> bool:
+    """Whether grounding starts from the initial state (more than :data:`_SUPERSET_LIMIT` type-correct fluent atoms),
+    not from every type-correct fluent atom (:func:`_seed_atoms`)."""
+    total = 0
+    for name, types in task.predicates.items():
+        if name not in task.static_predicates:
+            total += math.prod(len(task.objects_of(t)) for t in types)
+    return total > _SUPERSET_LIMIT
 
 
 GROUNDING_CACHE_BYTES = 192 * MIB  # groundings kept for later tasks (of the 240 MiB in all: gideon_cd.pddl.sized_cache)
@@ -411,25 +416,33 @@ def check_grounding_size(sim: Simulator) -> None:
     ``sim.budget.max_grounding``: a planner whose prompts ground the task asks this before anything slower."""
     limit = sim.budget.max_grounding
     if limit is not None and grounding_bound(sim, cap=limit, budget=sim.budget) > limit:
-        what = "could ground to more than {limit} actions (counted from its objects' types and static facts)"
+        what = "could ground to more than {limit} actions (counted from its objects' types and the initial facts "
+        what += "no action can change)"
         raise grounding_too_large(sim.task, what, limit)
 
 
 def grounding_bound(sim: Simulator, cap: int | None = None, budget: Budget | None = None) -> int:
     """At most how many ground actions ``sim``'s task has, counted without grounding it (counting stops above ``cap``).
 
-    Per schema: the bindings of its parameters that the static atoms of its relaxed precondition
-    allow (joined in the problem's static facts), times the objects of each parameter's type that no
-    static atom binds. No reachable action can break a static precondition, so every grounding has at
-    most this many actions; where nothing static constrains a schema (blocksworld's ``stack``), it is
-    the product of its parameters' type sizes.
+    Per schema: the bindings of its parameters that the unchanging atoms of its relaxed precondition
+    allow (joined in the problem's initial facts), times the objects of each parameter's type that no
+    such atom binds. An atom is unchanging where its predicate is static; and where the grounding starts
+    from the initial state (:func:`grounds_from_init`), also where no action's effect on its predicate can
+    take arguments of its types (spanner's ``(at ?n ?l)`` for a nut: only men and spanners move; a grounding
+    seeded with every type-correct atom holds the others too). No reachable action can break an unchanging
+    precondition, so every grounding has at most this many actions; where nothing unchanging constrains a
+    schema (blocksworld's ``stack``), it is the product of its parameters' type sizes.
     """
     task = sim.task
-    static = task.static_predicates
-    facts = State(a for a in task.init if a[0] in static)
+    changes = _effect_argument_types(task) if grounds_from_init(task) else None  # else every fluent atom is seeded
     total = 0
     for schema in task.actions:
-        atoms = [p for p in conjuncts(relax(schema.precondition)) if isinstance(p, Atom) and p.predicate in static]
+        types = dict(schema.parameters)
+        atoms = [
+            p
+            for p in conjuncts(relax(schema.precondition))
+            if isinstance(p, Atom) and _unchanging(task, p, types, changes)
+        ]
         bound = {v for a in atoms for v in a.variables()}
         free = 1
         for name, typ in schema.parameters:
@@ -437,11 +450,43 @@ def grounding_bound(sim: Simulator, cap: int | None = None, budget: Budget | Non
                 free *= len(task.objects_of(typ))
         if free == 0:
             continue
+        facts = State(a for a in task.init if a[0] in {p.predicate for p in atoms})
         room = None if cap is None else (cap - total) // free + 1  # bindings past which the cap is passed
         total += _static_bindings(sim, schema.parameters, atoms, facts, room, budget) * free
         if cap is not None and total > cap:
             return total
     return total
+
+
+def _effect_argument_types(task) -> dict[str, list[tuple[str, ...]]]:
+    """Per predicate, the argument types of every atom of it that an action's effect adds or deletes."""
+    found: dict[str, list[tuple[str, ...]]] = {}
+    for schema in task.actions:
+        for group in schema.effects:
+            types = {**dict(schema.parameters), **dict(group.variables)}
+            for atom in group.adds + group.deletes:
+                found.setdefault(atom.predicate, []).append(tuple(_term_type(task, a, types) for a in atom.args))
+    return found
+
+
+def _term_type(task, term: str, types: dict[str, str]) -> str:
+    """A schema's term's type: its variable's, or its constant's."""
+    return types[term] if term in types else task.objects.get(term, "object")
+
+
+def _unchanging(task, atom: Atom, types: dict[str, str], changes: dict[str, list[tuple[str, ...]]] | None) -> bool:
+    """Whether ``atom`` (a precondition's, its schema's variables typed by ``types``) holds in a reachable state only
+    where it holds initially: its predicate is static, or (``changes`` given: :func:`_effect_argument_types`) no
+    effect on it takes arguments that share objects with its own at every place (one type the other's subtype)."""
+    if atom.predicate in task.static_predicates:
+        return True
+    if changes is None:
+        return False
+    mine = [_term_type(task, a, types) for a in atom.args]
+    return not any(
+        all(task.is_subtype(a, b) or task.is_subtype(b, a) for a, b in zip(mine, theirs, strict=True))
+        for theirs in changes.get(atom.predicate, ())
+    )
 
 
 def _static_bindings(

@@ -89,7 +89,8 @@ def test_the_bound_counts_every_action_and_static_facts_keep_it_tight() -> None:
 
 
 def naive_bound(sim: Simulator) -> int:
-    """The bound's definition, counted by one query over every static atom of each schema (their cross product)."""
+    """The bound's definition where grounding starts from every type-correct atom (the examples' sizes), counted by
+    one query over every static atom of each schema (their cross product)."""
     from gideon_cd.pddl.logic import And, Atom, conjuncts
     from gideon_cd.pddl.query import Query
     from gideon_cd.pddl.state import State
@@ -120,6 +121,35 @@ def test_the_bound_counts_groups_of_static_atoms_apart_as_their_cross_product_wo
             exact = naive_bound(sim)
             assert grounding_bound(sim) == exact, domain
             assert grounding_bound(sim, cap=exact // 2) > exact // 2, domain
+
+
+def spanner_problem(locations: int, spanners: int, nuts: int) -> Task:
+    """A bundled-spanner problem: a corridor of ``locations``, the spanners along it, the nuts at its end."""
+    places = [f"l{i}" for i in range(1, locations + 1)]
+    objects = " ".join(places) + " - location bob - man " + " ".join(f"s{i}" for i in range(1, spanners + 1))
+    objects += " - spanner " + " ".join(f"n{i}" for i in range(1, nuts + 1)) + " - nut"
+    init = [f"(link {a} {b})" for a, b in zip(places, places[1:], strict=False)] + [f"(at bob {places[0]})"]
+    init += [f"(at s{i} {places[i % locations]}) (useable s{i})" for i in range(1, spanners + 1)]
+    init += [f"(at n{i} {places[-1]}) (loose n{i})" for i in range(1, nuts + 1)]
+    goal = " ".join(f"(tightened n{i})" for i in range(1, nuts + 1))
+    text = f"(define (problem corridor) (:domain spanner) (:objects {objects}) (:init {' '.join(init)}) "
+    return parse_task(domain_path("spanner").read_text(), text + f"(:goal (and {goal})))")
+
+
+def test_atoms_no_effect_can_change_bind_the_bound_where_grounding_starts_from_the_initial_state() -> None:
+    """20x spanner: a nut's ``at`` never changes (only men and spanners move), so the bound counts a tightening
+    at the nuts' one place, not at every location (1.2M actions, refused), and stays above the grounding."""
+    task = spanner_problem(120, 100, 100)
+    assert grounding.grounds_from_init(task)
+    sim = Simulator(task, budget=UNLIMITED)
+    grounded = len(Grounding(sim, "needed", grounding._seed_atoms(task)[0]).actions)
+    bound = grounding_bound(sim)
+    assert grounded <= bound <= 3 * grounded and bound < DEFAULT_MAX_GROUNDING // 10  # pick-ups: anywhere
+    assert naive_bound(sim) > DEFAULT_MAX_GROUNDING  # the static atoms alone: refused
+    small = spanner_problem(6, 5, 5)  # grounded from every type-correct atom: a nut may be anywhere
+    assert not grounding.grounds_from_init(small)
+    grounded = len(Grounding(Simulator(small), "needed", grounding._seed_atoms(small)[0]).actions)
+    assert grounded <= grounding_bound(Simulator(small)) and grounded > 5 * 5 * 6  # tightenings at every place
 
 
 def test_conditional_effects_count_towards_the_limit_while_grounding() -> None:
