@@ -42,6 +42,7 @@ DETOUR_FACTOR = 2.0  # a walk whose steps and h_FF left pass this times its firs
 # plan can be half a good plan's length (relaxed, blocksworld's hand stays empty after a pick-up, so no block is
 # ever put down), so below 2 the rule would end walks that are on a good plan
 STALL_STEPS = 25  # steps without a new best h_FF after which a walk that a search may follow hands over
+RESERVE_SHARE = 0.1  # of a time limit, kept past a walk's share for its shortening and checks (Progress.on_pace)
 PACE_MIN_STEPS = 2  # steps after the first before the walk's pace is judged (the first grounds and names the task)
 _HANDED_OVER = (Status.STEP_LIMIT, Status.DEAD_END, Status.TIMEOUT, Status.STALLED)  # the search may follow these
 
@@ -87,16 +88,33 @@ class Progress:
             return True
         if pace is None or pace.steps < PACE_MIN_STEPS or h == INF:
             return False
-        return h * pace.elapsed_s / pace.steps > pace.left_s
+        return h * pace.elapsed_s / pace.steps > pace.left_s and not self.on_pace(pace)
+
+    def on_pace(self, pace: Pace) -> bool:
+        """Whether the walk would reach the goal within the whole time limit less :data:`RESERVE_SHARE` of it, at
+        its seconds a step and the steps its h_FF has fallen at so far (spanner's relaxed plan picks up one spanner
+        for every nut, so its h_FF falls one for about 1.8 steps): such a walk may go on past its share. At 20x
+        spanner (the search finds no plan there, nor does lama-first) it was at 104 ms a step, and its share would
+        have ended it 150 steps short of the goal."""
+        if pace.whole_left_s is None or pace.steps < PACE_MIN_STEPS or self.first is None or self.best == INF:
+            return False
+        fallen = self.first - self.best
+        per_unit = self.steps / fallen if fallen > 0 else INF  # steps a unit of h_FF has taken so far
+        steps_left = self.best * max(1.0, per_unit)
+        reserve = RESERVE_SHARE * (pace.limit_s or 0.0)
+        return steps_left * pace.elapsed_s / pace.steps <= pace.whole_left_s - reserve
 
 
 @dataclass(frozen=True)
 class Pace:
-    """How fast a walk goes: steps taken after its first, the seconds they took, seconds of its share left."""
+    """How fast a walk goes: steps taken after its first, the seconds they took, seconds of its share left, and
+    seconds of the whole time limit left, and that limit (``None``: none)."""
 
     steps: int
     elapsed_s: float
     left_s: float
+    whole_left_s: float | None = None
+    limit_s: float | None = None
 
 
 def hands_over(context: PlanContext, walk: PlanResult) -> bool:

@@ -58,18 +58,27 @@ class StepwiseRun:
         """
         opts = self.options
         at_goal = opts.stop_at_goal and self.sim.goal_reached(self.state)
-        if self.over or len(self.actions) >= opts.max_steps or at_goal:
+        if self.over or at_goal:
             self.over = True
             return None
         limit = walk_time_limit(opts, self.mode)  # all of the time limit, or the walk's share where a search follows
-        remaining = None if limit is None else limit - (time.monotonic() - self.context.start)
-        if remaining is not None and remaining <= 0:
+        elapsed = time.monotonic() - self.context.start
+        remaining = None if limit is None else limit - elapsed
+        whole = None if opts.time_limit is None else opts.time_limit - elapsed
+        pace = None if remaining is None else self._pace(remaining, whole)
+        on_pace = self.progress is not None and pace is not None and self.progress.on_pace(pace)
+        if len(self.actions) >= opts.max_steps and not on_pace:  # a walk a search follows, on pace, goes on
+            self.over = True
+            return None
+        past_share = remaining is not None and remaining <= 0
+        if past_share and not on_pace:
             self.ended, self.over = Status.TIMEOUT, True
             return None
+        if past_share:
+            remaining = whole  # a walk on pace to end within the whole limit goes on past its share
         ctx = self.context
         fmt = ctx.loaded.prompt_format
         try:  # the prompt's helpful line and the pruning ground and evaluate the task, under the plan's budget
-            pace = None if remaining is None else self._pace(remaining)
             if self.progress is not None and self.progress.stalled(self.sim, self.state, pace):
                 self.ended, self.over = Status.STALLED, True
                 return None
@@ -84,12 +93,12 @@ class StepwiseRun:
         )
         return GenerationRun(step, prompt, tuple(self.visited[:-1]), preferred)  # the states before this one
 
-    def _pace(self, remaining: float) -> Pace | None:
+    def _pace(self, remaining: float, whole: float | None) -> Pace | None:
         """The walk's steps after its first and the seconds they took (the first also reads, grounds and names the
         task: at 5x spanner its 2 s made 100 steps of 20 ms look like 200 s); ``None`` before the second."""
         if len(self.times) < 2:
             return None
-        return Pace(len(self.times) - 1, self.times[-1] - self.times[0], remaining)
+        return Pace(len(self.times) - 1, self.times[-1] - self.times[0], remaining, whole, self.options.time_limit)
 
     def take(self, result: PlanResult) -> PlannedStep | None:
         """Add the action one step's generation gave (its :class:`PlannedStep`), or end the plan (``None``)."""

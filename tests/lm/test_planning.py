@@ -343,6 +343,8 @@ def test_plan_shortens_the_plan_it_returns_and_stream_plan_streams_the_steps_as_
 
 BLOCKS = domain_path("blocksworld")
 BLOCKS_PROBLEM = domains_dir() / "blocksworld" / "examples" / "problem_00003.pddl"
+SPANNER = domain_path("spanner")
+SPANNER_PROBLEM = domains_dir() / "spanner" / "examples" / "problem_00002.pddl"
 
 ONE_WAY_DOMAIN = """(define (domain one-way)
   (:requirements :strips :typing :negative-preconditions)
@@ -458,6 +460,40 @@ def test_a_walk_too_slow_to_reach_the_goal_in_its_time_hands_over():
     assert Progress().stalled(sim, sim.initial_state, Pace(steps=2, elapsed_s=1.0, left_s=h / 2 - 0.1))
     too_few = PACE_MIN_STEPS - 1  # steps after the first: the first grounds and names the task, so it is not timed
     assert not Progress().stalled(sim, sim.initial_state, Pace(steps=too_few, elapsed_s=9.0, left_s=0.1))
+
+
+def test_a_walk_on_pace_to_end_within_the_whole_time_limit_may_go_on_past_its_share():
+    """At its seconds a step and the steps its h_FF has fallen at so far, the steps left must fit in the whole time
+    limit less its reserve; a walk whose h_FF has not fallen is never on pace."""
+    from gideon_cd.lm.fallback import RESERVE_SHARE, Pace, Progress
+    from gideon_cd.planners.builtin import search_from
+
+    sim = Simulator(load_task(SPANNER, SPANNER_PROBLEM))
+    state, progress = sim.initial_state, Progress()
+    actions = search_from(sim)
+    for action in actions[: len(actions) // 2]:
+        progress.stalled(sim, state)
+        state = sim.apply(state, action)
+    steps = progress.steps
+    assert progress.first > progress.best > 0  # its h_FF has fallen, and the goal is still ahead
+    need = progress.best * max(1.0, steps / (progress.first - progress.best)) * 0.1  # seconds, at 0.1 s a step
+    reserve = RESERVE_SHARE * 60.0
+    assert progress.on_pace(Pace(steps, steps * 0.1, left_s=-1.0, whole_left_s=need + reserve + 0.01, limit_s=60.0))
+    assert not progress.on_pace(Pace(steps, steps * 0.1, left_s=-1.0, whole_left_s=need + reserve - 0.01, limit_s=60.0))
+    still = Progress()
+    for _ in range(5):
+        still.stalled(sim, sim.initial_state)
+    assert not still.on_pace(Pace(4, 0.4, left_s=-1.0, whole_left_s=59.0, limit_s=60.0))
+
+
+def test_a_walk_on_pace_goes_on_past_max_steps_where_a_search_follows_and_stops_there_alone():
+    """The default: the model's walk on spanner (h_FF falling, time to spare) writes the whole plan past
+    ``max_steps``; with no search to follow, ``max_steps`` ends it."""
+    followed = plan(SPANNER, SPANNER_PROBLEM, max_steps=4)
+    assert followed.status == "solved" and followed.found_by == "model" and not followed.search_steps
+    assert len(followed.shortened_from or followed.actions) > 4
+    alone = plan(SPANNER, SPANNER_PROBLEM, max_steps=4, fallback=None)
+    assert alone.status == "step-limit" and len(alone.actions) == 4
 
 
 @pytest.mark.slow
