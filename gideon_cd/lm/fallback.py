@@ -3,7 +3,8 @@
 The model writes greedily in state mode, its first action streamed at once. A walk that ends without
 the goal (its step limit, a dead end, its share of the time limit: :data:`WALK_SHARE`, or
 :data:`STALL_STEPS` steps without a better h_FF, or detours past :data:`DETOUR_FACTOR`, or a pace too
-slow to reach the goal in its share: :class:`Progress`) hands the time left to the
+slow to reach the goal in its share: :class:`Progress`; a walk on pace to reach it within the whole limit
+goes on past its share and past ``max_steps``: :meth:`Progress.on_pace`) hands the time left to the
 builtin lazy best-first h_FF search with helpful actions
 (:func:`gideon_cd.planners.builtin.search_from`), from the state the walk reached: the steps already
 streamed stay a valid prefix and the search's steps come after them, all executable by construction,
