@@ -7,6 +7,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -146,26 +147,30 @@ def test_the_calibration_times_steps_on_a_sample_of_the_dataset_and_leaves_nothi
     assert json.loads((model / "config.json").read_text())["gideon_domains"] == ["porter"]  # the model untouched
 
 
+_CLI_WITH_CTRL_C = (
+    "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "from gideon_cd.cli import main; sys.exit(main(sys.argv[1:]))"
+)
+
+
 @pytest.mark.slow
 def test_training_interrupted_midway_resumes_from_its_checkpoint_on_the_rerun(tmp_path):
     model = tmp_path / "dk"
     options = ["--problems", "8", "--base", "small", "--max-steps", "30", "--evaluate", "1", "--quiet"]
     command = ["learn", str(DOMAIN), *map(str, EXAMPLES), "--out", str(model), *options, "--budget", "10"]
-    process = subprocess.Popen(["gideon-cd", *command], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(  # Ctrl-C's handler set first: a shell's background job (`pytest ... &`) and its
+        # children ignore SIGINT, which then never reached the training (seen as SigIgn 0x1006: SIGINT and SIGQUIT)
+        [sys.executable, "-c", _CLI_WITH_CTRL_C, *command],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 120
-    while not _checkpoints(model) and time.monotonic() < deadline:
+    while not list((model / "checkpoints").glob("checkpoint-*/trainer_state.json")) and time.monotonic() < deadline:
         time.sleep(0.05)
-    ignored = _ignored_signals(process.pid)
-    for _ in range(3):  # Ctrl-C again if training went on past the next checkpoint (under CI's load one went unseen)
-        seen = _checkpoints(model)
-        process.send_signal(signal.SIGINT)
-        while process.poll() is None and _checkpoints(model) <= seen:
-            time.sleep(0.05)
-        if process.poll() is not None:
-            break
+    process.send_signal(signal.SIGINT)
     _, err = process.communicate(timeout=60)
-    stages = [e for e in journal(model) if e.get("event") == "stage"]
-    assert process.returncode == 2, f"ignored signals {ignored}; stages done {stages}; stderr: {err[-2000:]}"
+    assert process.returncode == 2, err
     assert "learning interrupted while training, at step" in err and "rerun the same command" in err
     interrupted = journal(model)
     assert not any(e.get("stage") == "training" for e in interrupted)
@@ -181,17 +186,6 @@ def test_training_interrupted_midway_resumes_from_its_checkpoint_on_the_rerun(tm
     resumed = [e for e in log if e["event"] == "data"][-1]
     assert resumed["resume"] is True and 0 < stopped < 30
     assert log[-1]["event"] == "done" and log[-1]["steps"] == 30
-
-
-def _checkpoints(model: Path) -> set[str]:
-    return {p.parent.name for p in (model / "checkpoints").glob("checkpoint-*/trainer_state.json")}
-
-
-def _ignored_signals(pid: int) -> str:
-    """The signal mask a process ignores (``/proc``), for a failure's message."""
-    status = Path(f"/proc/{pid}/status")
-    lines = status.read_text().splitlines() if status.exists() else []
-    return next((line for line in lines if line.startswith("SigIgn")), "unknown")
 
 
 def test_a_checkpoint_an_interruption_left_half_written_is_removed_before_resuming(tmp_path):
