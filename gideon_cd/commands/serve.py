@@ -125,23 +125,26 @@ def run(args: argparse.Namespace) -> int:
         batch_wait_s=args.batch_wait_ms / 1000,
         api_key=api_key,
     )
-    hide_loading_bars()
-    threads = use_torch_threads(args.threads)
-    loaded = load_model(args.model, device=args.device)
-    if args.host not in LOOPBACK_HOSTS and not api_key:
-        print(f"warning: listening on {args.host} without authentication (see --api-key)", file=sys.stderr)
-    server = uvicorn_server(create_app(loaded, config), args.host, args.port, args.log_level)
-    sockets = [reuse_port_socket(args.host, args.port)] if args.reuse_port else None
-    print(
-        f"gideon-cd serve{f' (worker {os.getpid()})' if args.reuse_port else ''}: "
-        f"model {model_id(loaded.name)} ({loaded.name}) on http://{args.host}:{args.port} "
-        f"(max-concurrency {config.max_concurrency}, batch {config.batch_size}, queue {config.queue_size}, "
-        f"timeout {config.request_timeout:g} s, body limit {config.max_body_bytes} bytes, "
-        f"{threads} torch thread(s), {'API key required' if api_key else 'no authentication'})",
-        file=sys.stderr,
-        flush=True,
-    )
-    server.run(sockets=sockets)
+    # the port first: a busy one fails at once, in one line, not after the model's load (8 s) in uvicorn's log
+    sock = reuse_port_socket(args.host, args.port, shared=args.reuse_port)
+    with sock:
+        hide_loading_bars()
+        threads = use_torch_threads(args.threads)
+        loaded = load_model(args.model, device=args.device)
+        if args.host not in LOOPBACK_HOSTS and not api_key:
+            print(f"warning: listening on {args.host} without authentication (see --api-key)", file=sys.stderr)
+        port = sock.getsockname()[1]  # --port 0: the one the system chose
+        server = uvicorn_server(create_app(loaded, config), args.host, port, args.log_level)
+        print(
+            f"gideon-cd serve{f' (worker {os.getpid()})' if args.reuse_port else ''}: "
+            f"model {model_id(loaded.name)} ({loaded.name}) on http://{args.host}:{port} "
+            f"(max-concurrency {config.max_concurrency}, batch {config.batch_size}, queue {config.queue_size}, "
+            f"timeout {config.request_timeout:g} s, body limit {config.max_body_bytes} bytes, "
+            f"{threads} torch thread(s), {'API key required' if api_key else 'no authentication'})",
+            file=sys.stderr,
+            flush=True,
+        )
+        server.run(sockets=[sock])
     return 0
 
 

@@ -55,6 +55,7 @@ def busy_port():
         (["--api-key", " "], "error: --api-key must not be empty\n"),
         (["--workers", "2", "--port", "0"], "error: --workers > 1 needs a fixed --port: every worker listens on it\n"),
         (["--workers", "2", "--port", "{busy}"], "error: cannot listen on 127.0.0.1:{busy}: "),
+        (["--port", "{busy}"], "error: cannot listen on 127.0.0.1:{busy}: "),  # before the model is loaded
     ],
 )
 def test_bad_options_exit_2_with_one_line_and_start_nothing(capsys, busy_port, options, message):
