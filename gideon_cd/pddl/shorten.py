@@ -19,20 +19,39 @@ keeps every guarantee the plan had; it is never longer, and the same plan always
 gives the same result. It is not optimal: a detour no single action bypasses stays.
 
 It honours the request's time limit and cancellation (``sim.budget``, a
-:class:`~gideon_cd.pddl.budget.Budget`): once they run out it returns the plan as
-shortened so far, which is as valid as every plan it had.
+:class:`~gideon_cd.pddl.budget.Budget`): once they run out, or once less time is left
+than one replay of the plan took (the caller's check of the result is such a replay),
+it returns the plan as shortened so far, which is as valid as every plan it had.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 
+from gideon_cd.pddl.budget import Budget
 from gideon_cd.pddl.logic import GroundAction
 from gideon_cd.pddl.simulator import Simulator, State
 
 REPLAY_CHECK_EVERY = 32  # replayed steps between two looks at the budget
 
 Step = tuple[GroundAction, int]  # an action, and the position of the written action it stands for
+
+
+@dataclass(frozen=True)
+class _Clock:
+    """When shortening stops: ``budget`` runs out, or less than ``reserve_s`` is left before its deadline (one
+    replay of the plan: the check of the result that comes after, so the answer is not late; at 20x spanner
+    shortening to the deadline made three answers of six 0.1-0.3 s late)."""
+
+    budget: Budget
+    reserve_s: float
+
+    def out(self) -> bool:
+        if self.budget.exhausted() is not None:
+            return True
+        return self.budget.deadline is not None and time.monotonic() > self.budget.deadline - self.reserve_s
 
 
 def shorten_plan(
@@ -63,14 +82,16 @@ def shortened_steps(
     steps = [(action, i) for i, action in enumerate(actions)]
     if sim.budget.exhausted() is not None:  # no time to shorten: not even to replay it (at 20x miconic, 0.5 s)
         return steps
+    replayed = time.monotonic()
     states = _trajectory(sim, start, actions)  # states[i]: the state before steps[i]
     if states is None or not sim.goal_reached(states[-1]):
         return steps
+    clock = _Clock(sim.budget, time.monotonic() - replayed)
     tail = [] if settled is None else list(zip(actions[settled:], states[settled:], strict=False))
-    while sim.budget.exhausted() is None:
+    while not clock.out():
         length = len(steps)
-        _eliminate(sim, steps, states, tail)
-        steps, states = _shortcut(sim, steps, states, tail)
+        _eliminate(sim, steps, states, tail, clock)
+        steps, states = _shortcut(sim, steps, states, tail, clock)
         if len(steps) == length:
             break
     return steps
@@ -96,12 +117,14 @@ def _settled_at(steps: list[Step], states: list[State], tail: list[tuple[GroundA
     return n - m
 
 
-def _eliminate(sim: Simulator, steps: list[Step], states: list[State], tail: list[tuple[GroundAction, State]]) -> None:
+def _eliminate(
+    sim: Simulator, steps: list[Step], states: list[State], tail: list[tuple[GroundAction, State]], clock: _Clock
+) -> None:
     """Greedy action elimination from the first step on, in place, up to the steps ``tail`` settles (until
-    ``sim.budget`` runs out)."""
+    ``clock`` runs out)."""
     i, end = 0, _settled_at(steps, states, tail)
-    while i < end and sim.budget.exhausted() is None:
-        rest = _replay_skipping(sim, steps, states, i)
+    while i < end and not clock.out():
+        rest = _replay_skipping(sim, steps, states, i, clock)
         if rest is not None:
             steps[i:] = rest[0]
             states[i + 1 :] = rest[1]
@@ -111,21 +134,21 @@ def _eliminate(sim: Simulator, steps: list[Step], states: list[State], tail: lis
 
 
 def _replay_skipping(
-    sim: Simulator, steps: list[Step], states: list[State], left_out: int
+    sim: Simulator, steps: list[Step], states: list[State], left_out: int, clock: _Clock
 ) -> tuple[list[Step], list[State]] | None:
     """The steps after ``steps[left_out]`` from the state before it, without those that no longer apply,
     with the state after each one kept, if the goal holds at its end; else ``None``.
 
     Once the replay is back on the plan's own path (the state after a step is the one the plan had
     there), the rest is the plan's own and reaches the goal: it is taken as it is, not replayed. Once
-    ``sim.budget`` runs out it gives ``None`` (checked every :data:`REPLAY_CHECK_EVERY` steps: a replay of a
+    ``clock`` runs out it gives ``None`` (checked every :data:`REPLAY_CHECK_EVERY` steps: a replay of a
     long plan over large states takes a second).
     """
     state = states[left_out]
     rest: list[Step] = []
     after: list[State] = []
     for j in range(left_out + 1, len(steps)):
-        if not (j - left_out) % REPLAY_CHECK_EVERY and sim.budget.exhausted() is not None:
+        if not (j - left_out) % REPLAY_CHECK_EVERY and clock.out():
             return None  # out of time: the plan stays as it is
         action = steps[j][0]
         if sim.is_applicable(state, action):
@@ -138,15 +161,15 @@ def _replay_skipping(
 
 
 def _shortcut(
-    sim: Simulator, steps: list[Step], states: list[State], tail: list[tuple[GroundAction, State]]
+    sim: Simulator, steps: list[Step], states: list[State], tail: list[tuple[GroundAction, State]], clock: _Clock
 ) -> tuple[list[Step], list[State]]:
     """The plan with each stretch that one action bypasses replaced by it, and each loop cut, from the start on
-    (the plan as it was, should ``sim.budget`` run out meanwhile); the steps ``tail`` settles as they are."""
+    (the plan as it was, should ``clock`` run out meanwhile); the steps ``tail`` settles as they are."""
     last = {state: i for i, state in enumerate(states)}  # the last position of each state on the plan
     out, out_states = [], [states[0]]
     i, end = 0, _settled_at(steps, states, tail)
     while i < len(steps):
-        if sim.budget.exhausted() is not None:
+        if clock.out():
             return steps, states
         if i >= end:
             return out + steps[i:], out_states + states[i + 1 :]

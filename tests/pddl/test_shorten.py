@@ -186,3 +186,26 @@ def test_a_stop_midway_keeps_a_valid_plan_and_the_replays_look_at_the_budget():
     sim.apply = counting
     short = shorten_plan(sim, walk)
     assert replay(Simulator(sim.task), short).valid and len(short) <= len(walk)
+
+
+def test_shortening_stops_while_one_more_replay_of_the_plan_still_fits_before_the_deadline():
+    """The check of the result after shortening is a replay: shortening gives the plan back once less time is left
+    than its first replay took, so the answer is not late. Each step here takes 1 ms, so the replay takes 0.3 s at
+    least, and a deadline 0.55 s off leaves less than that after it."""
+    import time
+
+    from gideon_cd.pddl.budget import Budget
+
+    sim, walk = random_walk_to_its_end("ferry", 7, 300, 3)
+    assert len(shorten_plan(sim, walk)) < len(walk)  # with time enough it shortens
+    apply = sim.apply
+
+    def slow(state, action, **kwargs):
+        time.sleep(0.001)
+        return apply(state, action, **kwargs)
+
+    sim.apply = slow
+    deadline = time.monotonic() + 0.55
+    sim.budget = Budget(deadline=deadline)
+    assert shorten_plan(sim, walk) == walk
+    assert time.monotonic() < deadline  # back before the deadline, not at it
