@@ -29,7 +29,7 @@ from gideon_cd.lm.context import PlanContext
 from gideon_cd.lm.options import PlanOptions
 from gideon_cd.lm.results import FoundBy, PlannedStep, PlanResult, Status
 from gideon_cd.pddl.logic import GroundAction
-from gideon_cd.pddl.shorten import shorten_plan
+from gideon_cd.pddl.shorten import shortened_to_the_end
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import State
 from gideon_cd.pddl.validate import replay
@@ -189,14 +189,14 @@ def planned_on(
 
 
 def _shortened_suffix(sim: Simulator, state: State, actions: list[GroundAction]) -> tuple[list[GroundAction], bool]:
-    """The search's ``actions`` from ``state`` shortened (:func:`~gideon_cd.pddl.shorten.shorten_plan`, in the
-    plan's time left), and whether that ended before the time did (so it could shorten them no further, and the
-    plan's own shortening need not try them again).
+    """The search's ``actions`` from ``state`` shortened (:func:`~gideon_cd.pddl.shorten.shortened_to_the_end`, in
+    the plan's time left), and whether that ran to its end (so it could shorten them no further, and the plan's
+    own shortening need not try them again).
 
     Its steps are not streamed yet, so what the caller sees written is the shorter plan: a greedy h_FF
     search's plans carry detours (1.6x lama-first's at 2x blocksworld, written as they are)."""
-    shortened = shorten_plan(sim, actions, state)
-    return shortened, sim.budget.exhausted() is None
+    steps, converged = shortened_to_the_end(sim, actions, state)
+    return [action for action, _ in steps], converged
 
 
 def _search(sim: Simulator, state: State) -> _Searched:

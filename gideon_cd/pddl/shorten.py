@@ -78,14 +78,22 @@ def shortened_steps(
     plan is that too, from its own first state, so wherever the plan still ends in them (the same actions
     from the same states) no try on them can succeed and none is made: the same result, in the time the
     actions before them take."""
+    return shortened_to_the_end(sim, actions, initial_state, settled)[0]
+
+
+def shortened_to_the_end(
+    sim: Simulator, actions: Sequence[GroundAction], initial_state: State | None = None, settled: int | None = None
+) -> tuple[list[Step], bool]:
+    """:func:`shortened_steps`, and whether it ran to its end (a round that left nothing out) before its time
+    did: only then can no try on its result succeed."""
     start = sim.initial_state if initial_state is None else initial_state
     steps = [(action, i) for i, action in enumerate(actions)]
     if sim.budget.exhausted() is not None:  # no time to shorten: not even to replay it (at 20x miconic, 0.5 s)
-        return steps
+        return steps, False
     replayed = time.monotonic()
     states = _trajectory(sim, start, actions)  # states[i]: the state before steps[i]
     if states is None or not sim.goal_reached(states[-1]):
-        return steps
+        return steps, False
     clock = _Clock(sim.budget, time.monotonic() - replayed)
     tail = [] if settled is None else list(zip(actions[settled:], states[settled:], strict=False))
     while not clock.out():
@@ -93,8 +101,8 @@ def shortened_steps(
         _eliminate(sim, steps, states, tail, clock)
         steps, states = _shortcut(sim, steps, states, tail, clock)
         if len(steps) == length:
-            break
-    return steps
+            return steps, not clock.out()  # a round cut short by the clock leaves nothing out either
+    return steps, False
 
 
 def _trajectory(sim: Simulator, state: State, plan: Sequence[GroundAction]) -> list[State] | None:

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from gideon_cd.pddl.logic import And, Atom, GroundAction
 from gideon_cd.pddl.plan_text import read_plan
-from gideon_cd.pddl.shorten import shorten_plan, shortened_steps
+from gideon_cd.pddl.shorten import shorten_plan, shortened_steps, shortened_to_the_end
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import Task, load_task
 from gideon_cd.pddl.validate import replay
@@ -197,7 +197,8 @@ def test_shortening_stops_while_one_more_replay_of_the_plan_still_fits_before_th
     from gideon_cd.pddl.budget import Budget
 
     sim, walk = random_walk_to_its_end("ferry", 7, 300, 3)
-    assert len(shorten_plan(sim, walk)) < len(walk)  # with time enough it shortens
+    steps, to_the_end = shortened_to_the_end(sim, walk)
+    assert len(steps) < len(walk) and to_the_end  # with time enough it shortens, to a round that leaves nothing out
     apply = sim.apply
 
     def slow(state, action, **kwargs):
@@ -207,5 +208,5 @@ def test_shortening_stops_while_one_more_replay_of_the_plan_still_fits_before_th
     sim.apply = slow
     deadline = time.monotonic() + 0.55
     sim.budget = Budget(deadline=deadline)
-    assert shorten_plan(sim, walk) == walk
+    assert shortened_to_the_end(sim, walk) == ([(a, i) for i, a in enumerate(walk)], False)  # stopped, not done
     assert time.monotonic() < deadline  # back before the deadline, not at it
