@@ -435,6 +435,8 @@ def grounding_bound(sim: Simulator, cap: int | None = None, budget: Budget | Non
     """
     task = sim.task
     changes = _effect_argument_types(task) if grounds_from_init(task) else None  # else every fluent atom is seeded
+    static = task.static_predicates  # with changes, an unchanging atom may be of any predicate: all of init
+    facts = State(task.init) if changes is not None else State(a for a in task.init if a[0] in static)
     total = 0
     for schema in task.actions:
         types = dict(schema.parameters)
@@ -450,7 +452,6 @@ def grounding_bound(sim: Simulator, cap: int | None = None, budget: Budget | Non
                 free *= len(task.objects_of(typ))
         if free == 0:
             continue
-        facts = State(a for a in task.init if a[0] in {p.predicate for p in atoms})
         room = None if cap is None else (cap - total) // free + 1  # bindings past which the cap is passed
         total += _static_bindings(sim, schema.parameters, atoms, facts, room, budget) * free
         if cap is not None and total > cap:
