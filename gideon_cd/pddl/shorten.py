@@ -174,6 +174,8 @@ def _shortcut(
     """The plan with each stretch that one action bypasses replaced by it, and each loop cut, from the start on
     (the plan as it was, should ``clock`` run out meanwhile); the steps ``tail`` settles as they are."""
     last = {state: i for i, state in enumerate(states)}  # the last position of each state on the plan
+    reach = _changes_per_action(sim.task)
+    changed = [] if reach is None else [after ^ before for before, after in zip(states, states[1:], strict=False)]
     out, out_states = [], [states[0]]
     i, end = 0, _settled_at(steps, states, tail)
     while i < len(steps):
@@ -185,11 +187,37 @@ def _shortcut(
             i = last[states[i]]
             continue
         best, step = i + 1, steps[i]
-        for action, state in sim.successors(states[i]):  # kept by the simulator: its decoding expanded most of them
-            later = last.get(state, -1)
-            if later > best:
-                best, step = later, (action, steps[later - 1][1])
+        if reach is None or _one_action_may_reach_later(changed, i, reach):  # else no successor is a later state
+            for action, state in sim.successors(states[i]):  # kept by the simulator: its decoding expanded most
+                later = last.get(state, -1)
+                if later > best:
+                    best, step = later, (action, steps[later - 1][1])
         out.append(step)
         out_states.append(states[best])
         i = best
     return out, out_states
+
+
+def _changes_per_action(task) -> int | None:
+    """The most atoms one action of ``task`` can change (its effect literals, conditional ones included), or
+    ``None`` where an effect quantifies over objects (``forall``), which bounds nothing."""
+    most = 0
+    for schema in task.actions:
+        if any(group.variables for group in schema.effects):
+            return None
+        most = max(most, sum(len(group.adds) + len(group.deletes) for group in schema.effects))
+    return most
+
+
+def _one_action_may_reach_later(changed: list[frozenset], i: int, reach: int) -> bool:
+    """Whether some state after the next on the plan differs from the ``i``-th in at most ``reach`` atoms
+    (``changed[j]``: the atoms step ``j`` changed). Where none does, no action applicable in the ``i``-th state
+    leads to one of them, and the shortcut pass need not generate its successors (at 20x spanner 0.1-0.2 s
+    a state, most of the pass's time). The difference is kept as the plan goes, in the atoms each step
+    changed, so a step costs those, not the state's size."""
+    differ: set = set(changed[i])
+    for j in range(i + 1, len(changed)):
+        differ.symmetric_difference_update(changed[j])
+        if len(differ) <= reach:
+            return True
+    return False
