@@ -27,11 +27,11 @@ it returns the plan as shortened so far, which is as valid as every plan it had.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 from gideon_cd.pddl.budget import Budget
-from gideon_cd.pddl.logic import GroundAction
+from gideon_cd.pddl.logic import TRUE, And, Atom, Formula, GroundAction, GroundAtom, Not, Or, Quantified
 from gideon_cd.pddl.simulator import Simulator, State
 
 REPLAY_CHECK_EVERY = 32  # replayed steps between two looks at the budget
@@ -130,15 +130,28 @@ def _eliminate(
 ) -> None:
     """Greedy action elimination from the first step on, in place, up to the steps ``tail`` settles (until
     ``clock`` runs out)."""
+    effects = _StepEffects.of(sim)
     i, end = 0, _settled_at(steps, states, tail)
+    changed = None if effects is None else _changed_atoms(states)
     while i < end and not clock.out():
-        rest = _replay_skipping(sim, steps, states, i, clock)
+        if effects is None:
+            rest = _replay_skipping(sim, steps, states, i, clock)
+        else:
+            rest = _replay_skipping_by_difference(sim, effects, steps, states, changed, i, clock)
         if rest is not None:
             steps[i:] = rest[0]
             states[i + 1 :] = rest[1]
+            if changed is not None:
+                changed[i:] = _changed_atoms(states[i:])
             end = _settled_at(steps, states, tail)
         else:
             i += 1
+
+
+def _changed_atoms(states: list[State]) -> list[frozenset]:
+    """The atoms each step changes (``states[j] ^ states[j + 1]``, built from the two differences: a symmetric
+    difference of two large sets is as large a table, which every later use of it walks, 40 us for two atoms)."""
+    return [(before - after) | (after - before) for before, after in zip(states, states[1:], strict=False)]
 
 
 def _replay_skipping(
@@ -168,14 +181,120 @@ def _replay_skipping(
     return (rest, after) if sim.goal_reached(state) else None
 
 
+class _StepEffects:
+    """Each ground action's precondition atoms, adds and deletes, for a task whose effects do not depend on the
+    state (no ``when``, no ``forall``) and whose preconditions quantify over nothing: there, a state that differs
+    from the plan's own state at a step only in some atoms is followed by those atoms alone, not copied whole."""
+
+    def __init__(self, sim: Simulator) -> None:
+        self.sim = sim
+        self._known: dict[GroundAction, tuple[frozenset, frozenset, frozenset]] = {}
+
+    @classmethod
+    def of(cls, sim: Simulator) -> _StepEffects | None:
+        for schema in sim.task.actions:
+            if _quantifies(schema.precondition) or any(
+                group.variables or group.condition != TRUE for group in schema.effects
+            ):
+                return None
+        return cls(sim)
+
+    def holds(self, action: GroundAction, state: State, differ: set) -> bool:
+        """Whether ``action``'s precondition holds in the state that differs from ``state`` in ``differ``."""
+        return _holds_apart(self.sim.schema(action).precondition, self.sim.binding(action), state, differ)
+
+    def __call__(self, action: GroundAction) -> tuple[frozenset, frozenset, frozenset]:
+        """``action``'s precondition atoms, adds and deletes."""
+        found = self._known.get(action)
+        if found is None:
+            schema, binding = self.sim.schema(action), self.sim.binding(action)
+            adds = frozenset(atom.ground(binding) for group in schema.effects for atom in group.adds)
+            deletes = frozenset(atom.ground(binding) for group in schema.effects for atom in group.deletes)
+            found = self._known[action] = (frozenset(_atoms(schema.precondition, binding)), adds, deletes)
+        return found
+
+
+def _quantifies(formula: Formula) -> bool:
+    if isinstance(formula, Quantified):
+        return True
+    if isinstance(formula, Not):
+        return _quantifies(formula.arg)
+    return isinstance(formula, And | Or) and any(_quantifies(part) for part in formula.parts)
+
+
+def _holds_apart(formula: Formula, binding: dict[str, str], state: State, differ: set) -> bool:
+    """A formula without quantifiers in the state that differs from ``state`` in the atoms ``differ``."""
+    if isinstance(formula, Atom):
+        atom = formula.ground(binding)
+        return (atom in state) != (atom in differ)
+    if isinstance(formula, Not):
+        return not _holds_apart(formula.arg, binding, state, differ)
+    if isinstance(formula, And):
+        return all(_holds_apart(part, binding, state, differ) for part in formula.parts)
+    if isinstance(formula, Or):
+        return any(_holds_apart(part, binding, state, differ) for part in formula.parts)
+    return binding.get(formula.left, formula.left) == binding.get(formula.right, formula.right)  # Equals
+
+
+def _atoms(formula: Formula, binding: dict[str, str]) -> list[GroundAtom]:
+    if isinstance(formula, Atom):
+        return [formula.ground(binding)]
+    if isinstance(formula, Not):
+        return _atoms(formula.arg, binding)
+    if isinstance(formula, And | Or):
+        return [atom for part in formula.parts for atom in _atoms(part, binding)]
+    return []  # Equals: the binding decides it
+
+
+def _replay_skipping_by_difference(
+    sim: Simulator,
+    effects: _StepEffects,
+    steps: list[Step],
+    states: list[State],
+    changed: list[frozenset],
+    left_out: int,
+    clock: _Clock,
+) -> tuple[list[Step], list[State]] | None:
+    """:func:`_replay_skipping`, the same result, with the replayed state kept as the atoms in which it differs
+    from the plan's state at the same position (``differ``): a step of the plan applied there where its
+    precondition mentions none of them (it held in the plan's state), tested on the two together where it
+    does; an applied step's own atoms then agree, a skipped one's change differs by what it would have done.
+    At 20x miconic a state copy is 12,800 atoms, and shortening a 500-step search plan ran out its 50 s."""
+    differ = set(changed[left_out])  # the state before the left-out step, against the plan's state after it
+    kept: list[tuple[int, frozenset]] = []  # each step applied, and ``differ`` after it
+    for j in range(left_out + 1, len(steps)):
+        if not (j - left_out) % REPLAY_CHECK_EVERY and clock.out():
+            return None  # out of time: the plan stays as it is
+        action = steps[j][0]
+        needs, adds, deletes = effects(action)
+        if needs.isdisjoint(differ) or effects.holds(action, states[j], differ):
+            differ.difference_update(adds)
+            differ.difference_update(deletes)
+            kept.append((j, frozenset(differ)))
+            if not differ:  # back on the plan's own path
+                rest, after = _materialised(steps, states, kept)
+                return rest + steps[j + 1 :], after + states[j + 2 :]
+        else:
+            differ.symmetric_difference_update(changed[j])
+    end = State(states[-1].symmetric_difference(differ))
+    return _materialised(steps, states, kept) if sim.goal_reached(end) else None
+
+
+def _materialised(
+    steps: list[Step], states: list[State], kept: list[tuple[int, frozenset]]
+) -> tuple[list[Step], list[State]]:
+    """The replay's steps, and the state after each, from the differences kept at each."""
+    return [steps[j] for j, _ in kept], [State(states[j + 1].symmetric_difference(d)) for j, d in kept]
+
+
 def _shortcut(
     sim: Simulator, steps: list[Step], states: list[State], tail: list[tuple[GroundAction, State]], clock: _Clock
 ) -> tuple[list[Step], list[State]]:
     """The plan with each stretch that one action bypasses replaced by it, and each loop cut, from the start on
     (the plan as it was, should ``clock`` run out meanwhile); the steps ``tail`` settles as they are."""
     last = {state: i for i, state in enumerate(states)}  # the last position of each state on the plan
-    reach = _changes_per_action(sim.task)
-    changed = [] if reach is None else [after ^ before for before, after in zip(states, states[1:], strict=False)]
+    reach, effects = _changes_per_action(sim.task), _StepEffects.of(sim)
+    changed = [] if reach is None else _changed_atoms(states)
     out, out_states = [], [states[0]]
     i, end = 0, _settled_at(steps, states, tail)
     while i < len(steps):
@@ -187,15 +306,45 @@ def _shortcut(
             i = last[states[i]]
             continue
         best, step = i + 1, steps[i]
-        if reach is None or _one_action_may_reach_later(changed, i, reach):  # else no successor is a later state
-            for action, state in sim.successors(states[i]):  # kept by the simulator: its decoding expanded most
-                later = last.get(state, -1)
-                if later > best:
-                    best, step = later, (action, steps[later - 1][1])
+        for action, state in _bypasses(sim, effects, states, changed, i, reach):
+            later = last.get(state, -1)
+            if later > best:
+                best, step = later, (action, steps[later - 1][1])
         out.append(step)
         out_states.append(states[best])
         i = best
     return out, out_states
+
+
+def _bypasses(
+    sim: Simulator,
+    effects: _StepEffects | None,
+    states: list[State],
+    changed: list[frozenset],
+    i: int,
+    reach: int | None,
+) -> Iterator[tuple[GroundAction, State]]:
+    """Actions applicable in ``states[i]`` (in the simulator's order), each with the state it leads to, among
+    them every one that leads to a state on the plan after the next.
+
+    Only a state that differs from ``states[i]`` in at most ``reach`` atoms (the most one action changes) can be
+    one: where the plan has none after the next, nothing is generated (at 20x spanner a state's successors took
+    0.1-0.2 s, most of the pass's time). Where effects do not depend on the state, an action's change is matched
+    against those differences without building the state it leads to (a copy of 12,800 atoms at 20x miconic)."""
+    near = None if reach is None else _near_later_states(changed, i, reach)
+    if near is not None and not near:
+        return
+    if near is None or effects is None:
+        yield from sim.successors(states[i])  # kept by the simulator: its decoding expanded most of them
+        return
+    state = states[i]
+    for action in sim.applicable(state):
+        _, adds, deletes = effects(action)
+        change = frozenset(atom for atom in adds if atom not in state) | frozenset(
+            atom for atom in deletes if atom in state and atom not in adds
+        )
+        if change in near:
+            yield action, states[near[change]]
 
 
 def _changes_per_action(task) -> int | None:
@@ -209,15 +358,14 @@ def _changes_per_action(task) -> int | None:
     return most
 
 
-def _one_action_may_reach_later(changed: list[frozenset], i: int, reach: int) -> bool:
-    """Whether some state after the next on the plan differs from the ``i``-th in at most ``reach`` atoms
-    (``changed[j]``: the atoms step ``j`` changed). Where none does, no action applicable in the ``i``-th state
-    leads to one of them, and the shortcut pass need not generate its successors (at 20x spanner 0.1-0.2 s
-    a state, most of the pass's time). The difference is kept as the plan goes, in the atoms each step
-    changed, so a step costs those, not the state's size."""
+def _near_later_states(changed: list[frozenset], i: int, reach: int) -> dict[frozenset, int]:
+    """The plan's states after the next that differ from the ``i``-th in at most ``reach`` atoms: those atoms,
+    and a position of the state (``changed[j]``: the atoms step ``j`` changed). The difference is kept as the
+    plan goes, so a step costs the atoms it changed, not the state's size."""
+    near: dict[frozenset, int] = {}
     differ: set = set(changed[i])
     for j in range(i + 1, len(changed)):
         differ.symmetric_difference_update(changed[j])
         if len(differ) <= reach:
-            return True
-    return False
+            near.setdefault(frozenset(differ), j + 1)
+    return near

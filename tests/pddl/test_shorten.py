@@ -210,3 +210,27 @@ def test_shortening_stops_while_one_more_replay_of_the_plan_still_fits_before_th
     sim.budget = Budget(deadline=deadline)
     assert shortened_to_the_end(sim, walk) == ([(a, i) for i, a in enumerate(walk)], False)  # stopped, not done
     assert time.monotonic() < deadline  # back before the deadline, not at it
+
+
+@settings(max_examples=30, deadline=None)
+@given(domain=st.sampled_from(DOMAINS[:-1]), seed=st.integers(0, 10**6), steps=st.integers(2, 40))
+def test_replaying_by_the_atoms_that_differ_gives_the_full_replays_steps_and_states(domain, seed, steps):
+    """Every action left out in turn: the replay that follows only where its state differs from the plan's gives
+    the plain replay's steps and states (joint-bar, left out, has conditional effects: it replays whole)."""
+    from gideon_cd.pddl.budget import Budget
+    from gideon_cd.pddl.shorten import (
+        _changed_atoms,
+        _Clock,
+        _replay_skipping,
+        _replay_skipping_by_difference,
+        _StepEffects,
+    )
+
+    sim, walk = random_walk_to_its_end(domain, seed, steps, goals=3)
+    states = path(sim, walk)
+    plan = [(action, i) for i, action in enumerate(walk)]
+    effects, clock = _StepEffects.of(sim), _Clock(Budget(), 0.0)
+    assert effects is not None and _StepEffects.of(Simulator(example("joint_bar")[0])) is None
+    for left_out in range(len(walk)):
+        plain = _replay_skipping(sim, plan, states, left_out, clock)
+        assert _replay_skipping_by_difference(sim, effects, plan, states, _changed_atoms(states), left_out, clock) == plain
