@@ -73,3 +73,35 @@ python3 bench/eval_default_model.py --model "$DEST" --dataset "$RUN/dataset" --s
 python3 -m gideon_cd.cli bench --data "$RUN/dataset/test.json" --model "$DEST" --modes state \
     --baselines fast-downward,random,random-helpful --limit 80 --time-limit 20 --max-steps 300 --batch-size 1 --workers 1 \
     --out bench/results/domains/time
+
+# 6. The six IPC 2023 learning-track domains that are not bundled (2026-12-25; bench/results/ipc_bundled/notes.md).
+#    Their data: each domain's `gideon-cd learn` dataset (4 of every 5 training problems as examples, the fifth
+#    held out; --budget 5; the runs of bench/results/learn/notes.md, two domains side by side), and 1,300 fresh
+#    problems of the eight (seed 24) so that fine-tuning does not forget them. Then the eight-domain weights
+#    above fine-tuned on both: 2,400 steps, 2,404 s on 2 threads (44 min with the data).
+IPC=${IPC:-../shared/ipc23}
+for d in childsnack floortile rovers satellite sokoban transport; do
+    ls "$IPC/$d/training" | awk 'NR%5!=0' | sed "s|^|$IPC/$d/training/|" > "$RUN/$d.train"
+    python3 -m gideon_cd.cli learn "$IPC/$d/domain.pddl" $(cat "$RUN/$d.train") --out "$RUN/learn/$d" --budget 5
+done
+python3 -m gideon_cd.cli pipeline blocksworld=180 gripper=150 logistics=150 ferry=150 miconic=150 spanner=150 \
+    joint_bar=220 joint_bar_25=150 --planner builtin --seed 24 --time-limit 5 --workers 2 --split 0.7,0.1,0.2 \
+    --out "$RUN/ipcmix/data"
+python3 bench/merge_datasets.py --out "$RUN/ipcmix/dataset" "$RUN/ipcmix/data/dataset" \
+    $(for d in childsnack floortile rovers satellite sokoban transport; do echo "$RUN/learn/$d/learning/dataset"; done)
+mkdir -p "$RUN/ipcmix/base" && cp "$DEST"/* "$RUN/ipcmix/base"/
+python3 -m gideon_cd.cli train --data "$RUN/ipcmix/dataset" --base "$RUN/ipcmix/base" --out "$RUN/ipcmix/model" \
+    --prompt-format ranked-best --canonical-names --cutoff 1024 --max-steps 2400 --batch-size 32 --grad-accum 1 \
+    --lr 2e-4 --warmup-ratio 0.05 --seed 0 --threads 2 --constrained-loss --group-by-length --spread-indices \
+    --validity-sample 28 --validity-modes state --validity-max-steps 100 --eval-steps 600
+cp "$RUN"/ipcmix/model/{config.json,generation_config.json,model.safetensors,tokenizer.json,tokenizer_config.json} "$DEST"/
+cp "$RUN"/ipcmix/model/{training_log.jsonl,training_summary.json} "$DEST"/
+#    Its evaluation: the model alone on the merged test split against the eight-domain weights, and each new
+#    domain's held-out training problems (five a domain) beside lama-first.
+python3 -m gideon_cd.cli bench --data "$RUN/ipcmix/dataset/test.json" --model "$RUN/ipcmix/base" --model "$DEST" \
+    --modes state --baselines none --time-limit 60 --max-steps 300 --workers 2 --out "$RUN/ipcmix/eval"
+for d in childsnack floortile rovers satellite sokoban transport; do
+    ls "$IPC/$d/training" | awk 'NR%5==0' | head -20 | awk 'NR%4==1' | sed "s|^|$IPC/$d/training/|" > "$RUN/$d.held"
+    python3 bench/learn_heldout.py "$DEST" "$IPC/$d/domain.pddl" $(cat "$RUN/$d.held") --time-limit 20 \
+        --out "bench/results/ipc_bundled/heldout_$d.json"
+done

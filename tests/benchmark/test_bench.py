@@ -559,4 +559,5 @@ def test_rows_score_the_plan_plan_returns_and_keep_its_length_as_written(tmp_pat
     for row in (model, rows["random-helpful"]):
         assert row["valid"] and (row["steps"] < row["written_steps"]) == shorten, row["solver"]
         assert row["steps"] == len(row["plan"].splitlines())
-    assert model["written_steps"] == 50 and (model["text"] or model["plan"]).count("\n") == 50  # text: as written
+    written = (model["text"] or model["plan"]).count("\n")  # text: as written
+    assert model["written_steps"] == written and (written > model["steps"]) == shorten

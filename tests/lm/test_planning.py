@@ -168,7 +168,9 @@ def test_bundled_default_model_plans_executably():
         return
     loaded = load_model(None)
     assert loaded.prompt_format == "ranked-best"
-    assert sorted(loaded.domains) == sorted(bundled_domains())  # one model of every bundled domain (#13)
+    own = set(loaded.domains) - set(bundled_domains())  # one model of every bundled domain (#13)
+    assert set(bundled_domains()) <= set(loaded.domains) and own == set(loaded.extra["domain_texts"])
+    assert {"childsnack", "floortile", "rover", "satellite", "sokoban", "transport"} <= own  # the IPC 2023 six (#38)
     # the README's main command: the bundled model solves the bundled example it streams
     result = plan(DOMAIN, PROBLEM, model=None, max_steps=50)
     report = replay(Simulator(load_task(DOMAIN, PROBLEM)), result.actions)
@@ -519,3 +521,23 @@ def test_a_walk_whose_h_ff_stops_improving_stalls_and_a_better_state_resets_the_
     assert not any(progress.stalled(sim, sim.initial_state) for _ in range(STALL_STEPS))
     assert progress.stalled(sim, sim.initial_state)  # STALL_STEPS steps gone by without a new best h_FF
     assert not progress.stalled(sim, replay(sim, search_from(sim)).final_state)  # the goal: h 0, a new best
+
+
+SATELLITE_PROBLEM = """(define (problem two-images) (:domain satellite)
+  (:objects sat1 - satellite cam1 cam2 - instrument north star east - direction infrared thermal - mode)
+  (:init (on_board cam1 sat1) (on_board cam2 sat1) (supports cam1 infrared) (supports cam2 thermal)
+         (calibration_target cam1 star) (calibration_target cam2 star) (pointing sat1 north) (power_avail sat1))
+  (:goal (and (have_image east infrared) (have_image north thermal))))"""
+
+
+def test_the_bundled_model_plans_a_learned_ipc_domain_it_records_the_text_of(tmp_path):
+    """The bundled model learned the IPC 2023 satellite domain (#38): a problem of ours in it is planned by the
+    model's own walk, not refused, and its plan holds."""
+    from gideon_cd.resources import default_model_dir
+
+    texts = json.loads((default_model_dir() / "config.json").read_text())["gideon_domain_texts"]
+    domain, problem = tmp_path / "domain.pddl", tmp_path / "problem.pddl"
+    domain.write_text(texts["satellite"])
+    problem.write_text(SATELLITE_PROBLEM)
+    result = plan(domain, problem, fallback=None)  # the default model, on the runtime plan() picks
+    assert result.status == "solved" and result.report.valid and result.found_by == "model"

@@ -109,5 +109,6 @@ def test_cli_exits_2_for_a_domain_the_bundled_model_does_not_know(capsys, tmp_pa
     )
     assert main(["plan", str(toy), str(problem)]) == 2
     err = capsys.readouterr().err
-    known = "blocksworld, ferry, gripper, joint_bar, joint_bar_25, logistics, miconic, spanner"
+    known = "blocksworld, childsnack, ferry, floortile, gripper, joint_bar, joint_bar_25, logistics, miconic, rover, "
+    known += "satellite, sokoban, spanner, transport"
     assert err.startswith("error: ") and f"knows the domains {known};" in err and "--any-domain" in err

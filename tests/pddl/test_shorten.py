@@ -233,4 +233,6 @@ def test_replaying_by_the_atoms_that_differ_gives_the_full_replays_steps_and_sta
     assert effects is not None and _StepEffects.of(Simulator(example("joint_bar")[0])) is None
     for left_out in range(len(walk)):
         plain = _replay_skipping(sim, plan, states, left_out, clock)
-        assert _replay_skipping_by_difference(sim, effects, plan, states, _changed_atoms(states), left_out, clock) == plain
+        assert (
+            _replay_skipping_by_difference(sim, effects, plan, states, _changed_atoms(states), left_out, clock) == plain
+        )

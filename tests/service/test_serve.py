@@ -158,7 +158,7 @@ TOWER = """(define (problem rebuild) (:domain blocksworld) (:objects b1 b2 b3 b4
 
 
 def test_a_json_answer_is_shortened_and_a_streams_result_holds_the_steps_it_sent():
-    """The bundled model's 50 steps on this tower hold a detour: plan() leaves it out, stream_plan() does not."""
+    """The bundled model's steps on this tower hold a detour: plan() leaves it out, stream_plan() does not."""
     from gideon_cd.lm.lite import load_lite_model
 
     request = {"domain_name": "blocksworld", "problem": TOWER, "max_steps": 300, "fallback": None}  # the model alone
@@ -170,8 +170,8 @@ def test_a_json_answer_is_shortened_and_a_streams_result_holds_the_steps_it_sent
         with c.stream("POST", "/v1/plan", json={**request, "shorten": True}, headers=SSE) as r:
             *steps_again, shortened = [e for _, e in _events(r)]
     sent = [e["action"] for e in steps]
-    assert result["actions"] == sent and result["shortened_from"] is None and len(sent) == 50
-    assert whole["valid"] and whole["shortened_from"] == 50 and whole["steps"] < 50
+    assert result["actions"] == sent and result["shortened_from"] is None
+    assert whole["valid"] and whole["shortened_from"] == len(sent) and whole["steps"] < len(sent)
     assert [e["action"] for e in steps_again] == sent and shortened["actions"] == whole["actions"]
 
 
