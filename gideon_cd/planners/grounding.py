@@ -352,7 +352,10 @@ class Grounding:
         return ops
 
 
-_SUPERSET_LIMIT = 20_000
+# Above this many type-correct fluent atoms grounding starts from the initial state. Seeded with all of them, the
+# grounding of a 10x spanner problem (6,462 atoms) made the first action wait 7.8 s; from its init, 0.4 s. Below it
+# sit the bundled domains' training sizes (the largest, logistics, 1,250), whose problems share their groundings.
+_SUPERSET_LIMIT = 1_500
 # The bytes of one reachable atom (its tuple, its set and id entries), ground action and relaxed operator,
 # fitted with tracemalloc on blocksworld, gripper and logistics groundings; 16 more per atom id an operator holds.
 ATOM_BYTES, ACTION_BYTES, OP_BYTES = 250, 150, 200

@@ -18,6 +18,7 @@ from gideon_cd.pddl.task import load_task, parse_task
 from gideon_cd.pddl.validate import replay
 from gideon_cd.planners.array_ff import ArrayRelaxation, reference_evaluate
 from gideon_cd.planners.builtin import search_from
+from gideon_cd.planners.grounding import grounds_from_init
 from gideon_cd.planners.relaxed import ARRAY_MIN_OPS, INF, RelaxedTask
 from gideon_cd.resources import domain_path, domains_dir, dpgc_dir
 
@@ -63,7 +64,8 @@ def test_drawn_problems_evaluate_as_the_reference(domain: str) -> None:
 
 
 def test_states_beyond_the_trimmed_lists_and_dead_ends_evaluate_as_the_reference() -> None:
-    sim = _drawn("logistics", 2.0)
+    sim = _drawn("logistics", 1.0)
+    assert not grounds_from_init(sim.task)  # grounded from every type-correct atom: it holds any state's operators
     relaxed = RelaxedTask(sim)
     fast = ArrayRelaxation(relaxed)
     assert fast.live is not fast.full  # logistics has operators no state from its initial state fires
