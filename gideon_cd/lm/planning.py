@@ -317,7 +317,10 @@ def prepare_plan(
     user_state = None if initial_state is None else state_from_atoms(task, initial_state, where="initial_state")
     state = None if user_state is None else view.state_to_model(user_state)
     prune = options.helpful_pruning and view.prune_line
-    sim = Simulator(view.task, budget=budget)  # grounding, h_FF and shortening for this plan honour its budget
+    # the plan's own task starts where the plan does: a task of many fluent atoms is grounded from its initial
+    # state (grounds_from_init), and a given state may hold facts that the problem's init never leads to
+    planned = view.task if state is None else replace(view.task, init=frozenset(state))
+    sim = Simulator(planned, budget=budget)  # grounding, h_FF and shortening for this plan honour its budget
     context = PlanContext(
         loaded=loaded,
         sim=sim,

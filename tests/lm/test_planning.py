@@ -541,3 +541,22 @@ def test_the_bundled_model_plans_a_learned_ipc_domain_it_records_the_text_of(tmp
     problem.write_text(SATELLITE_PROBLEM)
     result = plan(domain, problem, fallback=None)  # the default model, on the runtime plan() picks
     assert result.status == "solved" and result.report.valid and result.found_by == "model"
+
+
+def test_a_plan_from_a_given_state_grounds_from_that_state_not_from_the_problems_init():
+    """A task of this many fluent atoms is grounded from its initial state (:func:`grounds_from_init`), so a plan
+    from another state must ground from that one: here every spanner lies where the man starts, where the
+    problem's init never lets one be. Grounded from the init, the search had no pick-up there and called the
+    problem unsolvable."""
+    from gideon_cd.planners.grounding import grounds_from_init
+
+    places, spanners = [f"l{i}" for i in range(1, 31)], [f"s{i}" for i in range(1, 51)]
+    links = " ".join(f"(link {a} {b})" for a, b in zip(places, places[1:], strict=False))
+    objects = f"{' '.join(places)} - location bob - man {' '.join(spanners)} - spanner n1 - nut"
+    init = " ".join(f"(at {s} {places[1 + i % 29]}) (useable {s})" for i, s in enumerate(spanners))
+    text = f"(define (problem corridor) (:domain spanner) (:objects {objects}) (:init {links} (at bob l1) {init}"
+    task = parse_task(SPANNER.read_text(), text + " (at n1 l30) (loose n1)) (:goal (tightened n1)))")
+    assert grounds_from_init(task)
+    given = ["(at bob l1)", *(f"(at {s} l1)" for s in spanners), *(f"(useable {s})" for s in spanners)]
+    result = plan(task, initial_state=[*given, "(at n1 l30)", "(loose n1)"], max_steps=0)  # the search alone
+    assert result.status == "solved" and result.report.valid and result.found_by == "search"
