@@ -19,7 +19,7 @@ from collections.abc import Iterable, Iterator, Mapping, Sequence
 from functools import cached_property
 
 from gideon_cd.pddl.budget import Budget
-from gideon_cd.pddl.logic import TRUE, And, Atom, Equals, Formula, Not, Or, Quantified
+from gideon_cd.pddl.logic import TRUE, And, Atom, Equals, Formula, Not, Or, Quantified, subformulas
 from gideon_cd.pddl.renaming import DomainMatch, SymbolMap
 from gideon_cd.pddl.sized_cache import DOMAIN_CACHE_BYTES, SizedCache
 from gideon_cd.pddl.task import ActionSchema, Task
@@ -209,17 +209,6 @@ def _formulas_of(schema: ActionSchema) -> Iterator[Formula]:
         yield group.condition
 
 
-def _subformulas(formula: Formula) -> Iterator[Formula]:
-    yield formula
-    if isinstance(formula, Not):
-        yield from _subformulas(formula.arg)
-    elif isinstance(formula, (And, Or)):
-        for part in formula.parts:
-            yield from _subformulas(part)
-    elif isinstance(formula, Quantified):
-        yield from _subformulas(formula.body)
-
-
 def signature_types(task: Task) -> frozenset[str]:
     """The types a domain's signatures use: predicate arguments, parameters, quantified variables, constants."""
     types = {t for args in task.predicates.values() for t in args}
@@ -228,7 +217,7 @@ def signature_types(task: Task) -> frozenset[str]:
         types |= {t for _, t in schema.parameters}
         types |= {t for group in schema.effects for _, t in group.variables}
         for formula in _formulas_of(schema):
-            types |= {t for f in _subformulas(formula) if isinstance(f, Quantified) for _, t in f.variables}
+            types |= {t for f in subformulas(formula) if isinstance(f, Quantified) for _, t in f.variables}
     return frozenset(types)
 
 

@@ -9,7 +9,7 @@ simulator fast and lets the rest of the package never see parser objects;
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import Union
 
@@ -104,6 +104,18 @@ def free_variables(formula: Formula) -> frozenset[str]:
         return frozenset().union(*(free_variables(p) for p in formula.parts))
     bound = {name for name, _ in formula.variables}
     return free_variables(formula.body) - bound
+
+
+def subformulas(formula: Formula) -> Iterator[Formula]:
+    """``formula`` and every formula inside it, outermost first (a quantifier's body too)."""
+    yield formula
+    if isinstance(formula, Not):
+        yield from subformulas(formula.arg)
+    elif isinstance(formula, (And, Or)):
+        for part in formula.parts:
+            yield from subformulas(part)
+    elif isinstance(formula, Quantified):
+        yield from subformulas(formula.body)
 
 
 def conjuncts(formula: Formula) -> list[Formula]:

@@ -31,7 +31,7 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 from gideon_cd.pddl.budget import Budget
-from gideon_cd.pddl.logic import TRUE, And, Atom, Formula, GroundAction, GroundAtom, Not, Or, Quantified
+from gideon_cd.pddl.logic import TRUE, Atom, GroundAction, GroundAtom, Quantified, subformulas
 from gideon_cd.pddl.simulator import Simulator, State
 
 REPLAY_CHECK_EVERY = 32  # replayed steps between two looks at the budget
@@ -96,10 +96,13 @@ def shortened_to_the_end(
         return steps, False
     clock = _Clock(sim.budget, time.monotonic() - replayed)
     tail = [] if settled is None else list(zip(actions[settled:], states[settled:], strict=False))
+    effects, reach = _StepEffects.of(sim), _changes_per_action(sim.task)  # one per call: ground actions kept
     while not clock.out():
         length = len(steps)
-        _eliminate(sim, steps, states, tail, clock)
-        steps, states = _shortcut(sim, steps, states, tail, clock)
+        # each step's changed atoms, for both passes: elimination keeps them up with the steps it leaves out
+        changed = None if effects is None and reach is None else _changed_atoms(states)
+        _eliminate(sim, steps, states, tail, clock, effects, changed)
+        steps, states = _shortcut(sim, steps, states, tail, clock, effects, changed, reach)
         if len(steps) == length:
             return steps, not clock.out()  # a round cut short by the clock leaves nothing out either
     return steps, False
@@ -126,15 +129,19 @@ def _settled_at(steps: list[Step], states: list[State], tail: list[tuple[GroundA
 
 
 def _eliminate(
-    sim: Simulator, steps: list[Step], states: list[State], tail: list[tuple[GroundAction, State]], clock: _Clock
+    sim: Simulator,
+    steps: list[Step],
+    states: list[State],
+    tail: list[tuple[GroundAction, State]],
+    clock: _Clock,
+    effects: _StepEffects | None,
+    changed: list[frozenset] | None,
 ) -> None:
     """Greedy action elimination from the first step on, in place, up to the steps ``tail`` settles (until
-    ``clock`` runs out)."""
-    effects = _StepEffects.of(sim)
+    ``clock`` runs out); ``changed`` (each step's changed atoms, where given) is kept up with the steps."""
     i, end = 0, _settled_at(steps, states, tail)
-    changed = None if effects is None else _changed_atoms(states)
     while i < end and not clock.out():
-        if effects is None:
+        if effects is None or changed is None:
             rest = _replay_skipping(sim, steps, states, i, clock)
         else:
             rest = _replay_skipping_by_difference(sim, effects, steps, states, changed, i, clock)
@@ -193,7 +200,7 @@ class _StepEffects:
     @classmethod
     def of(cls, sim: Simulator) -> _StepEffects | None:
         for schema in sim.task.actions:
-            if _quantifies(schema.precondition) or any(
+            if any(isinstance(f, Quantified) for f in subformulas(schema.precondition)) or any(
                 group.variables or group.condition != TRUE for group in schema.effects
             ):
                 return None
@@ -201,7 +208,7 @@ class _StepEffects:
 
     def holds(self, action: GroundAction, state: State, differ: set) -> bool:
         """Whether ``action``'s precondition holds in the state that differs from ``state`` in ``differ``."""
-        return _holds_apart(self.sim.schema(action).precondition, self.sim.binding(action), state, differ)
+        return self.sim.holds(self.sim.schema(action).precondition, _Apart(state, differ), self.sim.binding(action))
 
     def __call__(self, action: GroundAction) -> tuple[frozenset, frozenset, frozenset]:
         """``action``'s precondition atoms, adds and deletes."""
@@ -210,40 +217,22 @@ class _StepEffects:
             schema, binding = self.sim.schema(action), self.sim.binding(action)
             adds = frozenset(atom.ground(binding) for group in schema.effects for atom in group.adds)
             deletes = frozenset(atom.ground(binding) for group in schema.effects for atom in group.deletes)
-            found = self._known[action] = (frozenset(_atoms(schema.precondition, binding)), adds, deletes)
+            needs = frozenset(f.ground(binding) for f in subformulas(schema.precondition) if isinstance(f, Atom))
+            found = self._known[action] = (needs, adds, deletes)
         return found
 
 
-def _quantifies(formula: Formula) -> bool:
-    if isinstance(formula, Quantified):
-        return True
-    if isinstance(formula, Not):
-        return _quantifies(formula.arg)
-    return isinstance(formula, And | Or) and any(_quantifies(part) for part in formula.parts)
+class _Apart:
+    """The state that differs from ``state`` in the atoms ``differ``, as :meth:`Simulator.holds` reads a state
+    (``in``) for a formula without quantifiers."""
 
+    __slots__ = ("state", "differ")
 
-def _holds_apart(formula: Formula, binding: dict[str, str], state: State, differ: set) -> bool:
-    """A formula without quantifiers in the state that differs from ``state`` in the atoms ``differ``."""
-    if isinstance(formula, Atom):
-        atom = formula.ground(binding)
-        return (atom in state) != (atom in differ)
-    if isinstance(formula, Not):
-        return not _holds_apart(formula.arg, binding, state, differ)
-    if isinstance(formula, And):
-        return all(_holds_apart(part, binding, state, differ) for part in formula.parts)
-    if isinstance(formula, Or):
-        return any(_holds_apart(part, binding, state, differ) for part in formula.parts)
-    return binding.get(formula.left, formula.left) == binding.get(formula.right, formula.right)  # Equals
+    def __init__(self, state: State, differ: set) -> None:
+        self.state, self.differ = state, differ
 
-
-def _atoms(formula: Formula, binding: dict[str, str]) -> list[GroundAtom]:
-    if isinstance(formula, Atom):
-        return [formula.ground(binding)]
-    if isinstance(formula, Not):
-        return _atoms(formula.arg, binding)
-    if isinstance(formula, And | Or):
-        return [atom for part in formula.parts for atom in _atoms(part, binding)]
-    return []  # Equals: the binding decides it
+    def __contains__(self, atom: GroundAtom) -> bool:
+        return (atom in self.state) != (atom in self.differ)
 
 
 def _replay_skipping_by_difference(
@@ -288,13 +277,18 @@ def _materialised(
 
 
 def _shortcut(
-    sim: Simulator, steps: list[Step], states: list[State], tail: list[tuple[GroundAction, State]], clock: _Clock
+    sim: Simulator,
+    steps: list[Step],
+    states: list[State],
+    tail: list[tuple[GroundAction, State]],
+    clock: _Clock,
+    effects: _StepEffects | None,
+    changed: list[frozenset] | None,
+    reach: int | None,
 ) -> tuple[list[Step], list[State]]:
     """The plan with each stretch that one action bypasses replaced by it, and each loop cut, from the start on
     (the plan as it was, should ``clock`` run out meanwhile); the steps ``tail`` settles as they are."""
     last = {state: i for i, state in enumerate(states)}  # the last position of each state on the plan
-    reach, effects = _changes_per_action(sim.task), _StepEffects.of(sim)
-    changed = [] if reach is None else _changed_atoms(states)
     out, out_states = [], [states[0]]
     i, end = 0, _settled_at(steps, states, tail)
     while i < len(steps):
@@ -320,7 +314,7 @@ def _bypasses(
     sim: Simulator,
     effects: _StepEffects | None,
     states: list[State],
-    changed: list[frozenset],
+    changed: list[frozenset] | None,
     i: int,
     reach: int | None,
 ) -> Iterator[tuple[GroundAction, State]]:
@@ -331,7 +325,7 @@ def _bypasses(
     one: where the plan has none after the next, nothing is generated (at 20x spanner a state's successors took
     0.1-0.2 s, most of the pass's time). Where effects do not depend on the state, an action's change is matched
     against those differences without building the state it leads to (a copy of 12,800 atoms at 20x miconic)."""
-    near = None if reach is None else _near_later_states(changed, i, reach)
+    near = None if reach is None or changed is None else _near_later_states(changed, i, reach)
     if near is not None and not near:
         return
     if near is None or effects is None:
