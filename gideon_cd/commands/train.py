@@ -94,8 +94,7 @@ def _sample_options(option) -> None:
         type=float,
         help="with --constrained-loss: add this weight times the ordinary cross-entropy over the whole "
         "vocabulary on the answer tokens, so the model also writes applicable actions unaided (free and "
-        "grammar modes); a stepwise sample counts only where its answer is on its prompt's helpful line; "
-        "0 trains the constrained loss alone",
+        "grammar modes); 0 trains the constrained loss alone",
     )
     option(
         "--spread-indices",

@@ -230,19 +230,6 @@ def helpful_set(sim: Simulator, fmt: str, state: State) -> frozenset[GroundActio
     return pruning_set(sim, state)
 
 
-def written_in_prompt(prompt: str, answer: str) -> bool:
-    """Whether a stepwise answer can be copied from its prompt: its action is on the prompt's ``helpful:``
-    line, or the prompt has no such line (its facts then say what a model needs).
-
-    A ranked-best prompt holds no state facts, so an answer off the line (joint-bar's turn of a joint
-    the line leaves out, spanner's pick-up of a spanner lying here) names arguments the prompt does
-    not show; the unaided loss leaves those samples out rather than teach guesses.
-    """
-    line = next((row for row in prompt.splitlines() if row.startswith("helpful:")), None)
-    action = answer.strip().splitlines()[0] if answer.strip() else ""
-    return line is None or f"{action} " in line[len("helpful:") :] + " "
-
-
 def _line(name: str, items: list[str] | None) -> str:
     """A prompt line ``name: item item ...`` (empty when there is none), as every format writes its lists."""
     return "" if items is None else f"{name}: {' '.join(items)}\n"

@@ -12,7 +12,7 @@ import torch
 from gideon_cd.decoding.plan_tree import action_line
 from gideon_cd.errors import ConfigError
 from gideon_cd.lm.planning import plan
-from gideon_cd.lm.prompts import answer_ids, build_prompt, written_in_prompt
+from gideon_cd.lm.prompts import answer_ids
 from gideon_cd.lm.sizes import build_scratch_config
 from gideon_cd.lm.tokenizer import train_tokenizer
 from gideon_cd.lm.training import (
@@ -239,10 +239,7 @@ def test_training_with_the_mixed_loss_logs_both_parts(tmp_path: Path):
     )
     train(config)
     log = [json.loads(line) for line in (out / LOG_NAME).read_text().splitlines()]
-    data = next(e for e in log if e["event"] == "data")
-    assert data["unaided_weight"] == 0.5
-    # a step prompt has no helpful line: every sample's answer counts in the unaided loss
-    assert data["unaided_samples"] == {"train": data["train_samples"], "val": data["val_samples"]}
+    assert next(e for e in log if e["event"] == "data")["unaided_weight"] == 0.5
     steps = [e for e in log if e["event"] == "log" and "loss" in e]
     assert steps and all(e["unaided_loss"] > e["constrained_loss"] > 0 for e in steps)
     evals = [e for e in log if e["event"] == "log" and "eval_loss" in e]
@@ -250,41 +247,3 @@ def test_training_with_the_mixed_loss_logs_both_parts(tmp_path: Path):
         e["eval_loss"] == pytest.approx(e["eval_constrained_loss"] + 0.5 * e["eval_unaided_loss"], rel=1e-4)
         for e in evals
     )
-
-
-def test_an_answer_is_written_in_its_prompt_where_the_helpful_line_shows_it():
-    record = blocksworld_records()[0]
-    task = parse_task(record["instruction"], record["input"])
-    sim = Simulator(task)
-    prompt = build_prompt(task, "ranked-best", sim.initial_state, sim)
-    line = next(row for row in prompt.splitlines() if row.startswith("helpful:"))
-    shown = {str(a) for a in sim.applicable(sim.initial_state) if f"{a} " in line}
-    hidden = {str(a) for a in sim.applicable(sim.initial_state)} - shown
-    assert shown and hidden  # the line keeps only the lowest change in h_FF
-    assert all(written_in_prompt(prompt, f"{a}\n") for a in shown)
-    assert not any(written_in_prompt(prompt, f"{a}\n") for a in hidden)
-    # an action whose text begins another's is no match: the name must end where the line's does
-    assert not written_in_prompt(prompt, next(iter(shown))[:-1] + "\n")
-    assert written_in_prompt(build_prompt(task, "step", sim.initial_state, sim), f"{next(iter(hidden))}\n")
-
-
-def test_the_unaided_loss_counts_only_the_samples_marked_for_it(tokenizer):
-    batch, samples = small_batch(tokenizer)
-    marks = [True, False, True]
-    for sample, mark in zip(samples, marks):
-        sample["unaided"] = mark
-    marked = PadCollator(tokenizer.pad_token_id, len(tokenizer))(samples)
-    assert marked["answer_unaided"].tolist() == [m for s, m in zip(samples, marks) for _ in s["allowed"]]
-    model = tiny_qwen2(tokenizer)
-    with torch.no_grad():
-        logits = model(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"]).logits
-        trainer_class = constrained_loss_trainer(2.0)
-        loss = trainer_class.__new__(trainer_class).compute_loss(model, dict(marked))
-    count = sum(len(s["allowed"]) for s in samples)
-    constrained, _ = hand_losses(logits, samples)
-    full_marked = sum(
-        hand_losses(logits[row : row + 1], [s])[1] * len(s["allowed"])
-        for row, (s, m) in enumerate(zip(samples, marks))
-        if m
-    )
-    assert loss.item() == pytest.approx(constrained + 2.0 * full_marked / count, rel=1e-5)

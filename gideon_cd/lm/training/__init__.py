@@ -53,7 +53,6 @@ from gideon_cd.lm.training.encoding import (
     constrained_loss_trainer,
     encode_sample,
     encode_split,
-    mark_unaided,
     record_roots,
 )
 from gideon_cd.lm.training.metadata import PRUNING_CHECK_PROBLEMS, PRUNING_CHECK_STEPS, ModelMetadata, pruning_check
@@ -108,7 +107,6 @@ __all__ = [
     "pruning_check",
     "record_domain",
     "record_prompt",
-    "mark_unaided",
     "record_roots",
     "record_samples",
     "record_task",

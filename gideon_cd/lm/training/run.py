@@ -27,7 +27,6 @@ from gideon_cd.lm.training.encoding import (
     attach_allowed,
     constrained_loss_trainer,
     encode_split,
-    mark_unaided,
     record_roots,
 )
 from gideon_cd.lm.training.metadata import ModelMetadata, pruning_check
@@ -61,14 +60,12 @@ class RunData:
 
 @dataclass
 class Encoded:
-    """A run's samples as tokens, what was dropped (too long) or left unmasked (constrained loss), and how
-    many samples the unaided loss counts (:func:`mark_unaided`; empty without it)."""
+    """A run's samples as tokens, and what was dropped (too long) or left unmasked (constrained loss)."""
 
     train: EncodedSplit
     val: EncodedSplit
     dropped: dict[str, int]
     unmasked: dict[str, int]
-    unaided: dict[str, int]
 
 
 def train(config: TrainConfig) -> TrainSummary:
@@ -179,11 +176,7 @@ def _encode(cfg: TrainConfig, tokenizer, data: RunData) -> Encoded:
     if cfg.constrained_loss:
         for name, split, records in (("train", train_split, data.train_records), ("val", val_split, data.val_records)):
             unmasked[name] = attach_allowed(tokenizer, split, record_roots(records, cfg.prompt_format))
-    unaided = {}
-    if cfg.unaided_weight:
-        for name, split, samples in (("train", train_split, data.train_samples), ("val", val_split, data.val_samples)):
-            unaided[name] = mark_unaided(split, *samples[:2])
-    return Encoded(train_split, val_split, dropped, unmasked, unaided)
+    return Encoded(train_split, val_split, dropped, unmasked)
 
 
 def _log_data(
@@ -204,7 +197,6 @@ def _log_data(
         canonical_names=cfg.canonical_names,
         constrained_loss=cfg.constrained_loss,
         unaided_weight=cfg.unaided_weight,
-        unaided_samples=encoded.unaided,
         unmasked_samples=encoded.unmasked,
         vocab=len(tokenizer),
         parameters=count_parameters(base_model),
