@@ -5,9 +5,10 @@ Usage (what produced bench/results/learn/ferry_heldout.json; see bench/results/l
     python3 bench/learn_heldout.py DK DOMAIN PROBLEM... --time-limit 30 --out bench/results/learn/ferry_heldout.json
 
 Each problem is planned with the model in state mode (plan shortened, as ``gideon-cd plan --shorten``
-gives it) and in search mode, and solved by lama-first, each under the same time limit on one
-thread. It prints one row a problem and the totals: solved, and the median plan length against
-lama-first's where both solved.
+gives it), by the model alone (no fallback search) and in search mode, and solved without a model by
+the package's greedy h_FF search (``ff-greedy``, the default's fallback) and by lama-first, each under
+the same time limit on one thread. It prints one row a problem and the totals: solved, and the
+median plan length against lama-first's where both solved.
 """
 
 from __future__ import annotations
@@ -26,13 +27,17 @@ SOLVERS = (  # (row key, mode, plan() options): the default, the model alone, se
     ("model alone", "state", {"fallback": None}),
     ("search", "search", {}),
 )
-KEYS = tuple(key for key, _, _ in SOLVERS) + ("lama-first",)
+PLANNERS = (  # (row key, planner, options): the model-free search of the default, and the field's baseline
+    ("ff-greedy", "builtin", {"weight": None}),
+    ("lama-first", "fast-downward", {}),
+)
+KEYS = tuple(key for key, _, _ in SOLVERS) + tuple(key for key, _, _ in PLANNERS)
 
 
-def run(model: str, domain: Path, problem: Path, time_limit: float) -> dict:
-    """One problem's row: each solver's status, length and seconds."""
+def run(model: str, domain: Path, problem: Path, time_limit: float, keys: tuple[str, ...] = KEYS) -> dict:
+    """One problem's row: each solver's (of ``keys``) status, length and seconds."""
     row: dict = {"problem": problem.name}
-    for key, mode, options in SOLVERS:
+    for key, mode, options in (solver for solver in SOLVERS if solver[0] in keys):
         started = time.perf_counter()
         result = gideon_cd.plan(
             str(domain), str(problem), model=model, mode=mode, time_limit=time_limit, max_steps=5000, **options
@@ -45,8 +50,10 @@ def run(model: str, domain: Path, problem: Path, time_limit: float) -> dict:
             "s": round(seconds, 2),
             "found_by": str(result.found_by) if result.found_by else None,
         }
-    fd = get_planner("fast-downward").solve(domain, problem, time_limit=time_limit)
-    row["lama-first"] = {"status": fd.status, "length": len(fd.plan) if fd.solved else None, "s": round(fd.time_s, 2)}
+    for key, name, options in (planner for planner in PLANNERS if planner[0] in keys):
+        found = get_planner(name, **options).solve(domain, problem, time_limit=time_limit)
+        length = len(found.plan) if found.solved else None
+        row[key] = {"status": found.status, "length": length, "s": round(found.time_s, 2)}
     return row
 
 
@@ -57,19 +64,23 @@ def main() -> None:
     parser.add_argument("problems", type=Path, nargs="+")
     parser.add_argument("--time-limit", type=float, default=30.0)
     parser.add_argument("--out", type=Path)
+    parser.add_argument("--solvers", default=",".join(KEYS), help=f"comma-separated, of: {', '.join(KEYS)}")
     args = parser.parse_args()
+    keys = tuple(key for key in KEYS if key in args.solvers.split(","))
+    if "lama-first" not in keys:
+        parser.error("--solvers must include lama-first: lengths are given against it")
     import torch
 
     torch.set_num_threads(1)
     rows = []
-    print(f"{'problem':10} " + " ".join(f"{key:>16}" for key in KEYS))
+    print(f"{'problem':10} " + " ".join(f"{key:>16}" for key in keys))
     for problem in args.problems:
-        row = run(args.model, args.domain, problem, args.time_limit)
+        row = run(args.model, args.domain, problem, args.time_limit, keys)
         rows.append(row)
-        cells = [f"{row[k]['status']}:{row[k]['length'] or '-'}" for k in KEYS]
+        cells = [f"{row[k]['status']}:{row[k]['length'] or '-'}" for k in keys]
         print(f"{row['problem']:10} " + " ".join(f"{c:>16}" for c in cells), flush=True)
     totals = {}
-    for key in KEYS:
+    for key in keys:
         ratios = [
             r[key]["length"] / r["lama-first"]["length"] for r in rows if r[key]["length"] and r["lama-first"]["length"]
         ]
