@@ -105,3 +105,10 @@ for d in childsnack floortile rovers satellite sokoban transport; do
     python3 bench/learn_heldout.py "$DEST" "$IPC/$d/domain.pddl" $(cat "$RUN/$d.held") --time-limit 20 \
         --out "bench/results/ipc_bundled/heldout_$d.json"
 done
+#    The same five problems a domain of all ten IPC domains at 60 s, the issue's limit, with the search alone
+#    beside (2026-12-25; two domains at a time, one per core, 16 min): default 47/50 as lama-first, no-model 45/50.
+for d in blocksworld childsnack ferry floortile miconic rovers satellite sokoban spanner transport; do
+    ls "$IPC/$d/training" | awk 'NR%5==0' | head -20 | awk 'NR%4==1' | sed "s|^|$IPC/$d/training/|" > "$RUN/$d.held"
+    python3 bench/learn_heldout.py "$DEST" "$IPC/$d/domain.pddl" $(cat "$RUN/$d.held") --time-limit 60 \
+        --solvers default,ff-greedy,lama-first --out "bench/results/ipc_bundled/heldout60_$d.json"
+done
