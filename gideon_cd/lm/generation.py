@@ -163,6 +163,7 @@ class GenerationRun:
         self.loaded, self.sim, self.state, self.prompt = loaded, context.sim, context.state, prompt
         self.options, self.mode, self.start = context.options, context.mode, context.start
         self.stop_event = context.stop_event
+        self.prompt_cache = context.prompt_cache  # a stepwise plan's steps share it (lite runtime)
         self.visited = visited  # the states before this one in a stepwise plan, for loop avoidance
         self.preferred = preferred  # the state's helpful actions, the first action's pruning (state mode)
         self.texts = vocab_index(loaded.tokenizer).texts
@@ -205,7 +206,7 @@ class GenerationRun:
         """Greedy state-mode decoding by the lite runtime (:mod:`gideon_cd.lm.lite`), in this thread."""
         from gideon_cd.lm.lite import LiteGeneration
 
-        return LiteGeneration(self.loaded.model, ids, self.greedy_row())
+        return LiteGeneration(self.loaded.model, ids, self.greedy_row(), self.prompt_cache)
 
     def greedy_row(self):
         """This generation's greedy choices under the state constraint, for the lite runtime to feed logits to."""

@@ -427,8 +427,8 @@ class LiteGeneration:
     stopping criterion is, and generation also ends at EOS/PAD or after ``max_new_tokens``.
     """
 
-    def __init__(self, model: LiteQwen2, prompt: list[int], row: GreedyRow):
-        self.model, self.prompt, self.row = model, prompt, row
+    def __init__(self, model: LiteQwen2, prompt: list[int], row: GreedyRow, reuse: PromptCache | None = None):
+        self.model, self.prompt, self.row, self.reuse = model, prompt, row, reuse
         self.error: BaseException | None = None
         self.ids = None  # generate's output tensor; every token is streamed here, so none is needed
 
@@ -439,20 +439,46 @@ class LiteGeneration:
         failure inside ``generate``'s thread is (the run reports it as an internal error).
         """
         row = self.row
-        cache = self.model.new_cache()
-        ids = self.prompt
+        reuse = self.reuse if self.reuse is not None else PromptCache()
+        cache, ids = reuse.start(self.model, self.prompt)
         while not row.done:
             try:
                 logits = self.model.forward(ids, cache)
             except Exception as exc:  # noqa: BLE001 -- handed to the run, which reports it
+                reuse.held = []  # the cache may hold part of this call: read the next prompt whole
                 self.error = exc
                 return
+            reuse.held.extend(ids)
             token = row.choose(logits)
             yield token
             ids = [token]
 
     def join(self) -> None:
         pass
+
+
+class PromptCache:
+    """The key/value cache of one plan's consecutive generations, and the token ids it holds.
+
+    Each step of a stepwise plan prompts the model again. The prompt's first lines (the domain and the
+    unmet goals: 1,214 of 1,415 tokens at 120 blocks) change less often than its helpful line, so a step
+    re-reads only the tokens after those it shares with what the cache holds, as :class:`LiteRows` does for
+    batched plans. Positions are those of reading the whole prompt again. One plan's steps run one after
+    another, so one cache serves them all.
+    """
+
+    def __init__(self) -> None:
+        self.cache: KVCache | None = None
+        self.held: list[int] = []
+
+    def start(self, model: LiteQwen2, prompt: list[int]) -> tuple[KVCache, list[int]]:
+        """The cache cut to what ``prompt`` shares with it (at least its last token is read again, for the logits),
+        and the ids still to read."""
+        if self.cache is None:
+            self.cache = model.new_cache()
+        keep = min(_shared_prefix(self.held, prompt), len(prompt) - 1)
+        self.cache.length, self.held = keep, self.held[:keep]
+        return self.cache, prompt[keep:]
 
 
 class GreedyRow:

@@ -214,21 +214,33 @@ def fed_tokens(model) -> list[int]:
 
 
 @pytest.mark.parametrize("names", [("joint_bar",), pytest.param(None, marks=pytest.mark.slow)])
-def test_plan_many_rows_plan_as_one_by_one_and_read_only_what_changed(names):
-    """plan_many on the lite runtime: every example's actions, status, text and tokens as plan() alone gives them,
-    while each plan's step prompts re-read only what they do not share with the step before."""
+def test_plan_many_rows_plan_as_one_by_one_and_read_only_what_changed(names, monkeypatch):
+    """plan_many and plan() alone on the lite runtime: every example's actions, status, text and tokens as when
+    each step's prompt is read whole, while each plan's step prompts re-read only what they do not share with
+    the step before (plan_many's rows in their cache rows, plan()'s steps in the plan's PromptCache)."""
     lite = load_lite_model(None)  # its own copy: its forward passes are counted
     tasks = [load_task(domain_path(n), p) for n in names or bundled_domains() for p in _examples(n)]
     options = {"any_domain": True, "max_steps": 40 if names else 4}
-    alone_fed = fed_tokens(lite.model)
+    fed = fed_tokens(lite.model)
     alone = [plan(task, None, lite, "state", **options) for task in tasks]
-    together_fed = fed_tokens(lite.model)
+    alone_fed, start = sum(fed), len(fed)
     together = plan_many(tasks, lite, "state", batch_size=3, **options)
-    for one, many in zip(alone, together, strict=True):
-        assert (many.actions, many.status, many.text) == (one.actions, one.status, one.text)
-        assert many.tokens_generated == one.tokens_generated and many.report == one.report
+    together_fed, start = sum(fed[start:]), len(fed)
+    with monkeypatch.context() as patch:
+        patch.setattr("gideon_cd.lm.stepwise._prompt_cache", lambda context: None)
+        whole = [plan(task, None, lite, "state", **options) for task in tasks]
+    whole_fed = sum(fed[start:])
+    for full, one, many in zip(whole, alone, together, strict=True):
+        for result in (one, many):
+            assert (result.actions, result.status, result.text) == (
+                full.actions,
+                full.status,
+                full.text,
+            )
+            assert result.tokens_generated == full.tokens_generated and result.report == full.report
     assert names is None or all(r.solved for r in together)
-    assert sum(together_fed) < 0.9 * sum(alone_fed)
+    assert together_fed < 0.9 * whole_fed
+    assert alone_fed < 0.9 * whole_fed
 
 
 def test_plan_many_on_the_lite_runtime_refuses_what_it_cannot_decode():
