@@ -31,4 +31,4 @@ class PlanContext:
     start: float
     constant_facts: frozenset | None = None
     prune_line: bool = False  # helpful_pruning asked for, and the model's domain allows it (model_prunes_line)
-    prompt_cache: Any = None  # the lite runtime's cache that a stepwise plan's generations share (lite.PromptCache)
+    prompt_cache: Any = None  # the lite runtime's key/value cache the plan's generations share (lite.PromptCache)

@@ -472,11 +472,10 @@ class PromptCache:
         self.held: list[int] = []
 
     def start(self, model: LiteQwen2, prompt: list[int]) -> tuple[KVCache, list[int]]:
-        """The cache cut to what ``prompt`` shares with it (at least its last token is read again, for the logits),
-        and the ids still to read."""
+        """The cache cut to what ``prompt`` can reuse of it (:func:`_reusable`), and the ids still to read."""
         if self.cache is None:
             self.cache = model.new_cache()
-        keep = min(_shared_prefix(self.held, prompt), len(prompt) - 1)
+        keep = _reusable(self.held, prompt)
         self.cache.length, self.held = keep, self.held[:keep]
         return self.cache, prompt[keep:]
 
@@ -531,7 +530,7 @@ class LiteRows:
         self.cache.fit(len(self.held), max(len(p) for p in prompts) + max(r.max_new_tokens for r in rows))
         pending: dict[int, list[int]] = {}
         for i, (slot, prompt) in enumerate(zip(slots, prompts)):
-            keep = min(_shared_prefix(self.held[slot], prompt), len(prompt) - 1)
+            keep = _reusable(self.held[slot], prompt)
             self.held[slot] = self.held[slot][:keep]
             self.cache.lengths[slot] = keep
             if not rows[i].done:
@@ -565,6 +564,12 @@ class LiteRows:
                 self.slots[key] = len(self.held)
                 self.held.append([])
         return self.slots[key]
+
+
+def _reusable(held: list[int], prompt: list[int]) -> int:
+    """How many of a cache's ``held`` ids serve ``prompt``: those it shares from the start, less its last token
+    at least, which is read again for the logits of the token after it."""
+    return min(_shared_prefix(held, prompt), len(prompt) - 1)
 
 
 def _shared_prefix(a: list[int], b: list[int]) -> int:

@@ -28,7 +28,8 @@ from gideon_cd.errors import GideonError, WorkStopped
 from gideon_cd.lm.context import PlanContext
 from gideon_cd.lm.fallback import hands_over, planned_on
 from gideon_cd.lm.generation import GenerationRun, parse_line
-from gideon_cd.lm.loading import LoadedModel, planning_model
+from gideon_cd.lm.lite import PromptCache
+from gideon_cd.lm.loading import LoadedModel, is_lite, planning_model
 from gideon_cd.lm.options import DEFAULT_MAX_NODES, PlanOptions
 from gideon_cd.lm.prompts import LINE_FORMATS, STEPWISE_FORMATS, build_prompt
 from gideon_cd.lm.recognition import ModelView, model_view
@@ -331,5 +332,6 @@ def prepare_plan(
         start=start,
         constant_facts=view.constant_facts,
         prune_line=prune,
+        prompt_cache=PromptCache() if is_lite(loaded) else None,  # a stepwise plan's steps re-read only what changed
     )
     return PreparedPlan(context, view, task, user_state, stopped)

@@ -41,7 +41,6 @@ class StepwiseRun:
         self.over = False
         watched = falls_back(self.options, self.mode) and context.loaded.prompt_format in LINE_FORMATS
         self.progress = Progress() if watched else None  # a walk a search may follow hands over once it stalls
-        self.prompt_cache = _prompt_cache(context)  # the lite runtime re-reads only what a step's prompt changes
 
     def run(self) -> Iterator[PlannedStep | PlanResult]:
         """Plan alone: one ``generate`` call per action."""
@@ -90,11 +89,7 @@ class StepwiseRun:
             self.ended, self.over = Status(exc.status), True
             return None
         step = replace(
-            ctx,
-            state=self.state,
-            options=replace(opts, max_steps=1, time_limit=remaining),
-            start=time.monotonic(),
-            prompt_cache=self.prompt_cache,
+            ctx, state=self.state, options=replace(opts, max_steps=1, time_limit=remaining), start=time.monotonic()
         )
         return GenerationRun(step, prompt, tuple(self.visited[:-1]), preferred)  # the states before this one
 
@@ -151,15 +146,3 @@ class StepwiseRun:
 def _without_action(status: Status) -> Status:
     """How a plan ends when a generation gave no action short of the goal: its own stop, else invalid text."""
     return status if status in (Status.CANCELLED, Status.TIMEOUT, Status.DEAD_END) else Status.INVALID
-
-
-def _prompt_cache(context: PlanContext):
-    """A cache the plan's generations share on the lite runtime (:class:`gideon_cd.lm.lite.PromptCache`); ``None``
-    on transformers, which reads each prompt whole."""
-    from gideon_cd.lm.loading import is_lite
-
-    if not is_lite(context.loaded):
-        return None
-    from gideon_cd.lm.lite import PromptCache
-
-    return PromptCache()

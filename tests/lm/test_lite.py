@@ -227,7 +227,7 @@ def test_plan_many_rows_plan_as_one_by_one_and_read_only_what_changed(names, mon
     together = plan_many(tasks, lite, "state", batch_size=3, **options)
     together_fed, start = sum(fed[start:]), len(fed)
     with monkeypatch.context() as patch:
-        patch.setattr("gideon_cd.lm.stepwise._prompt_cache", lambda context: None)
+        patch.setattr("gideon_cd.lm.planning.is_lite", lambda loaded: False)  # no cache kept: prompts read whole
         whole = [plan(task, None, lite, "state", **options) for task in tasks]
     whole_fed = sum(fed[start:])
     for full, one, many in zip(whole, alone, together, strict=True):
