@@ -97,6 +97,12 @@ def _sample_options(option) -> None:
         "grammar modes); 0 trains the constrained loss alone",
     )
     option(
+        "--unaided-domains",
+        type=_names,
+        help="comma-separated domains (as the dataset names them) whose samples the --unaided-weight term counts; "
+        "the others train the constrained loss alone ('' for every domain)",
+    )
+    option(
         "--spread-indices",
         action="store_true",
         help="add a copy of each training record with its object indices redrawn in order up to 3x the largest, "

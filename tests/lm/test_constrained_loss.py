@@ -4,13 +4,14 @@ mixed loss that adds the full-vocabulary cross-entropy (--unaided-weight)."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 import torch
 
 from gideon_cd.decoding.plan_tree import action_line
-from gideon_cd.errors import ConfigError
+from gideon_cd.errors import ConfigError, GideonError
 from gideon_cd.lm.planning import plan
 from gideon_cd.lm.prompts import answer_ids
 from gideon_cd.lm.sizes import build_scratch_config
@@ -162,15 +163,17 @@ def tiny_qwen2(tokenizer):
 
 
 def hand_losses(logits, samples) -> tuple[float, float]:
-    """(allowed-only, full-vocabulary) cross-entropy of the samples' answer tokens, averaged, token by token."""
+    """(allowed-only, full-vocabulary) cross-entropy of the samples' answer tokens, averaged, token by token;
+    the full one over the samples marked ``unaided`` only, where a sample says (divided by every token)."""
     constrained, full, count = 0.0, 0.0, 0
     for row, sample in enumerate(samples):
+        counted = sample.get("unaided", True)
         first = len(sample["input_ids"]) - len(sample["allowed"])
         for j, ids in enumerate(sample["allowed"]):
             token = sample["input_ids"][first + j]
             scores = logits[row, first + j - 1]
             constrained -= torch.log_softmax(scores[torch.tensor(ids)], 0)[list(ids).index(token)].item()
-            full -= torch.log_softmax(scores, 0)[token].item()
+            full -= counted * torch.log_softmax(scores, 0)[token].item()
             count += 1
     return constrained / count, full / count
 
@@ -190,6 +193,23 @@ def test_the_mixed_loss_is_the_constrained_loss_plus_the_weighted_full_cross_ent
     assert mixed.item() == pytest.approx(constrained + weight * full, rel=1e-5)
     if weight == 0.0:
         assert mixed.item() == plain.item()
+
+
+def test_the_unaided_term_counts_only_the_samples_marked_for_it(tokenizer):
+    _, samples = small_batch(tokenizer)
+    for i, sample in enumerate(samples):
+        sample["unaided"] = i == 1
+    batch = PadCollator(tokenizer.pad_token_id, len(tokenizer))(samples)
+    assert batch["answer_unaided"].tolist() == [i == 1 for i, s in enumerate(samples) for _ in s["allowed"]]
+    model = tiny_qwen2(tokenizer)
+    with torch.no_grad():
+        logits = model(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"]).logits
+        mixed_class = constrained_loss_trainer(2.0)
+        mixed = mixed_class.__new__(mixed_class).compute_loss(model, dict(batch))
+    constrained, full = hand_losses(logits, samples)
+    _, every_full = hand_losses(logits, [{k: v for k, v in s.items() if k != "unaided"} for s in samples])
+    assert 0 < full < every_full
+    assert mixed.item() == pytest.approx(constrained + 2.0 * full, rel=1e-5)
 
 
 def test_the_mixed_loss_sends_gradient_to_the_masked_tokens_and_the_constrained_loss_does_not(tokenizer):
@@ -216,13 +236,46 @@ def test_an_unaided_weight_needs_the_constrained_loss_and_is_not_negative(tmp_pa
         TrainConfig(data=tmp_path, base="tiny", out=tmp_path, constrained_loss=True, unaided_weight=-1).resolved()
 
 
-def test_training_with_the_mixed_loss_logs_both_parts(tmp_path: Path):
+def test_unaided_domains_need_a_weight_and_must_be_training_domains(tmp_path: Path):
+    with pytest.raises(ConfigError, match="weight above 0"):
+        TrainConfig(data=tmp_path, base="tiny", out=tmp_path, constrained_loss=True, unaided_domains=("x",)).resolved()
+    folder = mixed_loss_dataset(tmp_path)
+    # the records' own domain names (canonical names would call both blocksworld)
+    config = mixed_loss_config(folder, tmp_path / "model", unaided_domains=("x", "nowhere"), canonical_names=False)
+    with pytest.raises(GideonError, match="nowhere, not among the training domains: x, y"):
+        train(config)
+    assert not (tmp_path / "model" / LOG_NAME).exists()
+
+
+def test_unaided_domains_limit_the_term_to_their_samples_and_the_log_counts_them(tmp_path: Path):
+    out = tmp_path / "model"
+    train(mixed_loss_config(mixed_loss_dataset(tmp_path), out, unaided_domains=("y",), canonical_names=False))
+    log = [json.loads(line) for line in (out / LOG_NAME).read_text().splitlines()]
+    data = next(e for e in log if e["event"] == "data")
+    records = blocksworld_records()
+    y_samples = sum(len(read_plan_text(r["output"])) for r in records[1::2])
+    assert data["unaided_domains"] == ["y"]
+    assert data["unaided_samples"] == {"train": y_samples, "val": 0}
+    assert 0 < y_samples < data["train_samples"]
+
+
+def read_plan_text(text: str) -> list[str]:
+    """A canonical plan text's action lines."""
+    return [line for line in text.splitlines() if line.strip()]
+
+
+def mixed_loss_dataset(tmp_path: Path) -> Path:
+    """A dataset folder of the blocksworld examples, every other one named domain ``y`` (the rest ``x``)."""
     folder = tmp_path / "dataset"
     folder.mkdir()
-    records = blocksworld_records()
+    records = [dict(r, domain="y" if i % 2 else "x") for i, r in enumerate(blocksworld_records())]
     for split, rows in (("train", records), ("val", records[:1])):
         (folder / f"{split}.json").write_text(json.dumps(rows))
-    out = tmp_path / "model"
+    return folder
+
+
+def mixed_loss_config(folder: Path, out: Path, **changes) -> TrainConfig:
+    """Two steps of a tiny model with the mixed loss at weight 0.5, logging every step."""
     config = TrainConfig(
         data=folder,
         base="tiny",
@@ -237,7 +290,12 @@ def test_training_with_the_mixed_loss_logs_both_parts(tmp_path: Path):
         validity_sample=0,
         validity_modes=(),
     )
-    train(config)
+    return replace(config, **changes)
+
+
+def test_training_with_the_mixed_loss_logs_both_parts(tmp_path: Path):
+    out = tmp_path / "model"
+    train(mixed_loss_config(mixed_loss_dataset(tmp_path), out))
     log = [json.loads(line) for line in (out / LOG_NAME).read_text().splitlines()]
     assert next(e for e in log if e["event"] == "data")["unaided_weight"] == 0.5
     steps = [e for e in log if e["event"] == "log" and "loss" in e]

@@ -77,6 +77,7 @@ class TrainConfig:
     canonical_names: bool | None = None  # train in bundled domains' names and canonical object names
     constrained_loss: bool = False  # the loss sees only the tokens the state constraint allows (attach_allowed)
     unaided_weight: float = 0.0  # with constrained_loss: plus this times the full-vocabulary cross-entropy
+    unaided_domains: tuple[str, ...] = ()  # the domains whose samples the unaided term counts (empty: every one)
     spread_indices: bool = False  # add a copy of each record with its object indices redrawn (spread_indices)
     stop_at: float | None = None  # a time.time() after which training ends at the next step, saved as at its end
 
@@ -99,6 +100,15 @@ class TrainConfig:
         cfg.validity_modes = tuple(Mode(m) for m in cfg.validity_modes)
         return cfg
 
+    def _check_unaided(self) -> None:
+        """The unaided term's options: a weight of at least 0, on the constrained loss, before any domains."""
+        if self.unaided_weight < 0:
+            raise ConfigError("unaided_weight must be at least 0")
+        if self.unaided_weight and not self.constrained_loss:
+            raise ConfigError("--unaided-weight adds to --constrained-loss; without it the loss is already unaided")
+        if self.unaided_domains and not self.unaided_weight:
+            raise ConfigError("--unaided-domains says where --unaided-weight counts; give a weight above 0")
+
     def check(self) -> None:
         if self.prompt_format not in PROMPT_FORMATS:
             choices = ", ".join(PROMPT_FORMATS)
@@ -114,10 +124,7 @@ class TrainConfig:
             raise ConfigError("precision must be auto, fp32, fp16 or bf16")
         if self.save_dtype not in ("auto", "float32", "float16", "bfloat16"):
             raise ConfigError("save_dtype must be auto, float32, float16 or bfloat16")
-        if self.unaided_weight < 0:
-            raise ConfigError("unaided_weight must be at least 0")
-        if self.unaided_weight and not self.constrained_loss:
-            raise ConfigError("--unaided-weight adds to --constrained-loss; without it the loss is already unaided")
+        self._check_unaided()
         for mode in self.validity_modes:
             try:
                 check_mode(mode)

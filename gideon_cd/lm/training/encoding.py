@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from gideon_cd.lm.prompts import STEPWISE_FORMATS, answer_ids, plan_path, prompt_ids
-from gideon_cd.lm.training.records import record_task
+from gideon_cd.lm.training.records import record_domain, record_task
 
 if TYPE_CHECKING:
     from gideon_cd.pddl.simulator import Simulator, State
@@ -66,7 +66,8 @@ class PadCollator:
     With ``vocab_width`` and samples that carry ``allowed`` (:func:`attach_allowed`), the batch
     also holds ``answer_positions`` (the flat index ``row * width + t`` of each answer token)
     and ``answer_allowed`` (one boolean row over the vocabulary per answer token), which the
-    trainer of :func:`constrained_loss_trainer` reads.
+    trainer of :func:`constrained_loss_trainer` reads; with samples that carry ``unaided``
+    (:func:`mark_unaided`), ``answer_unaided`` too: per answer token, whether the unaided term counts it.
     """
 
     def __init__(self, pad_token_id: int, vocab_width: int | None = None):
@@ -93,14 +94,29 @@ class PadCollator:
 
         positions: list[int] = []
         rows: list[Any] = []
+        unaided: list[bool] = []
         for r, s in enumerate(batch):
             first = len(s["input_ids"]) - len(s["allowed"])
             positions.extend(r * width + first + j for j in range(len(s["allowed"])))
             rows.extend(s["allowed"])
+            unaided.extend([s.get("unaided", True)] * len(s["allowed"]))
         allowed = torch.zeros(len(rows), self.vocab_width, dtype=torch.bool)
         for i, ids in enumerate(rows):
             allowed[i, torch.tensor(ids) if ids is not None else slice(None)] = True
-        return {"answer_positions": torch.tensor(positions, dtype=torch.long), "answer_allowed": allowed}
+        out = {"answer_positions": torch.tensor(positions, dtype=torch.long), "answer_allowed": allowed}
+        if any("unaided" in s for s in batch):
+            out["answer_unaided"] = torch.tensor(unaided, dtype=torch.bool)
+        return out
+
+
+def mark_unaided(split: EncodedSplit, owners: Sequence[int], records: Sequence[dict[str, Any]], domains) -> int:
+    """Mark each sample of ``split`` with whether the unaided term counts it: whether the record it came from
+    (``owners``, per prompt the split was encoded from, index ``records``) is of one of ``domains``. Returns how
+    many it counts."""
+    wanted = set(domains)
+    for sample, index in zip(split.samples, split.kept):
+        sample["unaided"] = record_domain(records[owners[index]]) in wanted
+    return sum(sample["unaided"] for sample in split.samples)
 
 
 def constrained_loss_trainer(unaided_weight: float = 0.0):
@@ -122,11 +138,12 @@ def constrained_loss_trainer(unaided_weight: float = 0.0):
         def compute_loss(self, model, inputs, return_outputs=False, num_items_in_batch=None):
             positions = inputs.pop("answer_positions")
             allowed = inputs.pop("answer_allowed")
+            counted = inputs.pop("answer_unaided", None)
             inputs.pop("labels")  # the answer tokens are read from input_ids; the model computes no loss of its own
             outputs = model(**inputs)
             count = num_items_in_batch if num_items_in_batch is not None else positions.numel()
             loss, parts = mixed_answer_loss(
-                outputs.logits, inputs["input_ids"], positions, allowed, self.weight, max(1, int(count))
+                outputs.logits, inputs["input_ids"], positions, allowed, self.weight, max(1, int(count)), counted
             )
             if self.weight:
                 self._add_parts("train" if model.training else "eval", parts, inputs["input_ids"].shape[0])
@@ -151,10 +168,11 @@ def constrained_loss_trainer(unaided_weight: float = 0.0):
     return ConstrainedLossTrainer
 
 
-def mixed_answer_loss(logits, input_ids, positions, allowed, unaided_weight: float, count: int):
+def mixed_answer_loss(logits, input_ids, positions, allowed, unaided_weight: float, count: int, counted=None):
     """(loss, (constrained, unaided)) of a :class:`PadCollator` batch: the cross-entropy over the allowed
-    tokens plus ``unaided_weight`` times the one over every token, each summed over the answer tokens and
-    divided by ``count``; the parts detached (the unaided one 0 where the weight is 0: it is not computed then)."""
+    tokens plus ``unaided_weight`` times the one over every token, each summed over the answer tokens (the
+    unaided one over those ``counted`` marks, where given: :func:`mark_unaided`) and divided by ``count``;
+    the parts detached (the unaided one 0 where the weight is 0: it is not computed then)."""
     import torch
 
     scores, targets = allowed_answer_scores(logits, input_ids, positions, allowed)
@@ -162,7 +180,10 @@ def mixed_answer_loss(logits, input_ids, positions, allowed, unaided_weight: flo
     if not unaided_weight:
         return constrained, (constrained.detach(), torch.zeros(()))
     rows = logits.reshape(-1, logits.shape[-1]).index_select(0, positions - 1).float()
-    unaided = torch.nn.functional.cross_entropy(rows, targets, reduction="sum") / count
+    terms = torch.nn.functional.cross_entropy(rows, targets, reduction="none")
+    if counted is not None:
+        terms = terms * counted.to(terms.device)
+    unaided = terms.sum() / count
     return constrained + unaided_weight * unaided, (constrained.detach(), unaided.detach())
 
 

@@ -27,6 +27,7 @@ from gideon_cd.lm.training.encoding import (
     attach_allowed,
     constrained_loss_trainer,
     encode_split,
+    mark_unaided,
     record_roots,
 )
 from gideon_cd.lm.training.metadata import ModelMetadata, pruning_check
@@ -60,12 +61,14 @@ class RunData:
 
 @dataclass
 class Encoded:
-    """A run's samples as tokens, and what was dropped (too long) or left unmasked (constrained loss)."""
+    """A run's samples as tokens, what was dropped (too long) or left unmasked (constrained loss), and how
+    many samples the unaided term counts where ``unaided_domains`` limits it (:func:`mark_unaided`)."""
 
     train: EncodedSplit
     val: EncodedSplit
     dropped: dict[str, int]
     unmasked: dict[str, int]
+    unaided: dict[str, int]
 
 
 def train(config: TrainConfig) -> TrainSummary:
@@ -146,6 +149,10 @@ def run_data(
 ) -> RunData:
     """The samples of a run's records, and the metadata the model will record."""
     domains = sorted({record_domain(r) for r in train_records})
+    unknown = sorted(set(cfg.unaided_domains) - set(domains))
+    if unknown:
+        known = ", ".join(domains)
+        raise GideonError(f"--unaided-domains names {', '.join(unknown)}, not among the training domains: {known}")
     constants = None if cfg.prompt_format == "gideon" else domain_constant_facts(train_records)
     # the names before spreading: their headroom already holds every spread index
     names = pddl_names(train_records) if is_scratch_size(cfg.base) and not cfg.resume else ()
@@ -176,7 +183,14 @@ def _encode(cfg: TrainConfig, tokenizer, data: RunData) -> Encoded:
     if cfg.constrained_loss:
         for name, split, records in (("train", train_split, data.train_records), ("val", val_split, data.val_records)):
             unmasked[name] = attach_allowed(tokenizer, split, record_roots(records, cfg.prompt_format))
-    return Encoded(train_split, val_split, dropped, unmasked)
+    unaided = {}
+    if cfg.unaided_domains:
+        for name, split, samples, records in (
+            ("train", train_split, data.train_samples, data.train_records),
+            ("val", val_split, data.val_samples, data.val_records),
+        ):
+            unaided[name] = mark_unaided(split, samples[2], records, cfg.unaided_domains)
+    return Encoded(train_split, val_split, dropped, unmasked, unaided)
 
 
 def _log_data(
@@ -197,6 +211,8 @@ def _log_data(
         canonical_names=cfg.canonical_names,
         constrained_loss=cfg.constrained_loss,
         unaided_weight=cfg.unaided_weight,
+        unaided_domains=list(cfg.unaided_domains),
+        unaided_samples=encoded.unaided,
         unmasked_samples=encoded.unmasked,
         vocab=len(tokenizer),
         parameters=count_parameters(base_model),
