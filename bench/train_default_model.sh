@@ -112,3 +112,36 @@ for d in blocksworld childsnack ferry floortile miconic rovers satellite sokoban
     python3 bench/learn_heldout.py "$DEST" "$IPC/$d/domain.pddl" $(cat "$RUN/$d.held") --time-limit 60 \
         --solvers default,ff-greedy,lama-first --out "bench/results/ipc_bundled/heldout60_$d.json"
 done
+# 7. Free mode (2026-12-25, commit dbfa5f7; 35 + 33 min on 2 threads, about 3 min of sample building each):
+#    two more fine-tunes with the unaided term on joint-bar's samples only, on subsets of step 6's dataset
+#    (every joint-bar record and the first 25 training / 3 val records of each other domain; the second run
+#    all of spanner's too). config.json keeps step 6's metadata. Figures: bench/results/unaided_domains/notes.md.
+python3 - "$RUN" <<'PY'
+import collections, json, shutil, sys
+run = sys.argv[1]
+for name, whole in (("jbfree/dataset", {"joint_bar", "joint_bar_25"}), ("jbfree/dataset_b", {"joint_bar", "joint_bar_25", "spanner"})):
+    out = f"{run}/{name}"
+    shutil.os.makedirs(out, exist_ok=True)
+    for split, first in (("train", 25), ("val", 3)):
+        seen, kept = collections.Counter(), []
+        for record in json.load(open(f"{run}/ipcmix/dataset/{split}.json")):
+            seen[record["domain"]] += 1
+            if record["domain"] in whole or seen[record["domain"]] <= first:
+                kept.append(record)
+        json.dump(kept, open(f"{out}/{split}.json", "w"))
+    shutil.copy(f"{run}/ipcmix/dataset/dataset_info.json", out)
+PY
+mkdir -p "$RUN/jbfree/base" && cp "$DEST"/* "$RUN/jbfree/base"/
+FREE=(--prompt-format ranked-best --canonical-names --cutoff 1024 --max-steps 3000 --batch-size 32 --grad-accum 1
+    --lr 2e-4 --warmup-ratio 0.05 --threads 2 --constrained-loss --unaided-domains joint_bar,joint_bar_25
+    --group-by-length --spread-indices --validity-sample 12 --validity-modes free,state --validity-max-steps 60
+    --eval-steps 500)
+python3 -m gideon_cd.cli train --data "$RUN/jbfree/dataset" --base "$RUN/jbfree/base" --out "$RUN/jbfree/w3" \
+    "${FREE[@]}" --seed 0 --unaided-weight 3
+python3 -m gideon_cd.cli train --data "$RUN/jbfree/dataset_b" --base "$RUN/jbfree/w3" --out "$RUN/jbfree/w3b" \
+    "${FREE[@]}" --seed 1 --unaided-weight 5
+cp "$RUN"/jbfree/w3b/{model.safetensors,training_log.jsonl,training_summary.json} "$DEST"/
+python3 bench/eval_default_model.py --model "$DEST" --dataset "$RUN/ipcmix/dataset" --sets reference \
+    --modes free,grammar,state --limit 100 --max-steps 100 --workers 2 --threads 1 --out "$RUN/jbfree/eval/reference"
+python3 -m gideon_cd.cli bench --data "$RUN/ipcmix/dataset/test.json" --model "$DEST" --modes free,grammar,state \
+    --baselines none --time-limit 60 --max-steps 300 --workers 2 --quiet --out "$RUN/jbfree/eval/test"
