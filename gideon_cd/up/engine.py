@@ -206,6 +206,8 @@ def _metrics(result: PlanResult) -> dict[str, str]:
         "gideon_status": str(result.status),
         "mode": str(result.mode),
         "steps": str(len(result.actions)),
+        # the actions as written and streamed, before shortening left some out
+        "written_steps": str(result.shortened_from if result.shortened_from is not None else len(result.actions)),
         "tokens_generated": str(result.tokens_generated),
     }
     if result.found_by is not None:  # which part found the plan: model, model+search or search

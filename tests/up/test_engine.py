@@ -137,7 +137,9 @@ def test_a_bundled_joint_bar_problem_is_solved_with_the_problems_own_actions_and
     actions = result.plan.actions
     assert all(a.action in problem.actions for a in actions)  # UP's own action objects
     assert all(p.object() in problem.all_objects for a in actions for p in a.actual_parameters)
-    assert len(out.getvalue().splitlines()) == len(actions) == int(result.metrics["steps"])  # streamed as planned
+    assert len(actions) == int(result.metrics["steps"])
+    # streamed as written; the plan returned is shortened, so never longer
+    assert len(out.getvalue().splitlines()) == int(result.metrics["written_steps"]) >= len(actions)
     with PlanValidator(name="gideon-cd") as validator:  # UP's own validator checks it too, in the slow test below
         assert validator.validate(problem, result.plan).status == ValidationResultStatus.VALID
 
