@@ -29,7 +29,7 @@ from gideon_cd.lm.training import (
     train,
 )
 from gideon_cd.pddl.logic import GroundAction
-from gideon_cd.pddl.plan_text import format_plan, read_plan
+from gideon_cd.pddl.plan_text import format_plan, parse_plan, read_plan
 from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.task import parse_task
 from gideon_cd.resources import domain_path, domains_dir
@@ -253,15 +253,10 @@ def test_unaided_domains_limit_the_term_to_their_samples_and_the_log_counts_them
     log = [json.loads(line) for line in (out / LOG_NAME).read_text().splitlines()]
     data = next(e for e in log if e["event"] == "data")
     records = blocksworld_records()
-    y_samples = sum(len(read_plan_text(r["output"])) for r in records[1::2])
+    y_samples = sum(len(parse_plan(r["output"]).actions) for r in records[1::2])  # one step sample an action
     assert data["unaided_domains"] == ["y"]
     assert data["unaided_samples"] == {"train": y_samples, "val": 0}
     assert 0 < y_samples < data["train_samples"]
-
-
-def read_plan_text(text: str) -> list[str]:
-    """A canonical plan text's action lines."""
-    return [line for line in text.splitlines() if line.strip()]
 
 
 def mixed_loss_dataset(tmp_path: Path) -> Path:

@@ -114,8 +114,9 @@ def mark_unaided(split: EncodedSplit, owners: Sequence[int], records: Sequence[d
     (``owners``, per prompt the split was encoded from, index ``records``) is of one of ``domains``. Returns how
     many it counts."""
     wanted = set(domains)
+    counted = [record_domain(record) in wanted for record in records]  # once a record, not once a sample
     for sample, index in zip(split.samples, split.kept):
-        sample["unaided"] = record_domain(records[owners[index]]) in wanted
+        sample["unaided"] = counted[owners[index]]
     return sum(sample["unaided"] for sample in split.samples)
 
 
