@@ -9,11 +9,11 @@ builtin lazy best-first h_FF search with helpful actions
 (:func:`gideon_cd.planners.builtin.search_from`), from the state the walk reached: the steps already
 streamed stay a valid prefix and the search's steps come after them, all executable by construction,
 shortened before they stream (:func:`_shortened_suffix`).
-Where that state is a dead end (the search exhausts every state it can reach) and ``restart_search``
-is on (by default where the caller gets the plan whole: ``plan()``, ``plan_many()``, a JSON
-``/v1/plan``), the search starts again from the initial state. The result says which part found the
-plan (:class:`~gideon_cd.lm.results.FoundBy`) and how many of its actions the search added
-(``search_steps``). Free, grammar and search modes never fall back: they measure the model unaided.
+Where ``restart_search`` is on (by default where the caller gets the plan whole: ``plan()``, ``plan_many()``,
+a JSON ``/v1/plan``), a second search from the initial state takes turns with that one while it is stalled
+and takes over where its state is a dead end (:func:`gideon_cd.planners.builtin.search_either`). The result
+says which part found the plan (:class:`~gideon_cd.lm.results.FoundBy`) and how many of its actions the
+search added (``search_steps``). Free, grammar and search modes never fall back: they measure the model unaided.
 ``PlanOptions(fallback=None)`` plans as before.
 """
 
@@ -34,7 +34,7 @@ from gideon_cd.pddl.simulator import Simulator
 from gideon_cd.pddl.state import State
 from gideon_cd.pddl.validate import replay
 from gideon_cd.planners.base import PlanFailure
-from gideon_cd.planners.builtin import search_from
+from gideon_cd.planners.builtin import search_either, search_from
 from gideon_cd.planners.helpful import evaluation, relaxed_task
 from gideon_cd.planners.relaxed import INF
 
@@ -134,6 +134,7 @@ class _Searched:
     actions: list[GroundAction] | None  # the plan from the state searched from; None: none found
     status: Status | None = None  # why none was found (None: keep the walk's)
     exhausted: bool = False  # every state reachable from there was searched: a dead end
+    from_initial: bool = False  # the plan starts at the initial state, not where the walk ended
 
 
 def planned_on(
@@ -142,25 +143,23 @@ def planned_on(
     """The search's steps (numbered after the walk's), then the walk's result completed by the search.
 
     ``sim`` is the task's (its budget the plan's), ``initial`` the state the plan started from and
-    ``start`` its clock (a :func:`time.monotonic` value). ``restart``: a walk that ended at a dead end is
-    dropped for a search from ``initial`` (the caller keeps only the result); no steps are yielded for
-    that plan. The result's ``text`` is the plan as written (the model's lines, then a line per action
-    the search added, as a strict reader of the text expects); it is not shortened (the caller does that).
+    ``start`` its clock (a :func:`time.monotonic` value). ``restart``: a search from ``initial`` joins the
+    one from the walk's end while that one stalls (the caller keeps only the result); where it finds the
+    plan first, the walk is dropped and no steps are yielded for that plan. The result's ``text`` is the
+    plan as written (the model's lines, then a line per action the search added, as a strict reader of the
+    text expects); it is not shortened (the caller does that).
     """
     prefix = list(walk.actions)
-    found = _search(sim, walk.report.final_state)
-    if found.actions is None and found.exhausted and prefix and restart:
-        prefix, found = [], _search(sim, initial)  # the walk led into a dead end: search from the start instead
-        restarted = True
-    else:
-        restarted = False
+    found = _search(sim, walk.report.final_state, initial if prefix and restart else None)
+    restarted = found.from_initial
+    prefix = [] if restarted else prefix
     settled = 0
     if found.actions is not None and not restarted:  # not streamed yet: shortened before it is
         actions, converged = _shortened_suffix(sim, walk.report.final_state, found.actions)
         found, settled = replace(found, actions=actions), len(actions) if converged else 0
     if found.actions is None:
         status = found.status or walk.status
-        if found.exhausted and not prefix:
+        if found.exhausted and (restarted or not prefix):
             status = Status.UNSOLVABLE  # every state reachable from the start searched
         yield replace(walk, status=status, total_time_s=time.monotonic() - start, search_steps=0)
         return
@@ -199,14 +198,19 @@ def _shortened_suffix(sim: Simulator, state: State, actions: list[GroundAction])
     return [action for action, _ in steps], converged
 
 
-def _search(sim: Simulator, state: State) -> _Searched:
-    """The builtin greedy h_FF search from ``state`` until the plan's deadline (``sim.budget``)."""
+def _search(sim: Simulator, state: State, initial: State | None) -> _Searched:
+    """The builtin greedy h_FF search from ``state`` until the plan's deadline (``sim.budget``); with ``initial``,
+    by turns with one from there once the first stalls (:func:`~gideon_cd.planners.builtin.search_either`)."""
     try:
         relaxed = relaxed_task(sim)  # the prompts' own relaxation where the plan's simulator is the task's
-        return _Searched(search_from(sim, state, relaxed=relaxed, weight=None, deadline=sim.budget.deadline))
+        deadline = sim.budget.deadline
+        if initial is None:
+            return _Searched(search_from(sim, state, relaxed=relaxed, weight=None, deadline=deadline))
+        actions, from_initial = search_either(sim, state, initial, relaxed=relaxed, deadline=deadline)
+        return _Searched(actions, from_initial=from_initial)
     except PlanFailure as failure:
-        if failure.status == "unsolvable":
-            return _Searched(None, Status.DEAD_END, exhausted=True)
+        if failure.status == "unsolvable":  # with ``initial``: exhausted from there, so no plan at all
+            return _Searched(None, Status.DEAD_END, exhausted=True, from_initial=initial is not None)
         return _Searched(None, Status.TIMEOUT if failure.status == "timeout" else None)
     except WorkStopped as exc:  # out of time or cancelled inside h_FF
         return _Searched(None, Status(exc.status))

@@ -16,6 +16,7 @@ import itertools
 import math
 import os
 import time
+from collections.abc import Generator
 from typing import NamedTuple
 
 import psutil
@@ -31,6 +32,8 @@ from gideon_cd.planners.relaxed import INF, RelaxedTask
 
 _BOOST = 1000
 _CHECK_EVERY = 256
+SEARCH_STALL = 2048  # expansions without a new best h_FF after which search_either's second search gets turns
+_YIELD_EVERY = 64  # expansions between a search's turns where two run by turns (search_either)
 LOOKAHEAD_TRIAL = 50  # lookahead ends evaluated before _LookaheadRecord judges
 LOOKAHEAD_MIN_SHARE = 0.05  # of them that must come out closer for it to go on (floortile 0.1-0.5 %, blocksworld 9 %)
 
@@ -99,8 +102,32 @@ def _lazy_search(
     stats: dict,
     start: State,
 ) -> list[GroundAction]:
+    """Lazy best-first search from ``start`` to its end: the plan (:func:`_lazy_steps`)."""
+    return _finished(_lazy_steps(sim, relaxed, weight, deadline, memory_limit_mb, stats, start))
+
+
+def _finished(steps: Generator[int, None, list[GroundAction]]) -> list[GroundAction]:
+    """Run a search of :func:`_lazy_steps` to its end: its plan, or its :class:`PlanFailure`."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
+
+
+def _lazy_steps(
+    sim: Simulator,
+    relaxed: RelaxedTask,
+    weight: float | None,
+    deadline: float,
+    memory_limit_mb: int,
+    stats: dict,
+    start: State,
+) -> Generator[int, None, list[GroundAction]]:
     """Lazy best-first search from ``start``: priority h (greedy) or
-    g + weight * h, both with the parent's h.
+    g + weight * h, both with the parent's h. Every :data:`_YIELD_EVERY` expansions it yields how many
+    expansions have gone by since its last new best h (so a caller may run two searches by turns:
+    :func:`search_either`); it returns the plan, or raises :class:`PlanFailure`.
 
     Preferred successors (the relaxed plan's helpful actions) get their own queue, popped every other step
     and in a row of ``_BOOST`` after each new best h; greedy, the lookahead state (STRIPS tasks) goes first.
@@ -114,6 +141,7 @@ def _lazy_search(
     preferred: list = []
     closed: set[State] = set()
     best_h, boost, expanded, evaluated, looked = INF, 0, 0, 0, _LookaheadRecord()
+    improved = 0  # expansions when best_h last fell
     try:  # the counts are kept however the search ends (a timeout too: evaluations a second)
         while regular or preferred:
             queue = preferred if preferred and (boost > 0 or expanded % 2 == 0 or not regular) else regular
@@ -134,7 +162,7 @@ def _lazy_search(
             if h == INF:
                 continue
             if h < best_h:
-                best_h, boost = h, boost + _BOOST
+                best_h, boost, improved = h, boost + _BOOST, expanded
             expanded += 1
             key = h if weight is None else nodes[-1].g + 1 + weight * h
             ranks = moves.ranks(relaxed, helpful, relaxed_plan)  # the helpful successors' order among themselves
@@ -147,6 +175,8 @@ def _lazy_search(
             if weight is None and looked.worth_it():
                 _push_lookahead(nodes, preferred, key, next(counter), moves.lookahead(relaxed, state, relaxed_plan))
             budget.check(expanded)
+            if expanded % _YIELD_EVERY == 0:
+                yield expanded - improved
         raise PlanFailure("unsolvable", f"search space exhausted after {expanded} expansions")
     finally:
         stats.update(expanded=expanded, evaluated=evaluated, lookahead=looked.counts())
@@ -211,6 +241,46 @@ def search_from(
     found = {} if stats is None else stats
     start = sim.initial_state if start is None else start
     return _lazy_search(sim, relaxed, weight, time.perf_counter() + left, memory_limit_mb, found, start)
+
+
+def search_either(
+    sim: Simulator,
+    start: State,
+    initial: State,
+    *,
+    relaxed: RelaxedTask | None = None,
+    deadline: float | None = None,
+    memory_limit_mb: int = DEFAULT_MEMORY_LIMIT_MB,
+    stall: int = SEARCH_STALL,
+) -> tuple[list[GroundAction], bool]:
+    """The builtin greedy search from ``start`` (where a model's walk ended) and, from the time it goes ``stall``
+    expansions without a new best h_FF, a second one from ``initial`` by turns with it while it stays stalled: the
+    first plan either finds, and whether it is the second's (a plan from ``initial``, not from ``start``).
+
+    A walk can lead into a dead end that h_FF does not see, where the search from its end never finishes (sokoban:
+    a box pushed into a corridor) or finishes after all the time left; LAMA's answer to one misleading heuristic is
+    several queues by turns, and here the second queue starts where the walk did. ``start`` exhausted (a dead end
+    proved) leaves the second search all the time; ``initial`` exhausted means no plan exists. Arguments as
+    :func:`search_from`'s; raises :class:`PlanFailure` (``timeout``, ``memory``, ``unsolvable``).
+    """
+    left = math.inf if deadline is None else deadline - time.monotonic()
+    relaxed = RelaxedTask(sim) if relaxed is None else relaxed
+    end = time.perf_counter() + left
+    searches = {False: _lazy_steps(sim, relaxed, None, end, memory_limit_mb, {}, start)}  # by "from initial"
+    from_initial = False
+    while True:
+        try:
+            since = next(searches[from_initial])
+        except StopIteration as done:
+            return done.value, from_initial
+        except PlanFailure as failure:
+            if failure.status != "unsolvable" or from_initial:
+                raise
+            since = stall  # a dead end at start: the search from initial alone from here
+            del searches[False]
+        if not from_initial and since >= stall:
+            searches.setdefault(True, _lazy_steps(sim, relaxed, None, end, memory_limit_mb, {}, initial))
+        from_initial = False not in searches or (not from_initial and since >= stall)
 
 
 def _path(nodes: list[_Node], node: int) -> list[GroundAction]:
