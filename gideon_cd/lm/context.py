@@ -31,4 +31,5 @@ class PlanContext:
     start: float
     constant_facts: frozenset | None = None
     prune_line: bool = False  # helpful_pruning asked for, and the model's domain allows it (model_prunes_line)
+    detour_factor: float | None = None  # where a walk a search follows hands over (model_detour_factor; None: most)
     prompt_cache: Any = None  # the lite runtime's key/value cache the plan's generations share (lite.PromptCache)

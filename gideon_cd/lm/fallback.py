@@ -2,7 +2,7 @@
 
 The model writes greedily in state mode, its first action streamed at once. A walk that ends without
 the goal (its step limit, a dead end, its share of the time limit: :data:`WALK_SHARE`, or
-:data:`STALL_STEPS` steps without a better h_FF, or detours past :data:`DETOUR_FACTOR`, or a pace too
+:data:`STALL_STEPS` steps without a better h_FF, or detours past :func:`detour_factor`, or a pace too
 slow to reach the goal in its share: :class:`Progress`; a walk on pace to reach it within the whole limit
 goes on past its share and past ``max_steps``: :meth:`Progress.on_pace`) hands the time left to the
 builtin lazy best-first h_FF search with helpful actions
@@ -41,7 +41,9 @@ from gideon_cd.planners.relaxed import INF
 WALK_SHARE = 0.5  # of a time limit, the most the model's walk takes where a fallback search may follow it
 DETOUR_FACTOR = 2.0  # a walk whose steps and h_FF left pass this times its first h_FF hands over: FF's relaxed
 # plan can be half a good plan's length (relaxed, blocksworld's hand stays empty after a pick-up, so no block is
-# ever put down), so below 2 the rule would end walks that are on a good plan
+# ever put down), so below 2 the rule would end walks that are on a good plan; the most detour_factor gives
+DETOUR_MARGIN = 1.25  # detour_factor: a domain's recorded plan-over-h_FF ratio times this
+DETOUR_MIN = 1.25  # the least detour_factor gives
 STALL_STEPS = 25  # steps without a new best h_FF after which a walk that a search may follow hands over
 RESERVE_SHARE = 0.1  # of a time limit, kept past a walk's share for its shortening and checks (Progress.on_pace)
 PACE_MIN_STEPS = 2  # steps after the first before the walk's pace is judged (the first grounds and names the task)
@@ -61,14 +63,27 @@ def walk_time_limit(options: PlanOptions, mode: Mode) -> float | None:
     return options.time_limit * WALK_SHARE
 
 
+def detour_factor(check: object) -> float:
+    """The multiple of a walk's first h_FF past which its steps and h_FF left make it hand over, from one domain's
+    recorded length check (``{"ratio": r, ...}``, :func:`gideon_cd.lm.training.length_check`: plans of the
+    training data against h_FF): :data:`DETOUR_MARGIN` times the ratio, within :data:`DETOUR_MIN` and
+    :data:`DETOUR_FACTOR`; that most where nothing is recorded. At 5x miconic (ratio 1.17, so 1.46) the walk's
+    plans were written in 230 actions for 131-133 returned at 2.0, and in 166-168 for 130-132 at 1.46."""
+    if not isinstance(check, dict) or not isinstance(check.get("ratio"), int | float) or check["ratio"] <= 0:
+        return DETOUR_FACTOR
+    return min(DETOUR_FACTOR, max(DETOUR_MIN, DETOUR_MARGIN * float(check["ratio"])))
+
+
 class Progress:
     """Whether a walk still makes progress: the best h_FF of its states so far, and the steps since it improved.
 
     Asked only of a model whose prompts evaluate each state anyway (a helpful line: the value is cached,
-    :func:`gideon_cd.planners.helpful.evaluation`), so watching costs nothing.
+    :func:`gideon_cd.planners.helpful.evaluation`), so watching costs nothing. ``detour``: the multiple of the
+    first h_FF that marks a detour (:func:`detour_factor`; ``None``: :data:`DETOUR_FACTOR`).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, detour: float | None = None) -> None:
+        self.detour = DETOUR_FACTOR if detour is None else detour
         self.best, self.since = INF, 0
         self.first: float | None = None  # h_FF of the walk's first state
         self.steps = -1  # the walk's actions so far (states taken, less the first)
@@ -76,7 +91,7 @@ class Progress:
     def stalled(self, sim: Simulator, state: State, pace: Pace | None = None) -> bool:
         """Take the walk's new ``state`` (its first included): whether :data:`STALL_STEPS` steps have gone by
         without a new best h_FF; or its length so far and the h_FF left come to more than
-        :data:`DETOUR_FACTOR` times the first state's h_FF (the walk's detours would make the plan as written
+        ``detour`` times the first state's h_FF (the walk's detours would make the plan as written
         long, which the search's shortened steps would not); or (``pace`` given) the walk is too slow to end
         in its time: at the seconds its steps have taken each, the h_FF steps left would outlast the walk's
         time left, so the search gets that time instead (at 10x blocksworld a step of the walk took about
@@ -85,7 +100,7 @@ class Progress:
         self.steps += 1
         self.first = h if self.first is None else self.first
         self.best, self.since = (h, 0) if h < self.best else (self.best, self.since + 1)
-        if self.since >= STALL_STEPS or self.steps + h > DETOUR_FACTOR * self.first:
+        if self.since >= STALL_STEPS or self.steps + h > self.detour * self.first:
             return True
         if pace is None or pace.steps < PACE_MIN_STEPS or h == INF:
             return False

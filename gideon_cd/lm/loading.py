@@ -110,6 +110,7 @@ def describe_gideon_config(model, tokenizer, name: str, device: str) -> LoadedMo
         "constant_facts": constant_facts_from_config(getattr(config, "gideon_constant_facts", None)),
         "domain_texts": dict(getattr(config, "gideon_domain_texts", None) or {}),
         "pruning_check": getattr(config, "gideon_pruning_check", None),
+        "length_check": getattr(config, "gideon_length_check", None),
     }
     return LoadedModel(model, tokenizer, fmt, name, domains, device, extra=extra)
 

@@ -332,6 +332,7 @@ def prepare_plan(
         start=start,
         constant_facts=view.constant_facts,
         prune_line=prune,
+        detour_factor=view.detour_factor,
         prompt_cache=PromptCache() if is_lite(loaded) else None,  # a stepwise plan's steps re-read only what changed
     )
     return PreparedPlan(context, view, task, user_state, stopped)

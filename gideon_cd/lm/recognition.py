@@ -26,6 +26,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, replace
 
 from gideon_cd.errors import GideonError
+from gideon_cd.lm.fallback import DETOUR_FACTOR, detour_factor
 from gideon_cd.lm.loading import LoadedModel
 from gideon_cd.pddl.budget import Budget
 from gideon_cd.pddl.logic import GroundAction, GroundAtom
@@ -47,6 +48,7 @@ class ModelView:
     renaming: Renaming | None = None
     constant_facts: frozenset[GroundAtom] | None = None
     prune_line: bool = False  # state mode may prune to the helpful actions (model_prunes_line)
+    detour_factor: float = DETOUR_FACTOR  # where a walk a search follows hands over (model_detour_factor)
 
     def action_to_user(self, action: GroundAction) -> GroundAction:
         return action if self.renaming is None else self.renaming.action_to_user(action)
@@ -83,13 +85,9 @@ def model_view(task: Task, loaded: LoadedModel, *, any_domain: bool = False, bud
             canonical, renaming = canonical_task(task, match, budget)
             view = ModelView(canonical, renaming)
         domain = match.domain
-        return replace(
-            view, constant_facts=model_constant_facts(loaded, domain), prune_line=model_prunes_line(loaded, domain)
-        )
+        return replace(view, **_recorded(loaded, domain))
     if (task.domain_name in known and match is None) or any_domain:  # the user's own domain, or try anyway
-        domain = task.domain_name
-        facts = model_constant_facts(loaded, domain)
-        return ModelView(task, constant_facts=facts, prune_line=model_prunes_line(loaded, domain))
+        return ModelView(task, **_recorded(loaded, task.domain_name))
     raise UnknownDomainError(unknown_domain_message(task, loaded, match.domain if match else None))
 
 
@@ -98,6 +96,23 @@ def model_constant_facts(loaded: LoadedModel, domain: str) -> frozenset[GroundAt
     of), or ``None`` for a model that records no constant facts (its prompts have no ``static:`` line)."""
     table = loaded.extra.get("constant_facts")
     return None if table is None else table.get(domain, frozenset())
+
+
+def _recorded(loaded: LoadedModel, domain: str) -> dict[str, object]:
+    """What ``loaded`` records for planning ``domain``, as :class:`ModelView`'s fields."""
+    return {
+        "constant_facts": model_constant_facts(loaded, domain),
+        "prune_line": model_prunes_line(loaded, domain),
+        "detour_factor": model_detour_factor(loaded, domain),
+    }
+
+
+def model_detour_factor(loaded: LoadedModel, domain: str) -> float:
+    """The multiple of a walk's first h_FF past which state mode hands it to the search in ``domain``: from the
+    model's recorded length check (``gideon_length_check``, :func:`gideon_cd.lm.training.length_check`;
+    :func:`gideon_cd.lm.fallback.detour_factor`), the most allowed for a model that records none."""
+    check = loaded.extra.get("length_check")
+    return detour_factor(check.get(domain) if isinstance(check, dict) else None)
 
 
 def model_prunes_line(loaded: LoadedModel, domain: str) -> bool:

@@ -40,7 +40,8 @@ class StepwiseRun:
         self.ended: Status | None = None  # the status a generation ended the plan with, if any
         self.over = False
         watched = falls_back(self.options, self.mode) and context.loaded.prompt_format in LINE_FORMATS
-        self.progress = Progress() if watched else None  # a walk a search may follow hands over once it stalls
+        # a walk a search may follow hands over once it stalls, or detours past its domain's factor
+        self.progress = Progress(context.detour_factor) if watched else None
 
     def run(self) -> Iterator[PlannedStep | PlanResult]:
         """Plan alone: one ``generate`` call per action."""

@@ -425,17 +425,34 @@ def test_the_fallback_keeps_to_the_time_limit_and_stops_at_once_when_cancelled()
     assert plan(BLOCKS, BLOCKS_PROBLEM, max_steps=2, time_limit=0.0).status == "timeout"
 
 
-def test_a_walk_whose_length_and_h_ff_left_pass_twice_its_first_h_ff_hands_over():
-    """The detour rule: steps taken plus h_FF left above DETOUR_FACTOR x the first state's h_FF."""
+@pytest.mark.parametrize("factor", [None, 1.25])
+def test_a_walk_whose_length_and_h_ff_left_pass_its_factor_times_its_first_h_ff_hands_over(factor):
+    """The detour rule: steps taken plus h_FF left above the factor (DETOUR_FACTOR unless given) x the first h_FF."""
     from gideon_cd.lm.fallback import DETOUR_FACTOR, Progress
     from gideon_cd.planners.helpful import evaluation
 
     sim = Simulator(load_task(BLOCKS, BLOCKS_PROBLEM))
     h = evaluation(sim, sim.initial_state)[0]
-    within = int(DETOUR_FACTOR * h - h)  # steps on the spot that keep steps + h within the factor
-    progress = Progress()
+    within = int((factor or DETOUR_FACTOR) * h - h)  # steps on the spot that keep steps + h within the factor
+    progress = Progress(factor)
     assert not any(progress.stalled(sim, sim.initial_state) for _ in range(within + 1))  # the first state, then those
     assert progress.stalled(sim, sim.initial_state)  # one step more than that: handed over
+
+
+def test_the_detour_factor_is_a_domains_recorded_plan_over_h_ff_ratio_with_a_margin_and_bounds():
+    from gideon_cd.lm.fallback import DETOUR_FACTOR, DETOUR_MARGIN, DETOUR_MIN, detour_factor
+    from gideon_cd.lm.loading import load_model
+    from gideon_cd.lm.recognition import model_detour_factor, model_view
+
+    assert detour_factor({"problems": 40, "ratio": 1.17}) == pytest.approx(DETOUR_MARGIN * 1.17)
+    assert detour_factor({"ratio": 1.0}) == DETOUR_MIN and detour_factor({"ratio": 3.0}) == DETOUR_FACTOR
+    assert detour_factor(None) == detour_factor({"ratio": "x"}) == detour_factor({}) == DETOUR_FACTOR  # none recorded
+    bundled = load_model()
+    assert model_detour_factor(bundled, "blocksworld") == DETOUR_FACTOR  # a relaxed plan is about half a plan there
+    assert model_detour_factor(bundled, "miconic") < 1.5 and model_detour_factor(bundled, "not-a-domain") == 2.0
+    miconic = sorted((domains_dir() / "miconic" / "examples").glob("problem_*.pddl"))[0]
+    view = model_view(load_task(domain_path("miconic"), miconic), bundled)  # what the plan's walk is given
+    assert view.detour_factor == model_detour_factor(bundled, "miconic")
 
 
 def test_the_searchs_steps_are_shortened_before_they_stream():

@@ -207,6 +207,8 @@ def test_tiny_model_loads_records_metadata_and_logs(tiny_model):
     config = AutoConfig.from_pretrained(tiny_model)
     assert config.gideon_prompt_format == "compact"
     assert list(config.gideon_domains) == list(DOMAINS)
+    assert set(config.gideon_length_check) == set(DOMAINS)  # every domain's plans against h_FF
+    assert all(c["problems"] > 0 and c["ratio"] >= 1.0 for c in config.gideon_length_check.values())
     tok = AutoTokenizer.from_pretrained(tiny_model)
     assert tok.eos_token is not None and tok.pad_token is not None
     AutoModelForCausalLM.from_pretrained(tiny_model)
@@ -562,16 +564,42 @@ def test_validity_during_training_is_batched_with_the_plans_of_one_at_a_time(pro
 
 def test_the_pruning_check_walks_each_domains_first_problems_with_and_without_the_line():
     from gideon_cd.lm.training import pruning_check
-    from gideon_cd.resources import domain_path
 
-    records = []
-    for name in ("gripper", "ferry"):
-        domain = domain_path(name)
-        for problem in sorted(domain.parent.glob("examples/*.pddl")):
-            plan_text = problem.with_suffix(".plan").read_text()
-            records.append({"instruction": domain.read_text(), "input": problem.read_text(), "output": plan_text})
+    records = _example_records("gripper", "ferry")
     check = pruning_check(records, "ranked-best", per_domain=2)
     assert set(check) == {"gripper", "ferry"}
     for counts in check.values():
         assert counts["problems"] == 2 and 0 <= counts["unpruned"] <= counts["pruned"] <= 2
     assert pruning_check(records, "compact") is None  # no helpful line, nothing to prune to
+
+
+def _example_records(*names: str) -> list[dict[str, str]]:
+    """Records of the bundled ``names``' example problems with their plans, as a dataset holds them."""
+    from gideon_cd.resources import domain_path
+
+    records = []
+    for name in names:
+        domain = domain_path(name)
+        for problem in sorted(domain.parent.glob("examples/*.pddl")):
+            plan_text = problem.with_suffix(".plan").read_text()
+            records.append({"instruction": domain.read_text(), "input": problem.read_text(), "output": plan_text})
+    return records
+
+
+def test_the_length_check_records_a_domains_plan_lengths_against_h_ff_of_their_initial_states():
+    from gideon_cd.lm.training import length_check, record_domain, record_task
+    from gideon_cd.planners.helpful import evaluation
+
+    records = _example_records("miconic", "blocksworld")
+    ratios: dict[str, list[float]] = {}
+    for record in records:  # what each record's plan and initial state give
+        sim = Simulator(record_task(record))
+        ratio = len(parse_plan(record["output"]).actions) / evaluation(sim, sim.initial_state)[0]
+        ratios.setdefault(record_domain(record), []).append(round(ratio, 3))
+    one = length_check(records, per_domain=1)
+    assert {d: c["ratio"] for d, c in one.items()} == {d: r[0] for d, r in ratios.items()}  # the first problem's
+    every = length_check(records)
+    for domain, found in ratios.items():
+        assert every[domain]["problems"] == len(found)
+        assert every[domain]["ratio"] in found and every[domain]["ratio"] <= max(found)
+        assert sum(r <= every[domain]["ratio"] for r in found) >= 0.9 * len(found) - 1  # the 90th percentile

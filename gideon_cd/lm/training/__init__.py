@@ -55,7 +55,13 @@ from gideon_cd.lm.training.encoding import (
     encode_split,
     record_roots,
 )
-from gideon_cd.lm.training.metadata import PRUNING_CHECK_PROBLEMS, PRUNING_CHECK_STEPS, ModelMetadata, pruning_check
+from gideon_cd.lm.training.metadata import (
+    PRUNING_CHECK_PROBLEMS,
+    PRUNING_CHECK_STEPS,
+    ModelMetadata,
+    length_check,
+    pruning_check,
+)
 from gideon_cd.lm.training.records import (
     ConstantFacts,
     canonical_record,
@@ -99,6 +105,7 @@ __all__ = [
     "domain_constant_facts",
     "encode_sample",
     "encode_split",
+    "length_check",
     "load_dataset_dir",
     "load_split",
     "measure_validity",

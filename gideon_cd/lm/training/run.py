@@ -30,7 +30,7 @@ from gideon_cd.lm.training.encoding import (
     mark_unaided,
     record_roots,
 )
-from gideon_cd.lm.training.metadata import ModelMetadata, pruning_check
+from gideon_cd.lm.training.metadata import ModelMetadata, length_check, pruning_check
 from gideon_cd.lm.training.records import (
     ConstantFacts,
     canonical_record,
@@ -159,7 +159,8 @@ def run_data(
     if cfg.spread_indices:
         train_records = train_records + spread_indices(train_records, random.Random(cfg.seed))
     checked = pruning_check([*val_records, *train_records], cfg.prompt_format)  # val first, train fills in
-    metadata = ModelMetadata(cfg.prompt_format, tuple(domains), cfg.canonical_names, constants, own, checked)
+    lengths = length_check([*val_records, *train_records])
+    metadata = ModelMetadata(cfg.prompt_format, tuple(domains), cfg.canonical_names, constants, own, checked, lengths)
     return RunData(
         train_records,
         val_records,
