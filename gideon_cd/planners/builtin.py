@@ -58,7 +58,8 @@ class BuiltinPlanner(Planner):
         sim = Simulator(task, budget=Budget.starting(time.monotonic(), time_limit))  # grounding and h_FF stop too
         try:
             relaxed = RelaxedTask(sim, self.conditional)
-            plan = _lazy_search(sim, relaxed, self.weight, deadline, memory_limit_mb, stats, sim.initial_state)
+            steps = _lazy_steps(sim, relaxed, self.weight, deadline, memory_limit_mb, stats, sim.initial_state)
+            plan = _finished(steps)
         except TimeLimitReached as exc:
             raise PlanFailure("timeout", f"no plan within the time limit ({exc})") from None
         except LimitError as exc:  # too large to ground within the default grounding limit
@@ -93,21 +94,8 @@ class _Budget:
             raise PlanFailure("memory", f"search exceeded {self.memory_limit_mb} MB ({expanded} expansions)")
 
 
-def _lazy_search(
-    sim: Simulator,
-    relaxed: RelaxedTask,
-    weight: float | None,
-    deadline: float,
-    memory_limit_mb: int,
-    stats: dict,
-    start: State,
-) -> list[GroundAction]:
-    """Lazy best-first search from ``start`` to its end: the plan (:func:`_lazy_steps`)."""
-    return _finished(_lazy_steps(sim, relaxed, weight, deadline, memory_limit_mb, stats, start))
-
-
 def _finished(steps: Generator[int, None, list[GroundAction]]) -> list[GroundAction]:
-    """Run a search of :func:`_lazy_steps` to its end: its plan, or its :class:`PlanFailure`."""
+    """Run a search of :func:`_lazy_steps` to its end, without turns: its plan, or its :class:`PlanFailure`."""
     while True:
         try:
             next(steps)
@@ -240,7 +228,7 @@ def search_from(
     relaxed = RelaxedTask(sim) if relaxed is None else relaxed
     found = {} if stats is None else stats
     start = sim.initial_state if start is None else start
-    return _lazy_search(sim, relaxed, weight, time.perf_counter() + left, memory_limit_mb, found, start)
+    return _finished(_lazy_steps(sim, relaxed, weight, time.perf_counter() + left, memory_limit_mb, found, start))
 
 
 def search_either(
