@@ -8,7 +8,9 @@ Each problem is planned with the model in state mode (plan shortened, as ``gideo
 gives it), by the model alone (no fallback search) and in search mode, and solved without a model by
 the package's greedy h_FF search (``ff-greedy``, the default's fallback) and by lama-first, each under
 the same time limit on one thread. It prints one row a problem and the totals: solved, and the
-median plan length against lama-first's where both solved.
+median plan length against lama-first's where both solved. A problem ``plan()`` refuses (a grounding past its
+limit) is a ``refused`` row. The model rows take ``plan()``'s own step limit unless ``--max-steps`` is given
+(until 2026-12-25 the script always passed 5000: give ``--max-steps 5000`` to repeat those runs).
 """
 
 from __future__ import annotations
@@ -34,14 +36,28 @@ PLANNERS = (  # (row key, planner, options): the model-free search of the defaul
 KEYS = tuple(key for key, _, _ in SOLVERS) + tuple(key for key, _, _ in PLANNERS)
 
 
-def run(model: str, domain: Path, problem: Path, time_limit: float, keys: tuple[str, ...] = KEYS) -> dict:
-    """One problem's row: each solver's (of ``keys``) status, length and seconds."""
+def run(
+    model: str,
+    domain: Path,
+    problem: Path,
+    time_limit: float,
+    keys: tuple[str, ...] = KEYS,
+    max_steps: int | None = None,
+) -> dict:
+    """One problem's row: each solver's (of ``keys``) status, length and seconds (``max_steps``: the model rows'
+    step limit, ``None``: ``plan()``'s)."""
     row: dict = {"problem": problem.name}
+    steps = {} if max_steps is None else {"max_steps": max_steps}
     for key, mode, options in (solver for solver in SOLVERS if solver[0] in keys):
         started = time.perf_counter()
-        result = gideon_cd.plan(
-            str(domain), str(problem), model=model, mode=mode, time_limit=time_limit, max_steps=5000, **options
-        )
+        try:
+            result = gideon_cd.plan(
+                str(domain), str(problem), model=model, mode=mode, time_limit=time_limit, **steps, **options
+            )
+        except gideon_cd.GideonError as err:  # refused before planning (the grounding limit): a row, not a crash
+            row[key] = {"status": "refused", "length": None, "s": round(time.perf_counter() - started, 2)}
+            row[key]["message"] = str(err)[:300]
+            continue
         seconds = time.perf_counter() - started
         solved = result.solved and result.report.valid
         row[key] = {
@@ -65,6 +81,7 @@ def main() -> None:
     parser.add_argument("--time-limit", type=float, default=30.0)
     parser.add_argument("--out", type=Path)
     parser.add_argument("--solvers", default=",".join(KEYS), help=f"comma-separated, of: {', '.join(KEYS)}")
+    parser.add_argument("--max-steps", type=int, help="the model rows' step limit (default: plan()'s)")
     args = parser.parse_args()
     keys = tuple(key for key in KEYS if key in args.solvers.split(","))
     if "lama-first" not in keys:
@@ -75,7 +92,7 @@ def main() -> None:
     rows = []
     print(f"{'problem':10} " + " ".join(f"{key:>16}" for key in keys))
     for problem in args.problems:
-        row = run(args.model, args.domain, problem, args.time_limit, keys)
+        row = run(args.model, args.domain, problem, args.time_limit, keys, args.max_steps)
         rows.append(row)
         cells = [f"{row[k]['status']}:{row[k]['length'] or '-'}" for k in keys]
         print(f"{row['problem']:10} " + " ".join(f"{c:>16}" for c in cells), flush=True)
@@ -93,9 +110,8 @@ def main() -> None:
             f"median length {totals[key]['median_length_vs_lama']}x lama-first"
         )
     if args.out:
-        atomic_write_json(
-            args.out, {"model": args.model, "time_limit": args.time_limit, "rows": rows, "totals": totals}
-        )
+        found = {"model": args.model, "time_limit": args.time_limit, "max_steps": args.max_steps}
+        atomic_write_json(args.out, {**found, "rows": rows, "totals": totals})
 
 
 if __name__ == "__main__":

@@ -1,0 +1,191 @@
+"""Problems of our own making for four IPC 2023 learning-track domains that have no DPGC config here, at multiples of
+the largest training problem's size, for issue #38's medium sizes (the track's own test problems are held out).
+
+    python3 bench/ipc_problems.py --out runs/ipc_medium --sizes 1 2 5 --problems 2 [--seed 0]
+
+writes ``OUT/<domain>/<size>x_<n>.pddl`` for childsnack, satellite, transport and floortile: each generator is
+written here from the domain's own predicates, and draws the kind of problem its training problems show (their
+``1x`` is the largest training problem's parameters, read from those files: 10 children, 10 satellites,
+17 locations, a 5x6 floor). Rovers and sokoban are left out: rovers' visibility and traversal maps and sokoban's
+solvable box layouts take more than a random draw. The four bundled ones (blocksworld, ferry, miconic, spanner)
+grow with their DPGC configs in ``bench/scale.py``. The problems are the IPC domain files' as they are
+(``../shared/ipc23/<domain>/domain.pddl``); run them with ``bench/learn_heldout.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import random
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+ONE_X = {  # the largest training problem's parameters, per domain (its header's comment and objects)
+    "childsnack": {"children": 10, "trays": 3, "tables": 3},
+    "satellite": {"satellites": 10, "instruments": 20, "modes": 3, "directions": 10},
+    "transport": {"locations": 17, "vehicles": 7, "packages": 17},
+    "floortile": {"rows": 5, "columns": 6, "robots": 3},
+}
+
+
+def _problem(domain: str, name: str, objects: dict[str, list[str]], init: list[str], goal: list[str]) -> str:
+    """A PDDL problem text: ``objects`` by type, ``init`` and ``goal`` atoms as text."""
+    typed = "\n".join(f"    {' '.join(names)} - {kind}" for kind, names in objects.items() if names)
+    atoms = "\n".join(f"    {atom}" for atom in init)
+    goals = "\n".join(f"    {atom}" for atom in goal)
+    return (
+        f"(define (problem {name}) (:domain {domain})\n  (:objects\n{typed})\n  (:init\n{atoms})\n"
+        f"  (:goal (and\n{goals})))\n"
+    )
+
+
+def _names(prefix: str, n: int) -> list[str]:
+    return [f"{prefix}{i}" for i in range(1, n + 1)]
+
+
+def childsnack(factor: float, rng: random.Random, name: str) -> str:
+    """Children waiting at tables, about 60 % allergic to gluten; a gluten-free bread and content portion for each
+    allergic child, one bread and content portion a child, 1.5 sandwiches a child; trays in the kitchen."""
+    base = ONE_X["childsnack"]
+    n = max(2, round(base["children"] * factor))
+    children, trays = _names("child", n), _names("tray", max(2, round(base["trays"] * factor**0.5)))
+    tables = _names("table", base["tables"])
+    bread, content, sandwiches = _names("bread", n), _names("content", n), _names("sandw", math.ceil(1.5 * n))
+    allergic = set(rng.sample(children, round(0.6 * n)))
+    init = [f"(at {t} kitchen)" for t in trays]
+    init += [f"(at_kitchen_bread {b})" for b in bread] + [f"(at_kitchen_content {c})" for c in content]
+    init += [f"(no_gluten_bread {b})" for b in rng.sample(bread, len(allergic))]
+    init += [f"(no_gluten_content {c})" for c in rng.sample(content, len(allergic))]
+    init += [f"({'allergic_gluten' if c in allergic else 'not_allergic_gluten'} {c})" for c in children]
+    init += [f"(waiting {c} {rng.choice(tables)})" for c in children] + [f"(notexist {s})" for s in sandwiches]
+    objects = {"child": children, "tray": trays, "sandwich": sandwiches, "bread-portion": bread}
+    objects |= {"content-portion": content, "place": tables}
+    return _problem("childsnack", name, objects, init, [f"(served {c})" for c in children])
+
+
+def satellite(factor: float, rng: random.Random, name: str) -> str:
+    """Satellites pointing at random directions with power, two instruments a satellite on board, each supporting
+    one to three of three modes and calibrated at a random direction; goals: an image of about every direction in a
+    mode some instrument supports, and where about 70 % of the satellites end up pointing."""
+    base = ONE_X["satellite"]
+    n = max(1, round(base["satellites"] * factor))
+    sats, instruments = _names("sat", n), _names("ins", 2 * n)
+    modes, directions = _names("mod", base["modes"]), _names("dir", max(2, round(base["directions"] * factor)))
+    init = [f"(pointing {s} {rng.choice(directions)})" for s in sats] + [f"(power_avail {s})" for s in sats]
+    supported: set[str] = set()
+    for i, instrument in enumerate(instruments):
+        init.append(f"(on_board {instrument} {sats[i % n]})")  # two a satellite
+        init.append(f"(calibration_target {instrument} {rng.choice(directions)})")
+        for mode in rng.sample(modes, rng.randint(1, len(modes))):
+            init.append(f"(supports {instrument} {mode})")
+            supported.add(mode)
+    images = {(d, rng.choice(sorted(supported))) for d in directions}
+    goal = [f"(have_image {d} {m})" for d, m in sorted(images)]
+    goal += [f"(pointing {s} {rng.choice(directions)})" for s in rng.sample(sats, round(0.7 * n))]
+    objects = {"satellite": sats, "instrument": instruments, "mode": modes, "direction": directions}
+    return _problem("satellite", name, objects, init, goal)
+
+
+def transport(factor: float, rng: random.Random, name: str) -> str:
+    """Locations at random points of the unit square, a two-way road to each one's four nearest and more where the
+    map would fall apart; vehicles of capacity 1-3 and packages at random locations, each package bound elsewhere."""
+    base = ONE_X["transport"]
+    n = max(2, round(base["locations"] * factor))
+    locations, packages = _names("l", n), _names("p", max(1, round(base["packages"] * factor)))
+    vehicles = _names("v", max(1, round(base["vehicles"] * factor)))
+    points = {loc: (rng.random(), rng.random()) for loc in locations}
+    roads = _roads(locations, points, nearest=4)
+    sizes = [f"c{i}" for i in range(4)]
+    init = [f"(road {a} {b})" for a, b in sorted(roads)]
+    init += [f"(capacity-predecessor {a} {b})" for a, b in zip(sizes, sizes[1:])]
+    init += [f"(at {v} {rng.choice(locations)})" for v in vehicles]
+    init += [f"(capacity {v} c{rng.randint(1, 3)})" for v in vehicles]
+    starts = {p: rng.choice(locations) for p in packages}
+    init += [f"(at {p} {loc})" for p, loc in starts.items()]
+    goal = [f"(at {p} {rng.choice([loc for loc in locations if loc != starts[p]])})" for p in packages]
+    objects = {"vehicle": vehicles, "package": packages, "location": locations, "size": sizes}
+    return _problem("transport", name, objects, init, goal)
+
+
+def _roads(locations: list[str], points: dict[str, tuple[float, float]], nearest: int) -> set[tuple[str, str]]:
+    """Two-way roads from each location to its ``nearest`` neighbours, then between the closest pair of the first
+    component and the rest until every location is reached."""
+
+    def far(a: str, b: str) -> float:
+        return math.dist(points[a], points[b])
+
+    roads: set[tuple[str, str]] = set()
+    for a in locations:
+        for b in sorted((b for b in locations if b != a), key=lambda b: far(a, b))[:nearest]:
+            roads |= {(a, b), (b, a)}
+    while True:
+        reached, frontier = {locations[0]}, [locations[0]]
+        while frontier:
+            here = frontier.pop()
+            for a, b in roads:
+                if a == here and b not in reached:
+                    reached.add(b)
+                    frontier.append(b)
+        rest = [loc for loc in locations if loc not in reached]
+        if not rest:
+            return roads
+        a, b = min(((a, b) for a in reached for b in rest), key=lambda pair: far(*pair))
+        roads |= {(a, b), (b, a)}
+
+
+def floortile(factor: float, rng: random.Random, name: str) -> str:
+    """A floor of rows 0..R and C columns; the robots stand on random tiles, each with a random one of two colours;
+    the goal paints rows 1..R in a chessboard of white and black (row 0 stays unpainted)."""
+    base = ONE_X["floortile"]
+    rows, columns = max(2, round(base["rows"] * factor**0.5)), max(2, round(base["columns"] * factor**0.5))
+    robots = _names("robot", max(1, round(base["robots"] * factor**0.5)))
+    tiles = [[f"tile_{r}_{c}" for c in range(1, columns + 1)] for r in range(rows + 1)]
+    every = [t for row in tiles for t in row]
+    placed = dict(zip(robots, rng.sample(every, len(robots))))
+    colours = ["white", "black"]
+    init = [f"(robot-at {r} {t})" for r, t in placed.items()]
+    init += [f"(robot-has {r} {rng.choice(colours)})" for r in robots] + [f"(available-color {c})" for c in colours]
+    init += [f"(clear {t})" for t in every if t not in placed.values()]
+    for r in range(rows + 1):
+        for c in range(columns):
+            if r < rows:
+                init += [f"(up {tiles[r + 1][c]} {tiles[r][c]})", f"(down {tiles[r][c]} {tiles[r + 1][c]})"]
+            if c + 1 < columns:
+                init += [f"(right {tiles[r][c + 1]} {tiles[r][c]})", f"(left {tiles[r][c]} {tiles[r][c + 1]})"]
+    goal = [f"(painted {tiles[r][c]} {colours[(r + c) % 2]})" for r in range(1, rows + 1) for c in range(columns)]
+    return _problem("floortile", name, {"robot": robots, "tile": every, "color": colours}, init, goal)
+
+
+GENERATORS: dict[str, Callable[[float, random.Random, str], str]] = {
+    "childsnack": childsnack,
+    "satellite": satellite,
+    "transport": transport,
+    "floortile": floortile,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--out", type=Path, required=True, help="folder for <domain>/<size>x_<n>.pddl")
+    p.add_argument("--domains", nargs="+", choices=sorted(GENERATORS), default=sorted(GENERATORS))
+    p.add_argument("--sizes", nargs="+", type=float, default=[1.0, 2.0, 5.0], help="multiples of the 1x parameters")
+    p.add_argument("--problems", type=int, default=2, help="problems a domain and size")
+    p.add_argument("--seed", type=int, default=0, help="base seed; each problem draws at its own offset")
+    args = p.parse_args(argv)
+    if args.problems < 1 or min(args.sizes) <= 0:
+        p.error("--problems must be at least 1 and --sizes above 0")
+    for domain in args.domains:
+        folder = args.out / domain
+        folder.mkdir(parents=True, exist_ok=True)
+        for size in args.sizes:
+            for i in range(1, args.problems + 1):
+                label = f"{size:g}x_{i}"
+                rng = random.Random(f"{args.seed}-{domain}-{label}")
+                (folder / f"{label}.pddl").write_text(GENERATORS[domain](size, rng, f"{domain}-{label}"))
+        print(f"{folder}: {len(args.sizes) * args.problems} problems")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
