@@ -1,13 +1,13 @@
-"""Problems of our own making for four IPC 2023 learning-track domains that have no DPGC config here, at multiples of
+"""Problems of our own making for five IPC 2023 learning-track domains that have no DPGC config here, at multiples of
 the largest training problem's size, for issue #38's medium sizes (the track's own test problems are held out).
 
     python3 bench/ipc_problems.py --out runs/ipc_medium --sizes 1 2 5 --problems 2 [--seed 0]
 
-writes ``OUT/<domain>/<size>x_<n>.pddl`` for childsnack, satellite, transport and floortile: each generator is
+writes ``OUT/<domain>/<size>x_<n>.pddl`` for childsnack, satellite, transport, floortile and rovers: each generator is
 written here from the domain's own predicates, and draws the kind of problem its training problems show (their
 ``1x`` is the largest training problem's parameters, read from those files: 10 children, 10 satellites,
-17 locations, a 5x6 floor). Rovers and sokoban are left out: rovers' visibility and traversal maps and sokoban's
-solvable box layouts take more than a random draw. The four bundled ones (blocksworld, ferry, miconic, spanner)
+17 locations, a 5x6 floor, 4 rovers at 10 waypoints). Sokoban is left out: its solvable box layouts take more
+than a random draw. The four bundled ones (blocksworld, ferry, miconic, spanner)
 grow with their DPGC configs in ``bench/scale.py``. The problems are the IPC domain files' as they are
 (``../shared/ipc23/<domain>/domain.pddl``); run them with ``bench/learn_heldout.py``.
 """
@@ -26,6 +26,7 @@ ONE_X = {  # the largest training problem's parameters, per domain (its header's
     "satellite": {"satellites": 10, "instruments": 20, "modes": 3, "directions": 10},
     "transport": {"locations": 17, "vehicles": 7, "packages": 17},
     "floortile": {"rows": 5, "columns": 6, "robots": 3},
+    "rovers": {"rovers": 4, "waypoints": 10, "cameras": 4, "objectives": 10},
 }
 
 
@@ -157,11 +158,93 @@ def floortile(factor: float, rng: random.Random, name: str) -> str:
     return _problem("floortile", name, {"robot": robots, "tile": every, "color": colours}, init, goal)
 
 
+def rovers(factor: float, rng: random.Random, name: str) -> str:
+    """Waypoints seen from one another at random (each pair with even odds, joined into one map), each rover able to
+    drive a connected half or more of those sightlines; a lander at a waypoint; soil at about half the waypoints and
+    rock at a third; each rover equipped for each of soil, rock and imaging with even odds (each by one at least);
+    cameras on imaging rovers, each supporting some of three modes and calibrated on a random objective; objectives
+    seen from about 40 % of the waypoints. Goals: half the soil and rock samples and an image of half the objectives
+    in a mode some camera has, communicated."""
+    base = ONE_X["rovers"]
+    rovers_ = _names("rover", max(1, round(base["rovers"] * factor)))
+    waypoints = _names("waypoint", max(2, round(base["waypoints"] * factor)))
+    objectives = _names("objective", max(1, round(base["objectives"] * factor)))
+    cameras, modes = _names("camera", max(1, round(base["cameras"] * factor))), ["colour", "high_res", "low_res"]
+    seen = _connected_pairs(
+        waypoints, {(a, b) for a in waypoints for b in waypoints if a < b and rng.random() < 0.5}, rng
+    )
+    skills = {skill: {r for r in rovers_ if rng.random() < 0.5} for skill in ("soil", "rock", "imaging")}
+    for who in skills.values():
+        if not who:
+            who.add(rng.choice(rovers_))
+    init = [f"(at_lander general {rng.choice(waypoints)})"]
+    for rover in rovers_:
+        drives = _connected_pairs(waypoints, {pair for pair in seen if rng.random() < 0.5}, rng, within=seen)
+        init += [f"(at {rover} {rng.choice(waypoints)})", f"(empty {rover}store)", f"(store_of {rover}store {rover})"]
+        init += [f"(can_traverse {rover} {a} {b})" for a, b in sorted(drives)]
+        init += [f"(can_traverse {rover} {b} {a})" for a, b in sorted(drives)]
+    for skill, who in skills.items():
+        kind = {"soil": "soil_analysis", "rock": "rock_analysis", "imaging": "imaging"}[skill]
+        init += [f"(equipped_for_{kind} {r})" for r in sorted(who)]
+    soil = [w for w in waypoints if rng.random() < 0.5]
+    rock = [w for w in waypoints if rng.random() < 0.33]
+    init += [f"(at_soil_sample {w})" for w in soil] + [f"(at_rock_sample {w})" for w in rock]
+    init += [f"(visible {a} {b})" for a, b in sorted(seen)] + [f"(visible {b} {a})" for a, b in sorted(seen)]
+    imaging, supported = sorted(skills["imaging"]), set()
+    for camera in cameras:
+        init += [
+            f"(on_board {camera} {rng.choice(imaging)})",
+            f"(calibration_target {camera} {rng.choice(objectives)})",
+        ]
+        for mode in rng.sample(modes, rng.randint(1, len(modes))):
+            init.append(f"(supports {camera} {mode})")
+            supported.add(mode)
+    for objective in objectives:
+        init += [f"(visible_from {objective} {w})" for w in rng.sample(waypoints, max(1, round(0.4 * len(waypoints))))]
+    goal = [f"(communicated_soil_data {w})" for w in rng.sample(soil, len(soil) // 2)]
+    goal += [f"(communicated_rock_data {w})" for w in rng.sample(rock, len(rock) // 2)]
+    goal += [
+        f"(communicated_image_data {o} {rng.choice(sorted(supported))})"
+        for o in rng.sample(objectives, len(objectives) // 2)
+    ]
+    objects = {"lander": ["general"], "mode": modes, "rover": rovers_, "store": [f"{r}store" for r in rovers_]}
+    objects |= {"waypoint": waypoints, "camera": cameras, "objective": objectives}
+    return _problem("rover", name, objects, init, goal)
+
+
+def _connected_pairs(
+    nodes: list[str], pairs: set[tuple[str, str]], rng: random.Random, within: set[tuple[str, str]] | None = None
+) -> set[tuple[str, str]]:
+    """``pairs`` (undirected, ``a < b``) with pairs added, drawn from ``within`` (default: any), until they join
+    every node: each node outside the part reached so far is linked to a random node inside it."""
+    pairs = set(pairs)
+    while True:
+        reached, frontier = {nodes[0]}, [nodes[0]]
+        while frontier:
+            here = frontier.pop()
+            for a, b in pairs:
+                for x, y in ((a, b), (b, a)):
+                    if x == here and y not in reached:
+                        reached.add(y)
+                        frontier.append(y)
+        rest = [n for n in nodes if n not in reached]
+        if not rest:
+            return pairs
+        links = [
+            (min(a, b), max(a, b))
+            for a in rest
+            for b in sorted(reached)
+            if within is None or (min(a, b), max(a, b)) in within
+        ]
+        pairs.add(rng.choice(links))
+
+
 GENERATORS: dict[str, Callable[[float, random.Random, str], str]] = {
     "childsnack": childsnack,
     "satellite": satellite,
     "transport": transport,
     "floortile": floortile,
+    "rovers": rovers,
 }
 
 
