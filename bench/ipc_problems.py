@@ -1,15 +1,15 @@
-"""Problems of our own making for five IPC 2023 learning-track domains that have no DPGC config here, at multiples of
-the largest training problem's size, for issue #38's medium sizes (the track's own test problems are held out).
+"""Problems of our own making for the six IPC 2023 learning-track domains that have no DPGC config here, at multiples
+of the largest training problem's size, for issue #38's medium sizes (the track's own test problems are held out).
 
     python3 bench/ipc_problems.py --out runs/ipc_medium --sizes 1 2 5 --problems 2 [--seed 0]
 
-writes ``OUT/<domain>/<size>x_<n>.pddl`` for childsnack, satellite, transport, floortile and rovers: each generator is
-written here from the domain's own predicates, and draws the kind of problem its training problems show (their
-``1x`` is the largest training problem's parameters, read from those files: 10 children, 10 satellites,
-17 locations, a 5x6 floor, 4 rovers at 10 waypoints). Sokoban is left out: its solvable box layouts take more
-than a random draw. The four bundled ones (blocksworld, ferry, miconic, spanner)
-grow with their DPGC configs in ``bench/scale.py``. The problems are the IPC domain files' as they are
-(``../shared/ipc23/<domain>/domain.pddl``); run them with ``bench/learn_heldout.py``.
+writes ``OUT/<domain>/<size>x_<n>.pddl`` for childsnack, satellite, transport, floortile, rovers and sokoban.
+Each generator is written here from the domain's own predicates, and draws the kind of problem its training
+problems show. Their ``1x`` is the largest training problem's parameters, read from those files: 10 children,
+10 satellites, 17 locations, a 5x6 floor, 4 rovers at 10 waypoints, 4 boxes in a 13x13 grid. The four bundled
+ones (blocksworld, ferry, miconic, spanner) grow with their DPGC configs in ``bench/scale.py``. The problems are
+the IPC domain files' as they are (``../shared/ipc23/<domain>/domain.pddl``); run them with
+``bench/learn_heldout.py``.
 """
 
 from __future__ import annotations
@@ -27,7 +27,9 @@ ONE_X = {  # the largest training problem's parameters, per domain (its header's
     "transport": {"locations": 17, "vehicles": 7, "packages": 17},
     "floortile": {"rows": 5, "columns": 6, "robots": 3},
     "rovers": {"rovers": 4, "waypoints": 10, "cameras": 4, "objectives": 10},
+    "sokoban": {"grid": 13, "boxes": 4},
 }
+STEPS = {"up": (-1, 0), "down": (1, 0), "left": (0, -1), "right": (0, 1)}  # sokoban's directions, as (row, column)
 
 
 def _problem(domain: str, name: str, objects: dict[str, list[str]], init: list[str], goal: list[str]) -> str:
@@ -212,6 +214,42 @@ def rovers(factor: float, rng: random.Random, name: str) -> str:
     return _problem("rover", name, objects, init, goal)
 
 
+def sokoban(factor: float, rng: random.Random, name: str) -> str:
+    """A room carved by a random walk in a square grid (about 45 % of its inside), the boxes on random goal cells,
+    then scattered by random pulls (a push backwards) and robot moves: the problem is solvable by construction, the
+    pulls reversed being pushes."""
+    base = ONE_X["sokoban"]
+    side, boxes = max(5, round(base["grid"] * factor**0.5)), _names("box", max(1, round(base["boxes"] * factor)))
+    floor = {(side // 2, side // 2)}
+    here = next(iter(floor))
+    while len(floor) < 0.45 * (side - 2) ** 2:
+        dr, dc = rng.choice(list(STEPS.values()))
+        here = (min(side - 2, max(1, here[0] + dr)), min(side - 2, max(1, here[1] + dc)))
+        floor.add(here)
+    cells = sorted(floor)
+    goals = dict(zip(boxes, rng.sample(cells, len(boxes))))
+    at, robot = dict(goals), rng.choice([c for c in cells if c not in goals.values()])
+    for _ in range(150 * len(boxes)):
+        dr, dc = rng.choice(list(STEPS.values()))
+        ahead, behind = (robot[0] + dr, robot[1] + dc), (robot[0] - dr, robot[1] - dc)
+        taken = set(at.values())
+        if ahead not in floor or ahead in taken:
+            continue
+        pulled = next((b for b, cell in at.items() if cell == behind), None)
+        if pulled is not None and rng.random() < 0.8:
+            at[pulled] = robot  # the box behind follows the robot: a push from ahead, reversed
+        robot = ahead
+    loc = {c: f"loc_{c[0]}_{c[1]}" for c in cells}
+    init = [f"(at-robot {loc[robot]})"] + [f"(at {b} {loc[c]})" for b, c in at.items()]
+    init += [f"(clear {loc[c]})" for c in cells if c not in at.values()]  # no box there (the robot's cell too)
+    for c in cells:
+        for direction, (dr, dc) in STEPS.items():
+            if (c[0] + dr, c[1] + dc) in floor:
+                init.append(f"(adjacent {loc[c]} {loc[(c[0] + dr, c[1] + dc)]} {direction})")
+    goal = [f"(at {b} {loc[c]})" for b, c in goals.items()]
+    return _problem("sokoban", name, {"location": [loc[c] for c in cells], "box": boxes}, init, goal)
+
+
 def _connected_pairs(
     nodes: list[str], pairs: set[tuple[str, str]], rng: random.Random, within: set[tuple[str, str]] | None = None
 ) -> set[tuple[str, str]]:
@@ -245,6 +283,7 @@ GENERATORS: dict[str, Callable[[float, random.Random, str], str]] = {
     "transport": transport,
     "floortile": floortile,
     "rovers": rovers,
+    "sokoban": sokoban,
 }
 
 
