@@ -16,7 +16,7 @@ import itertools
 import math
 import os
 import time
-from collections.abc import Generator
+from collections.abc import Generator, Iterator
 from typing import NamedTuple
 
 import psutil
@@ -112,10 +112,9 @@ def _lazy_steps(
     stats: dict,
     start: State,
 ) -> Generator[int, None, list[GroundAction]]:
-    """Lazy best-first search from ``start``: priority h (greedy) or
-    g + weight * h, both with the parent's h. Every :data:`_YIELD_EVERY` expansions it yields how many
-    expansions have gone by since its last new best h (so a caller may run two searches by turns:
-    :func:`search_either`); it returns the plan, or raises :class:`PlanFailure`.
+    """Lazy best-first search from ``start``: priority h (greedy) or g + weight * h, both with the parent's h.
+    Every :data:`_YIELD_EVERY` expansions it yields how many have gone by since its last new best h (so that a
+    caller may run two searches by turns: :func:`search_either`); it returns the plan or raises :class:`PlanFailure`.
 
     Preferred successors (the relaxed plan's helpful actions) get their own queue, popped every other step
     and in a row of ``_BOOST`` after each new best h; greedy, the lookahead state (STRIPS tasks) goes first.
@@ -128,8 +127,7 @@ def _lazy_steps(
     regular: list = [(0.0, 0, next(counter), -1, None)]  # (key, rank, insertion, parent node, action)
     preferred: list = []
     closed: set[State] = set()
-    best_h, boost, expanded, evaluated, looked = INF, 0, 0, 0, _LookaheadRecord()
-    improved = 0  # expansions when best_h last fell
+    best_h, boost, expanded, evaluated, improved, looked = INF, 0, 0, 0, 0, _LookaheadRecord()  # improved: at expanded
     try:  # the counts are kept however the search ends (a timeout too: evaluations a second)
         while regular or preferred:
             queue = preferred if preferred and (boost > 0 or expanded % 2 == 0 or not regular) else regular
@@ -154,12 +152,7 @@ def _lazy_steps(
             expanded += 1
             key = h if weight is None else nodes[-1].g + 1 + weight * h
             ranks = moves.ranks(relaxed, helpful, relaxed_plan)  # the helpful successors' order among themselves
-            here = len(nodes) - 1
-            for succ in moves.applicable(state):
-                n = next(counter)
-                heapq.heappush(regular, (key, 0, n, here, succ))
-                if succ in ranks:
-                    heapq.heappush(preferred, (key, ranks[succ], n, here, succ))
+            _push_successors(regular, preferred, counter, (key, len(nodes) - 1), moves.applicable(state), ranks)
             if weight is None and looked.worth_it():
                 _push_lookahead(nodes, preferred, key, next(counter), moves.lookahead(relaxed, state, relaxed_plan))
             budget.check(expanded)
@@ -168,6 +161,19 @@ def _lazy_steps(
         raise PlanFailure("unsolvable", f"search space exhausted after {expanded} expansions")
     finally:
         stats.update(expanded=expanded, evaluated=evaluated, lookahead=looked.counts())
+
+
+def _push_successors(
+    regular: list, preferred: list, counter: Iterator[int], at: tuple[float, int], actions: list, ranks: dict
+) -> None:
+    """Queue each of ``actions`` from the node ``at`` (its key and index) in ``regular``, and those ``ranks`` holds
+    (the helpful ones, in their order) in ``preferred`` too, ties broken by insertion."""
+    key, here = at
+    for succ in actions:
+        n = next(counter)
+        heapq.heappush(regular, (key, 0, n, here, succ))
+        if succ in ranks:
+            heapq.heappush(preferred, (key, ranks[succ], n, here, succ))
 
 
 class _LookaheadRecord:
