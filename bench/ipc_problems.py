@@ -123,18 +123,24 @@ def _roads(locations: list[str], points: dict[str, tuple[float, float]], nearest
         for b in sorted((b for b in locations if b != a), key=lambda b: far(a, b))[:nearest]:
             roads |= {(a, b), (b, a)}
     while True:
-        reached, frontier = {locations[0]}, [locations[0]]
-        while frontier:
-            here = frontier.pop()
-            for a, b in roads:
-                if a == here and b not in reached:
-                    reached.add(b)
-                    frontier.append(b)
+        reached = _reached(locations[0], roads)
         rest = [loc for loc in locations if loc not in reached]
         if not rest:
             return roads
-        a, b = min(((a, b) for a in reached for b in rest), key=lambda pair: far(*pair))
+        a, b = min(((a, b) for a in sorted(reached) for b in rest), key=lambda pair: far(*pair))
         roads |= {(a, b), (b, a)}
+
+
+def _reached(start: str, edges: set[tuple[str, str]]) -> set[str]:
+    """The nodes reachable from ``start`` along the directed ``edges``."""
+    reached, frontier = {start}, [start]
+    while frontier:
+        here = frontier.pop()
+        for a, b in edges:
+            if a == here and b not in reached:
+                reached.add(b)
+                frontier.append(b)
+    return reached
 
 
 def floortile(factor: float, rng: random.Random, name: str) -> str:
@@ -181,7 +187,7 @@ def rovers(factor: float, rng: random.Random, name: str) -> str:
             who.add(rng.choice(rovers_))
     init = [f"(at_lander general {rng.choice(waypoints)})"]
     for rover in rovers_:
-        drives = _connected_pairs(waypoints, {pair for pair in seen if rng.random() < 0.5}, rng, within=seen)
+        drives = _connected_pairs(waypoints, {pair for pair in sorted(seen) if rng.random() < 0.5}, rng, within=seen)
         init += [f"(at {rover} {rng.choice(waypoints)})", f"(empty {rover}store)", f"(store_of {rover}store {rover})"]
         init += [f"(can_traverse {rover} {a} {b})" for a, b in sorted(drives)]
         init += [f"(can_traverse {rover} {b} {a})" for a, b in sorted(drives)]
@@ -257,14 +263,7 @@ def _connected_pairs(
     every node: each node outside the part reached so far is linked to a random node inside it."""
     pairs = set(pairs)
     while True:
-        reached, frontier = {nodes[0]}, [nodes[0]]
-        while frontier:
-            here = frontier.pop()
-            for a, b in pairs:
-                for x, y in ((a, b), (b, a)):
-                    if x == here and y not in reached:
-                        reached.add(y)
-                        frontier.append(y)
+        reached = _reached(nodes[0], pairs | {(b, a) for a, b in pairs})
         rest = [n for n in nodes if n not in reached]
         if not rest:
             return pairs
