@@ -35,8 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--check", choices=("pruning", "length"), default="pruning", help="which check (default pruning)")
     args = p.parse_args(argv)
     from gideon_cd.data.storage import atomic_write_text
-    from gideon_cd.lm.recognition import check_allows_pruning
-    from gideon_cd.lm.training import canonical_record, load_dataset_dir, own_domains, pruning_check
+    from gideon_cd.lm.training import canonical_record, load_dataset_dir, own_domains
 
     config_path = args.model / "config.json"
     config = json.loads(config_path.read_text())
@@ -47,26 +46,37 @@ def main(argv: list[str] | None = None) -> int:
         records = [canonical_record(r, own) for r in records]
     started = time.perf_counter()
     if args.check == "length":
-        return _length_check(records, config, config_path, args.write, started)
-    check = pruning_check(records, config.get("gideon_prompt_format", "gideon"))
+        key, check = "gideon_length_check", _length_check(records)
+    else:
+        key, check = "gideon_pruning_check", _pruning_check(records, config)
     if check is None:
         print(f"{config_path}: the prompt format has no helpful line; nothing to check", file=sys.stderr)
         return 2
-    print("| domain | problems | random walk solves, pruned | not pruned | state mode prunes |")
-    print("| --- | ---: | ---: | ---: | --- |")
-    for domain, c in check.items():
-        prunes = "yes" if check_allows_pruning(c) else "no"
-        print(f"| {domain} | {c['problems']} | {c['pruned']} | {c['unpruned']} | {prunes} |")
     print(f"\n{time.perf_counter() - started:.0f} s", file=sys.stderr)
     if args.write:
-        config["gideon_pruning_check"] = check
+        config[key] = check
         atomic_write_text(config_path, json.dumps(config, indent=2, sort_keys=True) + "\n")
     return 0
 
 
-def _length_check(records: list[dict], config: dict, config_path: Path, write: bool, started: float) -> int:
-    """Print (and with ``write`` record) :func:`gideon_cd.lm.training.length_check` of ``records``."""
-    from gideon_cd.data.storage import atomic_write_text
+def _pruning_check(records: list[dict], config: dict) -> dict | None:
+    """Print :func:`gideon_cd.lm.training.pruning_check` of ``records`` in the model's prompt format; ``None`` for a
+    format without a helpful line."""
+    from gideon_cd.lm.recognition import check_allows_pruning
+    from gideon_cd.lm.training import pruning_check
+
+    check = pruning_check(records, config.get("gideon_prompt_format", "gideon"))
+    if check is not None:
+        print("| domain | problems | random walk solves, pruned | not pruned | state mode prunes |")
+        print("| --- | ---: | ---: | ---: | --- |")
+        for domain, c in check.items():
+            prunes = "yes" if check_allows_pruning(c) else "no"
+            print(f"| {domain} | {c['problems']} | {c['pruned']} | {c['unpruned']} | {prunes} |")
+    return check
+
+
+def _length_check(records: list[dict]) -> dict:
+    """Print :func:`gideon_cd.lm.training.length_check` of ``records``, with the detour factor each ratio gives."""
     from gideon_cd.lm.fallback import detour_factor
     from gideon_cd.lm.training import length_check
 
@@ -75,11 +85,7 @@ def _length_check(records: list[dict], config: dict, config_path: Path, write: b
     print("| --- | ---: | ---: | ---: |")
     for domain, c in check.items():
         print(f"| {domain} | {c['problems']} | {c['ratio']:.2f} | {detour_factor(c):.2f} |")
-    print(f"\n{time.perf_counter() - started:.0f} s", file=sys.stderr)
-    if write:
-        config["gideon_length_check"] = check
-        atomic_write_text(config_path, json.dumps(config, indent=2, sort_keys=True) + "\n")
-    return 0
+    return check
 
 
 if __name__ == "__main__":

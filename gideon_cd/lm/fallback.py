@@ -174,7 +174,7 @@ def planned_on(
         found, settled = replace(found, actions=actions), len(actions) if converged else 0
     if found.actions is None:
         status = found.status or walk.status
-        if found.exhausted and (restarted or not prefix):
+        if found.exhausted and not prefix:  # a restarted plan has no prefix
             status = Status.UNSOLVABLE  # every state reachable from the start searched
         yield replace(walk, status=status, total_time_s=time.monotonic() - start, search_steps=0)
         return

@@ -230,11 +230,15 @@ def search_from(
     (``None``: none); ``sim.budget`` bounds its h_FF too (a :class:`~gideon_cd.errors.WorkStopped` comes through).
     No action elimination. Raises :class:`PlanFailure` (``timeout``, ``memory``, ``unsolvable``).
     """
-    left = math.inf if deadline is None else deadline - time.monotonic()
     relaxed = RelaxedTask(sim) if relaxed is None else relaxed
     found = {} if stats is None else stats
     start = sim.initial_state if start is None else start
-    return _finished(_lazy_steps(sim, relaxed, weight, time.perf_counter() + left, memory_limit_mb, found, start))
+    return _finished(_lazy_steps(sim, relaxed, weight, _perf_deadline(deadline), memory_limit_mb, found, start))
+
+
+def _perf_deadline(deadline: float | None) -> float:
+    """A :func:`time.monotonic` ``deadline`` (``None``: none) on :func:`time.perf_counter`'s clock, the search's."""
+    return time.perf_counter() + (math.inf if deadline is None else deadline - time.monotonic())
 
 
 def search_either(
@@ -257,9 +261,8 @@ def search_either(
     proved) leaves the second search all the time; ``initial`` exhausted means no plan exists. Arguments as
     :func:`search_from`'s; raises :class:`PlanFailure` (``timeout``, ``memory``, ``unsolvable``).
     """
-    left = math.inf if deadline is None else deadline - time.monotonic()
     relaxed = RelaxedTask(sim) if relaxed is None else relaxed
-    end = time.perf_counter() + left
+    end = _perf_deadline(deadline)
     searches = {False: _lazy_steps(sim, relaxed, None, end, memory_limit_mb, {}, start)}  # by "from initial"
     from_initial = False
     while True:
