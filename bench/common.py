@@ -17,6 +17,7 @@ import shlex
 import subprocess
 import sys
 import time
+from collections import defaultdict
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from types import ModuleType
@@ -128,6 +129,23 @@ def map_logged(pool, function: Callable[[dict], dict], jobs: list[dict], log_pat
             if i % 20 == 0 or i == len(jobs):
                 print(f"  {i}/{len(jobs)} plans, {time.perf_counter() - started:.0f} s", file=sys.stderr, flush=True)
     return rows
+
+
+def ipc_scores(rows: list[dict]) -> dict:
+    """Per (domain, set, solver), the IPC satisficing score summed over its problems (this run's best as reference):
+    ``rows`` of ``domain``, ``set``, ``problem``, ``solver``, ``valid`` and ``length``."""
+    best = {}
+    for r in rows:
+        if r["valid"]:
+            key = (r["domain"], r["problem"])
+            best[key] = min(best.get(key, r["length"]), r["length"])
+    scores = defaultdict(float)
+    for r in rows:
+        score = 0.0
+        if r["valid"]:  # a plan of no actions (the goal held already) is the best there is
+            score = best[(r["domain"], r["problem"])] / r["length"] if r["length"] else 1.0
+        scores[f"{r['domain']}/{r['set']}/{r['solver']}"] += score
+    return {k: round(v, 2) for k, v in scores.items()}
 
 
 def markdown_table(header: Sequence[str], rows: Iterable[Sequence[object]], right: Sequence[int] = ()) -> str:

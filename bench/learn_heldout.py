@@ -7,8 +7,9 @@ Usage (what produced bench/results/learn/ferry_heldout.json; see bench/results/l
 Each problem is planned with the model in state mode (plan shortened, as ``gideon-cd plan --shorten``
 gives it), by the model alone (no fallback search) and in search mode, and solved without a model by
 the package's greedy h_FF search (``ff-greedy``, the default's fallback) and by lama-first, each under
-the same time limit on one thread. It prints one row a problem and the totals: solved, and the
-median plan length against lama-first's where both solved. A problem ``plan()`` refuses (a grounding past its
+the same time limit on one thread. It prints one row a problem and the totals: solved, the
+median plan length against lama-first's where both solved, and the IPC satisficing score (the best plan of
+the run as reference). A problem ``plan()`` refuses (a grounding past its
 limit) is a ``refused`` row. The model rows take ``plan()``'s own step limit unless ``--max-steps`` is given
 (until 2026-12-25 the script always passed 5000: give ``--max-steps 5000`` to repeat those runs).
 """
@@ -19,6 +20,8 @@ import argparse
 import statistics
 import time
 from pathlib import Path
+
+from common import ipc_scores
 
 import gideon_cd
 from gideon_cd.data.storage import atomic_write_json
@@ -97,6 +100,13 @@ def main() -> None:
         cells = [f"{row[k]['status']}:{row[k]['length'] or '-'}" for k in keys]
         print(f"{row['problem']:10} " + " ".join(f"{c:>16}" for c in cells), flush=True)
     totals = {}
+    scored = [
+        {"domain": "", "set": "", "problem": r["problem"], "solver": key, "valid": r[key]["length"] is not None}
+        | {"length": r[key]["length"]}
+        for r in rows
+        for key in keys
+    ]
+    scores = ipc_scores(scored)
     for key in keys:
         ratios = [
             r[key]["length"] / r["lama-first"]["length"] for r in rows if r[key]["length"] and r["lama-first"]["length"]
@@ -104,10 +114,11 @@ def main() -> None:
         totals[key] = {
             "solved": sum(r[key]["length"] is not None for r in rows),
             "median_length_vs_lama": round(statistics.median(ratios), 3) if ratios else None,
+            "ipc_score": scores.get(f"//{key}", 0.0),
         }
         print(
             f"{key}: {totals[key]['solved']}/{len(rows)} solved, "
-            f"median length {totals[key]['median_length_vs_lama']}x lama-first"
+            f"median length {totals[key]['median_length_vs_lama']}x lama-first, IPC score {totals[key]['ipc_score']}"
         )
     if args.out:
         found = {"model": args.model, "time_limit": args.time_limit, "max_steps": args.max_steps}

@@ -38,11 +38,10 @@ import os
 import subprocess
 import sys
 import time
-from collections import defaultdict
 from pathlib import Path
 
 import scale
-from common import RESULTS, ROOT, command_line, markdown_table, write_results
+from common import RESULTS, ROOT, command_line, ipc_scores, markdown_table, write_results
 
 IPC = ROOT.parent / "shared" / "ipc23"
 DOMAINS = ("blocksworld", "childsnack", "ferry", "floortile", "miconic", "rovers", "satellite", "sokoban", "spanner")
@@ -131,22 +130,6 @@ def collect_jobs(plans: dict, args: argparse.Namespace) -> list[dict]:
                     job.update(domain_file=str(args.ipc / domain / "domain.pddl"), model=str(args.runs / domain))
                     jobs.append(job)
     return jobs
-
-
-def ipc_scores(rows: list[dict]) -> dict:
-    """Per (domain, set, solver), the IPC satisficing score summed over its problems (this run's best as reference)."""
-    best = {}
-    for r in rows:
-        if r["valid"]:
-            key = (r["domain"], r["problem"])
-            best[key] = min(best.get(key, r["length"]), r["length"])
-    scores = defaultdict(float)
-    for r in rows:
-        score = 0.0
-        if r["valid"]:  # a plan of no actions (the goal held already) is the best there is
-            score = best[(r["domain"], r["problem"])] / r["length"] if r["length"] else 1.0
-        scores[f"{r['domain']}/{r['set']}/{r['solver']}"] += score
-    return {k: round(v, 2) for k, v in scores.items()}
 
 
 def markdown(table: dict, plans: dict, learning: dict, command: str, time_limit: float) -> str:

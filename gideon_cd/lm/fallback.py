@@ -11,7 +11,8 @@ streamed stay a valid prefix and the search's steps come after them, all executa
 shortened before they stream (:func:`_shortened_suffix`).
 Where ``restart_search`` is on (by default where the caller gets the plan whole: ``plan()``, ``plan_many()``,
 a JSON ``/v1/plan``), a second search from the initial state takes turns with that one while it is stalled
-and takes over where its state is a dead end (:func:`gideon_cd.planners.builtin.search_either`). The result
+and takes over where its state is a dead end, and a weighted third joins them once the second stalls too
+(:func:`gideon_cd.planners.builtin.search_either`). The result
 says which part found the plan (:class:`~gideon_cd.lm.results.FoundBy`) and how many of its actions the
 search added (``search_steps``). Free, grammar and search modes never fall back: they measure the model unaided.
 ``PlanOptions(fallback=None)`` plans as before.
@@ -215,7 +216,7 @@ def _shortened_suffix(sim: Simulator, state: State, actions: list[GroundAction])
 
 def _search(sim: Simulator, state: State, initial: State | None) -> _Searched:
     """The builtin greedy h_FF search from ``state`` until the plan's deadline (``sim.budget``); with ``initial``,
-    by turns with one from there once the first stalls (:func:`~gideon_cd.planners.builtin.search_either`)."""
+    by turns with searches from there once the first stalls (:func:`~gideon_cd.planners.builtin.search_either`)."""
     try:
         relaxed = relaxed_task(sim)  # the prompts' own relaxation where the plan's simulator is the task's
         deadline = sim.budget.deadline

@@ -33,6 +33,7 @@ from gideon_cd.planners.relaxed import INF, RelaxedTask
 _BOOST = 1000
 _CHECK_EVERY = 256
 SEARCH_STALL = 2048  # expansions without a new best h_FF after which search_either's second search gets turns
+RESTART_WEIGHT = 3.0  # search_either's third search: g + w h from the initial state
 _YIELD_EVERY = 64  # expansions between a search's turns where two run by turns (search_either)
 LOOKAHEAD_TRIAL = 50  # lookahead ends evaluated before _LookaheadRecord judges
 LOOKAHEAD_MIN_SHARE = 0.05  # of them that must come out closer for it to go on (floortile 0.1-0.5 %, blocksworld 9 %)
@@ -252,32 +253,54 @@ def search_either(
     stall: int = SEARCH_STALL,
 ) -> tuple[list[GroundAction], bool]:
     """The builtin greedy search from ``start`` (where a model's walk ended) and, from the time it goes ``stall``
-    expansions without a new best h_FF, a second one from ``initial`` by turns with it while it stays stalled: the
-    first plan either finds, and whether it is the second's (a plan from ``initial``, not from ``start``).
+    expansions without a new best h_FF, others from ``initial`` by turns with it while it stays stalled: the first
+    plan any finds, and whether it came from ``initial`` (not from ``start``).
 
     A walk can lead into a dead end that h_FF does not see, where the search from its end never finishes (sokoban:
     a box pushed into a corridor) or finishes after all the time left; LAMA's answer to one misleading heuristic is
-    several queues by turns, and here the second queue starts where the walk did. ``start`` exhausted (a dead end
-    proved) leaves the second search all the time; ``initial`` exhausted means no plan exists. Arguments as
-    :func:`search_from`'s; raises :class:`PlanFailure` (``timeout``, ``memory``, ``unsolvable``).
+    several queues by turns. Here the second is greedy from ``initial``; once it stalls too, a third from there,
+    ordered by g + :data:`RESTART_WEIGHT` h, gets out of plateaus that hold greedy search (sokoban), and takes the
+    turns of the one from ``start``, which has stalled longest: the second's share stays what it was, half, or all
+    where ``start`` is a proved dead end (childsnack p86 of the IPC training problems, where ``start`` is one and
+    the second's plan took 42 s, went past 60 s with a third or a half of the turns). ``initial`` exhausted means no
+    plan exists.
+    Arguments as :func:`search_from`'s; raises :class:`PlanFailure` (``timeout``, ``memory``, ``unsolvable``).
     """
     relaxed = RelaxedTask(sim) if relaxed is None else relaxed
     end = _perf_deadline(deadline)
-    searches = {False: _lazy_steps(sim, relaxed, None, end, memory_limit_mb, {}, start)}  # by "from initial"
-    from_initial = False
+    chain = [(start, None), (initial, None), (initial, RESTART_WEIGHT)]  # (from, weight), started in this order
+    searches: dict[int, Generator[int, None, list[GroundAction]]] = {}  # started and not exhausted, by place
+    stalled: dict[int, bool] = {}  # per started search, after its last turn: ``stall`` expansions without progress?
+    turn = 0
     while True:
+        if turn not in stalled:  # the next in the chain starts, and the oldest of three retires
+            begin, weight = chain[turn]
+            searches[turn] = _lazy_steps(sim, relaxed, weight, end, memory_limit_mb, {}, begin)
+            searches.pop(turn - 2, None)
         try:
-            since = next(searches[from_initial])
+            stalled[turn] = next(searches[turn]) >= stall
         except StopIteration as done:
-            return done.value, from_initial
+            return done.value, turn > 0
         except PlanFailure as failure:
-            if failure.status != "unsolvable" or from_initial:
+            if failure.status != "unsolvable" or turn > 0:
                 raise
-            since = stall  # a dead end at start: the search from initial alone from here
-            del searches[False]
-        if not from_initial and since >= stall:
-            searches.setdefault(True, _lazy_steps(sim, relaxed, None, end, memory_limit_mb, {}, initial))
-        from_initial = False not in searches or (not from_initial and since >= stall)
+            del searches[turn]  # a dead end at start: the searches from initial alone from here
+            stalled[turn] = True
+        turn = _next_turn(turn, searches, stalled, len(chain))
+
+
+def _next_turn(turn: int, searches: dict, stalled: dict[int, bool], chained: int) -> int:
+    """Which of :func:`search_either`'s searches takes the next turn: the one from ``start`` alone while it makes
+    progress; once it stalls, those still in ``searches`` by turns, and the next of the ``chained`` once the last
+    one started has stalled too, where it takes the place of the one from ``start`` (not where that is gone, a
+    dead end proved: the second keeps every turn then)."""
+    if 0 in searches and not stalled[0]:
+        return 0
+    started = len(stalled)
+    if stalled[started - 1] and started < chained and (started < 2 or 0 in searches):
+        return started
+    later = [k for k in sorted(searches) if k > turn]
+    return later[0] if later else min(searches)
 
 
 def _path(nodes: list[_Node], node: int) -> list[GroundAction]:
