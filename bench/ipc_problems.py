@@ -303,7 +303,8 @@ def main(argv: list[str] | None = None) -> int:
             for i in range(1, args.problems + 1):
                 label = f"{size:g}x_{i}"
                 rng = random.Random(f"{args.seed}-{domain}-{label}")
-                (folder / f"{label}.pddl").write_text(GENERATORS[domain](size, rng, f"{domain}-{label}"))
+                name = f"{domain}-{label}".replace(".", "p")  # a PDDL name has no dot (1.5x: 1p5x)
+                (folder / f"{label}.pddl").write_text(GENERATORS[domain](size, rng, name))
         print(f"{folder}: {len(args.sizes) * args.problems} problems")
     return 0
 

@@ -89,6 +89,11 @@ def main() -> None:
     keys = tuple(key for key in KEYS if key in args.solvers.split(","))
     if "lama-first" not in keys:
         parser.error("--solvers must include lama-first: lengths are given against it")
+    for problem in args.problems:  # every file read before the first run: bad input stops it at once, not an hour in
+        try:
+            gideon_cd.load_task(args.domain, problem)
+        except gideon_cd.GideonError as err:
+            parser.exit(2, f"learn_heldout.py: {err}\n")
     import torch
 
     torch.set_num_threads(1)
