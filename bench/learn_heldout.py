@@ -105,12 +105,13 @@ def main() -> None:
         cells = [f"{row[k]['status']}:{row[k]['length'] or '-'}" for k in keys]
         print(f"{row['problem']:10} " + " ".join(f"{c:>16}" for c in cells), flush=True)
     totals = {}
-    scored = [
-        {"domain": "", "set": "", "problem": r["problem"], "solver": key, "valid": r[key]["length"] is not None}
-        | {"length": r[key]["length"]}
-        for r in rows
-        for key in keys
-    ]
+    domain = args.domain.parent.name  # one domain and one set: ipc_scores names each score domain/set/solver
+    scored = []
+    for r in rows:
+        for key in keys:
+            length = r[key]["length"]
+            scored.append({"domain": domain, "set": "all", "problem": r["problem"], "solver": key})
+            scored[-1].update(valid=length is not None, length=length)
     scores = ipc_scores(scored)
     for key in keys:
         ratios = [
@@ -119,7 +120,7 @@ def main() -> None:
         totals[key] = {
             "solved": sum(r[key]["length"] is not None for r in rows),
             "median_length_vs_lama": round(statistics.median(ratios), 3) if ratios else None,
-            "ipc_score": scores.get(f"//{key}", 0.0),
+            "ipc_score": scores.get(f"{domain}/all/{key}", 0.0),
         }
         print(
             f"{key}: {totals[key]['solved']}/{len(rows)} solved, "
