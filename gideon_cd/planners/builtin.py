@@ -273,10 +273,11 @@ def search_either(
     stalled: dict[int, bool] = {}  # per started search, after its last turn: ``stall`` expansions without progress?
     turn = 0
     while True:
-        if turn not in stalled:  # the next in the chain starts, and the oldest of three retires
+        if turn not in stalled:  # the next in the chain starts; the weighted one in the place of the first
             begin, weight = chain[turn]
             searches[turn] = _lazy_steps(sim, relaxed, weight, end, memory_limit_mb, {}, begin)
-            searches.pop(turn - 2, None)
+            if weight is not None:
+                del searches[0]  # _next_turn starts it only while the first is there
         try:
             stalled[turn] = next(searches[turn]) >= stall
         except StopIteration as done:
